@@ -1,0 +1,292 @@
+"""Validated scene configuration (TOML), cross-checked against the URDF.
+
+A scene file names the URDF (path relative to the scene file), the candidate contact
+links, the object, the initial grasp, and the parameters of the controller, the
+simulators and the service. Every key carries its unit in its name (``_m``, ``_n``,
+``_rad``, ``_s``, ``_hz``, ``_n_per_m`` …). Unknown keys, wrong sizes, non-finite
+numbers, links missing from the URDF and limits looser than the URDF's are
+:class:`~wamqp.exceptions.ConfigError` naming the key.
+
+pydantic does the validation: it gives per-field error locations for free, which is
+exactly what "an error naming the key" needs.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from wamqp.exceptions import ConfigError
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+def _finite_list(values: list[float]) -> list[float]:
+    for v in values:
+        _finite(v)
+    return values
+
+
+Finite = Annotated[float, AfterValidator(_finite)]
+Positive = Annotated[float, AfterValidator(_finite), Field(gt=0.0)]
+NonNegative = Annotated[float, AfterValidator(_finite), Field(ge=0.0)]
+FiniteList = Annotated[list[float], AfterValidator(_finite_list)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RobotConfig(_Strict):
+    """The arms: URDF and the joint-servo properties not in the URDF."""
+
+    name: str = Field("wam", pattern=r"^[A-Za-z0-9_\-]+$")
+    urdf: str = "default.urdf"
+    #: Position-servo stiffness of each joint; enters the contact stiffness as
+    #: ``K⁻¹ = C_contact + J K_θ⁻¹ Jᵀ``. ``inf`` would mean rigid servos.
+    joint_stiffness_nm_per_rad: Positive = 2000.0
+    #: Velocity limit used by the controller; must not exceed the URDF's.
+    velocity_max_rad_s: Positive = 0.5
+    #: Margin kept from the URDF position limits.
+    position_margin_rad: NonNegative = 0.02
+
+
+class ObjectConfig(_Strict):
+    """The held object. Planar disc for now."""
+
+    shape: Literal["disc"] = "disc"
+    radius_m: Positive = 0.12
+    #: Nominal pose (x, y, θ) [m, m, rad]; the true initial pose is the static
+    #: equilibrium found from here.
+    pose_init: FiniteList = Field(default_factory=lambda: [0.0, 0.30, 0.0])
+    #: External wrench on the object (fx, fy, τz) [N, N, N·m]; zero in the plane.
+    wrench_ext: FiniteList = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    @model_validator(mode="after")
+    def _sizes(self) -> ObjectConfig:
+        if len(self.pose_init) != 3:
+            raise ValueError("pose_init must have 3 entries (x_m, y_m, theta_rad)")
+        if len(self.wrench_ext) != 3:
+            raise ValueError("wrench_ext must have 3 entries (fx_n, fy_n, tau_nm)")
+        return self
+
+
+class ContactConfig(_Strict):
+    """Candidate contacts and the compliant contact law."""
+
+    #: URDF links whose collision cylinder is a candidate contact capsule.
+    links: list[str] = Field(
+        default_factory=lambda: [
+            "a_link1", "a_link2", "a_link3", "b_link1", "b_link2", "b_link3",
+        ],
+        min_length=1,
+    )
+    normal_stiffness_n_per_m: Positive = 10000.0
+    tangential_stiffness_n_per_m: Positive = 5000.0
+    friction_mu: Positive = 0.5
+    #: A contact activates at penetration > 0 and deactivates below ``-hysteresis_m``.
+    hysteresis_m: NonNegative = 0.0005
+
+
+class GraspConfig(_Strict):
+    """Initial grasp and the safe force window."""
+
+    q_init_rad: FiniteList = Field(
+        default_factory=lambda: [
+            0.58241731, 1.72296603, -1.30899694, 2.55917534, -1.72296603, 1.30899694,
+        ]
+    )
+    force_min_n: NonNegative = 1.0
+    force_max_n: Positive = 25.0
+    #: Preload the squeeze regulator steers toward (between min and max).
+    force_desired_n: Positive = 6.0
+
+    @model_validator(mode="after")
+    def _window(self) -> GraspConfig:
+        if not self.force_min_n < self.force_desired_n < self.force_max_n:
+            raise ValueError("need force_min_n < force_desired_n < force_max_n")
+        return self
+
+
+class ControllerConfig(_Strict):
+    """Field and QP parameters."""
+
+    rate_hz: Positive = 500.0
+    field: Literal["naive", "perturbed"] = "perturbed"
+    #: Field gain k in ``u₀ = −k a`` [1/s].
+    gain_per_s: Positive = 1.5
+    #: Required Lyapunov decay rate γ in ``V̇ ≤ −γV`` [1/s].
+    decay_per_s: Positive = 0.5
+    #: Weight of the object-pose error relative to the joint error.
+    object_weight: Positive = 100.0
+    #: Weight λ_f of squeeze in the metric ``W = I + λ_f FᵀK⁻¹F`` [1/(N·m)].
+    squeeze_metric_weight: NonNegative = 1.0
+    #: Redundancy-ratio ramp: σ(ρ) rises from 0 at ``rho_low`` to 1 at ``rho_high``.
+    rho_low: Annotated[float, Field(ge=0.0, le=1.0)] = 0.6
+    rho_high: Annotated[float, Field(ge=0.0, le=1.0)] = 0.9
+    #: Damping of the pseudo-inverse near singular ``M W⁻¹ Mᵀ``.
+    pinv_damping: NonNegative = 1e-6
+    #: Weight of the preload regulator ``½ w_f ‖f_n⁺ − f_d‖²`` [1/N²].
+    force_regulation_weight: NonNegative = 1e-3
+    #: Tikhonov term ε in ``½ε‖q̇‖²``.
+    velocity_regularization: NonNegative = 1e-6
+    #: Friction safety factor: ``μ_s = (1 − ε_μ) μ``.
+    friction_margin: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
+    #: Bound on the contact deformation/slip rate of rolling contacts [m/s].
+    contact_velocity_max_m_s: Positive = 0.05
+    #: Object twist bound (vx, vy, ω) [m/s, m/s, rad/s].
+    object_twist_max: FiniteList = Field(default_factory=lambda: [0.05, 0.05, 0.5])
+    #: Exact-penalty weights of the slacks (force rows in N, Lyapunov row in rad/s).
+    force_slack_weight: Positive = 1e3
+    lyapunov_slack_weight: Positive = 10.0
+    #: A Lyapunov slack above this [rad/s] counts as "no jamming-free progress".
+    stall_slack_rad_s: Positive = 0.01
+    #: ... when it lasts this long, the goal is aborted.
+    stall_time_s: Positive = 1.0
+
+    @model_validator(mode="after")
+    def _check(self) -> ControllerConfig:
+        if self.rho_low >= self.rho_high:
+            raise ValueError("need rho_low < rho_high")
+        if len(self.object_twist_max) != 3 or min(self.object_twist_max) <= 0:
+            raise ValueError("object_twist_max must be 3 positive numbers")
+        return self
+
+
+class SimConfig(_Strict):
+    """Quasi-static simulated bridge."""
+
+    rate_hz: Positive = 500.0
+    #: First-order actuator lag of the velocity servos [s]; 0 = none.
+    actuator_lag_s: NonNegative = 0.0
+    #: Standard deviation of joint-position measurement noise [rad].
+    joint_noise_rad: NonNegative = 0.0
+    #: No fresh command for this long → the bridge stops the joints [s].
+    watchdog_s: Positive = 0.2
+    #: Publish the object pose / contact forces (a real rig may not measure them).
+    publish_object: bool = True
+    publish_forces: bool = True
+    #: Stiffness scale of the simulated contacts relative to the controller's model.
+    stiffness_scale: Positive = 1.0
+    seed: int = 0
+
+
+class ServiceConfig(_Strict):
+    """Zenoh endpoints and daemon timings."""
+
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    #: State older than this marks the bridge ``stale`` → hold [s].
+    state_timeout_s: Positive = 0.1
+    status_rate_hz: Positive = 20.0
+    goal_timeout_s: Positive = 60.0
+    #: Default goal tolerances: joint [rad], object position [m] and angle [rad].
+    goal_tolerance_q_rad: Positive = 0.02
+    goal_tolerance_pos_m: Positive = 0.003
+    goal_tolerance_theta_rad: Positive = 0.03
+
+
+class SceneConfig(_Strict):
+    """The whole scene file."""
+
+    robot: RobotConfig = Field(default_factory=RobotConfig)
+    object: ObjectConfig = Field(default_factory=ObjectConfig)
+    contacts: ContactConfig = Field(default_factory=ContactConfig)
+    grasp: GraspConfig = Field(default_factory=GraspConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+    service: ServiceConfig = Field(default_factory=ServiceConfig)
+    #: Obstacles in the task plane (planner issue); free-form tables validated there.
+    obstacles: list[dict] = Field(default_factory=list)
+    #: Directory the relative paths are resolved against (set by the loader).
+    base_dir: str = "."
+
+    @property
+    def urdf_path(self) -> Path:
+        p = Path(self.robot.urdf)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.controller.rate_hz
+
+
+def _format_validation_error(err: ValidationError) -> ConfigError:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    return ConfigError(msg, field=loc)
+
+
+def parse_config(data: dict, base_dir: str | Path = ".") -> SceneConfig:
+    """Validate a config mapping (already parsed TOML) and check it against its URDF."""
+    try:
+        cfg = SceneConfig.model_validate({**data, "base_dir": str(base_dir)})
+    except ValidationError as err:
+        raise _format_validation_error(err) from None
+    check_against_urdf(cfg)
+    return cfg
+
+
+def load_config(path: str | Path) -> SceneConfig:
+    """Load and validate a TOML scene file; relative paths resolve next to it."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"no such file: {path}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"not valid TOML: {err}", field=str(path)) from None
+    return parse_config(data, base_dir=path.parent)
+
+
+def default_config_path() -> Path:
+    """The embedded default scene shipped in ``config/default.toml``."""
+    return Path(__file__).resolve().parent.parent / "config" / "default.toml"
+
+
+def check_against_urdf(cfg: SceneConfig) -> None:
+    """Cross-check the config with the URDF: links exist, sizes match, limits agree."""
+    # Imported here so that validating a plain mapping does not need Pinocchio.
+    import numpy as np
+    import pinocchio as pin
+
+    urdf = cfg.urdf_path
+    if not urdf.is_file():
+        raise ConfigError(f"URDF not found at {urdf}", field="robot.urdf")
+    model = pin.buildModelFromUrdf(str(urdf))
+    frame_names = {f.name for f in model.frames}
+    for i, link in enumerate(cfg.contacts.links):
+        if link not in frame_names:
+            raise ConfigError(f"link {link!r} is not in the URDF", field=f"contacts.links.{i}")
+    if len(set(cfg.contacts.links)) != len(cfg.contacts.links):
+        raise ConfigError("duplicate link names", field="contacts.links")
+    if len(cfg.grasp.q_init_rad) != model.nq:
+        raise ConfigError(
+            f"has {len(cfg.grasp.q_init_rad)} entries, the URDF has {model.nq} joints",
+            field="grasp.q_init_rad",
+        )
+    vmax_urdf = float(np.min(model.velocityLimit))
+    if cfg.robot.velocity_max_rad_s > vmax_urdf + 1e-12:
+        raise ConfigError(
+            f"{cfg.robot.velocity_max_rad_s} exceeds the URDF velocity limit {vmax_urdf}",
+            field="robot.velocity_max_rad_s",
+        )
+    q = np.asarray(cfg.grasp.q_init_rad)
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    bad = np.nonzero((q < lo) | (q > hi))[0]
+    if bad.size:
+        raise ConfigError(
+            f"entry {int(bad[0])} = {q[bad[0]]:.4f} rad is outside the URDF limits "
+            f"[{lo[bad[0]]:.4f}, {hi[bad[0]]:.4f}]",
+            field="grasp.q_init_rad",
+        )
