@@ -1,0 +1,403 @@
+"""The wamqp wire protocol: message models, key expressions, JSON encode/decode.
+
+Every message is a JSON object (Zenoh encoding ``application/json``) carrying
+``"version": PROTOCOL_VERSION``. SI units and radians throughout; the unit is in the
+field name where it is not obvious (``stamp_s``, ``timeout_s``, ``tolerance_pos_m``).
+``docs/protocol.md`` is the human-readable specification of the same thing; keep
+them in step.
+
+Decoding is strict: unknown keys, wrong types, non-finite numbers and a wrong
+``version`` are rejected with :class:`~wamqp.exceptions.InvalidMessageError` whose
+``field`` names the offending key as a dotted path (``q.2``, ``obstacles.0.radius_m``).
+Encoding refuses non-finite numbers (``allow_nan=False``): a NaN never reaches the wire.
+
+This module only describes messages; it does no math and no networking.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from enum import StrEnum
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
+
+from wamqp.exceptions import InvalidMessageError
+
+#: Bumped on any incompatible change of a message or a key expression.
+PROTOCOL_VERSION = 1
+#: Zenoh encoding of every payload.
+ENCODING = "application/json"
+
+
+# ---------------------------------------------------------------------------
+# key expressions
+
+
+class Keys:
+    """Key expressions of one robot, all under ``wamqp/<robot>``."""
+
+    def __init__(self, robot: str) -> None:
+        self.prefix = f"wamqp/{robot}"
+        self.state = f"{self.prefix}/state"
+        self.cmd = f"{self.prefix}/cmd"
+        self.goal = f"{self.prefix}/goal"
+        self.cancel = f"{self.prefix}/cancel"
+        self.status = f"{self.prefix}/status"
+        self.events = f"{self.prefix}/events"
+        self.alive_daemon = f"{self.prefix}/alive/daemon"
+        self.alive_bridge = f"{self.prefix}/alive/bridge"
+
+
+# ---------------------------------------------------------------------------
+# enumerations
+
+
+class GoalState(StrEnum):
+    """Life cycle of a goal (``idle`` = no goal ever, or the daemon has just started)."""
+
+    IDLE = "idle"
+    ACCEPTED = "accepted"
+    EXECUTING = "executing"
+    CANCELING = "canceling"
+    SUCCEEDED = "succeeded"
+    CANCELED = "canceled"
+    ABORTED = "aborted"
+
+    @property
+    def terminal(self) -> bool:
+        return self in (GoalState.SUCCEEDED, GoalState.CANCELED, GoalState.ABORTED)
+
+
+class ErrorCode(StrEnum):
+    """Error codes of replies and of aborted goals.
+
+    The first group mirrors control_msgs/FollowJointTrajectory's result codes
+    (INVALID_GOAL, INVALID_JOINTS, OLD_HEADER_TIMESTAMP, PATH_TOLERANCE_VIOLATED,
+    GOAL_TOLERANCE_VIOLATED); the rest are wamqp's own.
+    """
+
+    NONE = ""
+    INVALID_GOAL = "invalid_goal"
+    INVALID_JOINTS = "invalid_joints"
+    OLD_HEADER_TIMESTAMP = "old_header_timestamp"
+    PATH_TOLERANCE_VIOLATED = "path_tolerance_violated"
+    GOAL_TOLERANCE_VIOLATED = "goal_tolerance_violated"
+    INVALID_MESSAGE = "invalid_message"
+    UNSUPPORTED_VERSION = "unsupported_version"
+    UNKNOWN_GOAL = "unknown_goal"
+    PREEMPTED = "preempted"
+    JAM_AVOIDED_NO_PROGRESS = "jam_avoided_no_progress"
+    GRASP_LOST = "grasp_lost"
+    BRIDGE_LOST = "bridge_lost"
+    SOLVER_FAILURE = "solver_failure"
+    PLANNING_UNAVAILABLE = "planning_unavailable"
+    PLANNING_FAILED = "planning_failed"
+    SHUTDOWN = "shutdown"
+    INTERNAL_ERROR = "internal_error"
+
+
+class BridgeHealth(StrEnum):
+    ALIVE = "alive"
+    STALE = "stale"
+
+
+class Level(StrEnum):
+    INFO = "info"
+    WARNING = "warning"
+    ERROR = "error"
+
+
+# ---------------------------------------------------------------------------
+# field types
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+Finite = Annotated[float, AfterValidator(_finite)]
+PositiveFinite = Annotated[float, AfterValidator(_finite), Field(gt=0.0)]
+Vector = list[Finite]
+Point2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+Pose = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+GoalId = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.:\-]+$")]
+ContactForce = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
+class _Msg(BaseModel):
+    """Base of every message: strict keys, a version field."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    version: int = PROTOCOL_VERSION
+
+    @model_validator(mode="after")
+    def _check_version(self) -> _Msg:
+        if self.version != PROTOCOL_VERSION:
+            raise ValueError(f"version: unsupported protocol version {self.version}")
+        return self
+
+
+class _Part(BaseModel):
+    """Nested parts of a message (no version of their own)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---------------------------------------------------------------------------
+# bridge <-> daemon
+
+
+class StateMsg(_Msg):
+    """``…/state``, bridge → daemon: one measurement.
+
+    ``q`` [rad] is required; ``dq`` [rad/s], ``effort`` [N·m], ``object``
+    ``[x_m, y_m, theta_rad]`` and ``forces`` (per candidate contact link, in the
+    order of the config's ``contacts.links``, ``[f_n, f_t]`` [N], compressive
+    positive) are sent when the bridge measures them. ``seq`` increases by one per
+    published state; a new bridge starts again from 0.
+    """
+
+    seq: Annotated[int, Field(ge=0)]
+    stamp_s: Finite
+    q: Vector
+    dq: Vector | None = None
+    effort: Vector | None = None
+    object: Pose | None = None
+    forces: list[ContactForce] | None = None
+
+
+class CmdMsg(_Msg):
+    """``…/cmd``, daemon → bridge: joint velocity command [rad/s].
+
+    ``state_seq`` is the ``seq`` of the state this command answers (the lockstep
+    bridge waits for it); ``mode`` ``hold`` always comes with all-zero ``dq``.
+    """
+
+    seq: Annotated[int, Field(ge=0)]
+    stamp_s: Finite
+    state_seq: Annotated[int, Field(ge=0)]
+    dq: Vector
+    mode: Literal["move", "hold"]
+
+
+# ---------------------------------------------------------------------------
+# goals
+
+
+class DiscObstacle(_Part):
+    """A disc in the task plane: centre [m], radius [m]."""
+
+    shape: Literal["disc"]
+    center_m: Point2
+    radius_m: PositiveFinite
+
+
+class PolygonObstacle(_Part):
+    """A convex polygon in the task plane: vertices [m], counter-clockwise."""
+
+    shape: Literal["polygon"]
+    vertices_m: Annotated[list[Point2], Field(min_length=3)]
+
+
+Obstacle = Annotated[DiscObstacle | PolygonObstacle, Field(discriminator="shape")]
+
+
+class GoalRequest(_Msg):
+    """``…/goal`` query payload. ``q`` [rad] and/or ``object`` ``[x_m, y_m, theta_rad]``.
+
+    Omitted tolerances and ``timeout_s`` take the daemon's configured defaults. With
+    ``obstacles``, the daemon plans waypoints first (if it has a planner).
+    """
+
+    id: GoalId | None = None
+    q: Vector | None = None
+    object: Pose | None = None
+    obstacles: list[Obstacle] | None = None
+    tolerance_q_rad: PositiveFinite | None = None
+    tolerance_pos_m: PositiveFinite | None = None
+    tolerance_theta_rad: PositiveFinite | None = None
+    timeout_s: PositiveFinite | None = None
+
+    @model_validator(mode="after")
+    def _target(self) -> GoalRequest:
+        if self.q is None and self.object is None:
+            raise ValueError("q: a goal needs q and/or object")
+        return self
+
+
+class GoalReply(_Msg):
+    """Successful reply to a goal query."""
+
+    accepted: bool = True
+    goal_id: str
+    state: GoalState
+
+
+class CancelRequest(_Msg):
+    """``…/cancel`` query payload: cancel goal ``id``, or the running goal if omitted."""
+
+    id: str | None = None
+
+
+class CancelReply(_Msg):
+    """Successful reply to a cancel query: the goal's state after the request."""
+
+    goal_id: str
+    state: GoalState
+
+
+class ErrorReply(_Msg):
+    """Error reply (Zenoh ``reply_err``) to any query: the field names the culprit."""
+
+    error_code: ErrorCode
+    message: str
+    field: str | None = None
+
+
+# ---------------------------------------------------------------------------
+# status and events
+
+
+class StatusRequest(_Msg):
+    """Optional ``…/status`` query payload: ask for goal ``id`` instead of the current."""
+
+    id: str | None = None
+
+
+class TickStats(_Part):
+    """Controller tick time statistics since the daemon started [s]."""
+
+    count: int = 0
+    mean_s: float = 0.0
+    p99_s: float = 0.0
+    max_s: float = 0.0
+    overruns: int = 0
+
+
+class StatusMsg(_Msg):
+    """``…/status``: published at ≥ 10 Hz and returned by the ``…/status`` queryable."""
+
+    stamp_s: float
+    seq: int = 0
+    state: GoalState = GoalState.IDLE
+    goal_id: str = ""
+    error_code: ErrorCode = ErrorCode.NONE
+    error_message: str = ""
+    elapsed_s: float = 0.0
+    waypoint: int = 0
+    waypoints: int = 0
+    distance_to_goal: float = 0.0
+    links: list[str] = Field(default_factory=list)
+    forces: list[ContactForce] = Field(default_factory=list)
+    max_normal_force_n: float = 0.0
+    rho: float = 0.0
+    chi: float = 0.0
+    tick_status: str = ""
+    tick: TickStats = Field(default_factory=TickStats)
+    bridge: BridgeHealth = BridgeHealth.STALE
+    state_seq: int = -1
+    state_age_s: float | None = None
+    state_gaps: int = 0
+    states_skipped: int = 0
+    invalid_states: int = 0
+    q: Vector | None = None
+    object: Pose | None = None
+
+
+class EventMsg(_Msg):
+    """``…/events``: something happened (goal transitions, holds, watchdogs, errors)."""
+
+    stamp_s: float
+    source: Literal["daemon", "bridge"] = "daemon"
+    level: Level = Level.INFO
+    code: str
+    message: str
+    goal_id: str | None = None
+
+
+# ---------------------------------------------------------------------------
+# encode / decode
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _loc(err: dict[str, Any], model: type[BaseModel]) -> str:
+    # pydantic puts the union member's tag into the location of discriminated
+    # unions (obstacles.0.disc.radius_m); drop it so the path is the wire's.
+    parts = [str(p) for p in err["loc"] if p not in ("disc", "polygon")]
+    return ".".join(parts) or "<message>"
+
+
+def validation_error(err: ValidationError, model: type[BaseModel]) -> InvalidMessageError:
+    """Turn pydantic's first error into an :class:`InvalidMessageError` naming the field."""
+    first = err.errors()[0]
+    field = _loc(first, model)
+    msg = str(first["msg"])
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif first["type"] == "missing":
+        msg = "required key is missing"
+    msg = msg.removeprefix("Value error, ")
+    # Model-level validators have no location; they prefix their message with it.
+    named = re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg)
+    if field == "<message>" and named:
+        field, msg = named.group(1), named.group(2)
+    exc = InvalidMessageError(msg, field=field)
+    if field == "version":
+        exc.code = ErrorCode.UNSUPPORTED_VERSION.value
+    return exc
+
+
+def decode(model: type[M], payload: bytes | str | None) -> M:
+    """Parse and validate one JSON payload; raise :class:`InvalidMessageError` naming the field.
+
+    ``NaN``/``Infinity`` literals are parsed (Python's JSON dialect) so that the
+    validator can name the field they sit in.
+    """
+    if payload is None or len(payload) == 0:
+        payload = b"{}"
+    try:
+        data = json.loads(payload)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InvalidMessageError(f"not valid JSON: {err}", field="<payload>") from None
+    if not isinstance(data, dict):
+        raise InvalidMessageError("must be a JSON object", field="<payload>")
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise validation_error(err, model) from None
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Serialise a message to compact JSON; non-finite numbers raise ``ValueError``."""
+    return json.dumps(
+        msg.model_dump(mode="json", exclude_none=True), allow_nan=False, separators=(",", ":")
+    ).encode()
+
+
+def error_reply(code: ErrorCode | str, message: str, field: str | None = None) -> bytes:
+    """Encode an :class:`ErrorReply`; the message is prefixed with the field it names."""
+    text = f"{field}: {message}" if field and not message.startswith(f"{field}:") else message
+    return encode(ErrorReply(error_code=ErrorCode(code), message=text, field=field))
+
+
+def decode_error(payload: bytes | str) -> ErrorReply:
+    """Decode an error reply, tolerating a non-wamqp error payload (e.g. from Zenoh itself)."""
+    try:
+        return decode(ErrorReply, payload)
+    except InvalidMessageError:
+        text = payload.decode(errors="replace") if isinstance(payload, bytes) else payload
+        return ErrorReply(error_code=ErrorCode.INTERNAL_ERROR, message=text)

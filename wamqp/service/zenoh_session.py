@@ -1,0 +1,166 @@
+"""Opening and closing Zenoh sessions the way every wamqp process does.
+
+Defaults: loopback only, multicast scouting **off** (nothing leaves the machine
+unless asked). The daemon is a ``peer`` that *listens* (``service.listen`` in the
+config, ``tcp/127.0.0.1:7447`` by default); bridges and command-line clients are
+``client`` sessions that *connect* to the same endpoints. ``--listen``, ``--connect``
+and ``--zenoh-config FILE`` (any Zenoh JSON5 configuration: routers, TLS, access
+control) override the defaults; the file is loaded first and the command-line
+endpoints are applied on top of it.
+
+Every process closes its session explicitly with :func:`close_session`: an open
+callback subscriber can otherwise keep the interpreter from exiting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["peer", "client", "router"]
+
+
+@dataclass
+class SessionOptions:
+    """Where and how to open a session.
+
+    ``listen``/``connect`` are Zenoh endpoints (``tcp/127.0.0.1:7447``); an empty list
+    leaves the corresponding setting to the config file (or Zenoh's default).
+    ``connect_timeout_s`` is how long a ``client`` keeps retrying to reach a listener
+    that is not up yet.
+    """
+
+    mode: Mode = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    config_file: str | None = None
+    connect_timeout_s: float = 10.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--listen``, ``--connect``, ``--zenoh-config`` to a command-line parser."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument(
+        "--listen", action="append", default=None, metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447",
+    )
+    g.add_argument(
+        "--connect", action="append", default=None, metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (repeatable)",
+    )
+    g.add_argument(
+        "--zenoh-config", default=None, metavar="FILE",
+        help="Zenoh JSON5 config file (routers, TLS, access control); CLI endpoints override it",
+    )
+
+
+def options_from_args(
+    args: argparse.Namespace,
+    mode: Mode,
+    default_endpoints: Sequence[str],
+    connect_timeout_s: float = 10.0,
+) -> SessionOptions:
+    """Build :class:`SessionOptions` from parsed CLI arguments.
+
+    A listening process (``mode="peer"`` daemon) uses ``default_endpoints`` as its
+    listen endpoints; a connecting one (``client``) connects to them. With a Zenoh
+    config file and no explicit endpoints, the file decides.
+    """
+    listen = list(args.listen or [])
+    connect = list(args.connect or [])
+    if not args.zenoh_config and not listen and not connect:
+        if mode == "client":
+            connect = list(default_endpoints)
+        else:
+            listen = list(default_endpoints)
+    return SessionOptions(
+        mode=mode, listen=listen, connect=connect, config_file=args.zenoh_config,
+        connect_timeout_s=connect_timeout_s,
+    )
+
+
+def build_config(opts: SessionOptions) -> zenoh.Config:
+    """The Zenoh config for ``opts`` (file first, then our overrides)."""
+    if opts.config_file:
+        path = Path(opts.config_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"--zenoh-config: no such file {path}")
+        conf = zenoh.Config.from_file(str(path))
+        mode_in_file = _get_json(conf, "mode")
+        if mode_in_file is None:
+            conf.insert_json5("mode", json.dumps(opts.mode))
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(opts.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        # Loopback-only by default: do not gossip other locators either.
+        conf.insert_json5("scouting/gossip/enabled", "false")
+    if opts.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
+    if opts.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(opts.connect))
+    return conf
+
+
+def _get_json(conf: zenoh.Config, key: str) -> object | None:
+    try:
+        value = conf.get_json(key)
+    except Exception:  # zenoh raises for unknown or unset keys
+        return None
+    return json.loads(value) if isinstance(value, str) else value
+
+
+def open_session(opts: SessionOptions) -> zenoh.Session:
+    """Open a session; a ``client`` retries until ``connect_timeout_s`` has passed.
+
+    Raises ``zenoh.ZError`` when no listener could be reached in time.
+    """
+    deadline = time.monotonic() + opts.connect_timeout_s
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            session = zenoh.open(build_config(opts))
+        except zenoh.ZError as err:
+            if opts.mode != "client" or time.monotonic() >= deadline:
+                raise
+            if attempt == 1:
+                log.info("waiting for a Zenoh listener at %s (%s)", opts.connect, err)
+            time.sleep(0.1)
+            continue
+        log.info(
+            "zenoh session %s open (mode=%s, listen=%s, connect=%s, config=%s)",
+            session.zid(), opts.mode, opts.listen, opts.connect, opts.config_file,
+        )
+        return session
+
+
+def close_session(session: zenoh.Session | None, *entities: object) -> None:
+    """Undeclare ``entities`` (subscribers, queryables, tokens, publishers), then close.
+
+    Never raises: shutdown paths must run to the end.
+    """
+    for ent in entities:
+        if ent is None:
+            continue
+        try:
+            ent.undeclare()  # type: ignore[attr-defined]
+        except Exception as err:
+            log.debug("undeclare %r failed: %s", ent, err)
+    if session is None:
+        return
+    try:
+        if not session.is_closed():
+            session.close()
+    except Exception as err:
+        log.warning("closing the zenoh session failed: %s", err)
