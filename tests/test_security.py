@@ -1,0 +1,444 @@
+"""The secure Zenoh deployment: mutual TLS and the certificate-CN access control.
+
+Every test runs real Zenoh sessions on loopback (127.0.0.1, a fresh TCP port per test,
+multicast and gossip scouting off in every config). A stand-in "daemon" session opened from
+``config/zenoh/secure-daemon.json5`` plays the hub: it serves ``wamqp/wam/goal`` (reply
+``accepted``) and ``wamqp/wam/status`` (reply ``idle``) and subscribes to ``state`` and
+``cmd``. Clients open the shipped ``secure-client.json5`` / ``secure-bridge.json5`` rendered
+onto a temporary certificate directory, with a different certificate where a test needs
+another identity. Each "is denied" check is paired with an allowed action over the same hub
+that must get through, so a broken hub cannot pass as a secure one. Every wait is bounded
+and every session is closed in ``finally``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import ipaddress
+import json
+import os
+import re
+import socket
+import stat
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+import zenoh
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from wamqp.service import certs
+from wamqp.service.certs import CertError, make_certs, render_zenoh_config
+
+pytestmark = pytest.mark.timeout(60)
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "zenoh"
+DAEMON_CFG = CONFIG_DIR / "secure-daemon.json5"
+BRIDGE_CFG = CONFIG_DIR / "secure-bridge.json5"
+CLIENT_CFG = CONFIG_DIR / "secure-client.json5"
+
+KE_GOAL = "wamqp/wam/goal"
+KE_STATUS = "wamqp/wam/status"
+KE_STATE = "wamqp/wam/state"
+KE_CMD = "wamqp/wam/cmd"
+
+#: Client connect timeout in tests: a refused client must fail within about this long.
+CONNECT_TIMEOUT_MS = 1000
+#: How long a message that *should* arrive may take.
+ARRIVE_S = 3.0
+#: How long we keep listening for a message that must *not* arrive (after a positive control).
+SETTLE_S = 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# certificates
+
+
+@pytest.fixture(scope="module")
+def cert_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A CA plus daemon/bridge/operator certificates, made once for the module."""
+    out = tmp_path_factory.mktemp("certs")
+    make_certs(out)
+    return out
+
+
+def _self_signed(out_dir: Path, common_name: str) -> Path:
+    """Write a self-signed (not CA-issued) cert+key named like a real role, plus the real CA.
+
+    The client trusts the genuine ``ca.pem`` (so *it* accepts the daemon); only its own
+    identity is forged, which is the attack mTLS must stop.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
+    now = dt.datetime.now(dt.UTC)
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(now + dt.timedelta(days=1))
+        .add_extension(
+            x509.SubjectAlternativeName(
+                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+            ),
+            critical=False,
+        )
+        .add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.CLIENT_AUTH, ExtendedKeyUsageOID.SERVER_AUTH]),
+            critical=False,
+        )
+        .sign(key, hashes.SHA256())
+    )
+    (out_dir / f"{common_name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    (out_dir / f"{common_name}-key.pem").write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    return out_dir
+
+
+@pytest.fixture(scope="module")
+def rogue_dir(cert_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A directory laid out like ``cert_dir`` whose ``operator`` cert is self-signed."""
+    out = _self_signed(tmp_path_factory.mktemp("rogue"), "operator")
+    (out / "ca.pem").write_bytes((cert_dir / "ca.pem").read_bytes())
+    return out
+
+
+def _load(path: Path) -> x509.Certificate:
+    return x509.load_pem_x509_certificate(path.read_bytes())
+
+
+def test_make_certs_roles_signed_by_ca_with_loopback_san(tmp_path: Path) -> None:
+    files = make_certs(tmp_path / "c", days=3)
+    ca = _load(files["ca"])
+    assert set(files) == {
+        "ca", "ca-key", "daemon", "daemon-key", "bridge", "bridge-key", "operator", "operator-key"
+    }  # fmt: skip
+    for role in ("daemon", "bridge", "operator"):
+        cert = _load(files[role])
+        cns = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+        assert [a.value for a in cns] == [role]
+        cert.verify_directly_issued_by(ca)  # raises if not signed by this CA
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert san.get_values_for_type(x509.DNSName) == ["localhost"]
+        assert san.get_values_for_type(x509.IPAddress) == [ipaddress.ip_address("127.0.0.1")]
+        assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+        lifetime = cert.not_valid_after_utc - cert.not_valid_before_utc
+        assert dt.timedelta(days=3) <= lifetime <= dt.timedelta(days=3, minutes=10)
+    for name, path in files.items():
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+        assert mode == (0o600 if name.endswith("key") else 0o644), (name, oct(mode))
+
+
+def test_make_certs_refuses_to_overwrite_unless_forced(tmp_path: Path) -> None:
+    first = make_certs(tmp_path, roles=("operator",))
+    before = first["operator"].read_bytes()
+    with pytest.raises(CertError, match="--force"):
+        make_certs(tmp_path, roles=("operator",))
+    assert first["operator"].read_bytes() == before
+    assert certs.main(["--out", str(tmp_path), "--role", "operator"]) == 1
+    make_certs(tmp_path, roles=("operator",), force=True)
+    assert first["operator"].read_bytes() != before
+    with pytest.raises(CertError, match="roles"):
+        make_certs(tmp_path / "x", roles=("../evil",))
+
+
+def test_render_points_shipped_configs_at_cert_dir(cert_dir: Path, tmp_path: Path) -> None:
+    for template in (DAEMON_CFG, BRIDGE_CFG, CLIENT_CFG):
+        text = render_zenoh_config(template, cert_dir, endpoint="tls/127.0.0.1:17448")
+        paths = re.findall(r'"(/[^"]+\.pem)"', text)
+        assert len(paths) == 3 and all(Path(p).parent == cert_dir.resolve() for p in paths)
+        assert '"certs/' not in text and "tls/127.0.0.1:7448" not in text
+        config = zenoh.Config.from_json5(text)  # Zenoh itself accepts every key
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(config.get_json("transport/link/tls/enable_mtls")) is True
+    shipped = zenoh.Config.from_json5(render_zenoh_config(DAEMON_CFG, cert_dir))
+    assert json.loads(shipped.get_json("listen/endpoints")) == ["tls/127.0.0.1:7448"]
+    with pytest.raises(CertError, match="wamqp certs --out"):
+        render_zenoh_config(CLIENT_CFG, tmp_path / "empty")
+
+
+# ---------------------------------------------------------------------------------------------
+# live sessions
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _drain(sub: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]) -> list[str]:
+    """Every payload queued on a FIFO subscriber right now."""
+    out: list[str] = []
+    while (sample := sub.try_recv()) is not None:
+        out.append(sample.payload.to_string())
+    return out
+
+
+def _wait_for(
+    sub: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]],
+    payload: str,
+    timeout: float = ARRIVE_S,
+    resend: Callable[[], None] | None = None,
+) -> list[str]:
+    """Collect payloads until ``payload`` shows up (or ``timeout``); return all collected.
+
+    ``resend`` is called every 100 ms: a fresh subscription on a *remote* node takes a
+    moment to be announced to the publisher, and samples put before that are not routed.
+    """
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if resend is not None:
+            resend()
+        time.sleep(0.1)
+        seen += _drain(sub)
+        if payload in seen:
+            break
+    return seen
+
+
+@dataclass
+class Hub:
+    """The stand-in daemon: secure-daemon.json5 on a free port, plus what it has seen."""
+
+    session: zenoh.Session
+    endpoint: str
+    state: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]
+    cmd: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]
+    goal_queries: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def goals_seen(self) -> list[str]:
+        with self.lock:
+            return list(self.goal_queries)
+
+
+@pytest.fixture
+def hub(cert_dir: Path) -> Iterator[Hub]:
+    session: zenoh.Session | None = None
+    endpoint = ""
+    for _ in range(3):  # the free port can be taken between probe and bind: retry
+        endpoint = f"tls/127.0.0.1:{_free_port()}"
+        config = zenoh.Config.from_json5(render_zenoh_config(DAEMON_CFG, cert_dir, endpoint))
+        try:
+            session = zenoh.open(config)
+            break
+        except zenoh.ZError:
+            continue
+    assert session is not None, "could not open the stand-in daemon on a free port"
+    try:
+        hub = Hub(
+            session=session,
+            endpoint=endpoint,
+            state=session.declare_subscriber(KE_STATE),
+            cmd=session.declare_subscriber(KE_CMD),
+        )
+
+        def on_goal(query: zenoh.Query) -> None:
+            payload = query.payload.to_string() if query.payload is not None else ""
+            with hub.lock:
+                hub.goal_queries.append(payload)
+            query.reply(KE_GOAL, "accepted")
+
+        session.declare_queryable(KE_GOAL, on_goal)
+        session.declare_queryable(KE_STATUS, lambda q: q.reply(KE_STATUS, "idle"))
+        yield hub
+    finally:
+        session.close()
+
+
+def _client_config(template: Path, cert_dir: Path, endpoint: str) -> zenoh.Config:
+    config = zenoh.Config.from_json5(render_zenoh_config(template, cert_dir, endpoint))
+    config.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+    return config
+
+
+def _role_config(role: str, cert_dir: Path, endpoint: str) -> zenoh.Config:
+    """secure-client.json5 with the identity of ``role`` (how any role uses the file)."""
+    config = _client_config(CLIENT_CFG, cert_dir, endpoint)
+    tls = "transport/link/tls"
+    config.insert_json5(f"{tls}/connect_certificate", f'"{cert_dir / f"{role}.pem"}"')
+    config.insert_json5(f"{tls}/connect_private_key", f'"{cert_dir / f"{role}-key.pem"}"')
+    return config
+
+
+class Sessions:
+    """Opens client sessions and closes all of them, whatever happens in the test."""
+
+    def __init__(self) -> None:
+        self._open: list[zenoh.Session] = []
+
+    def open(self, config: zenoh.Config) -> zenoh.Session:
+        session = zenoh.open(config)
+        self._open.append(session)
+        return session
+
+    def close_all(self) -> None:
+        while self._open:
+            self._open.pop().close()
+
+
+@pytest.fixture
+def sessions() -> Iterator[Sessions]:
+    opened = Sessions()
+    try:
+        yield opened
+    finally:
+        opened.close_all()
+
+
+def _replies(session: zenoh.Session, key: str, payload: str = "") -> list[str]:
+    out: list[str] = []
+    for reply in session.get(key, payload=payload, timeout=2.0):
+        if reply.ok is not None:
+            out.append(reply.ok.payload.to_string())
+    return out
+
+
+def test_operator_goal_is_accepted(hub: Hub, cert_dir: Path, sessions: Sessions) -> None:
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    assert _replies(operator, KE_GOAL, '{"id": "g1"}') == ["accepted"]
+    assert hub.goals_seen() == ['{"id": "g1"}']
+
+
+def test_bridge_state_reaches_daemon_and_cmd_reaches_bridge(
+    hub: Hub, cert_dir: Path, sessions: Sessions
+) -> None:
+    bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
+    bridge.put(KE_STATE, "q=0.1")
+    assert "q=0.1" in _wait_for(hub.state, "q=0.1")
+
+    cmd_sub = bridge.declare_subscriber(KE_CMD)
+    seen = _wait_for(cmd_sub, "dq=0.2", resend=lambda: hub.session.put(KE_CMD, "dq=0.2"))
+    assert "dq=0.2" in seen
+
+
+def _no_cert(cert_dir: Path, endpoint: str) -> zenoh.Config:
+    """A TLS client that trusts the CA but presents no certificate of its own."""
+    text = render_zenoh_config(CLIENT_CFG, cert_dir, endpoint)
+    text = re.sub(r'\s*connect_(certificate|private_key): "[^"]*",', "", text)
+    text = text.replace("enable_mtls: true", "enable_mtls: false")
+    assert "connect_certificate" not in text
+    config = zenoh.Config.from_json5(text)
+    config.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+    return config
+
+
+def _plain_tcp(cert_dir: Path, endpoint: str) -> zenoh.Config:
+    """A client that skips TLS altogether and speaks plain TCP to the TLS port."""
+    config = _client_config(CLIENT_CFG, cert_dir, endpoint)
+    config.insert_json5("connect/endpoints", f'["{endpoint.replace("tls/", "tcp/")}"]')
+    config.insert_json5("transport/link/protocols", '["tcp"]')
+    return config
+
+
+@pytest.mark.parametrize("kind", ["no certificate", "self-signed operator cert", "plain tcp"])
+def test_unauthenticated_clients_are_refused(
+    kind: str, hub: Hub, cert_dir: Path, rogue_dir: Path, sessions: Sessions
+) -> None:
+    if kind == "no certificate":
+        config = _no_cert(cert_dir, hub.endpoint)
+    elif kind == "self-signed operator cert":
+        config = _client_config(CLIENT_CFG, rogue_dir, hub.endpoint)
+    else:
+        config = _plain_tcp(cert_dir, hub.endpoint)
+    start = time.monotonic()
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        sessions.open(config)
+    # the connect timeout makes the refusal fast instead of a retry loop
+    assert time.monotonic() - start < CONNECT_TIMEOUT_MS / 1000 + 2.0
+    assert hub.goals_seen() == []
+    # and the hub still serves legitimate clients (the refusal was about the identity)
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    assert _replies(operator, KE_GOAL) == ["accepted"]
+
+
+@pytest.mark.parametrize("role", ["bridge", "daemon"])
+def test_only_operator_may_send_goals(
+    role: str, hub: Hub, cert_dir: Path, sessions: Sessions
+) -> None:
+    other = sessions.open(_role_config(role, cert_dir, hub.endpoint))
+    assert _replies(other, KE_GOAL, role) == []
+    assert _replies(other, "wamqp/wam/cancel") == []
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    assert _replies(operator, KE_GOAL, "operator") == ["accepted"]
+    assert hub.goals_seen() == ["operator"]  # the forbidden query never reached the daemon
+
+
+def test_only_bridge_may_publish_state_and_only_daemon_cmd(
+    hub: Hub, cert_dir: Path, sessions: Sessions
+) -> None:
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
+    bridge_cmd = bridge.declare_subscriber(KE_CMD)
+    # The daemon's own command reaching the bridge proves the cmd route is live …
+    assert "cmd-from-daemon" in _wait_for(
+        bridge_cmd, "cmd-from-daemon", resend=lambda: hub.session.put(KE_CMD, "cmd-from-daemon")
+    )
+    # … so the forged commands below are dropped by the ACL, not by routing delays.
+    operator.put(KE_CMD, "cmd-from-operator")
+    bridge.put(KE_CMD, "cmd-from-bridge")
+    operator.put(KE_STATE, "state-from-operator")
+    bridge.put(KE_STATE, "state-from-bridge")  # positive control, sent last
+    state_seen = _wait_for(hub.state, "state-from-bridge")
+    time.sleep(SETTLE_S)
+    state_seen += _drain(hub.state)
+    assert state_seen == ["state-from-bridge"]
+    assert _drain(hub.cmd) == []
+    assert "cmd-from-operator" not in _drain(bridge_cmd)
+
+
+def test_only_bridge_receives_cmd(hub: Hub, cert_dir: Path, sessions: Sessions) -> None:
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
+    eavesdrop = operator.declare_subscriber(KE_CMD)
+    bridge_cmd = bridge.declare_subscriber(KE_CMD)
+    assert "dq" in _wait_for(bridge_cmd, "dq", resend=lambda: hub.session.put(KE_CMD, "dq"))
+    time.sleep(SETTLE_S)
+    assert _drain(eavesdrop) == []
+
+
+def test_status_readable_by_every_role(hub: Hub, cert_dir: Path, sessions: Sessions) -> None:
+    for role in ("daemon", "bridge", "operator"):
+        client = sessions.open(_role_config(role, cert_dir, hub.endpoint))
+        assert _replies(client, KE_STATUS) == ["idle"], role
+        events = client.declare_subscriber("wamqp/wam/events")
+        seen = _wait_for(
+            events, "started", resend=lambda: hub.session.put("wamqp/wam/events", "started")
+        )
+        assert "started" in seen, role
+
+
+def test_liveliness_token_only_for_own_role(
+    hub: Hub, cert_dir: Path, sessions: Sessions
+) -> None:
+    bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    impostor = operator.liveliness().declare_token("wamqp/wam/alive/daemon")
+    token = bridge.liveliness().declare_token("wamqp/wam/alive/bridge")
+    try:
+        alive: set[str] = set()
+        deadline = time.monotonic() + ARRIVE_S
+        while "wamqp/wam/alive/bridge" not in alive and time.monotonic() < deadline:
+            time.sleep(0.1)
+            replies = hub.session.liveliness().get("wamqp/wam/alive/**", timeout=1.0)
+            alive = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        assert alive == {"wamqp/wam/alive/bridge"}
+    finally:
+        token.undeclare()
+        impostor.undeclare()

@@ -1,0 +1,454 @@
+"""MuJoCo scene (MJCF) generated from the URDF and the scene config — no second model.
+
+The kinematic chain, the inertias and the link capsules are read from the URDF through
+Pinocchio (``pin.buildModelFromUrdf`` and ``pin.buildGeomFromUrdf(..., COLLISION)``), so
+the MuJoCo plant and the controller's model cannot drift apart:
+
+- every Pinocchio joint ``j`` becomes a MuJoCo body whose frame *is* the joint frame:
+  ``pos/quat = model.jointPlacements[j]`` (relative to the parent joint frame), one hinge
+  (revolute) or slide (prismatic) joint along the joint's local axis, with the URDF
+  position range, and the body's inertial from ``model.inertias[j]``;
+- every collision cylinder (radius ``r``, half length ``h``, placement ``oMg`` relative to
+  its parent joint) becomes a capsule of the same radius whose segment is the cylinder
+  axis: ``fromto = oMg·(0, 0, −h), oMg·(0, 0, +h)`` (the URDF's convention: capsules are
+  written as cylinders, see ``config/default.urdf``); spheres and capsules pass through;
+- the object is a disc: a cylinder geom (radius ``cfg.object.radius_m``, axis z, half
+  height ``≥ 1.5 ×`` the largest link radius so that the capsules touch its side wall,
+  never its rim) on three joints ``slide x, slide y, hinge z``, so ``qpos = (x, y, θ)``;
+- gravity is off (the task plane is horizontal), and the only contacts are explicit
+  ``<pair>`` elements between each candidate link's capsules and the disc (every geom has
+  ``contype = conaffinity = 0``): arms do not collide with each other;
+- every joint is driven by an affine (``general``) actuator that is a PD servo,
+  ``τ = clamp(k_p (u − q) − k_d q̇, ±τ_max)`` with ``u = q_ref + (k_d/k_p) q̇_ref``, i.e.
+  ``τ = k_p (q_ref − q) + k_d (q̇_ref − q̇)``; MuJoCo's ``implicitfast`` integrator
+  treats the ``−k_d q̇`` term implicitly, so stiff servos stay stable at the timestep.
+
+Soft contacts (``solref``/``solimp``). With constant impedance ``d`` (``solimp = (d, d,
+…)``) and the *direct* form ``solref = (−s, −b)``, MuJoCo uses ``K = s/d²``, ``B = b/d``,
+``a_ref = −B v − K d r`` and regularisation ``R = (1 − d)/d · A_approx``, where
+``A_approx`` is its diagonal approximation of the inverse contact mass,
+``A_approx = invweight0(link body) + invweight0(object body)`` (a *model constant*, fixed
+at compile time). At rest the normal force is ``f = a_ref/R``, hence
+
+    f_n = s / ((1 − d) A_approx) · δ  + b / ((1 − d) A_approx) · δ̇,
+
+so for a wanted stiffness ``k_n`` [N/m] and damping ``c_n`` [N·s/m]:
+
+    s = k_n (1 − d) A_approx,    b = c_n (1 − d) A_approx.
+
+``A_approx`` differs per link (its effective mass), so each pair gets its own solref; it
+is read from a first compile of the same model (:func:`build_model`). ``c_n`` defaults to
+critical damping of the object's mass on that spring, ``c_n = 2 ζ √(k_n m_o)``. Friction
+is MuJoCo's elliptic cone (``condim = 3``, ``μ = cfg.contacts.friction_mu``); MuJoCo has no
+tangential *spring*: sticking is a stiff viscous creep whose stiffness grows with
+``impratio`` (see ``docs/mujoco.md``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from wamqp.config import SceneConfig
+from wamqp.exceptions import ConfigError
+
+OBJECT_BODY = "object"
+OBJECT_GEOM = "object_disc"
+OBJECT_JOINTS = ("object_x", "object_y", "object_theta")
+
+
+class MujocoConfig(BaseModel):
+    """Parameters of the MuJoCo plant that the scene config does not (yet) carry.
+
+    Read from an optional ``[mujoco]`` table of a separate TOML file
+    (:meth:`from_toml`) or built in code; every field has a default. Units in the names.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: Physics timestep [s]; a bridge tick is split into ``round(dt/timestep)`` steps.
+    timestep_s: float = Field(5e-4, gt=0.0)
+    #: Servo stiffness [N·m/rad] (one value or one per joint); None: the scene's
+    #: ``robot.joint_stiffness_nm_per_rad``.
+    servo_kp_nm_per_rad: float | list[float] | None = None
+    #: Servo damping [N·m·s/rad]; None: ``2 ζ √(k_p M_jj(q_init))`` per joint.
+    servo_kd_nms_per_rad: float | list[float] | None = None
+    #: Damping ratio ζ of the default servo damping.
+    servo_damping_ratio: float = Field(1.0, gt=0.0)
+    #: Torque limits [N·m]; None: the URDF ``effort`` limits.
+    torque_limits_nm: list[float] | None = None
+    #: Time constant of the first-order ramp of the velocity command [s]; the scene's
+    #: ``sim.actuator_lag_s`` is used instead when larger.
+    command_ramp_s: float = Field(0.02, gt=0.0)
+    #: Object mass [kg]; its inertia is the uniform disc's ``½ m R²``.
+    object_mass_kg: float = Field(0.5, gt=0.0)
+    #: Viscous damping of the object to the ground [N·s/m] and [N·m·s/rad].
+    object_damping_n_s_per_m: float = Field(5.0, ge=0.0)
+    object_damping_nm_s_per_rad: float = Field(0.05, ge=0.0)
+    #: Constant solver impedance d of the contacts (``solimp = (d, d, …)``), in (0, 1).
+    contact_impedance: float = Field(0.9, gt=0.0, lt=1.0)
+    #: Damping ratio ζ of the normal contact damping on the object's mass.
+    contact_damping_ratio: float = Field(1.0, ge=0.0)
+    #: MuJoCo ``impratio``: friction-to-normal constraint stiffness; larger sticks harder.
+    impratio: float = Field(50.0, gt=0.0)
+    #: Settling time of :meth:`MujocoPlant.reset` [s].
+    settle_s: float = Field(0.5, ge=0.0)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> MujocoConfig:
+        """Read the ``[mujoco]`` table of a TOML file (missing table: all defaults)."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (FileNotFoundError, tomllib.TOMLDecodeError) as err:
+            raise ConfigError(str(err), field=str(path)) from None
+        return cls.model_validate(data.get("mujoco", {}))
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """One actuated joint of the URDF, in Pinocchio's (= URDF) order."""
+
+    name: str
+    link: str  #: the child link (first BODY frame on this joint); the MuJoCo body name
+    parent: str | None  #: parent *joint* name; None: attached to the world
+    pos: np.ndarray  #: joint frame origin in the parent joint frame [m]
+    quat: np.ndarray  #: its orientation, (w, x, y, z)
+    axis: np.ndarray  #: unit axis in the joint frame
+    kind: str  #: "hinge" or "slide"
+    lower: float
+    upper: float
+    effort: float  #: URDF effort limit [N·m] or [N]
+    velocity: float  #: URDF velocity limit [rad/s] or [m/s]
+    mass: float
+    com: np.ndarray  #: centre of mass in the joint frame [m]
+    inertia: np.ndarray  #: 3×3 rotational inertia at the COM, joint-frame axes [kg·m²]
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A link capsule in its parent joint's frame: segment ``a → b`` and radius [m]."""
+
+    link: str
+    joint: str
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The generated MJCF and the names the plant needs to read it back."""
+
+    xml: str
+    joint_names: list[str]  #: actuated joints in Pinocchio order
+    link_names: list[str]  #: candidate contact links (cfg.contacts.links)
+    link_geoms: dict[str, list[str]]  #: MuJoCo geom names of each candidate link
+    actuator_names: list[str]  #: one servo per joint, same order
+    pair_names: list[str]
+
+
+def _pin() -> Any:
+    import pinocchio as pin
+
+    return pin
+
+
+def read_chain(cfg: SceneConfig) -> list[JointInfo]:
+    """The URDF's actuated joints in Pinocchio order, with placements, axes and limits.
+
+    The axis is read from the joint's motion subspace at the neutral configuration,
+    ``S = J_local[:, idx_v]``: angular part ≠ 0 → hinge about it, else slide along the
+    linear part. Joints with ``nq ≠ 1`` (continuous, floating, planar) are rejected.
+    """
+    pin = _pin()
+    model = pin.buildModelFromUrdf(str(cfg.urdf_path))
+    data = model.createData()
+    q0 = pin.neutral(model)
+    pin.computeJointJacobians(model, data, q0)
+    joints: list[JointInfo] = []
+    for j in range(1, model.njoints):
+        name = model.names[j]
+        if model.nqs[j] != 1 or model.nvs[j] != 1:
+            raise ConfigError(f"joint {name!r} has nq={model.nqs[j]}: only 1-DOF joints")
+        iv, iq = model.idx_vs[j], model.idx_qs[j]
+        S = pin.getJointJacobian(model, data, j, pin.ReferenceFrame.LOCAL)[:, iv]
+        if np.linalg.norm(S[3:]) > 1e-9:
+            kind, axis = "hinge", S[3:] / np.linalg.norm(S[3:])
+        else:
+            kind, axis = "slide", S[:3] / np.linalg.norm(S[:3])
+        placement = model.jointPlacements[j]
+        quat = pin.Quaternion(placement.rotation).coeffs()  # (x, y, z, w)
+        inertia = model.inertias[j]
+        parent = int(model.parents[j])
+        links = [f.name for f in model.frames if f.parentJoint == j and f.type == pin.BODY]
+        joints.append(
+            JointInfo(
+                name=name,
+                link=links[0] if links else f"{name}_body",
+                parent=model.names[parent] if parent > 0 else None,
+                pos=np.array(placement.translation),
+                quat=np.array([quat[3], quat[0], quat[1], quat[2]]),
+                axis=np.array(axis),
+                kind=kind,
+                lower=float(model.lowerPositionLimit[iq]),
+                upper=float(model.upperPositionLimit[iq]),
+                effort=float(model.effortLimit[iv]),
+                velocity=float(model.velocityLimit[iv]),
+                mass=float(inertia.mass),
+                com=np.array(inertia.lever),
+                inertia=np.array(inertia.inertia),
+            )
+        )
+    return joints
+
+
+def read_capsules(cfg: SceneConfig) -> list[Capsule]:
+    """Every collision cylinder/capsule/sphere of the URDF as a capsule segment.
+
+    For a cylinder or capsule of half length ``h`` placed at ``oMg`` in its parent
+    joint frame the segment is ``a = oMg·(0, 0, −h)``, ``b = oMg·(0, 0, h)``; a sphere is
+    a zero-length segment. Other shapes raise :class:`ConfigError` on a candidate link
+    and are skipped elsewhere (no contact is ever generated for non-candidates).
+    """
+    pin = _pin()
+    import coal
+
+    model = pin.buildModelFromUrdf(str(cfg.urdf_path))
+    geom = pin.buildGeomFromUrdf(model, str(cfg.urdf_path), pin.GeometryType.COLLISION)
+    out: list[Capsule] = []
+    for obj in geom.geometryObjects:
+        link = model.frames[obj.parentFrame].name
+        shape = obj.geometry
+        if isinstance(shape, coal.Cylinder | coal.Capsule):
+            h, r = float(shape.halfLength), float(shape.radius)
+        elif isinstance(shape, coal.Sphere):
+            h, r = 0.0, float(shape.radius)
+        else:
+            if link in cfg.contacts.links:
+                raise ConfigError(
+                    f"collision shape {type(shape).__name__} of {link!r} is not supported "
+                    "(cylinder, capsule, sphere)",
+                    field="contacts.links",
+                )
+            continue
+        M = obj.placement
+        out.append(
+            Capsule(
+                link=link,
+                joint=model.names[obj.parentJoint],
+                a=np.array(M.act(np.array([0.0, 0.0, -h]))),
+                b=np.array(M.act(np.array([0.0, 0.0, h]))),
+                radius=r,
+            )
+        )
+    for i, link in enumerate(cfg.contacts.links):
+        if not any(c.link == link for c in out):
+            raise ConfigError(f"link {link!r} has no collision geometry", field=f"contacts.links.{i}")
+    return out
+
+
+def _fmt(values: Any) -> str:
+    return " ".join(f"{float(v):.12g}" for v in np.ravel(values))
+
+
+def default_servo_gains(
+    cfg: SceneConfig, params: MujocoConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Servo gains ``(k_p, k_d)`` per joint.
+
+    ``k_p`` defaults to ``robot.joint_stiffness_nm_per_rad`` (the servo stiffness the
+    controller's compliance model assumes); ``k_d = 2 ζ √(k_p M_jj)`` with ``M_jj`` the
+    diagonal of the joint-space inertia at ``q_init`` (critical damping of each joint
+    alone).
+    """
+    pin = _pin()
+    model = pin.buildModelFromUrdf(str(cfg.urdf_path))
+    n = model.nv
+    kp_src = params.servo_kp_nm_per_rad
+    kp = np.broadcast_to(
+        np.asarray(cfg.robot.joint_stiffness_nm_per_rad if kp_src is None else kp_src, float),
+        (n,),
+    ).copy()
+    if params.servo_kd_nms_per_rad is not None:
+        kd = np.broadcast_to(np.asarray(params.servo_kd_nms_per_rad, float), (n,)).copy()
+    else:
+        data = model.createData()
+        M = pin.crba(model, data, np.asarray(cfg.grasp.q_init_rad, float))
+        kd = 2.0 * params.servo_damping_ratio * np.sqrt(kp * np.diag(M))
+    if np.any(kp <= 0) or np.any(kd < 0) or not np.all(np.isfinite(kp) & np.isfinite(kd)):
+        raise ConfigError("servo gains must be finite, kp > 0, kd ≥ 0", field="mujoco")
+    return kp, kd
+
+
+def generate_mjcf(
+    cfg: SceneConfig,
+    params: MujocoConfig,
+    *,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    torque_limits: np.ndarray,
+    pair_solref: dict[str, tuple[float, float]] | None = None,
+) -> Scene:
+    """Write the MJCF of the scene (pure: same inputs, same XML).
+
+    ``pair_solref`` maps a candidate link to its direct ``(−s, −b)`` solref; missing
+    links get a placeholder (used by the first, calibrating compile of
+    :func:`build_model`).
+    """
+    joints = read_chain(cfg)
+    capsules = read_capsules(cfg)
+    names = [j.name for j in joints]
+    root = ET.Element("mujoco", model=f"wamqp_{cfg.robot.name}")
+    ET.SubElement(root, "compiler", angle="radian", autolimits="true")
+    ET.SubElement(
+        root,
+        "option",
+        timestep=f"{params.timestep_s:.12g}",
+        gravity="0 0 0",
+        integrator="implicitfast",
+        cone="elliptic",
+        impratio=f"{params.impratio:.12g}",
+    )
+    world = ET.SubElement(root, "worldbody")
+    bodies: dict[str | None, ET.Element] = {None: world}
+    link_geoms: dict[str, list[str]] = {link: [] for link in cfg.contacts.links}
+    for j in joints:
+        body = ET.SubElement(
+            bodies[j.parent], "body", name=j.link, pos=_fmt(j.pos), quat=_fmt(j.quat)
+        )
+        bodies[j.name] = body
+        I = j.inertia
+        ET.SubElement(
+            body,
+            "inertial",
+            pos=_fmt(j.com),
+            mass=f"{max(j.mass, 1e-6):.12g}",
+            fullinertia=_fmt([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]),
+        )
+        ET.SubElement(
+            body,
+            "joint",
+            name=j.name,
+            type=j.kind,
+            axis=_fmt(j.axis),
+            range=_fmt([j.lower, j.upper]),
+            limited="true",
+        )
+        for k, cap in enumerate(c for c in capsules if c.joint == j.name):
+            gname = f"{cap.link}_capsule{k}"
+            if np.linalg.norm(cap.b - cap.a) < 1e-12:
+                ET.SubElement(body, "geom", name=gname, type="sphere", pos=_fmt(cap.a),
+                              size=f"{cap.radius:.12g}", contype="0", conaffinity="0",
+                              mass="0")
+            else:
+                ET.SubElement(body, "geom", name=gname, type="capsule",
+                              fromto=_fmt(np.concatenate([cap.a, cap.b])),
+                              size=f"{cap.radius:.12g}", contype="0", conaffinity="0",
+                              mass="0")
+            if cap.link in link_geoms:
+                link_geoms[cap.link].append(gname)
+    # The object: a disc on planar joints.
+    R = cfg.object.radius_m
+    r_max = max(c.radius for c in capsules)
+    half_height = max(1.5 * r_max, 0.01)
+    m_o = params.object_mass_kg
+    i_zz = 0.5 * m_o * R**2
+    i_xx = m_o * (3 * R**2 + (2 * half_height) ** 2) / 12.0
+    obj = ET.SubElement(world, "body", name=OBJECT_BODY, pos="0 0 0")
+    ET.SubElement(obj, "inertial", pos="0 0 0", mass=f"{m_o:.12g}",
+                  diaginertia=_fmt([i_xx, i_xx, i_zz]))
+    c_lin, c_rot = params.object_damping_n_s_per_m, params.object_damping_nm_s_per_rad
+    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[0], type="slide", axis="1 0 0",
+                  damping=f"{c_lin:.12g}")
+    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[1], type="slide", axis="0 1 0",
+                  damping=f"{c_lin:.12g}")
+    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[2], type="hinge", axis="0 0 1",
+                  damping=f"{c_rot:.12g}")
+    ET.SubElement(obj, "geom", name=OBJECT_GEOM, type="cylinder",
+                  size=_fmt([R, half_height]), contype="0", conaffinity="0", mass="0")
+    # Contacts: only candidate links against the disc.
+    contact = ET.SubElement(root, "contact")
+    d = params.contact_impedance
+    mu = cfg.contacts.friction_mu
+    pair_names: list[str] = []
+    for link in cfg.contacts.links:
+        s, b = (pair_solref or {}).get(link, (-1.0, -1.0))
+        for gname in link_geoms[link]:
+            pname = f"{gname}__object"
+            pair_names.append(pname)
+            ET.SubElement(
+                contact, "pair", name=pname, geom1=gname, geom2=OBJECT_GEOM, condim="3",
+                friction=_fmt([mu, mu, 0.005, 0.0001, 0.0001]),
+                solref=_fmt([s, b]), solimp=_fmt([d, d, 0.001, 0.5, 2.0]),
+            )
+    actuator = ET.SubElement(root, "actuator")
+    actuator_names: list[str] = []
+    for i, j in enumerate(joints):
+        aname = f"{j.name}_servo"
+        actuator_names.append(aname)
+        ET.SubElement(
+            actuator, "general", name=aname, joint=j.name, gaintype="fixed",
+            biastype="affine", gainprm=f"{kp[i]:.12g}",
+            biasprm=_fmt([0.0, -kp[i], -kd[i]]),
+            forcerange=_fmt([-torque_limits[i], torque_limits[i]]), forcelimited="true",
+        )
+    ET.indent(root)
+    return Scene(
+        xml=ET.tostring(root, encoding="unicode"),
+        joint_names=names,
+        link_names=list(cfg.contacts.links),
+        link_geoms=link_geoms,
+        actuator_names=actuator_names,
+        pair_names=pair_names,
+    )
+
+
+def contact_solref(
+    k_n: float, c_n: float, impedance: float, inv_mass_approx: float
+) -> tuple[float, float]:
+    """Direct solref ``(−s, −b)`` giving normal stiffness ``k_n`` [N/m], damping ``c_n``.
+
+    ``s = k_n (1 − d) A``, ``b = c_n (1 − d) A`` with ``A`` MuJoCo's approximate inverse
+    contact mass [1/kg] and ``d`` the constant impedance (module docstring).
+    """
+    scale = (1.0 - impedance) * inv_mass_approx
+    return (-k_n * scale, -c_n * scale)
+
+
+def build_model(
+    cfg: SceneConfig,
+    params: MujocoConfig,
+    *,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    torque_limits: np.ndarray,
+) -> tuple[Any, Scene]:
+    """Compile the scene twice: once to read ``invweight0``, then with calibrated solref.
+
+    Returns ``(mujoco.MjModel, Scene)``. The normal stiffness is
+    ``cfg.contacts.normal_stiffness_n_per_m × cfg.sim.stiffness_scale``.
+    """
+    import mujoco
+
+    first = generate_mjcf(cfg, params, kp=kp, kd=kd, torque_limits=torque_limits)
+    m0 = mujoco.MjModel.from_xml_string(first.xml)
+    obj_body = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    k_n = cfg.contacts.normal_stiffness_n_per_m * cfg.sim.stiffness_scale
+    c_n = 2.0 * params.contact_damping_ratio * math.sqrt(k_n * params.object_mass_kg)
+    solref: dict[str, tuple[float, float]] = {}
+    for link in cfg.contacts.links:
+        gid = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_GEOM, first.link_geoms[link][0])
+        link_body = int(m0.geom_bodyid[gid])
+        inv_mass = float(m0.body_invweight0[link_body, 0] + m0.body_invweight0[obj_body, 0])
+        solref[link] = contact_solref(k_n, c_n, params.contact_impedance, inv_mass)
+    scene = generate_mjcf(
+        cfg, params, kp=kp, kd=kd, torque_limits=torque_limits, pair_solref=solref
+    )
+    return mujoco.MjModel.from_xml_string(scene.xml), scene
