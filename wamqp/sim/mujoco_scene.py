@@ -250,7 +250,9 @@ def read_capsules(cfg: SceneConfig) -> list[Capsule]:
         )
     for i, link in enumerate(cfg.contacts.links):
         if not any(c.link == link for c in out):
-            raise ConfigError(f"link {link!r} has no collision geometry", field=f"contacts.links.{i}")
+            raise ConfigError(
+                f"link {link!r} has no collision geometry", field=f"contacts.links.{i}"
+            )
     return out
 
 
@@ -324,13 +326,15 @@ def generate_mjcf(
             bodies[j.parent], "body", name=j.link, pos=_fmt(j.pos), quat=_fmt(j.quat)
         )
         bodies[j.name] = body
-        I = j.inertia
+        inertia = j.inertia
         ET.SubElement(
             body,
             "inertial",
             pos=_fmt(j.com),
             mass=f"{max(j.mass, 1e-6):.12g}",
-            fullinertia=_fmt([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]),
+            fullinertia=_fmt(
+                [inertia[i, k] for i, k in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
+            ),
         )
         ET.SubElement(
             body,
