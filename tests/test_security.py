@@ -93,7 +93,9 @@ def _self_signed(out_dir: Path, common_name: str) -> Path:
             critical=False,
         )
         .add_extension(
-            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.CLIENT_AUTH, ExtendedKeyUsageOID.SERVER_AUTH]),
+            x509.ExtendedKeyUsage(
+                [ExtendedKeyUsageOID.CLIENT_AUTH, ExtendedKeyUsageOID.SERVER_AUTH]
+            ),
             critical=False,
         )
         .sign(key, hashes.SHA256())
@@ -399,7 +401,9 @@ def test_only_bridge_may_publish_state_and_only_daemon_cmd(
     time.sleep(SETTLE_S)
     state_seen += _drain(hub.state)
     assert state_seen == ["state-from-bridge"]
-    assert _drain(hub.cmd) == []
+    # the daemon's local cmd subscriber sees only the daemon's own commands, and the bridge
+    # never gets the operator's (it does see its own put: same-session delivery, no network)
+    assert set(_drain(hub.cmd)) <= {"cmd-from-daemon"}
     assert "cmd-from-operator" not in _drain(bridge_cmd)
 
 
@@ -424,9 +428,7 @@ def test_status_readable_by_every_role(hub: Hub, cert_dir: Path, sessions: Sessi
         assert "started" in seen, role
 
 
-def test_liveliness_token_only_for_own_role(
-    hub: Hub, cert_dir: Path, sessions: Sessions
-) -> None:
+def test_liveliness_token_only_for_own_role(hub: Hub, cert_dir: Path, sessions: Sessions) -> None:
     bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
     operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
     impostor = operator.liveliness().declare_token("wamqp/wam/alive/daemon")
