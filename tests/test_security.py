@@ -444,3 +444,24 @@ def test_liveliness_token_only_for_own_role(hub: Hub, cert_dir: Path, sessions: 
     finally:
         token.undeclare()
         impostor.undeclare()
+
+
+def test_shipped_files_work_unrendered_from_the_cert_parent_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sessions: Sessions
+) -> None:
+    """The documented path: ``wamqp certs --out certs`` then use the files as shipped.
+
+    Zenoh resolves the relative ``certs/…`` paths against the working directory, and the
+    daemon loads ``--zenoh-config`` with ``Config.from_file`` and may override endpoints.
+    """
+    assert certs.main(["--out", str(tmp_path / "certs")]) == 0
+    monkeypatch.chdir(tmp_path)
+    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    daemon_config = zenoh.Config.from_file(DAEMON_CFG)
+    daemon_config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    daemon = sessions.open(daemon_config)
+    daemon.declare_queryable(KE_GOAL, lambda q: q.reply(KE_GOAL, "accepted"))
+    client_config = zenoh.Config.from_file(CLIENT_CFG)
+    client_config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    operator = sessions.open(client_config)
+    assert _replies(operator, KE_GOAL) == ["accepted"]
