@@ -215,7 +215,9 @@ class MujocoPlant:
         """Advance ``dt_s`` [s] with the joint-velocity command ``dq_cmd_rad_s`` [rad/s].
 
         The command is held for the whole interval (zero-order hold), clipped to the URDF
-        velocity limits; ``dt_s`` is split into ``max(1, round(dt_s/timestep))`` steps.
+        velocity limits; ``dt_s`` is split into ``max(1, round(dt_s/timestep))`` steps
+        (so ``dt_s`` should be a multiple of the timestep; the clock advances by the
+        steps taken).
         Non-finite or wrongly sized commands raise :class:`ModelError`.
         """
         cmd = np.asarray(dq_cmd_rad_s, float)
@@ -227,12 +229,16 @@ class MujocoPlant:
         n = max(1, round(dt_s / self.model.opt.timestep)) if dt_s > 0 else 0
         for _ in range(n):
             self._substep()
+        # mj_step leaves contacts and actuator forces of the pre-step state: recompute
+        # them at the new state so that a measurement is self-consistent.
+        mujoco.mj_forward(self.model, self.data)
 
     def stop_joints(self) -> None:
         """Watchdog stop: zero command and zero reference velocity, references frozen."""
         self._dq_cmd = np.zeros(self.n_joints)
         self._dq_ref = np.zeros(self.n_joints)
         self._apply_servo()
+        mujoco.mj_forward(self.model, self.data)
 
     def measure(self, stamp_s: float) -> RobotState:
         """A measurement: ``q`` (+ Gaussian noise ``sim.joint_noise_rad``), ``dq``, effort;
