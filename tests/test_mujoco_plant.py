@@ -170,9 +170,9 @@ def test_initial_grasp_touches_links_2_and_3_only(cfg: SceneConfig, plant: Mujoc
 
 def test_measure_equals_mujoco_data(plant: MujocoPlant) -> None:
     plant.step(np.array([0.2, -0.1, 0.05, 0.0, 0.1, -0.2]), 0.05)
-    s = plant.measure(1.25)
+    s = plant.measure(1.25, seq=7)
     m, d = plant.model, plant.data
-    assert s.stamp_s == 1.25
+    assert s.stamp_s == 1.25 and s.seq == 7
     for i, name in enumerate(plant.joint_names):
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
         assert s.q_rad[i] == d.qpos[m.jnt_qposadr[jid]]  # rad, no noise configured
@@ -256,11 +256,13 @@ def test_stop_joints_stops_them(plant: MujocoPlant) -> None:
     np.testing.assert_allclose(plant.q_ref, q_ref)  # references frozen
 
 
-def test_bad_commands_are_rejected(plant: MujocoPlant) -> None:
+def test_bad_commands_hold(plant: MujocoPlant) -> None:
+    plant.step(np.full(6, 0.2), 0.1)
+    plant.step(np.zeros(5), 0.1)  # wrong size: treated as zero
+    plant.step(np.array([0.0, np.nan, 0, 0, 0, 0]), 0.1)  # non-finite: zero
+    assert np.all(np.isfinite(plant.q)) and np.abs(plant.dq).max() < 1e-2
     with pytest.raises(ModelError):
-        plant.step(np.zeros(5), DT)
-    with pytest.raises(ModelError):
-        plant.step(np.array([0.0, np.nan, 0, 0, 0, 0]), DT)
+        plant.step(np.zeros(6), float("nan"))
 
 
 # ---------------------------------------------------------------------- measurement
@@ -319,3 +321,17 @@ def test_squeeze_jams(cfg: SceneConfig, plant: MujocoPlant) -> None:
     assert f_max > 40.0
     assert disp_max < 5e-3
     assert abs(plant.object_pose[2] - x0[2]) < 1e-2
+
+
+def test_torque_limits_and_anti_windup(plant: MujocoPlant) -> None:
+    """Closing hard past the jam saturates joint 3 at its 20 N·m, and the reference never
+    leads the joint by more than ``τ_max/k_p`` (no stored runaway reference)."""
+    rate = np.array([1.0, -1.0, -3.0, -1.0, 1.0, 3.0]) / 6.0
+    saturated = False
+    for _ in range(60):
+        plant.step(rate, 0.02)
+        s = plant.measure(0.0)
+        assert np.all(np.abs(s.effort_nm) <= plant.torque_limits_nm + 1e-9)
+        assert np.all(np.abs(plant.q_ref - s.q_rad) <= plant.torque_limits_nm / plant.kp + 1e-9)
+        saturated |= bool(abs(s.effort_nm[2]) > 0.99 * plant.torque_limits_nm[2])
+    assert saturated

@@ -9,7 +9,10 @@ Servo model, per joint and per physics step ``h``:
 - the velocity command is clipped to the URDF velocity limit and ramped by a first-order
   lag of time constant ``τ = max(command_ramp_s, sim.actuator_lag_s)``,
   ``q̇_ref ← q̇_ref + (1 − e^{−h/τ}) (q̇_cmd − q̇_ref)`` (no step from zero, no chatter);
-- the reference integrates it, ``q_ref ← clamp(q_ref + h q̇_ref, q_min, q_max)``;
+- the reference integrates it, ``q_ref ← clamp(q_ref + h q̇_ref, q_min, q_max)``, and
+  may not lead the joint by more than the saturation error, ``|q_ref − q| ≤ τ_max/k_p``
+  (anti-windup: a jammed, torque-limited joint does not store a runaway reference that
+  would snap it forward when the jam releases); at either bound ``q̇_ref`` is zeroed;
 - MuJoCo applies ``τ = clamp(k_p (q_ref − q) + k_d (q̇_ref − q̇), ±τ_max)`` [N·m]
   (the URDF ``effort`` limits by default); that torque is the published effort.
 
@@ -144,6 +147,9 @@ class MujocoPlant:
             for g in self.scene.link_geoms[link]:
                 self._geom_link[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)] = i
         self._ramp_tau_s = max(params.command_ramp_s, cfg.sim.actuator_lag_s)
+        #: Anti-windup: the reference may lead the joint by at most the error at which
+        #: the torque saturates, ``τ_max / k_p`` [rad].
+        self._following_error_max = self.torque_limits_nm / self.kp
         self._rng = np.random.default_rng(cfg.sim.seed if seed is None else seed)
         self._q_ref = np.zeros(self.n_joints)
         self._dq_ref = np.zeros(self.n_joints)
@@ -172,7 +178,7 @@ class MujocoPlant:
         return self.data.qvel[self._vadr].copy()
 
     @property
-    def effort(self) -> np.ndarray:
+    def effort_nm(self) -> np.ndarray:
         """Applied (clamped) servo torques [N·m]."""
         return self.data.actuator_force[self._act].copy()
 
@@ -218,11 +224,13 @@ class MujocoPlant:
         velocity limits; ``dt_s`` is split into ``max(1, round(dt_s/timestep))`` steps
         (so ``dt_s`` should be a multiple of the timestep; the clock advances by the
         steps taken).
-        Non-finite or wrongly sized commands raise :class:`ModelError`.
+        A non-finite or wrongly sized command is treated as zero (a plant never
+        integrates garbage; same as the quasi-static plant); a negative or non-finite
+        ``dt_s`` raises :class:`ModelError`.
         """
         cmd = np.asarray(dq_cmd_rad_s, float)
         if cmd.shape != (self.n_joints,) or not np.all(np.isfinite(cmd)):
-            raise ModelError(f"dq_cmd must be {self.n_joints} finite numbers")
+            cmd = np.zeros(self.n_joints)
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ModelError("dt_s must be finite and ≥ 0")
         self._dq_cmd = np.clip(cmd, -self.dq_max, self.dq_max)
@@ -240,7 +248,7 @@ class MujocoPlant:
         self._apply_servo()
         mujoco.mj_forward(self.model, self.data)
 
-    def measure(self, stamp_s: float) -> RobotState:
+    def measure(self, stamp_s: float, seq: int = 0) -> RobotState:
         """A measurement: ``q`` (+ Gaussian noise ``sim.joint_noise_rad``), ``dq``, effort;
         the object pose and the contact forces only when ``sim.publish_object`` /
         ``sim.publish_forces`` (else None)."""
@@ -252,9 +260,10 @@ class MujocoPlant:
             stamp_s=float(stamp_s),
             q_rad=q,
             dq_rad_s=self.dq,
-            effort_nm=self.effort,
+            effort_nm=self.effort_nm,
             object_pose=self.object_pose if self.cfg.sim.publish_object else None,
             contact_forces_n=self.contact_forces() if self.cfg.sim.publish_forces else None,
+            seq=seq,
         )
 
     # ------------------------------------------------------------------ contacts
@@ -312,8 +321,13 @@ class MujocoPlant:
         alpha = 1.0 - math.exp(-h / self._ramp_tau_s)
         self._dq_ref += alpha * (self._dq_cmd - self._dq_ref)
         q_free = self._q_ref + h * self._dq_ref
-        self._q_ref = np.clip(q_free, self.q_min, self.q_max)
-        # at a limit the reference stops, and so does its velocity
+        q = self.data.qpos[self._qadr]
+        lead = self._following_error_max
+        self._q_ref = np.clip(
+            np.clip(q_free, q - lead, q + lead), self.q_min, self.q_max
+        )
+        # at a joint limit or the following-error bound the reference stops, and so does
+        # its velocity (anti-windup)
         self._dq_ref = np.where(self._q_ref == q_free, self._dq_ref, 0.0)
         self._apply_servo()
         mujoco.mj_step(self.model, self.data)

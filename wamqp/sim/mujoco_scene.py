@@ -97,7 +97,7 @@ class MujocoConfig(BaseModel):
     #: Damping ratio ζ of the normal contact damping on the object's mass.
     contact_damping_ratio: float = Field(1.0, ge=0.0)
     #: MuJoCo ``impratio``: friction-to-normal constraint stiffness; larger sticks harder.
-    impratio: float = Field(50.0, gt=0.0)
+    impratio: float = Field(200.0, gt=0.0)
     #: Settling time of :meth:`MujocoPlant.reset` [s].
     settle_s: float = Field(0.5, ge=0.0)
 
