@@ -158,6 +158,24 @@ def test_make_certs_refuses_to_overwrite_unless_forced(tmp_path: Path) -> None:
         make_certs(tmp_path / "x", roles=("../evil",))
 
 
+def test_reissue_one_role_from_the_existing_ca(tmp_path: Path) -> None:
+    first = make_certs(tmp_path / "c")
+    ca_before, daemon_before = first["ca"].read_bytes(), first["daemon"].read_bytes()
+    bridge_before = first["bridge"].read_bytes()
+    again = make_certs(tmp_path / "c", roles=("bridge",), ca_dir=tmp_path / "c", force=True)
+    assert set(again) == {"ca", "ca-key", "bridge", "bridge-key"}
+    assert first["ca"].read_bytes() == ca_before  # same trust root: nothing else to redeploy
+    assert first["daemon"].read_bytes() == daemon_before
+    assert again["bridge"].read_bytes() != bridge_before
+    _load(again["bridge"]).verify_directly_issued_by(_load(first["ca"]))
+    # into another directory: the CA certificate travels along, its key does not
+    other = make_certs(tmp_path / "o", roles=("operator",), ca_dir=tmp_path / "c")
+    assert other["ca"].read_bytes() == ca_before and not (tmp_path / "o" / "ca-key.pem").exists()
+    _load(other["operator"]).verify_directly_issued_by(_load(first["ca"]))
+    with pytest.raises(CertError, match="cannot load the CA"):
+        make_certs(tmp_path / "p", ca_dir=tmp_path / "missing")
+
+
 def test_render_points_shipped_configs_at_cert_dir(cert_dir: Path, tmp_path: Path) -> None:
     for template in (DAEMON_CFG, BRIDGE_CFG, CLIENT_CFG):
         text = render_zenoh_config(template, cert_dir, endpoint="tls/127.0.0.1:17448")
@@ -465,3 +483,27 @@ def test_shipped_files_work_unrendered_from_the_cert_parent_dir(
     client_config.insert_json5("connect/endpoints", json.dumps([endpoint]))
     operator = sessions.open(client_config)
     assert _replies(operator, KE_GOAL) == ["accepted"]
+
+
+def test_ca_bundle_lets_old_and_new_certificates_meet_during_rotation(
+    cert_dir: Path, tmp_path: Path, sessions: Sessions
+) -> None:
+    """docs/security.md, "New CA" step 1: every node trusts both CAs, then swaps certs."""
+    new_dir = tmp_path / "new"
+    make_certs(new_dir)
+    bundle = json.dumps(str(tmp_path / "bundle.pem"))
+    (tmp_path / "bundle.pem").write_bytes(
+        (cert_dir / "ca.pem").read_bytes() + (new_dir / "ca.pem").read_bytes()
+    )
+    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    daemon_config = zenoh.Config.from_json5(render_zenoh_config(DAEMON_CFG, cert_dir, endpoint))
+    daemon_config.insert_json5("transport/link/tls/root_ca_certificate", bundle)
+    daemon = sessions.open(daemon_config)  # still on the old certificate
+    daemon.declare_queryable(KE_GOAL, lambda q: q.reply(KE_GOAL, "accepted"))
+    client_config = _client_config(CLIENT_CFG, new_dir, endpoint)  # already on the new one
+    client_config.insert_json5("transport/link/tls/root_ca_certificate", bundle)
+    operator = sessions.open(client_config)
+    assert _replies(operator, KE_GOAL) == ["accepted"]
+    # without the bundle the new-CA client does not trust the old-CA daemon
+    with pytest.raises(zenoh.ZError):
+        sessions.open(_client_config(CLIENT_CFG, new_dir, endpoint))

@@ -17,6 +17,10 @@ certificate carries the subject-alternative names ``localhost`` and ``127.0.0.1`
 daemon's listener by those names, and both the server- and client-auth extended key usages,
 because the same identity may listen (the daemon) or connect (everyone else).
 
+``--ca DIR`` issues the roles from the CA already in ``DIR`` instead of making a new one,
+e.g. ``wamqp certs --out certs --ca certs --role bridge --force`` replaces only the bridge's
+certificate and every other node keeps working.
+
 This is a development/lab CA: the CA key sits next to the certificates unencrypted. For a
 real deployment issue the certificates from your own PKI with the same CNs.
 
@@ -123,12 +127,100 @@ def _cert_pem(cert: x509.Certificate) -> bytes:
     return cert.public_bytes(serialization.Encoding.PEM)
 
 
-def _planned_files(out_dir: Path, roles: Sequence[str]) -> dict[str, Path]:
-    files = {"ca": out_dir / "ca.pem", "ca-key": out_dir / "ca-key.pem"}
+def _planned_files(out_dir: Path, roles: Sequence[str], new_ca: bool) -> dict[str, Path]:
+    files: dict[str, Path] = {}
+    if new_ca:
+        files = {"ca": out_dir / "ca.pem", "ca-key": out_dir / "ca-key.pem"}
     for role in roles:
         files[role] = out_dir / f"{role}.pem"
         files[f"{role}-key"] = out_dir / f"{role}-key.pem"
     return files
+
+
+def _key_usage(*, ca: bool) -> x509.KeyUsage:
+    return x509.KeyUsage(
+        digital_signature=True,
+        content_commitment=False,
+        key_encipherment=False,
+        data_encipherment=False,
+        key_agreement=not ca,
+        key_cert_sign=ca,
+        crl_sign=ca,
+        encipher_only=False,
+        decipher_only=False,
+    )
+
+
+def _new_ca(
+    not_before: dt.datetime, not_after: dt.datetime
+) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
+    key = _new_key()
+    name = _name(CA_COMMON_NAME)
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(not_before)
+        .not_valid_after(not_after)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(_key_usage(ca=True), critical=True)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), False)
+        .sign(key, hashes.SHA256())
+    )
+    return cert, key
+
+
+def _load_ca(ca_dir: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
+    """Read ``ca.pem`` + ``ca-key.pem`` from a directory made earlier by :func:`make_certs`."""
+    cert_path, key_path = ca_dir / "ca.pem", ca_dir / "ca-key.pem"
+    try:
+        cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+    except (OSError, ValueError, TypeError) as exc:
+        raise CertError(f"cannot load the CA from {ca_dir}: {exc}", field="ca") from exc
+    spki = (serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo)
+    if not isinstance(key, ec.EllipticCurvePrivateKey) or (
+        key.public_key().public_bytes(*spki) != cert.public_key().public_bytes(*spki)
+    ):
+        raise CertError(f"{key_path} is not the EC key of {cert_path}", field="ca")
+    return cert, key
+
+
+def _issue_role(
+    role: str,
+    ca_cert: x509.Certificate,
+    ca_key: ec.EllipticCurvePrivateKey,
+    san: x509.SubjectAlternativeName,
+    not_before: dt.datetime,
+    not_after: dt.datetime,
+) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
+    key = _new_key()
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(_name(role))
+        .issuer_name(ca_cert.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(not_before)
+        .not_valid_after(not_after)
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(_key_usage(ca=False), critical=True)
+        .add_extension(
+            x509.ExtendedKeyUsage(
+                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+            ),
+            critical=False,
+        )
+        .add_extension(san, critical=False)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), False)
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), False
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
+    return cert, key
 
 
 def make_certs(
@@ -138,6 +230,7 @@ def make_certs(
     hostnames: Sequence[str] = DEFAULT_HOSTNAMES,
     *,
     force: bool = False,
+    ca_dir: Path | None = None,
 ) -> dict[str, Path]:
     """Make a throwaway CA and a CA-signed certificate + key per role in ``out_dir``.
 
@@ -146,8 +239,13 @@ def make_certs(
     0600. Existing files are never overwritten unless ``force`` is true, so a rerun cannot
     silently invalidate certificates already deployed.
 
-    Returns the written paths keyed ``"ca"``, ``"ca-key"``, ``<role>``, ``<role>-key``.
-    Raises :class:`CertError` on bad arguments or existing files.
+    With ``ca_dir``, no new CA is made: the roles are issued by the CA in
+    ``ca_dir/ca.pem`` + ``ca_dir/ca-key.pem`` (to reissue one role without touching the
+    others), ``ca.pem`` is copied into ``out_dir`` if that is another directory, and role
+    certificates never outlive that CA.
+
+    Returns the paths keyed ``"ca"``, ``"ca-key"`` (the CA key used), ``<role>``,
+    ``<role>-key``. Raises :class:`CertError` on bad arguments or existing files.
     """
     roles = list(roles)
     if not roles:
@@ -166,7 +264,10 @@ def make_certs(
         raise CertError("at least one hostname is needed for the SAN", field="hostnames")
 
     out_dir = Path(out_dir)
-    files = _planned_files(out_dir, roles)
+    same_dir = ca_dir is not None and Path(ca_dir).resolve() == out_dir.resolve()
+    files = _planned_files(out_dir, roles, new_ca=ca_dir is None)
+    if ca_dir is not None and not same_dir:
+        files["ca"] = out_dir / "ca.pem"
     existing = sorted(str(p) for p in files.values() if p.exists())
     if existing and not force:
         raise CertError(
@@ -175,84 +276,38 @@ def make_certs(
         )
     if out_dir.exists() and not out_dir.is_dir():
         raise CertError(f"{out_dir} exists and is not a directory", field="out")
-    out_dir.mkdir(parents=True, exist_ok=True)
 
     now = dt.datetime.now(dt.UTC)
     not_before, not_after = now - _BACKDATE, now + dt.timedelta(days=days)
+    if ca_dir is None:
+        ca_cert, ca_key = _new_ca(not_before, not_after)
+    else:
+        ca_dir = Path(ca_dir)
+        ca_cert, ca_key = _load_ca(ca_dir)
+        if ca_cert.not_valid_after_utc <= now:
+            raise CertError(f"the CA in {ca_dir} has expired", field="ca")
+        not_after = min(not_after, ca_cert.not_valid_after_utc)
 
-    ca_key = _new_key()
-    ca_name = _name(CA_COMMON_NAME)
-    ca_cert = (
-        x509.CertificateBuilder()
-        .subject_name(ca_name)
-        .issuer_name(ca_name)
-        .public_key(ca_key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(not_before)
-        .not_valid_after(not_after)
-        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=True,
-                crl_sign=True,
-                encipher_only=False,
-                decipher_only=False,
-            ),
-            critical=True,
-        )
-        .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), False)
-        .sign(ca_key, hashes.SHA256())
-    )
-    _write_private(files["ca-key"], _key_pem(ca_key))
-    _write_public(files["ca"], _cert_pem(ca_cert))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if ca_dir is None:
+        _write_private(files["ca-key"], _key_pem(ca_key))
+        _write_public(files["ca"], _cert_pem(ca_cert))
+    else:
+        if not same_dir:
+            _write_public(files["ca"], _cert_pem(ca_cert))
+        files["ca"] = out_dir / "ca.pem"
+        files["ca-key"] = ca_dir / "ca-key.pem"
 
     san = _san(hostnames)
     for role in roles:
-        key = _new_key()
-        cert = (
-            x509.CertificateBuilder()
-            .subject_name(_name(role))
-            .issuer_name(ca_name)
-            .public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(not_before)
-            .not_valid_after(not_after)
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(
-                x509.KeyUsage(
-                    digital_signature=True,
-                    content_commitment=False,
-                    key_encipherment=False,
-                    data_encipherment=False,
-                    key_agreement=True,
-                    key_cert_sign=False,
-                    crl_sign=False,
-                    encipher_only=False,
-                    decipher_only=False,
-                ),
-                critical=True,
-            )
-            .add_extension(
-                x509.ExtendedKeyUsage(
-                    [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
-                ),
-                critical=False,
-            )
-            .add_extension(san, critical=False)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), False)
-            .add_extension(
-                x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), False
-            )
-            .sign(ca_key, hashes.SHA256())
-        )
+        cert, key = _issue_role(role, ca_cert, ca_key, san, not_before, not_after)
         _write_private(files[f"{role}-key"], _key_pem(key))
         _write_public(files[role], _cert_pem(cert))
-    return files
+    return {name: files[name] for name in ("ca", "ca-key", *_role_keys(roles))}
+
+
+def _role_keys(roles: Sequence[str]) -> list[str]:
+    return [k for role in roles for k in (role, f"{role}-key")]
 
 
 #: A JSON string literal whose value starts with the default cert dir, e.g. "certs/ca.pem".
@@ -347,6 +402,13 @@ def _parse_make(argv: list[str]) -> argparse.Namespace:
     parser.add_argument(
         "--force", action="store_true", help="overwrite existing certificate/key files"
     )
+    parser.add_argument(
+        "--ca",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="issue from the existing CA in DIR (ca.pem, ca-key.pem) instead of a new one",
+    )
     return parser.parse_args(argv)
 
 
@@ -390,6 +452,7 @@ def main(argv: list[str]) -> int:
             days=args.days,
             hostnames=tuple(args.hostnames or DEFAULT_HOSTNAMES),
             force=args.force,
+            ca_dir=args.ca,
         )
     except CertError as exc:
         print(f"wamqp certs: {exc}", file=sys.stderr)
