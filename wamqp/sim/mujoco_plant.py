@@ -82,7 +82,8 @@ class MujocoPlant:
     seed:
         Seed of the joint-noise RNG; None: ``cfg.sim.seed``.
     params:
-        The remaining MuJoCo parameters (:class:`MujocoConfig`).
+        The remaining MuJoCo parameters (:class:`MujocoConfig`); None: ``cfg.mujoco``
+        if the scene config has that table, else the defaults.
     """
 
     def __init__(
@@ -96,7 +97,13 @@ class MujocoPlant:
         seed: int | None = None,
         params: MujocoConfig | None = None,
     ) -> None:
-        params = params or MujocoConfig()
+        if params is None:
+            # a future ``[mujoco]`` table of the scene config, same fields (see docs)
+            from_cfg = getattr(cfg, "mujoco", None)
+            params = (
+                MujocoConfig() if from_cfg is None
+                else MujocoConfig.model_validate(from_cfg.model_dump())
+            )
         if timestep_s is not None:
             params = params.model_copy(update={"timestep_s": float(timestep_s)})
         self.cfg = cfg
