@@ -303,6 +303,8 @@ class StatusMsg(_Msg):
     links: list[str] = Field(default_factory=list)
     forces: list[ContactForce] = Field(default_factory=list)
     max_normal_force_n: float = 0.0
+    #: Largest normal force [N] measured while this goal executed.
+    goal_max_normal_force_n: float = 0.0
     rho: float = 0.0
     chi: float = 0.0
     tick_status: str = ""

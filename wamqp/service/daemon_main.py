@@ -1,0 +1,122 @@
+"""``wamqp daemon``: the controller daemon's command line.
+
+Opens a Zenoh peer session (listening on ``service.listen``, multicast scouting off),
+builds the controller from the scene, serves it until SIGINT/SIGTERM, then holds,
+undeclares everything and closes the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from types import FrameType
+
+from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.exceptions import WamqpError
+from wamqp.service import zenoh_session as zs
+from wamqp.service.daemon import Daemon, DaemonOptions, Planner
+
+log = logging.getLogger("wamqp.daemon")
+
+#: The interpreter's thread switch interval while the daemon runs [s]: short, so
+#: the tick thread's numpy work cannot keep the Zenoh callback threads waiting
+#: for the GIL for the default 5 ms.
+SWITCH_INTERVAL_S = 0.0005
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wamqp daemon", description=__doc__.splitlines()[0])
+    p.add_argument("--config", default=str(default_config_path()), help="scene TOML")
+    p.add_argument("--max-rate", type=float, default=None, metavar="HZ",
+                   help="cap on controller ticks per second [Hz] (default: max(2000, 2×rate))")
+    p.add_argument("--state-timeout", type=float, default=None, metavar="S",
+                   help="state older than this marks the bridge stale [s] "
+                        "(default: service.state_timeout_s)")
+    p.add_argument("--status-rate", type=float, default=None, metavar="HZ",
+                   help="status publish rate [Hz], at least 10 (default: service.status_rate_hz)")
+    p.add_argument("--no-planner", action="store_true",
+                   help="do not load the planner: goals with obstacles get planning_unavailable")
+    p.add_argument("-v", "--verbose", action="store_true")
+    zs.add_arguments(p)
+    return p
+
+
+def load_planner(cfg: SceneConfig) -> Planner | None:
+    """The planner hook, if :mod:`wamqp.planner` provides one.
+
+    The planner package plugs in by defining ``make_daemon_planner(cfg) -> Planner``
+    (see :data:`wamqp.service.daemon.Planner`); until it does, goals with obstacles
+    are answered ``planning_unavailable``.
+    """
+    try:
+        mod = importlib.import_module("wamqp.planner")
+    except ImportError as err:
+        log.info("no planner (%s)", err)
+        return None
+    factory = getattr(mod, "make_daemon_planner", None)
+    if factory is None:
+        log.info("wamqp.planner has no make_daemon_planner(): goals with obstacles are refused")
+        return None
+    return factory(cfg)
+
+
+def make_controller(cfg: SceneConfig) -> object:
+    from wamqp.control.controller import Controller
+
+    return Controller(cfg)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s wamqp-daemon %(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = load_config(args.config)
+        if args.status_rate is not None and args.status_rate < 10.0:
+            raise WamqpError("must be at least 10 Hz", field="--status-rate")
+        controller = make_controller(cfg)
+        planner = None if args.no_planner else load_planner(cfg)
+    except WamqpError as err:
+        print(f"wamqp daemon: {err}", file=sys.stderr)
+        return 2
+    opts = DaemonOptions.from_config(
+        cfg, max_rate_hz=args.max_rate, state_timeout_s=args.state_timeout,
+        status_rate_hz=args.status_rate,
+    )
+    zopts = zs.options_from_args(args, "peer", cfg.service.listen)
+    try:
+        session = zs.open_session(zopts)
+    except Exception as err:
+        print(f"wamqp daemon: cannot open the Zenoh session ({zopts.listen}): {err}",
+              file=sys.stderr)
+        return 3
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %d: shutting down", signum)
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    daemon = Daemon(cfg, controller, session, opts, planner)  # type: ignore[arg-type]
+    try:
+        daemon.start()
+        while not stop.wait(0.5):
+            pass
+    finally:
+        daemon.stop()
+        zs.close_session(session)
+        sys.setswitchinterval(old_switch)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
