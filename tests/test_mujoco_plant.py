@@ -15,7 +15,7 @@ import pinocchio as pin
 import pytest
 
 from wamqp.config import SceneConfig, default_config_path, load_config, parse_config
-from wamqp.exceptions import ModelError
+from wamqp.exceptions import ConfigError, ModelError
 from wamqp.sim.mujoco_plant import MujocoPlant, rot90
 from wamqp.sim.mujoco_scene import MujocoConfig
 
@@ -335,3 +335,15 @@ def test_torque_limits_and_anti_windup(plant: MujocoPlant) -> None:
         assert np.all(np.abs(plant.q_ref - s.q_rad) <= plant.torque_limits_nm / plant.kp + 1e-9)
         saturated |= bool(abs(s.effort_nm[2]) > 0.99 * plant.torque_limits_nm[2])
     assert saturated
+
+
+def test_explicit_gains_and_limits(cfg: SceneConfig) -> None:
+    plant = MujocoPlant(cfg, kp=500.0, torque_limits_nm=[10, 10, 5, 10, 10, 5],
+                        timestep_s=1e-3)
+    np.testing.assert_allclose(plant.kp, 500.0)
+    default = MujocoPlant(cfg)
+    np.testing.assert_allclose(plant.kd, default.kd * np.sqrt(500.0 / 2000.0))  # ∝ √k_p
+    np.testing.assert_allclose(plant.model.actuator_forcerange[:, 1], [10, 10, 5, 10, 10, 5])
+    assert plant.model.opt.timestep == 1e-3
+    with pytest.raises(ConfigError):
+        MujocoPlant(cfg, kp=[1.0, 2.0])

@@ -107,16 +107,19 @@ class MujocoPlant:
         if timestep_s is not None:
             params = params.model_copy(update={"timestep_s": float(timestep_s)})
         self.cfg = cfg
-        self.params = params
         chain = read_chain(cfg)
         self.n_joints: int = len(chain)
         self.joint_names: list[str] = [j.name for j in chain]
         self.link_names: list[str] = list(cfg.contacts.links)
-        kp0, kd0 = default_servo_gains(cfg, params)
-        self.kp = kp0 if kp is None else _per_joint(kp, self.n_joints, "kp")
-        self.kd = kd0 if kd is None else _per_joint(kd, self.n_joints, "kd")
-        if np.any(self.kp <= 0) or np.any(self.kd < 0):
-            raise ConfigError("need kp > 0 and kd >= 0", field="kp")
+        # explicit gains override params; the default k_d follows the k_p actually used
+        if kp is not None:
+            gains = _per_joint(kp, self.n_joints, "kp").tolist()
+            params = params.model_copy(update={"servo_kp_nm_per_rad": gains})
+        if kd is not None:
+            gains = _per_joint(kd, self.n_joints, "kd").tolist()
+            params = params.model_copy(update={"servo_kd_nms_per_rad": gains})
+        self.params = params
+        self.kp, self.kd = default_servo_gains(cfg, params)
         if torque_limits_nm is None and params.torque_limits_nm is not None:
             torque_limits_nm = params.torque_limits_nm
         self.torque_limits_nm = (
