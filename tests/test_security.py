@@ -446,19 +446,32 @@ def test_status_readable_by_every_role(hub: Hub, cert_dir: Path, sessions: Sessi
         assert "started" in seen, role
 
 
+def _alive(session: zenoh.Session, expect: str) -> set[str]:
+    """Liveliness tokens under ``wamqp/wam/alive/`` seen by ``session``, once ``expect`` is."""
+    alive: set[str] = set()
+    deadline = time.monotonic() + ARRIVE_S
+    while expect not in alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        replies = session.liveliness().get("wamqp/wam/alive/**", timeout=1.0)
+        alive = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+    return alive
+
+
 def test_liveliness_token_only_for_own_role(hub: Hub, cert_dir: Path, sessions: Sessions) -> None:
     bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
     operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
     impostor = operator.liveliness().declare_token("wamqp/wam/alive/daemon")
     token = bridge.liveliness().declare_token("wamqp/wam/alive/bridge")
     try:
-        alive: set[str] = set()
-        deadline = time.monotonic() + ARRIVE_S
-        while "wamqp/wam/alive/bridge" not in alive and time.monotonic() < deadline:
-            time.sleep(0.1)
-            replies = hub.session.liveliness().get("wamqp/wam/alive/**", timeout=1.0)
-            alive = {str(r.ok.key_expr) for r in replies if r.ok is not None}
-        assert alive == {"wamqp/wam/alive/bridge"}
+        assert "wamqp/wam/alive/bridge" in _alive(hub.session, "wamqp/wam/alive/bridge")
+        time.sleep(SETTLE_S)
+        assert _alive(hub.session, "wamqp/wam/alive/bridge") == {"wamqp/wam/alive/bridge"}
+        # the daemon's own token does reach the other roles
+        daemon_token = hub.session.liveliness().declare_token("wamqp/wam/alive/daemon")
+        try:
+            assert "wamqp/wam/alive/daemon" in _alive(operator, "wamqp/wam/alive/daemon")
+        finally:
+            daemon_token.undeclare()
     finally:
         token.undeclare()
         impostor.undeclare()
