@@ -1,0 +1,402 @@
+"""End to end: the real daemon and the real simulated bridge as separate processes.
+
+Every test starts its own ``wamqp daemon`` (Zenoh peer listening on a fresh TCP port
+on 127.0.0.1, multicast scouting off) and ``wamqp sim`` (client, lockstep unless the
+test needs real time), talks to them from a Zenoh client session in the test
+process, and stops every process it started by its own handle. Waits are bounded.
+
+Runtime on 2 cores: dominated by the controller tick (a few ms) in lockstep; see the
+module's ``pytest --durations`` figures in the report of issue 3.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from wamqp import scenarios
+from wamqp.config import default_config_path, load_config
+from wamqp.service import protocol as wire
+from wamqp.service import zenoh_session as zs
+
+pytestmark = pytest.mark.timeout(120)
+
+CFG = load_config(default_config_path())
+KEYS = wire.Keys(CFG.robot.name)
+PY = sys.executable
+#: Generous freshness limit so a loaded CI machine does not see spurious bridge losses.
+STATE_TIMEOUT_S = 0.5
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Proc:
+    """A child process started (and stopped) by the test, output to a log file."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}-{time.monotonic_ns()}.log"
+        self._log = self.log_path.open("wb")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.popen = subprocess.Popen([PY, "-m", "wamqp.cli", *args], stdout=self._log,
+                                      stderr=subprocess.STDOUT, env=env)
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def kill(self) -> None:
+        """SIGKILL: a crash, no shutdown path."""
+        if self.alive():
+            self.popen.kill()
+        self.popen.wait(timeout=10)
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT and wait for a clean exit (SIGKILL after ``timeout_s``)."""
+        if self.alive():
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout=10)
+        self._log.close()
+        return int(self.popen.returncode)
+
+
+class Rig:
+    """Daemon + bridge + a client session of one test."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.procs: list[Proc] = []
+        self.session: zenoh.Session | None = None
+        self.daemon: Proc | None = None
+        self.bridge: Proc | None = None
+
+    # processes
+    def start_daemon(self) -> Proc:
+        self.daemon = self._start("daemon", [
+            "daemon", "--listen", self.endpoint, "--state-timeout", str(STATE_TIMEOUT_S)])
+        return self.daemon
+
+    def start_bridge(self, *extra: str, lockstep: bool = True) -> Proc:
+        args = ["sim", "--connect", self.endpoint, *extra]
+        if lockstep:
+            args.append("--lockstep")
+        self.bridge = self._start("bridge", args)
+        return self.bridge
+
+    def _start(self, name: str, args: list[str]) -> Proc:
+        p = Proc(name, args, self.log_dir)
+        self.procs.append(p)
+        return p
+
+    def connect(self) -> zenoh.Session:
+        self.session = zs.open_session(zs.SessionOptions(
+            mode="client", connect=[self.endpoint], connect_timeout_s=30.0))
+        return self.session
+
+    def close(self) -> None:
+        zs.close_session(self.session)
+        for p in reversed(self.procs):
+            p.stop()
+
+    # queries
+    def query(self, key: str, payload: bytes | None, timeout_s: float = 10.0) -> tuple[bool, dict]:
+        assert self.session is not None
+        kw: dict = {"timeout": timeout_s}
+        if payload is not None:
+            kw.update(payload=payload, encoding=wire.ENCODING)
+        for reply in self.session.get(key, **kw):
+            if reply.ok is not None:
+                return True, json.loads(reply.ok.payload.to_bytes())
+            return False, json.loads(reply.err.payload.to_bytes())
+        raise AssertionError(f"no reply on {key}")
+
+    def goal(self, **fields: object) -> tuple[bool, dict]:
+        return self.query(KEYS.goal, json.dumps(fields).encode())
+
+    def status(self, goal_id: str | None = None) -> wire.StatusMsg:
+        payload = json.dumps({"id": goal_id}).encode() if goal_id else None
+        ok, data = self.query(KEYS.status, payload)
+        assert ok, data
+        return wire.StatusMsg.model_validate(data)
+
+    def wait_status(self, pred: Callable[[wire.StatusMsg], bool], timeout_s: float,
+                    goal_id: str | None = None, what: str = "") -> wire.StatusMsg:
+        deadline = time.monotonic() + timeout_s
+        last = None
+        while time.monotonic() < deadline:
+            with contextlib.suppress(AssertionError):
+                last = self.status(goal_id)
+                if pred(last):
+                    return last
+            time.sleep(0.1)
+        raise AssertionError(f"timed out waiting for {what}: last status {last}")
+
+    def wait_ready(self, timeout_s: float = 60.0) -> wire.StatusMsg:
+        return self.wait_status(lambda s: s.bridge is wire.BridgeHealth.ALIVE, timeout_s,
+                                what="daemon up and bridge alive")
+
+    def wait_terminal(self, goal_id: str, timeout_s: float) -> wire.StatusMsg:
+        return self.wait_status(lambda s: s.state.terminal, timeout_s, goal_id,
+                                what=f"goal {goal_id} to end")
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[Rig]:
+    r = Rig(tmp_path)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture
+def running(rig: Rig) -> Rig:
+    """Daemon + lockstep bridge, ready."""
+    rig.start_daemon()
+    rig.start_bridge()
+    rig.connect()
+    rig.wait_ready()
+    return rig
+
+
+def reachable() -> list[float]:
+    return [float(v) for v in scenarios.reachable_object_goal(CFG).object_pose]
+
+
+def squeeze() -> list[float]:
+    return [float(v) for v in scenarios.squeeze_goal(CFG).q_rad]
+
+
+class StateRecorder:
+    """Subscribes to the bridge's ``…/state`` and keeps the true contact forces."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.forces: list[np.ndarray] = []
+        self.dq: list[np.ndarray] = []
+        self._lock = threading.Lock()
+        self.sub = session.declare_subscriber(KEYS.state, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        msg = wire.decode(wire.StateMsg, sample.payload.to_bytes())
+        with self._lock:
+            if msg.forces is not None:
+                self.forces.append(np.asarray(msg.forces))
+            if msg.dq is not None:
+                self.dq.append(np.asarray(msg.dq))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+# ------------------------------------------------------------------------- goals
+
+
+def test_reachable_goal_succeeds_via_cli(running: Rig) -> None:
+    x, y, th = reachable()
+    out = subprocess.run(
+        [PY, "-m", "wamqp.cli", "goal", "--object", str(x), str(y), str(th), "--wait",
+         "--no-progress", "--connect", running.endpoint, "--id", "reach-1"],
+        capture_output=True, text=True, timeout=100,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "succeeded" in out.stdout
+    st = running.status("reach-1")
+    assert st.state is wire.GoalState.SUCCEEDED and st.error_code is wire.ErrorCode.NONE
+    assert CFG.grasp.force_min_n <= st.goal_max_normal_force_n <= CFG.grasp.force_max_n
+
+
+def test_squeeze_goal_aborts_without_jamming(running: Rig) -> None:
+    rec = StateRecorder(running.session)
+    try:
+        ok, rep = running.goal(id="squeeze-1", q=squeeze(), timeout_s=120)
+        assert ok, rep
+        st = running.wait_terminal("squeeze-1", 100)
+    finally:
+        rec.close()
+    assert st.state is wire.GoalState.ABORTED, st
+    assert st.error_code is wire.ErrorCode.JAM_AVOIDED_NO_PROGRESS, st
+    f = np.asarray(rec.forces)[:, :, 0]  # (T, links) true normal forces from the bridge
+    touching = f[0] > 0
+    assert touching.sum() >= 2
+    assert f.max() <= CFG.grasp.force_max_n, f"max normal force {f.max():.2f} N"
+    assert f[:, touching].min() >= CFG.grasp.force_min_n, f"min {f[:, touching].min():.2f} N"
+    assert running.daemon is not None and running.daemon.alive()
+
+
+def test_cancel_and_preemption(running: Rig) -> None:
+    ok, rep = running.goal(id="first", object=reachable(), timeout_s=300)
+    assert ok and rep["state"] == "accepted", rep
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "first",
+                        what="first executing")
+    # preemption: the running goal ends aborted/preempted, the new one runs
+    ok, rep = running.goal(id="second", object=reachable(), timeout_s=300)
+    assert ok, rep
+    first = running.status("first")
+    assert first.state is wire.GoalState.ABORTED
+    assert first.error_code is wire.ErrorCode.PREEMPTED
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "second",
+                        what="second executing")
+    # cancel the running goal
+    ok, rep = running.query(KEYS.cancel, b"{}")
+    assert ok and rep["goal_id"] == "second", rep
+    assert rep["state"] in ("canceling", "canceled")
+    st = running.wait_terminal("second", 10)
+    assert st.state is wire.GoalState.CANCELED
+    # nothing left to cancel: an error reply naming the field
+    ok, rep = running.query(KEYS.cancel, b"{}")
+    assert not ok and rep["error_code"] == "unknown_goal" and rep["field"] == "id"
+    ok, rep = running.query(KEYS.cancel, b'{"id": "nope"}')
+    assert not ok and rep["error_code"] == "unknown_goal"
+    # every accepted goal is accounted for, in a terminal state
+    for gid in ("first", "second"):
+        assert running.status(gid).state.terminal
+    assert running.status().bridge is wire.BridgeHealth.ALIVE
+
+
+BAD_GOALS = [
+    (b'{"object": [0.0, 0.3', "invalid_message", "<payload>"),
+    (b'{"q": [0.5, NaN, 0, 0, 0, 0]}', "invalid_joints", "q.1"),
+    (b'{"object": [0.0, 0.3, NaN]}', "invalid_goal", "object.2"),
+    (b'{"q": [0.5, 1.0]}', "invalid_joints", "q"),
+    (b'{"object": [0.0, 0.3]}', "invalid_goal", "object"),
+    (b'{"object": [0.0, 0.3, 0.0], "speed": 2}', "invalid_goal", "speed"),
+    (b'{"object": [0.5, 0.9, 0.0]}', "invalid_goal", "object"),  # out of the workspace
+    (b'{"q": [9, 9, 9, 9, 9, 9]}', "invalid_joints", "q.0"),  # outside the joint limits
+    (b'{"object": [0.0, 0.3, 0.0], "version": 99}', "unsupported_version", "version"),
+    (b'{"object": [0.0, 0.3, 0.0], "obstacles": [{"shape": "disc", "center_m": [0.3, 0.3], '
+     b'"radius_m": 0.05}]}', "planning_unavailable", "obstacles"),
+]
+
+
+def test_bad_goals_get_error_replies_and_the_daemon_serves_the_next(running: Rig) -> None:
+    events: list[dict] = []
+    sub = running.session.declare_subscriber(
+        KEYS.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
+    try:
+        for payload, code, field in BAD_GOALS:
+            ok, rep = running.query(KEYS.goal, payload)
+            assert not ok, (payload, rep)
+            assert rep["error_code"] == code, (payload, rep)
+            assert rep["field"] == field, (payload, rep)
+            assert rep["message"].startswith(f"{field}: "), rep
+        # bad states (garbage, NaN) are rejected with an event naming the field, no crash
+        running.session.put(KEYS.state, b"not json")
+        running.session.put(KEYS.state, b'{"seq": 999999, "stamp_s": 0, "q": [0, NaN]}')
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not any(
+                e["code"] == "invalid_state" for e in events):
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+    assert any(e["code"] == "invalid_state" for e in events), events
+    assert running.daemon is not None and running.daemon.alive()
+    # the next, valid goal is served: hold where we are → succeeds at once
+    st = running.wait_ready()
+    assert st.q is not None
+    ok, rep = running.goal(id="after-bad", q=st.q)
+    assert ok, rep
+    end = running.wait_terminal("after-bad", 30)
+    assert end.state is wire.GoalState.SUCCEEDED, end
+    assert running.status().invalid_states >= 1
+
+
+# ------------------------------------------------------------------------- failures
+
+
+def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
+    ok, rep = running.goal(id="doomed", object=reachable(), timeout_s=300)
+    assert ok, rep
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "doomed",
+                        what="executing")
+    assert running.bridge is not None
+    running.bridge.kill()
+    st = running.wait_terminal("doomed", 10)
+    assert st.state is wire.GoalState.ABORTED
+    assert st.error_code is wire.ErrorCode.BRIDGE_LOST, st
+    assert running.status().bridge is wire.BridgeHealth.STALE
+    assert running.daemon is not None and running.daemon.alive()
+    # no bridge: a goal is refused, not queued
+    ok, rep = running.goal(object=reachable())
+    assert not ok and rep["error_code"] == "bridge_lost"
+    # a new bridge (fresh plant at the initial grasp): the daemon recovers
+    running.start_bridge()
+    running.wait_ready()
+    ok, rep = running.goal(id="after-restart", object=reachable(), timeout_s=300)
+    assert ok, rep
+    end = running.wait_terminal("after-restart", 100)
+    assert end.state is wire.GoalState.SUCCEEDED, end
+
+
+_WATCHDOG_RE = re.compile(
+    r"^(\S+ \S+) .*watchdog_stop: no fresh command for ([0-9.]+) s", re.MULTILINE)
+
+
+def test_daemon_killed_mid_goal_bridge_stops_joints(rig: Rig) -> None:
+    rate_hz, watchdog_s = 100.0, CFG.sim.watchdog_s
+    rig.start_daemon()
+    rig.start_bridge("--rate", str(rate_hz), lockstep=False)
+    rig.connect()
+    rig.wait_ready()
+    rec = StateRecorder(rig.session)
+    try:
+        ok, rep = rig.goal(id="moving", object=reachable(), timeout_s=300)
+        assert ok, rep
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (
+                rec.dq and np.abs(rec.dq[-1]).max() > 1e-4):
+            time.sleep(0.02)
+        assert rec.dq and np.abs(rec.dq[-1]).max() > 1e-4, "joints never moved"
+    finally:
+        rec.close()
+    assert rig.daemon is not None and rig.bridge is not None
+    t_kill = time.time()
+    rig.daemon.kill()
+    deadline = time.monotonic() + watchdog_s + 5
+    m = None
+    while time.monotonic() < deadline and m is None:
+        m = _WATCHDOG_RE.search(rig.bridge.log())
+        time.sleep(0.05)
+    assert m is not None, rig.bridge.log()[-2000:]
+    t_stop = datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
+    silent_s = float(m.group(2))
+    # stopped once the watchdog expired, within one bridge period (+ logging slack)
+    assert watchdog_s <= silent_s <= watchdog_s + 2.0 / rate_hz + 0.05
+    assert t_stop - t_kill <= watchdog_s + 0.3
+    assert rig.bridge.alive()  # the bridge keeps running, holding
+    assert rig.bridge.stop() == 0
+
+
+def test_daemon_shuts_down_cleanly_on_sigint(running: Rig) -> None:
+    assert running.daemon is not None
+    t0 = time.monotonic()
+    assert running.daemon.stop() == 0
+    assert time.monotonic() - t0 < 5.0
+    log = running.daemon.log()
+    assert "daemon stopped" in log
