@@ -136,6 +136,9 @@ class ControllerConfig(_Strict):
     pinv_damping: NonNegative = 1e-6
     #: Weight of the preload regulator ``½ w_f ‖f_n⁺ − f_d‖²`` [1/N²].
     force_regulation_weight: NonNegative = 1e-3
+    #: The QP keeps predicted forces this far inside the window, so the first-order
+    #: prediction error of one tick cannot carry the true force across it [N].
+    force_window_margin_n: NonNegative = 0.25
     #: Tikhonov term ε in ``½ε‖q̇‖²``.
     velocity_regularization: NonNegative = 1e-6
     #: Friction safety factor: ``μ_s = (1 − ε_μ) μ``.
@@ -151,6 +154,8 @@ class ControllerConfig(_Strict):
     stall_slack_rad_s: Positive = 0.01
     #: ... when it lasts this long, the goal is aborted.
     stall_time_s: Positive = 1.0
+    #: Object goals must lie within this distance of the initial object pose [m].
+    object_goal_radius_m: Positive = 0.10
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wamqp.config import SceneConfig
 from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
 from wamqp.model.grasp import contact_jacobian, contact_stiffness, grasp_matrix
 from wamqp.model.robot import Kinematics, RobotModel
@@ -166,3 +167,21 @@ class StaticSolver:
             geometry=geo, kinematics=kin, residual=res, iterations=it,
         )
 
+
+def contact_law(cfg: SceneConfig, stiffness_scale: float = 1.0) -> ContactLaw:
+    """The contact law of a scene, with the contact stiffnesses scaled."""
+    return ContactLaw(
+        normal_stiffness_n_per_m=cfg.contacts.normal_stiffness_n_per_m * stiffness_scale,
+        tangential_stiffness_n_per_m=cfg.contacts.tangential_stiffness_n_per_m * stiffness_scale,
+        friction_mu=cfg.contacts.friction_mu,
+        joint_stiffness_nm_per_rad=cfg.robot.joint_stiffness_nm_per_rad,
+        disc_radius_m=cfg.object.radius_m,
+        wrench_ext=np.asarray(cfg.object.wrench_ext, dtype=float),
+    )
+
+
+def initial_equilibrium(solver: StaticSolver, q_rad: np.ndarray,
+                        pose_guess: np.ndarray) -> Equilibrium:
+    """Settle the object in the grasp at servo references ``q_rad``."""
+    q = np.asarray(q_rad, dtype=float)
+    return solver.solve(q, None, q0=q, pose0=np.asarray(pose_guess, dtype=float))

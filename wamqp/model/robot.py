@@ -162,7 +162,7 @@ class RobotModel:
         return Kinematics(q.copy(), seg_a, seg_b, jac[0:2].copy(), jac[5].copy(), self._support)
 
 
-def load_robot(cfg) -> RobotModel:  # noqa: ANN001 — SceneConfig, imported lazily
+def load_robot(cfg) -> RobotModel:
     """Build the robot model of a scene config and check it is planar."""
     robot = RobotModel(cfg.urdf_path, list(cfg.contacts.links))
     robot.check_planar(np.asarray(cfg.grasp.q_init_rad))

@@ -1,0 +1,237 @@
+"""The per-tick QP: the safe joint velocity closest to the field's.
+
+Decision ``x = (q̇ ∈ Rⁿ, s ∈ R^k, s_V)``: one slack [N] per *candidate* contact and one
+Lyapunov slack [rad/s]. With ``f⁺ = f + dt F q̇`` the predicted contact forces::
+
+    min  ½‖q̇ − u‖²_W + ½ w_f Σ (f⁺_n − f_d)² + ½ε‖q̇‖² + Σ (c_f s + ½ s²) + c_V s_V + ½ s_V²
+    s.t. f⁺_n + s ≥ f_min,  f⁺_n − s ≤ f_max                 (normal window, soft)
+         ±f⁺_t − μ_s f⁺_n − s ≤ 0                            (friction cone, rolling, soft)
+         |(J_i − G_iᵀM) q̇| ≤ v_c                              (deformation rate; normal only
+                                                               for sliding contacts)
+         (aᵀq̇ + γV)/‖a‖ ≤ s_V                                 (convergence, soft)
+         |M q̇| ≤ v_o,max                                      (object twist)
+         lb ≤ q̇ ≤ ub,  s, s_V ≥ 0                             (velocity + position limits)
+
+``q̇ = 0`` is always feasible (``lb ≤ 0 ≤ ub`` by construction, slacks absorb any force
+already out of the window) so the controller can always recover. The shape is fixed
+— ``6k + 4`` inequality rows for ``k`` candidate contacts, inactive contacts padded
+with neutral rows — so ProxSuite is *updated* and warm-started every tick, never
+rebuilt, and all matrices are preallocated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import proxsuite
+import qpsolvers
+
+from wamqp.exceptions import SolverError
+
+#: What ProxSuite treats as an absent bound.
+INF = 1e20
+
+
+@dataclass
+class QPData:
+    """The inputs of one tick (k_a active contacts among k candidates)."""
+
+    u_rad_s: np.ndarray  # (n,) nominal velocity from the field
+    W: np.ndarray  # (n, n) metric
+    active_index: np.ndarray  # (k_a,) candidate indices of active contacts
+    sliding: np.ndarray  # (k_a,) bool
+    forces_n: np.ndarray  # (k_a, 2) current (f_n, f_t)
+    F: np.ndarray  # (2k_a, n)
+    D: np.ndarray  # (2k_a, n) deformation-rate map J − GᵀM
+    M: np.ndarray  # (3, n)
+    a: np.ndarray  # (n,) Lyapunov gradient
+    V: float
+    dq_lower_rad_s: np.ndarray  # (n,)
+    dq_upper_rad_s: np.ndarray  # (n,)
+
+
+@dataclass(frozen=True)
+class QPParams:
+    """Constant QP parameters (from the controller config)."""
+
+    dt_s: float
+    force_min_n: float
+    force_max_n: float
+    force_desired_n: float
+    friction_mu_safe: float
+    contact_velocity_max_m_s: float
+    object_twist_max: tuple[float, float, float]
+    decay_per_s: float
+    force_regulation_weight: float
+    velocity_regularization: float
+    force_slack_weight: float
+    lyapunov_slack_weight: float
+
+
+@dataclass
+class QPSolution:
+    dq_rad_s: np.ndarray
+    force_slack_n: np.ndarray
+    lyapunov_slack: float
+    status: str
+    iterations: int
+
+
+class GraspQP:
+    """Preallocated QP of fixed shape; ProxSuite dense, warm-started."""
+
+    def __init__(self, n_joints: int, n_candidates: int, params: QPParams) -> None:
+        self.n = n_joints
+        self.k = n_candidates
+        self.params = params
+        self.n_var = n_joints + n_candidates + 1
+        self.n_in = 6 * n_candidates + 4
+        self.H = np.zeros((self.n_var, self.n_var))
+        self.g = np.zeros(self.n_var)
+        self.C = np.zeros((self.n_in, self.n_var))
+        self.lo = np.full(self.n_in, -INF)
+        self.up = np.full(self.n_in, INF)
+        self.lb = np.zeros(self.n_var)
+        self.ub = np.full(self.n_var, INF)
+        n, k = n_joints, n_candidates
+        # Slack columns: constant diagonal/linear terms.
+        self.H[n:, n:] = np.eye(k + 1)
+        self.g[n : n + k] = params.force_slack_weight
+        self.g[n + k] = params.lyapunov_slack_weight
+        # ProxSuite's bindings crash on None for the (absent) equality block.
+        self._A_eq = np.zeros((0, self.n_var))
+        self._b_eq = np.zeros(0)
+        self._solver: proxsuite.proxqp.dense.QP | None = None
+        #: Backend used when ProxSuite fails (qpsolvers name).
+        self.fallback_solver = "daqp"
+        self._eye_n = np.eye(n)
+
+    # -- assembly ---------------------------------------------------------------
+    def assemble(self, d: QPData) -> None:
+        """Fill H, g, C, l, u, box in place from one tick's data."""
+        p = self.params
+        n, k = self.n, self.k
+        dt = p.dt_s
+        H, g, C, lo, up = self.H, self.g, self.C, self.lo, self.up
+        Fn = d.F[0::2]
+        Ft = d.F[1::2]
+        fn = d.forces_n[:, 0]
+        ft = d.forces_n[:, 1]
+        wf = p.force_regulation_weight
+        Hq = d.W + p.velocity_regularization * self._eye_n
+        gq = -d.W @ d.u_rad_s
+        if wf > 0.0 and fn.size:
+            Hq = Hq + (wf * dt * dt) * (Fn.T @ Fn)
+            gq = gq + (wf * dt) * (Fn.T @ (fn - p.force_desired_n))
+        H[:n, :n] = Hq
+        g[:n] = gq
+
+        C.fill(0.0)
+        lo.fill(-INF)
+        up.fill(INF)
+        idx = d.active_index
+        if idx.size:
+            mu = p.friction_mu_safe
+            base = 6 * idx
+            col = n + idx
+            # normal window
+            C[base, :n] = dt * Fn
+            C[base, col] = 1.0
+            lo[base] = p.force_min_n - fn
+            C[base + 1, :n] = dt * Fn
+            C[base + 1, col] = -1.0
+            up[base + 1] = p.force_max_n - fn
+            # friction cone (rolling contacts only; a sliding one sits on its edge)
+            roll = ~d.sliding
+            r_idx, r_base, r_col = idx[roll], base[roll], col[roll]
+            if r_idx.size:
+                C[r_base + 2, :n] = dt * (Ft[roll] - mu * Fn[roll])
+                C[r_base + 2, r_col] = -1.0
+                up[r_base + 2] = mu * fn[roll] - ft[roll]
+                C[r_base + 3, :n] = dt * (-Ft[roll] - mu * Fn[roll])
+                C[r_base + 3, r_col] = -1.0
+                up[r_base + 3] = mu * fn[roll] + ft[roll]
+                C[r_base + 5, :n] = d.D[1::2][roll]
+                lo[r_base + 5] = -p.contact_velocity_max_m_s
+                up[r_base + 5] = p.contact_velocity_max_m_s
+            # deformation rate, normal component
+            C[base + 4, :n] = d.D[0::2]
+            lo[base + 4] = -p.contact_velocity_max_m_s
+            up[base + 4] = p.contact_velocity_max_m_s
+        # convergence row, normalised to rad/s
+        row = 6 * k
+        a_norm = float(np.sqrt(d.a @ d.a))
+        if a_norm > 1e-12:
+            C[row, :n] = d.a / a_norm
+            C[row, n + k] = -1.0
+            up[row] = -p.decay_per_s * d.V / a_norm
+        # object twist
+        C[row + 1 : row + 4, :n] = d.M
+        twist = np.asarray(p.object_twist_max)
+        lo[row + 1 : row + 4] = -twist
+        up[row + 1 : row + 4] = twist
+        # box: joint velocity window (already contains 0), slacks ≥ 0
+        self.lb[:n] = d.dq_lower_rad_s
+        self.ub[:n] = d.dq_upper_rad_s
+
+    # -- solving ----------------------------------------------------------------
+    def solve(self, eps_abs: float = 1e-9) -> QPSolution:
+        """Solve the assembled QP with ProxSuite (warm-started after the first tick)."""
+        qp = self._solver
+        if qp is None:
+            qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in, True)
+            qp.settings.eps_abs = eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.verbose = False
+            # With the default proximal step (1e-6) ProxSuite 0.8 declares some of these
+            # always-feasible QPs "primal infeasible" (large exact-penalty multipliers);
+            # 1e-3 solves them in the same iteration count.
+            qp.settings.default_rho = 1e-3
+            qp.init(self.H, self.g, self._A_eq, self._b_eq, self.C, self.lo, self.up,
+                    self.lb, self.ub)
+            qp.solve()
+            # Only now: ProxSuite 0.8 segfaults if this mode is set before any result.
+            qp.settings.initial_guess = (
+                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
+            self._solver = qp
+        else:
+            qp.update(self.H, self.g, self._A_eq, self._b_eq, self.C, self.lo, self.up,
+                      self.lb, self.ub)
+            qp.solve()
+        status = qp.results.info.status
+        x = qp.results.x
+        ok = status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        if not ok or not np.all(np.isfinite(x)):
+            self._solver = None  # rebuild next tick rather than warm-start from garbage
+            # q̇ = 0 is feasible by construction, so "infeasible" is a solver misfire:
+            # answer with an exact active-set solver before giving up.
+            sol = self.solve_qpsolvers(self.fallback_solver)
+            sol.status = f"proxqp {status.name}; {self.fallback_solver} fallback"
+            return sol
+        return self._solution(np.array(x), "solved", int(qp.results.info.iter))
+
+    def solve_qpsolvers(self, solver: str, **options: float) -> QPSolution:
+        """Solve the same QP with any qpsolvers backend (cross-checks, alternatives)."""
+        n_var = self.n_var
+        keep_u = self.up < INF / 2
+        keep_l = self.lo > -INF / 2
+        G = np.vstack([self.C[keep_u], -self.C[keep_l]])
+        h = np.concatenate([self.up[keep_u], -self.lo[keep_l]])
+        ub = np.where(self.ub < INF / 2, self.ub, np.inf)
+        x = qpsolvers.solve_qp(self.H, self.g, G, h, None, None, self.lb, ub,
+                               solver=solver, **options)
+        if x is None or x.shape != (n_var,) or not np.all(np.isfinite(x)):
+            raise SolverError(f"{solver} found no solution")
+        return self._solution(np.asarray(x), "solved", 0)
+
+    def _solution(self, x: np.ndarray, status: str, iterations: int) -> QPSolution:
+        n, k = self.n, self.k
+        return QPSolution(x[:n].copy(), x[n : n + k].copy(), float(x[n + k]), status, iterations)
+
+    def violation(self, x_dq: np.ndarray, slack: np.ndarray, s_v: float) -> float:
+        """Largest constraint violation of a candidate solution (for tests)."""
+        x = np.concatenate([x_dq, slack, [s_v]])
+        cx = self.C @ x
+        return float(max(np.max(self.lo - cx), np.max(cx - self.up),
+                         np.max(self.lb - x), np.max(x - self.ub), 0.0))

@@ -1,0 +1,96 @@
+"""Quasi-static simulated plant: the embedded-default hardware-bridge stand-in.
+
+Each step integrates the commanded joint velocities into the servo references (with
+an optional first-order actuator lag), then solves the *nonlinear* static
+equilibrium of the penetration forces for the object pose and the actual joint
+positions (servo deflection), with stick/slip per contact
+(:class:`~wamqp.model.equilibrium.StaticSolver`). It never uses the controller's
+linearised maps to move the object, so it can catch the controller's mistakes.
+
+Interface shared with every plant (quasi-static, MuJoCo): ``reset()``,
+``step(dq_cmd_rad_s, dt_s)``, ``stop_joints()``, ``measure(stamp_s) -> RobotState``,
+``n_joints``, ``link_names``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wamqp.config import SceneConfig
+from wamqp.control.types import RobotState
+from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.robot import RobotModel, load_robot
+
+
+class QuasiStaticSim:
+    """Plant on the nonlinear quasi-static model (see module docstring)."""
+
+    def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
+                 stiffness_scale: float | None = None) -> None:
+        self.cfg = cfg
+        self.robot = robot if robot is not None else load_robot(cfg)
+        scale = cfg.sim.stiffness_scale if stiffness_scale is None else stiffness_scale
+        self.solver = StaticSolver(self.robot, contact_law(cfg, scale))
+        self.link_names = list(self.robot.link_names)
+        self._rng = np.random.default_rng(cfg.sim.seed)
+        self.reset()
+
+    @property
+    def n_joints(self) -> int:
+        return self.robot.n_joints
+
+    def reset(self) -> None:
+        """Back to the configured initial grasp, object settled in equilibrium."""
+        self.state = initial_equilibrium(self.solver, np.asarray(self.cfg.grasp.q_init_rad),
+                                         np.asarray(self.cfg.object.pose_init))
+        self.time_s = 0.0
+        self._dq_applied = np.zeros(self.n_joints)
+        self._dq_measured = np.zeros(self.n_joints)
+
+    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> Equilibrium:
+        """Advance by ``dt_s`` with commanded joint velocities [rad/s]."""
+        dq_cmd = np.asarray(dq_cmd_rad_s, dtype=float)
+        if dq_cmd.shape != (self.n_joints,) or not np.all(np.isfinite(dq_cmd)):
+            dq_cmd = np.zeros(self.n_joints)  # a plant never integrates garbage
+        lag = self.cfg.sim.actuator_lag_s
+        if lag > 0.0:
+            self._dq_applied += (dq_cmd - self._dq_applied) * (dt_s / (lag + dt_s))
+        else:
+            self._dq_applied = dq_cmd
+        prev = self.state
+        q_ref = np.clip(prev.q_ref_rad + dt_s * self._dq_applied,
+                        self.robot.q_min_rad, self.robot.q_max_rad)
+        self.state = self.solver.solve(q_ref, prev)
+        self._dq_measured = (self.state.q_rad - prev.q_rad) / dt_s
+        self.time_s += dt_s
+        return self.state
+
+    def stop_joints(self) -> None:
+        """Watchdog action: servo references stop where they are."""
+        self._dq_applied = np.zeros(self.n_joints)
+
+    @property
+    def effort_nm(self) -> np.ndarray:
+        """Servo torques ``K_θ (q_ref − q)`` [N·m]."""
+        kth = self.solver.law.joint_stiffness_nm_per_rad
+        return kth * (self.state.q_ref_rad - self.state.q_rad)
+
+    def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, object_pose, forces)`` of the plant, without noise (for logs)."""
+        st = self.state
+        return st.q_rad.copy(), st.object_pose.copy(), st.forces_n.copy()
+
+    def measure(self, stamp_s: float, seq: int = 0) -> RobotState:
+        """What the bridge publishes: noisy q, dq, effort; pose and forces if enabled."""
+        sim = self.cfg.sim
+        noise = sim.joint_noise_rad * self._rng.standard_normal(self.n_joints) \
+            if sim.joint_noise_rad > 0 else 0.0
+        return RobotState(
+            stamp_s=stamp_s,
+            q_rad=self.state.q_rad + noise,
+            dq_rad_s=self._dq_measured.copy(),
+            effort_nm=self.effort_nm,
+            object_pose=self.state.object_pose.copy() if sim.publish_object else None,
+            contact_forces_n=self.state.forces_n.copy() if sim.publish_forces else None,
+            seq=seq,
+        )
