@@ -181,6 +181,7 @@ class Daemon:
         self._token_lost = False
         self._token_seen = False
         self._last_state_mono: float | None = None
+        self._last_answer_mono: float | None = None
         self._bridge = BridgeHealth.STALE
         self._last_seq: int | None = None
         self._last_state: RobotState | None = None
@@ -542,7 +543,12 @@ class Daemon:
         if self._bridge is not BridgeHealth.ALIVE:
             return
         now = time.monotonic()
-        age = None if self._last_state_mono is None else now - self._last_state_mono
+        # Freshness counts from the later of the last state and our answer to it: a
+        # lockstep bridge waits for the answer, so our own slow tick is not its fault.
+        ref = self._last_state_mono
+        if ref is not None and self._last_answer_mono is not None:
+            ref = max(ref, self._last_answer_mono)
+        age = None if ref is None else now - ref
         if self._token_lost:
             reason = "bridge liveliness token went away"
         elif age is None or age > self.opts.state_timeout_s:
@@ -638,6 +644,7 @@ class Daemon:
             cmd = self.controller.step(state)
             dt = time.perf_counter() - t0
             self._publish_cmd(cmd, state.seq)
+            self._last_answer_mono = time.monotonic()
             self._record_tick(dt, cmd.diagnostics)
             self._advance_goal(state, cmd.diagnostics)
 

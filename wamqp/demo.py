@@ -1,0 +1,240 @@
+"""``wamqp demo`` (``make demo``): the daemon and the simulated bridge on loopback.
+
+Starts ``wamqp daemon`` on a free loopback port, then for each scenario a fresh
+``wamqp sim`` bridge (lockstep by default, ``--realtime`` for real time), sends the
+scenario's goal, follows it with a progress bar, stops the bridge (which writes the
+run record) and plots the run:
+
+* ``squeeze`` — the arms close on the object: the naive field would crush it
+  (jam); the controller must stop with ``jam_avoided_no_progress`` and the forces
+  inside the window.
+* ``reachable`` — the object moved along its squeeze-free direction: succeeds.
+
+Prints a summary (goal status, time, max normal force, final error), writes
+``<out>/demo-<scenario>.png`` and stops every process it started — also on
+Ctrl-C and on errors. Exit status 0 when every scenario ended as expected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+
+import zenoh
+
+from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.service import protocol as wire
+from wamqp.service import zenoh_session as zs
+from wamqp.service.bridge import load_runlog
+from wamqp.service.client import NoAnswerError, request, wait_for_goal
+
+log = logging.getLogger("wamqp.demo")
+
+
+@dataclass
+class Outcome:
+    scenario: str
+    goal_id: str
+    state: str
+    error_code: str
+    wall_s: float
+    sim_s: float
+    max_force_n: float
+    min_force_n: float
+    final_error: float
+    plot: Path | None
+    expected: bool
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Children:
+    """The processes this demo started; :meth:`stop_all` ends each by its own handle."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        logf = (self.out / f"{name}.log").open("wb")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        p = subprocess.Popen([sys.executable, "-m", "wamqp.cli", *args], stdout=logf,
+                             stderr=subprocess.STDOUT, env=env)
+        logf.close()
+        self.procs[name] = p
+        log.info("started %s (pid %d): wamqp %s", name, p.pid, " ".join(args))
+        return p
+
+    def stop(self, name: str, timeout_s: float = 10.0) -> int | None:
+        p = self.procs.pop(name, None)
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop on SIGINT; killing pid %d", name, p.pid)
+                p.kill()
+                p.wait(timeout=10)
+        return p.returncode
+
+    def stop_all(self) -> None:
+        for name in list(reversed(self.procs)):
+            self.stop(name)
+
+
+def _goal_for(cfg: SceneConfig, scenario: str) -> wire.GoalRequest:
+    from wamqp import scenarios
+
+    if scenario == "squeeze":
+        g = scenarios.squeeze_goal(cfg)
+        return wire.GoalRequest(id=f"demo-{scenario}-{int(time.time())}",
+                                q=[float(v) for v in g.q_rad], timeout_s=120.0)
+    g = scenarios.reachable_object_goal(cfg)
+    return wire.GoalRequest(id=f"demo-{scenario}-{int(time.time())}",
+                            object=[float(v) for v in g.object_pose], timeout_s=120.0)
+
+
+def _expected(scenario: str, st: wire.StatusMsg, fmin: float, fmax: float, cfg: SceneConfig,
+              ) -> bool:
+    window = cfg.grasp.force_min_n <= fmin and fmax <= cfg.grasp.force_max_n
+    if scenario == "squeeze":
+        ok_end = st.state is wire.GoalState.SUCCEEDED or (
+            st.error_code is wire.ErrorCode.JAM_AVOIDED_NO_PROGRESS)
+    else:
+        ok_end = st.state is wire.GoalState.SUCCEEDED
+    return ok_end and window
+
+
+def _wait_ready(session: zenoh.Session, keys: wire.Keys, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(Exception):
+            st = wire.decode(wire.StatusMsg, request(session, keys.status, None, 2.0))
+            if st.bridge is wire.BridgeHealth.ALIVE:
+                return
+        time.sleep(0.2)
+    raise NoAnswerError(f"the bridge did not come alive within {timeout_s:g} s")
+
+
+def run_scenario(scenario: str, cfg: SceneConfig, args: argparse.Namespace, kids: Children,
+                 session: zenoh.Session, keys: wire.Keys, endpoint: str) -> Outcome:
+    record = args.out / f"run-{scenario}.npz"
+    record.unlink(missing_ok=True)
+    bridge_args = ["sim", "--config", args.config, "--connect", endpoint,
+                   "--record", str(record)]
+    if not args.realtime:
+        bridge_args.append("--lockstep")
+    kids.start(f"bridge-{scenario}", bridge_args)
+    _wait_ready(session, keys, 60.0)
+    goal = _goal_for(cfg, scenario)
+    print(f"\n[{scenario}] sending goal {goal.id}: "
+          + (f"q = {[round(v, 3) for v in goal.q]}" if goal.q else
+             f"object = {[round(v, 4) for v in goal.object]}"))
+    t0 = time.monotonic()
+    rep = wire.decode(wire.GoalReply, request(session, keys.goal, wire.encode(goal)))
+    st = wait_for_goal(session, keys, rep.goal_id, progress=not args.no_progress,
+                       timeout_s=args.goal_wait)
+    wall = time.monotonic() - t0
+    kids.stop(f"bridge-{scenario}")
+    runlog = load_runlog(record) if record.is_file() else None
+    plot = None
+    fmax = st.goal_max_normal_force_n
+    fmin = cfg.grasp.force_min_n
+    sim_s = 0.0
+    if runlog is not None and runlog.t_s:
+        fmax = runlog.max_normal_force_n
+        fmin = runlog.min_active_normal_force_n
+        sim_s = runlog.t_s[-1] - runlog.t_s[0]
+        runlog.outcome = f"{scenario}: {st.state.value}" + (
+            f" ({st.error_code.value})" if st.error_code.value else "")
+        from wamqp.plotting import plot_run
+
+        plot = plot_run(runlog, cfg, args.out / f"demo-{scenario}.png",
+                        title=f"wamqp demo — {runlog.outcome}")
+    return Outcome(scenario, rep.goal_id, st.state.value, st.error_code.value, wall, sim_s,
+                   fmax, fmin, st.distance_to_goal, plot,
+                   _expected(scenario, st, fmin, fmax, cfg))
+
+
+def _summary(outcomes: list[Outcome], cfg: SceneConfig) -> str:
+    lines = ["", "wamqp demo summary "
+             f"(force window [{cfg.grasp.force_min_n:g}, {cfg.grasp.force_max_n:g}] N)",
+             f"{'scenario':<10} {'status':<36} {'wall [s]':>8} {'sim [s]':>8} "
+             f"{'max f_n [N]':>11} {'min f_n [N]':>11} {'final err':>10}  ok"]
+    for o in outcomes:
+        status = o.state + (f" ({o.error_code})" if o.error_code else "")
+        lines.append(f"{o.scenario:<10} {status:<36} {o.wall_s:8.2f} {o.sim_s:8.2f} "
+                     f"{o.max_force_n:11.2f} {o.min_force_n:11.2f} {o.final_error:10.4f}  "
+                     f"{'yes' if o.expected else 'NO'}")
+    for o in outcomes:
+        if o.plot:
+            lines.append(f"plot: {o.plot}")
+    return "\n".join(lines)
+
+
+def _raise_interrupt(signum: int, _frame: FrameType | None) -> None:
+    """SIGTERM → the same clean-up path as Ctrl-C."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="wamqp demo", description=__doc__.splitlines()[0])
+    p.add_argument("--config", default=str(default_config_path()), help="scene TOML")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
+    p.add_argument("--scenario", choices=["squeeze", "reachable", "both"], default="both")
+    p.add_argument("--realtime", action="store_true", help="real-time bridge, not lockstep")
+    p.add_argument("--port", type=int, default=None, help="loopback TCP port (default: free)")
+    p.add_argument("--goal-wait", type=float, default=300.0, metavar="S",
+                   help="give up on a goal after this long [s]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s demo: %(message)s")
+    cfg = load_config(args.config)
+    args.out.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{args.port or _free_port()}"
+    keys = wire.Keys(cfg.robot.name)
+    kids = Children(args.out)
+    session = None
+    outcomes: list[Outcome] = []
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        kids.start("daemon", ["daemon", "--config", args.config, "--listen", endpoint])
+        session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
+                                                    connect_timeout_s=60.0))
+        scen = ["squeeze", "reachable"] if args.scenario == "both" else [args.scenario]
+        for s in scen:
+            outcomes.append(run_scenario(s, cfg, args, kids, session, keys, endpoint))
+    except KeyboardInterrupt:
+        print("\nwamqp demo: interrupted; stopping the processes it started", file=sys.stderr)
+        return 130
+    except Exception as err:
+        log.exception("demo failed")
+        print(f"wamqp demo: failed: {err} (logs in {args.out})", file=sys.stderr)
+        return 1
+    finally:
+        zs.close_session(session)
+        kids.stop_all()
+        signal.signal(signal.SIGTERM, old_term)
+    print(_summary(outcomes, cfg))
+    return 0 if outcomes and all(o.expected for o in outcomes) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
