@@ -27,6 +27,7 @@ log = logging.getLogger("wamqp.daemon")
 #: the tick thread's numpy work cannot keep the Zenoh callback threads waiting
 #: for the GIL for the default 5 ms.
 SWITCH_INTERVAL_S = 0.0005
+DEFAULT_CONTROLLER = "wamqp.control.controller:Controller"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: service.state_timeout_s)")
     p.add_argument("--status-rate", type=float, default=None, metavar="HZ",
                    help="status publish rate [Hz], at least 10 (default: service.status_rate_hz)")
+    p.add_argument("--controller-factory", default=DEFAULT_CONTROLLER, metavar="MODULE:NAME",
+                   help="callable(cfg) building the controller (default: %(default)s)")
     p.add_argument("--no-planner", action="store_true",
                    help="do not load the planner: goals with obstacles get planning_unavailable")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -65,10 +68,14 @@ def load_planner(cfg: SceneConfig) -> Planner | None:
     return factory(cfg)
 
 
-def make_controller(cfg: SceneConfig) -> object:
-    from wamqp.control.controller import Controller
-
-    return Controller(cfg)
+def make_controller(cfg: SceneConfig, factory: str = "") -> object:
+    """Build the controller with ``factory`` (``"module:callable"``, called with ``cfg``)."""
+    module, _, name = (factory or DEFAULT_CONTROLLER).partition(":")
+    try:
+        build = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise WamqpError(f"cannot load {factory!r}: {err}", field="--controller-factory") from None
+    return build(cfg)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -79,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config)
         if args.status_rate is not None and args.status_rate < 10.0:
             raise WamqpError("must be at least 10 Hz", field="--status-rate")
-        controller = make_controller(cfg)
+        controller = make_controller(cfg, args.controller_factory)
         planner = None if args.no_planner else load_planner(cfg)
     except WamqpError as err:
         print(f"wamqp daemon: {err}", file=sys.stderr)

@@ -7,6 +7,7 @@ actuator lag and measurement noise override the scene's ``[sim]`` table.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import signal
@@ -23,6 +24,10 @@ from wamqp.service import zenoh_session as zs
 from wamqp.service.bridge import MAX_RATE_HZ, BridgeOptions, BridgeRunner, Plant, save_runlog
 
 log = logging.getLogger("wamqp.sim")
+
+#: Thread switch interval while the bridge runs [s] (default 5 ms would let the plant
+#: step keep the command callback waiting for the GIL).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def build_parser(prog: str, description: str) -> argparse.ArgumentParser:
@@ -47,9 +52,20 @@ def build_parser(prog: str, description: str) -> argparse.ArgumentParser:
                    help="write latency / lost / late command statistics as JSON on exit")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="how long to keep trying to reach the daemon [s]")
+    p.add_argument("--plant-factory", default=None, metavar="MODULE:NAME",
+                   help="callable(cfg) building the plant instead of this bridge's default")
     p.add_argument("-v", "--verbose", action="store_true")
     zs.add_arguments(p)
     return p
+
+
+def load_factory(spec: str) -> Callable[[SceneConfig], Plant]:
+    """``"module:callable"`` → the callable."""
+    module, _, name = spec.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise WamqpError(f"cannot load {spec!r}: {err}", field="--plant-factory") from None
 
 
 def apply_sim_overrides(cfg: SceneConfig, args: argparse.Namespace) -> SceneConfig:
@@ -76,7 +92,7 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
         cfg = apply_sim_overrides(load_config(args.config), args)
         if cfg.sim.rate_hz > MAX_RATE_HZ:
             raise WamqpError(f"must be at most {MAX_RATE_HZ:g} Hz", field="--rate")
-        plant = make_plant(cfg)
+        plant = (load_factory(args.plant_factory) if args.plant_factory else make_plant)(cfg)
     except (WamqpError, ValueError) as err:
         print(f"{prog}: {err}", file=sys.stderr)
         return 2
@@ -98,9 +114,12 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
         runner.request_stop()
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # let the command callback in promptly
     try:
         stats = runner.run()
     finally:
+        sys.setswitchinterval(old_switch)
         zs.close_session(session)
         for s, h in old.items():
             signal.signal(s, h)
