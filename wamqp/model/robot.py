@@ -134,7 +134,8 @@ class RobotModel:
     def check_planar(self, q_rad: np.ndarray) -> None:
         """Raise unless every joint moves its links in the world x–y plane only."""
         self.kinematics(q_rad)
-        off_plane = np.abs(self.data.J[2:5]).max(axis=0)
+        jac = np.asarray(self.data.J).reshape(6, self.model.nv)  # 1-D when nv == 1
+        off_plane = np.abs(jac[2:5]).max(axis=0)
         bad = np.nonzero(off_plane > 1e-9)[0]
         if bad.size:
             raise ConfigError(
@@ -158,7 +159,7 @@ class RobotModel:
         h = homog[self._capsule_slot]
         seg_a = np.matmul(h[:, :2, :], self._p0h[:, :, None])[:, :, 0]
         seg_b = np.matmul(h[:, :2, :], self._p1h[:, :, None])[:, :, 0]
-        jac = data.J
+        jac = np.asarray(data.J).reshape(6, model.nv)
         return Kinematics(q.copy(), seg_a, seg_b, jac[0:2].copy(), jac[5].copy(), self._support)
 
 

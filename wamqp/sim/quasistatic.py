@@ -44,6 +44,8 @@ class QuasiStaticSim:
         self.state = initial_equilibrium(self.solver, np.asarray(self.cfg.grasp.q_init_rad),
                                          np.asarray(self.cfg.object.pose_init))
         self.time_s = 0.0
+        #: Steps whose equilibrium residual stayed above ``accept_residual``.
+        self.unconverged_steps = 0
         self._dq_applied = np.zeros(self.n_joints)
         self._dq_measured = np.zeros(self.n_joints)
 
@@ -60,10 +62,30 @@ class QuasiStaticSim:
         prev = self.state
         q_ref = np.clip(prev.q_ref_rad + dt_s * self._dq_applied,
                         self.robot.q_min_rad, self.robot.q_max_rad)
-        self.state = self.solver.solve(q_ref, prev)
+        self.state = self._solve_bisecting(prev, q_ref, depth=0)
         self._dq_measured = (self.state.q_rad - prev.q_rad) / dt_s
         self.time_s += dt_s
         return self.state
+
+    #: Largest equilibrium residual accepted without bisecting the step [N, N·m].
+    accept_residual = 1e-7
+    #: Bisection depth limit (a step is split into at most 2**depth substeps).
+    max_depth = 6
+
+    def _solve_bisecting(self, prev: Equilibrium, q_ref: np.ndarray, depth: int) -> Equilibrium:
+        """Solve; if Newton stalls (stick/slip switching in a large step), halve the step.
+
+        The incremental friction model is path-dependent, so a failed step is redone as
+        two half steps rather than accepted with a residual force imbalance.
+        """
+        eq = self.solver.solve(q_ref, prev)
+        if eq.residual <= self.accept_residual or depth >= self.max_depth:
+            if eq.residual > self.accept_residual:
+                self.unconverged_steps += 1
+            return eq
+        mid = 0.5 * (prev.q_ref_rad + q_ref)
+        half = self._solve_bisecting(prev, mid, depth + 1)
+        return self._solve_bisecting(half, q_ref, depth + 1)
 
     def stop_joints(self) -> None:
         """Watchdog action: servo references stop where they are."""

@@ -10,6 +10,7 @@ from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
 from wamqp.control.types import Goal, RobotState, TickStatus
 from wamqp.field.fields import scale_into_limits
+from wamqp.sim.quasistatic import QuasiStaticSim
 from wamqp.sim.runlog import RunLog
 
 
@@ -43,7 +44,7 @@ def rollout(controller: Controller, plant: Plant, duration_s: float,
     log = RunLog(list(plant.link_names), cfg.grasp.force_min_n, cfg.grasp.force_max_n)
     vmax = controller.velocity_max_rad_s
     t = 0.0
-    for i in range(int(round(duration_s / dt_s))):
+    for i in range(round(duration_s / dt_s)):
         cmd = controller.step(plant.measure(t, seq=i))
         d = cmd.diagnostics
         if use_qp:
@@ -67,8 +68,6 @@ def rollout(controller: Controller, plant: Plant, duration_s: float,
 def run_goal(cfg: SceneConfig, goal: Goal, duration_s: float = 20.0, field: str | None = None,
              use_qp: bool = True, plant: Plant | None = None) -> RunLog:
     """Closed loop of one goal on the quasi-static plant (or the given ``plant``)."""
-    from wamqp.sim.quasistatic import QuasiStaticSim  # noqa: PLC0415 — avoid a cycle
-
     plant = plant if plant is not None else QuasiStaticSim(cfg)
     ctrl = Controller(cfg, robot=getattr(plant, "robot", None), field=field)
     ctrl.set_goal(goal)

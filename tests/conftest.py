@@ -1,0 +1,28 @@
+"""Shared fixtures: the default scene, its robot model and the settled initial grasp."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.robot import RobotModel, load_robot
+
+
+@pytest.fixture(scope="session")
+def cfg() -> SceneConfig:
+    return load_config(default_config_path())
+
+
+@pytest.fixture(scope="session")
+def robot(cfg: SceneConfig) -> RobotModel:
+    return load_robot(cfg)
+
+
+@pytest.fixture(scope="session")
+def grasp(cfg: SceneConfig, robot: RobotModel) -> Equilibrium:
+    """The default grasp settled in static equilibrium (preload ≈ 2.5–3.1 N per contact)."""
+    return initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
+                               np.asarray(cfg.grasp.q_init_rad),
+                               np.asarray(cfg.object.pose_init))

@@ -1,0 +1,60 @@
+"""Scene config validation: every bad key is an error that names it."""
+
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+
+from wamqp.config import default_config_path, load_config, parse_config
+from wamqp.exceptions import ConfigError
+
+
+def _base() -> dict:
+    return tomllib.loads(default_config_path().read_text())
+
+
+def _parse(data: dict):
+    return parse_config(data, base_dir=default_config_path().parent)
+
+
+def test_default_config_loads_with_units_and_two_arms() -> None:
+    cfg = load_config(default_config_path())
+    assert cfg.urdf_path.is_file()
+    assert len(cfg.grasp.q_init_rad) == 6
+    assert cfg.grasp.force_min_n < cfg.grasp.force_desired_n < cfg.grasp.force_max_n
+    assert cfg.dt_s == pytest.approx(1.0 / cfg.controller.rate_hz)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda d: d["controller"].update(gain=1.0), "controller.gain"),
+        (lambda d: d.update(bogus_table={}), "bogus_table"),
+        (lambda d: d["grasp"].update(q_init_rad=[0.1] * 5), "grasp.q_init_rad"),
+        (lambda d: d["object"].update(radius_m=float("nan")), "object.radius_m"),
+        (lambda d: d["object"].update(pose_init=[0.0, 0.3]), "object"),
+        (lambda d: d["contacts"].update(links=["a_link2", "no_such_link"]), "contacts.links.1"),
+        (lambda d: d["robot"].update(velocity_max_rad_s=5.0), "robot.velocity_max_rad_s"),
+        (lambda d: d["grasp"].update(force_min_n=30.0), "grasp"),
+        (lambda d: d["grasp"].update(q_init_rad=[3.5, 0, 0, 0, 0, 0]), "grasp.q_init_rad"),
+        (lambda d: d["robot"].update(urdf="missing.urdf"), "robot.urdf"),
+        (lambda d: d["controller"].update(rho_low=0.95), "controller"),
+    ],
+)
+def test_bad_config_names_the_key(mutate, field: str) -> None:
+    data = _base()
+    mutate(data)
+    with pytest.raises(ConfigError) as err:
+        _parse(data)
+    assert err.value.field is not None
+    assert err.value.field.startswith(field), err.value.field
+
+
+def test_not_toml_and_missing_file(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[robot\nname=")
+    with pytest.raises(ConfigError, match="TOML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "nope.toml")

@@ -1,0 +1,81 @@
+"""The per-tick QP: constraints hold, solvers agree, recovery from a disturbed force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wamqp.control.controller import Controller
+from wamqp.control.types import Mode, RobotState, TickStatus
+from wamqp.scenarios import reachable_object_goal, squeeze_goal
+from wamqp.sim.quasistatic import QuasiStaticSim
+
+
+def _ticks(cfg, robot, goal, n: int):
+    """Yield (controller, command) for n closed-loop ticks on the quasi-static plant."""
+    sim = QuasiStaticSim(cfg, robot=robot)
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(goal)
+    for i in range(n):
+        cmd = ctrl.step(sim.measure(i * ctrl.dt_s, seq=i))
+        yield ctrl, cmd
+        sim.step(cmd.dq_rad_s, ctrl.dt_s)
+
+
+@pytest.mark.parametrize("which", ["reach", "squeeze"])
+def test_solution_satisfies_constraints_and_solvers_agree(cfg, robot, which) -> None:
+    goal = reachable_object_goal(cfg, robot=robot) if which == "reach" else squeeze_goal(cfg, robot)
+    compared = 0
+    for i, (ctrl, cmd) in enumerate(_ticks(cfg, robot, goal, 400)):
+        if cmd.diagnostics.status != TickStatus.OK or i % 40:
+            continue
+        qp = ctrl.qp
+        ref = qp.solve()
+        assert qp.violation(ref.dq_rad_s, ref.force_slack_n, ref.lyapunov_slack) < 1e-6
+        for backend in ("daqp", "clarabel"):
+            other = qp.solve_qpsolvers(backend)
+            np.testing.assert_allclose(other.dq_rad_s, ref.dq_rad_s, atol=2e-5)
+            assert other.lyapunov_slack == pytest.approx(ref.lyapunov_slack, abs=2e-5)
+        compared += 1
+    assert compared >= 5
+
+
+def test_recovers_when_a_force_is_already_outside_the_window(cfg, robot, grasp) -> None:
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    forces = grasp.forces_n.copy()
+    forces[2, 0] = 40.0  # a disturbance has pushed a_link3 far above f_max = 25 N
+    state = RobotState(0.0, grasp.q_rad, object_pose=grasp.object_pose, contact_forces_n=forces)
+    cmd = ctrl.step(state)
+    assert cmd.mode == Mode.MOVE and np.all(np.isfinite(cmd.dq_rad_s))
+    pred = cmd.diagnostics.predicted_forces_n
+    assert pred[2, 0] < 40.0 - 0.1  # the QP actively unloads the over-pressed contact
+    assert cmd.diagnostics.force_slack_max_n > 0.0
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"q_rad": np.array([np.nan, 0, 0, 0, 0, 0.0])},
+        {"q_rad": np.zeros(5)},
+        {"object_pose": np.array([0.0, np.inf, 0.0])},
+        {"contact_forces_n": np.zeros((6, 3))},
+        {"effort_nm": np.full(6, np.nan)},
+    ],
+)
+def test_hold_on_untrustworthy_input(cfg, robot, grasp, bad) -> None:
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    fields = {"q_rad": grasp.q_rad, "object_pose": grasp.object_pose} | bad
+    cmd = ctrl.step(RobotState(0.0, **fields))
+    assert cmd.mode == Mode.HOLD and cmd.diagnostics.status == TickStatus.BAD_INPUT
+    assert np.all(cmd.dq_rad_s == 0.0)
+    # and the next good state is served normally
+    good = ctrl.step(RobotState(0.002, grasp.q_rad, object_pose=grasp.object_pose,
+                                contact_forces_n=grasp.forces_n))
+    assert good.diagnostics.status == TickStatus.OK and np.any(good.dq_rad_s != 0.0)
+
+
+def test_velocity_and_position_limits_hold(cfg, robot) -> None:
+    for ctrl, cmd in _ticks(cfg, robot, reachable_object_goal(cfg, robot=robot), 200):
+        assert np.all(np.abs(cmd.dq_rad_s) <= ctrl.velocity_max_rad_s + 1e-9)
