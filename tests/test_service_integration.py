@@ -400,3 +400,60 @@ def test_daemon_shuts_down_cleanly_on_sigint(running: Rig) -> None:
     assert time.monotonic() - t0 < 5.0
     log = running.daemon.log()
     assert "daemon stopped" in log
+
+
+# ------------------------------------------------------------------------- planner hook
+
+
+def test_planner_hook_tracks_waypoints_in_turn(tmp_path: Path) -> None:
+    """A daemon built with a planner callable executes its waypoints one after another.
+
+    The daemon runs in this process (to plug in a stand-in planner); the bridge is a
+    real ``wamqp sim --lockstep`` process.
+    """
+    from wamqp.control.controller import Controller
+    from wamqp.control.types import Goal
+    from wamqp.exceptions import PlanningError
+    from wamqp.service.daemon import Daemon, DaemonOptions
+
+    calls: list[tuple[object, Goal, list[dict]]] = []
+
+    def planner(start: object, goal: Goal, obstacles: list[dict]) -> list[Goal]:
+        calls.append((start, goal, obstacles))
+        if obstacles[0]["radius_m"] > 1.0:
+            raise PlanningError("no route around a 1 m disc")
+        mid = scenarios.reachable_object_goal(CFG, distance_m=0.0125)
+        return [mid, goal]
+
+    r = Rig(tmp_path)
+    session = zs.open_session(zs.SessionOptions(mode="peer", listen=[r.endpoint]))
+    daemon = Daemon(CFG, Controller(CFG), session,
+                    DaemonOptions.from_config(CFG, state_timeout_s=STATE_TIMEOUT_S), planner)
+    events: list[dict] = []
+    try:
+        daemon.start()
+        r.start_bridge()
+        r.connect()
+        sub = r.session.declare_subscriber(
+            KEYS.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
+        r.wait_ready()
+        disc = {"shape": "disc", "center_m": [0.4, 0.4], "radius_m": 0.05}
+        ok, rep = r.goal(id="planned", object=reachable(), obstacles=[disc], timeout_s=300)
+        assert ok, rep
+        end = r.wait_terminal("planned", 100)
+        assert end.state is wire.GoalState.SUCCEEDED, end
+        assert end.waypoints == 2 and end.waypoint == 1
+        assert calls and calls[0][2] == [disc] and calls[0][0] is not None
+        assert any(e["code"] == "waypoint_reached" and e.get("goal_id") == "planned"
+                   for e in events), events
+        ok, rep = r.goal(id="unplannable", object=reachable(),
+                         obstacles=[{**disc, "radius_m": 2.0}])
+        assert ok, rep
+        end = r.wait_terminal("unplannable", 30)
+        assert end.state is wire.GoalState.ABORTED
+        assert end.error_code is wire.ErrorCode.PLANNING_FAILED
+        sub.undeclare()
+    finally:
+        daemon.stop()
+        r.close()
+        zs.close_session(session)
