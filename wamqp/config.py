@@ -184,6 +184,47 @@ class SimConfig(_Strict):
     seed: int = 0
 
 
+class MujocoConfig(_Strict):
+    """The MuJoCo plant's own parameters: the ``[mujoco]`` table. Units in the names."""
+
+    #: Physics timestep [s]; a bridge tick is split into ``round(dt/timestep)`` steps.
+    timestep_s: float = Field(5e-4, gt=0.0)
+    #: Servo stiffness [N·m/rad] (one value or one per joint); None: the scene's
+    #: ``robot.joint_stiffness_nm_per_rad``.
+    servo_kp_nm_per_rad: float | list[float] | None = None
+    #: Servo damping [N·m·s/rad]; None: ``2 ζ √(k_p M_jj(q_init))`` per joint.
+    servo_kd_nms_per_rad: float | list[float] | None = None
+    #: Damping ratio ζ of the default servo damping.
+    servo_damping_ratio: float = Field(1.0, gt=0.0)
+    #: Torque limits [N·m]; None: the URDF ``effort`` limits.
+    torque_limits_nm: list[float] | None = None
+    #: Time constant of the first-order ramp of the velocity command [s]; the scene's
+    #: ``sim.actuator_lag_s`` is used instead when larger.
+    command_ramp_s: float = Field(0.02, gt=0.0)
+    #: Object mass [kg]; its inertia is the uniform disc's ``½ m R²``.
+    object_mass_kg: float = Field(0.5, gt=0.0)
+    #: Viscous damping of the object to the ground [N·s/m] and [N·m·s/rad].
+    object_damping_n_s_per_m: float = Field(5.0, ge=0.0)
+    object_damping_nm_s_per_rad: float = Field(0.05, ge=0.0)
+    #: Constant solver impedance d of the contacts (``solimp = (d, d, …)``), in (0, 1).
+    contact_impedance: float = Field(0.9, gt=0.0, lt=1.0)
+    #: Damping ratio ζ of the normal contact damping on the object's mass.
+    contact_damping_ratio: float = Field(1.0, ge=0.0)
+    #: MuJoCo ``impratio``: friction-to-normal constraint stiffness; larger sticks harder.
+    impratio: float = Field(200.0, gt=0.0)
+    #: Settling time of :meth:`MujocoPlant.reset` [s].
+    settle_s: float = Field(0.5, ge=0.0)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> MujocoConfig:
+        """Read the ``[mujoco]`` table of a TOML file (missing table: all defaults)."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (FileNotFoundError, tomllib.TOMLDecodeError) as err:
+            raise ConfigError(str(err), field=str(path)) from None
+        return cls.model_validate(data.get("mujoco", {}))
+
+
 class ServiceConfig(_Strict):
     """Zenoh endpoints and daemon timings."""
 
@@ -208,6 +249,7 @@ class SceneConfig(_Strict):
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
     service: ServiceConfig = Field(default_factory=ServiceConfig)
+    mujoco: MujocoConfig = Field(default_factory=MujocoConfig)
     #: Obstacles in the task plane (planner issue); free-form tables validated there.
     obstacles: list[dict] = Field(default_factory=list)
     #: Directory the relative paths are resolved against (set by the loader).
