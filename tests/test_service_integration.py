@@ -274,8 +274,14 @@ def test_cancel_and_preemption(running: Rig) -> None:
     assert not ok and rep["error_code"] == "unknown_goal" and rep["field"] == "id"
     ok, rep = running.query(KEYS.cancel, b'{"id": "nope"}')
     assert not ok and rep["error_code"] == "unknown_goal"
+    # a goal that cannot make it in time ends goal_tolerance_violated
+    ok, rep = running.goal(id="hurried", object=reachable(), timeout_s=0.2)
+    assert ok, rep
+    st = running.wait_terminal("hurried", 30)
+    assert st.state is wire.GoalState.ABORTED
+    assert st.error_code is wire.ErrorCode.GOAL_TOLERANCE_VIOLATED, st
     # every accepted goal is accounted for, in a terminal state
-    for gid in ("first", "second"):
+    for gid in ("first", "second", "hurried"):
         assert running.status(gid).state.terminal
     assert running.status().bridge is wire.BridgeHealth.ALIVE
 

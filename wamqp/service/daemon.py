@@ -121,6 +121,7 @@ class GoalRecord:
     start_stamp_s: float | None = None
     end_mono: float | None = None
     solver_failures: int = 0
+    bad_input_ticks: int = 0
     distance: float = 0.0
     max_force_n: float = 0.0
 
@@ -673,6 +674,12 @@ class Daemon:
             self._event(Level.INFO, "goal_executing",
                         f"executing ({len(rec.waypoints)} waypoint(s))", rec.goal_id)
         st = diag.status
+        if (st is not TickStatus.AT_GOAL and rec.start_stamp_s is not None
+                and state.stamp_s - rec.start_stamp_s > rec.timeout_s):
+            self._finish(rec, GoalState.ABORTED, ErrorCode.GOAL_TOLERANCE_VIOLATED,
+                         f"not within tolerance after {rec.timeout_s:g} s "
+                         f"(distance {rec.distance:.4g})")
+            return
         if st is TickStatus.SOLVER_FAILURE:
             rec.solver_failures += 1
             if rec.solver_failures == 1:
@@ -683,6 +690,8 @@ class Daemon:
                              f"{rec.solver_failures} consecutive failed solves: {diag.reason}")
             return
         rec.solver_failures = 0
+        if st is not TickStatus.BAD_INPUT:
+            rec.bad_input_ticks = 0
         if math.isfinite(diag.distance_to_goal):
             rec.distance = float(diag.distance_to_goal)
         fmax = self.cfg.grasp.force_max_n * self.opts.force_abort_factor
@@ -715,13 +724,11 @@ class Daemon:
             self._finish(rec, GoalState.ABORTED, ErrorCode.INTERNAL_ERROR,
                          "controller has no goal")
         elif st is TickStatus.BAD_INPUT:
-            self._event(Level.WARNING, "bad_input", diag.reason or "controller rejected the state",
-                        rec.goal_id)
-        elif (rec.start_stamp_s is not None
-              and state.stamp_s - rec.start_stamp_s > rec.timeout_s):
-            self._finish(rec, GoalState.ABORTED, ErrorCode.GOAL_TOLERANCE_VIOLATED,
-                         f"not within tolerance after {rec.timeout_s:g} s "
-                         f"(distance {diag.distance_to_goal:.4g})")
+            rec.bad_input_ticks += 1
+            if rec.bad_input_ticks == 1:  # once per episode, not once per tick
+                self._event(Level.WARNING, "bad_input",
+                            diag.reason or "controller rejected the state; holding", rec.goal_id)
+            return
 
     # ------------------------------------------------------------------ output
 
