@@ -275,7 +275,7 @@ class BridgeRunner:
                 self._stop.wait(delay)
             else:
                 self.stats.overruns += 1
-                if delay < -10 * self.dt_s:  # far behind: resynchronise, do not burst
+                if delay < -0.5 * self.dt_s:  # behind: resynchronise, never burst states
                     next_t = time.monotonic()
             now = time.monotonic()
             self._watchdog(now)

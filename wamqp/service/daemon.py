@@ -29,7 +29,7 @@ import math
 import threading
 import time
 import uuid
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -194,7 +194,8 @@ class Daemon:
         # last tick
         self._last_diag: Diagnostics | None = None
         self._cmd_seq = itertools.count()
-        self._tick_times: deque[float] = deque(maxlen=10000)
+        self._tick_times = np.zeros(10000)  # ring buffer of recent tick times [s]
+        self._p99_cache: tuple[float, float] = (0.0, 0.0)  # (computed at, value)
         self._tick_count = 0
         self._tick_sum = 0.0
         self._tick_max = 0.0
@@ -651,7 +652,7 @@ class Daemon:
 
     def _record_tick(self, dt: float, diag: Diagnostics) -> None:
         self._last_diag = diag
-        self._tick_times.append(dt)
+        self._tick_times[self._tick_count % self._tick_times.size] = dt
         self._tick_count += 1
         self._tick_sum += dt
         self._tick_max = max(self._tick_max, dt)
@@ -785,12 +786,17 @@ class Daemon:
             self._stop.wait(delay)
 
     def _tick_stats(self) -> wire.TickStats:
-        times = np.fromiter(self._tick_times, dtype=float)
+        """Tick statistics; the p99 (≈ 0.3 ms to compute) is refreshed at most once a
+        second so that status messages do not hold the controller lock for long."""
+        now = time.monotonic()
+        if now - self._p99_cache[0] > 1.0 or self._tick_count < 100:
+            n = min(self._tick_count, self._tick_times.size)
+            p99 = float(np.percentile(self._tick_times[:n], 99)) if n else 0.0
+            self._p99_cache = (now, p99)
         return wire.TickStats(
             count=self._tick_count,
             mean_s=self._tick_sum / self._tick_count if self._tick_count else 0.0,
-            p99_s=float(np.percentile(times, 99)) if times.size else 0.0,
-            max_s=self._tick_max, overruns=self._overruns,
+            p99_s=self._p99_cache[1], max_s=self._tick_max, overruns=self._overruns,
         )
 
     def _status_msg(self, rec: GoalRecord | None) -> wire.StatusMsg:
