@@ -363,10 +363,14 @@ class Daemon:
 
         Must hold ``self._lock``.
         """
+        validate = getattr(self.controller, "validate_goal", None)
         previous = self.controller.goal
         try:
             for g in goals:
-                self.controller.set_goal(g)
+                if validate is not None:
+                    validate(g)  # side-effect free, when the controller offers it
+                else:
+                    self.controller.set_goal(g)
         except WamqpError as err:
             wname = None
             if err.field:
@@ -377,10 +381,11 @@ class Daemon:
             msg = str(err).removeprefix(f"{err.field}: ") if err.field else str(err)
             raise _QueryError(code, msg, wname or "<goal>") from None
         finally:
-            if previous is not None:
-                self.controller.set_goal(previous)
-            else:
-                self.controller.clear_goal()
+            if validate is None:
+                if previous is not None:
+                    self.controller.set_goal(previous)
+                else:
+                    self.controller.clear_goal()
 
     def _handle_goal(self, query: zenoh.Query) -> bytes:
         req = self._decode_request(wire.GoalRequest, query, ErrorCode.INVALID_GOAL)
