@@ -20,6 +20,12 @@ def _normal(log) -> np.ndarray:
     return np.asarray(log.forces_n)[:, :, 0]
 
 
+def _reversal_fraction(log) -> float:  # noqa: ANN001
+    """Share of ticks whose command points against the previous one (chatter)."""
+    dq = np.asarray(log.dq_rad_s)
+    return float(np.mean(np.einsum("ij,ij->i", dq[1:], dq[:-1]) < 0.0))
+
+
 def test_naive_field_jams_on_the_squeeze_goal(cfg, robot) -> None:
     goal = squeeze_goal(cfg, robot)
     log = run_goal(cfg, goal, duration_s=2.0, field="naive", use_qp=False,
@@ -39,6 +45,8 @@ def test_qp_controller_keeps_forces_and_reports_stall(cfg, robot) -> None:
     assert fn.max() <= cfg.grasp.force_max_n
     assert fn[:, touching].min() >= cfg.grasp.force_min_n
     assert np.abs(log.q_rad[-1] - goal.q_rad).max() > 0.05  # it did not force its way there
+    # near a jam the field fades its correction instead of chattering between ticks
+    assert _reversal_fraction(log) < 0.05
 
 
 @pytest.mark.parametrize("distance_m", [0.02, 0.03])
@@ -53,3 +61,4 @@ def test_reachable_goal_is_reached_with_forces_in_window(cfg, robot, distance_m)
     touching = fn[0] > 0
     assert fn.max() <= cfg.grasp.force_max_n
     assert fn[:, touching].min() >= cfg.grasp.force_min_n
+    assert _reversal_fraction(log) < 0.05

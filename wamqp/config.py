@@ -135,10 +135,13 @@ class ControllerConfig(_Strict):
     #: Damping of the pseudo-inverse near singular ``M W⁻¹ Mᵀ``.
     pinv_damping: NonNegative = 1e-6
     #: Weight of the preload regulator ``½ w_f ‖f_n⁺ − f_d‖²`` [1/N²].
-    force_regulation_weight: NonNegative = 1e-3
+    force_regulation_weight: NonNegative = 0.5
     #: The QP keeps predicted forces this far inside the window, so the first-order
     #: prediction error of one tick cannot carry the true force across it [N].
     force_window_margin_n: NonNegative = 0.25
+    #: Rate γ_f of the discrete force barriers [1/s]: each tick may close at most
+    #: γ_f·dt of the distance to a window edge. ≥ rate_hz means the plain window.
+    force_barrier_rate_per_s: Positive = 50.0
     #: Tikhonov term ε in ``½ε‖q̇‖²``.
     velocity_regularization: NonNegative = 1e-6
     #: Friction safety factor: ``μ_s = (1 − ε_μ) μ``.

@@ -67,6 +67,7 @@ class Controller:
             contact_velocity_max_m_s=c.contact_velocity_max_m_s,
             object_twist_max=tuple(c.object_twist_max),
             decay_per_s=c.decay_per_s,
+            force_barrier_gain=min(1.0, c.force_barrier_rate_per_s / c.rate_hz),
             force_regulation_weight=c.force_regulation_weight,
             velocity_regularization=c.velocity_regularization,
             force_slack_weight=c.force_slack_weight,

@@ -4,13 +4,18 @@ Decision ``x = (q̇ ∈ Rⁿ, s ∈ R^k, s_V)``: one slack [N] per *candidate* c
 Lyapunov slack [rad/s]. With ``f⁺ = f + dt F q̇`` the predicted contact forces::
 
     min  ½‖q̇ − u‖²_W + ½ w_f Σ (f⁺_n − f_d)² + ½ε‖q̇‖² + Σ (c_f s + ½ s²) + c_V s_V + ½ s_V²
-    s.t. f⁺_n + s ≥ f_min,  f⁺_n − s ≤ f_max                 (normal window, soft)
-         ±f⁺_t − μ_s f⁺_n − s ≤ 0                            (friction cone, rolling, soft)
+    s.t. h⁺ ≥ (1 − β) h − s  for each force margin h of       (discrete barrier, soft)
+             h ∈ {f_n − f_min,  f_max − f_n,  μ_s f_n ∓ f_t}  (window; friction cone, rolling)
          |(J_i − G_iᵀM) q̇| ≤ v_c                              (deformation rate; normal only
                                                                for sliding contacts)
          (aᵀq̇ + γV)/‖a‖ ≤ s_V                                 (convergence, soft)
          |M q̇| ≤ v_o,max                                      (object twist)
          lb ≤ q̇ ≤ ub,  s, s_V ≥ 0                             (velocity + position limits)
+
+with ``h⁺`` the margin at the predicted forces and ``β = γ_f dt ∈ (0, 1]``: a force
+approaches an edge of its window geometrically (and returns from outside it the same
+way) instead of being slammed onto the edge in one tick and bounced back the next,
+which is what makes a one-step prediction chatter. ``β = 1`` is the plain window.
 
 ``q̇ = 0`` is always feasible (``lb ≤ 0 ≤ ub`` by construction, slacks absorb any force
 already out of the window) so the controller can always recover. The shape is fixed
@@ -63,6 +68,8 @@ class QPParams:
     contact_velocity_max_m_s: float
     object_twist_max: tuple[float, float, float]
     decay_per_s: float
+    #: β = γ_f dt of the force barrier rows (1: plain one-step window).
+    force_barrier_gain: float
     force_regulation_weight: float
     velocity_regularization: float
     force_slack_weight: float
@@ -135,23 +142,24 @@ class GraspQP:
             mu = p.friction_mu_safe
             base = 6 * idx
             col = n + idx
-            # normal window
+            beta = p.force_barrier_gain
+            # normal window as barriers: Δh ≥ −β h − s for h = f_n − f_min and f_max − f_n
             C[base, :n] = dt * Fn
             C[base, col] = 1.0
-            lo[base] = p.force_min_n - fn
+            lo[base] = -beta * (fn - p.force_min_n)
             C[base + 1, :n] = dt * Fn
             C[base + 1, col] = -1.0
-            up[base + 1] = p.force_max_n - fn
+            up[base + 1] = beta * (p.force_max_n - fn)
             # friction cone (rolling contacts only; a sliding one sits on its edge)
             roll = ~d.sliding
             r_idx, r_base, r_col = idx[roll], base[roll], col[roll]
             if r_idx.size:
                 C[r_base + 2, :n] = dt * (Ft[roll] - mu * Fn[roll])
                 C[r_base + 2, r_col] = -1.0
-                up[r_base + 2] = mu * fn[roll] - ft[roll]
+                up[r_base + 2] = beta * (mu * fn[roll] - ft[roll])
                 C[r_base + 3, :n] = dt * (-Ft[roll] - mu * Fn[roll])
                 C[r_base + 3, r_col] = -1.0
-                up[r_base + 3] = mu * fn[roll] + ft[roll]
+                up[r_base + 3] = beta * (mu * fn[roll] + ft[roll])
                 C[r_base + 5, :n] = d.D[1::2][roll]
                 lo[r_base + 5] = -p.contact_velocity_max_m_s
                 up[r_base + 5] = p.contact_velocity_max_m_s

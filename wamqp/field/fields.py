@@ -12,7 +12,12 @@ motion-inducing direction ``d = P_m W⁻¹ a`` just enough to keep the decrease:
 
     u = u_ref − λ d,    λ = max(0, (aᵀu_ref + γV) / aᵀd)
 
-``aᵀd = ‖P_m W⁻¹a‖²_W ≥ 0``. For object goals ``W⁻¹a ∈ range(W⁻¹Mᵀ)`` already, so
+``aᵀd = ‖P_m W⁻¹a‖²_W ≥ 0``. Near a jam ``aᵀd → 0`` and λ would blow up (a huge,
+sign-flipping velocity the QP can only clip): the correction is capped at
+``κ k‖a‖`` — κ times the naive field's speed: beyond it λ is replaced by
+``λ_max²/λ`` (continuous, and vanishing when the demand is hopeless) and the field
+reports that motion-inducing progress at rate γ is not available; the QP's
+Lyapunov slack then measures the stall. For object goals ``W⁻¹a ∈ range(W⁻¹Mᵀ)`` already, so
 ``d = W⁻¹a`` as in the paper's reconstruction; for joint goals the projection keeps
 the correction in the motion-inducing set (we never add squeeze to make progress).
 Then ``V̇ = aᵀu ≤ −γV`` whenever ``aᵀd > 0``, and ``λ ∝ V`` vanishes at the goal. When
@@ -69,8 +74,9 @@ def perturbed_field(
     rho_low: float,
     rho_high: float,
     pinv_damping: float,
+    correction_cap: float = 3.0,
 ) -> FieldOutput:
-    """The jamming-aware field of the module docstring."""
+    """The jamming-aware field of the module docstring (κ = ``correction_cap``)."""
     u0 = -gain_per_s * a
     P_m = weighted_pinv(M, W, pinv_damping) @ M
     u0m = P_m @ u0
@@ -81,10 +87,16 @@ def perturbed_field(
     ad = float(a @ d)
     need = float(a @ u_ref) + decay_per_s * V
     scale = max(float(a @ a), 1e-300)
-    if ad > 1e-12 * scale:
+    d_norm = float(np.linalg.norm(d))
+    if ad > 1e-12 * scale and d_norm > 0.0:
         lam = max(0.0, need / ad)
+        lam_max = correction_cap * gain_per_s * np.sqrt(scale) / d_norm
+        possible = lam <= lam_max
+        if not possible:
+            # Fade rather than saturate: λ_max²/λ is continuous at the cap and → 0 for a
+            # hopeless demand, so a jam gives a small, smooth velocity, not a chattering one.
+            lam = lam_max * lam_max / lam
         correction = -lam * d
-        possible = True
     else:
         lam, correction, possible = 0.0, np.zeros_like(a), need <= 0.0
     return FieldOutput(u_ref + correction, u0, rho, lam, correction, possible)
