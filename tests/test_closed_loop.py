@@ -20,7 +20,7 @@ def _normal(log) -> np.ndarray:
     return np.asarray(log.forces_n)[:, :, 0]
 
 
-def _reversal_fraction(log) -> float:  # noqa: ANN001
+def _reversal_fraction(log) -> float:
     """Share of ticks whose command points against the previous one (chatter)."""
     dq = np.asarray(log.dq_rad_s)
     return float(np.mean(np.einsum("ij,ij->i", dq[1:], dq[:-1]) < 0.0))
