@@ -1,0 +1,350 @@
+"""``plan(cfg, goal, obstacles, budget_s, seed) -> Plan``: waypoints around obstacles.
+
+Pipeline:
+
+1. validate the obstacles (:func:`~wamqp.planner.obstacles.parse_obstacles`), the goal
+   (the controller's own checks) and the start state (clearance ≥ ``d_safe``);
+   an object goal within ``d_safe`` of an obstacle fails at once;
+2. grow a closed-loop RRT (:mod:`wamqp.planner.rrt`) on the planning model
+   (controller and plant at ``rate_hz``) with the inflated margin
+   ``d_safe + plan_margin`` — the margin absorbs the small differences between a
+   reset-per-edge rollout and the daemon's continuous controller;
+3. **shortcut** the root→goal path: from the current state, re-run the controller
+   toward the waypoint of the farthest later node first; the first one reached
+   replaces the waypoints in between (a bounded number of attempts, so the result
+   does not depend on CPU speed);
+4. the waypoints are the tracked goals of the chain (the last one is the final goal
+   with its own tolerances); the daemon tracks them in turn, switching on
+   ``AT_GOAL`` (``V_k ≤ ε_k`` in the tolerance sense).
+
+:func:`execute` runs a waypoint list the way the daemon does (one controller, not
+reset between waypoints) and reports clearance and forces at every tick.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from wamqp.config import SceneConfig
+from wamqp.control.controller import Controller
+from wamqp.control.types import Goal, RobotState
+from wamqp.exceptions import PlanningError
+from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.robot import RobotModel, load_robot
+from wamqp.planner.obstacles import (
+    DiscObstacle,
+    Obstacle,
+    PolygonObstacle,
+    disc_obstacle_distance,
+    parse_obstacle,
+)
+from wamqp.planner.rollout import EdgeResult, EdgeRunner, planning_config
+from wamqp.planner.rrt import ClosedLoopRRT, Node, RRTOptions, Tree
+from wamqp.planner.validity import StateChecker
+from wamqp.scenarios import free_direction
+from wamqp.sim.runlog import RunLog
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Planner parameters (m, s, Hz)."""
+
+    #: Clearance every executed state must keep [m].
+    d_safe_m: float = 0.003
+    #: Extra clearance required while planning [m].
+    plan_margin_m: float = 0.002
+    #: Controller and plant rate of the planning rollouts [Hz].
+    rate_hz: float = 50.0
+    #: Lyapunov slack above ``stall_slack_rad_s`` this long ends an edge [s].
+    no_progress_s: float = 0.1
+    #: Controller runs tried while shortcutting.
+    shortcut_attempts: int = 4
+    #: Horizon of one shortcut / execution segment [s].
+    segment_horizon_s: float = 6.0
+    rrt: RRTOptions = field(default_factory=RRTOptions)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PlannerOptions:
+        """From a ``[planner]`` table: top-level keys plus an optional ``rrt`` sub-table."""
+        data = dict(data)
+        rrt = data.pop("rrt", {})
+        if "sample_y_range_m" in rrt:
+            rrt["sample_y_range_m"] = tuple(rrt["sample_y_range_m"])
+        return cls(**data, rrt=RRTOptions(**rrt))
+
+
+@dataclass
+class Segment:
+    """One waypoint edge: track ``goal`` from ``start`` for ``ticks`` ticks → ``end``."""
+
+    start: Equilibrium
+    goal: Goal
+    ticks: int
+    end: Equilibrium
+    trace: np.ndarray  # object poses along the segment (ticks+1, 3)
+
+
+@dataclass
+class Plan:
+    """A planned route: waypoints to track in turn, with what produced them."""
+
+    waypoints: list[Goal]
+    segments: list[Segment]
+    tree: Tree
+    start: Equilibrium
+    obstacles: list[Obstacle]
+    options: PlannerOptions
+    planning_cfg: SceneConfig
+    seed: int
+    plan_time_s: float
+    search_time_s: float
+    rollouts: int
+    ticks: int
+
+    @property
+    def path_length_m(self) -> float:
+        """Length of the object's path over the segments [m] (position only)."""
+        total = 0.0
+        for s in self.segments:
+            total += float(np.linalg.norm(np.diff(s.trace[:, :2], axis=0), axis=1).sum())
+        return total
+
+    def signature(self) -> list[tuple[list[float], int]]:
+        """Waypoint poses and tick counts: equal for equal plans (determinism tests)."""
+        return [([float(v) for v in s.goal.object_pose], s.ticks)  # type: ignore[union-attr]
+                for s in self.segments]
+
+
+def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
+                           state: RobotState | None) -> Equilibrium:
+    """A plant state for planning from a bridge measurement (or the initial grasp).
+
+    Servo references ``q_ref = q + τ / K_θ`` when efforts are measured, else ``q``;
+    the object settles in static equilibrium from the measured pose (tangential
+    springs start relaxed — the measurement does not carry them).
+    """
+    solver = StaticSolver(robot, contact_law(cfg))
+    if state is None:
+        return initial_equilibrium(solver, np.asarray(cfg.grasp.q_init_rad),
+                                   np.asarray(cfg.object.pose_init))
+    q = np.asarray(state.q_rad, dtype=float)
+    q_ref = q if state.effort_nm is None else \
+        q + np.asarray(state.effort_nm, dtype=float) / cfg.robot.joint_stiffness_nm_per_rad
+    pose = np.asarray(state.object_pose if state.object_pose is not None
+                      else cfg.object.pose_init, dtype=float)
+    return solver.solve(q_ref, None, q0=q, pose0=pose)
+
+
+def _failure(t0: float, why: str) -> PlanningError:
+    return PlanningError(
+        f"no jamming-free collision-free path found in {time.perf_counter() - t0:.1f} s: {why}")
+
+
+def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obstacle],
+         budget_s: float = 5.0, seed: int = 0, start: Equilibrium | None = None,
+         options: PlannerOptions | None = None) -> Plan:
+    """Plan waypoints from ``start`` (default: the initial grasp) to ``goal``.
+
+    Raises :class:`PlanningError` ("no jamming-free collision-free path found in T s")
+    when the budget runs out or the goal is blocked, and
+    :class:`~wamqp.exceptions.InvalidGoalError` / ``ConfigError`` for bad input.
+    """
+    t0 = time.perf_counter()
+    opt = options or PlannerOptions()
+    obs_list: list[Obstacle] = [
+        o if isinstance(o, DiscObstacle | PolygonObstacle) else parse_obstacle(o, f"obstacles.{i}")
+        for i, o in enumerate(obstacles)]
+    pcfg = planning_config(cfg, opt.rate_hz)
+    robot = load_robot(pcfg)
+    Controller(pcfg, robot=robot).set_goal(goal)  # the controller's own goal checks
+    if goal.object_pose is None:
+        raise PlanningError("the planner needs an object goal (object pose)", field="object")
+    goal_pose = np.asarray(goal.object_pose, dtype=float)
+    for i, ob in enumerate(obs_list):
+        d = disc_obstacle_distance(goal_pose[:2], cfg.object.radius_m, ob)
+        if d < opt.d_safe_m:
+            raise _failure(t0, f"the goal object pose is {d * 1e3:.1f} mm from obstacle {i} "
+                               f"(d_safe {opt.d_safe_m * 1e3:.1f} mm)")
+    if start is None:
+        start = start_from_robot_state(pcfg, robot, None)
+    grasp = start.forces_n[:, 0] >= pcfg.grasp.force_min_n
+    exec_checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m, grasp)
+    v = exec_checker.check(start)
+    if not v.ok:
+        raise _failure(t0, f"the start state is invalid ({v.reason})")
+    checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m + opt.plan_margin_m, grasp)
+    runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s)
+    twist = free_direction(pcfg, robot)
+    slope = float(twist[2] / twist[0]) if abs(twist[0]) > 1e-9 else 0.0
+    rrt = ClosedLoopRRT(runner, opt.rrt, slope)
+    tree = rrt.search(start, goal, budget_s, seed, t_start=t0)
+    t_search = time.perf_counter() - t0
+    assert tree.goal_index is not None
+    path = tree.path(tree.goal_index)
+    segments = _shortcut(runner, path, opt)
+    return Plan(
+        waypoints=[s.goal for s in segments], segments=segments, tree=tree, start=start,
+        obstacles=obs_list, options=opt, planning_cfg=pcfg, seed=seed,
+        plan_time_s=time.perf_counter() - t0, search_time_s=t_search,
+        rollouts=runner.rollouts, ticks=runner.ticks,
+    )
+
+
+def _tree_segments(path: list[Node]) -> list[Segment]:
+    out = []
+    for a, b in itertools.pairwise(path):
+        assert b.goal is not None
+        out.append(Segment(a.state, b.goal, b.ticks, b.state, b.trace))
+    return out
+
+
+def _segment(start: Equilibrium, goal: Goal, res: EdgeResult) -> Segment:
+    return Segment(start, goal, res.ticks, res.end,
+                   np.array([s.object_pose for s in res.states]))
+
+
+def _shortcut(runner: EdgeRunner, path: list[Node], opt: PlannerOptions) -> list[Segment]:
+    """Greedy shortcutting (module docstring, step 3); falls back to the tree's edges."""
+    fallback = _tree_segments(path)
+    m = len(path) - 1
+    horizon = max(1, round(opt.segment_horizon_s / runner.dt_s))
+    attempts = 0
+    out: list[Segment] = []
+    cur = path[0].state
+    i = 0
+    diverged = False
+    while i < m:
+        jumped = False
+        for j in range(m, i + 1, -1):
+            if attempts >= opt.shortcut_attempts:
+                break
+            attempts += 1
+            g = path[j].goal
+            assert g is not None
+            res = runner.run(cur, g, horizon)
+            if res.reached:
+                out.append(_segment(cur, g, res))
+                cur, i, diverged, jumped = res.end, j, True, True
+                break
+        if jumped:
+            continue
+        if not diverged:
+            out.append(fallback[i])
+            cur = path[i + 1].state
+        else:
+            g = path[i + 1].goal
+            assert g is not None
+            res = runner.run(cur, g, horizon)
+            if not res.reached:
+                return fallback
+            out.append(_segment(cur, g, res))
+            cur = res.end
+        i += 1
+    return out
+
+
+# ---------------------------------------------------------------------------
+# execution the way the daemon does it
+
+@dataclass
+class Execution:
+    """A daemon-style run of a waypoint list on the planning model."""
+
+    succeeded: bool
+    reason: str
+    log: RunLog
+    clearance_m: np.ndarray  # per tick
+    waypoints_reached: int
+    final_state: Equilibrium | None = None
+
+    @property
+    def min_clearance_m(self) -> float:
+        return float(self.clearance_m.min()) if self.clearance_m.size else float("inf")
+
+
+def execute(plan_or_cfg: Plan | SceneConfig, waypoints: Sequence[Goal],
+            obstacles: Sequence[Obstacle] | None = None, start: Equilibrium | None = None,
+            d_safe_m: float | None = None, horizon_s: float = 10.0,
+            rate_hz: float | None = None,
+            on_tick: Callable[[Equilibrium], None] | None = None) -> Execution:
+    """Track ``waypoints`` in turn with one controller (not reset between them).
+
+    A waypoint ends at ``AT_GOAL``; the run fails at the first invalid state
+    (clearance < ``d_safe`` or forces outside the window: the state is *not*
+    truncated silently — it is logged and reported), a controller hold
+    (``STALLED``, ``GRASP_RANK``) or after ``horizon_s`` per waypoint.
+    """
+    if isinstance(plan_or_cfg, Plan):
+        p = plan_or_cfg
+        cfg = p.planning_cfg if rate_hz is None else planning_config(p.planning_cfg, rate_hz)
+        obstacles = p.obstacles if obstacles is None else obstacles
+        start = p.start if start is None else start
+        d_safe_m = p.options.d_safe_m if d_safe_m is None else d_safe_m
+    else:
+        cfg = plan_or_cfg if rate_hz is None else planning_config(plan_or_cfg, rate_hz)
+        assert obstacles is not None and d_safe_m is not None
+    robot = load_robot(cfg)
+    if start is None:
+        start = start_from_robot_state(cfg, robot, None)
+    grasp = start.forces_n[:, 0] >= cfg.grasp.force_min_n
+    checker = StateChecker(cfg, robot, list(obstacles), d_safe_m, grasp)
+    runner = EdgeRunner(cfg, robot, checker, no_progress_s=1e9)
+    ctrl = Controller(cfg, robot=robot)
+    runner.sim.state = start
+    ctrl.reset(runner.sim.measure(0.0))
+    log = RunLog(list(robot.link_names), cfg.grasp.force_min_n, cfg.grasp.force_max_n)
+    clear: list[float] = []
+    t = 0.0
+    horizon = max(1, round(horizon_s / cfg.dt_s))
+    cur = start
+    zero = np.zeros(robot.n_joints)
+
+    def record(states: list[Equilibrium]) -> None:
+        nonlocal t
+        for s in states:
+            log.append(t, s.q_rad, s.object_pose, s.forces_n, zero)
+            clear.append(checker.clearance_of(s).min_m)
+            if on_tick is not None:
+                on_tick(s)
+            t += cfg.dt_s
+
+    record([start])
+    for k, wp in enumerate(waypoints):
+        res = runner.run(cur, wp, horizon, controller=ctrl)
+        record(res.states[1:])
+        if not res.reached:
+            if res.reason.startswith(("clearance", "normal force", "grasp contact", "joint")):
+                # log the offending state too: the run did collide / leave the window
+                bad = runner.sim.state
+                record([bad])
+            log.outcome = f"failed at waypoint {k}: {res.reason}"
+            return Execution(False, f"waypoint {k}: {res.reason}", log, np.asarray(clear), k,
+                             res.end)
+        cur = res.end
+    log.outcome = "succeeded"
+    return Execution(True, "", log, np.asarray(clear), len(waypoints), cur)
+
+
+def make_daemon_planner(cfg: SceneConfig, budget_s: float = 5.0, seed: int = 0,
+                        options: PlannerOptions | None = None
+                        ) -> Callable[[RobotState | None, Goal, list[dict[str, Any]]], list[Goal]]:
+    """The daemon's planner hook (:data:`wamqp.service.daemon.Planner`).
+
+    ``planner(start_state, final_goal, obstacles) -> waypoints``: plans from the last
+    measured state (or the initial grasp) and returns the waypoint goals.
+    """
+    def planner(start_state: RobotState | None, goal: Goal,
+                obstacles: list[dict[str, Any]]) -> list[Goal]:
+        opt = options or PlannerOptions()
+        pcfg = planning_config(cfg, opt.rate_hz)
+        start = start_from_robot_state(pcfg, load_robot(pcfg), start_state)
+        return plan(cfg, goal, obstacles, budget_s=budget_s, seed=seed, start=start,
+                    options=opt).waypoints
+
+    return planner

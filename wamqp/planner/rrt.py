@@ -1,0 +1,198 @@
+"""Closed-loop RRT over full system states (DESIGN §6).
+
+The tree's nodes are plant states (joints, servo references, object pose, tangential
+spring stretches, contact forces: an :class:`~wamqp.model.equilibrium.Equilibrium`),
+its edges closed-loop controller runs (:mod:`wamqp.planner.rollout`). One iteration:
+
+1. **sample** a target object pose ``x_s``: with probability ``goal_bias`` the goal,
+   else uniform in the sampling box (position) with the angle slaved to the rolling
+   of the grasp, ``θ_s = θ_0 + c (x_s − x_0) + N(0, σ_θ²)``, ``c = ω/v_x`` of the
+   squeeze-free direction at the start (a disc rolling on the links turns with its
+   translation, so independent angles would mostly be unreachable);
+2. **nearest** node in the pose metric ``√(Δx² + Δy² + (w R Δθ)²)``;
+3. **steer**: the target is moved to at most ``step_m`` from the nearest node's pose
+   (unless it is the goal within reach);
+4. **extend**: track the target from the node with a reset controller for at most
+   ``edge_horizon_s``. Reached → new node. Otherwise the run was truncated at the
+   last valid state (collision, joint limit, force window, grasp lost, no progress);
+   its pose (then the pose halfway along) becomes the target of a second run, kept
+   if the controller reaches it — so **every stored edge is "track this waypoint
+   until ``AT_GOAL``"**, exactly what the daemon executes, and it re-simulates
+   identically from its node.
+
+The search ends when an edge whose waypoint is the final goal is reached, or fails
+with :class:`~wamqp.exceptions.PlanningError` when the time budget runs out. The
+random stream comes from ``numpy.random.default_rng(seed)`` and every rollout is
+deterministic, so a search that finishes within its budget returns the same tree for
+the same seed on any machine.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wamqp.control.types import Goal
+from wamqp.exceptions import PlanningError
+from wamqp.model.equilibrium import Equilibrium
+from wamqp.planner.rollout import EdgeResult, EdgeRunner, pose_distance
+
+
+@dataclass(frozen=True)
+class RRTOptions:
+    """Search parameters (lengths in m, angles in rad, times in s)."""
+
+    goal_bias: float = 0.3
+    step_m: float = 0.012
+    edge_horizon_s: float = 2.0
+    theta_noise_rad: float = 0.02
+    theta_weight: float = 0.25
+    min_progress_m: float = 0.0015
+    waypoint_tolerance_pos_m: float = 0.002
+    waypoint_tolerance_theta_rad: float = 0.1
+    #: Sampling box relative to the start pose: x from ``lo`` to ``hi`` beyond the
+    #: start/goal span, y from the start.
+    sample_x_margin_m: float = 0.015
+    sample_y_range_m: tuple[float, float] = (-0.015, 0.005)
+    max_iterations: int = 10_000
+
+
+@dataclass
+class Node:
+    """A tree node: plant state and the edge that produced it from ``parent``."""
+
+    index: int
+    state: Equilibrium
+    parent: int | None = None
+    goal: Goal | None = None  # waypoint tracked along the edge from the parent
+    ticks: int = 0
+    #: Object poses along the edge (for plots), (ticks+1, 3).
+    trace: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    min_clearance_m: float = np.inf
+    max_force_n: float = 0.0
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.state.object_pose
+
+
+@dataclass
+class Tree:
+    """The search tree, plus the failed/truncated extension attempts (for plots)."""
+
+    nodes: list[Node]
+    attempts: int = 0
+    iterations: int = 0
+    goal_index: int | None = None
+
+    def path(self, index: int) -> list[Node]:
+        """Nodes from the root to ``index``."""
+        out = []
+        i: int | None = index
+        while i is not None:
+            out.append(self.nodes[i])
+            i = self.nodes[i].parent
+        return out[::-1]
+
+
+def _trace(states: list[Equilibrium]) -> np.ndarray:
+    return np.array([s.object_pose for s in states])
+
+
+class ClosedLoopRRT:
+    """Closed-loop RRT (module docstring) on one :class:`EdgeRunner`."""
+
+    def __init__(self, runner: EdgeRunner, options: RRTOptions, rolling_slope: float) -> None:
+        self.runner = runner
+        self.opt = options
+        self.slope = float(rolling_slope)
+        self.radius_m = runner.cfg.object.radius_m
+        self.max_ticks = max(1, round(options.edge_horizon_s / runner.dt_s))
+
+    def _waypoint(self, pose: np.ndarray) -> Goal:
+        o = self.opt
+        return Goal(object_pose=np.array(pose, dtype=float),
+                    tolerance_pos_m=o.waypoint_tolerance_pos_m,
+                    tolerance_theta_rad=o.waypoint_tolerance_theta_rad)
+
+    def _dist(self, a: np.ndarray, b: np.ndarray) -> float:
+        return pose_distance(a, b, self.radius_m, self.opt.theta_weight)
+
+    def _sample(self, rng: np.random.Generator, x0: np.ndarray, goal_pose: np.ndarray
+                ) -> np.ndarray:
+        o = self.opt
+        lo = min(x0[0], goal_pose[0]) - o.sample_x_margin_m
+        hi = max(x0[0], goal_pose[0]) + o.sample_x_margin_m
+        x = rng.uniform(lo, hi)
+        y = x0[1] + rng.uniform(*o.sample_y_range_m)
+        th = x0[2] + self.slope * (x - x0[0]) + o.theta_noise_rad * rng.standard_normal()
+        return np.array([x, y, th])
+
+    def _extend(self, node: Node, target: Goal) -> tuple[EdgeResult | None, Goal]:
+        """Reach ``target`` from ``node``, or the truncated run's last valid pose."""
+        res = self.runner.run(node.state, target, self.max_ticks)
+        if res.reached:
+            return res, target
+        if res.ticks == 0:
+            return None, target
+        for frac in (1.0, 0.5):
+            k = max(1, round(frac * res.ticks))
+            pose = res.states[k].object_pose
+            if self._dist(pose, node.pose) < self.opt.min_progress_m:
+                return None, target
+            wp = self._waypoint(pose)
+            res2 = self.runner.run(node.state, wp, self.max_ticks)
+            if res2.reached:
+                return res2, wp
+        return None, target
+
+    def search(self, start: Equilibrium, goal: Goal, budget_s: float, seed: int,
+               t_start: float | None = None) -> Tree:
+        """Grow the tree from ``start`` until ``goal`` is reached (module docstring)."""
+        t0 = time.perf_counter() if t_start is None else t_start
+        rng = np.random.default_rng(seed)
+        o = self.opt
+        assert goal.object_pose is not None
+        goal_pose = np.asarray(goal.object_pose, dtype=float)
+        tree = Tree([Node(0, start, trace=_trace([start]),
+                          min_clearance_m=self.runner.checker.clearance_of(start).min_m,
+                          max_force_n=float(start.forces_n[:, 0].max()))])
+        x0 = start.object_pose.copy()
+        for it in range(o.max_iterations):
+            if time.perf_counter() - t0 > budget_s:
+                break
+            tree.iterations = it + 1
+            to_goal = rng.random() < o.goal_bias
+            sample = goal_pose if to_goal else self._sample(rng, x0, goal_pose)
+            dists = [self._dist(n.pose, sample) for n in tree.nodes]
+            near = tree.nodes[int(np.argmin(dists))]
+            d = min(dists)
+            if to_goal and d <= o.step_m:
+                target = goal
+            else:
+                frac = min(1.0, o.step_m / max(d, 1e-12))
+                pose = near.pose + frac * (sample - near.pose)
+                pose[2] = near.pose[2] + self.slope * (pose[0] - near.pose[0]) \
+                    + (o.theta_noise_rad * rng.standard_normal() if not to_goal else 0.0)
+                target = self._waypoint(pose)
+            tree.attempts += 1
+            res, wp = self._extend(near, target)
+            if res is None:
+                continue
+            end = res.end
+            if wp is not goal and self._dist(end.object_pose, near.pose) < o.min_progress_m:
+                continue
+            node = Node(len(tree.nodes), end, near.index, wp, res.ticks, _trace(res.states),
+                        res.min_clearance_m, res.max_force_n)
+            tree.nodes.append(node)
+            if wp is goal:
+                tree.goal_index = node.index
+                return tree
+        elapsed = time.perf_counter() - t0
+        err = PlanningError(
+            f"no jamming-free collision-free path found in {elapsed:.1f} s "
+            f"({tree.iterations} iterations, {len(tree.nodes)} nodes, budget {budget_s:g} s)")
+        err.tree = tree  # type: ignore[attr-defined]  # for plots of failed searches
+        raise err
