@@ -79,3 +79,29 @@ def test_hold_on_untrustworthy_input(cfg, robot, grasp, bad) -> None:
 def test_velocity_and_position_limits_hold(cfg, robot) -> None:
     for ctrl, cmd in _ticks(cfg, robot, reachable_object_goal(cfg, robot=robot), 200):
         assert np.all(np.abs(cmd.dq_rad_s) <= ctrl.velocity_max_rad_s + 1e-9)
+
+
+def test_goal_validation_names_fields_and_changes_nothing(cfg, robot) -> None:
+    from wamqp.control.types import Goal
+    from wamqp.exceptions import InvalidGoalError
+
+    ctrl = Controller(cfg, robot=robot)
+    good = reachable_object_goal(cfg, robot=robot)
+    ctrl.set_goal(good)
+    cases = {
+        "q": Goal(q_rad=np.zeros(5)),
+        "q.0": Goal(q_rad=np.array([3.5, 0, 0, 0, 0, 0.0])),
+        "object": Goal(object_pose=np.array([0.5, 0.3, 0.0])),
+        "tolerance_pos_m": Goal(object_pose=good.object_pose, tolerance_pos_m=-1.0),
+        "goal": Goal(),
+    }
+    for field, goal in cases.items():
+        with pytest.raises(InvalidGoalError) as err:
+            ctrl.validate_goal(goal)
+        assert err.value.field == field
+        with pytest.raises(InvalidGoalError):
+            ctrl.set_goal(goal)
+        assert ctrl.goal is good  # a rejected goal leaves the running one alone
+    with pytest.raises(InvalidGoalError) as err:
+        ctrl.validate_goal(Goal(object_pose=np.array([0.0, np.nan, 0.0])))
+    assert err.value.field == "object"

@@ -105,6 +105,15 @@ class Controller:
 
     def set_goal(self, goal: Goal) -> None:
         """Validate and adopt a goal; raises :class:`InvalidGoalError` naming the field."""
+        self.validate_goal(goal)
+        self.goal = goal
+        self._weights = GoalWeights.for_goal(
+            self.n_joints, goal.q_rad is not None, goal.object_pose is not None,
+            self.cfg.controller.object_weight, self.cfg.object.radius_m)
+        self._stalled_s = 0.0
+
+    def validate_goal(self, goal: Goal) -> None:
+        """Raise :class:`InvalidGoalError` naming the field; changes nothing."""
         n = self.n_joints
         if goal.q_rad is None and goal.object_pose is None:
             raise InvalidGoalError("a goal needs q and/or object", field="goal")
@@ -137,11 +146,6 @@ class Controller:
             v = getattr(goal, name)
             if not (np.isfinite(v) and v > 0):
                 raise InvalidGoalError("must be a positive number", field=name)
-        self.goal = goal
-        self._weights = GoalWeights.for_goal(
-            n, goal.q_rad is not None, goal.object_pose is not None,
-            self.cfg.controller.object_weight, self.cfg.object.radius_m)
-        self._stalled_s = 0.0
 
     def clear_goal(self) -> None:
         self.goal = None
