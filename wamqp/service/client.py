@@ -91,7 +91,7 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
         from tqdm import tqdm
 
         bar = tqdm(total=1.0, desc=f"goal {goal_id}", unit="", file=sys.stderr,
-                   bar_format="{l_bar}{bar}|{postfix}")
+                   bar_format="{l_bar}{bar}| {elapsed}{postfix}")
     start = time.monotonic()
     d0: float | None = None
     last_seen = time.monotonic()
