@@ -253,7 +253,9 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         if backend == "numpy":
             stage_timer = time_numpy_stages
         else:
-            stage_timer = getattr(ctrl, "time_stages", None)
+            from wamqp.control.fast_tick import time_compiled_stages  # needs casadi only
+
+            stage_timer = time_compiled_stages
     shadow = GraspQP(ctrl.n_joints, ctrl.k, ctrl.params)
     floor = FloorSolver(ctrl.qp)
     fdata = plant.robot.model.createData()
@@ -335,6 +337,8 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         "ratio_median": tick["median"] / floor["median"] if fs.size else float("nan"),
         "ratio_p99": tick["p99"] / floor["p99"] if fs.size else float("nan"),
         "stages_us": {name: _stats_us(v) for name, v in samples.stages.items() if v},
+        "stages_note": ("re-run with the tick's functions on shadow objects"
+                        if backend == "numpy" else "the compiled tick's own stage timings"),
         "proxsuite_iterations": _count_stats(samples.tick_iters),
         "floor_iterations": _count_stats(samples.floor_iters),
         "fallback_ticks": fallback,
@@ -343,6 +347,8 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         "goals_reached": goals_reached,
         "goal_switches": switches,
         "resets": resets,
+        "fast_path_ticks": int(getattr(ctrl, "fast_ticks", 0)),
+        "numpy_path_ticks": int(getattr(ctrl, "numpy_ticks", ticks)),
         "targets": TARGETS,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform(), "pinocchio": pin.__version__,
@@ -376,6 +382,9 @@ def format_report(r: dict) -> str:
                f"max {it['max']:.0f};  DAQP fallback on {r['fallback_ticks']} ticks")
     out.append(f"  statuses {r['statuses']};  goals reached {r['goals_reached']}, "
                f"resets {r['resets']}")
+    if r["backend"] != "numpy":
+        out.append(f"  compiled path on {r['fast_path_ticks']} ticks, numpy path on "
+                   f"{r['numpy_path_ticks']}")
     tg = r["targets"]
     out.append(f"  targets: median ≤ {tg['tick_median_us']:.0f} µs, p99 ≤ "
                f"{tg['tick_p99_us']:.0f} µs, ratio ≤ {tg['ratio_median']}: "
