@@ -98,9 +98,10 @@ class Rig:
         self.bridge: Proc | None = None
 
     # processes
-    def start_daemon(self) -> Proc:
+    def start_daemon(self, *extra: str) -> Proc:
         self.daemon = self._start("daemon", [
-            "daemon", "--listen", self.endpoint, "--state-timeout", str(STATE_TIMEOUT_S)])
+            "daemon", "--listen", self.endpoint, "--state-timeout", str(STATE_TIMEOUT_S),
+            *extra])
         return self.daemon
 
     def start_bridge(self, *extra: str, lockstep: bool = True) -> Proc:
@@ -301,7 +302,12 @@ BAD_GOALS = [
 ]
 
 
-def test_bad_goals_get_error_replies_and_the_daemon_serves_the_next(running: Rig) -> None:
+def test_bad_goals_get_error_replies_and_the_daemon_serves_the_next(rig: Rig) -> None:
+    rig.start_daemon("--no-planner")  # so that a goal with obstacles is refused
+    rig.start_bridge()
+    rig.connect()
+    rig.wait_ready()
+    running = rig
     events: list[dict] = []
     sub = running.session.declare_subscriber(
         KEYS.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
@@ -463,3 +469,20 @@ def test_planner_hook_tracks_waypoints_in_turn(tmp_path: Path) -> None:
         daemon.stop()
         r.close()
         zs.close_session(session)
+
+
+def test_goal_with_obstacles_through_the_real_planner(running: Rig) -> None:
+    """The daemon's default planner hook (``wamqp.planner``, in a worker process): the
+    goal is accepted at once, planned, and ends in a terminal state; the daemon keeps
+    ticking meanwhile. (The plan's quality is the planner's own tests' business.)"""
+    disc = {"shape": "disc", "center_m": [0.3, 0.3], "radius_m": 0.05}
+    ok, rep = running.goal(id="around", object=reachable(), obstacles=[disc], timeout_s=300)
+    assert ok and rep["state"] == "accepted", rep
+    ticks0 = running.status().tick.count
+    end = running.wait_terminal("around", 100)
+    assert end.state is wire.GoalState.SUCCEEDED or end.error_code in (
+        wire.ErrorCode.PLANNING_FAILED, wire.ErrorCode.JAM_AVOIDED_NO_PROGRESS), end
+    if end.state is wire.GoalState.SUCCEEDED:
+        assert end.waypoints >= 1
+    assert running.status().tick.count > ticks0
+    assert running.daemon is not None and running.daemon.alive()

@@ -10,13 +10,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import multiprocessing
 import signal
 import sys
 import threading
 from collections.abc import Sequence
 from types import FrameType
+from typing import Any
 
 from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.control.types import Goal, RobotState
 from wamqp.exceptions import WamqpError
 from wamqp.service import zenoh_session as zs
 from wamqp.service.daemon import Daemon, DaemonOptions, Planner
@@ -44,28 +47,69 @@ def build_parser() -> argparse.ArgumentParser:
                    help="callable(cfg) building the controller (default: %(default)s)")
     p.add_argument("--no-planner", action="store_true",
                    help="do not load the planner: goals with obstacles get planning_unavailable")
+    p.add_argument("--planner-in-process", action="store_true",
+                   help="run the planner in the daemon process (default: a worker process)")
     p.add_argument("-v", "--verbose", action="store_true")
     zs.add_arguments(p)
     return p
 
 
-def load_planner(cfg: SceneConfig) -> Planner | None:
+PLANNER_FACTORY = "wamqp.planner:make_daemon_planner"
+
+
+def _plan_in_worker(config_path: str, factory: str, start: RobotState | None, goal: Goal,
+                    obstacles: list[dict[str, Any]]) -> list[Goal]:
+    """Runs in the planner worker process: build the planner, plan once."""
+    module, _, name = factory.partition(":")
+    planner = getattr(importlib.import_module(module), name)(load_config(config_path))
+    return list(planner(start, goal, obstacles))
+
+
+class ProcessPlanner:
+    """The planner hook run in a separate worker process.
+
+    Planning is seconds of pure-Python work; in the daemon process it would compete
+    with the tick thread for the GIL. Calls block the daemon's planning thread only.
+    """
+
+    def __init__(self, config_path: str, factory: str = PLANNER_FACTORY) -> None:
+        self.config_path = config_path
+        self.factory = factory
+        self._pool = multiprocessing.get_context("spawn").Pool(processes=1)
+
+    def __call__(self, start: RobotState | None, goal: Goal,
+                 obstacles: list[dict[str, Any]]) -> list[Goal]:
+        job = self._pool.apply_async(
+            _plan_in_worker, (self.config_path, self.factory, start, goal, obstacles))
+        return job.get()
+
+    def close(self) -> None:
+        """Stop the worker now (a plan under way is abandoned)."""
+        self._pool.terminate()
+        self._pool.join()
+
+
+def load_planner(config_path: str, in_process: bool = False) -> Planner | ProcessPlanner | None:
     """The planner hook, if :mod:`wamqp.planner` provides one.
 
     The planner package plugs in by defining ``make_daemon_planner(cfg) -> Planner``
-    (see :data:`wamqp.service.daemon.Planner`); until it does, goals with obstacles
-    are answered ``planning_unavailable``.
+    (see :data:`wamqp.service.daemon.Planner`); without it, goals with obstacles are
+    answered ``planning_unavailable``. By default the planner runs in a worker
+    process (:class:`ProcessPlanner`).
     """
+    module, _, name = PLANNER_FACTORY.partition(":")
     try:
-        mod = importlib.import_module("wamqp.planner")
+        mod = importlib.import_module(module)
     except ImportError as err:
         log.info("no planner (%s)", err)
         return None
-    factory = getattr(mod, "make_daemon_planner", None)
+    factory = getattr(mod, name, None)
     if factory is None:
-        log.info("wamqp.planner has no make_daemon_planner(): goals with obstacles are refused")
+        log.info("%s has no %s(): goals with obstacles are refused", module, name)
         return None
-    return factory(cfg)
+    if in_process:
+        return factory(load_config(config_path))
+    return ProcessPlanner(config_path)
 
 
 def make_controller(cfg: SceneConfig, factory: str = "") -> object:
@@ -87,7 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.status_rate is not None and args.status_rate < 10.0:
             raise WamqpError("must be at least 10 Hz", field="--status-rate")
         controller = make_controller(cfg, args.controller_factory)
-        planner = None if args.no_planner else load_planner(cfg)
+        planner = None if args.no_planner else load_planner(args.config,
+                                                            args.planner_in_process)
     except WamqpError as err:
         print(f"wamqp daemon: {err}", file=sys.stderr)
         return 2
@@ -118,6 +163,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
     finally:
         daemon.stop()
+        if isinstance(planner, ProcessPlanner):
+            planner.close()
         zs.close_session(session)
         sys.setswitchinterval(old_switch)
         for s, h in old.items():
