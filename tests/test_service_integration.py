@@ -486,3 +486,80 @@ def test_goal_with_obstacles_through_the_real_planner(running: Rig) -> None:
         assert end.waypoints >= 1
     assert running.status().tick.count > ticks0
     assert running.daemon is not None and running.daemon.alive()
+
+
+# ------------------------------------------------------------------------- intake
+
+
+class _SlowController:
+    """Holds, taking ``tick_s`` per step; records the seq of every state it saw."""
+
+    def __init__(self, tick_s: float) -> None:
+        self.n_joints = len(CFG.grasp.q_init_rad)
+        self.link_names = list(CFG.contacts.links)
+        self.goal = None
+        self.tick_s = tick_s
+        self.seen: list[tuple[int, int]] = []  # (state seq, newest seq published by then)
+        self.newest = -1
+
+    def set_goal(self, goal: object) -> None:
+        self.goal = goal
+
+    def clear_goal(self) -> None:
+        self.goal = None
+
+    def reset(self, state: object = None) -> None:
+        pass
+
+    def step(self, state: object) -> object:
+        from wamqp.control.types import Command, Diagnostics, Mode, TickStatus
+
+        self.seen.append((state.seq, self.newest))  # type: ignore[attr-defined]
+        time.sleep(self.tick_s)
+        return Command(np.zeros(self.n_joints), Mode.HOLD,
+                       Diagnostics(status=TickStatus.NO_GOAL), state.seq)  # type: ignore[attr-defined]
+
+
+def test_slow_tick_never_queues_stale_states() -> None:
+    """Latest value wins: a 50 ms tick under a 1 kHz state stream sees only fresh states,
+    and status keeps flowing at ≥ 10 Hz meanwhile."""
+    from wamqp.service.daemon import Daemon, DaemonOptions
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    ctrl = _SlowController(0.05)
+    dsess = zs.open_session(zs.SessionOptions(mode="peer", listen=[ep]))
+    daemon = Daemon(CFG, ctrl, dsess, DaemonOptions.from_config(CFG, state_timeout_s=1.0))
+    psess = None
+    statuses: list[float] = []
+    try:
+        daemon.start()
+        psess = zs.open_session(zs.SessionOptions(mode="client", connect=[ep]))
+        sub = psess.declare_subscriber(KEYS.status, lambda s: statuses.append(time.monotonic()))
+        pub = psess.declare_publisher(KEYS.state, encoding=wire.ENCODING)
+        q = [float(v) for v in CFG.grasp.q_init_rad]
+        t0 = time.monotonic()
+        seq = 0
+        while time.monotonic() - t0 < 2.0:
+            ctrl.newest = seq
+            pub.put(wire.encode(wire.StateMsg(seq=seq, stamp_s=seq * 1e-3, q=q)))
+            seq += 1
+            time.sleep(0.001)
+        time.sleep(0.2)
+        st = wire.StatusMsg.model_validate_json(
+            next(iter(psess.get(KEYS.status, timeout=5))).ok.payload.to_bytes())
+        sub.undeclare()
+        pub.undeclare()
+    finally:
+        daemon.stop()
+        zs.close_session(psess)
+        zs.close_session(dsess)
+    assert 10 <= len(ctrl.seen) <= 2.0 / 0.05 + 5, len(ctrl.seen)
+    # every tick took the newest state there was (a few in flight at most), never a backlog
+    lags = [newest - s for s, newest in ctrl.seen[1:]]
+    assert max(lags) <= 10, lags
+    assert st.states_skipped > 0.8 * seq - len(ctrl.seen), (st.states_skipped, seq)
+    assert st.state_gaps == 0
+    # status never waited for the slow tick
+    window = [t for t in statuses if t - statuses[0] < 2.0]
+    assert len(window) >= 10 * 2.0 * 0.9, len(window)

@@ -30,7 +30,7 @@ import threading
 import time
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -167,7 +167,10 @@ class Daemon:
         self.link_names = list(controller.link_names)
         self.period_s = 1.0 / cfg.controller.rate_hz
 
-        # controller + goal records; RLock because helpers nest
+        # Two locks, always taken in this order: ``_ctrl_lock`` guards the controller
+        # (held through a tick), ``_lock`` the goal records and status fields (held
+        # briefly, so status and queries never wait for a slow tick). RLocks: helpers nest.
+        self._ctrl_lock = threading.RLock()
         self._lock = threading.RLock()
         self._records: OrderedDict[str, GoalRecord] = OrderedDict()
         self._current: GoalRecord | None = None
@@ -249,7 +252,7 @@ class Daemon:
         self._state_event.set()
         for t in self._threads:
             t.join(timeout=2.0)
-        with self._lock:
+        with self._locked():
             cur = self._current
             if cur is not None and cur.active:
                 self._finish(cur, GoalState.ABORTED, ErrorCode.SHUTDOWN, "daemon shutting down")
@@ -265,6 +268,12 @@ class Daemon:
             except Exception as err:  # pragma: no cover - shutdown must go on
                 log.debug("undeclare failed: %s", err)
         log.info("daemon stopped")
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        """Both locks, in order (controller, then records)."""
+        with self._ctrl_lock, self._lock:
+            yield
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until :meth:`stop` was called (or ``timeout`` [s]); True when stopped."""
@@ -361,7 +370,7 @@ class Daemon:
     def _validate_with_controller(self, goals: list[Goal]) -> None:
         """Let the controller judge each goal (sizes, limits, workspace); restore after.
 
-        Must hold ``self._lock``.
+        Must hold both locks (:meth:`_locked`).
         """
         validate = getattr(self.controller, "validate_goal", None)
         previous = self.controller.goal
@@ -398,7 +407,7 @@ class Daemon:
             )
         if self._bridge is not BridgeHealth.ALIVE:
             raise _QueryError(ErrorCode.BRIDGE_LOST, "no fresh state from the bridge", None)
-        with self._lock:
+        with self._locked():
             goal_id = req.id or uuid.uuid4().hex[:12]
             if goal_id in self._records:
                 raise _QueryError(ErrorCode.INVALID_GOAL, "goal id already used", "id")
@@ -434,13 +443,13 @@ class Daemon:
                 raise WamqpError("the planner returned no waypoints")
         except Exception as err:
             code = ErrorCode.PLANNING_FAILED
-            with self._lock:
+            with self._locked():
                 if rec.active:
                     self._finish(rec, GoalState.ABORTED, code, str(err))
             return
         log.info("goal %s: planned %d waypoints in %.2f s", rec.goal_id, len(waypoints),
                  time.monotonic() - t0)
-        with self._lock:
+        with self._locked():
             if rec is not self._current or rec.state is not GoalState.ACCEPTED:
                 return  # canceled or preempted meanwhile
             try:
@@ -454,7 +463,7 @@ class Daemon:
 
     def _handle_cancel(self, query: zenoh.Query) -> bytes:
         req = self._decode_request(wire.CancelRequest, query, ErrorCode.INVALID_MESSAGE)
-        with self._lock:
+        with self._locked():
             if req.id is None:
                 rec = self._current
                 if rec is None or not rec.active:
@@ -502,7 +511,7 @@ class Daemon:
         return f"goal {rec.goal_id}: " + ", ".join(parts) + f", timeout {rec.timeout_s:g} s"
 
     def _finish(self, rec: GoalRecord, state: GoalState, code: ErrorCode, message: str) -> None:
-        """Move ``rec`` to a terminal state; must hold ``self._lock``."""
+        """Move ``rec`` to a terminal state; must hold both locks (:meth:`_locked`)."""
         if not rec.active:
             return
         rec.state, rec.error_code, rec.message = state, code, message
@@ -563,7 +572,7 @@ class Daemon:
                       f"(timeout {self.opts.state_timeout_s} s)")
         else:
             return
-        with self._lock:
+        with self._locked():
             self._bridge = BridgeHealth.STALE
             self._publish_hold("bridge_lost")
             self._event(Level.WARNING, "bridge_lost", reason)
@@ -636,15 +645,17 @@ class Daemon:
         self._last_state_mono = t_recv
         self._last_state = state
 
-        with self._lock:
-            if self._bridge is not BridgeHealth.ALIVE and not self._token_lost:
-                self._bridge = BridgeHealth.ALIVE
-                new_stream = True
-                self._event(Level.INFO, "bridge_alive",
-                            f"fresh state from the bridge (seq {state.seq})")
-            if self._bridge is not BridgeHealth.ALIVE:
-                self._publish_hold("bridge_stale", state_seq=state.seq)
-                return
+        with self._ctrl_lock:
+            with self._lock:
+                if self._bridge is not BridgeHealth.ALIVE and not self._token_lost:
+                    self._bridge = BridgeHealth.ALIVE
+                    new_stream = True
+                    self._event(Level.INFO, "bridge_alive",
+                                f"fresh state from the bridge (seq {state.seq})")
+                if self._bridge is not BridgeHealth.ALIVE:
+                    self._publish_hold("bridge_stale", state_seq=state.seq)
+                    return
+            # the controller lock only: status and queries on records stay responsive
             if new_stream:
                 self.controller.reset(state)
             t0 = time.perf_counter()
@@ -652,8 +663,9 @@ class Daemon:
             dt = time.perf_counter() - t0
             self._publish_cmd(cmd, state.seq)
             self._last_answer_mono = time.monotonic()
-            self._record_tick(dt, cmd.diagnostics)
-            self._advance_goal(state, cmd.diagnostics)
+            with self._lock:
+                self._record_tick(dt, cmd.diagnostics)
+                self._advance_goal(state, cmd.diagnostics)
 
     def _record_tick(self, dt: float, diag: Diagnostics) -> None:
         self._last_diag = diag
@@ -665,7 +677,7 @@ class Daemon:
             self._overruns += 1
 
     def _advance_goal(self, state: RobotState, diag: Diagnostics) -> None:
-        """Goal life cycle after one tick; must hold ``self._lock``."""
+        """Goal life cycle after one tick; must hold both locks (:meth:`_locked`)."""
         rec = self._current
         if rec is None or not rec.active:
             return
