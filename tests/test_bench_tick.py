@@ -55,3 +55,17 @@ def test_bench_tick_text(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bench_tick_rejects_bad_ticks() -> None:
     with pytest.raises(SystemExit):
         tick.main(["--ticks", "0"])
+
+
+def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
+    from wamqp.control.fast_tick import find_compiler
+
+    if find_compiler() is None:
+        pytest.skip("no C compiler: the casadi backend is unavailable")
+    assert tick.main(["--ticks", "150", "--backend", "casadi", "--solver", "daqp", "--json",
+                      "--no-progress"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    _check_report(r, "casadi", 150)
+    assert r["qp_solver"] == "daqp"
+    assert r["fast_path_ticks"] > 0
+    assert {"compiled_map", "solve"} <= set(r["stages_us"])

@@ -352,3 +352,27 @@ def test_broken_compiler_is_reported(cfg: SceneConfig, robot: RobotModel,
     fake.chmod(0o755)
     fc = FastController(cfg, robot=robot, cache_dir=tmp_path / "cache", compiler=str(fake))
     assert not fc.compiled and "broken" in fc.compile_error
+
+
+def test_daqp_solver_matches_proxsuite(cfg: SceneConfig, robot: RobotModel,
+                                       cache_dir: Path) -> None:
+    """The fast tick with DAQP's binding gives the ProxSuite tick's commands."""
+    fc = FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="daqp")
+    if not fc.compiled:
+        pytest.skip(f"no compiled path here: {fc.compile_error}")
+    plant = QuasiStaticSim(cfg, robot=robot)
+    ref = Controller(cfg, robot=robot)
+    goal = reachable_object_goal(cfg, robot=robot)
+    ref.set_goal(goal)
+    fc.set_goal(goal)
+    t = 0.0
+    for i in range(100):
+        state = plant.measure(t, seq=i)
+        a, b = ref.step(state), fc.step(state)
+        assert a.diagnostics.status == b.diagnostics.status
+        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-6)
+        plant.step(a.dq_rad_s, ref.dt_s)
+        t += ref.dt_s
+    assert fc.fast_ticks > 50
+    with pytest.raises(ValueError, match="qp_solver"):
+        FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="osqp")

@@ -12,6 +12,7 @@ and the same QP, it times:
   ProxSuite dense ``update`` + ``solve`` of the QP the controller just assembled (its
   ``qp`` arrays), on a separate solver that was warm-started from the previous tick's
   QP exactly as the controller's is. No Python around it but the two bindings calls.
+- **daqp**: for scale, DAQP's own binding (cold, exact active set) on the same arrays.
 - **stages**: the controller's pipeline re-run stage by stage with the very functions
   :meth:`Controller._tick` calls (kinematics, geometry, maps, field, QP assembly,
   solve), on shadow objects so the controller's own warm start is untouched.
@@ -36,6 +37,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import daqp
 import numpy as np
 import pinocchio as pin
 import proxsuite
@@ -73,6 +75,7 @@ class Samples:
     floor_kin: list[float] = field(default_factory=list)
     floor_solve: list[float] = field(default_factory=list)
     floor_iters: list[int] = field(default_factory=list)
+    daqp_solve: list[float] = field(default_factory=list)
     tick_iters: list[int] = field(default_factory=list)
     stages: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
 
@@ -96,14 +99,22 @@ def _count_stats(values: list[int]) -> dict[str, float]:
             "mean": float(a.mean()), "max": float(a.max())}
 
 
-def make_controller(cfg: SceneConfig, robot: RobotModel, backend: str) -> Controller:
-    """The controller under test: the numpy path, or the compiled CasADi fast path."""
+def make_controller(cfg: SceneConfig, robot: RobotModel, backend: str,
+                    qp_solver: str = "proxqp") -> Controller:
+    """The controller under test: the numpy path, or the compiled CasADi fast path.
+
+    ``qp_solver`` (``proxqp`` | ``daqp``) picks the fast path's solver; the numpy path
+    always uses ProxSuite as :class:`Controller` does.
+    """
     if backend == "numpy":
+        if qp_solver != "proxqp":
+            raise RuntimeError("--solver daqp needs --backend casadi (the numpy tick is "
+                               "ProxSuite's)")
         return Controller(cfg, robot=robot)
     if backend == "casadi":
         from wamqp.control.fast_tick import FastController  # optional dependency on gcc
 
-        ctrl = FastController(cfg, robot=robot)
+        ctrl = FastController(cfg, robot=robot, qp_solver=qp_solver)
         if not ctrl.compiled:
             raise RuntimeError(f"casadi backend unavailable: {ctrl.compile_error}")
         return ctrl
@@ -153,6 +164,16 @@ class FloorSolver:
         if s.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
             self.solver = None  # as the controller does: rebuild rather than warm-start
         return dt, int(s.results.info.iter)
+
+    def solve_daqp(self) -> tuple[float, int]:
+        """DAQP's binding (cold, exact active set) on the same arrays; (s, iterations)."""
+        q = self.qp
+        bu = np.concatenate([q.ub, q.up])
+        bl = np.concatenate([q.lb, q.lo])
+        sense = np.zeros(bu.size, dtype=np.int32)
+        t0 = time.perf_counter()
+        _, _, _, info = daqp.solve(q.H, q.g, q.C, bu, bl, sense)
+        return time.perf_counter() - t0, int(info["iterations"])
 
 
 def time_numpy_stages(ctrl: Controller, state: RobotState, prev_active: np.ndarray | None,
@@ -240,11 +261,11 @@ StageTimer = Callable[[Controller, RobotState, "np.ndarray | None", GraspQP],
 
 def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         stages: bool = True, progress: bool = True,
-        cfg: SceneConfig | None = None) -> dict:
+        cfg: SceneConfig | None = None, qp_solver: str = "proxqp") -> dict:
     """Run the benchmark and return the report (see module docstring)."""
     cfg = cfg if cfg is not None else load_config(default_config_path())
     plant = QuasiStaticSim(cfg)
-    ctrl = make_controller(cfg, plant.robot, backend)
+    ctrl = make_controller(cfg, plant.robot, backend, qp_solver)
     goals = shuttle_goals(cfg, plant.robot, distance_m)
     which = 0
     ctrl.set_goal(goals[which])
@@ -297,6 +318,7 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
             dt_solve, iters = floor.solve()
             samples.floor_solve.append(dt_solve)
             samples.floor_iters.append(iters)
+            samples.daqp_solve.append(floor.solve_daqp()[0])
             if stage_timer is not None:
                 st = stage_timer(ctrl, state, prev_active, shadow)
                 if st is not None:
@@ -327,6 +349,7 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
     report: dict = {
         "benchmark": "tick",
         "backend": backend,
+        "qp_solver": qp_solver,
         "ticks": ticks,
         "solved_ticks": int(fs.size),
         "tick_us": tick,
@@ -334,6 +357,7 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         "floor_us": floor,
         "floor_kinematics_us": _stats_us(fk),
         "floor_solve_us": _stats_us(fs),
+        "daqp_solve_us": _stats_us(samples.daqp_solve),
         "ratio_median": tick["median"] / floor["median"] if fs.size else float("nan"),
         "ratio_p99": tick["p99"] / floor["p99"] if fs.size else float("nan"),
         "stages_us": {name: _stats_us(v) for name, v in samples.stages.items() if v},
@@ -367,15 +391,17 @@ def format_report(r: dict) -> str:
         return (f"  {name:<16} median {s['median']:9.1f}  p99 {s['p99']:9.1f}  "
                 f"mean {s['mean']:9.1f}  max {s['max']:9.1f} µs")
 
-    out = [f"tick benchmark — backend {r['backend']}, {r['ticks']} ticks "
+    out = [f"tick benchmark — backend {r['backend']}, solver {r['qp_solver']}, "
+           f"{r['ticks']} ticks "
            f"({r['solved_ticks']} solved), {r['machine']['cpus']} CPUs",
            line("tick", r["tick_us"]),
            line("floor", r["floor_us"]),
            line("  pin kinematics", r["floor_kinematics_us"]),
            line("  proxsuite", r["floor_solve_us"]),
+           line("(daqp, same QP)", r["daqp_solve_us"]),
            f"  ratio tick/floor  median {r['ratio_median']:.2f}  p99 {r['ratio_p99']:.2f}"]
     if r["stages_us"]:
-        out.append("  stages (same functions as the tick, re-run on shadow objects):")
+        out.append(f"  stages ({r['stages_note']}):")
         out += ["  " + line(n, s) for n, s in r["stages_us"].items()]
     it = r["proxsuite_iterations"]
     out.append(f"  proxsuite iterations median {it['median']:.0f}  p99 {it['p99']:.0f}  "
@@ -398,6 +424,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=5000, help="controller ticks (≥ 1)")
     ap.add_argument("--backend", choices=BACKENDS, default="numpy",
                     help="numpy path or the compiled CasADi fast path")
+    ap.add_argument("--solver", choices=("proxqp", "daqp"), default="proxqp",
+                    help="QP solver of the casadi backend's tick (the floor is ProxSuite)")
     ap.add_argument("--distance", type=float, default=0.025,
                     help="object goal distance along the free direction [m]")
     ap.add_argument("--no-stages", action="store_true", help="skip the per-stage breakdown")
@@ -408,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--ticks must be ≥ 1")
     try:
         report = run(args.ticks, args.backend, args.distance, stages=not args.no_stages,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, qp_solver=args.solver)
     except RuntimeError as err:
         print(f"wamqp bench tick: {err}", file=sys.stderr)
         return 1

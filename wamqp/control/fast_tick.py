@@ -47,11 +47,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+import daqp
 import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.qp import INF, GraspQP, QPParams
+from wamqp.control.qp import INF, GraspQP, QPParams, QPSolution
 from wamqp.control.types import Command, Diagnostics, Mode, RobotState, TickStatus
 from wamqp.exceptions import SolverError
 from wamqp.field.fields import perturbed_field
@@ -61,6 +62,8 @@ _TINY = 1e-12
 #: ``full_rank`` threshold of :func:`wamqp.model.grasp.grasp_maps` (2-norm condition).
 MAX_CONDITION = 1e8
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+#: QP solvers of the fast tick (see :attr:`FastController.qp_solver`).
+QP_SOLVERS = ("proxqp", "daqp")
 
 
 class CompileError(RuntimeError):
@@ -414,6 +417,8 @@ def build_tick_functions(robot: RobotModel, cfg: SceneConfig, params: QPParams,
         "e_q": e_q, "e_o": e_o, "V": V, "a": a_grad, "u": u, "rho": rho,
         "qp_H": Hfull.T, "qp_g": gfull, "qp_C": C.T, "qp_lo": ca.vertcat(*lo),
         "qp_up": ca.vertcat(*up), "qp_lb": lb, "qp_ub": ub,
+        # DAQP's layout: simple bounds of all variables first, then the rows of C
+        "daqp_bu": ca.vertcat(ub, *up), "daqp_bl": ca.vertcat(lb, *lo),
     }
     tick_map = ca.Function("wamqp_tick_map", ins, [dense(v) for v in outs.values()],
                            in_names, list(outs))
@@ -538,8 +543,14 @@ class FastController(Controller):
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
                  field: str | None = None, cache_dir: Path | None = None,
-                 compiler: str | None = None) -> None:
+                 compiler: str | None = None, qp_solver: str = "proxqp") -> None:
         super().__init__(cfg, robot=robot, field=field)
+        if qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
+        #: Solver of the fast tick: ``proxqp`` (as the numpy tick: ProxSuite dense,
+        #: warm-started, DAQP fallback) or ``daqp`` (DAQP's own binding on the same
+        #: arrays, ProxSuite as the fallback). Numpy-path ticks always use ProxSuite.
+        self.qp_solver = qp_solver
         self.compiled = False
         self.compile_error = ""
         self.fast_ticks = 0
@@ -571,7 +582,9 @@ class FastController(Controller):
             "e_q": z(n), "e_o": z(3), "V": z(1), "a": z(n), "u": z(n), "rho": z(1),
             "qp_H": qp.H, "qp_g": qp.g, "qp_C": qp.C, "qp_lo": qp.lo, "qp_up": qp.up,
             "qp_lb": qp.lb, "qp_ub": qp.ub,
+            "daqp_bu": z(qp.n_var + qp.n_in), "daqp_bl": z(qp.n_var + qp.n_in),
         }
+        self._daqp_sense = np.zeros(qp.n_var + qp.n_in, dtype=np.int32)
         f = sym.tick_map
         self._map = CFunction(self._lib, f, [self._in[f.name_in(i)] for i in range(f.n_in())],
                               [self.out[f.name_out(i)] for i in range(f.n_out())])
@@ -623,6 +636,19 @@ class FastController(Controller):
         if self._map() != 0:
             raise SolverError("compiled tick map failed")
         return self.out
+
+    def _solve_daqp(self) -> QPSolution:
+        """DAQP (exact active set, cold) on the assembled arrays; ProxSuite if it fails."""
+        qp, out = self.qp, self.out
+        self._daqp_sense.fill(0)
+        x, _, exitflag, info = daqp.solve(qp.H, qp.g, qp.C, out["daqp_bu"], out["daqp_bl"],
+                                          self._daqp_sense)
+        x = np.asarray(x)
+        if exitflag == 1 and x.shape == (qp.n_var,) and np.all(np.isfinite(x)):
+            return qp._solution(x, "solved", int(info["iterations"]))
+        sol = qp.solve()
+        sol.status = f"daqp exitflag {exitflag}; proxqp fallback ({sol.status})"
+        return sol
 
     def _tick(self, state: RobotState, diag: Diagnostics, t0: float) -> Command:
         if not self.compiled or state.contact_forces_n is None:
@@ -685,8 +711,12 @@ class FastController(Controller):
         self.last_field_u = out["u"].copy()
         t3 = pc()
         try:
-            sol = (self.qp.solve() if self.qp_backend == "proxqp"
-                   else self.qp.solve_qpsolvers(self.qp_backend))
+            if self.qp_backend != "proxqp":
+                sol = self.qp.solve_qpsolvers(self.qp_backend)
+            elif self.qp_solver == "daqp":
+                sol = self._solve_daqp()
+            else:
+                sol = self.qp.solve()
         except SolverError as err:
             return self._hold(diag, TickStatus.SOLVER_FAILURE, str(err), state, t0)
         t4 = pc()
