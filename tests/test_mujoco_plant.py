@@ -347,3 +347,47 @@ def test_explicit_gains_and_limits(cfg: SceneConfig) -> None:
     assert plant.model.opt.timestep == 1e-3
     with pytest.raises(ConfigError):
         MujocoPlant(cfg, kp=[1.0, 2.0])
+
+
+# ---------------------------------------------------------------------- extras
+
+
+def test_true_state_ignores_publish_flags_and_noise(cfg: SceneConfig) -> None:
+    quiet = _with(cfg, "sim", publish_object=False, publish_forces=False, joint_noise_rad=1e-3)
+    plant = MujocoPlant(quiet)
+    q, pose, forces = plant.true_state()
+    np.testing.assert_array_equal(q, plant.q)
+    np.testing.assert_array_equal(pose, plant.object_pose)
+    np.testing.assert_array_equal(forces, plant.contact_forces())
+    assert forces.shape == (len(cfg.contacts.links), 2) and forces[:, 0].max() > 1.0
+    s = plant.measure(0.0)
+    assert s.object_pose is None and s.contact_forces_n is None
+    assert np.abs(s.q_rad - q).max() > 0.0  # the measurement is noisy, true_state is not
+
+
+def test_tangential_skin_gives_a_static_tangential_spring(cfg: SceneConfig) -> None:
+    """On skins of stiffness k_t a torque on the held disc turns it by a finite angle,
+    ≈ τ / (Σ k_t R²) in series with the servos (4 contacts at ≈ 3 N preload: ≈ 1 mrad
+    for 0.3 N·m), then only MuJoCo's friction creep remains (≈ 0.2 mrad/s, as without
+    skins; docs/mujoco.md)."""
+    tau = 0.3
+    plant = MujocoPlant(_with(cfg, "object", wrench_ext=[0.0, 0.0, tau]), tangential_skin=True)
+    # + disc + one skin per candidate link
+    assert plant.model.njnt == len(plant.joint_names) + 3 + len(cfg.contacts.links)
+    plant.step(np.zeros(6), 1.0)
+    th1 = plant.object_pose[2]
+    plant.step(np.zeros(6), 1.0)
+    th2 = plant.object_pose[2]
+    k_rot = 4 * cfg.contacts.tangential_stiffness_n_per_m * cfg.object.radius_m**2
+    assert 0.5 * tau / k_rot < th2 < 3.0 * tau / k_rot, th2
+    assert abs(th2 - th1) < 0.3e-3  # rad in 1 s: creep only
+    assert abs(th2 - th1) < 0.2 * abs(th1)
+    # the normal stiffness calibration still holds on the skin bodies
+    for k in range(plant.data.ncon):
+        out = np.zeros(6)
+        mujoco.mj_contactForce(plant.model, plant.data, k, out)
+        delta = -plant.data.contact[k].dist
+        assert out[0] / delta == pytest.approx(cfg.contacts.normal_stiffness_n_per_m, rel=0.02)
+    s = plant.measure(0.0)
+    w = _grasp_wrench(cfg, s.q_rad, s.object_pose, s.contact_forces_n)
+    np.testing.assert_allclose(w, [0.0, 0.0, -tau], atol=2e-2)

@@ -84,6 +84,12 @@ class MujocoPlant:
     params:
         The remaining MuJoCo parameters (:class:`MujocoConfig`); None: ``cfg.mujoco``
         if the scene config has that table, else the defaults.
+    tangential_skin:
+        Put each candidate link capsule on a "skin" sliding along its axis on a spring
+        of ``contacts.tangential_stiffness_n_per_m × sim.stiffness_scale`` [N/m]
+        (:func:`~wamqp.sim.mujoco_scene.generate_mjcf`): the tangential contact
+        compliance of the controller's contact law, which MuJoCo's friction lacks.
+        False (default): stock MuJoCo friction, tangentially rigid while sticking.
     """
 
     def __init__(
@@ -96,6 +102,7 @@ class MujocoPlant:
         torque_limits_nm: GainLike | None = None,
         seed: int | None = None,
         params: MujocoConfig | None = None,
+        tangential_skin: bool = False,
     ) -> None:
         if params is None:
             # a future ``[mujoco]`` table of the scene config, same fields (see docs)
@@ -132,8 +139,12 @@ class MujocoPlant:
         self.q_min = np.array([j.lower for j in chain])
         self.q_max = np.array([j.upper for j in chain])
         self.dq_max = np.array([j.velocity for j in chain])
+        self.tangential_skin = bool(tangential_skin)
+        skin_k = (cfg.contacts.tangential_stiffness_n_per_m * cfg.sim.stiffness_scale
+                  if self.tangential_skin else None)
         self.model, self.scene = build_model(
-            cfg, params, kp=self.kp, kd=self.kd, torque_limits=self.torque_limits_nm
+            cfg, params, kp=self.kp, kd=self.kd, torque_limits=self.torque_limits_nm,
+            skin_stiffness_n_per_m=skin_k,
         )
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -275,6 +286,11 @@ class MujocoPlant:
             contact_forces_n=self.contact_forces() if self.cfg.sim.publish_forces else None,
             seq=seq,
         )
+
+    def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q [rad], object pose (x_m, y_m, theta_rad), forces (k, 2) [N])``: the true,
+        noise-free state whatever the publish flags (for logs and experiments)."""
+        return self.q, self.object_pose, self.contact_forces()
 
     # ------------------------------------------------------------------ contacts
     def contacts(self) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:

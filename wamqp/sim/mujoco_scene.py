@@ -247,12 +247,21 @@ def generate_mjcf(
     kd: np.ndarray,
     torque_limits: np.ndarray,
     pair_solref: dict[str, tuple[float, float]] | None = None,
+    skin_stiffness_n_per_m: float | None = None,
 ) -> Scene:
     """Write the MJCF of the scene (pure: same inputs, same XML).
 
     ``pair_solref`` maps a candidate link to its direct ``(−s, −b)`` solref; missing
     links get a placeholder (used by the first, calibrating compile of
     :func:`build_model`).
+
+    ``skin_stiffness_n_per_m``: when given, every candidate link capsule sits on a light
+    "skin" body (:data:`SKIN_MASS_KG`) that slides along the capsule's own axis on a
+    spring of this stiffness [N/m] (critically damped). MuJoCo's friction has no
+    tangential spring (a sticking contact is rigid tangentially, soft only in
+    velocity); the skin gives a side contact the tangential compliance ``k_t`` of the
+    controller's contact law, in series with MuJoCo's sticking friction and its slip
+    at ``μ f_n``. None (default): the capsules are fixed to the links.
     """
     joints = read_chain(cfg)
     capsules = read_capsules(cfg)
@@ -297,12 +306,17 @@ def generate_mjcf(
         )
         for k, cap in enumerate(c for c in capsules if c.joint == j.name):
             gname = f"{cap.link}_capsule{k}"
-            if np.linalg.norm(cap.b - cap.a) < 1e-12:
+            length = float(np.linalg.norm(cap.b - cap.a))
+            if length < 1e-12:
                 ET.SubElement(body, "geom", name=gname, type="sphere", pos=_fmt(cap.a),
                               size=f"{cap.radius:.12g}", contype="0", conaffinity="0",
                               mass="0")
             else:
-                ET.SubElement(body, "geom", name=gname, type="capsule",
+                parent = body
+                if skin_stiffness_n_per_m is not None and cap.link in link_geoms:
+                    parent = _skin_body(body, gname, (cap.b - cap.a) / length,
+                                        skin_stiffness_n_per_m)
+                ET.SubElement(parent, "geom", name=gname, type="capsule",
                               fromto=_fmt(np.concatenate([cap.a, cap.b])),
                               size=f"{cap.radius:.12g}", contype="0", conaffinity="0",
                               mass="0")
@@ -364,6 +378,23 @@ def generate_mjcf(
     )
 
 
+#: Mass of a link's skin body [kg] (see ``skin_stiffness_n_per_m``).
+SKIN_MASS_KG = 0.02
+
+
+def _skin_body(body: ET.Element, gname: str, axis: np.ndarray, k_t: float) -> ET.Element:
+    """A light body on ``body`` sliding along ``axis`` (link frame) on a spring ``k_t``."""
+    if not (k_t > 0 and math.isfinite(k_t)):
+        raise ConfigError("must be a positive stiffness", field="skin_stiffness_n_per_m")
+    skin = ET.SubElement(body, "body", name=f"{gname}_skin", pos="0 0 0")
+    ET.SubElement(skin, "inertial", pos="0 0 0", mass=f"{SKIN_MASS_KG:.12g}",
+                  diaginertia=_fmt([1e-7, 1e-7, 1e-7]))
+    ET.SubElement(skin, "joint", name=f"{gname}_skin_slide", type="slide", axis=_fmt(axis),
+                  stiffness=f"{k_t:.12g}",
+                  damping=f"{2.0 * math.sqrt(k_t * SKIN_MASS_KG):.12g}")
+    return skin
+
+
 def contact_solref(
     k_n: float, c_n: float, impedance: float, inv_mass_approx: float
 ) -> tuple[float, float]:
@@ -383,6 +414,7 @@ def build_model(
     kp: np.ndarray,
     kd: np.ndarray,
     torque_limits: np.ndarray,
+    skin_stiffness_n_per_m: float | None = None,
 ) -> tuple[Any, Scene]:
     """Compile the scene twice: once to read ``invweight0``, then with calibrated solref.
 
@@ -391,7 +423,8 @@ def build_model(
     """
     import mujoco
 
-    first = generate_mjcf(cfg, params, kp=kp, kd=kd, torque_limits=torque_limits)
+    first = generate_mjcf(cfg, params, kp=kp, kd=kd, torque_limits=torque_limits,
+                          skin_stiffness_n_per_m=skin_stiffness_n_per_m)
     m0 = mujoco.MjModel.from_xml_string(first.xml)
     obj_body = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
     k_n = cfg.contacts.normal_stiffness_n_per_m * cfg.sim.stiffness_scale
@@ -403,6 +436,7 @@ def build_model(
         inv_mass = float(m0.body_invweight0[link_body, 0] + m0.body_invweight0[obj_body, 0])
         solref[link] = contact_solref(k_n, c_n, params.contact_impedance, inv_mass)
     scene = generate_mjcf(
-        cfg, params, kp=kp, kd=kd, torque_limits=torque_limits, pair_solref=solref
+        cfg, params, kp=kp, kd=kd, torque_limits=torque_limits, pair_solref=solref,
+        skin_stiffness_n_per_m=skin_stiffness_n_per_m,
     )
     return mujoco.MjModel.from_xml_string(scene.xml), scene
