@@ -20,7 +20,7 @@ from typing import Any
 
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.types import Goal, RobotState
-from wamqp.exceptions import WamqpError
+from wamqp.exceptions import PlanningError, WamqpError
 from wamqp.service import zenoh_session as zs
 from wamqp.service.daemon import Daemon, DaemonOptions, Planner
 
@@ -72,16 +72,24 @@ class ProcessPlanner:
     with the tick thread for the GIL. Calls block the daemon's planning thread only.
     """
 
-    def __init__(self, config_path: str, factory: str = PLANNER_FACTORY) -> None:
+    def __init__(self, config_path: str, factory: str = PLANNER_FACTORY,
+                 timeout_s: float = 120.0) -> None:
         self.config_path = config_path
         self.factory = factory
+        self.timeout_s = timeout_s
         self._pool = multiprocessing.get_context("spawn").Pool(processes=1)
 
     def __call__(self, start: RobotState | None, goal: Goal,
                  obstacles: list[dict[str, Any]]) -> list[Goal]:
         job = self._pool.apply_async(
             _plan_in_worker, (self.config_path, self.factory, start, goal, obstacles))
-        return job.get()
+        try:
+            return job.get(timeout=self.timeout_s)
+        except multiprocessing.TimeoutError:
+            # the worker is still busy with the abandoned plan: replace it
+            self._pool.terminate()
+            self._pool = multiprocessing.get_context("spawn").Pool(processes=1)
+            raise PlanningError(f"no plan within {self.timeout_s:g} s") from None
 
     def close(self) -> None:
         """Stop the worker now (a plan under way is abandoned)."""
