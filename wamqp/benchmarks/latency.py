@@ -121,6 +121,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
         workdir: Path, plant: str = "quasistatic") -> dict[str, Any]:
     """Run one benchmark; return the figures (latencies in ms)."""
     cfg = load_config(cfg_path)
+    load_start = os.getloadavg()[0]
     keys = wire.Keys(cfg.robot.name)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     stats_path = workdir / "bridge-stats.json"
@@ -194,6 +195,8 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
         "daemon_states_skipped": last_status.states_skipped if last_status else None,
         "daemon_state_gaps": last_status.state_gaps if last_status else None,
         "cpu_count": os.cpu_count(),
+        # other processes on the machine skew the figures: report the load around the run
+        "loadavg_1min_start": load_start, "loadavg_1min_end": os.getloadavg()[0],
     }
 
 
@@ -210,6 +213,8 @@ def _report(r: dict[str, Any]) -> str:
         f"p99 {r['daemon_tick_p99_ms']:.3f} ms, max {r['daemon_tick_max_ms']:.3f} ms, "
         f"overruns {r['daemon_tick_overruns']}, states skipped (latest wins) "
         f"{r['daemon_states_skipped']}, gaps {r['daemon_state_gaps']}",
+        f"  machine: {r['cpu_count']} CPUs, load average {r['loadavg_1min_start']:.2f} → "
+        f"{r['loadavg_1min_end']:.2f} (1 min; includes this benchmark's two processes)",
     ])
 
 
