@@ -84,8 +84,14 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
     The progress bar (tqdm, on stderr) shows the distance to the goal as progress
     and the max normal force [N] alongside.
     """
-    samples: queue.Queue[bytes] = queue.Queue()
+    samples: queue.Queue[bytes | None] = queue.Queue()
     sub = session.declare_subscriber(keys.status, lambda s: samples.put(s.payload.to_bytes()))
+
+    def _on_daemon_token(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            samples.put(None)  # the daemon went away
+
+    alive = session.liveliness().declare_subscriber(keys.alive_daemon, _on_daemon_token)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -101,6 +107,8 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
                 raise NoAnswerError(f"goal {goal_id} did not end within {timeout_s:g} s")
             try:
                 raw = samples.get(timeout=0.5)
+                if raw is None:
+                    raise NoAnswerError(f"the daemon went away while goal {goal_id} ran")
                 st = wire.decode(wire.StatusMsg, raw)
             except queue.Empty:
                 st = None
@@ -129,6 +137,7 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
         if bar is not None:
             bar.close()
         sub.undeclare()
+        alive.undeclare()
 
 
 def _common(p: argparse.ArgumentParser) -> None:
