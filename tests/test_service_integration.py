@@ -366,6 +366,29 @@ def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
     assert end.state is wire.GoalState.SUCCEEDED, end
 
 
+def test_frozen_bridge_is_stale_then_recovers(running: Rig) -> None:
+    """State freshness, not only liveliness: a bridge that stops publishing (SIGSTOP —
+    its token stays) is ``stale``, the goal ends ``bridge_lost``; after SIGCONT it is
+    ``alive`` again and goals are served."""
+    ok, rep = running.goal(id="frozen", object=reachable(), timeout_s=300)
+    assert ok, rep
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "frozen",
+                        what="executing")
+    assert running.bridge is not None
+    running.bridge.popen.send_signal(signal.SIGSTOP)
+    try:
+        st = running.wait_terminal("frozen", 10)
+        assert st.error_code is wire.ErrorCode.BRIDGE_LOST, st
+        assert "no fresh state" in st.error_message
+        assert running.status().bridge is wire.BridgeHealth.STALE
+    finally:
+        running.bridge.popen.send_signal(signal.SIGCONT)
+    st = running.wait_ready(30)
+    ok, rep = running.goal(id="thawed", q=st.q)
+    assert ok, rep
+    assert running.wait_terminal("thawed", 30).state is wire.GoalState.SUCCEEDED
+
+
 _WATCHDOG_RE = re.compile(
     r"^(\S+ \S+) .*watchdog_stop: no fresh command for ([0-9.]+) s", re.MULTILINE)
 

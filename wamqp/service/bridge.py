@@ -137,7 +137,7 @@ class BridgeRunner:
         s, k = self.session, self.keys
         self._pub_state = s.declare_publisher(
             k.state, encoding=wire.ENCODING, express=True, priority=zenoh.Priority.REAL_TIME,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP,  # never block the loop
         )
         self._pub_events = s.declare_publisher(k.events, encoding=wire.ENCODING)
         self._entities += [self._pub_state, self._pub_events]

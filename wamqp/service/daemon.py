@@ -217,11 +217,12 @@ class Daemon:
         s, k = self.session, self.keys
         self._pub_cmd = s.declare_publisher(
             k.cmd, encoding=wire.ENCODING, express=True, priority=zenoh.Priority.REAL_TIME,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            # DROP: a stuck bridge must never block the tick thread (latest value wins)
+            congestion_control=zenoh.CongestionControl.DROP,
         )
         self._pub_status = s.declare_publisher(k.status, encoding=wire.ENCODING)
         self._pub_events = s.declare_publisher(
-            k.events, encoding=wire.ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
+            k.events, encoding=wire.ENCODING, congestion_control=zenoh.CongestionControl.DROP
         )
         self._entities += [self._pub_cmd, self._pub_status, self._pub_events]
         self._entities.append(s.declare_subscriber(k.state, self._on_state))
