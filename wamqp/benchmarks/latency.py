@@ -13,8 +13,9 @@ port, the bridge in real time at ``--rate`` (default 1 kHz) for ``--seconds``
   period), the daemon's tick time statistics, and the states it skipped because a
   newer one had arrived (latest value wins).
 
-``--controller hold`` swaps in a controller that always holds, to measure the
-service alone. Exit status 0 when p99 ≤ ``--target-p99-ms`` and nothing was lost.
+``--controller fast`` runs the compiled tick (:mod:`wamqp.control.fast_tick`),
+``--controller hold`` a controller that always holds, to measure the service alone.
+Exit status 0 when p99 ≤ ``--target-p99-ms`` and nothing was lost.
 """
 
 from __future__ import annotations
@@ -40,6 +41,13 @@ from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, Ti
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.client import request
+
+#: ``--controller`` choices → ``wamqp daemon --controller-factory``.
+CONTROLLERS = {
+    "qp": "wamqp.control.controller:Controller",
+    "fast": "wamqp.control.fast_tick:FastController",
+    "hold": "wamqp.benchmarks.latency:HoldController",
+}
 
 
 class HoldController:
@@ -125,8 +133,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
     keys = wire.Keys(cfg.robot.name)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     stats_path = workdir / "bridge-stats.json"
-    factory = ("wamqp.benchmarks.latency:HoldController" if controller == "hold"
-               else "wamqp.control.controller:Controller")
+    factory = CONTROLLERS[controller]
     daemon = bridge = None
     session = None
     try:
@@ -223,8 +230,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--config", default=str(default_config_path()))
     p.add_argument("--seconds", type=float, default=30.0, help="run length [s] (default 30)")
     p.add_argument("--rate", type=float, default=1000.0, help="bridge rate [Hz] (default 1000)")
-    p.add_argument("--controller", choices=["qp", "hold"], default="qp",
-                   help="qp: the real controller; hold: a no-op one (service cost alone)")
+    p.add_argument("--controller", choices=list(CONTROLLERS), default="qp",
+                   help="qp: the controller; fast: its compiled (CasADi) tick; "
+                        "hold: a no-op one (service cost alone)")
     p.add_argument("--goal", choices=["none", "reachable", "squeeze"], default="reachable",
                    help="goal sent at the start (default: reachable)")
     p.add_argument("--plant", choices=["quasistatic", "kinematic"], default="quasistatic",
