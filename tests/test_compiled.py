@@ -376,3 +376,27 @@ def test_daqp_solver_matches_proxsuite(cfg: SceneConfig, robot: RobotModel,
     assert fc.fast_ticks > 50
     with pytest.raises(ValueError, match="qp_solver"):
         FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="osqp")
+
+
+def test_fast_input_check_matches_the_base_check(cfg: SceneConfig, robot: RobotModel,
+                                                 fast: FastController, equilibrium) -> None:
+    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
+    n = robot.n_joints
+    bad_q = q.copy()
+    bad_q[2] = np.nan
+    bad_f = f.copy()
+    bad_f[1, 1] = np.inf
+    states = [
+        RobotState(0.0, q),
+        RobotState(0.0, q, dq_rad_s=np.zeros(n), effort_nm=np.ones(n), object_pose=pose,
+                   contact_forces_n=f),
+        RobotState(0.0, bad_q, object_pose=pose),
+        RobotState(0.0, q, object_pose=pose, contact_forces_n=bad_f),
+        RobotState(0.0, q, contact_forces_n=f[:3]),
+        RobotState(0.0, q, effort_nm=np.full(n, -np.inf)),
+        RobotState(float("nan"), q),
+        RobotState(0.0, None),  # type: ignore[arg-type]
+        RobotState(0.0, np.full(n, 1e308), object_pose=pose),
+    ]
+    for state in states:
+        assert fast._check_state(state) == Controller._check_state(fast, state)

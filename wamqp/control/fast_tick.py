@@ -585,6 +585,8 @@ class FastController(Controller):
             "daqp_bu": z(qp.n_var + qp.n_in), "daqp_bl": z(qp.n_var + qp.n_in),
         }
         self._daqp_sense = np.zeros(qp.n_var + qp.n_in, dtype=np.int32)
+        self._daqp: daqp.Model | None = None
+        self._check_buf = z(3 * n + 3 + 2 * k)
         f = sym.tick_map
         self._map = CFunction(self._lib, f, [self._in[f.name_in(i)] for i in range(f.n_in())],
                               [self.out[f.name_out(i)] for i in range(f.n_out())])
@@ -638,17 +640,65 @@ class FastController(Controller):
         return self.out
 
     def _solve_daqp(self) -> QPSolution:
-        """DAQP (exact active set, cold) on the assembled arrays; ProxSuite if it fails."""
+        """DAQP on the assembled arrays, warm-started from the last tick's active set.
+
+        One persistent ``daqp.Model`` (no allocation per tick); on failure it is
+        rebuilt next tick and this tick is solved by ProxSuite (and its DAQP fallback).
+        """
         qp, out = self.qp, self.out
-        self._daqp_sense.fill(0)
-        x, _, exitflag, info = daqp.solve(qp.H, qp.g, qp.C, out["daqp_bu"], out["daqp_bl"],
-                                          self._daqp_sense)
+        model = self._daqp
+        if model is None:
+            model = daqp.Model()
+            self._daqp_sense.fill(0)
+            flag = model.setup(qp.H, qp.g, qp.C, out["daqp_bu"], out["daqp_bl"],
+                               self._daqp_sense)
+            flag = flag[0] if isinstance(flag, tuple) else flag
+            if flag < 0:
+                return self._daqp_failed(f"setup {flag}")
+            self._daqp = model
+        else:
+            flag = model.update(H=qp.H, f=qp.g, A=qp.C, bupper=out["daqp_bu"],
+                                blower=out["daqp_bl"])
+            if flag is not None and flag < 0:
+                return self._daqp_failed(f"update {flag}")
+        x, _, exitflag, info = model.solve()
         x = np.asarray(x)
         if exitflag == 1 and x.shape == (qp.n_var,) and np.all(np.isfinite(x)):
             return qp._solution(x, "solved", int(info["iterations"]))
-        sol = qp.solve()
-        sol.status = f"daqp exitflag {exitflag}; proxqp fallback ({sol.status})"
+        return self._daqp_failed(f"exitflag {exitflag}")
+
+    def _daqp_failed(self, why: str) -> QPSolution:
+        self._daqp = None
+        sol = self.qp.solve()
+        sol.status = f"daqp {why}; proxqp fallback ({sol.status})"
         return sol
+
+    def _check_state(self, s: RobotState) -> str:
+        """The base class's input check, with one finiteness test for all arrays.
+
+        Only when something is wrong (shape, non-finite entry) does the base check
+        run, for its message.
+        """
+        if not self.compiled:
+            return super()._check_state(s)
+        n, k = self.n_joints, self.k
+        buf = self._check_buf
+        if s.q_rad is None or not np.isfinite(s.stamp_s):
+            return super()._check_state(s)
+        off = 0
+        for value, shape in ((s.q_rad, (n,)), (s.dq_rad_s, (n,)), (s.effort_nm, (n,)),
+                             (s.object_pose, (3,)), (s.contact_forces_n, (k, 2))):
+            if value is None:
+                continue
+            arr = np.asarray(value)
+            if arr.shape != shape:
+                return super()._check_state(s)
+            size = arr.size
+            buf[off : off + size] = arr.reshape(-1)
+            off += size
+        if not np.isfinite(buf[:off]).all():
+            return super()._check_state(s)
+        return ""
 
     def _tick(self, state: RobotState, diag: Diagnostics, t0: float) -> Command:
         if not self.compiled or state.contact_forces_n is None:
