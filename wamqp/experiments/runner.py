@@ -1,0 +1,135 @@
+"""Run experiment cases (in worker processes) and reduce each run to its metrics.
+
+Every run is the offline closed loop :func:`wamqp.sim.rollout.rollout` of a fresh
+controller on a fresh plant; the metrics come from the plant's *true* state (not the
+controller's estimates). Units: N, m, rad, s; the tables show mm / mrad.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.control.controller import Controller
+from wamqp.experiments.cases import METHODS, Case, make_goal, make_plant, scene_for
+from wamqp.model.robot import load_robot
+from wamqp.sim.rollout import rollout
+from wamqp.sim.runlog import RunLog
+
+#: Groups whose runs keep their time series (for the figures).
+KEEP_SERIES = ("squeeze", "reach")
+
+
+@dataclass
+class Result:
+    """Metrics of one run (true plant state), plus the run itself when kept."""
+
+    case: Case
+    outcome: str
+    end_time_s: float  #: simulated time when the run ended [s]
+    max_normal_force_n: float  #: largest f_n of any link [N]
+    min_normal_force_n: float  #: smallest f_n of the links touching at t = 0 [N]
+    final_max_normal_force_n: float  #: largest f_n at the end [N]
+    in_window_fraction: float  #: ticks with every initially touching f_n in the window
+    joint_error_rad: float  #: final max |q − q_goal| (joint goals), else NaN
+    object_position_error_m: float  #: final ‖p − p_goal‖ (object goals), else NaN
+    object_angle_error_rad: float  #: final |θ − θ_goal| (object goals), else NaN
+    object_displacement_m: float  #: ‖p_end − p_0‖ [m]
+    object_max_displacement_m: float  #: max over the run of ‖p − p_0‖ [m]
+    wall_s: float  #: wall time of the run [s]
+    log: RunLog | None = field(default=None, repr=False)
+
+    @property
+    def succeeded(self) -> bool:
+        return self.outcome == "succeeded"
+
+
+def _base_cfg(config_path: str | None) -> SceneConfig:
+    return load_config(config_path or default_config_path())
+
+
+def run_case(case: Case, config_path: str | None = None) -> Result:
+    """Run one case on the scene at ``config_path`` (default scene if None)."""
+    t0 = time.perf_counter()
+    nominal = _base_cfg(config_path)
+    robot = load_robot(nominal)
+    goal = make_goal(nominal, case.goal, robot)
+    cfg = scene_for(nominal, case.variation)
+    plant = make_plant(cfg, case.plant, robot if case.plant == "quasistatic" else None)
+    field_name, use_qp = METHODS[case.method]
+    # the controller keeps the nominal model: it does not know of the variation, only
+    # of its measurement flags (``[sim]`` is the bridge's table, not the model's)
+    ctrl = Controller(cfg, robot=robot, field=field_name)
+    ctrl.set_goal(goal)
+    log = rollout(ctrl, plant, case.duration_s, use_qp=use_qp)
+    return summarize(case, log, goal_q=goal.q_rad, goal_pose=goal.object_pose,
+                     wall_s=time.perf_counter() - t0,
+                     keep=case.group in KEEP_SERIES and case.variation == "nominal")
+
+
+def summarize(case: Case, log: RunLog, goal_q: np.ndarray | None, goal_pose: np.ndarray | None,
+              wall_s: float = 0.0, keep: bool = False) -> Result:
+    """Reduce a run to a :class:`Result` (see its fields for units)."""
+    a = log.arrays()
+    fn = a["forces_n"][:, :, 0]
+    touching = fn[0] > 0.0
+    ft = fn[:, touching]
+    in_window = np.all((ft >= log.force_min_n) & (ft <= log.force_max_n), axis=1)
+    pose = a["object_pose"]
+    disp = np.linalg.norm(pose[:, :2] - pose[0, :2], axis=1)
+    q_err = (float(np.max(np.abs(a["q_rad"][-1] - goal_q))) if goal_q is not None
+             else float("nan"))
+    if goal_pose is not None:
+        e = pose[-1] - goal_pose
+        pos_err = float(np.linalg.norm(e[:2]))
+        th_err = float(abs((e[2] + np.pi) % (2 * np.pi) - np.pi))
+    else:
+        pos_err = th_err = float("nan")
+    return Result(
+        case=case, outcome=log.outcome, end_time_s=float(a["t_s"][-1]),
+        max_normal_force_n=float(fn.max()),
+        min_normal_force_n=float(ft.min()) if ft.size else 0.0,
+        final_max_normal_force_n=float(fn[-1].max()),
+        in_window_fraction=float(in_window.mean()) if ft.size else 0.0,
+        joint_error_rad=q_err, object_position_error_m=pos_err, object_angle_error_rad=th_err,
+        object_displacement_m=float(disp[-1]), object_max_displacement_m=float(disp.max()),
+        wall_s=wall_s, log=log if keep else None,
+    )
+
+
+def run_cases(cases: Iterable[Case], workers: int | None = None,
+              config_path: str | None = None,
+              progress: Callable[[Result], None] | None = None) -> list[Result]:
+    """Run ``cases`` on ``workers`` processes (default: the CPU count, at most 2 per
+    the project's budget), calling ``progress`` after each; results in case order."""
+    cases = list(cases)
+    n = workers if workers is not None else min(2, os.cpu_count() or 1)
+    out: dict[int, Result] = {}
+    if n <= 1:
+        for i, c in enumerate(cases):
+            out[i] = run_case(c, config_path)
+            if progress:
+                progress(out[i])
+    else:
+        # longest first, so that the pool does not end waiting on one long run
+        order = sorted(range(len(cases)), key=lambda i: -_cost(cases[i]))
+        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(run_case, cases[i], config_path): i for i in order}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                out[i] = fut.result()
+                if progress:
+                    progress(out[i])
+    return [out[i] for i in range(len(cases))]
+
+
+def _cost(case: Case) -> float:
+    """Rough relative wall cost of a case (for scheduling only)."""
+    return case.duration_s * (1.5 if case.plant.startswith("mujoco") else 1.0)
