@@ -176,6 +176,13 @@ def test_compiled_map_matches_numpy(cfg: SceneConfig, robot: RobotModel, fast: F
         qp = ref["qp"]
         for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
             _close(getattr(fast.qp, name), getattr(qp, name), f"QP {name}")
+        ok, probe, at_goal, distance = out["status"]
+        assert ok == 1.0 and np.isfinite(probe)
+        e_q, e_o = ref["e_q"], ref["e_o"]
+        R = cfg.object.radius_m
+        _close([distance], [np.sqrt(e_q @ e_q + e_o[:2] @ e_o[:2] + (R * e_o[2]) ** 2)],
+               "distance")
+        assert (at_goal == 1.0) == ref_ctrl._at_goal(e_q, e_o)
 
 
 def test_naive_field_compiles_and_matches(cfg: SceneConfig, robot: RobotModel,
@@ -207,6 +214,9 @@ def test_post_matches_numpy(cfg: SceneConfig, robot: RobotModel, fast: FastContr
         dq = 0.2 * rng.standard_normal(robot.n_joints)
         fast._dq[:] = dq
         assert fast._post() == 0
+        n = robot.n_joints
+        dq = np.clip(dq, fast.qp.lb[:n], fast.qp.ub[:n])
+        np.testing.assert_array_equal(fast.post_out["dq"], dq)
         m = ref["maps"]
         chi = incompatibility(dq, m.J, m.K, m.F)
         pred = forces.copy()
@@ -400,3 +410,18 @@ def test_fast_input_check_matches_the_base_check(cfg: SceneConfig, robot: RobotM
     ]
     for state in states:
         assert fast._check_state(state) == Controller._check_state(fast, state)
+
+
+def test_at_goal_flag(cfg: SceneConfig, robot: RobotModel, fast: FastController,
+                      equilibrium) -> None:
+    """A goal at the current state is reached; one just outside a tolerance is not."""
+    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
+    for goal, reached in [
+        (Goal(q_rad=q + 0.01, object_pose=pose + np.array([0.002, 0.0, 0.02])), True),
+        (Goal(q_rad=q + np.array([0.0, 0.0, 0.03, 0.0, 0.0, 0.0])), False),
+        (Goal(object_pose=pose + np.array([0.0, 0.004, 0.0])), False),
+        (Goal(object_pose=pose + np.array([0.0, 0.0, -0.04])), False),
+    ]:
+        fast.set_goal(goal)
+        out = fast.evaluate(q, pose, f, None)
+        assert (out["status"][2] == 1.0) == reached, goal

@@ -38,6 +38,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import inspect
+import math
 import os
 import shutil
 import subprocess
@@ -239,6 +240,7 @@ def build_tick_functions(robot: RobotModel, cfg: SceneConfig, params: QPParams,
     pdiag = ca.SX.sym("p", 3)  # diagonal of P
     has_q = ca.SX.sym("has_q")
     has_o = ca.SX.sym("has_o")
+    tol = ca.SX.sym("tolerances", 3)  # goal tolerances: joint [rad], position [m], angle [rad]
 
     chain = symbolic_chain(robot, q)
     segs = capsule_segments(robot, chain)
@@ -405,13 +407,24 @@ def build_tick_functions(robot: RobotModel, cfg: SceneConfig, params: QPParams,
     lb = ca.vertcat(lower, ca.SX.zeros(k + 1, 1))
     ub = ca.vertcat(upper, INF * ca.SX.ones(k + 1, 1))
 
+    # -- what the Python side decides on: one small vector ---------------------------
+    # ok: sticking contacts only and H certainly full rank (else the numpy path runs);
+    # probe: Σ|QP data| — NaN/inf if anything is not finite; at_goal as Controller._at_goal.
+    ok = (ca.sum1(ca.vertcat(*slide)) < 0.5) * (cond1 < MAX_CONDITION / 3.0)
+    probe = sum(ca.sum1(ca.sum2(ca.fabs(x))) for x in (Hfull, gfull, C, lb, ub)) \
+        + ca.sum1(ca.fabs(ca.vertcat(*lo, *up)))
+    at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
+    at_o = 1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1]) * (ca.fabs(e_o[2]) <= tol[2])
+    distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2]) + (R_obj * e_o[2]) ** 2)
+    status = ca.vertcat(ok, probe, at_q * at_o, distance)
+
     dense = ca.densify
-    ins = [q, pose, prev, forces, q_goal, x_goal, wq, pdiag, has_q, has_o]
+    ins = [q, pose, prev, forces, q_goal, x_goal, wq, pdiag, has_q, has_o, tol]
     in_names = ["q", "pose", "prev_active", "forces", "q_goal", "pose_goal", "wq", "p",
-                "has_q", "has_o"]
+                "has_q", "has_o", "tolerances"]
     # Matrices leave transposed: CasADi's column-major (c, r) is numpy's row-major (r, c).
     outs = {
-        "penetration": ca.vertcat(*pen), "active": ca.vertcat(*act),
+        "status": status, "penetration": ca.vertcat(*pen), "active": ca.vertcat(*act),
         "sliding": ca.vertcat(*slide), "cond1": cond1,
         "G": G.T, "J": J.T, "K": K.T, "K_inv": K_inv.T, "M": M.T, "F": F.T, "W": W.T,
         "e_q": e_q, "e_o": e_o, "V": V, "a": a_grad, "u": u, "rho": rho,
@@ -423,8 +436,11 @@ def build_tick_functions(robot: RobotModel, cfg: SceneConfig, params: QPParams,
     tick_map = ca.Function("wamqp_tick_map", ins, [dense(v) for v in outs.values()],
                            in_names, list(outs))
 
-    # -- after the solve: χ, aᵀq̇, predicted forces ---------------------------------
-    dq = ca.SX.sym("dq", n)
+    # -- after the solve: clip, χ, aᵀq̇, predicted forces --------------------------------
+    dq_raw = ca.SX.sym("dq_raw", n)
+    lb_in = ca.SX.sym("lb", nv)
+    ub_in = ca.SX.sym("ub", nv)
+    dq = ca.fmin(ca.fmax(dq_raw, lb_in[:n]), ub_in[:n])  # np.clip(dq, lower, upper)
     Jt_in = ca.SX.sym("J", n, 2 * k)  # numpy J (2k, n), row-major
     Kt_in = ca.SX.sym("K", 2 * k, 2 * k)
     Kinv_t = ca.SX.sym("K_inv", 2 * k, 2 * k)
@@ -441,9 +457,10 @@ def build_tick_functions(robot: RobotModel, cfg: SceneConfig, params: QPParams,
                      ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den, 1e-300), 0.0), 1.0)))
     pred = f_in + dt * fdot
     tick_post = ca.Function(
-        "wamqp_tick_post", [dq, Jt_in, Kt_in, Kinv_t, Ft_in, a_in, f_in],
-        [dense(chi), dense(ca.dot(a_in, dq)), dense(pred)],
-        ["dq", "J", "K", "K_inv", "F", "a", "forces"], ["chi", "lyapunov_rate", "predicted"])
+        "wamqp_tick_post", [dq_raw, lb_in, ub_in, Jt_in, Kt_in, Kinv_t, Ft_in, a_in, f_in],
+        [dense(dq), dense(chi), dense(ca.dot(a_in, dq)), dense(pred)],
+        ["dq_raw", "lb", "ub", "J", "K", "K_inv", "F", "a", "forces"],
+        ["dq", "chi", "lyapunov_rate", "predicted"])
     return TickSymbols(tick_map, tick_post)
 
 
@@ -573,10 +590,10 @@ class FastController(Controller):
         z = np.zeros
         self._in = {"q": z(n), "pose": z(3), "prev_active": z(k), "forces": z(2 * k),
                     "q_goal": z(n), "pose_goal": z(3), "wq": z(n), "p": z(3),
-                    "has_q": z(1), "has_o": z(1)}
+                    "has_q": z(1), "has_o": z(1), "tolerances": z(3)}
         qp = self.qp
         self.out = {
-            "penetration": z(k), "active": z(k), "sliding": z(k), "cond1": z(1),
+            "status": z(4), "penetration": z(k), "active": z(k), "sliding": z(k), "cond1": z(1),
             "G": z((3, 2 * k)), "J": z((2 * k, n)), "K": z((2 * k, 2 * k)),
             "K_inv": z((2 * k, 2 * k)), "M": z((3, n)), "F": z((2 * k, n)), "W": z((n, n)),
             "e_q": z(n), "e_o": z(3), "V": z(1), "a": z(n), "u": z(n), "rho": z(1),
@@ -591,12 +608,14 @@ class FastController(Controller):
         self._map = CFunction(self._lib, f, [self._in[f.name_in(i)] for i in range(f.n_in())],
                               [self.out[f.name_out(i)] for i in range(f.n_out())])
         self._dq = z(n)
-        self.post_out = {"chi": z(1), "lyapunov_rate": z(1), "predicted": z(2 * k)}
-        o = self.out
+        self.post_out = {"dq": z(n), "chi": z(1), "lyapunov_rate": z(1),
+                         "predicted": z(2 * k)}
+        o, po = self.out, self.post_out
         self._post = CFunction(
             self._lib, sym.tick_post,
-            [self._dq, o["J"], o["K"], o["K_inv"], o["F"], o["a"], self._in["forces"]],
-            [self.post_out["chi"], self.post_out["lyapunov_rate"], self.post_out["predicted"]])
+            [self._dq, qp.lb, qp.ub, o["J"], o["K"], o["K_inv"], o["F"], o["a"],
+             self._in["forces"]],
+            [po["dq"], po["chi"], po["lyapunov_rate"], po["predicted"]])
         self._goal_key: object = None
 
     def _load_goal(self) -> None:
@@ -614,6 +633,7 @@ class FastController(Controller):
         inp["p"][:] = 0.0
         if g is None or w is None:
             return
+        inp["tolerances"][:] = (g.tolerance_q_rad, g.tolerance_pos_m, g.tolerance_theta_rad)
         if g.q_rad is not None:
             inp["q_goal"][:] = g.q_rad
             inp["has_q"][0] = 1.0
@@ -729,9 +749,8 @@ class FastController(Controller):
         t1 = pc()
         self._map()
         t2 = pc()
-        cond1 = float(out["cond1"][0])
-        if (out["sliding"].any() or not np.isfinite(cond1)
-                or cond1 >= MAX_CONDITION / 3.0 or not np.isfinite(out["qp_C"]).all()):
+        ok, probe, at_goal, distance = out["status"].tolist()
+        if ok < 0.5 or not math.isfinite(probe):
             # not certainly the sticking, full-rank case: the numpy path decides
             self._pose = pose_before
             self.numpy_ticks += 1
@@ -748,13 +767,9 @@ class FastController(Controller):
         self._last_M = out["M"].copy()
         if self.goal is None or self._weights is None:
             return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
-        e_q, e_o = out["e_q"], out["e_o"]
-        V = float(out["V"][0])
-        diag.lyapunov = V
-        R = self.cfg.object.radius_m
-        diag.distance_to_goal = float(np.sqrt(e_q @ e_q + e_o[:2] @ e_o[:2]
-                                              + (R * e_o[2]) ** 2))
-        if self._at_goal(e_q, e_o):
+        diag.lyapunov = float(out["V"][0])
+        diag.distance_to_goal = distance
+        if at_goal > 0.5:
             self._stalled_s = 0.0
             return self._hold(diag, TickStatus.AT_GOAL, "goal reached", state, t0)
         diag.rho = float(out["rho"][0])
@@ -770,11 +785,10 @@ class FastController(Controller):
         except SolverError as err:
             return self._hold(diag, TickStatus.SOLVER_FAILURE, str(err), state, t0)
         t4 = pc()
-        n = self.n_joints
-        dq = np.clip(sol.dq_rad_s, self.qp.lb[:n], self.qp.ub[:n])
-        self._dq[:] = dq
+        self._dq[:] = sol.dq_rad_s
         self._post()
         po = self.post_out
+        dq = po["dq"].copy()
         c = self.cfg.controller
         diag.solve_status = sol.status
         diag.lyapunov_slack = sol.lyapunov_slack
