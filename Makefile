@@ -25,3 +25,6 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+experiments: $(STAMP)
+	$(BIN)/python tools/experiments.py --out docs/figures
