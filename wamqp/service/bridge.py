@@ -121,7 +121,9 @@ class BridgeRunner:
         self._awaiting_seq = -1
         self._answered = threading.Event()
         self._published: OrderedDict[int, float] = OrderedDict()  # seq → publish time
-        self._stop = threading.Event()
+        # A plain flag, not an Event: request_stop() runs in signal handlers, and an
+        # Event.set() there deadlocks if the signal interrupted that Event's own lock.
+        self._stopping = False
         self._stopped_by_watchdog = True  # nothing to stop before the first command
         self._last_invalid_log = 0.0
         self._seq = 0
@@ -130,8 +132,12 @@ class BridgeRunner:
     # ------------------------------------------------------------------ wiring
 
     def request_stop(self) -> None:
-        self._stop.set()
-        self._answered.set()
+        """Ask the loop to end (safe to call from a signal handler: takes no lock)."""
+        self._stopping = True
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stopping
 
     def _declare(self) -> None:
         s, k = self.session, self.keys
@@ -239,6 +245,17 @@ class BridgeRunner:
                     f"no fresh command for {age:.3f} s (watchdog {self.opts.watchdog_s} s): "
                     "joints stopped")
 
+    def _wait_answer(self, timeout_s: float) -> bool:
+        """Wait for the command answering the last state; wakes every 50 ms for a stop."""
+        deadline = time.monotonic() + timeout_s
+        while not self._stopping:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            if self._answered.wait(min(left, 0.05)):
+                return True
+        return False
+
     def _command(self) -> np.ndarray:
         with self._lock:
             return self._cmd_dq.copy()
@@ -268,11 +285,11 @@ class BridgeRunner:
         t0 = time.monotonic()
         next_t = t0
         self._publish(0.0)
-        while not self._stop.is_set():
+        while not self._stopping:
             next_t += self.dt_s
             delay = next_t - time.monotonic()
             if delay > 0:
-                self._stop.wait(delay)
+                time.sleep(delay)
             else:
                 self.stats.overruns += 1
                 if delay < -0.5 * self.dt_s:  # behind: resynchronise, never burst states
@@ -286,10 +303,10 @@ class BridgeRunner:
 
     def _run_lockstep(self) -> None:
         sim_t = 0.0
-        while not self._stop.is_set():
+        while not self._stopping:
             self._publish(sim_t)
-            answered = self._answered.wait(self.opts.watchdog_s)
-            if self._stop.is_set():
+            answered = self._wait_answer(self.opts.watchdog_s)
+            if self._stopping:
                 break
             self._watchdog(time.monotonic())
             if not answered:

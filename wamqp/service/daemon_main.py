@@ -13,7 +13,7 @@ import logging
 import multiprocessing
 import signal
 import sys
-import threading
+import time
 from collections.abc import Sequence
 from types import FrameType
 from typing import Any
@@ -155,11 +155,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wamqp daemon: cannot open the Zenoh session ({zopts.listen}): {err}",
               file=sys.stderr)
         return 3
-    stop = threading.Event()
+    # A plain flag polled by the main thread: an Event.set() in a signal handler can
+    # deadlock when the signal interrupts the main thread inside that Event's lock.
+    stop = {"signal": 0}
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        log.info("signal %d: shutting down", signum)
-        stop.set()
+        stop["signal"] = signum
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     old_switch = sys.getswitchinterval()
@@ -167,8 +168,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     daemon = Daemon(cfg, controller, session, opts, planner)  # type: ignore[arg-type]
     try:
         daemon.start()
-        while not stop.wait(0.5):
-            pass
+        while not stop["signal"]:
+            time.sleep(0.1)
+        log.info("signal %d: shutting down", stop["signal"])
     finally:
         daemon.stop()
         if isinstance(planner, ProcessPlanner):

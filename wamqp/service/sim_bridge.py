@@ -110,14 +110,15 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
     runner = BridgeRunner(plant, session, wire.Keys(cfg.robot.name), opts)
 
     def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        log.info("signal %d: stopping", signum)
-        runner.request_stop()
+        runner.request_stop()  # only sets a flag: no lock, no I/O in a signal handler
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # let the command callback in promptly
     try:
         stats = runner.run()
+        if runner.stop_requested:
+            log.info("stopped on request (signal)")
     finally:
         sys.setswitchinterval(old_switch)
         zs.close_session(session)
