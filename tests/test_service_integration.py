@@ -586,3 +586,21 @@ def test_slow_tick_never_queues_stale_states() -> None:
     # status never waited for the slow tick
     window = [t for t in statuses if t - statuses[0] < 2.0]
     assert len(window) >= 10 * 2.0 * 0.9, len(window)
+
+
+def test_realtime_bridge_stops_promptly_on_sigint(rig: Rig) -> None:
+    """SIGINT mid-loop ends a real-time bridge cleanly, every time (regression: a lock
+    taken in the signal handler could deadlock the loop)."""
+    rig.start_daemon()
+    for _ in range(3):
+        bridge = rig.start_bridge("--rate", "1000",
+                                  "--plant-factory", "wamqp.benchmarks.latency:KinematicPlant",
+                                  lockstep=False)
+        if rig.session is None:
+            rig.connect()
+        rig.wait_ready()
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        assert bridge.stop(timeout_s=5.0) == 0
+        assert time.monotonic() - t0 < 3.0
+        assert "bridge stopped" in bridge.log()
