@@ -56,11 +56,11 @@ class PlannerOptions:
     """Planner parameters (m, s, Hz)."""
 
     #: Clearance every executed state must keep [m].
-    d_safe_m: float = 0.003
+    d_safe_m: float = 0.002
     #: Extra clearance required while planning [m].
-    plan_margin_m: float = 0.002
+    plan_margin_m: float = 0.001
     #: Controller and plant rate of the planning rollouts [Hz].
-    rate_hz: float = 50.0
+    rate_hz: float = 25.0
     #: Lyapunov slack above ``stall_slack_rad_s`` this long ends an edge [s].
     no_progress_s: float = 0.1
     #: Controller runs tried while shortcutting.
@@ -74,8 +74,6 @@ class PlannerOptions:
         """From a ``[planner]`` table: top-level keys plus an optional ``rrt`` sub-table."""
         data = dict(data)
         rrt = data.pop("rrt", {})
-        if "sample_y_range_m" in rrt:
-            rrt["sample_y_range_m"] = tuple(rrt["sample_y_range_m"])
         return cls(**data, rrt=RRTOptions(**rrt))
 
 
@@ -180,8 +178,10 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
         raise _failure(t0, f"the start state is invalid ({v.reason})")
     checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m + opt.plan_margin_m, grasp)
     runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s)
-    twist = free_direction(pcfg, robot)
-    slope = float(twist[2] / twist[0]) if abs(twist[0]) > 1e-9 else 0.0
+    slope = 0.0
+    if opt.rrt.theta_mode == "rolling":
+        twist = free_direction(pcfg, robot)
+        slope = float(twist[2] / twist[0]) if abs(twist[0]) > 1e-9 else 0.0
     rrt = ClosedLoopRRT(runner, opt.rrt, slope)
     tree = rrt.search(start, goal, budget_s, seed, t_start=t0)
     t_search = time.perf_counter() - t0

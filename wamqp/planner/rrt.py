@@ -5,9 +5,11 @@ spring stretches, contact forces: an :class:`~wamqp.model.equilibrium.Equilibriu
 its edges closed-loop controller runs (:mod:`wamqp.planner.rollout`). One iteration:
 
 1. **sample** a target object pose ``x_s``: with probability ``goal_bias`` the goal,
-   else uniform in the sampling box (position) with the angle slaved to the rolling
-   of the grasp, ``θ_s = θ_0 + c (x_s − x_0) + N(0, σ_θ²)``, ``c = ω/v_x`` of the
-   squeeze-free direction at the start (a disc rolling on the links turns with its
+   else uniform in the sampling box (position) and, for the angle, either uniform over
+   the start–goal span (``theta_mode = "box"``: grasps whose squeeze-free motions span
+   (x, y, θ)) or slaved to the rolling of the grasp (``"rolling"``),
+   ``θ_s = θ_0 + c (x_s − x_0) + N(0, σ_θ²)``, ``c = ω/v_x`` of the squeeze-free
+   direction at the start (in a hyperstatic cradle the disc turns with its
    translation, so independent angles would mostly be unreachable);
 2. **nearest** node in the pose metric ``√(Δx² + Δy² + (w R Δθ)²)``;
 3. **steer**: the target is moved to at most ``step_m`` from the nearest node's pose
@@ -52,10 +54,13 @@ class RRTOptions:
     min_progress_m: float = 0.0015
     waypoint_tolerance_pos_m: float = 0.002
     waypoint_tolerance_theta_rad: float = 0.1
-    #: Sampling box relative to the start pose: x from ``lo`` to ``hi`` beyond the
-    #: start/goal span, y from the start.
-    sample_x_margin_m: float = 0.015
-    sample_y_range_m: tuple[float, float] = (-0.015, 0.005)
+    #: Sampling box: the start–goal span in x and y, widened by this on each side [m].
+    sample_margin_m: float = 0.015
+    #: ``"box"``: θ uniform over the start/goal span ± ``sample_theta_margin_rad``
+    #: (grasps whose squeeze-free motions span all of (x, y, θ)); ``"rolling"``: θ
+    #: slaved to x by the start's squeeze-free direction (hyperstatic cradles).
+    theta_mode: str = "box"
+    sample_theta_margin_rad: float = 0.15
     max_iterations: int = 10_000
 
 
@@ -123,11 +128,14 @@ class ClosedLoopRRT:
     def _sample(self, rng: np.random.Generator, x0: np.ndarray, goal_pose: np.ndarray
                 ) -> np.ndarray:
         o = self.opt
-        lo = min(x0[0], goal_pose[0]) - o.sample_x_margin_m
-        hi = max(x0[0], goal_pose[0]) + o.sample_x_margin_m
-        x = rng.uniform(lo, hi)
-        y = x0[1] + rng.uniform(*o.sample_y_range_m)
-        th = x0[2] + self.slope * (x - x0[0]) + o.theta_noise_rad * rng.standard_normal()
+        lo = np.minimum(x0[:2], goal_pose[:2]) - o.sample_margin_m
+        hi = np.maximum(x0[:2], goal_pose[:2]) + o.sample_margin_m
+        x, y = rng.uniform(lo, hi)
+        if o.theta_mode == "rolling":
+            th = x0[2] + self.slope * (x - x0[0]) + o.theta_noise_rad * rng.standard_normal()
+        else:
+            m = o.sample_theta_margin_rad
+            th = rng.uniform(min(x0[2], goal_pose[2]) - m, max(x0[2], goal_pose[2]) + m)
         return np.array([x, y, th])
 
     def _extend(self, node: Node, target: Goal) -> tuple[EdgeResult | None, Goal]:
@@ -174,8 +182,9 @@ class ClosedLoopRRT:
             else:
                 frac = min(1.0, o.step_m / max(d, 1e-12))
                 pose = near.pose + frac * (sample - near.pose)
-                pose[2] = near.pose[2] + self.slope * (pose[0] - near.pose[0]) \
-                    + (o.theta_noise_rad * rng.standard_normal() if not to_goal else 0.0)
+                if o.theta_mode == "rolling":
+                    pose[2] = near.pose[2] + self.slope * (pose[0] - near.pose[0]) \
+                        + (o.theta_noise_rad * rng.standard_normal() if not to_goal else 0.0)
                 target = self._waypoint(pose)
             tree.attempts += 1
             res, wp = self._extend(near, target)

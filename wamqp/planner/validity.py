@@ -80,6 +80,6 @@ class StateChecker:
             return Verdict(False, f"grasp contact force {float(g.min()):.2f} N < "
                            f"{self.force_min_n} N (grasp lost)", cl, fmax)
         if not np.isfinite(state.object_pose).all() or not np.isfinite(state.residual) \
-                or state.residual > 1e-6:
+                or state.residual > 1e-3:
             return Verdict(False, "plant equilibrium not converged", cl, fmax)
         return Verdict(True, "", cl, fmax)

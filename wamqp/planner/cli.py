@@ -1,0 +1,182 @@
+"""``wamqp plan --scene FILE [--plot out.png] [--seed N] [--budget-s T] [--no-execute]``.
+
+Plans the scene's goal around its obstacles, prints the waypoints, executes them
+daemon-style on the planning model (one controller, quasi-static plant) and, with
+``--plot``, draws: left, the task plane (obstacles, arm snapshots at the start, at
+each waypoint and at the end, the object at start and goal); right, a zoom on the
+object centre with the tree's edges, the chosen path, the executed path, and the
+``d_safe`` contour of the object against each obstacle (the object centre must stay
+outside it; link clearances are checked too but have no such picture).
+Exit status: 0 planned (and executed), 1 planning failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from wamqp.exceptions import PlanningError, WamqpError
+from wamqp.planner.obstacles import Obstacle, disc_obstacle_distance
+from wamqp.planner.plan import Execution, Plan, execute, plan
+from wamqp.planner.rrt import Tree
+from wamqp.planner.scenes import Scene, load_scene
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wamqp plan", description=__doc__.split("\n")[0])
+    p.add_argument("--scene", required=True, help="scene config (config/scenes/<name>.toml)")
+    p.add_argument("--plot", metavar="PNG", help="write a plot of the tree and the path")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's)")
+    p.add_argument("--budget-s", type=float, default=None,
+                   help="planning time budget [s] (default: the scene's)")
+    p.add_argument("--no-execute", action="store_true", help="plan only")
+    return p
+
+
+def plot_plan(scene: Scene, path: str | Path, result: Plan | None, tree: Tree | None,
+              execution: Execution | None, title: str) -> Path:
+    """Write the planner figure (module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from wamqp.plotting import ArmKinematics, draw_arms, draw_obstacles
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cfg = scene.cfg
+    R = cfg.object.radius_m
+    fig, (ax, az) = plt.subplots(1, 2, figsize=(14, 6.5))
+    kin = ArmKinematics(cfg)
+    obstacles = [o.to_dict() for o in scene.obstacles]
+    goal_pose = np.asarray(scene.goal.object_pose, dtype=float)
+    nodes = tree.nodes if tree is not None else []
+    start = nodes[0].state if nodes else None
+    snaps: list[np.ndarray] = []
+    if start is not None:
+        snaps.append(start.q_rad)
+    if result is not None:
+        snaps += [s.end.q_rad for s in result.segments]
+    cmap = plt.get_cmap("viridis")
+    for i, q in enumerate(snaps):
+        c = matplotlib.colors.to_hex(cmap(i / max(1, len(snaps) - 1)))
+        draw_arms(ax, cfg, q, color=c, alpha=0.35, kinematics=kin,
+                  label="start" if i == 0 else (f"waypoint {i}" if i < len(snaps) - 1 else "end"))
+    draw_obstacles(ax, obstacles)
+    if start is not None:
+        ax.add_patch(Circle(tuple(start.object_pose[:2]), R, fill=False, color="k", lw=1.2))
+    ax.add_patch(Circle(tuple(goal_pose[:2]), R, fill=False, color="tab:red", lw=1.2, ls="--",
+                        label="goal"))
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("task plane: obstacles, arm snapshots")
+    ax.legend(loc="lower left", fontsize=7)
+    ax.grid(alpha=0.3)
+
+    # zoom on the object centre
+    pts = [goal_pose[:2]] + [n.pose[:2] for n in nodes]
+    if execution is not None and execution.log.object_pose:
+        pts += [p[:2] for p in execution.log.object_pose]
+    pts_a = np.asarray(pts)
+    lo, hi = pts_a.min(axis=0) - 0.01, pts_a.max(axis=0) + 0.01
+    for n in nodes[1:]:
+        az.plot(n.trace[:, 0], n.trace[:, 1], color="0.6", lw=0.7)
+    if nodes:
+        az.plot([n.pose[0] for n in nodes], [n.pose[1] for n in nodes], ".", color="0.4", ms=3,
+                label=f"tree ({len(nodes)} nodes)")
+    if result is not None:
+        for i, s in enumerate(result.segments):
+            az.plot(s.trace[:, 0], s.trace[:, 1], color="tab:red", lw=2,
+                    label="planned path" if i == 0 else None)
+            az.plot(*s.goal.object_pose[:2], "x", color="tab:red", ms=7)  # type: ignore[index]
+    if execution is not None:
+        e = np.asarray(execution.log.object_pose)
+        az.plot(e[:, 0], e[:, 1], "--", color="tab:blue", lw=1.2, label="executed (daemon-style)")
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], 160), np.linspace(lo[1], hi[1], 160))
+    d_safe = result.options.d_safe_m if result is not None else scene.options.d_safe_m
+    for ob in scene.obstacles:
+        dist = _object_distance_grid(gx, gy, R, ob)
+        az.contourf(gx, gy, dist, levels=[-1.0, d_safe], colors=["0.5"], alpha=0.35)
+        az.contour(gx, gy, dist, levels=[d_safe], colors=["0.3"], linewidths=1)
+    if start is not None:
+        az.plot(*start.object_pose[:2], "ko", label="start")
+    az.plot(*goal_pose[:2], "*", color="tab:red", ms=12, label="goal")
+    az.set_xlim(lo[0], hi[0])
+    az.set_ylim(lo[1], hi[1])
+    az.set_aspect("equal")
+    az.set_xlabel("object x [m]")
+    az.set_ylabel("object y [m]")
+    az.set_title("object centre: tree, path; grey = object within d_safe of an obstacle")
+    az.legend(loc="best", fontsize=7)
+    az.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _object_distance_grid(gx: np.ndarray, gy: np.ndarray, radius_m: float,
+                          ob: Obstacle) -> np.ndarray:
+    out = np.empty_like(gx)
+    for idx in np.ndindex(gx.shape):
+        out[idx] = disc_obstacle_distance(np.array([gx[idx], gy[idx]]), radius_m, ob)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scene = load_scene(args.scene)
+    except WamqpError as err:
+        print(f"wamqp plan: {err}", file=sys.stderr)
+        return 2
+    seed = scene.seed if args.seed is None else args.seed
+    budget = scene.budget_s if args.budget_s is None else args.budget_s
+    result: Plan | None = None
+    tree: Tree | None = None
+    execution: Execution | None = None
+    try:
+        result = plan(scene.cfg, scene.goal, scene.obstacles, budget_s=budget, seed=seed,
+                      options=scene.options)
+        tree = result.tree
+    except PlanningError as err:
+        print(f"wamqp plan: {err}", file=sys.stderr)
+        tree = getattr(err, "tree", None)
+        if args.plot:
+            plot_plan(scene, args.plot, None, tree, None, f"{scene.name}: {err}")
+            print(f"plot: {args.plot}")
+        return 1
+    except WamqpError as err:
+        print(f"wamqp plan: {err}", file=sys.stderr)
+        return 2
+    print(f"scene {scene.name}: planned in {result.plan_time_s:.2f} s "
+          f"(search {result.search_time_s:.2f} s, {len(tree.nodes)} nodes, "
+          f"{result.rollouts} rollouts, {result.ticks} ticks at {result.options.rate_hz:g} Hz)")
+    for i, wp in enumerate(result.waypoints):
+        x = np.asarray(wp.object_pose)
+        print(f"  waypoint {i + 1}: object [{x[0]:+.4f}, {x[1]:+.4f}, {x[2]:+.4f}] "
+              f"(tol {wp.tolerance_pos_m * 1e3:.1f} mm, {wp.tolerance_theta_rad:.3f} rad)")
+    title = f"{scene.name}: {len(result.waypoints)} waypoints, plan {result.plan_time_s:.2f} s"
+    if not args.no_execute:
+        execution = execute(result, result.waypoints)
+        status = "succeeded" if execution.succeeded else f"FAILED ({execution.reason})"
+        print(f"execution: {status}; min clearance {execution.min_clearance_m * 1e3:.2f} mm, "
+              f"max normal force {execution.log.max_normal_force_n:.2f} N")
+        title += f"; executed: {status}"
+    if args.plot:
+        plot_plan(scene, args.plot, result, tree, execution, title)
+        print(f"plot: {args.plot}")
+    return 0 if execution is None or execution.succeeded else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""Planner scenes: a scene config with ``[[obstacles]]`` plus a goal file beside it.
+
+``config/scenes/<name>.toml`` is a complete scene config (loadable by
+:func:`~wamqp.config.load_config`; its ``[[obstacles]]`` tables are validated here).
+Because :class:`~wamqp.config.SceneConfig` forbids unknown keys, the goal and the
+planner settings live in ``config/scenes/<name>.goal.toml``::
+
+    [goal]
+    object = [x_m, y_m, theta_rad]       # required
+    q = [...]                            # optional joint goal [rad]
+    tolerance_pos_m = 0.003              # optional (else service defaults)
+    tolerance_theta_rad = 0.03
+    tolerance_q_rad = 0.02
+
+    [planner]                            # optional: PlannerOptions fields
+    d_safe_m = 0.002
+    budget_s = 5.0                       # default time budget of `wamqp plan`
+    seed = 0
+    [planner.rrt]                        # optional: RRTOptions fields
+    step_m = 0.012
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wamqp.config import SceneConfig, load_config
+from wamqp.control.types import Goal
+from wamqp.exceptions import ConfigError
+from wamqp.planner.obstacles import Obstacle, parse_obstacles
+from wamqp.planner.plan import PlannerOptions
+from wamqp.planner.rrt import RRTOptions
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A loaded planner scene."""
+
+    name: str
+    path: Path
+    cfg: SceneConfig
+    goal: Goal
+    obstacles: list[Obstacle]
+    options: PlannerOptions
+    budget_s: float
+    seed: int
+
+
+def scenes_dir() -> Path:
+    """``config/scenes`` of the source tree."""
+    return Path(__file__).resolve().parent.parent.parent / "config" / "scenes"
+
+
+def scene_paths(directory: Path | None = None) -> list[Path]:
+    """Scene configs (``*.toml`` without ``.goal``), sorted by name."""
+    d = directory or scenes_dir()
+    return sorted(p for p in d.glob("*.toml") if not p.name.endswith(".goal.toml"))
+
+
+def goal_path(scene_path: Path) -> Path:
+    return scene_path.with_name(scene_path.stem + ".goal.toml")
+
+
+def _vector(value: Any, n: int | None, field: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError("must be a list of numbers", field=field) from None
+    if arr.ndim != 1 or (n is not None and arr.shape != (n,)):
+        raise ConfigError(f"must be a list of {n} numbers", field=field)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError("must be finite", field=field)
+    return arr
+
+
+def _fields(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Load ``<name>.toml`` and ``<name>.goal.toml``; errors name the key."""
+    path = Path(path)
+    cfg = load_config(path)
+    obstacles = parse_obstacles(list(cfg.obstacles))
+    gp = goal_path(path)
+    try:
+        data = tomllib.loads(gp.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"no goal file {gp.name} next to the scene", field=str(gp)) from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"not valid TOML: {err}", field=str(gp)) from None
+    for k in data:
+        if k not in ("goal", "planner"):
+            raise ConfigError("unknown key", field=k)
+    g = data.get("goal")
+    if not isinstance(g, dict) or "object" not in g:
+        raise ConfigError("missing (needs object = [x_m, y_m, theta_rad])", field="goal.object")
+    allowed = {"object", "q", "tolerance_pos_m", "tolerance_theta_rad", "tolerance_q_rad"}
+    for k in g:
+        if k not in allowed:
+            raise ConfigError("unknown key", field=f"goal.{k}")
+    svc = cfg.service
+    tol = {"tolerance_pos_m": svc.goal_tolerance_pos_m,
+           "tolerance_theta_rad": svc.goal_tolerance_theta_rad,
+           "tolerance_q_rad": svc.goal_tolerance_q_rad}
+    for k in tol:
+        if k in g:
+            v = g[k]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+                raise ConfigError("must be a positive number", field=f"goal.{k}")
+            tol[k] = float(v)
+    goal = Goal(object_pose=_vector(g["object"], 3, "goal.object"),
+                q_rad=_vector(g["q"], None, "goal.q") if "q" in g else None, **tol)
+    pl = dict(data.get("planner", {}))
+    budget_s = float(pl.pop("budget_s", 5.0))
+    seed = int(pl.pop("seed", 0))
+    rrt = dict(pl.pop("rrt", {}))
+    for k in pl:
+        if k not in _fields(PlannerOptions) or k == "rrt":
+            raise ConfigError("unknown key", field=f"planner.{k}")
+    for k in rrt:
+        if k not in _fields(RRTOptions):
+            raise ConfigError("unknown key", field=f"planner.rrt.{k}")
+    options = PlannerOptions(**pl, rrt=RRTOptions(**rrt))
+    name = path.stem
+    return Scene(name, path, cfg, goal, obstacles, options, budget_s, seed)
