@@ -69,3 +69,17 @@ def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
     assert r["qp_solver"] == "daqp"
     assert r["fast_path_ticks"] > 0
     assert {"compiled_map", "solve"} <= set(r["stages_us"])
+
+
+def test_bench_tick_compare(capsys: pytest.CaptureFixture[str]) -> None:
+    from wamqp.control.fast_tick import find_compiler
+
+    if find_compiler() is None:
+        pytest.skip("no C compiler: the casadi backend is unavailable")
+    assert tick.main(["--ticks", "60", "--compare", "--no-stages", "--json",
+                      "--no-progress"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(r["compare_us"]) == {f"{b}/{s}" for b, s in tick.CONFIGS}
+    for s in r["compare_us"].values():
+        _finite_stats(s)
+        assert s["n"] == 60

@@ -64,6 +64,8 @@ from wamqp.sim.quasistatic import QuasiStaticSim
 TARGETS = {"tick_median_us": 40.0, "tick_p99_us": 100.0, "ratio_median": 2.5}
 STAGES = ("kinematics", "geometry", "maps", "field", "qp_assembly", "solve")
 BACKENDS = ("numpy", "casadi")
+#: (backend, solver) pairs that ``--compare`` times side by side.
+CONFIGS = (("numpy", "proxqp"), ("casadi", "proxqp"), ("casadi", "daqp"))
 
 
 @dataclass
@@ -261,14 +263,30 @@ StageTimer = Callable[[Controller, RobotState, "np.ndarray | None", GraspQP],
 
 def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         stages: bool = True, progress: bool = True,
-        cfg: SceneConfig | None = None, qp_solver: str = "proxqp") -> dict:
-    """Run the benchmark and return the report (see module docstring)."""
+        cfg: SceneConfig | None = None, qp_solver: str = "proxqp",
+        compare: bool = False) -> dict:
+    """Run the benchmark and return the report (see module docstring).
+
+    With ``compare``, every other (backend, solver) pair of :data:`CONFIGS` steps the
+    same measured state in the same tick, in an order that rotates tick by tick, so all
+    are timed under the same load and cache conditions (only the first drives the
+    plant); their tick statistics go to ``compare_us``.
+    """
     cfg = cfg if cfg is not None else load_config(default_config_path())
     plant = QuasiStaticSim(cfg)
     ctrl = make_controller(cfg, plant.robot, backend, qp_solver)
     goals = shuttle_goals(cfg, plant.robot, distance_m)
     which = 0
     ctrl.set_goal(goals[which])
+    label = f"{backend}/{qp_solver}"
+    runners: list[tuple[str, Controller]] = [(label, ctrl)]
+    if compare:
+        for b, sv in CONFIGS:
+            if f"{b}/{sv}" != label:
+                other = make_controller(cfg, plant.robot, b, sv)
+                other.set_goal(goals[which])
+                runners.append((f"{b}/{sv}", other))
+    compare_ticks: dict[str, list[float]] = {name: [] for name, _ in runners}
     stage_timer: StageTimer | None = None
     if stages:
         if backend == "numpy":
@@ -295,9 +313,14 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
                   disable=not progress, mininterval=0.5):
         state = plant.measure(t, seq=i)
         prev_active = None if ctrl._active is None else ctrl._active.copy()
-        t0 = pc()
-        cmd = ctrl.step(state)
-        t1 = pc()
+        r = i % len(runners)
+        for name, c in runners[r:] + runners[:r]:
+            ta = pc()
+            out = c.step(state)
+            tb = pc()
+            compare_ticks[name].append(tb - ta)
+            if c is ctrl:
+                cmd, t0, t1 = out, ta, tb
         d = cmd.diagnostics
         samples.tick.append(t1 - t0)
         samples.tick_internal.append(d.tick_time_s)
@@ -329,13 +352,15 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
             goals_reached += d.status == TickStatus.AT_GOAL
             switches += 1
             which ^= 1
-            ctrl.set_goal(goals[which])
+            for _, c in runners:
+                c.set_goal(goals[which])
         elif d.status in (TickStatus.GRASP_RANK, TickStatus.SOLVER_FAILURE,
                           TickStatus.BAD_INPUT):
             resets += 1
             plant.reset()
-            ctrl.reset()
-            ctrl.set_goal(goals[which])
+            for _, c in runners:
+                c.reset()
+                c.set_goal(goals[which])
             t = 0.0
             continue
         plant.step(cmd.dq_rad_s, dt)
@@ -373,6 +398,8 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         "resets": resets,
         "fast_path_ticks": int(getattr(ctrl, "fast_ticks", 0)),
         "numpy_path_ticks": int(getattr(ctrl, "numpy_ticks", ticks)),
+        "compare_us": ({name: _stats_us(v) for name, v in compare_ticks.items()}
+                       if compare else {}),
         "targets": TARGETS,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform(), "pinocchio": pin.__version__,
@@ -411,6 +438,9 @@ def format_report(r: dict) -> str:
     if r["backend"] != "numpy":
         out.append(f"  compiled path on {r['fast_path_ticks']} ticks, numpy path on "
                    f"{r['numpy_path_ticks']}")
+    if r.get("compare_us"):
+        out.append("  same states, same ticks, rotating order:")
+        out += ["  " + line(n, s) for n, s in r["compare_us"].items()]
     tg = r["targets"]
     out.append(f"  targets: median ≤ {tg['tick_median_us']:.0f} µs, p99 ≤ "
                f"{tg['tick_p99_us']:.0f} µs, ratio ≤ {tg['ratio_median']}: "
@@ -429,6 +459,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--distance", type=float, default=0.025,
                     help="object goal distance along the free direction [m]")
     ap.add_argument("--no-stages", action="store_true", help="skip the per-stage breakdown")
+    ap.add_argument("--compare", action="store_true",
+                    help="also time every other backend/solver on the same states")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -436,7 +468,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--ticks must be ≥ 1")
     try:
         report = run(args.ticks, args.backend, args.distance, stages=not args.no_stages,
-                     progress=not args.no_progress, qp_solver=args.solver)
+                     progress=not args.no_progress, qp_solver=args.solver,
+                     compare=args.compare)
     except RuntimeError as err:
         print(f"wamqp bench tick: {err}", file=sys.stderr)
         return 1
