@@ -190,7 +190,7 @@ def _summary(outcomes: list[Outcome], cfg: SceneConfig) -> str:
 
 
 def _raise_interrupt(signum: int, _frame: FrameType | None) -> None:
-    """SIGTERM → the same clean-up path as Ctrl-C."""
+    """SIGINT/SIGTERM → KeyboardInterrupt: the clean-up path of Ctrl-C."""
     raise KeyboardInterrupt(f"signal {signum}")
 
 
@@ -213,7 +213,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     kids = Children(args.out)
     session = None
     outcomes: list[Outcome] = []
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Explicit handlers: SIGINT may arrive ignored (background jobs of a script).
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         kids.start("daemon", ["daemon", "--config", args.config, "--listen", endpoint])
         session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
@@ -231,7 +232,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         zs.close_session(session)
         kids.stop_all()
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     print(_summary(outcomes, cfg))
     return 0 if outcomes and all(o.expected for o in outcomes) else 1
 
