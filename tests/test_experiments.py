@@ -15,6 +15,7 @@ import pytest
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.experiments.cases import (
     METHODS,
+    OBSTACLE_METHODS,
     VARIATIONS,
     Case,
     full_set,
@@ -122,7 +123,7 @@ def test_case_sets_are_well_formed() -> None:
     full = full_set()
     assert len({c.key for c in full}) == len(full)  # no duplicates
     for c in full + quick_set():
-        assert c.method in METHODS and c.variation in VARIATIONS
+        assert c.method in (*METHODS, *OBSTACLE_METHODS) and c.variation in VARIATIONS
         make_goal(CFG, c.goal)  # every goal spec parses
     cfg = scene_for(CFG, "stiffness_x5")
     assert cfg.sim.stiffness_scale == 5.0 and CFG.sim.stiffness_scale == 1.0

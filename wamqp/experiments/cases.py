@@ -31,12 +31,13 @@ from wamqp.control.types import Goal
 from wamqp.model.robot import RobotModel
 from wamqp.scenarios import reachable_object_goal, squeeze_goal
 
-#: method → (field, use the QP)
+#: method → (field, use the QP); obstacle scenes use ``direct`` / ``planned`` instead
 METHODS: dict[str, tuple[str, bool]] = {
     "naive": ("naive", False),
     "perturbed_no_qp": ("perturbed", False),
     "qp": ("perturbed", True),
 }
+OBSTACLE_METHODS: tuple[str, ...] = ("direct", "planned")
 
 #: plant kinds, in table order
 PLANTS: tuple[str, ...] = ("quasistatic", "mujoco", "mujoco_skin")
@@ -90,6 +91,10 @@ def make_goal(cfg: SceneConfig, spec: str, robot: RobotModel | None = None) -> G
         return squeeze_goal(cfg, robot)
     if kind == "reach" and len(args) == 1:
         return reachable_object_goal(cfg, float(args[0]), robot)
+    if kind == "scene" and len(args) == 1:
+        from wamqp.planner.scenes import load_scene, scenes_dir
+
+        return load_scene(scenes_dir() / f"{args[0]}.toml").goal
     if kind == "pose" and len(args) == 3:
         base = reachable_object_goal(cfg, 0.0, robot).object_pose
         return Goal(object_pose=base + np.array([float(a) for a in args]))
@@ -101,6 +106,8 @@ def goal_label(spec: str) -> str:
     kind, *args = spec.split(":")
     if kind == "reach":
         return f"free direction {float(args[0]) * 100:+.0f} cm"
+    if kind == "scene":
+        return f"scene {args[0]}"
     if kind == "pose":
         dx, dy, dth = (float(a) for a in args)
         return f"Δ({dx * 1000:+.0f} mm, {dy * 1000:+.0f} mm, {dth * 1000:+.0f} mrad)"
@@ -136,15 +143,30 @@ ROBUST_GOALS: tuple[str, ...] = ("reach:0.02", "squeeze")
 ROBUST_PLANTS: tuple[str, ...] = ("quasistatic", "mujoco_skin")
 
 
+def obstacle_cases(duration_s: float = 10.0) -> list[Case]:
+    """Direct vs planned run of every planner scene in ``config/scenes`` (empty when the
+    planner package or the scenes are not there)."""
+    try:
+        from wamqp.planner.scenes import scene_paths
+    except ImportError:
+        return []
+    return [Case("obstacles", "quasistatic", f"scene:{p.stem}", m, duration_s=duration_s)
+            for p in scene_paths() for m in ("direct", "planned")]
+
+
 def full_set() -> list[Case]:
     """The full experiment set (a few minutes on 2 cores)."""
-    cases = [Case("squeeze", p, "squeeze", m, duration_s=8.0) for p in PLANTS for m in METHODS]
+    # the QP runs get 8 s (on MuJoCo + skins the squeeze stalls only after ≈ 7.8 s);
+    # the baselines without QP end at the goal or run into the limit: 5 s show it
+    cases = [Case("squeeze", p, "squeeze", m, duration_s=8.0 if m == "qp" else 5.0)
+             for p in PLANTS for m in METHODS]
     cases += [Case("reach", p, g, "qp", duration_s=8.0) for p in PLANTS for g in REACH_GOALS]
-    cases += [Case("reach", p, "reach:0.02", m, duration_s=8.0)
+    cases += [Case("reach", p, "reach:0.02", m, duration_s=5.0)
               for p in ("quasistatic", "mujoco_skin") for m in ("naive", "perturbed_no_qp")]
     cases += [Case("robustness", p, g, "qp", v, duration_s=6.0)
               for p in ROBUST_PLANTS for g in ROBUST_GOALS for v in VARIATIONS
               if v != "nominal"]
+    cases += obstacle_cases()
     return cases
 
 

@@ -105,28 +105,47 @@ def plot_rho_chi(results: Sequence[Result], path: str | Path,
 
 def plot_robustness(results: Sequence[Result], path: str | Path,
                     force_window: tuple[float, float]) -> Path | None:
-    """Max and min normal force per robustness case (bars), outcome as the label."""
+    """Range of the normal forces [N] per variation, one panel per goal, one bar per
+    plant; the label is the outcome, red when a force left the window."""
+    from wamqp.experiments.cases import VARIATIONS, goal_label
+
     rs = [r for r in results if r.case.group == "robustness"]
     if not rs:
         return None
-    from wamqp.experiments.cases import VARIATIONS, goal_label
-
-    labels = [f"{VARIATIONS[r.case.variation][1]}\n{PLANT_LABEL[r.case.plant]}, "
-              f"{goal_label(r.case.goal)}" for r in rs]
-    y = np.arange(len(rs))
-    fig, ax = plt.subplots(figsize=(9, 0.32 * len(rs) + 1.2))
-    ax.axvspan(*force_window, color="tab:green", alpha=0.10, label="safe window")
-    for r, yi in zip(rs, y, strict=True):
-        ax.plot([r.min_normal_force_n, r.max_normal_force_n], [yi, yi], "-",
-                color="tab:blue" if r.succeeded else "tab:orange", linewidth=3)
-        ax.text(max(r.max_normal_force_n, force_window[1]) + 0.5, yi, outcome_text(r),
-                va="center", fontsize=6)
-    ax.set_yticks(y, labels, fontsize=6)
-    ax.invert_yaxis()
-    ax.set_xlabel("normal force range over the run [N] (blue: succeeded)")
-    ax.grid(alpha=0.3, axis="x")
-    ax.set_xlim(0.0, max(force_window[1] * 1.6, max(r.max_normal_force_n for r in rs) * 1.3))
-    fig.tight_layout()
+    goals = list(dict.fromkeys(r.case.goal for r in rs))
+    plants = list(dict.fromkeys(r.case.plant for r in rs))
+    variations = [v for v in VARIATIONS if any(r.case.variation == v for r in rs)]
+    by = {(r.case.goal, r.case.plant, r.case.variation): r for r in rs}
+    colours = ["tab:blue", "tab:purple", "tab:brown"]
+    fig, axes = plt.subplots(1, len(goals), figsize=(5.2 * len(goals), 0.42 * len(variations)
+                                                       + 1.3), squeeze=False, sharey=True)
+    top = max(force_window[1] * 1.55, max(r.max_normal_force_n for r in rs) * 1.35)
+    for ax, goal in zip(axes[0], goals, strict=True):
+        ax.axvspan(*force_window, color="tab:green", alpha=0.10)
+        for i, v in enumerate(variations):
+            for j, plant in enumerate(plants):
+                r = by.get((goal, plant, v))
+                if r is None:
+                    continue
+                y = i + (j - (len(plants) - 1) / 2) * 0.3
+                ax.plot([r.min_normal_force_n, r.max_normal_force_n], [y, y], "-",
+                        color=colours[j % len(colours)], linewidth=3,
+                        label=PLANT_LABEL[plant] if i == 0 else None)
+                ok = r.in_window_fraction == 1.0
+                ax.text(max(r.max_normal_force_n, force_window[1]) + 0.4, y,
+                        outcome_text(r).replace("_", " "), va="center", fontsize=6,
+                        color="k" if ok else "tab:red")
+        ax.set_title(goal_label(goal), fontsize=9)
+        ax.set_xlim(0.0, top)
+        ax.set_xlabel("normal force range over the run [N]")
+        ax.grid(alpha=0.3, axis="x")
+    axes[0, 0].set_yticks(range(len(variations)), [VARIATIONS[v][1] for v in variations],
+                          fontsize=7)
+    axes[0, 0].invert_yaxis()
+    fig.suptitle("Robustness of the QP controller (window shaded; red: a force left it)",
+                 fontsize=10)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.93))
+    fig.legend(loc="upper right", fontsize=7, ncols=len(plants), frameon=False)
     return _save(fig, path)
 
 

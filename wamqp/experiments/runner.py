@@ -45,6 +45,10 @@ class Result:
     object_max_displacement_m: float  #: max over the run of ‖p − p_0‖ [m]
     wall_s: float  #: wall time of the run [s]
     log: RunLog | None = field(default=None, repr=False)
+    min_clearance_m: float = float("nan")  #: obstacle runs: smallest clearance [m]
+    plan_time_s: float = float("nan")  #: planned obstacle runs: planning wall time [s]
+    waypoints: int = 0  #: planned obstacle runs: number of waypoints
+    reason: str = ""  #: why a run failed, when the outcome alone does not say
 
     @property
     def succeeded(self) -> bool:
@@ -57,6 +61,8 @@ def _base_cfg(config_path: str | None) -> SceneConfig:
 
 def run_case(case: Case, config_path: str | None = None) -> Result:
     """Run one case on the scene at ``config_path`` (default scene if None)."""
+    if case.group == "obstacles":
+        return run_obstacle_case(case)
     t0 = time.perf_counter()
     nominal = _base_cfg(config_path)
     robot = load_robot(nominal)
@@ -133,3 +139,52 @@ def run_cases(cases: Iterable[Case], workers: int | None = None,
 def _cost(case: Case) -> float:
     """Rough relative wall cost of a case (for scheduling only)."""
     return case.duration_s * (1.5 if case.plant.startswith("mujoco") else 1.0)
+
+
+def run_obstacle_case(case: Case) -> Result:
+    """A planner scene (``goal = "scene:<name>"``), ``method`` ``direct`` (the controller
+    straight to the goal) or ``planned`` (closed-loop RRT waypoints tracked in turn).
+
+    Both run on the planner's own model (quasi-static plant at the planning rate) with
+    :func:`wamqp.planner.plan.execute`, which stops at the first state closer than
+    ``d_safe`` to an obstacle or with a force outside the window.
+    """
+    from wamqp.exceptions import PlanningError
+    from wamqp.planner.plan import execute, plan
+    from wamqp.planner.scenes import load_scene, scenes_dir
+
+    t0 = time.perf_counter()
+    scene = load_scene(scenes_dir() / f"{case.goal.split(':', 1)[1]}.toml")
+    opt = scene.options
+    plan_time = float("nan")
+    n_wp = 1
+    if case.method == "planned":
+        try:
+            result = plan(scene.cfg, scene.goal, scene.obstacles, budget_s=scene.budget_s,
+                          seed=scene.seed, options=opt)
+        except PlanningError as err:
+            k = len(scene.cfg.contacts.links)
+            log = RunLog(list(scene.cfg.contacts.links), scene.cfg.grasp.force_min_n,
+                         scene.cfg.grasp.force_max_n)
+            log.append(0.0, np.asarray(scene.cfg.grasp.q_init_rad),
+                       np.asarray(scene.cfg.object.pose_init), np.zeros((k, 2)), np.zeros(1))
+            log.outcome = "planning_failed"
+            r = summarize(case, log, None, scene.goal.object_pose,
+                          wall_s=time.perf_counter() - t0)
+            r.reason = str(err)
+            return r
+        plan_time, n_wp = result.plan_time_s, len(result.waypoints)
+        ex = execute(result, result.waypoints, horizon_s=case.duration_s)
+    else:
+        ex = execute(scene.cfg, [scene.goal], obstacles=scene.obstacles, d_safe_m=opt.d_safe_m,
+                     horizon_s=case.duration_s, rate_hz=opt.rate_hz)
+    log = ex.log
+    log.outcome = "succeeded" if ex.succeeded else "failed"
+    r = summarize(case, log, None, scene.goal.object_pose, wall_s=time.perf_counter() - t0,
+                  keep=False)
+    r.min_clearance_m = ex.min_clearance_m
+    r.plan_time_s = plan_time
+    r.waypoints = n_wp
+    r.reason = ex.reason
+    return r
+

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -25,20 +26,74 @@ from wamqp.plotting import plot_run
 COMMAND = "make experiments"
 
 #: Observations that the tables alone do not say (kept with the generator so that the
-#: page is rewritten as a whole).
+#: page is rewritten as a whole). Written from the run of 2026-12-14; rerun and re-read
+#: them after a change of the controller or the plants.
 NOTES = """\
 ## Reading the tables
 
-- *outcome* is how the run ended: `succeeded` (goal within tolerance),
-  `jam_avoided_no_progress` (the QP found no jamming-free progress for
-  `controller.stall_time_s` and held), `grasp_lost` (the controller's grasp model lost
-  rank and it held), `timeout` (simulated time limit; the baselines without QP only end
-  at the goal or there).
-- *min f_n* is over the links touching at t = 0; *in window* is the share of ticks
-  with all of them inside the force window.
+- *outcome*: `succeeded` (goal within tolerance), `jam_avoided_no_progress` (the QP
+  found no jamming-free progress for `controller.stall_time_s` and held),
+  `grasp_lost` (the controller's grasp model lost rank and it held), `timeout`
+  (simulated time limit; the baselines without QP only end at the goal or there);
+  "forces out of window" marks a goal reached with some force outside the window.
+- *min f_n* is over the links touching at t = 0 (0 means a contact opened); *in
+  window* is the share of ticks with all of them inside the window.
 - The free direction at the default grasp rolls the disc: 2 cm along it is 15 mm in x
   and −110 mrad. The system is mirror-symmetric, so ± goals give mirrored runs.
+
+## Findings
+
+1. **Squeeze** (quasi-static and MuJoCo + skins): the naive field reaches the joint
+   goal by crushing the object (≈ 80 N, over 3 × f_max, object moved < 4 mm); the
+   perturbed field without the QP avoids the squeeze but lets the preload fall out of
+   the window (a contact opens); the QP controller keeps every force inside the
+   window and ends `jam_avoided_no_progress`. On MuJoCo + skins it stalls only after
+   ≈ 7.8 s, ending 0.03 rad from the squeeze goal (0.30 rad on the quasi-static
+   plant): MuJoCo lets the links slide round the disc, and the controller keeps
+   making slow, jamming-free progress while the forces stay in the window.
+2. **Stock MuJoCo friction breaks the controller's contact model.** MuJoCo's
+   friction has no tangential spring: a sticking contact is tangentially as stiff as
+   the servo chain behind it, far stiffer than the model's
+   `contacts.tangential_stiffness_n_per_m`. On the first 2 ms tick of the squeeze the
+   QP's command saturates the friction of all four contacts (|f_t| = μ f_n; f_n of
+   the links 2 drops from 1.96 to 0.78 N by contact damping and inertia); the
+   controller classifies all four as sliding, for which the disc's rotation is
+   indeterminate (every normal passes through its centre), so `G K Gᵀ` is
+   rank-deficient and the goal ends `grasp_lost` after one tick. The ±3 cm reaches
+   end the same way; the ±1 and ±2 cm reaches succeed but a contact opens. With the
+   link skins (the tangential compliance the controller's contact law assumes) the
+   MuJoCo results have the same shape as the quasi-static ones.
+3. **Object goals**: ±1–3 cm along the free direction and a 50 mrad pure rotation
+   succeed inside the window on the quasi-static and skinned MuJoCo plants. A pure
+   1 cm translation in x is outside the reachable set: the controller stops with
+   `jam_avoided_no_progress` instead of squeezing. Baselines on the 2 cm reach: the
+   naive field gets there at 65–75 N, the perturbed field without the QP with low
+   forces but an opened contact; only the QP controller does both.
+4. **Robustness** (the controller's model stays nominal):
+   - contact stiffness ×0.5 is harmless; ×2 and ×5 on the quasi-static plant end the
+     2 cm reach `jam_avoided_no_progress` ≈ 1–1.5 mm outside the 3 mm tolerance,
+     forces inside the window; on MuJoCo + skins the reach succeeds but a contact
+     opens briefly, and the ×5 squeeze ends `grasp_lost` (as in 2);
+   - actuator lag of 100 ms takes forces out of the window (the QP's one-tick force
+     prediction assumes the command acts at once); 30 ms leaves the quasi-static
+     reach hovering at the tolerance edge until the time limit;
+   - joint noise of 1 mrad slows the reach; on the MuJoCo squeeze both noise levels
+     let a contact open;
+   - without measured forces and/or object pose the quasi-static runs are unchanged
+     (the effort-based force estimate and the pose integration suffice); on MuJoCo the
+     effort-based estimate (efforts include servo damping and inertia) lets a contact
+     open during the reach, and the squeeze runs up to 24.9 N without stalling.
 """
+
+
+def _git_revision() -> str:
+    """Short commit hash of the working tree ("unknown" outside git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
 
 
 def _figures(results: Sequence[Result], cfg: SceneConfig, out: Path) -> list[str]:
@@ -96,7 +151,8 @@ def run_suite(out: Path, results_md: Path | None, quick: bool = False,
         results_md.parent.mkdir(parents=True, exist_ok=True)
         results_md.write_text(results_markdown(
             results, cfg, command=COMMAND + (" (quick: --quick)" if quick else ""),
-            runtime_s=runtime, figures=figures, notes=NOTES, quick=quick))
+            runtime_s=runtime, figures=figures, notes=NOTES, quick=quick,
+            revision=_git_revision()))
     return results, runtime
 
 
