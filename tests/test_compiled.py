@@ -425,3 +425,35 @@ def test_at_goal_flag(cfg: SceneConfig, robot: RobotModel, fast: FastController,
         fast.set_goal(goal)
         out = fast.evaluate(q, pose, f, None)
         assert (out["status"][2] == 1.0) == reached, goal
+
+
+def test_goal_change_reaches_the_compiled_map(cfg: SceneConfig, robot: RobotModel,
+                                              fast: FastController, equilibrium) -> None:
+    """Goals replaced many times (addresses get reused) always reach the C inputs."""
+    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
+    for i in range(50):
+        target = pose + np.array([0.001 * (i % 7), 0.0, 0.0])
+        fast.set_goal(Goal(object_pose=target.copy()))
+        np.testing.assert_array_equal(fast.evaluate(q, pose, f, None)["e_o"][:2],
+                                      (pose - target)[:2])
+    fast.clear_goal()
+    fast.evaluate(q, pose, f, None)
+    assert fast._in["has_o"][0] == 0.0 and fast._in["has_q"][0] == 0.0
+
+
+def test_rank_deficient_grasp_takes_the_numpy_path(cfg: SceneConfig, robot: RobotModel,
+                                                   fast: FastController, equilibrium) -> None:
+    """With the object out of the arms (no contact, H = 0), the numpy tick holds."""
+    goal = reachable_object_goal(cfg, robot=robot)
+    ref = Controller(cfg, robot=robot)
+    for ctrl in (ref, fast):
+        ctrl.reset()
+        ctrl.set_goal(goal)
+    pose = equilibrium.object_pose + np.array([0.0, 0.3, 0.0])
+    state = RobotState(0.0, equilibrium.q_rad, object_pose=pose,
+                       contact_forces_n=np.zeros((robot.n_capsules, 2)))
+    n0 = fast.numpy_ticks
+    a, b = ref.step(state), fast.step(state)
+    assert fast.numpy_ticks == n0 + 1
+    assert a.diagnostics.status == b.diagnostics.status == TickStatus.GRASP_RANK
+    assert b.diagnostics.reason == a.diagnostics.reason

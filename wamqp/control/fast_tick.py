@@ -616,14 +616,17 @@ class FastController(Controller):
             [self._dq, qp.lb, qp.ub, o["J"], o["K"], o["K_inv"], o["F"], o["a"],
              self._in["forces"]],
             [po["dq"], po["chi"], po["lyapunov_rate"], po["predicted"]])
-        self._goal_key: object = None
+        self._loaded_goal: tuple[object, object] = (object(), object())
 
     def _load_goal(self) -> None:
-        """Goal inputs of the compiled map (only when the goal object changed)."""
-        key = (id(self.goal), id(self._weights))
-        if key == self._goal_key:
+        """Goal inputs of the compiled map (only when the goal object changed).
+
+        Holds references to the goal and weights it loaded, so identity is a safe test.
+        """
+        loaded_goal, loaded_weights = self._loaded_goal
+        if loaded_goal is self.goal and loaded_weights is self._weights:
             return
-        self._goal_key = key
+        self._loaded_goal = (self.goal, self._weights)
         inp = self._in
         g, w = self.goal, self._weights
         inp["q_goal"][:] = 0.0
