@@ -457,3 +457,24 @@ def test_rank_deficient_grasp_takes_the_numpy_path(cfg: SceneConfig, robot: Robo
     assert fast.numpy_ticks == n0 + 1
     assert a.diagnostics.status == b.diagnostics.status == TickStatus.GRASP_RANK
     assert b.diagnostics.reason == a.diagnostics.reason
+
+
+def test_deep_copy_has_its_own_buffers(cfg: SceneConfig, robot: RobotModel,
+                                       fast: FastController, equilibrium) -> None:
+    """The planner deep-copies a prototype controller: the copy must not share buffers."""
+    import copy
+
+    fast.reset()
+    goal = reachable_object_goal(cfg, robot=robot)
+    fast.set_goal(goal)
+    twin = copy.deepcopy(fast, memo={id(fast.robot): fast.robot, id(fast.cfg): fast.cfg})
+    assert twin.compiled and twin.qp.C is not fast.qp.C and twin.out["qp_C"] is twin.qp.C
+    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
+    fast.evaluate(q, pose, f, None)
+    before = fast.qp.C.copy()
+    twin.set_goal(Goal(q_rad=q + 0.05))
+    twin.evaluate(q + 1e-5, pose, f, None)
+    np.testing.assert_array_equal(fast.qp.C, before)  # the original is untouched
+    assert not np.array_equal(twin.qp.C, before)
+    state = RobotState(0.0, q, object_pose=pose, contact_forces_n=f)
+    assert np.all(np.isfinite(twin.step(state).dq_rad_s))

@@ -35,6 +35,7 @@ Units as in :mod:`wamqp.model.grasp` and :mod:`wamqp.control.qp`.
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import hashlib
 import inspect
@@ -604,19 +605,43 @@ class FastController(Controller):
         self._daqp_sense = np.zeros(qp.n_var + qp.n_in, dtype=np.int32)
         self._daqp: daqp.Model | None = None
         self._check_buf = z(3 * n + 3 + 2 * k)
-        f = sym.tick_map
-        self._map = CFunction(self._lib, f, [self._in[f.name_in(i)] for i in range(f.n_in())],
-                              [self.out[f.name_out(i)] for i in range(f.n_out())])
         self._dq = z(n)
         self.post_out = {"dq": z(n), "chi": z(1), "lyapunov_rate": z(1),
                          "predicted": z(2 * k)}
+        self._loaded_goal: tuple[object, object] = (object(), object())
+        self._bind()
+
+    def _bind(self) -> None:
+        """Point the C functions at this instance's buffers (after a build or a copy)."""
+        qp, sym = self.qp, self.symbols
+        f = sym.tick_map
+        self._map = CFunction(self._lib, f, [self._in[f.name_in(i)] for i in range(f.n_in())],
+                              [self.out[f.name_out(i)] for i in range(f.n_out())])
         o, po = self.out, self.post_out
         self._post = CFunction(
             self._lib, sym.tick_post,
             [self._dq, qp.lb, qp.ub, o["J"], o["K"], o["K_inv"], o["F"], o["a"],
              self._in["forces"]],
             [po["dq"], po["chi"], po["lyapunov_rate"], po["predicted"]])
-        self._loaded_goal: tuple[object, object] = (object(), object())
+
+    def __deepcopy__(self, memo: dict[int, object]) -> FastController:
+        """A copy with its own buffers, bound to them (the planner copies controllers).
+
+        The ``ctypes`` argument arrays hold raw addresses, so a plain deep copy would
+        keep writing into the original's buffers; the library, the CasADi functions
+        and the DAQP workspace are not copied (shared, shared, rebuilt on first use).
+        """
+        new = self.__class__.__new__(self.__class__)
+        memo[id(self)] = new
+        shared = {"_lib", "symbols", "_map", "_post", "_daqp"}
+        for key, value in self.__dict__.items():
+            if key not in shared:
+                setattr(new, key, copy.deepcopy(value, memo))
+        if self.compiled:
+            new._lib, new.symbols, new._daqp = self._lib, self.symbols, None
+            new._loaded_goal = (object(), object())
+            new._bind()
+        return new
 
     def _load_goal(self) -> None:
         """Goal inputs of the compiled map (only when the goal object changed).
