@@ -478,3 +478,12 @@ def test_deep_copy_has_its_own_buffers(cfg: SceneConfig, robot: RobotModel,
     assert not np.array_equal(twin.qp.C, before)
     state = RobotState(0.0, q, object_pose=pose, contact_forces_n=f)
     assert np.all(np.isfinite(twin.step(state).dq_rad_s))
+
+
+def test_daemon_factory(cfg: SceneConfig) -> None:
+    from wamqp.control.fast_tick import fast_daqp_controller
+    from wamqp.service.daemon_main import make_controller
+
+    ctrl = make_controller(cfg, "wamqp.control.fast_tick:fast_daqp_controller")
+    assert isinstance(ctrl, FastController) and ctrl.qp_solver == "daqp"
+    assert fast_daqp_controller(cfg).n_joints == 6

@@ -853,3 +853,11 @@ def time_compiled_stages(ctrl: Controller, state: RobotState, prev_active: np.nd
     out = dict(ctrl.last_stage_times)
     ctrl.last_stage_times = {}
     return out
+
+
+def fast_daqp_controller(cfg: SceneConfig) -> FastController:
+    """``wamqp daemon --controller-factory wamqp.control.fast_tick:fast_daqp_controller``.
+
+    The compiled tick with DAQP (warm-started ``daqp.Model``) as its QP solver.
+    """
+    return FastController(cfg, qp_solver="daqp")
