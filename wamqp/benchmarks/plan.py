@@ -1,0 +1,133 @@
+"""``wamqp bench plan``: the closed-loop RRT over seeds, per scene.
+
+For every scene in ``config/scenes`` (or ``--scene``), for seeds ``0 … N−1``: plan
+with the time budget (default 5 s), then execute the waypoints daemon-style (one
+controller, not reset between waypoints) on the planning model and record
+
+- success (planned *and* executed with clearance ≥ ``d_safe`` and forces in window),
+- plan time [s] (median, p95, max), tree size, rollouts,
+- object path length [m] of the executed run,
+- minimum clearance [mm] and maximum normal force [N] over the executed run.
+
+Targets (issue 4): ≥ 95 % success within 5 s, median plan time ≤ 1 s on 2 cores.
+``--json FILE`` writes every run; a tqdm bar goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from wamqp.exceptions import PlanningError
+from wamqp.planner.plan import execute, plan
+from wamqp.planner.scenes import load_scene, scene_paths
+
+
+@dataclass
+class Run:
+    """One (scene, seed) outcome."""
+
+    scene: str
+    seed: int
+    planned: bool
+    executed: bool
+    plan_time_s: float
+    nodes: int
+    rollouts: int
+    waypoints: int
+    path_length_m: float
+    min_clearance_mm: float
+    max_force_n: float
+    reason: str
+
+
+def run_one(path: Path, seed: int, budget_s: float) -> Run:
+    sc = load_scene(path)
+    t0 = time.perf_counter()
+    try:
+        p = plan(sc.cfg, sc.goal, sc.obstacles, budget_s=budget_s, seed=seed,
+                 options=sc.options)
+    except PlanningError as err:
+        tree = getattr(err, "tree", None)
+        return Run(sc.name, seed, False, False, time.perf_counter() - t0,
+                   len(tree.nodes) if tree else 0, 0, 0, float("nan"), float("nan"),
+                   float("nan"), str(err))
+    ex = execute(p, p.waypoints)
+    pose = np.asarray(ex.log.object_pose)
+    length = float(np.linalg.norm(np.diff(pose[:, :2], axis=0), axis=1).sum())
+    return Run(sc.name, seed, True, ex.succeeded, p.plan_time_s, len(p.tree.nodes), p.rollouts,
+               len(p.waypoints), length, ex.min_clearance_m * 1e3, ex.log.max_normal_force_n,
+               ex.reason)
+
+
+def summarize(runs: list[Run]) -> dict[str, float]:
+    t = np.array([r.plan_time_s for r in runs if r.planned])
+    ok = [r for r in runs if r.executed]
+    return {
+        "seeds": len(runs),
+        "success_rate": len(ok) / max(1, len(runs)),
+        "planned_rate": sum(r.planned for r in runs) / max(1, len(runs)),
+        "plan_time_median_s": float(np.median(t)) if t.size else float("nan"),
+        "plan_time_p95_s": float(np.percentile(t, 95)) if t.size else float("nan"),
+        "plan_time_max_s": float(t.max()) if t.size else float("nan"),
+        "path_length_median_m": float(np.median([r.path_length_m for r in ok])) if ok else
+        float("nan"),
+        "min_clearance_mm": float(min(r.min_clearance_mm for r in ok)) if ok else float("nan"),
+        "max_force_n": float(max(r.max_force_n for r in ok)) if ok else float("nan"),
+        "waypoints_median": float(np.median([r.waypoints for r in ok])) if ok else float("nan"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="wamqp bench plan", description=__doc__.split("\n")[0])
+    ap.add_argument("--scene", action="append", help="scene file (repeatable; default: all)")
+    ap.add_argument("--seeds", type=int, default=30, help="seeds per scene (default 30)")
+    ap.add_argument("--budget-s", type=float, default=5.0, help="planning budget [s]")
+    ap.add_argument("--json", metavar="FILE", help="write every run and the summaries")
+    args = ap.parse_args(argv)
+    paths = [Path(p) for p in args.scene] if args.scene else scene_paths()
+    runs: dict[str, list[Run]] = {}
+    bar = tqdm(total=len(paths) * args.seeds, file=sys.stderr, desc="bench plan")
+    for path in paths:
+        runs[path.stem] = []
+        for seed in range(args.seeds):
+            runs[path.stem].append(run_one(path, seed, args.budget_s))
+            bar.update()
+    bar.close()
+    print(f"wamqp bench plan: {args.seeds} seeds per scene, budget {args.budget_s:g} s, "
+          f"{platform.node()} ({platform.machine()})")
+    print(f"{'scene':<12} {'success':>8} {'t_med':>7} {'t_p95':>7} {'t_max':>7} "
+          f"{'wps':>4} {'length':>8} {'min_cl':>7} {'max_f':>6}")
+    summaries = {}
+    for name, rs in runs.items():
+        s = summarize(rs)
+        summaries[name] = s
+        print(f"{name:<12} {100 * s['success_rate']:7.0f}% {s['plan_time_median_s']:6.2f}s "
+              f"{s['plan_time_p95_s']:6.2f}s {s['plan_time_max_s']:6.2f}s "
+              f"{s['waypoints_median']:4.0f} {100 * s['path_length_median_m']:6.2f}cm "
+              f"{s['min_clearance_mm']:5.2f}mm {s['max_force_n']:5.2f}N")
+        for r in rs:
+            if not r.executed:
+                print(f"    seed {r.seed}: {r.reason}")
+    allr = [r for rs in runs.values() for r in rs]
+    s = summarize(allr)
+    summaries["all"] = s
+    print(f"{'all':<12} {100 * s['success_rate']:7.0f}% {s['plan_time_median_s']:6.2f}s "
+          f"{s['plan_time_p95_s']:6.2f}s {s['plan_time_max_s']:6.2f}s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {"summaries": summaries, "runs": [asdict(r) for r in allr],
+             "budget_s": args.budget_s}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
