@@ -487,3 +487,28 @@ def test_daemon_factory(cfg: SceneConfig) -> None:
     ctrl = make_controller(cfg, "wamqp.control.fast_tick:fast_daqp_controller")
     assert isinstance(ctrl, FastController) and ctrl.qp_solver == "daqp"
     assert fast_daqp_controller(cfg).n_joints == 6
+
+
+def test_integrated_object_pose_matches_numpy(cfg: SceneConfig, robot: RobotModel,
+                                              fast: FastController) -> None:
+    """Bridge without object pose: both integrate v_o = M q̇ the same way."""
+    blind = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"publish_object": False})})
+    plant = QuasiStaticSim(blind, robot=robot)
+    ref = Controller(cfg, robot=robot)
+    goal = reachable_object_goal(cfg, robot=robot)
+    fast.reset()
+    ref.set_goal(goal)
+    fast.set_goal(goal)
+    before = fast.fast_ticks
+    t = 0.0
+    for i in range(120):
+        state = plant.measure(t, seq=i)
+        assert state.object_pose is None
+        a, b = ref.step(state), fast.step(state)
+        assert a.diagnostics.status == b.diagnostics.status
+        np.testing.assert_allclose(b.diagnostics.object_pose, a.diagnostics.object_pose,
+                                   atol=1e-9)
+        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-6)
+        plant.step(a.dq_rad_s, ref.dt_s)
+        t += ref.dt_s
+    assert fast.fast_ticks - before > 100
