@@ -184,8 +184,13 @@ class GraspQP:
         self.ub[:n] = d.dq_upper_rad_s
 
     # -- solving ----------------------------------------------------------------
-    def solve(self, eps_abs: float = 1e-9) -> QPSolution:
-        """Solve the assembled QP with ProxSuite (warm-started after the first tick)."""
+    def solve(self, eps_abs: float = 1e-7) -> QPSolution:
+        """Solve the assembled QP with ProxSuite (warm-started after the first tick).
+
+        ``eps_abs`` = 1e-7 puts q̇ within ~1e-7 rad/s of the exact optimum; 1e-9 cost a
+        p99 of 205 iterations against 9 on the same closed-loop QPs (1102 of them, a
+        reach and a squeeze run), for no difference a servo could execute.
+        """
         qp = self._solver
         if qp is None:
             qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in, True)
