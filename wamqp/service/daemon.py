@@ -565,6 +565,9 @@ class Daemon:
         ref = self._last_state_mono
         if ref is not None and self._last_answer_mono is not None:
             ref = max(ref, self._last_answer_mono)
+        pending = self._latest  # a state received but not processed yet is fresh too
+        if pending is not None:
+            ref = pending[1] if ref is None else max(ref, pending[1])
         age = None if ref is None else now - ref
         if self._token_lost:
             reason = "bridge liveliness token went away"
