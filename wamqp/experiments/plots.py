@@ -51,13 +51,13 @@ def plot_squeeze_headline(results: Sequence[Result], path: str | Path,
     rows = [p for p in plants if (p, "naive") in by and (p, "qp") in by]
     if not rows:
         return None
-    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 3.0 * len(rows)), squeeze=False,
+    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 3.3 * len(rows)), squeeze=False,
                              sharey="row")
     for i, plant in enumerate(rows):
         for j, method in enumerate(("naive", "qp")):
             r = by[(plant, method)]
             _forces(axes[i, j], r.log,
-                    f"{PLANT_LABEL[plant]} — {METHOD_LABEL[method]}: max "
+                    f"{PLANT_LABEL[plant]} — {METHOD_LABEL[method]}\nmax "
                     f"{r.max_normal_force_n:.1f} N, {outcome_text(r)}")
         axes[i, 0].set_ylabel("normal force f_n [N]")
         top = max(by[(plant, "naive")].max_normal_force_n, 30.0) * 1.08

@@ -55,8 +55,8 @@ NOTES = """\
    friction has no tangential spring: a sticking contact is tangentially as stiff as
    the servo chain behind it, far stiffer than the model's
    `contacts.tangential_stiffness_n_per_m`. On the first 2 ms tick of the squeeze the
-   QP's command saturates the friction of all four contacts (|f_t| = μ f_n; f_n of
-   the links 2 drops from 1.96 to 0.78 N by contact damping and inertia); the
+   QP's command saturates the friction of all four contacts (|f_t| = μ f_n, and f_n
+   of the links 2 drops from 1.96 to 0.78 N within that tick); the
    controller classifies all four as sliding, for which the disc's rotation is
    indeterminate (every normal passes through its centre), so `G K Gᵀ` is
    rank-deficient and the goal ends `grasp_lost` after one tick. The ±3 cm reaches
@@ -66,7 +66,8 @@ NOTES = """\
 3. **Object goals**: ±1–3 cm along the free direction and a 50 mrad pure rotation
    succeed inside the window on the quasi-static and skinned MuJoCo plants. A pure
    1 cm translation in x is outside the reachable set: the controller stops with
-   `jam_avoided_no_progress` instead of squeezing. Baselines on the 2 cm reach: the
+   `jam_avoided_no_progress` instead of squeezing (on stock MuJoCo it gets there by
+   sliding, with a contact opening on the way). Baselines on the 2 cm reach: the
    naive field gets there at 65–75 N, the perturbed field without the QP with low
    forces but an opened contact; only the QP controller does both.
 4. **Robustness** (the controller's model stays nominal):
@@ -77,12 +78,17 @@ NOTES = """\
    - actuator lag of 100 ms takes forces out of the window (the QP's one-tick force
      prediction assumes the command acts at once); 30 ms leaves the quasi-static
      reach hovering at the tolerance edge until the time limit;
-   - joint noise of 1 mrad slows the reach; on the MuJoCo squeeze both noise levels
-     let a contact open;
+   - joint noise of 1 mrad slows the reach (and touches f_min on the quasi-static
+     plant); on the MuJoCo squeeze both noise levels let a contact open;
    - without measured forces and/or object pose the quasi-static runs are unchanged
      (the effort-based force estimate and the pose integration suffice); on MuJoCo the
      effort-based estimate (efforts include servo damping and inertia) lets a contact
      open during the reach, and the squeeze runs up to 24.9 N without stalling.
+5. **Obstacle scenes**: every direct run violates `d_safe` within 0.25 s (an arm link
+   sweeps into the obstacle); the planned runs reach the goal with several mm of
+   clearance and forces in the window (planning budget: see `PLAN_BUDGET_S` in
+   `wamqp/experiments/runner.py`). These run on the planner's quasi-static model
+   only; the planned waypoints have not been executed on MuJoCo.
 """
 
 
