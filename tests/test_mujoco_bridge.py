@@ -203,7 +203,10 @@ def test_watchdog_stops_the_joints(endpoint: str, children: list[Child],
     dq_after = np.array([m.dq for m in after])
     assert np.abs(dq_after).max() < 5e-3, np.abs(dq_after).max()
     q_after = np.array([m.q for m in after])
-    assert np.abs(q_after - q_after[0]).max() < 2e-4
+    moved = np.abs(np.asarray(moving[-1].q) - np.asarray(moving[0].q)).max()
+    assert moved > 0.01, moved  # ≈ 0.04 rad commanded
+    # stopped: what is left is the servo deflection settling against the contacts
+    assert np.abs(q_after - q_after[0]).max() < 1e-3
     assert any(e["code"] == "watchdog_stop" and e["source"] == "bridge" for e in events), events
 
 
