@@ -11,7 +11,10 @@ its edges closed-loop controller runs (:mod:`wamqp.planner.rollout`). One iterat
    ``θ_s = θ_0 + c (x_s − x_0) + N(0, σ_θ²)``, ``c = ω/v_x`` of the squeeze-free
    direction at the start (in a hyperstatic cradle the disc turns with its
    translation, so independent angles would mostly be unreachable);
-2. **nearest** node in the pose metric ``√(Δx² + Δy² + (w R Δθ)²)``;
+2. **nearest** node in the pose metric ``√(Δx² + Δy² + (w R Δθ)²)`` — for a goal
+   sample, the nearest node that has not tried the goal yet (an extension is a
+   deterministic rollout, so repeating one from the same node would only repeat its
+   outcome);
 3. **steer**: the target is moved to at most ``step_m`` from the nearest node's pose
    (unless it is the goal within reach);
 4. **extend**: track the target from the node with a reset controller for at most
@@ -77,6 +80,8 @@ class Node:
     trace: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     min_clearance_m: float = np.inf
     max_force_n: float = 0.0
+    #: A goal-biased extension from this node was tried (it is deterministic: never twice).
+    goal_tried: bool = False
 
     @property
     def pose(self) -> np.ndarray:
@@ -173,10 +178,16 @@ class ClosedLoopRRT:
                 break
             tree.iterations = it + 1
             to_goal = rng.random() < o.goal_bias
-            sample = goal_pose if to_goal else self._sample(rng, x0, goal_pose)
-            dists = [self._dist(n.pose, sample) for n in tree.nodes]
-            near = tree.nodes[int(np.argmin(dists))]
+            free_sample = self._sample(rng, x0, goal_pose)  # drawn always: same stream
+            candidates = [n for n in tree.nodes if not (to_goal and n.goal_tried)]
+            if not candidates:
+                to_goal, candidates = False, tree.nodes
+            sample = goal_pose if to_goal else free_sample
+            dists = [self._dist(n.pose, sample) for n in candidates]
+            near = candidates[int(np.argmin(dists))]
             d = min(dists)
+            if to_goal:
+                near.goal_tried = True
             if to_goal and d <= o.step_m:
                 target = goal
             else:
