@@ -43,7 +43,8 @@ def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(out) == 1, "--json prints exactly one JSON object"
     r = json.loads(out[0])
     _check_report(r, "numpy", 300)
-    assert set(r["stages_us"]) == set(tick.STAGES)
+    assert set(r["stages_us"]) == {"kinematics", "geometry", "maps", "field", "qp_assembly",
+                                   "solve", "post"}
 
 
 def test_bench_tick_text(capsys: pytest.CaptureFixture[str]) -> None:

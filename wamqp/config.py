@@ -121,6 +121,12 @@ class ControllerConfig(_Strict):
 
     rate_hz: Positive = 500.0
     field: Literal["naive", "perturbed"] = "perturbed"
+    #: QP solver tried first, the other being its fallback: DAQP (exact active set,
+    #: warm-started) or ProxSuite dense (warm-started). docs/performance.md measures both.
+    qp_solver: Literal["daqp", "proxqp"] = "daqp"
+    #: Tick implementation: ``casadi`` (compiled model map, needs a C compiler),
+    #: ``numpy``, or ``auto`` (compiled when a compiler exists, else numpy).
+    backend: Literal["auto", "numpy", "casadi"] = "auto"
     #: Field gain k in ``u₀ = −k a`` [1/s].
     gain_per_s: Positive = 1.5
     #: Required Lyapunov decay rate γ in ``V̇ ≤ −γV`` [1/s].

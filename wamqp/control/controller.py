@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from wamqp.config import SceneConfig
-from wamqp.control.qp import GraspQP, QPData, QPParams
+from wamqp.control.qp import GraspQP, QPData, QPParams, QPSolution
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import InvalidGoalError, SolverError
 from wamqp.field.fields import naive_field, perturbed_field
@@ -73,7 +73,7 @@ class Controller:
             force_slack_weight=c.force_slack_weight,
             lyapunov_slack_weight=c.lyapunov_slack_weight,
         )
-        self.qp = GraspQP(self.n_joints, self.k, self.params)
+        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=c.qp_solver)
         vmax = np.minimum(cfg.robot.velocity_max_rad_s, self.robot.velocity_max_rad_s)
         self.velocity_max_rad_s = vmax
         margin = cfg.robot.position_margin_rad
@@ -82,10 +82,20 @@ class Controller:
         self.wrench_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
         self.goal: Goal | None = None
         self._weights: GoalWeights | None = None
-        self.qp_backend = "proxqp"
+        #: ``None``: :meth:`GraspQP.solve` (DAQP / ProxSuite, each the other's fallback);
+        #: a qpsolvers name sends every tick's QP to that backend instead (cross-checks).
+        self.qp_backend: str | None = None
         #: The field's nominal velocity of the last tick (zeros on a hold).
         self.last_field_u = np.zeros(self.n_joints)
+        #: Stage durations [s] of the last tick that reached the QP (read and cleared
+        #: by ``wamqp bench tick``); a few clock reads, so always on.
+        self.last_stage_times: dict[str, float] = {}
         self.reset()
+
+    @property
+    def qp_solver(self) -> str:
+        """The QP solver tried first (``controller.qp_solver``; the other is its fallback)."""
+        return self.qp.primary_solver
 
     # -- life cycle -------------------------------------------------------------
     def reset(self, state: RobotState | None = None) -> None:
@@ -185,26 +195,74 @@ class Controller:
             return "stamp_s: non-finite"
         return ""
 
+    # Pieces of the tick shared with the compiled tick (wamqp.control.fast_tick).
+    def _measured_dt(self, state: RobotState) -> float:
+        """Time since the last state [s], the nominal tick when unknown, at most 0.1 s."""
+        if self._last_stamp is not None and state.stamp_s > self._last_stamp:
+            return min(state.stamp_s - self._last_stamp, 0.1)
+        return self.dt_s
+
+    def _estimate_pose(self, q: np.ndarray, state: RobotState) -> np.ndarray:
+        """Object pose: measured, else integrated with the last tick's ``M``."""
+        if state.object_pose is not None:
+            return np.array(state.object_pose, dtype=float)
+        if self._last_M is not None and self._last_q is not None:
+            return self._pose + self._last_M @ (q - self._last_q)
+        return self._pose
+
+    def _remember(self, q: np.ndarray, state: RobotState, pose: np.ndarray,
+                  active: np.ndarray, forces: np.ndarray, M: np.ndarray | None,
+                  diag: Diagnostics) -> None:
+        """Keep what the next tick needs and report the contact state."""
+        self._pose = pose
+        self._active = active
+        self._last_q = q.copy()
+        self._last_stamp = state.stamp_s
+        self._last_M = M
+        diag.active = active.copy()
+        diag.object_pose = pose.copy()
+        diag.forces_n = forces
+
+    def _solve(self) -> QPSolution:
+        """The assembled QP with the configured solver(s); raises :class:`SolverError`."""
+        if self.qp_backend is not None:
+            return self.qp.solve_qpsolvers(self.qp_backend)
+        return self.qp.solve()
+
+    def _finish(self, sol: QPSolution, dq: np.ndarray, dt_meas: float, diag: Diagnostics,
+                state: RobotState, t0: float) -> Command:
+        """Stall accounting and the command, once the QP is solved."""
+        c = self.cfg.controller
+        diag.solve_status = sol.status
+        diag.solve_iterations = sol.iterations
+        diag.lyapunov_slack = sol.lyapunov_slack
+        diag.force_slack_max_n = float(sol.force_slack_n.max()) if self.k else 0.0
+        if sol.lyapunov_slack > c.stall_slack_rad_s:
+            self._stalled_s += dt_meas
+        else:
+            self._stalled_s = 0.0
+        diag.stalled_for_s = self._stalled_s
+        if self._stalled_s >= c.stall_time_s:
+            return self._hold(diag, TickStatus.STALLED,
+                              f"no jamming-free progress for {self._stalled_s:.2f} s "
+                              f"(Lyapunov slack {sol.lyapunov_slack:.3f} rad/s)", state, t0)
+        diag.status = TickStatus.OK
+        diag.tick_time_s = time.perf_counter() - t0
+        return Command(dq, Mode.MOVE, diag, state.seq)
+
     def _tick(self, state: RobotState, diag: Diagnostics, t0: float) -> Command:
         cfg = self.cfg
         q = np.asarray(state.q_rad, dtype=float)
-        dt_meas = self.dt_s
-        if self._last_stamp is not None and state.stamp_s > self._last_stamp:
-            dt_meas = min(state.stamp_s - self._last_stamp, 0.1)
-        # object pose: measured, else integrated with the last tick's M
-        if state.object_pose is not None:
-            self._pose = np.array(state.object_pose, dtype=float)
-        elif self._last_M is not None and self._last_q is not None:
-            self._pose = self._pose + self._last_M @ (q - self._last_q)
-        pose = self._pose
+        dt_meas = self._measured_dt(state)
+        pose = self._estimate_pose(q, state)
+        pc = time.perf_counter
         kin = self.robot.kinematics(q)
+        t_kin = pc()
         geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, self.robot.radius_m, pose[:2],
                                     cfg.object.radius_m)
         active = update_active(self._active, geo.penetration_m, cfg.contacts.hysteresis_m)
-        self._active = active
         idx = np.nonzero(active)[0]
-        diag.active = active.copy()
-        diag.object_pose = pose.copy()
+        t_geo = pc()
         kn = cfg.contacts.normal_stiffness_n_per_m
         mu = cfg.contacts.friction_mu
 
@@ -229,16 +287,13 @@ class Controller:
                 forces[idx] = f.reshape(-1, 2)
             elif maps.full_rank:
                 forces[idx, 1] = tangential_from_equilibrium(maps, forces[idx, 0], self.wrench_ext)
-        diag.forces_n = forces
-        self._last_q = q.copy()
-        self._last_stamp = state.stamp_s
+        t_maps = pc()
+        self._remember(q, state, pose, active, forces, maps.M if maps.full_rank else None, diag)
         if not maps.full_rank:
-            self._last_M = None
             return self._hold(diag, TickStatus.GRASP_RANK,
                               f"G K Gᵀ is rank-deficient (cond {maps.h_condition:.2e}, "
                               f"{idx.size} active contacts): object motion indeterminate",
                               state, t0)
-        self._last_M = maps.M
         if self.goal is None or self._weights is None:
             return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
 
@@ -262,42 +317,35 @@ class Controller:
                                  c.rho_high, c.pinv_damping)
         diag.rho = fo.rho
         self.last_field_u = fo.u_rad_s
+        t_field = pc()
         lower = np.maximum(-self.velocity_max_rad_s, (self.q_min_rad - q) / self.dt_s)
         upper = np.minimum(self.velocity_max_rad_s, (self.q_max_rad - q) / self.dt_s)
         lower = np.minimum(lower, 0.0)
         upper = np.maximum(upper, 0.0)
         data = QPData(
             u_rad_s=fo.u_rad_s, W=W, active_index=idx, sliding=sliding,
-            forces_n=forces[idx], F=maps.F, D=maps.J - maps.G.T @ maps.M, M=maps.M, a=a, V=V,
+            forces_n=forces[idx], F=maps.F, D=maps.D, M=maps.M, a=a, V=V,
             dq_lower_rad_s=lower, dq_upper_rad_s=upper,
         )
         self.qp.assemble(data)
+        t_asm = pc()
         try:
-            sol = (self.qp.solve() if self.qp_backend == "proxqp"
-                   else self.qp.solve_qpsolvers(self.qp_backend))
+            sol = self._solve()
         except SolverError as err:
             return self._hold(diag, TickStatus.SOLVER_FAILURE, str(err), state, t0)
+        t_solve = pc()
         dq = np.clip(sol.dq_rad_s, lower, upper)
-        diag.solve_status = sol.status
-        diag.lyapunov_slack = sol.lyapunov_slack
-        diag.force_slack_max_n = float(sol.force_slack_n.max()) if self.k else 0.0
         diag.lyapunov_rate = float(a @ dq)
         diag.chi = incompatibility(dq, maps.J, maps.K, maps.F)
         pred = forces.copy()
         pred[idx] += (self.dt_s * (maps.F @ dq)).reshape(-1, 2)
         diag.predicted_forces_n = pred
-        if sol.lyapunov_slack > c.stall_slack_rad_s:
-            self._stalled_s += dt_meas
-        else:
-            self._stalled_s = 0.0
-        diag.stalled_for_s = self._stalled_s
-        if self._stalled_s >= c.stall_time_s:
-            return self._hold(diag, TickStatus.STALLED,
-                              f"no jamming-free progress for {self._stalled_s:.2f} s "
-                              f"(Lyapunov slack {sol.lyapunov_slack:.3f} rad/s)", state, t0)
-        diag.status = TickStatus.OK
-        diag.tick_time_s = time.perf_counter() - t0
-        return Command(dq, Mode.MOVE, diag, state.seq)
+        command = self._finish(sol, dq, dt_meas, diag, state, t0)
+        self.last_stage_times = {
+            "kinematics": t_kin - t0, "geometry": t_geo - t_kin, "maps": t_maps - t_geo,
+            "field": t_field - t_maps, "qp_assembly": t_asm - t_field,
+            "solve": t_solve - t_asm, "post": pc() - t_solve}
+        return command
 
     def _at_goal(self, e_q: np.ndarray, e_o: np.ndarray) -> bool:
         g = self.goal

@@ -49,13 +49,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
-import daqp
 import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.qp import INF, GraspQP, QPParams, QPSolution
-from wamqp.control.types import Command, Diagnostics, Mode, RobotState, TickStatus
+from wamqp.control.qp import INF, QP_SOLVERS, QPParams
+from wamqp.control.types import Command, Diagnostics, RobotState, TickStatus
 from wamqp.exceptions import SolverError
 from wamqp.field.fields import perturbed_field
 from wamqp.model.robot import RobotModel
@@ -64,8 +63,6 @@ _TINY = 1e-12
 #: ``full_rank`` threshold of :func:`wamqp.model.grasp.grasp_maps` (2-norm condition).
 MAX_CONDITION = 1e8
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
-#: QP solvers of the fast tick (see :attr:`FastController.qp_solver`).
-QP_SOLVERS = ("proxqp", "daqp")
 
 
 class CompileError(RuntimeError):
@@ -431,8 +428,6 @@ def build_tick_functions(robot: RobotModel, cfg: SceneConfig, params: QPParams,
         "e_q": e_q, "e_o": e_o, "V": V, "a": a_grad, "u": u, "rho": rho,
         "qp_H": Hfull.T, "qp_g": gfull, "qp_C": C.T, "qp_lo": ca.vertcat(*lo),
         "qp_up": ca.vertcat(*up), "qp_lb": lb, "qp_ub": ub,
-        # DAQP's layout: simple bounds of all variables first, then the rows of C
-        "daqp_bu": ca.vertcat(ub, *up), "daqp_bl": ca.vertcat(lb, *lo),
     }
     tick_map = ca.Function("wamqp_tick_map", ins, [dense(v) for v in outs.values()],
                            in_names, list(outs))
@@ -561,14 +556,12 @@ class FastController(Controller):
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
                  field: str | None = None, cache_dir: Path | None = None,
-                 compiler: str | None = None, qp_solver: str = "proxqp") -> None:
+                 compiler: str | None = None, qp_solver: str | None = None) -> None:
         super().__init__(cfg, robot=robot, field=field)
-        if qp_solver not in QP_SOLVERS:
-            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
-        #: Solver of the fast tick: ``proxqp`` (as the numpy tick: ProxSuite dense,
-        #: warm-started, DAQP fallback) or ``daqp`` (DAQP's own binding on the same
-        #: arrays, ProxSuite as the fallback). Numpy-path ticks always use ProxSuite.
-        self.qp_solver = qp_solver
+        if qp_solver is not None:
+            if qp_solver not in QP_SOLVERS:
+                raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
+            self.qp.primary_solver = qp_solver
         self.compiled = False
         self.compile_error = ""
         self.fast_ticks = 0
@@ -600,10 +593,7 @@ class FastController(Controller):
             "e_q": z(n), "e_o": z(3), "V": z(1), "a": z(n), "u": z(n), "rho": z(1),
             "qp_H": qp.H, "qp_g": qp.g, "qp_C": qp.C, "qp_lo": qp.lo, "qp_up": qp.up,
             "qp_lb": qp.lb, "qp_ub": qp.ub,
-            "daqp_bu": z(qp.n_var + qp.n_in), "daqp_bl": z(qp.n_var + qp.n_in),
         }
-        self._daqp_sense = np.zeros(qp.n_var + qp.n_in, dtype=np.int32)
-        self._daqp: daqp.Model | None = None
         self._check_buf = z(3 * n + 3 + 2 * k)
         self._dq = z(n)
         self.post_out = {"dq": z(n), "chi": z(1), "lyapunov_rate": z(1),
@@ -633,12 +623,12 @@ class FastController(Controller):
         """
         new = self.__class__.__new__(self.__class__)
         memo[id(self)] = new
-        shared = {"_lib", "symbols", "_map", "_post", "_daqp"}
+        shared = {"_lib", "symbols", "_map", "_post"}
         for key, value in self.__dict__.items():
             if key not in shared:
                 setattr(new, key, copy.deepcopy(value, memo))
         if self.compiled:
-            new._lib, new.symbols, new._daqp = self._lib, self.symbols, None
+            new._lib, new.symbols = self._lib, self.symbols
             new._loaded_goal = (object(), object())
             new._bind()
         return new
@@ -687,40 +677,6 @@ class FastController(Controller):
             raise SolverError("compiled tick map failed")
         return self.out
 
-    def _solve_daqp(self) -> QPSolution:
-        """DAQP on the assembled arrays, warm-started from the last tick's active set.
-
-        One persistent ``daqp.Model`` (no allocation per tick); on failure it is
-        rebuilt next tick and this tick is solved by ProxSuite (and its DAQP fallback).
-        """
-        qp, out = self.qp, self.out
-        model = self._daqp
-        if model is None:
-            model = daqp.Model()
-            self._daqp_sense.fill(0)
-            flag = model.setup(qp.H, qp.g, qp.C, out["daqp_bu"], out["daqp_bl"],
-                               self._daqp_sense)
-            flag = flag[0] if isinstance(flag, tuple) else flag
-            if flag < 0:
-                return self._daqp_failed(f"setup {flag}")
-            self._daqp = model
-        else:
-            flag = model.update(H=qp.H, f=qp.g, A=qp.C, bupper=out["daqp_bu"],
-                                blower=out["daqp_bl"])
-            if flag is not None and flag < 0:
-                return self._daqp_failed(f"update {flag}")
-        x, _, exitflag, info = model.solve()
-        x = np.asarray(x)
-        if exitflag == 1 and x.shape == (qp.n_var,) and np.all(np.isfinite(x)):
-            return qp._solution(x, "solved", int(info["iterations"]))
-        return self._daqp_failed(f"exitflag {exitflag}")
-
-    def _daqp_failed(self, why: str) -> QPSolution:
-        self._daqp = None
-        sol = self.qp.solve()
-        sol.status = f"daqp {why}; proxqp fallback ({sol.status})"
-        return sol
-
     def _check_state(self, s: RobotState) -> str:
         """The base class's input check, with one finiteness test for all arrays.
 
@@ -754,16 +710,8 @@ class FastController(Controller):
             return super()._tick(state, diag, t0)
         pc = time.perf_counter
         q = np.asarray(state.q_rad, dtype=float)
-        dt_meas = self.dt_s
-        if self._last_stamp is not None and state.stamp_s > self._last_stamp:
-            dt_meas = min(state.stamp_s - self._last_stamp, 0.1)
-        pose_before = self._pose
-        if state.object_pose is not None:
-            pose = np.array(state.object_pose, dtype=float)
-        elif self._last_M is not None and self._last_q is not None:
-            pose = self._pose + self._last_M @ (q - self._last_q)
-        else:
-            pose = self._pose
+        dt_meas = self._measured_dt(state)
+        pose = self._estimate_pose(q, state)
         self._load_goal()
         inp, out = self._in, self.out
         inp["q"][:] = q
@@ -780,19 +728,10 @@ class FastController(Controller):
         ok, probe, at_goal, distance = out["status"].tolist()
         if ok < 0.5 or not math.isfinite(probe):
             # not certainly the sticking, full-rank case: the numpy path decides
-            self._pose = pose_before
             self.numpy_ticks += 1
             return super()._tick(state, diag, t0)
         self.fast_ticks += 1
-        self._pose = pose
-        active = out["active"] > 0.5
-        self._active = active
-        diag.active = active.copy()
-        diag.object_pose = pose.copy()
-        diag.forces_n = forces
-        self._last_q = q.copy()
-        self._last_stamp = state.stamp_s
-        self._last_M = out["M"].copy()
+        self._remember(q, state, pose, out["active"] > 0.5, forces, out["M"].copy(), diag)
         if self.goal is None or self._weights is None:
             return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
         diag.lyapunov = float(out["V"][0])
@@ -804,55 +743,21 @@ class FastController(Controller):
         self.last_field_u = out["u"].copy()
         t3 = pc()
         try:
-            if self.qp_backend != "proxqp":
-                sol = self.qp.solve_qpsolvers(self.qp_backend)
-            elif self.qp_solver == "daqp":
-                sol = self._solve_daqp()
-            else:
-                sol = self.qp.solve()
+            sol = self._solve()
         except SolverError as err:
             return self._hold(diag, TickStatus.SOLVER_FAILURE, str(err), state, t0)
         t4 = pc()
         self._dq[:] = sol.dq_rad_s
         self._post()
         po = self.post_out
-        dq = po["dq"].copy()
-        c = self.cfg.controller
-        diag.solve_status = sol.status
-        diag.lyapunov_slack = sol.lyapunov_slack
-        diag.force_slack_max_n = float(sol.force_slack_n.max()) if self.k else 0.0
         diag.lyapunov_rate = float(po["lyapunov_rate"][0])
         diag.chi = float(po["chi"][0])
         diag.predicted_forces_n = po["predicted"].reshape(self.k, 2).copy()
-        if sol.lyapunov_slack > c.stall_slack_rad_s:
-            self._stalled_s += dt_meas
-        else:
-            self._stalled_s = 0.0
-        diag.stalled_for_s = self._stalled_s
-        t5 = pc()
+        command = self._finish(sol, po["dq"].copy(), dt_meas, diag, state, t0)
         self.last_stage_times = {"python_in": t1 - t0, "compiled_map": t2 - t1,
-                                 "python_glue": t3 - t2, "solve": t4 - t3, "post": t5 - t4}
-        if self._stalled_s >= c.stall_time_s:
-            return self._hold(diag, TickStatus.STALLED,
-                              f"no jamming-free progress for {self._stalled_s:.2f} s "
-                              f"(Lyapunov slack {sol.lyapunov_slack:.3f} rad/s)", state, t0)
-        diag.status = TickStatus.OK
-        diag.tick_time_s = time.perf_counter() - t0
-        return Command(dq, Mode.MOVE, diag, state.seq)
-
-
-def time_compiled_stages(ctrl: Controller, state: RobotState, prev_active: np.ndarray | None,
-                         shadow: GraspQP) -> dict[str, float] | None:
-    """Stage breakdown for ``wamqp bench tick --backend casadi``: the tick's own timings.
-
-    The fast tick records its stages as it runs (five ``perf_counter`` reads), so the
-    benchmark takes those instead of re-running anything; ``None`` on a numpy tick.
-    """
-    if not isinstance(ctrl, FastController) or not ctrl.last_stage_times:
-        return None
-    out = dict(ctrl.last_stage_times)
-    ctrl.last_stage_times = {}
-    return out
+                                 "python_glue": t3 - t2, "solve": t4 - t3,
+                                 "post": pc() - t4}
+        return command
 
 
 def fast_daqp_controller(cfg: SceneConfig) -> FastController:
@@ -861,3 +766,8 @@ def fast_daqp_controller(cfg: SceneConfig) -> FastController:
     The compiled tick with DAQP (warm-started ``daqp.Model``) as its QP solver.
     """
     return FastController(cfg, qp_solver="daqp")
+
+
+def fast_proxqp_controller(cfg: SceneConfig) -> FastController:
+    """The compiled tick with ProxSuite as its QP solver (DAQP as the fallback)."""
+    return FastController(cfg, qp_solver="proxqp")

@@ -26,8 +26,10 @@ rebuilt, and all matrices are preallocated.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 import proxsuite
 import qpsolvers
@@ -36,6 +38,8 @@ from wamqp.exceptions import SolverError
 
 #: What ProxSuite treats as an absent bound.
 INF = 1e20
+#: The solvers :meth:`GraspQP.solve` drives directly (each the other's fallback).
+QP_SOLVERS = ("daqp", "proxqp")
 
 
 @dataclass
@@ -88,7 +92,8 @@ class QPSolution:
 class GraspQP:
     """Preallocated QP of fixed shape; ProxSuite dense, warm-started."""
 
-    def __init__(self, n_joints: int, n_candidates: int, params: QPParams) -> None:
+    def __init__(self, n_joints: int, n_candidates: int, params: QPParams,
+                 primary_solver: str = "daqp") -> None:
         self.n = n_joints
         self.k = n_candidates
         self.params = params
@@ -110,9 +115,25 @@ class GraspQP:
         self._A_eq = np.zeros((0, self.n_var))
         self._b_eq = np.zeros(0)
         self._solver: proxsuite.proxqp.dense.QP | None = None
-        #: Backend used when ProxSuite fails (qpsolvers name).
-        self.fallback_solver = "daqp"
+        self._daqp: daqp.Model | None = None
+        self._daqp_bu = np.zeros(self.n_var + self.n_in)
+        self._daqp_bl = np.zeros(self.n_var + self.n_in)
+        self._daqp_sense = np.zeros(self.n_var + self.n_in, dtype=np.int32)
+        #: Solver tried first by :meth:`solve` (see :data:`QP_SOLVERS`).
+        self.primary_solver = primary_solver
         self._eye_n = np.eye(n)
+
+    def __deepcopy__(self, memo: dict[int, object]) -> GraspQP:
+        """A copy with its own arrays and cold solvers (the planner copies controllers).
+
+        Solver workspaces are warm-start caches: a copy starts them afresh.
+        """
+        new = self.__class__.__new__(self.__class__)
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            cold = key in ("_solver", "_daqp")
+            setattr(new, key, None if cold else copy.deepcopy(value, memo))
+        return new
 
     # -- assembly ---------------------------------------------------------------
     def assemble(self, d: QPData) -> None:
@@ -184,8 +205,32 @@ class GraspQP:
         self.ub[:n] = d.dq_upper_rad_s
 
     # -- solving ----------------------------------------------------------------
-    def solve(self, eps_abs: float = 1e-7) -> QPSolution:
-        """Solve the assembled QP with ProxSuite (warm-started after the first tick).
+    def solve(self, solver: str | None = None) -> QPSolution:
+        """Solve the assembled QP with ``solver`` (default :attr:`primary_solver`).
+
+        ``daqp`` (DAQP's own binding, one persistent model warm-started from the last
+        active set) or ``proxqp`` (ProxSuite dense, warm-started). Either falls back to
+        the other, and the solution's ``status`` says so; q̇ = 0 is feasible by
+        construction, so a failure of both is a :class:`SolverError`.
+        """
+        first = solver or self.primary_solver
+        if first not in QP_SOLVERS:
+            raise ValueError(f"solver must be one of {QP_SOLVERS}, got {first!r}")
+        second = "proxqp" if first == "daqp" else "daqp"
+        why = ""
+        for name in (first, second):
+            try:
+                sol = self.solve_daqp() if name == "daqp" else self.solve_proxqp()
+            except SolverError as err:
+                why = f"{why}{name}: {err}; "
+                continue
+            if why:
+                sol.status = f"{why}{name} fallback"
+            return sol
+        raise SolverError(why.rstrip("; "))
+
+    def solve_proxqp(self, eps_abs: float = 1e-7) -> QPSolution:
+        """ProxSuite dense, warm-started after the first tick.
 
         ``eps_abs`` = 1e-7 puts q̇ within ~1e-7 rad/s of the exact optimum; 1e-9 cost a
         p99 of 205 iterations against 9 on the same closed-loop QPs (1102 of them, a
@@ -214,15 +259,43 @@ class GraspQP:
             qp.solve()
         status = qp.results.info.status
         x = qp.results.x
-        ok = status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-        if not ok or not np.all(np.isfinite(x)):
+        if status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or not np.all(np.isfinite(x)):
             self._solver = None  # rebuild next tick rather than warm-start from garbage
-            # q̇ = 0 is feasible by construction, so "infeasible" is a solver misfire:
-            # answer with an exact active-set solver before giving up.
-            sol = self.solve_qpsolvers(self.fallback_solver)
-            sol.status = f"proxqp {status.name}; {self.fallback_solver} fallback"
-            return sol
+            raise SolverError(f"ProxSuite returned {status.name}")
         return self._solution(np.array(x), "solved", int(qp.results.info.iter))
+
+    def solve_daqp(self) -> QPSolution:
+        """DAQP on the same arrays: one persistent model, warm-started by active set.
+
+        DAQP takes the box of all variables followed by the rows, as one upper and one
+        lower bound vector; no allocation per tick.
+        """
+        nv = self.n_var
+        bu, bl = self._daqp_bu, self._daqp_bl
+        bu[:nv] = self.ub
+        bu[nv:] = self.up
+        bl[:nv] = self.lb
+        bl[nv:] = self.lo
+        model = self._daqp
+        if model is None:
+            model = daqp.Model()
+            self._daqp_sense.fill(0)
+            flag = model.setup(self.H, self.g, self.C, bu, bl, self._daqp_sense)
+            flag = flag[0] if isinstance(flag, tuple) else flag
+            if flag < 0:
+                raise SolverError(f"DAQP setup returned {flag}")
+            self._daqp = model
+        else:
+            flag = model.update(H=self.H, f=self.g, A=self.C, bupper=bu, blower=bl)
+            if flag is not None and flag < 0:
+                self._daqp = None
+                raise SolverError(f"DAQP update returned {flag}")
+        x, _, exitflag, info = model.solve()
+        x = np.asarray(x)
+        if exitflag != 1 or x.shape != (nv,) or not np.all(np.isfinite(x)):
+            self._daqp = None
+            raise SolverError(f"DAQP exit flag {exitflag}")
+        return self._solution(x, "solved", int(info["iterations"]))
 
     def solve_qpsolvers(self, solver: str, **options: float) -> QPSolution:
         """Solve the same QP with any qpsolvers backend (cross-checks, alternatives)."""

@@ -80,6 +80,7 @@ class Diagnostics:
     stalled_for_s: float = 0.0
     distance_to_goal: float = 0.0
     solve_status: str = ""
+    solve_iterations: int = 0
     tick_time_s: float = 0.0
 
     @property

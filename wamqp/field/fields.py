@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wamqp.model.grasp import redundancy_ratio, weighted_pinv
+from wamqp.model.grasp import redundancy_ratio
 
 
 def smoothstep(x: float, low: float, high: float) -> float:
@@ -78,12 +78,16 @@ def perturbed_field(
 ) -> FieldOutput:
     """The jamming-aware field of the module docstring (κ = ``correction_cap``)."""
     u0 = -gain_per_s * a
-    P_m = weighted_pinv(M, W, pinv_damping) @ M
+    # one solve with W for both W⁻¹Mᵀ (the pseudo-inverse) and W⁻¹a (the correction)
+    Winv = np.linalg.solve(W, np.column_stack([M.T, a]))
+    WinvMt, Winv_a = Winv[:, :-1], Winv[:, -1]
+    A = M @ WinvMt + pinv_damping * np.eye(M.shape[0])
+    P_m = np.linalg.solve(A, WinvMt.T).T @ M  # M_W⁺ M
     u0m = P_m @ u0
     u0r = u0 - u0m
     rho = redundancy_ratio(u0, P_m, W)
     u_ref = u0m + (1.0 - smoothstep(rho, rho_low, rho_high)) * u0r
-    d = P_m @ np.linalg.solve(W, a)
+    d = P_m @ Winv_a
     ad = float(a @ d)
     need = float(a @ u_ref) + decay_per_s * V
     scale = max(float(a @ a), 1e-300)

@@ -89,6 +89,7 @@ class GraspMaps:
     H: np.ndarray  # (3, 3)
     M: np.ndarray  # (3, n)
     F: np.ndarray  # (2k, n)
+    D: np.ndarray  # (2k, n) deformation-rate map J − GᵀM (F = K D)
     full_rank: bool
     h_condition: float
 
@@ -104,11 +105,11 @@ def grasp_maps(G: np.ndarray, J: np.ndarray, K: np.ndarray,
     full_rank = bool(np.isfinite(cond) and cond < max_condition)
     if full_rank:
         M = np.linalg.solve(H, GK @ J)
-        F = K @ (J - G.T @ M)
+        D = J - G.T @ M
     else:
         M = np.zeros((3, n))
-        F = K @ J
-    return GraspMaps(G, J, K, H, M, F, full_rank, cond)
+        D = J
+    return GraspMaps(G, J, K, H, M, K @ D, D, full_rank, cond)
 
 
 def squeeze_metric(F: np.ndarray, K: np.ndarray, weight: float) -> np.ndarray:
@@ -116,9 +117,9 @@ def squeeze_metric(F: np.ndarray, K: np.ndarray, weight: float) -> np.ndarray:
     n = F.shape[1]
     if F.shape[0] == 0 or weight == 0.0:
         return np.eye(n)
-    Ks = 0.5 * (K + K.T)
-    Kinv_F = np.linalg.lstsq(Ks, F, rcond=None)[0] if np.any(K != K.T) else np.linalg.solve(K, F)
-    W = np.eye(n) + weight * (F.T @ Kinv_F)
+    # K is symmetric for sticking contacts (to round-off); a sliding contact makes it
+    # asymmetric, and the metric then uses its symmetric part — one LU solve either way.
+    W = np.eye(n) + weight * (F.T @ np.linalg.solve(0.5 * (K + K.T), F))
     return 0.5 * (W + W.T)
 
 

@@ -30,7 +30,7 @@ log = logging.getLogger("wamqp.daemon")
 #: the tick thread's numpy work cannot keep the Zenoh callback threads waiting
 #: for the GIL for the default 5 ms.
 SWITCH_INTERVAL_S = 0.0005
-DEFAULT_CONTROLLER = "wamqp.control.controller:Controller"
+DEFAULT_CONTROLLER = "wamqp.control.factory:make_controller"
 
 
 def build_parser() -> argparse.ArgumentParser:

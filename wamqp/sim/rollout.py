@@ -8,6 +8,7 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
+from wamqp.control.factory import make_controller
 from wamqp.control.types import Goal, RobotState, TickStatus
 from wamqp.field.fields import scale_into_limits
 from wamqp.sim.quasistatic import QuasiStaticSim
@@ -69,6 +70,6 @@ def run_goal(cfg: SceneConfig, goal: Goal, duration_s: float = 20.0, field: str 
              use_qp: bool = True, plant: Plant | None = None) -> RunLog:
     """Closed loop of one goal on the quasi-static plant (or the given ``plant``)."""
     plant = plant if plant is not None else QuasiStaticSim(cfg)
-    ctrl = Controller(cfg, robot=getattr(plant, "robot", None), field=field)
+    ctrl = make_controller(cfg, robot=getattr(plant, "robot", None), field=field)
     ctrl.set_goal(goal)
     return rollout(ctrl, plant, duration_s, use_qp=use_qp)
