@@ -110,6 +110,18 @@ def test_planned_run_succeeds_with_clearance_and_forces(path: Path) -> None:
 
 
 @pytest.mark.parametrize("path", SCENES, ids=[p.stem for p in SCENES])
+def test_planned_waypoints_hold_at_the_daemon_rate(path: Path) -> None:
+    """The same waypoints tracked at the configured 500 Hz (plans are made at 25 Hz)."""
+    sc, p = _planned(path)
+    rate = sc.cfg.controller.rate_hz
+    assert rate > p.planning_cfg.controller.rate_hz
+    ex = execute(p, p.waypoints, rate_hz=rate)
+    assert ex.succeeded, ex.reason
+    assert ex.min_clearance_m >= sc.options.d_safe_m
+    assert ex.log.max_normal_force_n <= sc.cfg.grasp.force_max_n
+
+
+@pytest.mark.parametrize("path", SCENES, ids=[p.stem for p in SCENES])
 def test_every_stored_edge_resimulates(path: Path) -> None:
     """Replaying (start state, waypoint, tick count) reproduces each node and segment."""
     _sc, p = _planned(path)
