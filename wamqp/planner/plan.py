@@ -23,6 +23,7 @@ reset between waypoints) and reports clearance and forces at every tick.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from collections.abc import Callable, Sequence
@@ -35,7 +36,9 @@ from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
 from wamqp.control.types import Goal, RobotState
 from wamqp.exceptions import PlanningError
+from wamqp.model.contacts import capsule_disc_geometry
 from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.grasp import active_maps, kernel_basis
 from wamqp.model.robot import RobotModel, load_robot
 from wamqp.planner.obstacles import (
     DiscObstacle,
@@ -47,7 +50,6 @@ from wamqp.planner.obstacles import (
 from wamqp.planner.rollout import EdgeResult, EdgeRunner, planning_config
 from wamqp.planner.rrt import ClosedLoopRRT, Node, RRTOptions, Tree
 from wamqp.planner.validity import StateChecker
-from wamqp.scenarios import free_direction
 from wamqp.sim.runlog import RunLog
 
 
@@ -139,6 +141,30 @@ def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
     return solver.solve(q_ref, None, q0=q, pose0=pose)
 
 
+def squeeze_free_motion(cfg: SceneConfig, robot: RobotModel, state: Equilibrium
+                        ) -> tuple[int, float]:
+    """``(dim ker F, ω/v_x)`` at a plant state: how many joint directions move the
+    object without squeezing, and the rolling slope of the first one [rad/m].
+
+    A hyperstatic cradle (4 sticking contacts on 6 joints) has ``dim ker F = 1``: the
+    object turns with its translation, ``θ`` follows ``x``; a 3-contact grasp has 3.
+    """
+    kin = state.kinematics
+    geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m,
+                                state.object_pose[:2], cfg.object.radius_m)
+    active = geo.penetration_m > 0
+    k = robot.n_capsules
+    maps = active_maps(kin, geo, active, np.zeros(k, bool), np.zeros(k),
+                       cfg.contacts.normal_stiffness_n_per_m,
+                       cfg.contacts.tangential_stiffness_n_per_m,
+                       cfg.robot.joint_stiffness_nm_per_rad)
+    basis = kernel_basis(maps.F, tol=1e-6)
+    if basis.shape[1] == 0:
+        return 0, 0.0
+    twist = maps.M @ basis[:, 0]
+    return int(basis.shape[1]), float(twist[2] / twist[0]) if abs(twist[0]) > 1e-12 else 0.0
+
+
 def _failure(t0: float, why: str) -> PlanningError:
     return PlanningError(
         f"no jamming-free collision-free path found in {time.perf_counter() - t0:.1f} s: {why}")
@@ -178,11 +204,11 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
         raise _failure(t0, f"the start state is invalid ({v.reason})")
     checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m + opt.plan_margin_m, grasp)
     runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s)
-    slope = 0.0
-    if opt.rrt.theta_mode == "rolling":
-        twist = free_direction(pcfg, robot)
-        slope = float(twist[2] / twist[0]) if abs(twist[0]) > 1e-9 else 0.0
-    rrt = ClosedLoopRRT(runner, opt.rrt, slope)
+    dim, slope = squeeze_free_motion(pcfg, robot, start)
+    rrt_opt = opt.rrt
+    if rrt_opt.theta_mode == "auto":
+        rrt_opt = dataclasses.replace(rrt_opt, theta_mode="rolling" if dim <= 1 else "box")
+    rrt = ClosedLoopRRT(runner, rrt_opt, slope)
     tree = rrt.search(start, goal, budget_s, seed, t_start=t0)
     t_search = time.perf_counter() - t0
     assert tree.goal_index is not None

@@ -61,8 +61,9 @@ class RRTOptions:
     sample_margin_m: float = 0.015
     #: ``"box"``: θ uniform over the start/goal span ± ``sample_theta_margin_rad``
     #: (grasps whose squeeze-free motions span all of (x, y, θ)); ``"rolling"``: θ
-    #: slaved to x by the start's squeeze-free direction (hyperstatic cradles).
-    theta_mode: str = "box"
+    #: slaved to x by the start's squeeze-free direction (hyperstatic cradles);
+    #: ``"auto"``: rolling when ``dim ker F ≤ 1`` at the start, else box.
+    theta_mode: str = "auto"
     sample_theta_margin_rad: float = 0.15
     max_iterations: int = 10_000
 
