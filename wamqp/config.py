@@ -238,8 +238,11 @@ class ServiceConfig(_Strict):
     """Zenoh endpoints and daemon timings."""
 
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    #: State older than this marks the bridge ``stale`` → hold [s].
-    state_timeout_s: Positive = 0.1
+    #: No fresh state for this long marks the bridge ``stale``: hold, goal ``bridge_lost``
+    #: [s]. The bridge's own watchdog (``sim.watchdog_s``) stops the joints first; this
+    #: only has to outlast scheduling hiccups of a loaded host (0.1 s did not, on 2 cores
+    #: shared with 4 busy processes).
+    state_timeout_s: Positive = 0.25
     status_rate_hz: Positive = 20.0
     goal_timeout_s: Positive = 60.0
     #: Default goal tolerances: joint [rad], object position [m] and angle [rad].
