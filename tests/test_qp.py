@@ -105,3 +105,25 @@ def test_goal_validation_names_fields_and_changes_nothing(cfg, robot) -> None:
     with pytest.raises(InvalidGoalError) as err:
         ctrl.validate_goal(Goal(object_pose=np.array([0.0, np.nan, 0.0])))
     assert err.value.field == "object"
+
+
+def test_rank_loss_holds_and_counts_as_lost_only_when_it_lasts(cfg, robot, grasp) -> None:
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    far = np.array([0.0, 0.8, 0.0])  # no link touches the object: G K Gᵀ = 0
+    lost_after = cfg.controller.grasp_lost_time_s
+    statuses = []
+    for i in range(40):
+        cmd = ctrl.step(RobotState(i * ctrl.dt_s, grasp.q_rad, object_pose=far))
+        assert cmd.mode == Mode.HOLD and np.all(cmd.dq_rad_s == 0.0)
+        # each tick counts its own duration: after tick i the loss has lasted (i + 1) dt
+        statuses.append(((i + 1) * ctrl.dt_s, cmd.diagnostics.status))
+    for t, st in statuses:
+        expected = TickStatus.GRASP_RANK if t >= lost_after - 1e-9 else TickStatus.GRASP_UNSETTLED
+        assert st == expected, (t, st)
+    # the grasp comes back: the controller moves again and the clock restarts
+    back = ctrl.step(RobotState(1.0, grasp.q_rad, object_pose=grasp.object_pose,
+                                contact_forces_n=grasp.forces_n))
+    assert back.diagnostics.status == TickStatus.OK
+    again = ctrl.step(RobotState(1.002, grasp.q_rad, object_pose=far))
+    assert again.diagnostics.status == TickStatus.GRASP_UNSETTLED

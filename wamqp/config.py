@@ -163,6 +163,10 @@ class ControllerConfig(_Strict):
     stall_slack_rad_s: Positive = 0.01
     #: ... when it lasts this long, the goal is aborted.
     stall_time_s: Positive = 1.0
+    #: A rank-deficient grasp holds; it counts as lost (goal ``grasp_lost``) only when it
+    #: lasts this long [s] — a tick or two of every contact at its friction limit (seen
+    #: on MuJoCo, whose sticking friction is rigid) is a transient, not a lost grasp.
+    grasp_lost_time_s: NonNegative = 0.05
     #: Object goals must lie within this distance of the initial object pose [m].
     object_goal_radius_m: Positive = 0.10
 

@@ -102,6 +102,7 @@ class Controller:
         """Forget estimates; the object pose restarts from ``state`` or the initial grasp."""
         self._active: np.ndarray | None = None
         self._stalled_s = 0.0
+        self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
         self._last_q: np.ndarray | None = None
         self._last_M: np.ndarray | None = None
@@ -219,6 +220,8 @@ class Controller:
         self._last_q = q.copy()
         self._last_stamp = state.stamp_s
         self._last_M = M
+        if M is not None:
+            self._rank_lost_s = 0.0
         diag.active = active.copy()
         diag.object_pose = pose.copy()
         diag.forces_n = forces
@@ -290,10 +293,13 @@ class Controller:
         t_maps = pc()
         self._remember(q, state, pose, active, forces, maps.M if maps.full_rank else None, diag)
         if not maps.full_rank:
-            return self._hold(diag, TickStatus.GRASP_RANK,
-                              f"G K Gᵀ is rank-deficient (cond {maps.h_condition:.2e}, "
-                              f"{idx.size} active contacts): object motion indeterminate",
-                              state, t0)
+            self._rank_lost_s += dt_meas
+            lost = self._rank_lost_s >= cfg.controller.grasp_lost_time_s
+            return self._hold(
+                diag, TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
+                f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (cond "
+                f"{maps.h_condition:.2e}, {idx.size} active, {int(sliding.sum())} sliding): "
+                "object motion indeterminate", state, t0)
         if self.goal is None or self._weights is None:
             return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
 

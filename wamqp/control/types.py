@@ -56,7 +56,8 @@ class TickStatus(StrEnum):
     AT_GOAL = "at_goal"  # inside tolerance: holding
     NO_GOAL = "no_goal"  # idle: holding
     STALLED = "stalled"  # no jamming-free progress for stall_time_s: holding
-    GRASP_RANK = "grasp_rank_deficient"  # object motion indeterminate: holding
+    GRASP_UNSETTLED = "grasp_unsettled"  # G K Gᵀ rank-deficient for < grasp_lost_time_s
+    GRASP_RANK = "grasp_rank_deficient"  # ... for longer: the grasp is lost; holding
     BAD_INPUT = "bad_input"  # non-finite / wrong-size state: holding
     SOLVER_FAILURE = "solver_failure"  # QP failed or gave non-finite data: holding
 
