@@ -455,7 +455,8 @@ def test_rank_deficient_grasp_takes_the_numpy_path(cfg: SceneConfig, robot: Robo
     n0 = fast.numpy_ticks
     a, b = ref.step(state), fast.step(state)
     assert fast.numpy_ticks == n0 + 1
-    assert a.diagnostics.status == b.diagnostics.status == TickStatus.GRASP_RANK
+    # first tick of the loss: a hold, not yet a lost grasp (controller.grasp_lost_time_s)
+    assert a.diagnostics.status == b.diagnostics.status == TickStatus.GRASP_UNSETTLED
     assert b.diagnostics.reason == a.diagnostics.reason
 
 
