@@ -7,7 +7,9 @@ controller, not reset between waypoints) on the planning model and record
 - success (planned *and* executed with clearance ≥ ``d_safe`` and forces in window),
 - plan time [s] (median, p95, max), tree size, rollouts,
 - object path length [m] of the executed run,
-- minimum clearance [mm] and maximum normal force [N] over the executed run.
+- minimum clearance [mm] and maximum normal force [N] over the executed run;
+- with ``--check-rate-hz 500``: whether the same waypoints also execute with the
+  controller and plant at that rate (the daemon's), and the clearance there.
 
 Targets (issue 4): ≥ 95 % success within 5 s, median plan time ≤ 1 s on 2 cores.
 ``--json FILE`` writes every run; a tqdm bar goes to stderr.
@@ -47,9 +49,12 @@ class Run:
     min_clearance_mm: float
     max_force_n: float
     reason: str
+    #: Executed again at ``--check-rate-hz`` (None when not asked).
+    executed_at_check_rate: bool | None = None
+    min_clearance_check_mm: float = float("nan")
 
 
-def run_one(path: Path, seed: int, budget_s: float) -> Run:
+def run_one(path: Path, seed: int, budget_s: float, check_rate_hz: float | None = None) -> Run:
     sc = load_scene(path)
     t0 = time.perf_counter()
     try:
@@ -63,9 +68,16 @@ def run_one(path: Path, seed: int, budget_s: float) -> Run:
     ex = execute(p, p.waypoints)
     pose = np.asarray(ex.log.object_pose)
     length = float(np.linalg.norm(np.diff(pose[:, :2], axis=0), axis=1).sum())
-    return Run(sc.name, seed, True, ex.succeeded, p.plan_time_s, len(p.tree.nodes), p.rollouts,
-               len(p.waypoints), length, ex.min_clearance_m * 1e3, ex.log.max_normal_force_n,
-               ex.reason)
+    run = Run(sc.name, seed, True, ex.succeeded, p.plan_time_s, len(p.tree.nodes), p.rollouts,
+              len(p.waypoints), length, ex.min_clearance_m * 1e3, ex.log.max_normal_force_n,
+              ex.reason)
+    if check_rate_hz is not None:
+        ex2 = execute(p, p.waypoints, rate_hz=check_rate_hz)
+        run.executed_at_check_rate = ex2.succeeded
+        run.min_clearance_check_mm = ex2.min_clearance_m * 1e3
+        if not ex2.succeeded:
+            run.reason = f"at {check_rate_hz:g} Hz: {ex2.reason}"
+    return run
 
 
 def summarize(runs: list[Run]) -> dict[str, float]:
@@ -83,6 +95,10 @@ def summarize(runs: list[Run]) -> dict[str, float]:
         "min_clearance_mm": float(min(r.min_clearance_mm for r in ok)) if ok else float("nan"),
         "max_force_n": float(max(r.max_force_n for r in ok)) if ok else float("nan"),
         "waypoints_median": float(np.median([r.waypoints for r in ok])) if ok else float("nan"),
+        "check_rate_success": (sum(bool(r.executed_at_check_rate) for r in runs)
+                               / max(1, len(runs))),
+        "check_rate_min_clearance_mm": float(np.nanmin(
+            [r.min_clearance_check_mm for r in runs] + [np.inf])),
     }
 
 
@@ -92,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=30, help="seeds per scene (default 30)")
     ap.add_argument("--budget-s", type=float, default=5.0, help="planning budget [s]")
     ap.add_argument("--json", metavar="FILE", help="write every run and the summaries")
+    ap.add_argument("--check-rate-hz", type=float, default=None, metavar="HZ",
+                    help="also execute every plan at this controller rate (e.g. 500)")
     args = ap.parse_args(argv)
     paths = [Path(p) for p in args.scene] if args.scene else scene_paths()
     runs: dict[str, list[Run]] = {}
@@ -99,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in paths:
         runs[path.stem] = []
         for seed in range(args.seeds):
-            runs[path.stem].append(run_one(path, seed, args.budget_s))
+            runs[path.stem].append(run_one(path, seed, args.budget_s, args.check_rate_hz))
             bar.update()
     bar.close()
     print(f"wamqp bench plan: {args.seeds} seeds per scene, budget {args.budget_s:g} s, "
@@ -114,8 +132,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['plan_time_p95_s']:6.2f}s {s['plan_time_max_s']:6.2f}s "
               f"{s['waypoints_median']:4.0f} {100 * s['path_length_median_m']:6.2f}cm "
               f"{s['min_clearance_mm']:5.2f}mm {s['max_force_n']:5.2f}N")
+        if args.check_rate_hz is not None:
+            print(f"{'':<12} at {args.check_rate_hz:g} Hz: {100 * s['check_rate_success']:.0f}% "
+                  f"executed, min clearance {s['check_rate_min_clearance_mm']:.2f} mm")
         for r in rs:
-            if not r.executed:
+            if not r.executed or r.executed_at_check_rate is False:
                 print(f"    seed {r.seed}: {r.reason}")
     allr = [r for rs in runs.values() for r in rs]
     s = summarize(allr)

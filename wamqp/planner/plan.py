@@ -62,7 +62,7 @@ class PlannerOptions:
     #: Extra clearance required while planning [m].
     plan_margin_m: float = 0.001
     #: Controller and plant rate of the planning rollouts [Hz].
-    rate_hz: float = 25.0
+    rate_hz: float = 12.5
     #: Lyapunov slack above ``stall_slack_rad_s`` this long ends an edge [s].
     no_progress_s: float = 0.1
     #: Controller runs tried while shortcutting.
