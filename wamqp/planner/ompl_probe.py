@@ -4,7 +4,7 @@
 
 How the closed loop is fitted into OMPL 2.x (Python bindings):
 
-- state space: ``CompoundStateSpace([R³ (x, y, θ), R¹ (node id)], weights [1, 0])``.
+- state space: ``CompoundStateSpace([R² (x, y), R¹ θ, R¹ node id], weights [1, 0.1, 0])``.
   The plant state is path-dependent (servo references, tangential spring stretch,
   rolling), so it cannot be rebuilt from ``(x, y, θ)``: the id indexes a side table
   of :class:`~wamqp.model.equilibrium.Equilibrium` objects, and the zero weight keeps
@@ -64,18 +64,24 @@ def solve_with_ompl(sc: Scene, budget_s: float, seed: int, step_s: float = 0.2,
     lo = np.r_[np.minimum(x0[:2], xg[:2]) - m, min(x0[2], xg[2]) - 0.3]
     hi = np.r_[np.maximum(x0[:2], xg[:2]) + m, max(x0[2], xg[2]) + 0.3]
 
-    pose_space = ob.RealVectorStateSpace(3)
-    b = ob.RealVectorBounds(3)
-    for i in range(3):
+    xy_space = ob.RealVectorStateSpace(2)
+    b = ob.RealVectorBounds(2)
+    for i in range(2):
         b.setLow(i, float(lo[i]))
         b.setHigh(i, float(hi[i]))
-    pose_space.setBounds(b)
+    xy_space.setBounds(b)
+    th_space = ob.RealVectorStateSpace(1)
+    bt = ob.RealVectorBounds(1)
+    bt.setLow(float(lo[2]))
+    bt.setHigh(float(hi[2]))
+    th_space.setBounds(bt)
     id_space = ob.RealVectorStateSpace(1)
     bi = ob.RealVectorBounds(1)
     bi.setLow(0.0)
     bi.setHigh(1e9)
     id_space.setBounds(bi)
-    space = ob.CompoundStateSpace([pose_space, id_space], [1.0, 0.0])
+    # OMPL's compound distance is the weighted sum ‖Δxy‖ + 0.1 |Δθ| [m]
+    space = ob.CompoundStateSpace([xy_space, th_space, id_space], [1.0, 0.1, 0.0])
     cspace = oc.RealVectorControlSpace(space, 3)
     cb = ob.RealVectorBounds(3)
     for i in range(3):
@@ -88,7 +94,7 @@ def solve_with_ompl(sc: Scene, budget_s: float, seed: int, step_s: float = 0.2,
     ticks_per_step = max(1, round(step_s / runner.dt_s))
 
     def eq_of(state: ob.State) -> Equilibrium:
-        return table[round(state[1][0])]
+        return table[round(state[2][0])]
 
     def valid(state: ob.State) -> bool:
         calls["valid"] += 1
@@ -107,9 +113,10 @@ def solve_with_ompl(sc: Scene, budget_s: float, seed: int, step_s: float = 0.2,
         end = res.end
         new_id = len(table)
         table[new_id] = end
-        for i in range(3):
-            result[0][i] = float(end.object_pose[i])
-        result[1][0] = float(new_id)
+        result[0][0] = float(end.object_pose[0])
+        result[0][1] = float(end.object_pose[1])
+        result[1][0] = float(end.object_pose[2])
+        result[2][0] = float(new_id)
 
     ss.setStateValidityChecker(valid)
     ss.setStatePropagator(propagate)
@@ -118,13 +125,11 @@ def solve_with_ompl(sc: Scene, budget_s: float, seed: int, step_s: float = 0.2,
     si.setMinMaxControlDuration(1, max_steps)
     start = space.allocState()
     goal = space.allocState()
-    for i in range(3):
-        start[0][i] = float(x0[i])
-        goal[0][i] = float(xg[i])
-    start[1][0] = 0.0
-    goal[1][0] = 0.0
-    # OMPL's distance is √(Δx² + Δy² + Δθ²) [m, rad]: the goal region is that ball
-    ss.setStartAndGoalStates(start, goal, float(sc.goal.tolerance_pos_m))
+    for s_, x_ in ((start, x0), (goal, xg)):
+        s_[0][0], s_[0][1], s_[1][0], s_[2][0] = float(x_[0]), float(x_[1]), float(x_[2]), 0.0
+    # goal region ‖Δxy‖ + 0.1 |Δθ| ≤ tol_pos + 0.1 tol_θ (3 mm and 0.03 rad by default)
+    ss.setStartAndGoalStates(start, goal, float(sc.goal.tolerance_pos_m
+                                                + 0.1 * sc.goal.tolerance_theta_rad))
     planner = oc.RRT(si)
     planner.setGoalBias(0.3)
     ss.setPlanner(planner)
