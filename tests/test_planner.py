@@ -21,7 +21,7 @@ import pytest
 
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError, PlanningError
-from wamqp.model.robot import load_robot
+from wamqp.model.robot import RobotModel, load_robot
 from wamqp.planner import Plan, execute, make_daemon_planner, plan
 from wamqp.planner.obstacles import (
     DiscObstacle,
@@ -60,7 +60,8 @@ def _planned(path: Path) -> tuple[Scene, Plan]:
     return _PLANS[path.name]
 
 
-def _independent_clearance(sc: Scene, q: np.ndarray, pose: np.ndarray, robot) -> float:
+def _independent_clearance(sc: Scene, q: np.ndarray, pose: np.ndarray,
+                           robot: RobotModel) -> float:
     kin = robot.kinematics(q)
     pairs = self_collision_pairs(chain_ids(list(robot.model.parents),
                                            [c.joint_id for c in robot.capsules]))
