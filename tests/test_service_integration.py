@@ -366,10 +366,21 @@ def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
     assert end.state is wire.GoalState.SUCCEEDED, end
 
 
-def test_frozen_bridge_is_stale_then_recovers(running: Rig) -> None:
+def test_frozen_bridge_is_stale_then_recovers(rig: Rig) -> None:
     """State freshness, not only liveliness: a bridge that stops publishing (SIGSTOP —
-    its token stays) is ``stale``, the goal ends ``bridge_lost``; after SIGCONT it is
-    ``alive`` again and goals are served."""
+    its token stays: this bridge announces a 30 s transport lease, so only freshness
+    can notice) is ``stale``, the goal ends ``bridge_lost``; after SIGCONT it is
+    ``alive`` again and goals are served. (The liveliness path, with wamqp's 0.5 s
+    lease, is tests/test_faults.py's.)"""
+    long_lease = rig.log_dir / "long-lease.json5"
+    long_lease.write_text('{mode: "client", scouting: {multicast: {enabled: false}, '
+                          'gossip: {enabled: false}}, '
+                          'transport: {link: {tx: {lease: 30000, keep_alive: 4}}}}')
+    rig.start_daemon()
+    rig.start_bridge("--zenoh-config", str(long_lease))
+    rig.connect()
+    rig.wait_ready()
+    running = rig
     ok, rep = running.goal(id="frozen", object=reachable(), timeout_s=300)
     assert ok, rep
     running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "frozen",

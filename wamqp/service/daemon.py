@@ -69,6 +69,10 @@ Planner = Callable[[RobotState | None, Goal, list[dict[str, Any]]], list[Goal]]
 #: Controller-side goal field names → wire names, for error replies.
 _GOAL_FIELDS = {"q_rad": "q", "object_pose": "object"}
 _ACTIVE = (GoalState.ACCEPTED, GoalState.EXECUTING, GoalState.CANCELING)
+#: A state whose ``seq`` is at most this many behind the last one used is a late copy
+#: (reordered or delayed in transport): superseded, never acted on. A larger backward
+#: jump while the bridge is alive is a new bridge stream (a bridge restarts from 0).
+REORDER_WINDOW = 1000
 
 
 @dataclass
@@ -80,6 +84,10 @@ class DaemonOptions:
     freshness limit [s] after which the bridge is ``stale``; ``solver_failure_ticks``
     consecutive failed solves abort the goal; a measured normal force above
     ``force_abort_factor × force_max_n`` aborts with ``path_tolerance_violated``.
+    The last ``history`` goals are kept in full, the last ``ended_history`` ended ones
+    as a summary (status by id answers for all of them). ``insecure_listen`` lists
+    endpoints reachable from other machines without TLS: the daemon warns about them
+    at start and every ``insecure_warning_period_s`` [s] (log WARNING + event).
     """
 
     max_rate_hz: float = 2000.0
@@ -89,6 +97,9 @@ class DaemonOptions:
     solver_failure_ticks: int = 10
     force_abort_factor: float = 1.5
     history: int = 256
+    ended_history: int = 16384
+    insecure_listen: list[str] = field(default_factory=list)
+    insecure_warning_period_s: float = 10.0
 
     @classmethod
     def from_config(cls, cfg: SceneConfig, **overrides: Any) -> DaemonOptions:
@@ -129,9 +140,38 @@ class GoalRecord:
     def active(self) -> bool:
         return self.state in _ACTIVE
 
+    @property
+    def n_waypoints(self) -> int:
+        return len(self.waypoints)
+
     def elapsed_s(self) -> float:
         end = self.end_mono if self.end_mono is not None else time.monotonic()
         return end - self.accepted_mono
+
+
+@dataclass(frozen=True, slots=True)
+class EndedGoal:
+    """What status reports of an ended goal once its full record is dropped (≈ 300 B)."""
+
+    goal_id: str
+    state: GoalState
+    error_code: ErrorCode
+    message: str
+    elapsed: float
+    index: int
+    n_waypoints: int
+    distance: float
+    max_force_n: float
+
+    active = False
+
+    @classmethod
+    def of(cls, rec: GoalRecord) -> EndedGoal:
+        return cls(rec.goal_id, rec.state, rec.error_code, rec.message, rec.elapsed_s(),
+                   rec.index, rec.n_waypoints, rec.distance, rec.max_force_n)
+
+    def elapsed_s(self) -> float:
+        return self.elapsed
 
 
 class _QueryError(Exception):
@@ -173,6 +213,7 @@ class Daemon:
         self._ctrl_lock = threading.RLock()
         self._lock = threading.RLock()
         self._records: OrderedDict[str, GoalRecord] = OrderedDict()
+        self._ended: OrderedDict[str, EndedGoal] = OrderedDict()
         self._current: GoalRecord | None = None
 
         # latest-value-wins state intake (written by the Zenoh callback)
@@ -189,6 +230,7 @@ class Daemon:
         self._bridge = BridgeHealth.STALE
         self._last_seq: int | None = None
         self._last_state: RobotState | None = None
+        self._token_renewed = False  # a (new) bridge token appeared since the last state
         self._state_gaps = 0
         self._states_skipped = 0
         self._invalid_states = 0
@@ -243,6 +285,16 @@ class Daemon:
             len(self.link_names), self.opts.max_rate_hz, self.opts.state_timeout_s,
         )
         self._event(Level.INFO, "daemon_started", "controller daemon started")
+        self._warn_insecure()
+
+    def _warn_insecure(self) -> None:
+        """Loudly: a listener others can reach without TLS lets anyone drive the arms."""
+        if self.opts.insecure_listen:
+            self._event(
+                Level.WARNING, "insecure_listen",
+                f"listening on {', '.join(self.opts.insecure_listen)}: reachable from other "
+                "machines WITHOUT TLS or access control: anyone who reaches the port can "
+                "command the arms (see docs/security.md; use config/zenoh/secure-daemon.json5)")
 
     def stop(self) -> None:
         """Hold, end the running goal (``aborted``/``shutdown``), undeclare everything."""
@@ -301,6 +353,7 @@ class Daemon:
             log.info("bridge liveliness token %s is present", sample.key_expr)
             self._token_seen = True
             self._token_lost = False
+            self._token_renewed = True
 
     def _reply_err(self, query: zenoh.Query, err: _QueryError) -> None:
         log.warning("reply error to %s: %s (%s) field=%s", query.key_expr, err.message,
@@ -410,7 +463,7 @@ class Daemon:
             raise _QueryError(ErrorCode.BRIDGE_LOST, "no fresh state from the bridge", None)
         with self._locked():
             goal_id = req.id or uuid.uuid4().hex[:12]
-            if goal_id in self._records:
+            if goal_id in self._records or goal_id in self._ended:
                 raise _QueryError(ErrorCode.INVALID_GOAL, "goal id already used", "id")
             self._validate_with_controller([goal])
             rec = GoalRecord(
@@ -470,9 +523,13 @@ class Daemon:
                 if rec is None or not rec.active:
                     raise _QueryError(ErrorCode.UNKNOWN_GOAL, "no active goal to cancel", "id")
             else:
-                rec = self._records.get(req.id)
-                if rec is None:
+                found = self._records.get(req.id) or self._ended.get(req.id)
+                if found is None:
                     raise _QueryError(ErrorCode.UNKNOWN_GOAL, f"no goal {req.id!r}", "id")
+                if isinstance(found, EndedGoal):
+                    return wire.encode(wire.CancelReply(goal_id=found.goal_id,
+                                                        state=found.state))
+                rec = found
             if rec.active and rec.state is not GoalState.CANCELING:
                 self.controller.clear_goal()
                 rec.state = GoalState.CANCELING
@@ -484,9 +541,9 @@ class Daemon:
     def _handle_status_query(self, query: zenoh.Query) -> bytes:
         req = self._decode_request(wire.StatusRequest, query, ErrorCode.INVALID_MESSAGE)
         with self._lock:
-            rec = None
+            rec: GoalRecord | EndedGoal | None = None
             if req.id is not None:
-                rec = self._records.get(req.id)
+                rec = self._records.get(req.id) or self._ended.get(req.id)
                 if rec is None:
                     raise _QueryError(ErrorCode.UNKNOWN_GOAL, f"no goal {req.id!r}", "id")
             return wire.encode(self._status_msg(rec))
@@ -499,6 +556,11 @@ class Daemon:
             if old.active:
                 break
             del self._records[old_id]
+            self._ended[old_id] = EndedGoal.of(old)  # still answered by id, in summary
+        while len(self._ended) > self.opts.ended_history:
+            old_id, _ = self._ended.popitem(last=False)
+            log.info("goal %s forgotten (more than %d ended goals)", old_id,
+                     self.opts.ended_history)
 
     @staticmethod
     def _describe(rec: GoalRecord) -> str:
@@ -631,20 +693,40 @@ class Daemon:
             return
         self._states_skipped += superseded
         new_stream = False
-        if self._last_seq is not None:
-            if state.seq == self._last_seq:
-                return  # duplicate
-            if state.seq < self._last_seq:
+        last = self._last_seq
+        # While the bridge is stale, or after a (new) bridge token appeared, a lower seq
+        # is a new stream; otherwise a slightly lower one is a late copy.
+        restart_ok = self._bridge is not BridgeHealth.ALIVE or self._token_renewed
+        if last is not None:
+            if state.seq == last or (state.seq < last and last - state.seq <= REORDER_WINDOW
+                                     and not restart_ok):
+                # a duplicate, or an older state arriving late: never act on it twice,
+                # never act on a state older than one already used
+                self._states_skipped += 1
+                log.debug("state seq %d ignored: %s (last used %d)", state.seq,
+                          "duplicate" if state.seq == last else "older than", last)
+                return
+            if state.seq < last:
                 log.info("state seq restarted (%d after %d): a new bridge stream", state.seq,
-                         self._last_seq)
+                         last)
                 new_stream = True
             else:
-                gap = state.seq - self._last_seq - 1 - superseded
+                prev = self._last_state
+                if (prev is not None and state.stamp_s < prev.stamp_s
+                        and self._bridge is BridgeHealth.ALIVE):
+                    # newer seq, older measurement: a stale timestamp; hold, do not act
+                    self._last_seq = state.seq  # answered (with a hold): once only
+                    self._invalid_state(raw, InvalidMessageError(
+                        f"{state.stamp_s:.6f} s is older than the last state's "
+                        f"{prev.stamp_s:.6f} s (seq {last})", field="stamp_s"))
+                    return
+                gap = state.seq - last - 1 - superseded
                 if gap > 0:
                     self._state_gaps += gap
                     log.debug("state gap: %d states lost before seq %d", gap, state.seq)
         else:
             new_stream = True
+        self._token_renewed = False
         self._last_seq = state.seq
         self._last_state_mono = t_recv
         self._last_state = state
@@ -792,8 +874,12 @@ class Daemon:
     def _status_loop(self) -> None:
         period = 1.0 / self.opts.status_rate_hz
         next_t = time.monotonic()
+        next_warning = next_t + self.opts.insecure_warning_period_s
         while not self._stop.is_set():
             next_t += period
+            if self.opts.insecure_listen and next_t >= next_warning:
+                next_warning = next_t + self.opts.insecure_warning_period_s
+                self._warn_insecure()
             try:
                 with self._lock:
                     payload = wire.encode(self._status_msg(None))
@@ -820,7 +906,7 @@ class Daemon:
             p99_s=self._p99_cache[1], max_s=self._tick_max, overruns=self._overruns,
         )
 
-    def _status_msg(self, rec: GoalRecord | None) -> wire.StatusMsg:
+    def _status_msg(self, rec: GoalRecord | EndedGoal | None) -> wire.StatusMsg:
         """Status of ``rec`` (default: the current goal); must hold ``self._lock``."""
         explicit = rec is not None
         rec = rec if rec is not None else self._current
@@ -850,7 +936,7 @@ class Daemon:
             error_message=rec.message if rec else "",
             elapsed_s=rec.elapsed_s() if rec else 0.0,
             waypoint=rec.index if rec else 0,
-            waypoints=len(rec.waypoints) if rec else 0,
+            waypoints=rec.n_waypoints if rec else 0,
             distance_to_goal=(fin(diag.distance_to_goal) if (diag and rec.active) else rec.distance)
             if (rec is not None and live) else (rec.distance if rec else 0.0),
             links=self.link_names,

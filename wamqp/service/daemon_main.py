@@ -150,6 +150,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     zopts = zs.options_from_args(args, "peer", cfg.service.listen)
     try:
+        opts.insecure_listen = zs.insecure_listen_endpoints(
+            zs.listen_endpoints(zs.build_config(zopts)))
+    except Exception as err:
+        print(f"wamqp daemon: bad Zenoh configuration: {err}", file=sys.stderr)
+        return 3
+    try:
         session = zs.open_session(zopts)
     except Exception as err:
         print(f"wamqp daemon: cannot open the Zenoh session ({zopts.listen}): {err}",

@@ -15,6 +15,7 @@ callback subscriber can otherwise keep the interpreter from exiting.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import logging
 import time
@@ -28,6 +29,19 @@ import zenoh
 log = logging.getLogger(__name__)
 
 Mode = Literal["peer", "client", "router"]
+
+#: Zenoh transport lease wamqp sets [ms] (Zenoh's default is 10 000 ms): a peer that
+#: sends nothing (not even a keep-alive) for this long is declared gone, its
+#: liveliness tokens with it. With :data:`KEEP_ALIVE_DIVISOR` keep-alives go out every
+#: ``LEASE_MS / 4`` = 125 ms, so a frozen bridge (SIGSTOP) is detected in ≈ 0.5 s on
+#: loopback (docs/protocol.md, docs/hardening.md).
+LEASE_MS = 500
+#: ``transport/link/tx/keep_alive``: keep-alives per lease period (Zenoh's default, 4).
+KEEP_ALIVE_DIVISOR = 4
+#: Zenoh's own default lease [ms]; a config file that leaves it there gets :data:`LEASE_MS`.
+ZENOH_DEFAULT_LEASE_MS = 10000
+#: Link protocols that encrypt and authenticate (TLS, QUIC's TLS 1.3).
+TLS_PROTOCOLS = ("tls", "quic")
 
 
 @dataclass
@@ -45,6 +59,7 @@ class SessionOptions:
     connect: list[str] = field(default_factory=list)
     config_file: str | None = None
     connect_timeout_s: float = 10.0
+    lease_ms: int = LEASE_MS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -105,11 +120,65 @@ def build_config(opts: SessionOptions) -> zenoh.Config:
         conf.insert_json5("scouting/multicast/enabled", "false")
         # Loopback-only by default: do not gossip other locators either.
         conf.insert_json5("scouting/gossip/enabled", "false")
+    # A short transport lease, so that a frozen peer's liveliness tokens go away in
+    # well under a second; a config file that sets its own lease keeps it.
+    if _get_json(conf, "transport/link/tx/lease") in (None, ZENOH_DEFAULT_LEASE_MS):
+        conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
+        conf.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE_DIVISOR))
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
         conf.insert_json5("connect/endpoints", json.dumps(opts.connect))
     return conf
+
+
+def listen_endpoints(conf: zenoh.Config) -> list[str]:
+    """The endpoints ``conf`` listens on (a list, or Zenoh's per-mode ``{peer: [...]}``,
+    read for the config's own ``mode``)."""
+    value = _get_json(conf, "listen/endpoints")
+    if isinstance(value, dict):
+        value = value.get(str(_get_json(conf, "mode") or "peer"), [])
+    return [str(v) for v in value] if isinstance(value, list) else []
+
+
+def _endpoint_host(endpoint: str) -> tuple[str, str]:
+    """``tcp/127.0.0.1:7447?x=y#z`` → ``("tcp", "127.0.0.1")``; ``[::1]:7447`` → ``"::1"``."""
+    proto, _, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    if address.startswith("["):
+        host = address[1:].split("]", 1)[0]
+    else:
+        host = address.rsplit(":", 1)[0] if ":" in address else address
+    return proto.lower(), host
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """True when ``endpoint`` can only be reached from this machine.
+
+    Loopback addresses (``127.0.0.0/8``, ``::1``), ``localhost`` and local-socket
+    protocols (``unixsock-stream``, ``unixpipe``) are local; ``0.0.0.0``/``[::]``
+    (every interface), other addresses and host names are not.
+    """
+    proto, host = _endpoint_host(endpoint)
+    if proto.startswith("unix"):
+        return True
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name other than localhost: may resolve to anything
+
+
+def insecure_listen_endpoints(endpoints: Sequence[str]) -> list[str]:
+    """Endpoints in ``endpoints`` that others can reach **without TLS**.
+
+    A non-loopback listener speaking plain ``tcp``/``udp``/``ws`` lets anyone who
+    reaches the port publish ``…/cmd`` (joint velocities) or send goals: the daemon
+    warns loudly about each of these (docs/security.md).
+    """
+    return [ep for ep in endpoints
+            if not is_loopback_endpoint(ep) and _endpoint_host(ep)[0] not in TLS_PROTOCOLS]
 
 
 def _get_json(conf: zenoh.Config, key: str) -> object | None:
