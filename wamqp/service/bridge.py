@@ -61,7 +61,8 @@ class Plant(Protocol):
 class BridgeOptions:
     """``rate_hz`` [Hz] (≤ 1 kHz), ``watchdog_s`` [s]; ``duration_s`` [s] stops the run
     after that long (wall time in real time, simulated time in lockstep); ``record``
-    keeps a :class:`RunLog` of every step (for plots)."""
+    keeps a :class:`RunLog` of every step (for plots); ``stats_window_s`` [s] adds
+    per-window latency figures to the statistics (``wamqp bench soak``)."""
 
     rate_hz: float = 500.0
     lockstep: bool = False
@@ -70,13 +71,22 @@ class BridgeOptions:
     record: bool = False
     force_min_n: float = 0.0
     force_max_n: float = 0.0
+    stats_window_s: float | None = None
 
 
 @dataclass
 class LatencyStats:
-    """State-publish → command-receive latencies [s] and command accounting."""
+    """State-publish → command-receive latencies [s] and command accounting.
+
+    ``received_s`` [s since the run started] is when each latency was measured;
+    ``watchdog_s`` when the watchdog stopped the joints, ``lost_s`` when a state was
+    given up as unanswered.
+    """
 
     latencies_s: list[float] = field(default_factory=list)
+    received_s: list[float] = field(default_factory=list)
+    watchdog_at_s: list[float] = field(default_factory=list)
+    lost_at_s: list[float] = field(default_factory=list)
     states: int = 0
     commands: int = 0
     lost: int = 0
@@ -84,6 +94,27 @@ class LatencyStats:
     invalid_commands: int = 0
     overruns: int = 0
     watchdog_stops: int = 0
+
+    def windows(self, window_s: float) -> list[dict[str, float | int]]:
+        """Per ``window_s`` [s] of the run: answered states, latency median/p99/max [s],
+        late answers (> ``late_s``), lost states and watchdog stops in that window."""
+        lat = np.asarray(self.latencies_s)
+        t = np.asarray(self.received_s)
+        ends = [t.max() if t.size else 0.0, *self.lost_at_s, *self.watchdog_at_s]
+        n_win = int(max(ends) // window_s) + 1
+        out: list[dict[str, float | int]] = []
+        for i in range(n_win):
+            lo, hi = i * window_s, (i + 1) * window_s
+            w = lat[(t >= lo) & (t < hi)]
+            out.append({
+                "t_start_s": lo, "answered": int(w.size),
+                "latency_median_s": float(np.median(w)) if w.size else float("nan"),
+                "latency_p99_s": float(np.percentile(w, 99)) if w.size else float("nan"),
+                "latency_max_s": float(w.max()) if w.size else float("nan"),
+                "lost": sum(lo <= x < hi for x in self.lost_at_s),
+                "watchdog_stops": sum(lo <= x < hi for x in self.watchdog_at_s),
+            })
+        return out
 
     def summary(self) -> dict[str, float | int]:
         lat = np.asarray(self.latencies_s)
@@ -127,6 +158,7 @@ class BridgeRunner:
         self._stopped_by_watchdog = True  # nothing to stop before the first command
         self._last_invalid_log = 0.0
         self._seq = 0
+        self._t0 = time.monotonic()  # reset when the run starts
         self._entities: list[Any] = []
 
     # ------------------------------------------------------------------ wiring
@@ -186,6 +218,7 @@ class BridgeRunner:
             if t_pub is not None:
                 lat = now - t_pub
                 self.stats.latencies_s.append(lat)
+                self.stats.received_s.append(now - self._t0)
                 if lat > self.dt_s and not self.opts.lockstep:
                     self.stats.late += 1
             self._cmd_dq = dq
@@ -215,6 +248,7 @@ class BridgeRunner:
             while len(self._published) > 1000:  # unanswered for ~1 s or more: lost
                 self._published.popitem(last=False)
                 self.stats.lost += 1
+                self.stats.lost_at_s.append(time.monotonic() - self._t0)
         self._pub_state.put(payload)
         self.stats.states += 1
         if self.runlog is not None:
@@ -240,6 +274,7 @@ class BridgeRunner:
             self._stopped_by_watchdog = True
             self._cmd_dq = np.zeros(self.n)
             self.stats.watchdog_stops += 1
+            self.stats.watchdog_at_s.append(now - self._t0)
         self.plant.stop_joints()
         self._event(wire.Level.WARNING, "watchdog_stop",
                     f"no fresh command for {age:.3f} s (watchdog {self.opts.watchdog_s} s): "
@@ -263,6 +298,7 @@ class BridgeRunner:
     def run(self) -> LatencyStats:
         """Declare, run until stopped (or ``duration_s``), stop the joints, undeclare."""
         self._declare()
+        self._t0 = time.monotonic()
         mode = "lockstep" if self.opts.lockstep else f"real time at {self.opts.rate_hz:g} Hz"
         log.info("bridge running (%s, %d joints, watchdog %.3f s) on %s", mode, self.n,
                  self.opts.watchdog_s, self.keys.prefix)
@@ -276,6 +312,7 @@ class BridgeRunner:
             time.sleep(0.05)  # let in-flight answers arrive before counting the lost ones
             with self._lock:
                 self.stats.lost += len(self._published)
+                self.stats.lost_at_s += [time.monotonic() - self._t0] * len(self._published)
                 self._published.clear()
             self._undeclare()
             log.info("bridge stopped: %s", self.stats.summary())

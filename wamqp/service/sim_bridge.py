@@ -50,6 +50,8 @@ def build_parser(prog: str, description: str) -> argparse.ArgumentParser:
                    help="write the run (q, object, true forces) to this file on exit")
     p.add_argument("--stats-json", default=None, metavar="FILE",
                    help="write latency / lost / late command statistics as JSON on exit")
+    p.add_argument("--stats-window", type=float, default=None, metavar="S",
+                   help="add per-window latency figures to --stats-json (window length [s])")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="how long to keep trying to reach the daemon [s]")
     p.add_argument("--plant-factory", default=None, metavar="MODULE:NAME",
@@ -99,6 +101,7 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
     opts = BridgeOptions(
         rate_hz=cfg.sim.rate_hz, lockstep=args.lockstep, watchdog_s=cfg.sim.watchdog_s,
         duration_s=args.duration, record=args.record is not None,
+        stats_window_s=args.stats_window,
         force_min_n=cfg.grasp.force_min_n, force_max_n=cfg.grasp.force_max_n,
     )
     zopts = zs.options_from_args(args, "client", cfg.service.listen, args.connect_timeout)
@@ -128,7 +131,10 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
         log.info("run recorded to %s", save_runlog(runner.runlog, args.record))
     if args.stats_json:
         Path(args.stats_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.stats_json).write_text(json.dumps(stats.summary(), indent=2))
+        summary: dict[str, Any] = dict(stats.summary())
+        if opts.stats_window_s:
+            summary["windows"] = stats.windows(opts.stats_window_s)
+        Path(args.stats_json).write_text(json.dumps(summary, indent=2))
     return 0
 
 
