@@ -136,3 +136,28 @@ def test_object_motion_map_matches_nonlinear_statics(cfg, robot, grasp) -> None:
         M_fd[:, j] = (plus.object_pose - minus.object_pose) / (2 * h)
     rel = np.linalg.norm(maps.M - M_fd) / np.linalg.norm(M_fd)
     assert rel < 0.02, rel
+
+
+def test_contact_jacobian_and_grasp_matrix_against_penetration_fd(cfg, robot, grasp) -> None:
+    """Normal rows: ``dδ/dq = J_n`` and ``dδ/dx_o = −G_nᵀ`` (δ the penetration).
+
+    The penetration's gradient is the contact's normal velocity, link minus object, so
+    finite differences of the geometry check the rows of J and the columns of G that
+    the whole method is built on.
+    """
+    maps = _maps(cfg, robot, grasp)
+    q0, x0 = grasp.q_rad, grasp.object_pose
+    R = cfg.object.radius_m
+
+    def pen(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+        kin = robot.kinematics(q)
+        geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m, x[:2], R)
+        return geo.penetration_m[grasp.forces_n[:, 0] > 0]
+
+    h = 1e-7
+    dq_fd = np.column_stack([(pen(q0 + h * e, x0) - pen(q0 - h * e, x0)) / (2 * h)
+                             for e in np.eye(6)])
+    np.testing.assert_allclose(dq_fd, maps.J[0::2], atol=1e-7)
+    dx_fd = np.column_stack([(pen(q0, x0 + h * e) - pen(q0, x0 - h * e)) / (2 * h)
+                             for e in np.eye(3)])
+    np.testing.assert_allclose(dx_fd, -maps.G[:, 0::2].T, atol=1e-7)
