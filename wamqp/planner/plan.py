@@ -60,7 +60,7 @@ class PlannerOptions:
     #: Clearance every executed state must keep [m].
     d_safe_m: float = 0.002
     #: Extra clearance required while planning [m].
-    plan_margin_m: float = 0.001
+    plan_margin_m: float = 0.0015
     #: Controller and plant rate of the planning rollouts [Hz].
     rate_hz: float = 12.5
     #: Lyapunov slack above ``stall_slack_rad_s`` this long ends an edge [s].
