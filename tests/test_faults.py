@@ -358,6 +358,9 @@ def test_daemon_restarted_under_a_running_bridge(rig: Rig) -> None:
 
 # ------------------------------------------------------------------------- goal flood
 
+#: Goal requests per second [Hz] and for how long [s].
+FLOOD_RATE_HZ = 300.0
+FLOOD_S = 2.0
 FLOOD_BAD = [
     (b'{"q": [0.5, 1.0]}', "invalid_joints"),
     (b'{"object": [0.5, 0.9, 0.0]}', "invalid_goal"),
@@ -395,7 +398,7 @@ def test_goal_flood(rig: Rig) -> None:
 
     goal_obj = reachable()
     sent: dict[int, tuple[str, str]] = {}  # i → (kind, goal id or expected error)
-    period_s, flood_s = 1.0 / 300.0, 2.0
+    period_s, flood_s = 1.0 / FLOOD_RATE_HZ, FLOOD_S
     t0 = time.monotonic()
     i = 0
     while time.monotonic() - t0 < flood_s:
