@@ -68,7 +68,7 @@ Planner = Callable[[RobotState | None, Goal, list[dict[str, Any]]], list[Goal]]
 
 #: Controller-side goal field names → wire names, for error replies.
 _GOAL_FIELDS = {"q_rad": "q", "object_pose": "object"}
-_ACTIVE = (GoalState.ACCEPTED, GoalState.EXECUTING, GoalState.CANCELING)
+_ACTIVE = (GoalState.ACCEPTED, GoalState.PLANNING, GoalState.EXECUTING, GoalState.CANCELING)
 #: A state whose ``seq`` is at most this many behind the last one used is a late copy
 #: (reordered or delayed in transport): superseded, never acted on. A larger backward
 #: jump while the bridge is alive is a new bridge stream (a bridge restarts from 0).
@@ -270,6 +270,7 @@ class Daemon:
         self._entities.append(s.declare_subscriber(k.state, self._on_state))
         self._entities.append(s.declare_queryable(k.goal, self._on_goal))
         self._entities.append(s.declare_queryable(k.cancel, self._on_cancel))
+        self._entities.append(s.declare_queryable(k.plan, self._on_plan))
         self._entities.append(s.declare_queryable(k.status, self._on_status_query))
         self._entities.append(
             s.liveliness().declare_subscriber(k.alive_bridge, self._on_bridge_token, history=True)
@@ -388,6 +389,12 @@ class Daemon:
     def _on_status_query(self, query: zenoh.Query) -> None:
         self._guard(query, self._handle_status_query)
 
+    def _on_plan(self, query: zenoh.Query) -> None:
+        # Planning takes seconds: never in a Zenoh callback thread (state intake and
+        # the other queryables share them). The query is answered from this thread.
+        threading.Thread(target=self._guard, args=(query, self._handle_plan), daemon=True,
+                         name="wamqp-plan-query").start()
+
     # ------------------------------------------------------------------ goals
 
     @staticmethod
@@ -477,6 +484,7 @@ class Daemon:
             self._remember(rec)
             if obstacles:
                 self.controller.clear_goal()
+                rec.state = GoalState.PLANNING
                 threading.Thread(
                     target=self._plan, args=(rec, self._last_state), daemon=True,
                     name=f"wamqp-plan-{goal_id}",
@@ -486,6 +494,36 @@ class Daemon:
                 self.controller.set_goal(goal)
             self._event(Level.INFO, "goal_accepted", self._describe(rec), goal_id)
             return wire.encode(wire.GoalReply(goal_id=goal_id, state=rec.state))
+
+    def _handle_plan(self, query: zenoh.Query) -> bytes:
+        """``…/plan``: plan the requested goal from the current state, do not execute."""
+        req = self._decode_request(wire.GoalRequest, query, ErrorCode.INVALID_GOAL)
+        goal = self._to_goal(req)
+        obstacles = [o.model_dump(mode="json") for o in (req.obstacles or [])]
+        if self.planner is None:
+            raise _QueryError(ErrorCode.PLANNING_UNAVAILABLE, "this daemon has no planner",
+                              None)
+        start = self._last_state
+        if self._bridge is not BridgeHealth.ALIVE or start is None:
+            raise _QueryError(ErrorCode.BRIDGE_LOST, "no fresh state to plan from", None)
+        with self._locked():
+            self._validate_with_controller([goal])
+        t0 = time.monotonic()
+        try:
+            waypoints = list(self.planner(start, goal, obstacles))
+        except WamqpError as err:
+            raise _QueryError(ErrorCode.PLANNING_FAILED, err.args[0] if err.args else str(err),
+                              err.field) from None
+        if not waypoints:
+            raise _QueryError(ErrorCode.PLANNING_FAILED, "the planner returned no waypoints",
+                              None)
+        return wire.encode(wire.PlanReply(
+            waypoints=[wire.PlanWaypoint(
+                q=None if w.q_rad is None else [float(v) for v in w.q_rad],
+                object=None if w.object_pose is None else [float(v) for v in w.object_pose],
+                tolerance_q_rad=w.tolerance_q_rad, tolerance_pos_m=w.tolerance_pos_m,
+                tolerance_theta_rad=w.tolerance_theta_rad) for w in waypoints],
+            planning_time_s=time.monotonic() - t0))
 
     def _plan(self, rec: GoalRecord, start: RobotState | None) -> None:
         """Planning thread: fill ``rec.waypoints`` and start tracking, or abort."""
@@ -504,7 +542,7 @@ class Daemon:
         log.info("goal %s: planned %d waypoints in %.2f s", rec.goal_id, len(waypoints),
                  time.monotonic() - t0)
         with self._locked():
-            if rec is not self._current or rec.state is not GoalState.ACCEPTED:
+            if rec is not self._current or rec.state is not GoalState.PLANNING:
                 return  # canceled or preempted meanwhile
             try:
                 self._validate_with_controller(waypoints)
@@ -772,7 +810,7 @@ class Daemon:
             return
         if not rec.waypoints:
             return  # still planning
-        if rec.state is GoalState.ACCEPTED:
+        if rec.state in (GoalState.ACCEPTED, GoalState.PLANNING):
             rec.state = GoalState.EXECUTING
             rec.start_stamp_s = state.stamp_s
             self._event(Level.INFO, "goal_executing",

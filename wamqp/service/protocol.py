@@ -52,6 +52,7 @@ class Keys:
         self.cmd = f"{self.prefix}/cmd"
         self.goal = f"{self.prefix}/goal"
         self.cancel = f"{self.prefix}/cancel"
+        self.plan = f"{self.prefix}/plan"
         self.status = f"{self.prefix}/status"
         self.events = f"{self.prefix}/events"
         self.alive_daemon = f"{self.prefix}/alive/daemon"
@@ -67,6 +68,7 @@ class GoalState(StrEnum):
 
     IDLE = "idle"
     ACCEPTED = "accepted"
+    PLANNING = "planning"  # a goal with obstacles while the planner runs
     EXECUTING = "executing"
     CANCELING = "canceling"
     SUCCEEDED = "succeeded"
@@ -244,6 +246,24 @@ class GoalReply(_Msg):
     accepted: bool = True
     goal_id: str
     state: GoalState
+
+
+class PlanWaypoint(_Part):
+    """One waypoint of a plan: a target with the tolerances that end it."""
+
+    q: Vector | None = None
+    object: Pose | None = None
+    tolerance_q_rad: PositiveFinite
+    tolerance_pos_m: PositiveFinite
+    tolerance_theta_rad: PositiveFinite
+
+
+class PlanReply(_Msg):
+    """Reply to a ``…/plan`` query (a :class:`GoalRequest` payload): the waypoints the
+    daemon would track for that goal, planned from the current state, not executed."""
+
+    waypoints: Annotated[list[PlanWaypoint], Field(min_length=1)]
+    planning_time_s: Finite
 
 
 class CancelRequest(_Msg):
