@@ -8,7 +8,8 @@ goal, and malformed or impossible goals that must be refused. It reports:
 
 * state → command latency [ms] per window (``--window``, default 60 s, 10 s for runs
   shorter than 2 minutes): median, p99, max, measured in the bridge;
-* lost commands (states never answered), bridge watchdog stops, invalid commands;
+* lost commands (states never answered: superseded in the daemon, or lost in
+  transport), bridge watchdog stops, invalid commands;
 * resident memory (``VmRSS`` from ``/proc/<pid>/status``) of the daemon process
   sampled every second: after the first window (warm-up) and at the end, growth;
 * goals: sent, accepted, refused (with the expected error), their terminal states
@@ -102,7 +103,9 @@ def _finite_status(st: wire.StatusMsg) -> bool:
 
 def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: str,
         window_s: float, goal_period_s: float, workdir: Path, seed: int = 0) -> dict[str, Any]:
-    """Run one soak; return the figures (latencies in ms, memory in MB)."""
+    """Run one soak of ``seconds`` [s] with the bridge at ``rate_hz`` [Hz], latency
+    windows of ``window_s`` [s] and a churn action every ≈ ``goal_period_s`` [s];
+    logs go to ``workdir``. Returns the figures (latencies in ms, memory in MB)."""
     from wamqp import scenarios
 
     cfg = load_config(cfg_path)

@@ -16,7 +16,9 @@ velocity until commands come back (logged and published as a bridge event).
 
 The runner measures, per state, the time from publishing it to receiving the
 command that answers it (``latency``), and counts commands that never came
-(``lost``) and those that came after the next state was due (``late``).
+(``lost``: a state is lost once a newer one was answered — the daemon never answers an
+older state after a newer one — or after 1000 newer states, or at the end of the run)
+and those that came after the next state was due (``late``).
 """
 
 from __future__ import annotations
@@ -215,6 +217,15 @@ class BridgeRunner:
         with self._lock:
             self.stats.commands += 1
             t_pub = self._published.pop(cmd.state_seq, None)
+            # The daemon never answers a state older than one it answered: states
+            # published before this one and still unanswered are lost, now.
+            while self._published:
+                oldest = next(iter(self._published))
+                if oldest >= cmd.state_seq:
+                    break
+                self._published.popitem(last=False)
+                self.stats.lost += 1
+                self.stats.lost_at_s.append(now - self._t0)
             if t_pub is not None:
                 lat = now - t_pub
                 self.stats.latencies_s.append(lat)
