@@ -44,7 +44,8 @@ from wamqp.service.client import request
 
 #: ``--controller`` choices → ``wamqp daemon --controller-factory``.
 CONTROLLERS = {
-    "qp": "wamqp.control.controller:Controller",
+    "qp": "wamqp.control.factory:make_controller",
+    "numpy": "wamqp.control.controller:Controller",
     "fast": "wamqp.control.fast_tick:FastController",
     "hold": "wamqp.benchmarks.latency:HoldController",
 }
@@ -231,8 +232,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=30.0, help="run length [s] (default 30)")
     p.add_argument("--rate", type=float, default=1000.0, help="bridge rate [Hz] (default 1000)")
     p.add_argument("--controller", choices=list(CONTROLLERS), default="qp",
-                   help="qp: the controller; fast: its compiled (CasADi) tick; "
-                        "hold: a no-op one (service cost alone)")
+                   help="qp: the daemon's configured controller (controller.backend); "
+                        "numpy / fast: the numpy or compiled tick; hold: a no-op one "
+                        "(service cost alone)")
     p.add_argument("--goal", choices=["none", "reachable", "squeeze"], default="reachable",
                    help="goal sent at the start (default: reachable)")
     p.add_argument("--plant", choices=["quasistatic", "kinematic"], default="quasistatic",
