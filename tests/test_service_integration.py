@@ -377,7 +377,7 @@ def test_goal_with_obstacles_through_the_real_planner(running: Rig) -> None:
     ticking meanwhile. (The plan's quality is the planner's own tests' business.)"""
     disc = {"shape": "disc", "center_m": [0.3, 0.3], "radius_m": 0.05}
     ok, rep = running.goal(id="around", object=reachable(), obstacles=[disc], timeout_s=300)
-    assert ok and rep["state"] == "accepted", rep
+    assert ok and rep["state"] == "planning", rep  # accepted, and the planner is running
     ticks0 = running.status().tick.count
     end = running.wait_terminal("around", 100)
     assert end.state is wire.GoalState.SUCCEEDED or end.error_code in (
