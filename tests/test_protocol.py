@@ -192,7 +192,8 @@ def test_required_error_codes_exist() -> None:
               "bridge_lost", "solver_failure", "planning_unavailable"):
         assert c in codes
     assert {s.value for s in wire.GoalState} == {
-        "idle", "accepted", "executing", "canceling", "succeeded", "canceled", "aborted"}
+        "idle", "accepted", "planning", "executing", "canceling", "succeeded", "canceled",
+        "aborted"}
     assert {s for s in wire.GoalState if s.terminal} == {
         wire.GoalState.SUCCEEDED, wire.GoalState.CANCELED, wire.GoalState.ABORTED}
 
@@ -201,6 +202,7 @@ def test_keys_live_under_the_robot_prefix() -> None:
     k = wire.Keys("wam")
     assert k.state == "wamqp/wam/state"
     assert k.alive_bridge == "wamqp/wam/alive/bridge"
+    assert k.plan == "wamqp/wam/plan"
     assert all(v.startswith("wamqp/wam") for v in vars(k).values())
 
 
