@@ -2,12 +2,31 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pytest
 
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.robot import RobotModel, load_robot
+
+if TYPE_CHECKING:
+    from service_helpers import Rig
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[Rig]:
+    """A daemon/bridge rig on a fresh loopback port; every process it started is stopped."""
+    from service_helpers import Rig
+
+    r = Rig(tmp_path)
+    try:
+        yield r
+    finally:
+        r.close()
 
 
 @pytest.fixture(scope="session")

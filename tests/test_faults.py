@@ -25,9 +25,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
 from datetime import datetime
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -42,15 +40,6 @@ from wamqp.sim.quasistatic import QuasiStaticSim
 pytestmark = pytest.mark.timeout(120)
 
 log = logging.getLogger(__name__)
-
-
-@pytest.fixture
-def rig(tmp_path: Path) -> Iterator[Rig]:
-    r = Rig(tmp_path)
-    try:
-        yield r
-    finally:
-        r.close()
 
 
 class CmdRecorder:

@@ -21,17 +21,22 @@ from wamqp.model.grasp import (
     redundancy_ratio,
     series_stiffness,
     squeeze_metric,
+    sticking_maps_at,
     weighted_pinv,
 )
 
 
 def _maps(cfg, robot, eq, mask=None) -> GraspMaps:
+    if mask is None:
+        return sticking_maps_at(robot, eq.q_rad, eq.object_pose, cfg.object.radius_m,
+                                cfg.contacts.normal_stiffness_n_per_m,
+                                cfg.contacts.tangential_stiffness_n_per_m,
+                                cfg.robot.joint_stiffness_nm_per_rad)
     kin = robot.kinematics(eq.q_rad)
     geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m,
                                 eq.object_pose[:2], cfg.object.radius_m)
-    active = geo.penetration_m > 0 if mask is None else mask
     k = robot.n_capsules
-    return active_maps(kin, geo, active, np.zeros(k, bool), np.zeros(k),
+    return active_maps(kin, geo, mask, np.zeros(k, bool), np.zeros(k),
                        cfg.contacts.normal_stiffness_n_per_m,
                        cfg.contacts.tangential_stiffness_n_per_m,
                        cfg.robot.joint_stiffness_nm_per_rad)

@@ -17,7 +17,6 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
 
@@ -40,15 +39,6 @@ from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture
-def rig(tmp_path: Path) -> Iterator[Rig]:
-    r = Rig(tmp_path)
-    try:
-        yield r
-    finally:
-        r.close()
 
 
 @pytest.fixture

@@ -14,9 +14,8 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.types import Goal
-from wamqp.model.contacts import capsule_disc_geometry
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
-from wamqp.model.grasp import active_maps, kernel_basis
+from wamqp.model.grasp import kernel_basis, sticking_maps_at
 from wamqp.model.robot import RobotModel, load_robot
 
 
@@ -48,15 +47,10 @@ def free_direction(cfg: SceneConfig, robot: RobotModel | None = None) -> np.ndar
     robot = robot or load_robot(cfg)
     eq = initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
                              np.asarray(cfg.grasp.q_init_rad), np.asarray(cfg.object.pose_init))
-    kin = robot.kinematics(eq.q_rad)
-    geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m,
-                                eq.object_pose[:2], cfg.object.radius_m)
-    active = geo.penetration_m > 0
-    k = robot.n_capsules
-    maps = active_maps(kin, geo, active, np.zeros(k, bool), np.zeros(k),
-                       cfg.contacts.normal_stiffness_n_per_m,
-                       cfg.contacts.tangential_stiffness_n_per_m,
-                       cfg.robot.joint_stiffness_nm_per_rad)
+    maps = sticking_maps_at(robot, eq.q_rad, eq.object_pose, cfg.object.radius_m,
+                            cfg.contacts.normal_stiffness_n_per_m,
+                            cfg.contacts.tangential_stiffness_n_per_m,
+                            cfg.robot.joint_stiffness_nm_per_rad)
     basis = kernel_basis(maps.F, tol=1e-6)
     if basis.shape[1] == 0:
         raise ValueError("the grasp has no squeeze-free motion")

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wamqp.model.contacts import ContactGeometry
-from wamqp.model.robot import Kinematics
+from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
+from wamqp.model.robot import Kinematics, RobotModel
 
 
 def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -182,3 +182,21 @@ def active_maps(
                            sliding_mu[idx], sliding[idx])
     K = series_stiffness(Kc, J, joint_stiffness_nm_per_rad)
     return grasp_maps(G, J, K)
+
+
+def sticking_maps_at(robot: RobotModel, q_rad: np.ndarray, object_pose: np.ndarray,
+                     disc_radius_m: float, normal_stiffness_n_per_m: float,
+                     tangential_stiffness_n_per_m: float,
+                     joint_stiffness_nm_per_rad: float) -> GraspMaps:
+    """The maps at a configuration with every touching contact sticking.
+
+    What analysis code wants (free directions, rolling slopes, tests), as opposed to
+    the tick, which tracks activation with hysteresis and classifies sliding.
+    """
+    kin = robot.kinematics(q_rad)
+    geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m,
+                                np.asarray(object_pose)[:2], disc_radius_m)
+    k = robot.n_capsules
+    return active_maps(kin, geo, geo.penetration_m > 0, np.zeros(k, bool), np.zeros(k),
+                       normal_stiffness_n_per_m, tangential_stiffness_n_per_m,
+                       joint_stiffness_nm_per_rad)

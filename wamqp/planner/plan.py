@@ -36,9 +36,8 @@ from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
 from wamqp.control.types import Goal, RobotState
 from wamqp.exceptions import PlanningError
-from wamqp.model.contacts import capsule_disc_geometry
 from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
-from wamqp.model.grasp import active_maps, kernel_basis
+from wamqp.model.grasp import kernel_basis, sticking_maps_at
 from wamqp.model.robot import RobotModel, load_robot
 from wamqp.planner.obstacles import (
     DiscObstacle,
@@ -149,15 +148,10 @@ def squeeze_free_motion(cfg: SceneConfig, robot: RobotModel, state: Equilibrium
     A hyperstatic cradle (4 sticking contacts on 6 joints) has ``dim ker F = 1``: the
     object turns with its translation, ``θ`` follows ``x``; a 3-contact grasp has 3.
     """
-    kin = state.kinematics
-    geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m,
-                                state.object_pose[:2], cfg.object.radius_m)
-    active = geo.penetration_m > 0
-    k = robot.n_capsules
-    maps = active_maps(kin, geo, active, np.zeros(k, bool), np.zeros(k),
-                       cfg.contacts.normal_stiffness_n_per_m,
-                       cfg.contacts.tangential_stiffness_n_per_m,
-                       cfg.robot.joint_stiffness_nm_per_rad)
+    maps = sticking_maps_at(robot, state.q_rad, state.object_pose, cfg.object.radius_m,
+                            cfg.contacts.normal_stiffness_n_per_m,
+                            cfg.contacts.tangential_stiffness_n_per_m,
+                            cfg.robot.joint_stiffness_nm_per_rad)
     basis = kernel_basis(maps.F, tol=1e-6)
     if basis.shape[1] == 0:
         return 0, 0.0
