@@ -96,8 +96,11 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
     if progress:
         from tqdm import tqdm
 
+        # A terminal gets a live bar; a log file or pipe a line every few seconds.
+        redraw_s = 0.1 if sys.stderr.isatty() else 3.0
         bar = tqdm(total=1.0, desc=f"goal {goal_id}", unit="", file=sys.stderr,
                    bar_format="{l_bar}{bar}| {elapsed}{postfix}")
+        last_draw = -1e9
     start = time.monotonic()
     d0: float | None = None
     last_seen = time.monotonic()
@@ -129,8 +132,12 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
                 bar.n = frac if st.state is not wire.GoalState.SUCCEEDED else 1.0
                 bar.set_postfix_str(
                     f"{st.state.value}, distance {st.distance_to_goal:.4f}, "
-                    f"max f_n {st.max_normal_force_n:.1f} N, bridge {st.bridge.value}")
-                bar.refresh()
+                    f"max f_n {st.max_normal_force_n:.1f} N, bridge {st.bridge.value}",
+                    refresh=False)
+                now = time.monotonic()
+                if now - last_draw >= redraw_s or st.state.terminal:
+                    bar.refresh()
+                    last_draw = now
             if st.state.terminal:
                 return st
     finally:
