@@ -18,7 +18,6 @@ Ctrl-C and on errors. Exit status 0 when every scenario ended as expected.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import os
 import signal
@@ -37,7 +36,7 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.bridge import load_runlog
-from wamqp.service.client import NoAnswerError, request, wait_for_goal
+from wamqp.service.client import request, wait_bridge_alive, wait_for_goal
 
 log = logging.getLogger("wamqp.demo")
 
@@ -122,17 +121,6 @@ def _expected(scenario: str, st: wire.StatusMsg, fmin: float, fmax: float, cfg: 
     return ok_end and window
 
 
-def _wait_ready(session: zenoh.Session, keys: wire.Keys, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with contextlib.suppress(Exception):
-            st = wire.decode(wire.StatusMsg, request(session, keys.status, None, 2.0))
-            if st.bridge is wire.BridgeHealth.ALIVE:
-                return
-        time.sleep(0.2)
-    raise NoAnswerError(f"the bridge did not come alive within {timeout_s:g} s")
-
-
 def run_scenario(scenario: str, cfg: SceneConfig, args: argparse.Namespace, kids: Children,
                  session: zenoh.Session, keys: wire.Keys, endpoint: str) -> Outcome:
     record = args.out / f"run-{scenario}.npz"
@@ -142,7 +130,7 @@ def run_scenario(scenario: str, cfg: SceneConfig, args: argparse.Namespace, kids
     if not args.realtime:
         bridge_args.append("--lockstep")
     kids.start(f"bridge-{scenario}", bridge_args)
-    _wait_ready(session, keys, 60.0)
+    wait_bridge_alive(session, keys, 60.0)
     goal = _goal_for(cfg, scenario)
     print(f"\n[{scenario}] sending goal {goal.id}: "
           + (f"q = {[round(v, 3) for v in goal.q]}" if goal.q else

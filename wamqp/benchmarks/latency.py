@@ -40,7 +40,7 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
-from wamqp.service.client import request
+from wamqp.service.client import NoAnswerError, request, wait_bridge_alive
 
 #: ``--controller`` choices → ``wamqp daemon --controller-factory``.
 CONTROLLERS = {
@@ -147,13 +147,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
                          str(stats_path)]
                         + (["--plant-factory", "wamqp.benchmarks.latency:KinematicPlant"]
                            if plant == "kinematic" else []), workdir / "bridge.log")
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            with contextlib.suppress(Exception):
-                st = wire.decode(wire.StatusMsg, request(session, keys.status, None, 2.0))
-                if st.bridge is wire.BridgeHealth.ALIVE:
-                    break
-            time.sleep(0.1)
+        wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
         goal_id = None
         if goal != "none":
             from wamqp import scenarios
@@ -247,8 +241,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="wamqp-bench-") as tmp:
         work = args.keep_logs or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        r = run(args.config, args.seconds, args.rate, args.controller, args.goal, work,
-                args.plant)
+        try:
+            r = run(args.config, args.seconds, args.rate, args.controller, args.goal, work,
+                    args.plant)
+        except NoAnswerError as err:
+            print(f"wamqp bench latency: {err} (logs: {work})", file=sys.stderr)
+            return 1
     r["target_p99_ms"] = args.target_p99_ms
     r["pass"] = bool(r["latency_p99_ms"] <= args.target_p99_ms and r["lost_commands"] == 0)
     print(json.dumps(r, indent=2) if args.json else _report(r))

@@ -14,6 +14,7 @@ Clients are Zenoh ``client`` sessions connecting to ``service.listen`` unless
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import queue
@@ -75,6 +76,20 @@ def load_obstacles(path: str | Path) -> list[dict[str, Any]]:
     if not isinstance(data, list):
         raise WamqpError("must hold a list of obstacles", field="--obstacles")
     return data
+
+
+def wait_bridge_alive(session: zenoh.Session, keys: wire.Keys, timeout_s: float,
+                      poll_s: float = 0.2) -> wire.StatusMsg:
+    """Poll the daemon's status until it reports the bridge ``alive``; raise after
+    ``timeout_s`` [s] (:class:`NoAnswerError`)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(Exception):
+            st = wire.decode(wire.StatusMsg, request(session, keys.status, None, 2.0))
+            if st.bridge is wire.BridgeHealth.ALIVE:
+                return st
+        time.sleep(poll_s)
+    raise NoAnswerError(f"the bridge did not come alive within {timeout_s:g} s")
 
 
 def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
