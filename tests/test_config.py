@@ -40,6 +40,14 @@ def test_default_config_loads_with_units_and_two_arms() -> None:
         (lambda d: d["grasp"].update(q_init_rad=[3.5, 0, 0, 0, 0, 0]), "grasp.q_init_rad"),
         (lambda d: d["robot"].update(urdf="missing.urdf"), "robot.urdf"),
         (lambda d: d["controller"].update(rho_low=0.95), "controller"),
+        (lambda d: d["controller"].update(qp_solver="osqp"), "controller.qp_solver"),
+        (lambda d: d["controller"].update(backend="gpu"), "controller.backend"),
+        (lambda d: d["controller"].update(force_barrier_rate_per_s=-1.0),
+         "controller.force_barrier_rate_per_s"),
+        (lambda d: d["controller"].update(grasp_lost_time_s=float("inf")),
+         "controller.grasp_lost_time_s"),
+        (lambda d: d["mujoco"].update(timestep_s=0.0), "mujoco.timestep_s"),
+        (lambda d: d["service"].update(state_timeout_s="fast"), "service.state_timeout_s"),
     ],
 )
 def test_bad_config_names_the_key(mutate, field: str) -> None:
