@@ -101,6 +101,17 @@ def draw_arms(ax: Axes, cfg: SceneConfig, q_rad: np.ndarray, color: str = "tab:b
     return caps
 
 
+def style_task_plane(ax: Axes, title: str) -> None:
+    """Equal-aspect x–y axes in metres with a legend and a light grid."""
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(loc="lower left", fontsize=7)
+    ax.grid(alpha=0.3)
+
+
 def draw_obstacles(ax: Axes, obstacles: list[dict]) -> None:
     """Obstacles in the wire format (``disc``: ``center_m``, ``radius_m``; ``polygon``)."""
     for ob in obstacles:
@@ -138,13 +149,7 @@ def plot_run(log: RunLog, cfg: SceneConfig, path: str | Path, title: str | None 
             ax_xy.plot(pose[ok, 0], pose[ok, 1], "r-", linewidth=1.5, label="object path")
             ax_xy.plot(pose[ok][-1, 0], pose[ok][-1, 1], "r.", markersize=6)
     draw_obstacles(ax_xy, obstacles if obstacles is not None else list(cfg.obstacles))
-    ax_xy.set_aspect("equal")
-    ax_xy.autoscale_view()
-    ax_xy.set_xlabel("x [m]")
-    ax_xy.set_ylabel("y [m]")
-    ax_xy.set_title("task plane")
-    ax_xy.legend(loc="lower left", fontsize=7)
-    ax_xy.grid(alpha=0.3)
+    style_task_plane(ax_xy, "task plane")
 
     ax_f.axhspan(log.force_min_n, log.force_max_n, color="tab:green", alpha=0.08,
                  label="safe window")

@@ -46,7 +46,7 @@ def plot_plan(scene: Scene, path: str | Path, result: Plan | None, tree: Tree | 
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    from wamqp.plotting import ArmKinematics, draw_arms, draw_obstacles
+    from wamqp.plotting import ArmKinematics, draw_arms, draw_obstacles, style_task_plane
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -73,13 +73,7 @@ def plot_plan(scene: Scene, path: str | Path, result: Plan | None, tree: Tree | 
         ax.add_patch(Circle(tuple(start.object_pose[:2]), R, fill=False, color="k", lw=1.2))
     ax.add_patch(Circle(tuple(goal_pose[:2]), R, fill=False, color="tab:red", lw=1.2, ls="--",
                         label="goal"))
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title("task plane: obstacles, arm snapshots")
-    ax.legend(loc="lower left", fontsize=7)
-    ax.grid(alpha=0.3)
+    style_task_plane(ax, "task plane: obstacles, arm snapshots")
 
     # zoom on the object centre
     pts = [goal_pose[:2]] + [n.pose[:2] for n in nodes]
