@@ -29,7 +29,6 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -38,7 +37,7 @@ import zenoh
 from wamqp.control.types import RobotState
 from wamqp.exceptions import WamqpError
 from wamqp.service import protocol as wire
-from wamqp.sim.runlog import RunLog
+from wamqp.sim.runlog import RunLog, load_runlog, save_runlog  # noqa: F401  (their old home)
 
 log = logging.getLogger(__name__)
 
@@ -363,32 +362,3 @@ class BridgeRunner:
             sim_t += self.dt_s
             if self.opts.duration_s is not None and sim_t >= self.opts.duration_s:
                 break
-
-
-# ---------------------------------------------------------------------- run records
-
-
-def save_runlog(runlog: RunLog, path: str | Path) -> Path:
-    """Write a :class:`RunLog` as ``.npz`` (arrays + link names + force window)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = runlog.arrays()
-    np.savez_compressed(
-        path, **arrays, link_names=np.asarray(runlog.link_names),
-        force_window=np.asarray([runlog.force_min_n, runlog.force_max_n]),
-        outcome=np.asarray(runlog.outcome),
-    )
-    return path
-
-
-def load_runlog(path: str | Path) -> RunLog:
-    """Read a run written by :func:`save_runlog`."""
-    with np.load(Path(path), allow_pickle=False) as z:
-        fmin, fmax = (float(v) for v in z["force_window"])
-        out = RunLog([str(s) for s in z["link_names"]], fmin, fmax)
-        out.outcome = str(z["outcome"])
-        t = z["t_s"]
-        for i in range(t.shape[0]):
-            out.append(t[i], z["q_rad"][i], z["object_pose"][i], z["forces_n"][i],
-                       z["dq_rad_s"][i])
-    return out

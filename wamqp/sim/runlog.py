@@ -1,8 +1,14 @@
-"""A recorded closed-loop run: what plots, summaries and experiments consume."""
+"""A recorded closed-loop run: what plots, summaries and experiments consume.
+
+:func:`save_runlog` / :func:`load_runlog` write and read it as one ``.npz`` and
+round-trip every field: the per-tick arrays (including ρ, χ, V, the Lyapunov slack
+and the tick status), the link names, the force window and the outcome.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +36,10 @@ class RunLog:
     lyapunov_slack: list[float] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
     outcome: str = ""
+
+    #: per-tick fields, in ``append`` order: the ones :func:`save_runlog` stores as arrays
+    PER_TICK = ("t_s", "q_rad", "object_pose", "forces_n", "dq_rad_s", "rho", "chi",
+                "lyapunov", "lyapunov_slack", "status")
 
     def append(
         self,
@@ -81,3 +91,34 @@ class RunLog:
         f = np.asarray(self.forces_n)[:, :, 0]
         touching = f[0] > 0.0
         return float(f[:, touching].min()) if touching.any() else 0.0
+
+
+def save_runlog(runlog: RunLog, path: str | Path) -> Path:
+    """Write ``runlog`` as a compressed ``.npz``: every per-tick field, names, window, outcome.
+
+    ``status`` is stored as a unicode array (no pickles), so the file loads with
+    ``allow_pickle=False``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    per_tick = {name: np.asarray(getattr(runlog, name)) for name in RunLog.PER_TICK}
+    per_tick["status"] = np.asarray(runlog.status, dtype=str)
+    np.savez_compressed(
+        path, **per_tick, link_names=np.asarray(runlog.link_names, dtype=str),
+        force_window=np.asarray([runlog.force_min_n, runlog.force_max_n]),
+        outcome=np.asarray(runlog.outcome),
+    )
+    return path
+
+
+def load_runlog(path: str | Path) -> RunLog:
+    """Read a run written by :func:`save_runlog` (the inverse: every field comes back)."""
+    with np.load(Path(path), allow_pickle=False) as z:
+        fmin, fmax = (float(v) for v in z["force_window"])
+        out = RunLog([str(s) for s in z["link_names"]], fmin, fmax)
+        out.outcome = str(z["outcome"])
+        columns = [z[name] for name in RunLog.PER_TICK]
+    for row in zip(*columns, strict=True):
+        out.append(*row)
+    return out
+
