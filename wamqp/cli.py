@@ -24,6 +24,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "certs": ("wamqp.service.certs", "make a throwaway CA and certificates for mTLS"),
 }
 
+#: optional top-level module → the pyproject.toml extra that installs it
+EXTRAS: dict[str, str] = {"mujoco": "mujoco", "ompl": "ompl"}
+
 
 def _usage() -> str:
     lines = ["usage: wamqp <command> [options]", "", "commands:"]
@@ -40,12 +43,19 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"wamqp: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    # Modules that serve several subcommands (goal/cancel/status) take the name first.
-    if getattr(module, "MULTI_COMMAND", False):
-        return int(module.main([name, *rest]) or 0)
-    return int(module.main(rest) or 0)
-
+    try:
+        module = importlib.import_module(COMMANDS[name][0])
+        # Modules that serve several subcommands (goal/cancel/status) take the name first.
+        if getattr(module, "MULTI_COMMAND", False):
+            return int(module.main([name, *rest]) or 0)
+        return int(module.main(rest) or 0)
+    except ModuleNotFoundError as err:
+        extra = EXTRAS.get((err.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        print(f"wamqp {name}: needs {err.name}, from the {extra!r} extra: "
+              f"pip install 'wamqp[{extra}]'", file=sys.stderr)
+        return 2
 
 if __name__ == "__main__":
     sys.exit(main())

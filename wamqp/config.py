@@ -312,9 +312,24 @@ def load_config(path: str | Path) -> SceneConfig:
     return parse_config(data, base_dir=path.parent)
 
 
+def data_dir() -> Path:
+    """The shipped data: default scene + URDF, planner scenes, Zenoh configs.
+
+    The files live once, in the source tree's ``config/``. An installed wheel carries
+    them as the data package ``wamqp/data/`` (pyproject.toml maps ``config/`` there);
+    a source checkout or an editable install reads ``config/`` itself.
+    """
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "data", here.parent / "config"):
+        if (candidate / "default.toml").is_file():
+            return candidate
+    raise ConfigError(f"no wamqp/data or config/ with default.toml next to {here}",
+                      field="default_config_path")
+
+
 def default_config_path() -> Path:
-    """The embedded default scene shipped in ``config/default.toml``."""
-    return Path(__file__).resolve().parent.parent / "config" / "default.toml"
+    """The default scene, ``default.toml`` in :func:`data_dir` (source: ``config/``)."""
+    return data_dir() / "default.toml"
 
 
 def check_against_urdf(cfg: SceneConfig) -> None:

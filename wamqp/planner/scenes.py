@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from wamqp.config import SceneConfig, load_config
+from wamqp.config import SceneConfig, data_dir, load_config
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
 from wamqp.planner.obstacles import Obstacle, parse_obstacles
@@ -53,8 +53,8 @@ class Scene:
 
 
 def scenes_dir() -> Path:
-    """``config/scenes`` of the source tree."""
-    return Path(__file__).resolve().parent.parent.parent / "config" / "scenes"
+    """``config/scenes`` of the source tree (``wamqp/data/scenes`` when installed)."""
+    return data_dir() / "scenes"
 
 
 def scene_paths(directory: Path | None = None) -> list[Path]:
