@@ -1,5 +1,7 @@
 """``wamqp run``: one goal in closed loop on the quasi-static model, offline, no network.
 
+:func:`run_offline` is the same run from Python (``wamqp.run_offline``).
+
 Examples::
 
     wamqp run --scenario squeeze                 # QP controller: stops, forces kept
@@ -22,15 +24,51 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wamqp.config import default_config_path, load_config
+from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.control.controller import Controller
 from wamqp.control.types import Goal
 from wamqp.exceptions import WamqpError
 from wamqp.model.robot import load_robot
 from wamqp.scenarios import reachable_object_goal, squeeze_goal
 from wamqp.sim.quasistatic import QuasiStaticSim
-from wamqp.sim.rollout import run_goal
+from wamqp.sim.rollout import Plant, rollout, run_goal
+from wamqp.sim.runlog import RunLog
 
 log = logging.getLogger("wamqp.run")
+
+
+def _check_duration(duration_s: float, name: str) -> None:
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise WamqpError("must be a positive number of seconds", field=name)
+
+
+def run_offline(cfg: SceneConfig, goal: Goal, *, duration_s: float = 10.0,
+                controller: Controller | None = None, plant: Plant | None = None,
+                field: str | None = None, use_qp: bool = True) -> RunLog:
+    """Run ``goal`` in closed loop offline (no network) and return the :class:`RunLog`.
+
+    The plant is ``plant`` or a fresh :class:`~wamqp.sim.quasistatic.QuasiStaticSim` on
+    ``cfg``; the controller is ``controller`` or :func:`~wamqp.control.factory.make_controller`
+    on ``cfg`` (with ``field`` overriding ``controller.field``). It ticks at
+    ``controller.rate_hz`` for at most ``duration_s`` [s] of simulated time and stops
+    early at a terminal tick (``RunLog.outcome``: ``succeeded``,
+    ``jam_avoided_no_progress``, ``grasp_lost``, else ``timeout``). ``use_qp=False``
+    sends the field's velocity, scaled into the limits, instead of the QP's: the
+    baseline that jams.
+
+    Raises :class:`~wamqp.exceptions.InvalidGoalError` for a goal the controller rejects
+    and :class:`~wamqp.exceptions.WamqpError` naming ``duration_s`` unless it is a
+    positive finite number.
+    """
+    _check_duration(duration_s, "duration_s")
+    if controller is None:
+        return run_goal(cfg, goal, duration_s, field=field, use_qp=use_qp, plant=plant)
+    if field is not None:
+        raise WamqpError("give field or controller, not both (the controller has one)",
+                         field="field")
+    controller.set_goal(goal)
+    plant = plant if plant is not None else QuasiStaticSim(cfg, robot=controller.robot)
+    return rollout(controller, plant, duration_s, use_qp=use_qp)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -64,11 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             goal = reachable_object_goal(cfg, args.distance_m, robot)
             expected = "succeeded"
-        if not (np.isfinite(args.duration_s) and args.duration_s > 0):
-            raise WamqpError("must be a positive number of seconds", field="--duration-s")
+        _check_duration(args.duration_s, "--duration-s")
         t0 = time.perf_counter()
-        run = run_goal(cfg, goal, args.duration_s, field=args.field, use_qp=not args.no_qp,
-                       plant=QuasiStaticSim(cfg, robot=robot))
+        run = run_offline(cfg, goal, duration_s=args.duration_s, field=args.field,
+                          use_qp=not args.no_qp, plant=QuasiStaticSim(cfg, robot=robot))
     except WamqpError as err:
         print(f"wamqp run: {err}", file=sys.stderr)
         return 2

@@ -14,7 +14,8 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.types import Goal
-from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
+from wamqp.exceptions import InvalidGoalError
+from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.grasp import kernel_basis, sticking_maps_at
 from wamqp.model.robot import RobotModel, load_robot
 
@@ -42,29 +43,65 @@ def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None,
     return Goal(q_rad=q0 + offset)
 
 
-def free_direction(cfg: SceneConfig, robot: RobotModel | None = None) -> np.ndarray:
-    """Unit object twist direction (vx, vy, ω·R normalised) moved without squeeze."""
-    robot = robot or load_robot(cfg)
-    eq = initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
-                             np.asarray(cfg.grasp.q_init_rad), np.asarray(cfg.object.pose_init))
+def _settled_grasp(cfg: SceneConfig, robot: RobotModel) -> Equilibrium:
+    """The static equilibrium the scene's initial grasp settles into."""
+    return initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
+                               np.asarray(cfg.grasp.q_init_rad),
+                               np.asarray(cfg.object.pose_init))
+
+
+def _free_direction_at(cfg: SceneConfig, robot: RobotModel, eq: Equilibrium) -> np.ndarray:
     maps = sticking_maps_at(robot, eq.q_rad, eq.object_pose, cfg.object.radius_m,
                             cfg.contacts.normal_stiffness_n_per_m,
                             cfg.contacts.tangential_stiffness_n_per_m,
                             cfg.robot.joint_stiffness_nm_per_rad)
     basis = kernel_basis(maps.F, tol=1e-6)
     if basis.shape[1] == 0:
-        raise ValueError("the grasp has no squeeze-free motion")
+        raise InvalidGoalError("the grasp has no squeeze-free motion", field="distance_m")
     twist = maps.M @ basis[:, 0]
     scale = np.array([1.0, 1.0, cfg.object.radius_m])
     twist = twist / np.linalg.norm(twist * scale)
     return twist if twist[np.argmax(np.abs(twist[:2]))] > 0 else -twist
 
 
+def free_direction(cfg: SceneConfig, robot: RobotModel | None = None) -> np.ndarray:
+    """Unit object twist direction ``t`` (vx, vy, ω) the settled grasp allows without squeeze.
+
+    With ``M`` (joint velocity → object twist) and ``F`` (joint velocity → contact
+    force rate) at the settled grasp, the joint motions that change no contact force
+    are ``ker F``; the object moves along ``t ∝ M v`` for ``v ∈ ker F`` (the first
+    basis vector when the kernel has several). ``t`` is scaled so that
+    ``‖(t_x, t_y, R t_θ)‖ = 1`` (R the object radius: a unit of arc length at the rim
+    weighs as a metre) and signed so its larger translation component is positive.
+    Raises :class:`~wamqp.exceptions.InvalidGoalError` when ``ker F`` is empty.
+    """
+    robot = robot or load_robot(cfg)
+    return _free_direction_at(cfg, robot, _settled_grasp(cfg, robot))
+
+
 def reachable_object_goal(cfg: SceneConfig, distance_m: float = 0.025,
                           robot: RobotModel | None = None) -> Goal:
-    """Object goal ``distance_m`` along the free direction from the settled grasp."""
+    """Object goal ``x₀ + d·t``: ``d = distance_m`` [m] along the squeeze-free direction.
+
+    ``x₀`` is the object pose of the settled grasp and ``t`` is :func:`free_direction`
+    (unit in ``(x, y, R θ)``, so ``d`` is the arc length of the pose change, in metres).
+    The sign of ``d`` picks the direction. The goal is the tangent step, exact to first
+    order. For the default scene, 1–3 cm succeed with every force inside the window
+    (docs/results.md). ``d`` must be finite, and the goal's position must stay within
+    ``controller.object_goal_radius_m`` of ``object.pose_init``, the workspace the
+    controller accepts. Otherwise this raises
+    :class:`~wamqp.exceptions.InvalidGoalError` naming ``distance_m``.
+    """
+    if not np.isfinite(distance_m):
+        raise InvalidGoalError("must be a finite number of metres", field="distance_m")
     robot = robot or load_robot(cfg)
-    eq = initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
-                             np.asarray(cfg.grasp.q_init_rad), np.asarray(cfg.object.pose_init))
-    d = free_direction(cfg, robot)
-    return Goal(object_pose=eq.object_pose + distance_m * d)
+    eq = _settled_grasp(cfg, robot)
+    pose = eq.object_pose + float(distance_m) * _free_direction_at(cfg, robot, eq)
+    offset_m = float(np.linalg.norm(pose[:2] - np.asarray(cfg.object.pose_init[:2])))
+    limit_m = cfg.controller.object_goal_radius_m
+    if offset_m > limit_m:
+        raise InvalidGoalError(
+            f"{distance_m} m along the free direction puts the object {offset_m:.3f} m from "
+            f"object.pose_init, outside controller.object_goal_radius_m = {limit_m} m",
+            field="distance_m")
+    return Goal(object_pose=pose)

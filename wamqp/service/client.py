@@ -177,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--object", nargs=3, type=float, metavar=("X", "Y", "THETA"),
                    help="object goal pose [m, m, rad]")
     g.add_argument("--q", nargs="+", type=float, metavar="Q", help="joint goal [rad]")
+    g.add_argument("--reachable", type=float, metavar="M",
+                   help="object goal M [m] along the grasp's squeeze-free direction "
+                        "(sign: direction), instead of --object")
     g.add_argument("--obstacles", metavar="FILE", help="obstacles (JSON or TOML)")
     g.add_argument("--id", help="goal id (default: chosen by the daemon)")
     g.add_argument("--tolerance-q", type=float, metavar="RAD")
@@ -211,6 +214,8 @@ def _goal_request(args: argparse.Namespace) -> wire.GoalRequest:
     data: dict[str, Any] = {}
     if args.object is not None:
         data["object"] = args.object
+    if args.reachable is not None:
+        data["object"] = _reachable_pose(args)
     if args.q is not None:
         data["q"] = args.q
     if args.obstacles:
@@ -228,6 +233,20 @@ def _goal_request(args: argparse.Namespace) -> wire.GoalRequest:
         if isinstance(err, ValidationError):
             raise wire.validation_error(err, wire.GoalRequest) from None
         raise
+
+
+def _reachable_pose(args: argparse.Namespace) -> list[float]:
+    """``--reachable``: :func:`wamqp.scenarios.reachable_object_goal` on ``--config``."""
+    from wamqp.exceptions import InvalidGoalError
+    from wamqp.scenarios import reachable_object_goal
+
+    if args.object is not None:
+        raise InvalidGoalError("give either --object or --reachable", field="--reachable")
+    try:
+        goal = reachable_object_goal(load_config(args.config), args.reachable)
+    except InvalidGoalError as err:
+        raise InvalidGoalError(str(err), field="--reachable") from None
+    return [float(v) for v in goal.object_pose]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
