@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/wamqp demo --out out/demo
 
 test: $(STAMP)
-	$(BIN)/ruff check wamqp services tools tests
+	$(BIN)/ruff check wamqp services tools tests examples
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
