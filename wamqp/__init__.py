@@ -35,7 +35,6 @@ load Pinocchio, Zenoh, CasADi or matplotlib.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
 
 from wamqp.exceptions import (
     ConfigError,
@@ -49,6 +48,9 @@ from wamqp.exceptions import (
 )
 
 __version__ = "0.1.0"
+
+#: ``typing.TYPE_CHECKING`` without importing typing (a third of ``import wamqp``'s time)
+TYPE_CHECKING = False
 
 #: public name → module that defines it (imported on first attribute access)
 _LAZY: dict[str, str] = {
@@ -127,6 +129,8 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:
+    from typing import Any
+
     from wamqp.config import SceneConfig, default_config_path, load_config, parse_config
     from wamqp.control.factory import make_controller
     from wamqp.control.types import Command, Goal, RobotState, TickStatus
