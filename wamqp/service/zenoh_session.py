@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import json5
 import zenoh
 
 log = logging.getLogger(__name__)
@@ -38,8 +39,8 @@ Mode = Literal["peer", "client", "router"]
 LEASE_MS = 500
 #: ``transport/link/tx/keep_alive``: keep-alives per lease period (Zenoh's default, 4).
 KEEP_ALIVE_DIVISOR = 4
-#: Zenoh's own default lease [ms]; a config file that leaves it there gets :data:`LEASE_MS`.
-ZENOH_DEFAULT_LEASE_MS = 10000
+#: Where a Zenoh config sets the transport lease.
+LEASE_KEY = "transport/link/tx/lease"
 #: Link protocols that encrypt and authenticate (TLS, QUIC's TLS 1.3).
 TLS_PROTOCOLS = ("tls", "quic")
 
@@ -121,15 +122,31 @@ def build_config(opts: SessionOptions) -> zenoh.Config:
         # Loopback-only by default: do not gossip other locators either.
         conf.insert_json5("scouting/gossip/enabled", "false")
     # A short transport lease, so that a frozen peer's liveliness tokens go away in
-    # well under a second; a config file that sets its own lease keeps it.
-    if _get_json(conf, "transport/link/tx/lease") in (None, ZENOH_DEFAULT_LEASE_MS):
-        conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
+    # well under a second; a config file that sets its own lease keeps it (any value,
+    # Zenoh's default 10 000 ms included).
+    if not (opts.config_file and file_sets(opts.config_file, LEASE_KEY)):
+        conf.insert_json5(LEASE_KEY, json.dumps(int(opts.lease_ms)))
         conf.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE_DIVISOR))
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
         conf.insert_json5("connect/endpoints", json.dumps(opts.connect))
     return conf
+
+
+def file_sets(path: str | Path, key: str) -> bool:
+    """True when the Zenoh JSON5 file at ``path`` itself sets ``key`` (``a/b/c``).
+
+    Read from the file's text, not from a loaded :class:`zenoh.Config`: that one holds
+    Zenoh's defaults for every unset key, so a value the user wrote that equals the
+    default could not be told from no value at all.
+    """
+    node: object = json5.loads(Path(path).read_text(encoding="utf-8"))
+    for part in key.split("/"):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
 
 
 def listen_endpoints(conf: zenoh.Config) -> list[str]:
