@@ -98,8 +98,9 @@ class KinematicPlant:
     def stop_joints(self) -> None:
         self.dq = np.zeros_like(self.q)
 
-    def measure(self, stamp_s: float) -> RobotState:
-        return RobotState(stamp_s=stamp_s, q_rad=self.q.copy(), dq_rad_s=self.dq.copy())
+    def measure(self, stamp_s: float, seq: int = 0) -> RobotState:
+        return RobotState(stamp_s=stamp_s, q_rad=self.q.copy(), dq_rad_s=self.dq.copy(),
+                          seq=seq)
 
 
 def _free_port() -> int:

@@ -30,33 +30,20 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import zenoh
 
-from wamqp.control.types import RobotState
 from wamqp.exceptions import WamqpError
 from wamqp.service import protocol as wire
+from wamqp.sim.plant import Plant
 from wamqp.sim.runlog import RunLog
 
 log = logging.getLogger(__name__)
 
 #: Highest real-time rate the runner accepts [Hz].
 MAX_RATE_HZ = 1000.0
-
-
-class Plant(Protocol):
-    """What the runner needs of a simulated (or real) plant."""
-
-    link_names: list[str]
-
-    @property
-    def n_joints(self) -> int: ...
-    def reset(self) -> None: ...
-    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> Any: ...
-    def stop_joints(self) -> None: ...
-    def measure(self, stamp_s: float) -> RobotState: ...
 
 
 @dataclass

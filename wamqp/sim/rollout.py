@@ -2,36 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
 from wamqp.control.factory import make_controller
-from wamqp.control.types import Goal, RobotState, TickStatus
+from wamqp.control.types import Goal, TickStatus
 from wamqp.field.fields import scale_into_limits
+from wamqp.sim.plant import TruthPlant
 from wamqp.sim.quasistatic import QuasiStaticSim
 from wamqp.sim.runlog import RunLog
-
-
-class Plant(Protocol):
-    """What a simulated plant offers the loop (real bridges offer ``measure`` only)."""
-
-    n_joints: int
-    link_names: list[str]
-
-    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> object: ...
-    def measure(self, stamp_s: float, seq: int = 0) -> RobotState: ...
-    def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
-
 
 #: Tick outcomes that end a run, and the goal outcome they mean.
 TERMINAL = {TickStatus.AT_GOAL: "succeeded", TickStatus.STALLED: "jam_avoided_no_progress",
             TickStatus.GRASP_RANK: "grasp_lost"}
 
 
-def rollout(controller: Controller, plant: Plant, duration_s: float,
+def rollout(controller: Controller, plant: TruthPlant, duration_s: float,
             use_qp: bool = True) -> RunLog:
     """Run ``controller`` (goal already set) on ``plant`` for at most ``duration_s``.
 
@@ -67,7 +54,7 @@ def rollout(controller: Controller, plant: Plant, duration_s: float,
 
 
 def run_goal(cfg: SceneConfig, goal: Goal, duration_s: float = 20.0, field: str | None = None,
-             use_qp: bool = True, plant: Plant | None = None) -> RunLog:
+             use_qp: bool = True, plant: TruthPlant | None = None) -> RunLog:
     """Closed loop of one goal on the quasi-static plant (or the given ``plant``)."""
     plant = plant if plant is not None else QuasiStaticSim(cfg)
     ctrl = make_controller(cfg, robot=getattr(plant, "robot", None), field=field)
