@@ -46,7 +46,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from wamqp.exceptions import WamqpError
+from wamqp.exceptions import ErrorCode, WamqpError
 
 #: Roles whose certificates ``wamqp certs`` makes by default; the ACL in the daemon config
 #: refers to exactly these common names.
@@ -70,7 +70,7 @@ _BACKDATE = dt.timedelta(minutes=5)
 class CertError(WamqpError):
     """Certificates cannot be made or a config cannot be rendered (bad role, files exist…)."""
 
-    code = "cert_error"
+    code = ErrorCode.INVALID_CONFIG
 
 
 def _new_key() -> ec.EllipticCurvePrivateKey:

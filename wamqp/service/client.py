@@ -28,7 +28,14 @@ from typing import Any
 import zenoh
 
 from wamqp.config import default_config_path, load_config
-from wamqp.exceptions import InvalidMessageError, WamqpError
+from wamqp.exceptions import (
+    DaemonUnreachableError,
+    GoalRejectedError,
+    InvalidMessageError,
+    NoAnswerError,
+    RequestError,
+    WamqpError,
+)
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 
@@ -38,29 +45,27 @@ log = logging.getLogger("wamqp.client")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 
 
-class RequestError(Exception):
-    """The daemon answered with an error reply (``reply`` has ``error_code``, ``field``)."""
-
-    def __init__(self, reply: wire.ErrorReply) -> None:
-        super().__init__(f"{reply.error_code.value}: {reply.message}")
-        self.reply = reply
-
-
-class NoAnswerError(Exception):
-    """No daemon answered the query in time."""
+__all__ = ["DaemonUnreachableError", "GoalRejectedError", "NoAnswerError", "RequestError",
+           "request", "wait_bridge_alive", "wait_for_goal"]
 
 
 def request(session: zenoh.Session, key: str, payload: bytes | None,
-            timeout_s: float = 5.0) -> bytes:
-    """One query to the daemon; the first reply's payload, or :class:`RequestError`."""
+            timeout_s: float = 5.0, rejected: type[RequestError] = RequestError) -> bytes:
+    """One query to the daemon; the first reply's payload.
+
+    An error reply raises ``rejected`` (a :class:`RequestError`) carrying the reply's
+    ``code``, ``message`` and ``field``; no reply within ``timeout_s`` [s] raises
+    :class:`DaemonUnreachableError`.
+    """
     kwargs: dict[str, Any] = {"timeout": timeout_s}
     if payload is not None:
         kwargs.update(payload=payload, encoding=wire.ENCODING)
     for reply in session.get(key, **kwargs):
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
-        raise RequestError(wire.decode_error(reply.err.payload.to_bytes()))
-    raise NoAnswerError(f"no daemon answered on {key} within {timeout_s:g} s")
+        rep = wire.decode_error(reply.err.payload.to_bytes())
+        raise rejected(rep.error_code, rep.message, rep.field)
+    raise DaemonUnreachableError(f"no daemon answered on {key} within {timeout_s:g} s")
 
 
 def load_obstacles(path: str | Path) -> list[dict[str, Any]]:
@@ -126,7 +131,8 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
             try:
                 raw = samples.get(timeout=0.5)
                 if raw is None:
-                    raise NoAnswerError(f"the daemon went away while goal {goal_id} ran")
+                    raise DaemonUnreachableError(
+                        f"the daemon went away while goal {goal_id} ran")
                 st = wire.decode(wire.StatusMsg, raw)
             except queue.Empty:
                 st = None
@@ -249,11 +255,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return _run(args, session, keys, goal)
     except RequestError as err:
-        r = err.reply
         if args.json:
-            print(wire.encode(r).decode())
-        print(f"wamqp {args.command}: rejected: {r.error_code.value}: {r.message}",
-              file=sys.stderr)
+            print(wire.error_reply(err.code, err.message, err.field).decode())
+        print(f"wamqp {args.command}: rejected: {err}", file=sys.stderr)
         return EXIT_FAILED
     except NoAnswerError as err:
         print(f"wamqp {args.command}: {err}", file=sys.stderr)
@@ -279,7 +283,8 @@ def _run(args: argparse.Namespace, session: zenoh.Session, keys: wire.Keys,
         print(wire.encode(rep).decode() if args.json else f"goal {rep.goal_id}: {rep.state.value}")
         return EXIT_OK
     assert goal is not None
-    rep = wire.decode(wire.GoalReply, request(session, keys.goal, wire.encode(goal), t))
+    rep = wire.decode(wire.GoalReply, request(session, keys.goal, wire.encode(goal), t,
+                                              rejected=GoalRejectedError))
     print(wire.encode(rep).decode() if args.json else f"goal {rep.goal_id}: {rep.state.value}")
     if not args.wait:
         return EXIT_OK

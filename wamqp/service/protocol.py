@@ -7,8 +7,9 @@ field name where it is not obvious (``stamp_s``, ``timeout_s``, ``tolerance_pos_
 them in step.
 
 Decoding is strict: unknown keys, wrong types, non-finite numbers and a wrong
-``version`` are rejected with :class:`~wamqp.exceptions.InvalidMessageError` whose
-``field`` names the offending key as a dotted path (``q.2``, ``obstacles.0.radius_m``).
+``version`` are rejected with :class:`~wamqp.exceptions.InvalidMessageError` whose ``code`` is the
+wire code (:func:`error_code`) and whose ``field`` names the offending key
+as a dotted path (``q.2``, ``obstacles.0.radius_m``).
 Encoding refuses non-finite numbers (``allow_nan=False``): a NaN never reaches the wire.
 
 This module only describes messages; it does no math and no networking.
@@ -31,7 +32,14 @@ from pydantic import (
     model_validator,
 )
 
-from wamqp.exceptions import InvalidMessageError
+from wamqp.exceptions import (
+    ErrorCode,
+    InvalidMessageError,
+    UnsupportedVersionError,
+    WamqpError,
+)
+
+# ``wire.ErrorCode``: the one list of wire codes lives with the exceptions that carry them.
 
 #: Bumped on any incompatible change of a message or a key expression.
 PROTOCOL_VERSION = 1
@@ -78,34 +86,6 @@ class GoalState(StrEnum):
     @property
     def terminal(self) -> bool:
         return self in (GoalState.SUCCEEDED, GoalState.CANCELED, GoalState.ABORTED)
-
-
-class ErrorCode(StrEnum):
-    """Error codes of replies and of aborted goals.
-
-    The first group mirrors control_msgs/FollowJointTrajectory's result codes
-    (INVALID_GOAL, INVALID_JOINTS, OLD_HEADER_TIMESTAMP, PATH_TOLERANCE_VIOLATED,
-    GOAL_TOLERANCE_VIOLATED); the rest are wamqp's own.
-    """
-
-    NONE = ""
-    INVALID_GOAL = "invalid_goal"
-    INVALID_JOINTS = "invalid_joints"
-    OLD_HEADER_TIMESTAMP = "old_header_timestamp"
-    PATH_TOLERANCE_VIOLATED = "path_tolerance_violated"
-    GOAL_TOLERANCE_VIOLATED = "goal_tolerance_violated"
-    INVALID_MESSAGE = "invalid_message"
-    UNSUPPORTED_VERSION = "unsupported_version"
-    UNKNOWN_GOAL = "unknown_goal"
-    PREEMPTED = "preempted"
-    JAM_AVOIDED_NO_PROGRESS = "jam_avoided_no_progress"
-    GRASP_LOST = "grasp_lost"
-    BRIDGE_LOST = "bridge_lost"
-    SOLVER_FAILURE = "solver_failure"
-    PLANNING_UNAVAILABLE = "planning_unavailable"
-    PLANNING_FAILED = "planning_failed"
-    SHUTDOWN = "shutdown"
-    INTERNAL_ERROR = "internal_error"
 
 
 class BridgeHealth(StrEnum):
@@ -364,7 +344,8 @@ def _loc(err: dict[str, Any], model: type[BaseModel]) -> str:
 
 
 def validation_error(err: ValidationError, model: type[BaseModel]) -> InvalidMessageError:
-    """Turn pydantic's first error into an :class:`InvalidMessageError` naming the field."""
+    """Turn pydantic's first error into an :class:`InvalidMessageError` naming the
+    field (its wire code from :func:`error_code`)."""
     first = err.errors()[0]
     field = _loc(first, model)
     msg = str(first["msg"])
@@ -377,10 +358,23 @@ def validation_error(err: ValidationError, model: type[BaseModel]) -> InvalidMes
     named = re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg)
     if field == "<message>" and named:
         field, msg = named.group(1), named.group(2)
-    exc = InvalidMessageError(msg, field=field)
     if field == "version":
-        exc.code = ErrorCode.UNSUPPORTED_VERSION.value
-    return exc
+        return UnsupportedVersionError(msg, field=field)
+    return InvalidMessageError(msg, field=field, code=error_code(model, field))
+
+
+def error_code(model: type[BaseModel], field: str) -> ErrorCode:
+    """The wire code of an invalid ``field`` of a ``model`` message.
+
+    A bad goal request is ``invalid_goal``, ``invalid_joints`` when the joint goal ``q``
+    is to blame; any other message ``invalid_message`` (a wrong ``version`` is an
+    :class:`~wamqp.exceptions.UnsupportedVersionError` in every message). Decided here,
+    where the field path is made, so that the daemon only forwards ``err.code``.
+    """
+    if model is GoalRequest:
+        head = field.partition(".")[0]
+        return ErrorCode.INVALID_JOINTS if head == "q" else ErrorCode.INVALID_GOAL
+    return ErrorCode.INVALID_MESSAGE
 
 
 def decode(model: type[M], payload: bytes | str | None) -> M:
@@ -408,6 +402,11 @@ def encode(msg: BaseModel) -> bytes:
     return json.dumps(
         msg.model_dump(mode="json", exclude_none=True), allow_nan=False, separators=(",", ":")
     ).encode()
+
+
+def error_reply_for(err: WamqpError) -> bytes:
+    """Encode the :class:`ErrorReply` of ``err``: its ``code``, ``message`` and ``field``."""
+    return error_reply(err.code, err.message, err.field)
 
 
 def error_reply(code: ErrorCode | str, message: str, field: str | None = None) -> bytes:
