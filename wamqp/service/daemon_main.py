@@ -22,7 +22,8 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.types import Goal, RobotState
 from wamqp.exceptions import PlanningError, WamqpError
 from wamqp.service import zenoh_session as zs
-from wamqp.service.daemon import Daemon, DaemonOptions, Planner
+from wamqp.service.daemon import Daemon, DaemonOptions
+from wamqp.service.planning import Planner
 
 log = logging.getLogger("wamqp.daemon")
 
@@ -101,7 +102,7 @@ def load_planner(config_path: str, in_process: bool = False) -> Planner | Proces
     """The planner hook, if :mod:`wamqp.planner` provides one.
 
     The planner package plugs in by defining ``make_daemon_planner(cfg) -> Planner``
-    (see :data:`wamqp.service.daemon.Planner`); without it, goals with obstacles are
+    (see :data:`wamqp.service.planning.Planner`); without it, goals with obstacles are
     answered ``planning_unavailable``. By default the planner runs in a worker
     process (:class:`ProcessPlanner`).
     """

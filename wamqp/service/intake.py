@@ -128,6 +128,12 @@ class Admission:
     error: InvalidMessageError | None = None  # why a STALE_STAMP state is refused
 
 
+# The hot path's verdicts, made once (no allocation per state).
+_USE = Admission(Verdict.USE)
+_USE_NEW_STREAM = Admission(Verdict.USE, new_stream=True)
+_SKIP = Admission(Verdict.SKIP)
+
+
 class StateIntake:
     """Seq window, counters and bridge health (see the module docstring).
 
@@ -183,7 +189,7 @@ class StateIntake:
                 # a duplicate, or an older state arriving late: never act on it twice,
                 # never act on a state older than one already used
                 self.states_skipped += 1
-                return Admission(Verdict.SKIP)
+                return _SKIP
             if state.seq < last:
                 new_stream = True
             else:
@@ -202,7 +208,7 @@ class StateIntake:
         self.last_seq = state.seq
         self.last_state_mono = received_at
         self.last_state = state
-        return Admission(Verdict.USE, new_stream=new_stream)
+        return _USE_NEW_STREAM if new_stream else _USE
 
     def revive(self) -> bool:
         """A fresh state arrived: ``stale`` → ``alive`` unless the token is gone; True
