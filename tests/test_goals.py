@@ -249,7 +249,9 @@ def test_goal_ids_are_unique_and_history_is_summarised() -> None:
         r.life.shutdown()
     assert list(r.life.records) == ["g3", "g4"]
     assert list(r.life.ended) == ["g1", "g2"]  # g0 forgotten
-    assert isinstance(r.life.find("g2"), EndedGoal) and r.life.find("g0") is None
+    assert isinstance(r.life.lookup("g2"), EndedGoal) and r.life.find("g0") is None
+    with pytest.raises(UnknownGoalError):
+        r.life.lookup("g0")  # forgotten
     with pytest.raises(InvalidGoalError) as info:
         r.life.new_record("g4", GOAL, timeout_s=1.0)
     assert info.value.field == "id"

@@ -48,7 +48,6 @@ from wamqp.exceptions import (
     BridgeLostError,
     ErrorCode,
     PlanningUnavailableError,
-    UnknownGoalError,
     WamqpError,
 )
 from wamqp.service import protocol as wire
@@ -381,11 +380,7 @@ class Daemon:
     def _handle_status_query(self, query: zenoh.Query) -> bytes:
         req = self._decode(wire.StatusRequest, query)
         with self._lock:
-            rec: GoalRecord | EndedGoal | None = None
-            if req.id is not None:
-                rec = self.goals.find(req.id)
-                if rec is None:
-                    raise UnknownGoalError(f"no goal {req.id!r}", field="id")
+            rec = self.goals.lookup(req.id) if req.id is not None else None
             return wire.encode(self._status_msg(rec))
 
     # ------------------------------------------------------------------ tick loop

@@ -215,6 +215,14 @@ class GoalLifecycle:
     def find(self, goal_id: str) -> GoalRecord | EndedGoal | None:
         return self.records.get(goal_id) or self.ended.get(goal_id)
 
+    def lookup(self, goal_id: str) -> GoalRecord | EndedGoal:
+        """Goal ``goal_id``, in full or in summary; :class:`UnknownGoalError` if forgotten
+        or never known."""
+        found = self.find(goal_id)
+        if found is None:
+            raise UnknownGoalError(f"no goal {goal_id!r}", field="id")
+        return found
+
     def new_record(self, goal_id: str, final: Goal, *, timeout_s: float,
                    obstacles: list[dict[str, Any]] | None = None) -> GoalRecord:
         """A record for a new goal (not yet accepted); the id must be new."""
@@ -264,9 +272,7 @@ class GoalLifecycle:
             if rec is None or not rec.active:
                 raise UnknownGoalError("no active goal to cancel", field="id")
         else:
-            found = self.find(goal_id)
-            if found is None:
-                raise UnknownGoalError(f"no goal {goal_id!r}", field="id")
+            found = self.lookup(goal_id)
             if isinstance(found, EndedGoal):
                 return found.goal_id, found.state
             rec = found
