@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from wamqp.exceptions import WamqpError
+from wamqp.exceptions import ConfigError, InvalidMessageError, WamqpError
 from wamqp.service import protocol as wire
 from wamqp.sim.plant import Plant
 from wamqp.sim.runlog import RunLog
@@ -123,7 +123,7 @@ class BridgeRunner:
     def __init__(self, plant: Plant, session: zenoh.Session, keys: wire.Keys,
                  options: BridgeOptions) -> None:
         if not 0 < options.rate_hz <= MAX_RATE_HZ:
-            raise WamqpError(f"must be in (0, {MAX_RATE_HZ:g}] Hz", field="rate_hz")
+            raise ConfigError(f"must be in (0, {MAX_RATE_HZ:g}] Hz", field="rate_hz")
         self.plant = plant
         self.session = session
         self.keys = keys
@@ -191,7 +191,8 @@ class BridgeRunner:
             cmd = wire.decode(wire.CmdMsg, sample.payload.to_bytes())
             dq = np.asarray(cmd.dq, dtype=float)
             if dq.shape != (self.n,):
-                raise WamqpError(f"has {dq.size} entries, expected {self.n}", field="dq")
+                raise InvalidMessageError(f"has {dq.size} entries, expected {self.n}",
+                                          field="dq")
         except WamqpError as err:
             with self._lock:
                 self.stats.invalid_commands += 1

@@ -31,6 +31,7 @@ from wamqp.config import default_config_path, load_config
 from wamqp.exceptions import (
     DaemonUnreachableError,
     GoalRejectedError,
+    InvalidGoalError,
     InvalidMessageError,
     NoAnswerError,
     RequestError,
@@ -75,11 +76,11 @@ def load_obstacles(path: str | Path) -> list[dict[str, Any]]:
     try:
         data: Any = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as err:
-        raise WamqpError(f"cannot parse {path}: {err}", field="--obstacles") from None
+        raise InvalidGoalError(f"cannot parse {path}: {err}", field="--obstacles") from None
     if isinstance(data, dict):
         data = data.get("obstacles")
     if not isinstance(data, list):
-        raise WamqpError("must hold a list of obstacles", field="--obstacles")
+        raise InvalidGoalError("must hold a list of obstacles", field="--obstacles")
     return data
 
 

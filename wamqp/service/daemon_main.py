@@ -20,7 +20,7 @@ from typing import Any
 
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.types import Goal, RobotState
-from wamqp.exceptions import PlanningError, WamqpError
+from wamqp.exceptions import ConfigError, PlanningError, WamqpError
 from wamqp.service import zenoh_session as zs
 from wamqp.service.daemon import Daemon, DaemonOptions
 from wamqp.service.planning import Planner
@@ -127,7 +127,7 @@ def make_controller(cfg: SceneConfig, factory: str = "") -> object:
     try:
         build = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as err:
-        raise WamqpError(f"cannot load {factory!r}: {err}", field="--controller-factory") from None
+        raise ConfigError(f"cannot load {factory!r}: {err}", field="--controller-factory") from None
     return build(cfg)
 
 
@@ -138,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = load_config(args.config)
         if args.status_rate is not None and args.status_rate < 10.0:
-            raise WamqpError("must be at least 10 Hz", field="--status-rate")
+            raise ConfigError("must be at least 10 Hz", field="--status-rate")
         controller = make_controller(cfg, args.controller_factory)
         planner = None if args.no_planner else load_planner(args.config,
                                                             args.planner_in_process)
