@@ -29,33 +29,20 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import zenoh
 
-from wamqp.control.types import RobotState
-from wamqp.exceptions import WamqpError
+from wamqp.exceptions import ConfigError, InvalidMessageError, WamqpError
 from wamqp.service import protocol as wire
+from wamqp.sim.plant import Plant
 from wamqp.sim.runlog import RunLog, load_runlog, save_runlog  # noqa: F401  (their old home)
 
 log = logging.getLogger(__name__)
 
 #: Highest real-time rate the runner accepts [Hz].
 MAX_RATE_HZ = 1000.0
-
-
-class Plant(Protocol):
-    """What the runner needs of a simulated (or real) plant."""
-
-    link_names: list[str]
-
-    @property
-    def n_joints(self) -> int: ...
-    def reset(self) -> None: ...
-    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> Any: ...
-    def stop_joints(self) -> None: ...
-    def measure(self, stamp_s: float) -> RobotState: ...
 
 
 @dataclass
@@ -135,7 +122,7 @@ class BridgeRunner:
     def __init__(self, plant: Plant, session: zenoh.Session, keys: wire.Keys,
                  options: BridgeOptions) -> None:
         if not 0 < options.rate_hz <= MAX_RATE_HZ:
-            raise WamqpError(f"must be in (0, {MAX_RATE_HZ:g}] Hz", field="rate_hz")
+            raise ConfigError(f"must be in (0, {MAX_RATE_HZ:g}] Hz", field="rate_hz")
         self.plant = plant
         self.session = session
         self.keys = keys
@@ -203,7 +190,8 @@ class BridgeRunner:
             cmd = wire.decode(wire.CmdMsg, sample.payload.to_bytes())
             dq = np.asarray(cmd.dq, dtype=float)
             if dq.shape != (self.n,):
-                raise WamqpError(f"has {dq.size} entries, expected {self.n}", field="dq")
+                raise InvalidMessageError(f"has {dq.size} entries, expected {self.n}",
+                                          field="dq")
         except WamqpError as err:
             with self._lock:
                 self.stats.invalid_commands += 1
