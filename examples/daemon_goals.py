@@ -87,7 +87,7 @@ def main() -> int:
             try:
                 daemon.send_goal(object_pose=[0.5, 0.3, 0.0])
             except wamqp.RequestError as err:
-                print(f"rejected: {err.reply.error_code.value} at {err.reply.field!r}")
+                print(f"rejected: {err.code.value} at {err.field!r}")
         return 0 if final.state.value == "succeeded" else 1
     finally:
         for proc in reversed(children):

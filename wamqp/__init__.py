@@ -20,7 +20,8 @@ The public Python API is the names in ``__all__``; examples/ uses nothing else::
   :func:`load_runlog`, :func:`plot_run`), :class:`QuasiStaticSim` as a plant;
 - planning: :func:`plan` → :class:`Plan`;
 - a running daemon: :class:`DaemonClient` (``send_goal``, ``wait``, ``cancel``,
-  ``status``), :class:`RequestError`, :class:`NoAnswerError`;
+  ``status``), raising :class:`ClientError` subclasses (:class:`NoAnswerError`,
+  :class:`RequestError`, :class:`GoalRejectedError`);
 - errors: :class:`WamqpError` and its subclasses, each naming the offending field.
 
 Layers, each a subpackage: :mod:`wamqp.model` (robot, contacts, grasp maps),
@@ -37,13 +38,23 @@ from __future__ import annotations
 import importlib
 
 from wamqp.exceptions import (
+    BridgeLostError,
+    ClientError,
     ConfigError,
+    DaemonUnreachableError,
+    GoalRejectedError,
     GraspRankError,
     InvalidGoalError,
+    InvalidJointsError,
     InvalidMessageError,
     ModelError,
+    NoAnswerError,
     PlanningError,
+    PlanningUnavailableError,
+    RequestError,
     SolverError,
+    UnknownGoalError,
+    UnsupportedVersionError,
     WamqpError,
 )
 
@@ -75,23 +86,27 @@ _LAZY: dict[str, str] = {
     "Plan": "wamqp.planner.plan",
     "plan": "wamqp.planner.plan",
     "DaemonClient": "wamqp.service.api_client",
-    "NoAnswerError": "wamqp.service.client",
-    "RequestError": "wamqp.service.client",
 }
 
 # Spelled out (not built from _LAZY) so linters and IDEs read it; test_api checks both agree.
 __all__ = [
+    "BridgeLostError",
+    "ClientError",
     "Command",
     "ConfigError",
     "DaemonClient",
+    "DaemonUnreachableError",
     "Goal",
+    "GoalRejectedError",
     "GraspRankError",
     "InvalidGoalError",
+    "InvalidJointsError",
     "InvalidMessageError",
     "ModelError",
     "NoAnswerError",
     "Plan",
     "PlanningError",
+    "PlanningUnavailableError",
     "QuasiStaticSim",
     "RequestError",
     "RobotState",
@@ -99,6 +114,8 @@ __all__ = [
     "SceneConfig",
     "SolverError",
     "TickStatus",
+    "UnknownGoalError",
+    "UnsupportedVersionError",
     "WamqpError",
     "default_config_path",
     "free_direction",
@@ -139,6 +156,5 @@ if TYPE_CHECKING:
     from wamqp.plotting import plot_run
     from wamqp.scenarios import free_direction, reachable_object_goal, squeeze_goal
     from wamqp.service.api_client import DaemonClient
-    from wamqp.service.client import NoAnswerError, RequestError
     from wamqp.sim.quasistatic import QuasiStaticSim
     from wamqp.sim.runlog import RunLog, load_runlog, save_runlog

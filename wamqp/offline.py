@@ -30,8 +30,9 @@ from wamqp.control.types import Goal
 from wamqp.exceptions import WamqpError
 from wamqp.model.robot import load_robot
 from wamqp.scenarios import reachable_object_goal, squeeze_goal
+from wamqp.sim.plant import Plant
 from wamqp.sim.quasistatic import QuasiStaticSim
-from wamqp.sim.rollout import Plant, rollout, run_goal
+from wamqp.sim.rollout import rollout, run_goal
 from wamqp.sim.runlog import RunLog
 
 log = logging.getLogger("wamqp.run")

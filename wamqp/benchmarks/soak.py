@@ -219,7 +219,7 @@ def _churn_step(session: Any, keys: wire.Keys, rng: random.Random, churn: Churn,
             rep = wire.decode(wire.GoalReply, request(session, keys.goal, raw, 5.0))
             churn.bad_accepted.append(rep.goal_id)
         except RequestError as err:
-            if err.reply.error_code.value == code:
+            if err.code.value == code:
                 churn.refused_as_expected += 1
             else:
                 churn.refused_unexpectedly.append(f"{raw!r}: {err}")
