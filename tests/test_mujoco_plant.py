@@ -138,7 +138,8 @@ def test_joint_order_follows_pinocchio_not_the_file(tmp_path: Path) -> None:
     data = tomllib.loads(default_config_path().read_text())
     data["robot"]["urdf"] = "z.urdf"
     data["contacts"]["links"] = [n.replace("a_", "z_") for n in data["contacts"]["links"]]
-    cfg_z = parse_config(data, base_dir=tmp_path)
+    # q_init_rad is in the file's order, not the reordered one: kinematics only, no grasp
+    cfg_z = parse_config(data, base_dir=tmp_path, check_grasp=False)
     model = pin.buildModelFromUrdf(str(cfg_z.urdf_path))
     plant = MujocoPlant(cfg_z, params=MujocoConfig(settle_s=0.0))
     assert plant.joint_names == list(model.names)[1:]

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("wamqp.offline", "offline closed-loop run on the quasi-static model"),
     "bench": ("wamqp.bench", "benchmarks: tick, latency, plan, soak"),
     "plan": ("wamqp.planner.cli", "plan a route around obstacles and plot it"),
+    "grasp": ("wamqp.grasp_cli", "find a balanced initial grasp and write it into a scene"),
     "certs": ("wamqp.service.certs", "make a throwaway CA and certificates for mTLS"),
 }
 

@@ -290,18 +290,34 @@ def _format_validation_error(err: ValidationError) -> ConfigError:
     return ConfigError(msg, field=loc)
 
 
-def parse_config(data: dict, base_dir: str | Path = ".") -> SceneConfig:
-    """Validate a config mapping (already parsed TOML) and check it against its URDF."""
+def parse_config(data: dict, base_dir: str | Path = ".", *, check_grasp: bool = True,
+                 source: str | Path | None = None) -> SceneConfig:
+    """Validate a config mapping (already parsed TOML) and check it against its URDF.
+
+    With ``check_grasp`` (the default) ``grasp.q_init_rad`` must also grasp the object
+    (:func:`wamqp.model.grasp_search.check_initial_grasp`: a converged equilibrium, ≥ 2
+    touching contacts, a well-conditioned ``H``, forces in the window). Only code that
+    inspects a scene's kinematics without holding anything may pass False.
+    """
     try:
         cfg = SceneConfig.model_validate({**data, "base_dir": str(base_dir)})
     except ValidationError as err:
         raise _format_validation_error(err) from None
     check_against_urdf(cfg)
+    if check_grasp:
+        # Imported here: the model layer imports this module.
+        from wamqp.model.grasp_search import check_initial_grasp
+
+        check_initial_grasp(cfg, None if source is None else str(source))
     return cfg
 
 
-def load_config(path: str | Path) -> SceneConfig:
-    """Load and validate a TOML scene file; relative paths resolve next to it."""
+def load_config(path: str | Path, *, check_grasp: bool = True) -> SceneConfig:
+    """Load and validate a TOML scene file; relative paths resolve next to it.
+
+    ``check_grasp``: see :func:`parse_config` (``wamqp grasp`` loads a scene whose
+    ``q_init_rad`` is still to be found with False).
+    """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -309,7 +325,7 @@ def load_config(path: str | Path) -> SceneConfig:
         raise ConfigError(f"no such file: {path}") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"not valid TOML: {err}", field=str(path)) from None
-    return parse_config(data, base_dir=path.parent)
+    return parse_config(data, base_dir=path.parent, check_grasp=check_grasp, source=path)
 
 
 def default_config_path() -> Path:

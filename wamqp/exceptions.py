@@ -58,3 +58,13 @@ class PlanningError(WamqpError):
     """The planner found no jamming-free, collision-free path within its budget."""
 
     code = "planning_failed"
+
+
+class EquilibriumError(ModelError):
+    """The static equilibrium did not converge; ``result`` holds the best iterate."""
+
+    code = "equilibrium_not_converged"
+
+    def __init__(self, message: str, field: str | None = None, result: object = None) -> None:
+        super().__init__(message, field)
+        self.result = result

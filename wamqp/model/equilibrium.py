@@ -16,6 +16,14 @@ rolls on a link without slipping leaves ``s`` unchanged.
 Solved by damped Newton iterations on the full nonlinear residual; the tangent used
 as the Newton matrix is the contact stiffness, so the *result* is the nonlinear
 equilibrium to tolerance, independent of the controller's linearised rates.
+
+Convergence means ``‖(R_o, R_q)‖_∞ < tol`` [N, N·m]. The Newton matrix omits the
+geometric stiffness of the preload, so convergence is linear (≈ ×0.6 per iteration on
+the default scene): a warm-started step needs a few iterations, a cold start (no
+previous state: the initial grasp, a measured state) up to ~50, so cold starts get
+``cold_start_iterations``. An unconverged solve raises :class:`EquilibriumError`
+carrying the best iterate; a caller that handles non-convergence itself (the
+simulator bisects its step) passes ``check=False`` and reads ``Equilibrium.converged``.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wamqp.config import SceneConfig
+from wamqp.exceptions import EquilibriumError
 from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
 from wamqp.model.grasp import contact_jacobian, contact_stiffness, grasp_matrix
 from wamqp.model.robot import Kinematics, RobotModel
@@ -56,17 +65,22 @@ class Equilibrium:
     kinematics: Kinematics
     residual: float
     iterations: int
+    #: ``residual < tol`` of the solver that produced it.
+    converged: bool = True
 
 
 class StaticSolver:
     """Solves the equilibrium of one robot + disc under a :class:`ContactLaw`."""
 
     def __init__(self, robot: RobotModel, law: ContactLaw, tol: float = 1e-9,
-                 max_iterations: int = 30) -> None:
+                 max_iterations: int = 30, cold_start_iterations: int = 200) -> None:
         self.robot = robot
         self.law = law
         self.tol = tol
+        #: Newton budget of a step warm-started from a previous equilibrium.
         self.max_iterations = max_iterations
+        #: Newton budget without a previous equilibrium (``prev is None``).
+        self.cold_start_iterations = max(cold_start_iterations, max_iterations)
 
     def _forces(self, kin: Kinematics, pose: np.ndarray, prev: Equilibrium | None):
         law = self.law
@@ -112,8 +126,13 @@ class StaticSolver:
         return kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q
 
     def solve(self, q_ref: np.ndarray, prev: Equilibrium | None,
-              q0: np.ndarray | None = None, pose0: np.ndarray | None = None) -> Equilibrium:
-        """Equilibrium at servo references ``q_ref``, starting from ``prev``."""
+              q0: np.ndarray | None = None, pose0: np.ndarray | None = None,
+              *, check: bool = True) -> Equilibrium:
+        """Equilibrium at servo references ``q_ref``, starting from ``prev``.
+
+        Raises :class:`EquilibriumError` when the residual is still ``≥ tol`` after the
+        iteration budget, unless ``check=False`` (then see ``Equilibrium.converged``).
+        """
         law = self.law
         n = self.robot.n_joints
         q = np.array(prev.q_rad if q0 is None else q0, dtype=float)
@@ -123,7 +142,8 @@ class StaticSolver:
         kth = law.joint_stiffness_nm_per_rad
         res = np.inf
         it = 0
-        for it in range(1, self.max_iterations + 1):  # noqa: B007
+        budget = self.max_iterations if prev is not None else self.cold_start_iterations
+        for it in range(1, budget + 1):  # noqa: B007
             kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = self.residual(
                 q_ref, q, pose, prev)
             res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
@@ -161,11 +181,19 @@ class StaticSolver:
             kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = self.residual(
                 q_ref, q, pose, prev)
             res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
-        return Equilibrium(
+        eq = Equilibrium(
             q_ref_rad=np.array(q_ref, dtype=float), q_rad=q, object_pose=pose,
             stretch_m=stretch, forces_n=forces, slipping=slipping & (forces[:, 0] > 0),
             geometry=geo, kinematics=kin, residual=res, iterations=it,
+            converged=bool(res < self.tol),
         )
+        if check and not eq.converged:
+            touching = int(np.count_nonzero(forces[:, 0] > 0.0))
+            raise EquilibriumError(
+                f"static equilibrium not converged: residual {res:.3g} N (tolerance "
+                f"{self.tol:.0e}) after {it} Newton iterations, {touching} touching "
+                "contact(s)", result=eq)
+        return eq
 
 
 def contact_law(cfg: SceneConfig, stiffness_scale: float = 1.0) -> ContactLaw:
@@ -182,6 +210,10 @@ def contact_law(cfg: SceneConfig, stiffness_scale: float = 1.0) -> ContactLaw:
 
 def initial_equilibrium(solver: StaticSolver, q_rad: np.ndarray,
                         pose_guess: np.ndarray) -> Equilibrium:
-    """Settle the object in the grasp at servo references ``q_rad``."""
+    """Settle the object in the grasp at servo references ``q_rad``.
+
+    Raises :class:`EquilibriumError` when it does not settle (e.g. no link touches the
+    disc, or the contacts cannot balance it).
+    """
     q = np.asarray(q_rad, dtype=float)
     return solver.solve(q, None, q0=q, pose0=np.asarray(pose_guess, dtype=float))

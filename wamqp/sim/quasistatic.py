@@ -14,12 +14,16 @@ Interface shared with every plant (quasi-static, MuJoCo): ``reset()``,
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.types import RobotState
 from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.robot import RobotModel, load_robot
+
+log = logging.getLogger("wamqp.sim")
 
 
 class QuasiStaticSim:
@@ -78,9 +82,13 @@ class QuasiStaticSim:
         The incremental friction model is path-dependent, so a failed step is redone as
         two half steps rather than accepted with a residual force imbalance.
         """
-        eq = self.solver.solve(q_ref, prev)
+        eq = self.solver.solve(q_ref, prev, check=False)
         if eq.residual <= self.accept_residual or depth >= self.max_depth:
             if eq.residual > self.accept_residual:
+                if self.unconverged_steps == 0:
+                    log.warning("equilibrium not converged after %d bisections: residual "
+                                "%.3g N kept (counted in unconverged_steps)", depth,
+                                eq.residual)
                 self.unconverged_steps += 1
             return eq
         mid = 0.5 * (prev.q_ref_rad + q_ref)
