@@ -1,56 +1,102 @@
 """Named goals on a scene, used by tests, the demo and the experiments.
 
-- :func:`squeeze_goal`: the arms close on the object (joint goal). Reaching it would
-  need pure squeeze: the naive field crushes the object, the QP controller must stop
-  with "no jamming-free progress".
+- :func:`squeeze_goal`: the arms close on the object (joint goal) along the grasp's
+  **squeeze direction** (:func:`squeeze_direction`): a joint motion that does not
+  move the object (``u ∈ ker M``) and raises every touching contact's normal force
+  (``(F u)_n > 0``, so ``u`` lies in the range of ``F``'s normal rows). Reaching it
+  needs pure squeeze: the naive field crushes the object, the QP controller must stop
+  with "no jamming-free progress". Any enclosure has one — any number of arms, any
+  layout — as long as the contacts surround the disc.
 - :func:`free_direction` / :func:`reachable_object_goal`: the object moved along its
   squeeze-free direction ``M ker F`` — the one rigid motion a hyperstatic enclosure
   allows at the initial grasp.
+
+Everything is evaluated at the settled initial grasp with every touching contact
+sticking (:func:`~wamqp.model.grasp.sticking_maps_at`).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import linprog
 
 from wamqp.config import SceneConfig
 from wamqp.control.types import Goal
-from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
-from wamqp.model.grasp import kernel_basis, sticking_maps_at
+from wamqp.exceptions import ModelError
+from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.grasp import GraspMaps, kernel_basis, sticking_maps_at
 from wamqp.model.robot import RobotModel, load_robot
 
 
-def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None,
-                 closing_rad: tuple[float, float, float] = (0.10, -0.10, -0.30)) -> Goal:
-    """Each arm closes by ``closing_rad`` (mirrored for mirrored arms): a joint goal.
-
-    Arms are the URDF's kinematic chains; the closing offset alternates sign per
-    chain, which is the mirror for the default two-arm system.
-    """
-    robot = robot or load_robot(cfg)
-    q0 = np.asarray(cfg.grasp.q_init_rad, dtype=float)
-    offset = np.zeros(robot.n_joints)
-    model = robot.model
-    chain, pos, sign = -1, 0, 1.0
-    for jid in range(1, model.njoints):
-        if model.parents[jid] == 0:  # a new chain starts at the root
-            chain += 1
-            pos = 0
-            sign = 1.0 if chain % 2 == 0 else -1.0
-        if pos < len(closing_rad):
-            offset[model.joints[jid].idx_q] = sign * closing_rad[pos]
-        pos += 1
-    return Goal(q_rad=q0 + offset)
-
-
-def free_direction(cfg: SceneConfig, robot: RobotModel | None = None) -> np.ndarray:
-    """Unit object twist direction (vx, vy, ω·R normalised) moved without squeeze."""
-    robot = robot or load_robot(cfg)
+def _settled(cfg: SceneConfig, robot: RobotModel) -> tuple[Equilibrium, GraspMaps]:
+    """The initial grasp in static equilibrium and its sticking maps."""
     eq = initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
                              np.asarray(cfg.grasp.q_init_rad), np.asarray(cfg.object.pose_init))
     maps = sticking_maps_at(robot, eq.q_rad, eq.object_pose, cfg.object.radius_m,
                             cfg.contacts.normal_stiffness_n_per_m,
                             cfg.contacts.tangential_stiffness_n_per_m,
                             cfg.robot.joint_stiffness_nm_per_rad)
+    return eq, maps
+
+
+def squeeze_direction(cfg: SceneConfig, robot: RobotModel | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Unit joint direction ``û`` that squeezes, and its normal-force rates [N/rad].
+
+    With ``N`` an orthonormal basis of ``ker M`` and ``F_n`` the normal rows of ``F``
+    (touching contacts), the direction is the max–min squeeze, a small LP::
+
+        max t   s.t.   F_n N c ≥ t 𝟙,   −1 ≤ c ≤ 1;       û = N c / ‖N c‖
+
+    i.e. the object-fixed joint motion whose *weakest* normal-force increase is
+    largest. Raises :class:`ModelError` when ``t ≤ 0``: the contacts do not enclose
+    the disc, so no motion can squeeze them all without moving it.
+    """
+    robot = robot or load_robot(cfg)
+    _, maps = _settled(cfg, robot)
+    N = kernel_basis(maps.M, tol=1e-9)
+    A = maps.F[0::2] @ N
+    if N.shape[1] == 0 or A.shape[0] == 0:
+        raise ModelError("the grasp has no object-fixed joint motion to squeeze with",
+                         field="grasp.q_init_rad")
+    d, k = N.shape[1], A.shape[0]
+    res = linprog(np.r_[np.zeros(d), -1.0], A_ub=np.c_[-A, np.ones(k)], b_ub=np.zeros(k),
+                  bounds=[(-1.0, 1.0)] * d + [(None, None)], method="highs")
+    if not res.success or res.x[-1] <= 1e-9 * max(1.0, float(np.abs(A).max())):
+        raise ModelError("no object-fixed joint motion raises every contact force: the "
+                         "contacts do not enclose the disc", field="grasp.q_init_rad")
+    u = N @ res.x[:d]
+    u /= np.linalg.norm(u)
+    return u, maps.F[0::2] @ u
+
+
+def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None, *,
+                 overshoot: float = 2.5) -> Goal:
+    """Joint goal ``q_init + s û`` along :func:`squeeze_direction`.
+
+    ``s`` [rad] is where the linear prediction ``f_n + s (F_n û)`` puts the *weakest*
+    contact at ``overshoot × force_max_n``: every contact far outside the window, so
+    the goal is reachable only by crushing. The prediction ignores the geometric
+    stiffness of the preload, which stiffens the enclosure: on the default scene
+    (``s = 0.12`` rad) 62 and 135 N are predicted, the naive field reaches 100 and
+    166 N in 5 s while the disc moves 3.5 mm.
+    Clipped into the joint limits less ``robot.position_margin_rad``.
+    """
+    robot = robot or load_robot(cfg)
+    eq, _ = _settled(cfg, robot)
+    u, rates = squeeze_direction(cfg, robot)
+    fn = eq.forces_n[eq.forces_n[:, 0] > 0.0, 0]
+    s = float(np.max((overshoot * cfg.grasp.force_max_n - fn) / rates))
+    margin = cfg.robot.position_margin_rad
+    q = np.clip(np.asarray(cfg.grasp.q_init_rad, dtype=float) + s * u,
+                robot.q_min_rad + margin, robot.q_max_rad - margin)
+    return Goal(q_rad=q)
+
+
+def free_direction(cfg: SceneConfig, robot: RobotModel | None = None) -> np.ndarray:
+    """Unit object twist direction (vx, vy, ω·R normalised) moved without squeeze."""
+    robot = robot or load_robot(cfg)
+    _, maps = _settled(cfg, robot)
     basis = kernel_basis(maps.F, tol=1e-6)
     if basis.shape[1] == 0:
         raise ValueError("the grasp has no squeeze-free motion")
@@ -64,7 +110,6 @@ def reachable_object_goal(cfg: SceneConfig, distance_m: float = 0.025,
                           robot: RobotModel | None = None) -> Goal:
     """Object goal ``distance_m`` along the free direction from the settled grasp."""
     robot = robot or load_robot(cfg)
-    eq = initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
-                             np.asarray(cfg.grasp.q_init_rad), np.asarray(cfg.object.pose_init))
+    eq, _ = _settled(cfg, robot)
     d = free_direction(cfg, robot)
     return Goal(object_pose=eq.object_pose + distance_m * d)
