@@ -71,7 +71,7 @@ def squeeze_direction(cfg: SceneConfig, robot: RobotModel | None = None
 
 
 def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None, *,
-                 overshoot: float = 2.5) -> Goal:
+                 overshoot: float = 2.5, min_tolerances: float = 3.0) -> Goal:
     """Joint goal ``q_init + s û`` along :func:`squeeze_direction`.
 
     ``s`` [rad] is where the linear prediction ``f_n + s (F_n û)`` puts the *weakest*
@@ -79,7 +79,9 @@ def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None, *,
     the goal is reachable only by crushing. The prediction ignores the geometric
     stiffness of the preload, which stiffens the enclosure: on the default scene
     (``s = 0.12`` rad) 62 and 135 N are predicted, the naive field reaches 100 and
-    166 N in 5 s while the disc moves 3.5 mm.
+    166 N in 5 s while the disc moves 3.5 mm. A stiff enclosure would put such a goal
+    within a joint tolerance of the start, so ``s`` is at least what moves the
+    largest joint by ``min_tolerances × service.goal_tolerance_q_rad``.
     Clipped into the joint limits less ``robot.position_margin_rad``.
     """
     robot = robot or load_robot(cfg)
@@ -87,6 +89,7 @@ def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None, *,
     u, rates = squeeze_direction(cfg, robot)
     fn = eq.forces_n[eq.forces_n[:, 0] > 0.0, 0]
     s = float(np.max((overshoot * cfg.grasp.force_max_n - fn) / rates))
+    s = max(s, min_tolerances * cfg.service.goal_tolerance_q_rad / float(np.abs(u).max()))
     margin = cfg.robot.position_margin_rad
     q = np.clip(np.asarray(cfg.grasp.q_init_rad, dtype=float) + s * u,
                 robot.q_min_rad + margin, robot.q_max_rad - margin)
@@ -99,7 +102,10 @@ def free_direction(cfg: SceneConfig, robot: RobotModel | None = None) -> np.ndar
     _, maps = _settled(cfg, robot)
     basis = kernel_basis(maps.F, tol=1e-6)
     if basis.shape[1] == 0:
-        raise ValueError("the grasp has no squeeze-free motion")
+        raise ModelError(f"the grasp has no squeeze-free motion (dim ker F = 0 with "
+                         f"{maps.F.shape[0] // 2} sticking contacts on {maps.F.shape[1]} "
+                         "joints): it can only roll or slide; `wamqp grasp --links` with "
+                         "fewer links gives one", field="grasp.q_init_rad")
     twist = maps.M @ basis[:, 0]
     scale = np.array([1.0, 1.0, cfg.object.radius_m])
     twist = twist / np.linalg.norm(twist * scale)
