@@ -21,8 +21,8 @@ initial springs (``f_t = 0``: the tangential springs start unstretched),
 - each ``i ∈ T`` penetrates ``δ_i(q) = δ_d = f_d / k_n`` [m]  (so ``f_n,i = f_d``);
 - the object is balanced, ``Σ_i k_n max(δ_i, 0) n_i + w_ext,xy = 0`` [N] (a disc's
   normal forces pass through its centre, so the torque row holds iff ``τ_ext = 0``);
-- every other candidate link keeps ``δ_j ≤ −c`` (clearance ``c`` [m]) and capsules on
-  different chains keep ``c`` from each other;
+- every other candidate link keeps ``δ_j ≤ −c`` (clearance ``c`` [m]); capsules on
+  different chains keep ``c`` from each other (checked on each solution);
 - within the URDF limits less ``robot.position_margin_rad``.
 
 These are the residuals of a bounded nonlinear least-squares problem
@@ -138,6 +138,9 @@ def grasp_report(cfg: SceneConfig, robot: RobotModel, q_ref_rad: np.ndarray) -> 
         if not lo <= fn[i] <= hi:
             problems.append(f"{robot.link_names[i]} presses {fn[i]:.3g} N, outside the force "
                             f"window [{lo}, {hi}] N")
+    moved = float(np.linalg.norm(eq.object_pose[:2] - np.asarray(cfg.object.pose_init[:2])))
+    if problems and moved > 0.1 * cfg.object.radius_m:
+        problems.append(f"the object settles {moved:.3g} m away from object.pose_init")
     return GraspReport(q_ref, eq, touching, eq.forces_n, eq.residual,
                        float(np.abs(balance).max()), cond, problems)
 
@@ -198,22 +201,29 @@ class _Residual:
 
     def __call__(self, q: np.ndarray) -> np.ndarray:
         self.evaluations += 1
-        kin, geo = self.geometry(q)
+        _, geo = self.geometry(q)
         d = geo.penetration_m
         fn = self.k_n * np.maximum(d, 0.0)
-        parts = [
+        return np.concatenate([
             (d[self.touch] - self.delta_d) / self.delta_d,
             (fn @ geo.normal + self.w_xy) / (self.k_n * self.delta_d),
             np.maximum(d[~self.touch] + self.clearance_m, 0.0) / self.delta_d,
-        ]
-        if self.pairs.size:
-            i, j = self.pairs[:, 0], self.pairs[:, 1]
-            gap = segment_segment_distance(kin.seg_a_m[i], kin.seg_b_m[i], kin.seg_a_m[j],
-                                           kin.seg_b_m[j]) - self.robot.radius_m[i] \
-                - self.robot.radius_m[j]
-            parts.append(np.maximum(self.clearance_m - gap, 0.0) / self.delta_d)
-        parts.append(self.reg_weight * (q - self.q_start))
-        return np.concatenate(parts)
+            self.reg_weight * (q - self.q_start),
+        ])
+
+    def arm_gap_m(self, q: np.ndarray) -> float:
+        """Smallest distance between capsules on different chains [m] (inf: one chain).
+
+        Checked on each solution rather than made a residual: it costs more than the
+        rest of the residual together and is rarely the active constraint.
+        """
+        if not self.pairs.size:
+            return float("inf")
+        kin = self.robot.kinematics(q)
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        d = segment_segment_distance(kin.seg_a_m[i], kin.seg_b_m[i], kin.seg_a_m[j],
+                                     kin.seg_b_m[j])
+        return float((d - self.robot.radius_m[i] - self.robot.radius_m[j]).min())
 
 
 def _joint_box(cfg: SceneConfig, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
@@ -316,6 +326,17 @@ def find_grasp(cfg: SceneConfig, robot: RobotModel | None = None,
         kin, geo = res.geometry(q)
         idx = np.nonzero(touch)[0]
         fn = cfg.contacts.normal_stiffness_n_per_m * np.maximum(geo.penetration_m, 0.0)
+        # A local minimum far from every target is rejected before the (costlier)
+        # equilibrium check: a preload off by more than half, or contacts elsewhere.
+        if np.abs(sol.fun[:-robot.n_joints]).max() > 0.5:
+            best_note = f"start {count}: least squares stopped at a local minimum"
+            log.debug("start %d: local minimum, cost %.3g", count, sol.cost)
+            continue
+        gap = res.arm_gap_m(q)
+        if gap < clearance_m:
+            best_note = f"start {count}: arms {gap * 1e3:.1f} mm apart"
+            log.debug("start %d: %s", count, best_note)
+            continue
         Jp = kin.point_jacobian(idx, geo.link_point_m[idx])
         # joint equation K_θ (q_ref − q) = Jᵀ f with f = (f_n, 0) per contact
         q_ref = q + np.einsum("ij,ijn->n", fn[idx, None] * geo.normal[idx], Jp) / kth
