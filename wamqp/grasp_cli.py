@@ -84,7 +84,7 @@ def _print(found: GraspSearch, names: list[str]) -> None:
     print(f"object pose (equilibrium) = [{', '.join(f'{v:.6f}' for v in eq.object_pose)}]")
     print(f"equilibrium residual = {rep.residual_n:.3g} N, |G f + w_ext| = "
           f"{rep.balance_n:.3g} N, cond(S H S) = {rep.h_condition:.3g} "
-          f"(limit {MAX_H_CONDITION:.0e})")
+          f"(limit {MAX_H_CONDITION:.0e}; cond(H) in SI units {rep.h_condition_si:.3g})")
     print(f"preload {found.preload_n} N, largest error {found.preload_error_n:.3g} N; "
           f"{found.starts} start(s), {found.evaluations} residual evaluations")
 

@@ -88,6 +88,9 @@ class GraspReport:
     balance_n: float  # ‖G f + w_ext‖_∞ at the equilibrium [N, N·m]
     h_condition: float  # cond(S H S)
     problems: list[str] = field(default_factory=list)
+    #: cond(H) in SI units (mixed N/m, N/rad, N·m/rad): what the controller's rank test
+    #: (``grasp_maps``, < 1e8) sees.
+    h_condition_si: float = float("inf")
 
     @property
     def ok(self) -> bool:
@@ -114,7 +117,7 @@ def grasp_report(cfg: SceneConfig, robot: RobotModel, q_ref_rad: np.ndarray) -> 
         return GraspReport(q_ref, None, touching, best.forces_n, best.residual, np.inf, np.inf,
                            [f"the object does not settle in static equilibrium ({why}; "
                             f"residual {best.residual:.3g} N after {best.iterations} "
-                            "iterations)"])
+                            "iterations)"], np.inf)
     fn = eq.forces_n[:, 0]
     touch_idx = np.nonzero(fn > 0)[0]
     touching = [robot.link_names[i] for i in touch_idx]
@@ -142,7 +145,7 @@ def grasp_report(cfg: SceneConfig, robot: RobotModel, q_ref_rad: np.ndarray) -> 
     if problems and moved > 0.1 * cfg.object.radius_m:
         problems.append(f"the object settles {moved:.3g} m away from object.pose_init")
     return GraspReport(q_ref, eq, touching, eq.forces_n, eq.residual,
-                       float(np.abs(balance).max()), cond, problems)
+                       float(np.abs(balance).max()), cond, problems, maps.h_condition)
 
 
 def check_initial_grasp(cfg: SceneConfig, source: str | None = None) -> None:
