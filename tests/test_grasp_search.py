@@ -133,7 +133,9 @@ def test_one_contact_fails_at_load() -> None:
     with pytest.raises(ConfigError) as err:
         _parse(data)
     assert err.value.field == "grasp.q_init_rad"
-    assert "1 touching contact(s)" in str(err.value) or "does not settle" in str(err.value)
+    # a_link3 alone pushes the disc away until it barely touches
+    assert "1 touching contact(s) (a_link3), need at least 2" in str(err.value)
+    assert "ill-conditioned" in str(err.value)
 
 
 def test_shipped_scenes_pass_the_check() -> None:
