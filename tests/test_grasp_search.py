@@ -143,3 +143,10 @@ def test_shipped_scenes_pass_the_check() -> None:
             (default_config_path().parent / "scenes").glob("*.toml"))]:
         if not path.name.endswith(".goal.toml"):
             load_config(path)
+
+
+def test_cli_bad_input_exits_2_naming_the_option(capsys) -> None:
+    assert grasp_main(["--max-starts", "0"]) == 2
+    assert "--max-starts" in capsys.readouterr().err
+    assert grasp_main(["--preload-n", "40"]) == 2
+    assert "--preload-n" in capsys.readouterr().err
