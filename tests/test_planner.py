@@ -1,8 +1,9 @@
 """Closed-loop RRT: per scene, the straight run fails and the planned run succeeds;
 stored edges re-simulate; impossible goals fail within their budget; seeds repeat.
 
-Runtime: three scenes planned once each at 25 Hz (≈ 2–5 s each on two cores), their
-executions and edge replays, one repeated plan, and two failures (≈ 2 s budget).
+Every budget here is an RRT iteration count (the scenes' ``budget_iterations``), never
+seconds: the verdicts are the same on a fast, a slow or a loaded machine. The planner's
+wall-time guard is left at its generous default and never decides a test.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ import os
 import platform
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +55,8 @@ _PLANS: dict[str, tuple[Scene, Plan]] = {}
 def _planned(path: Path) -> tuple[Scene, Plan]:
     if path.name not in _PLANS:
         sc = load_scene(path)
-        _PLANS[path.name] = (sc, plan(sc.cfg, sc.goal, sc.obstacles, budget_s=sc.budget_s,
+        _PLANS[path.name] = (sc, plan(sc.cfg, sc.goal, sc.obstacles,
+                                      budget_iterations=sc.budget_iterations,
                                       seed=sc.seed, options=sc.options))
     return _PLANS[path.name]
 
@@ -87,7 +88,7 @@ def test_direct_run_collides(path: Path) -> None:
 @pytest.mark.parametrize("path", SCENES, ids=[p.stem for p in SCENES])
 def test_planned_run_succeeds_with_clearance_and_forces(path: Path) -> None:
     sc, p = _planned(path)
-    assert p.plan_time_s <= sc.budget_s + 5.0  # budget bounds the search; shortcuts are few
+    assert 1 <= p.iterations <= sc.budget_iterations  # the budget bounds the search
     assert len(p.waypoints) >= 1
     final = p.waypoints[-1]
     assert np.array_equal(final.object_pose, sc.goal.object_pose)
@@ -146,7 +147,8 @@ import json, sys
 from wamqp.planner import plan
 from wamqp.planner.scenes import load_scene
 sc = load_scene(sys.argv[1])
-p = plan(sc.cfg, sc.goal, sc.obstacles, budget_s=30.0, seed=int(sys.argv[2]), options=sc.options)
+p = plan(sc.cfg, sc.goal, sc.obstacles, budget_iterations=sc.budget_iterations,
+         seed=int(sys.argv[2]), options=sc.options)
 print(json.dumps({"signature": p.signature(), "nodes": len(p.tree.nodes)}))
 """
 
@@ -186,13 +188,13 @@ def test_goal_inside_an_obstacle_fails_at_once() -> None:
     sc = load_scene(SCENES[0])
     xg = np.asarray(sc.goal.object_pose)
     blocker = DiscObstacle(xg[:2].copy(), 0.01)
-    t0 = time.perf_counter()
     with pytest.raises(PlanningError) as exc:
-        plan(sc.cfg, sc.goal, [*sc.obstacles, blocker], budget_s=3.0, seed=0,
-             options=sc.options)
-    assert time.perf_counter() - t0 < 3.0
-    assert str(exc.value).startswith("no jamming-free collision-free path found in")
+        plan(sc.cfg, sc.goal, [*sc.obstacles, blocker], budget_iterations=sc.budget_iterations,
+             seed=0, options=sc.options)
+    # "at once": before any search (no tree rides along), whatever the machine's speed
+    assert str(exc.value).startswith("no jamming-free collision-free path found in 0 iterations")
     assert "goal object pose" in str(exc.value)
+    assert not hasattr(exc.value, "tree")
 
 
 def _cage(sc: Scene, gap_m: float, r_m: float = 0.005) -> list[DiscObstacle]:
@@ -228,20 +230,49 @@ def test_walled_off_goal_fails_within_budget() -> None:
     start = start_from_robot_state(pcfg, robot, None)
     checker = StateChecker(pcfg, robot, cage, d_safe, start.forces_n[:, 0] >= 1.0)
     assert checker.check(start).ok
-    budget = 2.0
-    t0 = time.perf_counter()
+    budget = 25
     with pytest.raises(PlanningError) as exc:
-        plan(sc.cfg, sc.goal, cage, budget_s=budget, seed=0, options=sc.options)
-    elapsed = time.perf_counter() - t0
-    assert budget <= elapsed < budget + 3.0
-    assert str(exc.value).startswith("no jamming-free collision-free path found in")
+        plan(sc.cfg, sc.goal, cage, budget_iterations=budget, seed=0, options=sc.options)
+    # the whole iteration budget was spent, and the message says so (not the wall guard)
+    msg = str(exc.value)
+    assert msg.startswith(f"no jamming-free collision-free path found in {budget} iterations")
+    assert f"iteration budget {budget} used up" in msg and "rollouts" in msg and "wall" in msg
     tree = exc.value.tree  # type: ignore[attr-defined]
     assert tree.goal_index is None
+    assert tree.iterations == budget
+
+
+def test_wall_guard_is_reported_as_such() -> None:
+    """The outer wall-time guard stops a search and says it was the guard, not the budget."""
+    sc = load_scene(SCENES[0])
+    with pytest.raises(PlanningError) as exc:
+        plan(sc.cfg, sc.goal, sc.obstacles, budget_iterations=sc.budget_iterations, seed=0,
+             options=sc.options, wall_limit_s=1e-9)
+    assert "wall-time guard" in str(exc.value)
+    assert exc.value.tree.iterations < sc.budget_iterations  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"budget_iterations": 0}, "budget_iterations"),
+    ({"budget_iterations": 2.5}, "budget_iterations"),
+    ({"budget_iterations": True}, "budget_iterations"),
+    ({"wall_limit_s": 0.0}, "wall_limit_s"),
+    ({"wall_limit_s": float("nan")}, "wall_limit_s"),
+])
+def test_bad_budgets_name_the_argument(kwargs: dict, field: str) -> None:
+    sc = load_scene(SCENES[0])
+    with pytest.raises(ConfigError) as exc:
+        plan(sc.cfg, sc.goal, sc.obstacles, options=sc.options, **kwargs)
+    assert exc.value.field == field
+    with pytest.raises(ConfigError) as exc:
+        make_daemon_planner(sc.cfg, **kwargs)
+    assert exc.value.field == field
 
 
 def test_daemon_planner_hook_plans_from_a_measured_state() -> None:
     sc = load_scene(SCENES[0])
-    planner = make_daemon_planner(sc.cfg, budget_s=sc.budget_s, seed=0, options=sc.options)
+    planner = make_daemon_planner(sc.cfg, budget_iterations=sc.budget_iterations, seed=0,
+                                  options=sc.options)
     sim = QuasiStaticSim(planning_config(sc.cfg, sc.options.rate_hz))
     wps = planner(sim.measure(0.0), sc.goal, [o.to_dict() for o in sc.obstacles])
     assert wps and all(isinstance(w, Goal) for w in wps)
@@ -270,6 +301,20 @@ def test_scene_goal_file_errors_name_the_key(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as exc:
         load_scene(tmp_path / "s.toml")
     assert exc.value.field == "planner.foo"
+    # the old wall-time budget key is refused by name, and so are bad iteration budgets
+    for planner_table, key in [("budget_s = 5.0", "planner.budget_s"),
+                               ("budget_iterations = 0", "planner.budget_iterations"),
+                               ("budget_iterations = 10.5", "planner.budget_iterations"),
+                               ('budget_iterations = "400"', "planner.budget_iterations"),
+                               ("seed = -1", "planner.seed")]:
+        (tmp_path / "s.goal.toml").write_text(
+            f"[goal]\nobject = [0.0, 0.3, 0.0]\n[planner]\n{planner_table}\n")
+        with pytest.raises(ConfigError) as exc:
+            load_scene(tmp_path / "s.toml")
+        assert exc.value.field == key, planner_table
+    (tmp_path / "s.goal.toml").write_text(
+        "[goal]\nobject = [0.0, 0.3, 0.0]\n[planner]\nbudget_iterations = 17\n")
+    assert load_scene(tmp_path / "s.toml").budget_iterations == 17
     (tmp_path / "s.goal.toml").write_text('[goal]\nobject = [0.0, 0.3, 0.0]\n')
     bad = copy.copy(text) + '\n[[obstacles]]\nshape = "disc"\ncenter_m = [0.0, 0.0]\n'
     (tmp_path / "s.toml").write_text(bad)

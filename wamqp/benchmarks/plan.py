@@ -1,17 +1,20 @@
 """``wamqp bench plan``: the closed-loop RRT over seeds, per scene.
 
 For every scene in ``config/scenes`` (or ``--scene``), for seeds ``0 … N−1``: plan
-with the time budget (default 5 s), then execute the waypoints daemon-style (one
+with the iteration budget (default: the scene's ``budget_iterations``; wall time is
+only an outer guard, ``--wall-limit-s``), then execute the waypoints daemon-style (one
 controller, not reset between waypoints) on the planning model and record
 
 - success (planned *and* executed with clearance ≥ ``d_safe`` and forces in window),
-- plan time [s] (median, p95, max), tree size, rollouts,
+- RRT iterations used (median, p95, max) — machine-independent — and, separately,
+  the wall time of the plan [s] (median, p95, max) on this machine; tree size, rollouts,
 - object path length [m] of the executed run,
 - minimum clearance [mm] and maximum normal force [N] over the executed run;
 - with ``--check-rate-hz 500``: whether the same waypoints also execute with the
   controller and plant at that rate (the daemon's), and the clearance there.
 
-Targets (issue 4): ≥ 95 % success within 5 s, median plan time ≤ 1 s on 2 cores.
+Success depends only on the seeds and the iteration budget; the wall times depend on
+the machine and its load (the output names the host).
 ``--json FILE`` writes every run; a tqdm bar goes to stderr.
 """
 
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -29,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from wamqp.exceptions import PlanningError
-from wamqp.planner.plan import execute, plan
+from wamqp.planner.plan import DEFAULT_WALL_LIMIT_S, execute, plan
 from wamqp.planner.scenes import load_scene, scene_paths
 
 
@@ -41,6 +45,9 @@ class Run:
     seed: int
     planned: bool
     executed: bool
+    #: RRT iterations used (all of the budget when planning failed).
+    iterations: int
+    #: Wall time of the plan [s] (this machine, reported only).
     plan_time_s: float
     nodes: int
     rollouts: int
@@ -54,21 +61,26 @@ class Run:
     min_clearance_check_mm: float = float("nan")
 
 
-def run_one(path: Path, seed: int, budget_s: float, check_rate_hz: float | None = None) -> Run:
+def run_one(path: Path, seed: int, budget_iterations: int | None = None,
+            check_rate_hz: float | None = None,
+            wall_limit_s: float = DEFAULT_WALL_LIMIT_S) -> Run:
+    """Plan and execute one (scene, seed); ``budget_iterations`` None: the scene's."""
     sc = load_scene(path)
+    budget = sc.budget_iterations if budget_iterations is None else budget_iterations
     t0 = time.perf_counter()
     try:
-        p = plan(sc.cfg, sc.goal, sc.obstacles, budget_s=budget_s, seed=seed,
-                 options=sc.options)
+        p = plan(sc.cfg, sc.goal, sc.obstacles, budget_iterations=budget, seed=seed,
+                 options=sc.options, wall_limit_s=wall_limit_s)
     except PlanningError as err:
         tree = getattr(err, "tree", None)
-        return Run(sc.name, seed, False, False, time.perf_counter() - t0,
-                   len(tree.nodes) if tree else 0, 0, 0, float("nan"), float("nan"),
-                   float("nan"), str(err))
+        return Run(sc.name, seed, False, False, tree.iterations if tree else 0,
+                   time.perf_counter() - t0, len(tree.nodes) if tree else 0, 0, 0,
+                   float("nan"), float("nan"), float("nan"), str(err))
     ex = execute(p, p.waypoints)
     pose = np.asarray(ex.log.object_pose)
     length = float(np.linalg.norm(np.diff(pose[:, :2], axis=0), axis=1).sum())
-    run = Run(sc.name, seed, True, ex.succeeded, p.plan_time_s, len(p.tree.nodes), p.rollouts,
+    run = Run(sc.name, seed, True, ex.succeeded, p.iterations, p.plan_time_s, len(p.tree.nodes),
+              p.rollouts,
               len(p.waypoints), length, ex.min_clearance_m * 1e3, ex.log.max_normal_force_n,
               ex.reason)
     if check_rate_hz is not None:
@@ -82,8 +94,12 @@ def run_one(path: Path, seed: int, budget_s: float, check_rate_hz: float | None 
 
 def summarize(runs: list[Run]) -> dict[str, float]:
     t = np.array([r.plan_time_s for r in runs if r.planned])
+    it = np.array([r.iterations for r in runs if r.planned])
     ok = [r for r in runs if r.executed]
     return {
+        "iterations_median": float(np.median(it)) if it.size else float("nan"),
+        "iterations_p95": float(np.percentile(it, 95)) if it.size else float("nan"),
+        "iterations_max": float(it.max()) if it.size else float("nan"),
         "seeds": len(runs),
         "success_rate": len(ok) / max(1, len(runs)),
         "planned_rate": sum(r.planned for r in runs) / max(1, len(runs)),
@@ -102,11 +118,21 @@ def summarize(runs: list[Run]) -> dict[str, float]:
     }
 
 
+def _counts_and_times(name: str, s: dict[str, float]) -> str:
+    return (f"{name:<12} {100 * s['success_rate']:7.0f}% {s['iterations_median']:6.0f} "
+            f"{s['iterations_p95']:6.0f} {s['iterations_max']:6.0f} "
+            f"{s['plan_time_median_s']:7.2f}s {s['plan_time_p95_s']:7.2f}s "
+            f"{s['plan_time_max_s']:7.2f}s")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="wamqp bench plan", description=__doc__.split("\n")[0])
     ap.add_argument("--scene", action="append", help="scene file (repeatable; default: all)")
     ap.add_argument("--seeds", type=int, default=30, help="seeds per scene (default 30)")
-    ap.add_argument("--budget-s", type=float, default=5.0, help="planning budget [s]")
+    ap.add_argument("--budget-iterations", type=int, default=None, metavar="N",
+                    help="RRT iteration budget (default: each scene's budget_iterations)")
+    ap.add_argument("--wall-limit-s", type=float, default=DEFAULT_WALL_LIMIT_S, metavar="T",
+                    help=f"outer wall-time guard per plan [s] (default {DEFAULT_WALL_LIMIT_S:g})")
     ap.add_argument("--json", metavar="FILE", help="write every run and the summaries")
     ap.add_argument("--check-rate-hz", type=float, default=None, metavar="HZ",
                     help="also execute every plan at this controller rate (e.g. 500)")
@@ -117,19 +143,22 @@ def main(argv: list[str] | None = None) -> int:
     for path in paths:
         runs[path.stem] = []
         for seed in range(args.seeds):
-            runs[path.stem].append(run_one(path, seed, args.budget_s, args.check_rate_hz))
+            runs[path.stem].append(run_one(path, seed, args.budget_iterations,
+                                           args.check_rate_hz, args.wall_limit_s))
             bar.update()
     bar.close()
-    print(f"wamqp bench plan: {args.seeds} seeds per scene, budget {args.budget_s:g} s, "
-          f"{platform.node()} ({platform.machine()})")
-    print(f"{'scene':<12} {'success':>8} {'t_med':>7} {'t_p95':>7} {'t_max':>7} "
+    budget = "each scene's" if args.budget_iterations is None else str(args.budget_iterations)
+    print(f"wamqp bench plan: {args.seeds} seeds per scene, budget {budget} iterations "
+          f"(wall guard {args.wall_limit_s:g} s), {platform.node()} ({platform.machine()}, "
+          f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})")
+    print(f"{'scene':<12} {'success':>8} {'it_med':>6} {'it_p95':>6} {'it_max':>6} "
+          f"{'wall_med':>8} {'wall_p95':>8} {'wall_max':>8} "
           f"{'wps':>4} {'length':>8} {'min_cl':>7} {'max_f':>6}")
     summaries = {}
     for name, rs in runs.items():
         s = summarize(rs)
         summaries[name] = s
-        print(f"{name:<12} {100 * s['success_rate']:7.0f}% {s['plan_time_median_s']:6.2f}s "
-              f"{s['plan_time_p95_s']:6.2f}s {s['plan_time_max_s']:6.2f}s "
+        print(f"{_counts_and_times(name, s)} "
               f"{s['waypoints_median']:4.0f} {100 * s['path_length_median_m']:6.2f}cm "
               f"{s['min_clearance_mm']:5.2f}mm {s['max_force_n']:5.2f}N")
         if args.check_rate_hz is not None:
@@ -141,12 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     allr = [r for rs in runs.values() for r in rs]
     s = summarize(allr)
     summaries["all"] = s
-    print(f"{'all':<12} {100 * s['success_rate']:7.0f}% {s['plan_time_median_s']:6.2f}s "
-          f"{s['plan_time_p95_s']:6.2f}s {s['plan_time_max_s']:6.2f}s")
+    print(_counts_and_times("all", s))
     if args.json:
         Path(args.json).write_text(json.dumps(
             {"summaries": summaries, "runs": [asdict(r) for r in allr],
-             "budget_s": args.budget_s}, indent=1))
+             "budget_iterations": args.budget_iterations,
+             "wall_limit_s": args.wall_limit_s}, indent=1))
     return 0
 
 

@@ -23,11 +23,6 @@ from wamqp.model.robot import load_robot
 from wamqp.sim.rollout import rollout
 from wamqp.sim.runlog import RunLog
 
-#: Planning budget of the obstacle runs [s] (at least; the scene's own if larger). The
-#: planner's budget is wall time, and here it shares two cores with the other runs: with
-#: the scenes' 5 s a loaded machine made ``elbow_left`` fail after 5 RRT iterations.
-PLAN_BUDGET_S = 20.0
-
 #: Groups whose runs keep their time series (for the figures).
 KEEP_SERIES = ("squeeze", "reach")
 
@@ -166,7 +161,7 @@ def run_obstacle_case(case: Case) -> Result:
     if case.method == "planned":
         try:
             result = plan(scene.cfg, scene.goal, scene.obstacles,
-                          budget_s=max(scene.budget_s, PLAN_BUDGET_S), seed=scene.seed,
+                          budget_iterations=scene.budget_iterations, seed=scene.seed,
                           options=opt)
         except PlanningError as err:
             k = len(scene.cfg.contacts.links)

@@ -86,9 +86,9 @@ NOTES = """\
      open during the reach, and the squeeze runs up to 24.9 N without stalling.
 5. **Obstacle scenes**: every direct run violates `d_safe` within 0.25 s (an arm link
    sweeps into the obstacle); the planned runs reach the goal with several mm of
-   clearance and forces in the window (planning budget: see `PLAN_BUDGET_S` in
-   `wamqp/experiments/runner.py`). These run on the planner's quasi-static model
-   only; the planned waypoints have not been executed on MuJoCo.
+   clearance and forces in the window (planning budget: the scene's
+   `budget_iterations`, RRT iterations, so the same plan on any machine). These run on
+   the planner's quasi-static model only; the planned waypoints have not been executed on MuJoCo.
 """
 
 

@@ -1,6 +1,6 @@
 """Closed-loop sampling-based waypoint generator (DESIGN §6, docs/planner.md).
 
-``plan(cfg, goal, obstacles, budget_s, seed) -> Plan``; ``make_daemon_planner(cfg)``
+``plan(cfg, goal, obstacles, budget_iterations=…, seed=…) -> Plan``; ``make_daemon_planner(cfg)``
 is the daemon's planner hook.
 """
 

@@ -1,4 +1,4 @@
-"""``wamqp plan --scene FILE [--plot out.png] [--seed N] [--budget-s T] [--no-execute]``.
+"""``wamqp plan --scene FILE [--plot out.png] [--seed N] [--budget-iterations N] [--no-execute]``.
 
 Plans the scene's goal around its obstacles, prints the waypoints, executes them
 daemon-style on the planning model (one controller, quasi-static plant) and, with
@@ -7,6 +7,8 @@ each waypoint and at the end, the object at start and goal); right, a zoom on th
 object centre with the tree's edges, the chosen path, the executed path, and the
 ``d_safe`` contour of the object against each obstacle (the object centre must stay
 outside it; link clearances are checked too but have no such picture).
+The budget is in RRT iterations (the same seed plans the same on any machine); the
+wall time used is printed beside it, and ``--wall-limit-s`` is only an outer guard.
 Exit status: 0 planned (and executed), 1 planning failed, 2 bad input.
 """
 
@@ -21,7 +23,7 @@ import numpy as np
 
 from wamqp.exceptions import PlanningError, WamqpError
 from wamqp.planner.obstacles import Obstacle, disc_obstacle_distance
-from wamqp.planner.plan import Execution, Plan, execute, plan
+from wamqp.planner.plan import DEFAULT_WALL_LIMIT_S, Execution, Plan, execute, plan
 from wamqp.planner.rrt import Tree
 from wamqp.planner.scenes import Scene, load_scene
 
@@ -31,8 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", required=True, help="scene config (config/scenes/<name>.toml)")
     p.add_argument("--plot", metavar="PNG", help="write a plot of the tree and the path")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's)")
-    p.add_argument("--budget-s", type=float, default=None,
-                   help="planning time budget [s] (default: the scene's)")
+    p.add_argument("--budget-iterations", type=int, default=None, metavar="N",
+                   help="RRT iteration budget (default: the scene's budget_iterations)")
+    p.add_argument("--wall-limit-s", type=float, default=DEFAULT_WALL_LIMIT_S, metavar="T",
+                   help="outer wall-time guard [s] against a runaway search "
+                        f"(default {DEFAULT_WALL_LIMIT_S:g})")
     p.add_argument("--no-execute", action="store_true", help="plan only")
     return p
 
@@ -134,13 +139,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wamqp plan: {err}", file=sys.stderr)
         return 2
     seed = scene.seed if args.seed is None else args.seed
-    budget = scene.budget_s if args.budget_s is None else args.budget_s
+    budget = scene.budget_iterations if args.budget_iterations is None \
+        else args.budget_iterations
     result: Plan | None = None
     tree: Tree | None = None
     execution: Execution | None = None
     try:
-        result = plan(scene.cfg, scene.goal, scene.obstacles, budget_s=budget, seed=seed,
-                      options=scene.options)
+        result = plan(scene.cfg, scene.goal, scene.obstacles, budget_iterations=budget,
+                      seed=seed, options=scene.options, wall_limit_s=args.wall_limit_s)
         tree = result.tree
     except PlanningError as err:
         print(f"wamqp plan: {err}", file=sys.stderr)
@@ -152,14 +158,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except WamqpError as err:
         print(f"wamqp plan: {err}", file=sys.stderr)
         return 2
-    print(f"scene {scene.name}: planned in {result.plan_time_s:.2f} s "
-          f"(search {result.search_time_s:.2f} s, {len(tree.nodes)} nodes, "
-          f"{result.rollouts} rollouts, {result.ticks} ticks at {result.options.rate_hz:g} Hz)")
+    print(f"scene {scene.name}: planned in {result.iterations} of {budget} iterations, "
+          f"{len(tree.nodes)} nodes, {result.rollouts} rollouts, {result.ticks} ticks at "
+          f"{result.options.rate_hz:g} Hz; wall {result.plan_time_s:.2f} s "
+          f"(search {result.search_time_s:.2f} s)")
     for i, wp in enumerate(result.waypoints):
         x = np.asarray(wp.object_pose)
         print(f"  waypoint {i + 1}: object [{x[0]:+.4f}, {x[1]:+.4f}, {x[2]:+.4f}] "
               f"(tol {wp.tolerance_pos_m * 1e3:.1f} mm, {wp.tolerance_theta_rad:.3f} rad)")
-    title = f"{scene.name}: {len(result.waypoints)} waypoints, plan {result.plan_time_s:.2f} s"
+    title = (f"{scene.name}: {len(result.waypoints)} waypoints, "
+             f"{result.iterations} iterations ({result.plan_time_s:.2f} s)")
     if not args.no_execute:
         execution = execute(result, result.waypoints)
         status = "succeeded" if execution.succeeded else f"FAILED ({execution.reason})"

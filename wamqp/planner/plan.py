@@ -1,11 +1,13 @@
-"""``plan(cfg, goal, obstacles, budget_s, seed) -> Plan``: waypoints around obstacles.
+"""``plan(cfg, goal, obstacles, budget_iterations=…, seed=…) -> Plan``: waypoints around
+obstacles.
 
 Pipeline:
 
 1. validate the obstacles (:func:`~wamqp.planner.obstacles.parse_obstacles`), the goal
    (the controller's own checks) and the start state (clearance ≥ ``d_safe``);
    an object goal within ``d_safe`` of an obstacle fails at once;
-2. grow a closed-loop RRT (:mod:`wamqp.planner.rrt`) on the planning model
+2. grow a closed-loop RRT (:mod:`wamqp.planner.rrt`) for at most
+   ``budget_iterations`` iterations on the planning model
    (controller and plant at ``rate_hz``) with the inflated margin
    ``d_safe + plan_margin`` — the margin absorbs the small differences between a
    reset-per-edge rollout and the daemon's continuous controller;
@@ -19,6 +21,16 @@ Pipeline:
 
 :func:`execute` runs a waypoint list the way the daemon does (one controller, not
 reset between waypoints) and reports clearance and forces at every tick.
+
+**Budgets are counts, not seconds.** The search stops after ``budget_iterations``
+RRT iterations and the shortcut phase after ``shortcut_attempts`` runs, so the same
+seed gives the same plan (or the same failure) on a fast machine, a slow one, or a
+loaded one. Iterations rather than rollouts or ticks: they are the unit the search's
+random stream advances in (one sample per iteration), so a budget of ``N`` means "the
+first ``N`` samples of this seed", and each costs a bounded amount of work (at most
+three rollouts of ``edge_horizon_s``). ``wall_limit_s`` (default
+:data:`DEFAULT_WALL_LIMIT_S`) is only an outer guard against a runaway search; the
+wall time used is reported next to the counts, never instead of them.
 """
 
 from __future__ import annotations
@@ -35,7 +47,7 @@ import numpy as np
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
 from wamqp.control.types import Goal, RobotState
-from wamqp.exceptions import PlanningError
+from wamqp.exceptions import ConfigError, PlanningError
 from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.grasp import kernel_basis, sticking_maps_at
 from wamqp.model.robot import RobotModel, load_robot
@@ -50,6 +62,12 @@ from wamqp.planner.rollout import EdgeResult, EdgeRunner, planning_config
 from wamqp.planner.rrt import ClosedLoopRRT, Node, RRTOptions, Tree
 from wamqp.planner.validity import StateChecker
 from wamqp.sim.runlog import RunLog
+
+#: Default RRT iteration budget (docs/planner.md, "Benchmark": every test seed of every
+#: scene in config/scenes plans well within it).
+DEFAULT_BUDGET_ITERATIONS = 400
+#: Default outer wall-time guard [s]: only stops a runaway search, never sets the answer.
+DEFAULT_WALL_LIMIT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -101,6 +119,9 @@ class Plan:
     options: PlannerOptions
     planning_cfg: SceneConfig
     seed: int
+    #: RRT iterations used (the budget's unit).
+    iterations: int
+    #: Wall time of the whole plan and of the search alone [s] (reported, not budgeted).
     plan_time_s: float
     search_time_s: float
     rollouts: int
@@ -159,20 +180,35 @@ def squeeze_free_motion(cfg: SceneConfig, robot: RobotModel, state: Equilibrium
     return int(basis.shape[1]), float(twist[2] / twist[0]) if abs(twist[0]) > 1e-12 else 0.0
 
 
-def _failure(t0: float, why: str) -> PlanningError:
-    return PlanningError(
-        f"no jamming-free collision-free path found in {time.perf_counter() - t0:.1f} s: {why}")
+def _failure(why: str) -> PlanningError:
+    return PlanningError(f"no jamming-free collision-free path found in 0 iterations: {why}")
 
 
-def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obstacle],
-         budget_s: float = 5.0, seed: int = 0, start: Equilibrium | None = None,
-         options: PlannerOptions | None = None) -> Plan:
+def check_budget(budget_iterations: object, wall_limit_s: object) -> None:
+    """``ConfigError`` naming ``budget_iterations`` / ``wall_limit_s`` unless they are a
+    positive integer and a positive finite number of seconds."""
+    if isinstance(budget_iterations, bool) or not isinstance(budget_iterations, int) \
+            or budget_iterations < 1:
+        raise ConfigError(f"must be a positive integer (RRT iterations), got "
+                          f"{budget_iterations!r}", field="budget_iterations")
+    if isinstance(wall_limit_s, bool) or not isinstance(wall_limit_s, int | float) \
+            or not 0 < wall_limit_s < float("inf"):
+        raise ConfigError(f"must be a positive number of seconds, got {wall_limit_s!r}",
+                          field="wall_limit_s")
+
+
+def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obstacle], *,
+         budget_iterations: int = DEFAULT_BUDGET_ITERATIONS, seed: int = 0,
+         start: Equilibrium | None = None, options: PlannerOptions | None = None,
+         wall_limit_s: float = DEFAULT_WALL_LIMIT_S) -> Plan:
     """Plan waypoints from ``start`` (default: the initial grasp) to ``goal``.
 
-    Raises :class:`PlanningError` ("no jamming-free collision-free path found in T s")
-    when the budget runs out or the goal is blocked, and
+    Raises :class:`PlanningError` ("no jamming-free collision-free path found in N
+    iterations: …", with the rollouts and wall seconds used) when the iteration budget
+    (or the outer ``wall_limit_s`` guard) runs out or the goal is blocked, and
     :class:`~wamqp.exceptions.InvalidGoalError` / ``ConfigError`` for bad input.
     """
+    check_budget(budget_iterations, wall_limit_s)
     t0 = time.perf_counter()
     opt = options or PlannerOptions()
     obs_list: list[Obstacle] = [
@@ -187,7 +223,7 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     for i, ob in enumerate(obs_list):
         d = disc_obstacle_distance(goal_pose[:2], cfg.object.radius_m, ob)
         if d < opt.d_safe_m:
-            raise _failure(t0, f"the goal object pose is {d * 1e3:.1f} mm from obstacle {i} "
+            raise _failure(f"the goal object pose is {d * 1e3:.1f} mm from obstacle {i} "
                                f"(d_safe {opt.d_safe_m * 1e3:.1f} mm)")
     if start is None:
         start = start_from_robot_state(pcfg, robot, None)
@@ -195,7 +231,7 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     exec_checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m, grasp)
     v = exec_checker.check(start)
     if not v.ok:
-        raise _failure(t0, f"the start state is invalid ({v.reason})")
+        raise _failure(f"the start state is invalid ({v.reason})")
     checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m + opt.plan_margin_m, grasp)
     runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s)
     dim, slope = squeeze_free_motion(pcfg, robot, start)
@@ -203,7 +239,8 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     if rrt_opt.theta_mode == "auto":
         rrt_opt = dataclasses.replace(rrt_opt, theta_mode="rolling" if dim <= 1 else "box")
     rrt = ClosedLoopRRT(runner, rrt_opt, slope)
-    tree = rrt.search(start, goal, budget_s, seed, t_start=t0)
+    tree = rrt.search(start, goal, budget_iterations=budget_iterations, seed=seed,
+                      wall_limit_s=wall_limit_s, t_start=t0)
     t_search = time.perf_counter() - t0
     assert tree.goal_index is not None
     path = tree.path(tree.goal_index)
@@ -211,7 +248,7 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     return Plan(
         waypoints=[s.goal for s in segments], segments=segments, tree=tree, start=start,
         obstacles=obs_list, options=opt, planning_cfg=pcfg, seed=seed,
-        plan_time_s=time.perf_counter() - t0, search_time_s=t_search,
+        iterations=tree.iterations, plan_time_s=time.perf_counter() - t0, search_time_s=t_search,
         rollouts=runner.rollouts, ticks=runner.ticks,
     )
 
@@ -351,20 +388,27 @@ def execute(plan_or_cfg: Plan | SceneConfig, waypoints: Sequence[Goal],
     return Execution(True, "", log, np.asarray(clear), len(waypoints), cur)
 
 
-def make_daemon_planner(cfg: SceneConfig, budget_s: float = 5.0, seed: int = 0,
-                        options: PlannerOptions | None = None
+def make_daemon_planner(cfg: SceneConfig, *,
+                        budget_iterations: int = DEFAULT_BUDGET_ITERATIONS, seed: int = 0,
+                        options: PlannerOptions | None = None,
+                        wall_limit_s: float = DEFAULT_WALL_LIMIT_S
                         ) -> Callable[[RobotState | None, Goal, list[dict[str, Any]]], list[Goal]]:
     """The daemon's planner hook (:data:`wamqp.service.daemon.Planner`).
 
     ``planner(start_state, final_goal, obstacles) -> waypoints``: plans from the last
-    measured state (or the initial grasp) and returns the waypoint goals.
+    measured state (or the initial grasp) and returns the waypoint goals. The budget
+    is in RRT iterations, so a goal gets the same answer on a loaded daemon host as on
+    an idle one; ``wall_limit_s`` only guards against a runaway search (keep it below
+    the daemon's worker timeout).
     """
+    check_budget(budget_iterations, wall_limit_s)
+
     def planner(start_state: RobotState | None, goal: Goal,
                 obstacles: list[dict[str, Any]]) -> list[Goal]:
         opt = options or PlannerOptions()
         pcfg = planning_config(cfg, opt.rate_hz)
         start = start_from_robot_state(pcfg, load_robot(pcfg), start_state)
-        return plan(cfg, goal, obstacles, budget_s=budget_s, seed=seed, start=start,
-                    options=opt).waypoints
+        return plan(cfg, goal, obstacles, budget_iterations=budget_iterations, seed=seed,
+                    start=start, options=opt, wall_limit_s=wall_limit_s).waypoints
 
     return planner

@@ -26,10 +26,11 @@ its edges closed-loop controller runs (:mod:`wamqp.planner.rollout`). One iterat
    identically from its node.
 
 The search ends when an edge whose waypoint is the final goal is reached, or fails
-with :class:`~wamqp.exceptions.PlanningError` when the time budget runs out. The
-random stream comes from ``numpy.random.default_rng(seed)`` and every rollout is
-deterministic, so a search that finishes within its budget returns the same tree for
-the same seed on any machine.
+with :class:`~wamqp.exceptions.PlanningError` when the iteration budget runs out. The
+random stream comes from ``numpy.random.default_rng(seed)``, every rollout is
+deterministic and the budget counts iterations, not seconds, so the same seed returns
+the same tree (or the same failure) on any machine; a wall-time limit is only an outer
+guard against a runaway search.
 """
 
 from __future__ import annotations
@@ -65,7 +66,6 @@ class RRTOptions:
     #: ``"auto"``: rolling when ``dim ker F ≤ 1`` at the start, else box.
     theta_mode: str = "auto"
     sample_theta_margin_rad: float = 0.15
-    max_iterations: int = 10_000
 
 
 @dataclass
@@ -162,9 +162,15 @@ class ClosedLoopRRT:
                 return res2, wp
         return None, target
 
-    def search(self, start: Equilibrium, goal: Goal, budget_s: float, seed: int,
-               t_start: float | None = None) -> Tree:
-        """Grow the tree from ``start`` until ``goal`` is reached (module docstring)."""
+    def search(self, start: Equilibrium, goal: Goal, *, budget_iterations: int, seed: int,
+               wall_limit_s: float, t_start: float | None = None) -> Tree:
+        """Grow the tree from ``start`` until ``goal`` is reached (module docstring).
+
+        The budget is ``budget_iterations`` iterations (one sample, one extension of at
+        most three rollouts of ``edge_horizon_s`` each): the same seed gives the same
+        tree on a fast or a slow machine. ``wall_limit_s`` is only an outer guard
+        against a runaway search; hitting it is reported as such.
+        """
         t0 = time.perf_counter() if t_start is None else t_start
         rng = np.random.default_rng(seed)
         o = self.opt
@@ -174,8 +180,10 @@ class ClosedLoopRRT:
                           min_clearance_m=self.runner.checker.clearance_of(start).min_m,
                           max_force_n=float(start.forces_n[:, 0].max()))])
         x0 = start.object_pose.copy()
-        for it in range(o.max_iterations):
-            if time.perf_counter() - t0 > budget_s:
+        stopped_by = f"iteration budget {budget_iterations} used up"
+        for it in range(budget_iterations):
+            if time.perf_counter() - t0 > wall_limit_s:
+                stopped_by = f"wall-time guard {wall_limit_s:g} s reached"
                 break
             tree.iterations = it + 1
             to_goal = rng.random() < o.goal_bias
@@ -211,9 +219,9 @@ class ClosedLoopRRT:
             if wp is goal:
                 tree.goal_index = node.index
                 return tree
-        elapsed = time.perf_counter() - t0
         err = PlanningError(
-            f"no jamming-free collision-free path found in {elapsed:.1f} s "
-            f"({tree.iterations} iterations, {len(tree.nodes)} nodes, budget {budget_s:g} s)")
+            f"no jamming-free collision-free path found in {tree.iterations} iterations: "
+            f"{stopped_by} ({len(tree.nodes)} nodes, {self.runner.rollouts} rollouts, "
+            f"wall {time.perf_counter() - t0:.1f} s)")
         err.tree = tree  # type: ignore[attr-defined]  # for plots of failed searches
         raise err

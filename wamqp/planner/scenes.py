@@ -14,7 +14,7 @@ planner settings live in ``config/scenes/<name>.goal.toml``::
 
     [planner]                            # optional: PlannerOptions fields
     d_safe_m = 0.002
-    budget_s = 5.0                       # default time budget of `wamqp plan`
+    budget_iterations = 400              # RRT iterations of `wamqp plan` (not seconds)
     seed = 0
     [planner.rrt]                        # optional: RRTOptions fields
     step_m = 0.012
@@ -34,7 +34,7 @@ from wamqp.config import SceneConfig, load_config
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
 from wamqp.planner.obstacles import Obstacle, parse_obstacles
-from wamqp.planner.plan import PlannerOptions
+from wamqp.planner.plan import DEFAULT_BUDGET_ITERATIONS, PlannerOptions, check_budget
 from wamqp.planner.rrt import RRTOptions
 
 
@@ -48,7 +48,7 @@ class Scene:
     goal: Goal
     obstacles: list[Obstacle]
     options: PlannerOptions
-    budget_s: float
+    budget_iterations: int
     seed: int
 
 
@@ -118,8 +118,19 @@ def load_scene(path: str | Path) -> Scene:
     goal = Goal(object_pose=_vector(g["object"], 3, "goal.object"),
                 q_rad=_vector(g["q"], None, "goal.q") if "q" in g else None, **tol)
     pl = dict(data.get("planner", {}))
-    budget_s = float(pl.pop("budget_s", 5.0))
-    seed = int(pl.pop("seed", 0))
+    if "budget_s" in pl:
+        raise ConfigError("no longer supported: the planner's budget is counted in RRT "
+                          "iterations so that its answer does not depend on the machine's "
+                          "speed; use budget_iterations = N", field="planner.budget_s")
+    budget_iterations = pl.pop("budget_iterations", DEFAULT_BUDGET_ITERATIONS)
+    try:
+        check_budget(budget_iterations, 1.0)
+    except ConfigError as err:
+        raise ConfigError(f"must be a positive integer (RRT iterations), got "
+                          f"{budget_iterations!r}", field="planner.budget_iterations") from err
+    seed = pl.pop("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"must be a non-negative integer, got {seed!r}", field="planner.seed")
     rrt = dict(pl.pop("rrt", {}))
     for k in pl:
         if k not in _fields(PlannerOptions) or k == "rrt":
@@ -129,4 +140,4 @@ def load_scene(path: str | Path) -> Scene:
             raise ConfigError("unknown key", field=f"planner.rrt.{k}")
     options = PlannerOptions(**pl, rrt=RRTOptions(**rrt))
     name = path.stem
-    return Scene(name, path, cfg, goal, obstacles, options, budget_s, seed)
+    return Scene(name, path, cfg, goal, obstacles, options, budget_iterations, seed)
