@@ -1,21 +1,21 @@
-"""Shared helpers of the service tests: child processes and a daemon/bridge rig.
+"""Shared helpers of the service tests: waits for events, and a daemon/bridge rig.
 
 Every process is started by a test on a fresh TCP port on 127.0.0.1 (multicast
-scouting off) and stopped by its own handle; every wait is bounded.
+scouting off, :mod:`wamqp.service.launch`) and stopped by its own handle. Every wait is
+for the event the test needs (:func:`wait_for`), with a generous timeout that only
+bounds a failure — never a guessed sleep — so a slow or loaded machine changes how
+long the suite takes, not its verdict.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import os
-import signal
-import socket
-import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import zenoh
 
@@ -23,54 +23,43 @@ from wamqp import scenarios
 from wamqp.config import default_config_path, load_config
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
+from wamqp.service.launch import Child, free_loopback_port
 
 CFG = load_config(default_config_path())
 KEYS = wire.Keys(CFG.robot.name)
 PY = sys.executable
-#: Generous freshness limit so a loaded CI machine does not see spurious bridge losses.
+#: Freshness limit of the rig's daemon [s]. Tests that must not see a bridge loss on a
+#: loaded machine pass a longer one; tests of the loss itself wait for its event.
 STATE_TIMEOUT_S = 0.5
+#: Default bound of a wait for an event [s]: long enough for a loaded 2-core machine,
+#: only reached when the event does not come (then the test fails saying what it awaited).
+WAIT_S = 60.0
+
+free_port = free_loopback_port
+Proc = Child
+
+T = TypeVar("T")
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def wait_for(predicate: Callable[[], T], *, timeout_s: float = WAIT_S, what: str,
+             poll_s: float = 0.02, on_retry: Callable[[], None] | None = None) -> T:
+    """Poll ``predicate()`` until it returns something truthy; return that value.
 
-
-class Proc:
-    """A child process started (and stopped) by the test, output to a log file."""
-
-    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
-        self.name = name
-        self.log_path = log_dir / f"{name}-{time.monotonic_ns()}.log"
-        self._log = self.log_path.open("wb")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.popen = subprocess.Popen([PY, "-m", "wamqp.cli", *args], stdout=self._log,
-                                      stderr=subprocess.STDOUT, env=env)
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def kill(self) -> None:
-        """SIGKILL: a crash, no shutdown path."""
-        if self.alive():
-            self.popen.kill()
-        self.popen.wait(timeout=10)
-
-    def stop(self, timeout_s: float = 10.0) -> int:
-        """SIGINT and wait for a clean exit (SIGKILL after ``timeout_s``)."""
-        if self.alive():
-            self.popen.send_signal(signal.SIGINT)
-            try:
-                self.popen.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(timeout=10)
-        self._log.close()
-        return int(self.popen.returncode)
+    ``what`` names the awaited event in the ``AssertionError`` raised after
+    ``timeout_s`` (a bound for failures, not a guess of how long success takes).
+    ``on_retry`` runs before every poll (e.g. re-send a sample a late subscription or
+    a superseding stream may have missed).
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if on_retry is not None:
+            on_retry()
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(poll_s)
 
 
 class Rig:
@@ -80,27 +69,27 @@ class Rig:
         self.log_dir = log_dir
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.procs: list[Proc] = []
+        self.procs: list[Child] = []
         self.session: zenoh.Session | None = None
-        self.daemon: Proc | None = None
-        self.bridge: Proc | None = None
+        self.daemon: Child | None = None
+        self.bridge: Child | None = None
 
     # processes
-    def start_daemon(self, *extra: str) -> Proc:
+    def start_daemon(self, *extra: str) -> Child:
         self.daemon = self._start("daemon", [
             "daemon", "--listen", self.endpoint, "--state-timeout", str(STATE_TIMEOUT_S),
             *extra])
         return self.daemon
 
-    def start_bridge(self, *extra: str, lockstep: bool = True) -> Proc:
+    def start_bridge(self, *extra: str, lockstep: bool = True) -> Child:
         args = ["sim", "--connect", self.endpoint, *extra]
         if lockstep:
             args.append("--lockstep")
         self.bridge = self._start("bridge", args)
         return self.bridge
 
-    def _start(self, name: str, args: list[str]) -> Proc:
-        p = Proc(name, args, self.log_dir)
+    def _start(self, name: str, args: list[str]) -> Child:
+        p = Child(args, self.log_dir / f"{name}-{time.monotonic_ns()}.log", name)
         self.procs.append(p)
         return p
 
@@ -115,7 +104,7 @@ class Rig:
             p.stop()
 
     # queries
-    def query(self, key: str, payload: bytes | None, timeout_s: float = 10.0) -> tuple[bool, dict]:
+    def query(self, key: str, payload: bytes | None, timeout_s: float = 30.0) -> tuple[bool, dict]:
         assert self.session is not None
         kw: dict = {"timeout": timeout_s}
         if payload is not None:
@@ -135,23 +124,27 @@ class Rig:
         assert ok, data
         return wire.StatusMsg.model_validate(data)
 
-    def wait_status(self, pred: Callable[[wire.StatusMsg], bool], timeout_s: float,
+    def wait_status(self, pred: Callable[[wire.StatusMsg], bool], timeout_s: float = WAIT_S,
                     goal_id: str | None = None, what: str = "") -> wire.StatusMsg:
-        deadline = time.monotonic() + timeout_s
-        last = None
-        while time.monotonic() < deadline:
-            with contextlib.suppress(AssertionError):
-                last = self.status(goal_id)
-                if pred(last):
-                    return last
-            time.sleep(0.1)
-        raise AssertionError(f"timed out waiting for {what}: last status {last}")
+        last: list[wire.StatusMsg] = []
 
-    def wait_ready(self, timeout_s: float = 60.0) -> wire.StatusMsg:
+        def poll() -> wire.StatusMsg | None:
+            with contextlib.suppress(AssertionError):
+                st = self.status(goal_id)
+                last[:] = [st]
+                return st if pred(st) else None
+            return None
+
+        try:
+            return wait_for(poll, timeout_s=timeout_s, what=what, poll_s=0.1)
+        except AssertionError as err:
+            raise AssertionError(f"{err}: last status {last[0] if last else None}") from None
+
+    def wait_ready(self, timeout_s: float = WAIT_S) -> wire.StatusMsg:
         return self.wait_status(lambda s: s.bridge is wire.BridgeHealth.ALIVE, timeout_s,
                                 what="daemon up and bridge alive")
 
-    def wait_terminal(self, goal_id: str, timeout_s: float) -> wire.StatusMsg:
+    def wait_terminal(self, goal_id: str, timeout_s: float = WAIT_S) -> wire.StatusMsg:
         return self.wait_status(lambda s: s.state.terminal, timeout_s, goal_id,
                                 what=f"goal {goal_id} to end")
 

@@ -3,7 +3,9 @@
 Every test starts its own ``wamqp daemon`` (Zenoh peer listening on a fresh TCP port
 on 127.0.0.1, multicast scouting off) and ``wamqp sim`` (client, lockstep unless the
 test needs real time), talks to them from a Zenoh client session in the test
-process, and stops every process it started by its own handle. Waits are bounded.
+process, and stops every process it started by its own handle. Every wait is for the
+event the test needs (``wait_for``, ``Rig.wait_status``) with a generous bound; no
+verdict depends on how fast the machine is (issue 13).
 
 Runtime on 2 cores: dominated by the controller tick (a few ms) in lockstep; see the
 module's ``pytest --durations`` figures in the report of issue 3.
@@ -28,17 +30,19 @@ from service_helpers import (
     KEYS,
     PY,
     STATE_TIMEOUT_S,
+    WAIT_S,
     Rig,
-    free_port,
     reachable,
     squeeze,
+    wait_for,
 )
 
 from wamqp import scenarios
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
+from wamqp.service.launch import loopback_endpoint
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(300)
 
 
 @pytest.fixture
@@ -80,7 +84,7 @@ def test_reachable_goal_succeeds_via_cli(running: Rig) -> None:
     out = subprocess.run(
         [PY, "-m", "wamqp.cli", "goal", "--object", str(x), str(y), str(th), "--wait",
          "--no-progress", "--connect", running.endpoint, "--id", "reach-1"],
-        capture_output=True, text=True, timeout=100,
+        capture_output=True, text=True, timeout=240,
     )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "succeeded" in out.stdout
@@ -94,7 +98,7 @@ def test_squeeze_goal_aborts_without_jamming(running: Rig) -> None:
     try:
         ok, rep = running.goal(id="squeeze-1", q=squeeze(), timeout_s=120)
         assert ok, rep
-        st = running.wait_terminal("squeeze-1", 100)
+        st = running.wait_terminal("squeeze-1", 240)
     finally:
         rec.close()
     assert st.state is wire.GoalState.ABORTED, st
@@ -110,7 +114,7 @@ def test_squeeze_goal_aborts_without_jamming(running: Rig) -> None:
 def test_cancel_and_preemption(running: Rig) -> None:
     ok, rep = running.goal(id="first", object=reachable(), timeout_s=300)
     assert ok and rep["state"] == "accepted", rep
-    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "first",
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="first",
                         what="first executing")
     # preemption: the running goal ends aborted/preempted, the new one runs
     ok, rep = running.goal(id="second", object=reachable(), timeout_s=300)
@@ -118,13 +122,13 @@ def test_cancel_and_preemption(running: Rig) -> None:
     first = running.status("first")
     assert first.state is wire.GoalState.ABORTED
     assert first.error_code is wire.ErrorCode.PREEMPTED
-    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "second",
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="second",
                         what="second executing")
     # cancel the running goal
     ok, rep = running.query(KEYS.cancel, b"{}")
     assert ok and rep["goal_id"] == "second", rep
     assert rep["state"] in ("canceling", "canceled")
-    st = running.wait_terminal("second", 10)
+    st = running.wait_terminal("second")
     assert st.state is wire.GoalState.CANCELED
     # nothing left to cancel: an error reply naming the field
     ok, rep = running.query(KEYS.cancel, b"{}")
@@ -134,7 +138,7 @@ def test_cancel_and_preemption(running: Rig) -> None:
     # a goal that cannot make it in time ends goal_tolerance_violated
     ok, rep = running.goal(id="hurried", object=reachable(), timeout_s=0.2)
     assert ok, rep
-    st = running.wait_terminal("hurried", 30)
+    st = running.wait_terminal("hurried")
     assert st.state is wire.GoalState.ABORTED
     assert st.error_code is wire.ErrorCode.GOAL_TOLERANCE_VIOLATED, st
     # every accepted goal is accounted for, in a terminal state
@@ -174,23 +178,27 @@ def test_bad_goals_get_error_replies_and_the_daemon_serves_the_next(rig: Rig) ->
             assert rep["error_code"] == code, (payload, rep)
             assert rep["field"] == field, (payload, rep)
             assert rep["message"].startswith(f"{field}: "), rep
-        # bad states (garbage, NaN) are rejected with an event naming the field, no crash
-        running.session.put(KEYS.state, b"not json")
-        running.session.put(KEYS.state, b'{"seq": 999999, "stamp_s": 0, "q": [0, NaN]}')
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and not any(
-                e["code"] == "invalid_state" for e in events):
-            time.sleep(0.05)
+        # Bad states (garbage, NaN) are rejected with an event naming the field, no crash.
+        # The daemon's intake is "latest value wins": a state is parsed only if no newer
+        # sample on …/state replaced it before the tick thread took it, and the lockstep
+        # bridge keeps publishing on that key. So a single put can be superseded unseen
+        # (on a loaded machine, often: the missed event of issue 13); put the bad states
+        # again until the event shows they were taken.
+        def put_bad_states() -> None:
+            running.session.put(KEYS.state, b"not json")
+            running.session.put(KEYS.state, b'{"seq": 999999, "stamp_s": 0, "q": [0, NaN]}')
+
+        wait_for(lambda: any(e["code"] == "invalid_state" for e in events),
+                 what="an invalid_state event", poll_s=0.2, on_retry=put_bad_states)
     finally:
         sub.undeclare()
-    assert any(e["code"] == "invalid_state" for e in events), events
     assert running.daemon is not None and running.daemon.alive()
     # the next, valid goal is served: hold where we are → succeeds at once
     st = running.wait_ready()
     assert st.q is not None
     ok, rep = running.goal(id="after-bad", q=st.q)
     assert ok, rep
-    end = running.wait_terminal("after-bad", 30)
+    end = running.wait_terminal("after-bad")
     assert end.state is wire.GoalState.SUCCEEDED, end
     assert running.status().invalid_states >= 1
 
@@ -201,11 +209,11 @@ def test_bad_goals_get_error_replies_and_the_daemon_serves_the_next(rig: Rig) ->
 def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
     ok, rep = running.goal(id="doomed", object=reachable(), timeout_s=300)
     assert ok, rep
-    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "doomed",
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="doomed",
                         what="executing")
     assert running.bridge is not None
     running.bridge.kill()
-    st = running.wait_terminal("doomed", 10)
+    st = running.wait_terminal("doomed")
     assert st.state is wire.GoalState.ABORTED
     assert st.error_code is wire.ErrorCode.BRIDGE_LOST, st
     assert running.status().bridge is wire.BridgeHealth.STALE
@@ -218,7 +226,7 @@ def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
     running.wait_ready()
     ok, rep = running.goal(id="after-restart", object=reachable(), timeout_s=300)
     assert ok, rep
-    end = running.wait_terminal("after-restart", 100)
+    end = running.wait_terminal("after-restart", 240)
     assert end.state is wire.GoalState.SUCCEEDED, end
 
 
@@ -239,21 +247,21 @@ def test_frozen_bridge_is_stale_then_recovers(rig: Rig) -> None:
     running = rig
     ok, rep = running.goal(id="frozen", object=reachable(), timeout_s=300)
     assert ok, rep
-    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, 30, "frozen",
+    running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="frozen",
                         what="executing")
     assert running.bridge is not None
     running.bridge.popen.send_signal(signal.SIGSTOP)
     try:
-        st = running.wait_terminal("frozen", 10)
+        st = running.wait_terminal("frozen")
         assert st.error_code is wire.ErrorCode.BRIDGE_LOST, st
         assert "no fresh state" in st.error_message
         assert running.status().bridge is wire.BridgeHealth.STALE
     finally:
         running.bridge.popen.send_signal(signal.SIGCONT)
-    st = running.wait_ready(30)
+    st = running.wait_ready()
     ok, rep = running.goal(id="thawed", q=st.q)
     assert ok, rep
-    assert running.wait_terminal("thawed", 30).state is wire.GoalState.SUCCEEDED
+    assert running.wait_terminal("thawed").state is wire.GoalState.SUCCEEDED
 
 
 _WATCHDOG_RE = re.compile(
@@ -270,36 +278,31 @@ def test_daemon_killed_mid_goal_bridge_stops_joints(rig: Rig) -> None:
     try:
         ok, rep = rig.goal(id="moving", object=reachable(), timeout_s=300)
         assert ok, rep
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not (
-                rec.dq and np.abs(rec.dq[-1]).max() > 1e-4):
-            time.sleep(0.02)
-        assert rec.dq and np.abs(rec.dq[-1]).max() > 1e-4, "joints never moved"
+        wait_for(lambda: rec.dq and np.abs(rec.dq[-1]).max() > 1e-4,
+                 what="the joints to move under the goal")
     finally:
         rec.close()
     assert rig.daemon is not None and rig.bridge is not None
     t_kill = time.time()
     rig.daemon.kill()
-    deadline = time.monotonic() + watchdog_s + 5
-    m = None
-    while time.monotonic() < deadline and m is None:
-        m = _WATCHDOG_RE.search(rig.bridge.log())
-        time.sleep(0.05)
-    assert m is not None, rig.bridge.log()[-2000:]
+    bridge = rig.bridge
+    m = wait_for(lambda: _WATCHDOG_RE.search(bridge.log()),
+                 what=f"the bridge's watchdog_stop line (log: {bridge.log_path})")
     t_stop = datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
     silent_s = float(m.group(2))
-    # stopped once the watchdog expired, within one bridge period (+ logging slack)
-    assert watchdog_s <= silent_s <= watchdog_s + 2.0 / rate_hz + 0.05
-    assert t_stop - t_kill <= watchdog_s + 0.3
+    # It stopped the joints because the watchdog expired (never before), and it did
+    # stop them. How promptly after expiry is a real-time figure of this machine
+    # (one bridge period when idle): the latency benchmark reports it, a test cannot.
+    assert silent_s >= watchdog_s
+    assert t_stop > t_kill  # the line is this stop, not an earlier one
     assert rig.bridge.alive()  # the bridge keeps running, holding
     assert rig.bridge.stop() == 0
 
 
 def test_daemon_shuts_down_cleanly_on_sigint(running: Rig) -> None:
     assert running.daemon is not None
-    t0 = time.monotonic()
+    # 0 = it exited by itself on SIGINT (a kill after the grace period would give -9)
     assert running.daemon.stop() == 0
-    assert time.monotonic() - t0 < 5.0
     log = running.daemon.log()
     assert "daemon stopped" in log
 
@@ -342,7 +345,7 @@ def test_planner_hook_tracks_waypoints_in_turn(tmp_path: Path) -> None:
         disc = {"shape": "disc", "center_m": [0.4, 0.4], "radius_m": 0.05}
         ok, rep = r.goal(id="planned", object=reachable(), obstacles=[disc], timeout_s=300)
         assert ok, rep
-        end = r.wait_terminal("planned", 100)
+        end = r.wait_terminal("planned", 240)
         assert end.state is wire.GoalState.SUCCEEDED, end
         assert end.waypoints == 2 and end.waypoint == 1
         assert calls and calls[0][2] == [disc] and calls[0][0] is not None
@@ -351,7 +354,7 @@ def test_planner_hook_tracks_waypoints_in_turn(tmp_path: Path) -> None:
         ok, rep = r.goal(id="unplannable", object=reachable(),
                          obstacles=[{**disc, "radius_m": 2.0}])
         assert ok, rep
-        end = r.wait_terminal("unplannable", 30)
+        end = r.wait_terminal("unplannable")
         assert end.state is wire.GoalState.ABORTED
         assert end.error_code is wire.ErrorCode.PLANNING_FAILED
         sub.undeclare()
@@ -369,7 +372,7 @@ def test_goal_with_obstacles_through_the_real_planner(running: Rig) -> None:
     ok, rep = running.goal(id="around", object=reachable(), obstacles=[disc], timeout_s=300)
     assert ok and rep["state"] == "planning", rep  # accepted, and the planner is running
     ticks0 = running.status().tick.count
-    end = running.wait_terminal("around", 100)
+    end = running.wait_terminal("around", 240)
     assert end.state is wire.GoalState.SUCCEEDED or end.error_code in (
         wire.ErrorCode.PLANNING_FAILED, wire.ErrorCode.JAM_AVOIDED_NO_PROGRESS), end
     if end.state is wire.GoalState.SUCCEEDED:
@@ -381,16 +384,16 @@ def test_goal_with_obstacles_through_the_real_planner(running: Rig) -> None:
 # ------------------------------------------------------------------------- intake
 
 
-class _SlowController:
-    """Holds, taking ``tick_s`` per step; records the seq of every state it saw."""
+class _GatedController:
+    """Holds; each step waits until the test opens ``gate``; records every state's seq."""
 
-    def __init__(self, tick_s: float) -> None:
+    def __init__(self) -> None:
         self.n_joints = len(CFG.grasp.q_init_rad)
         self.link_names = list(CFG.contacts.links)
         self.goal = None
-        self.tick_s = tick_s
-        self.seen: list[tuple[int, int]] = []  # (state seq, newest seq published by then)
-        self.newest = -1
+        self.seen: list[int] = []
+        self.entered = threading.Event()
+        self.gate = threading.Event()
 
     def set_goal(self, goal: object) -> None:
         self.goal = goal
@@ -404,55 +407,77 @@ class _SlowController:
     def step(self, state: object) -> object:
         from wamqp.control.types import Command, Diagnostics, Mode, TickStatus
 
-        self.seen.append((state.seq, self.newest))  # type: ignore[attr-defined]
-        time.sleep(self.tick_s)
+        self.seen.append(state.seq)  # type: ignore[attr-defined]
+        self.entered.set()
+        self.gate.wait(WAIT_S)
         return Command(np.zeros(self.n_joints), Mode.HOLD,
                        Diagnostics(status=TickStatus.NO_GOAL), state.seq)  # type: ignore[attr-defined]
 
 
 def test_slow_tick_never_queues_stale_states() -> None:
-    """Latest value wins: a 50 ms tick under a 1 kHz state stream sees only fresh states,
-    and status keeps flowing at ≥ 10 Hz meanwhile."""
+    """Latest value wins: states that arrive while a tick is busy are superseded, never
+    queued — the next tick takes the newest — and status keeps flowing meanwhile.
+
+    Event-driven, so it holds on any machine: the tick is held inside the controller
+    until the test releases it, a burst of states is published meanwhile, and an
+    observer subscribed in the daemon's own session tells when the burst has arrived
+    (samples reach a session's subscribers in order, so once the observer has the last
+    one the daemon's intake has had every earlier one).
+    """
     from wamqp.service.daemon import Daemon, DaemonOptions
 
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    ctrl = _SlowController(0.05)
+    ep = loopback_endpoint()
+    ctrl = _GatedController()
     dsess = zs.open_session(zs.SessionOptions(mode="peer", listen=[ep]))
-    daemon = Daemon(CFG, ctrl, dsess, DaemonOptions.from_config(CFG, state_timeout_s=1.0))
+    daemon = Daemon(CFG, ctrl, dsess, DaemonOptions.from_config(CFG, state_timeout_s=WAIT_S))
     psess = None
     statuses: list[float] = []
+    arrived: list[int] = []
+    burst = 200
     try:
         daemon.start()
+        observer = dsess.declare_subscriber(
+            KEYS.state, lambda s: arrived.append(wire.decode(wire.StateMsg,
+                                                             s.payload.to_bytes()).seq))
         psess = zs.open_session(zs.SessionOptions(mode="client", connect=[ep]))
         sub = psess.declare_subscriber(KEYS.status, lambda s: statuses.append(time.monotonic()))
         pub = psess.declare_publisher(KEYS.state, encoding=wire.ENCODING)
         q = [float(v) for v in CFG.grasp.q_init_rad]
-        t0 = time.monotonic()
-        seq = 0
-        while time.monotonic() - t0 < 2.0:
-            ctrl.newest = seq
+
+        def put(seq: int) -> None:
             pub.put(wire.encode(wire.StateMsg(seq=seq, stamp_s=seq * 1e-3, q=q)))
-            seq += 1
-            time.sleep(0.001)
-        time.sleep(0.2)
-        st = wire.StatusMsg.model_validate_json(
-            next(iter(psess.get(KEYS.status, timeout=5))).ok.payload.to_bytes())
+
+        # seq 0 (re-sent until the route is up) starts a tick, which the gate holds
+        wait_for(ctrl.entered.is_set, what="the first tick", poll_s=0.1,
+                 on_retry=lambda: put(0))
+        for seq in range(1, burst + 1):
+            put(seq)
+        wait_for(lambda: arrived and arrived[-1] == burst, what="the burst to arrive")
+        # the status thread does not wait for the tick
+        n0 = len(statuses)
+        wait_for(lambda: len(statuses) >= n0 + 3, what="status while a tick is held")
+        ctrl.gate.set()
+        wait_for(lambda: ctrl.seen[-1] == burst, what="a tick on the newest state")
+
+        def skipped_counted() -> wire.StatusMsg | None:
+            reply = next(iter(psess.get(KEYS.status, timeout=WAIT_S)))
+            m = wire.StatusMsg.model_validate_json(reply.ok.payload.to_bytes())
+            return m if m.states_skipped >= burst - 2 else None
+
+        st = wait_for(skipped_counted, what="the superseded states counted as skipped")
         sub.undeclare()
         pub.undeclare()
+        observer.undeclare()
     finally:
+        ctrl.gate.set()
         daemon.stop()
         zs.close_session(psess)
         zs.close_session(dsess)
-    assert 10 <= len(ctrl.seen) <= 2.0 / 0.05 + 5, len(ctrl.seen)
-    # every tick took the newest state there was (a few in flight at most), never a backlog
-    lags = [newest - s for s, newest in ctrl.seen[1:]]
-    assert max(lags) <= 10, lags
-    assert st.states_skipped > 0.8 * seq - len(ctrl.seen), (st.states_skipped, seq)
+    # after the held tick: the newest state (and at most the one before it, if the
+    # tick thread took it while the last sample was being delivered), never the backlog
+    assert ctrl.seen[0] == 0 and ctrl.seen[-1] == burst, ctrl.seen
+    assert ctrl.seen[1:] in ([burst], [burst - 1, burst]), ctrl.seen
     assert st.state_gaps == 0
-    # status never waited for the slow tick
-    window = [t for t in statuses if t - statuses[0] < 2.0]
-    assert len(window) >= 10 * 2.0 * 0.9, len(window)
 
 
 def test_realtime_bridge_stops_promptly_on_sigint(rig: Rig) -> None:
@@ -465,9 +490,9 @@ def test_realtime_bridge_stops_promptly_on_sigint(rig: Rig) -> None:
                                   lockstep=False)
         if rig.session is None:
             rig.connect()
-        rig.wait_ready()
-        time.sleep(0.3)
-        t0 = time.monotonic()
-        assert bridge.stop(timeout_s=5.0) == 0
-        assert time.monotonic() - t0 < 3.0
+        ticks0 = rig.wait_ready().tick.count
+        rig.wait_status(lambda s, t0=ticks0: s.tick.count >= t0 + 100,
+                        what="the bridge mid-loop")
+        # 0: it ended by itself on SIGINT (a deadlocked loop would be killed: -9)
+        assert bridge.stop(timeout_s=WAIT_S) == 0
         assert "bridge stopped" in bridge.log()

@@ -19,10 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
-import socket
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -37,6 +34,7 @@ from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.bridge import load_runlog
 from wamqp.service.client import request, wait_bridge_alive, wait_for_goal
+from wamqp.service.launch import Child, free_loopback_port
 
 log = logging.getLogger("wamqp.demo")
 
@@ -56,42 +54,27 @@ class Outcome:
     expected: bool
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Children:
     """The processes this demo started; :meth:`stop_all` ends each by its own handle."""
 
     def __init__(self, out: Path) -> None:
         self.out = out
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.procs: dict[str, Child] = {}
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
-        logf = (self.out / f"{name}.log").open("wb")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        p = subprocess.Popen([sys.executable, "-m", "wamqp.cli", *args], stdout=logf,
-                             stderr=subprocess.STDOUT, env=env)
-        logf.close()
+    def start(self, name: str, args: list[str]) -> Child:
+        p = Child(args, self.out / f"{name}.log", name)
         self.procs[name] = p
         log.info("started %s (pid %d): wamqp %s", name, p.pid, " ".join(args))
         return p
 
-    def stop(self, name: str, timeout_s: float = 10.0) -> int | None:
+    def stop(self, name: str) -> int | None:
         p = self.procs.pop(name, None)
         if p is None:
             return None
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop on SIGINT; killing pid %d", name, p.pid)
-                p.kill()
-                p.wait(timeout=10)
-        return p.returncode
+        code = p.stop()
+        if code == -signal.SIGKILL:
+            log.warning("%s (pid %d) did not stop on SIGINT; it was killed", name, p.pid)
+        return code
 
     def stop_all(self) -> None:
         for name in list(reversed(self.procs)):
@@ -196,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s demo: %(message)s")
     cfg = load_config(args.config)
     args.out.mkdir(parents=True, exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{args.port or _free_port()}"
+    endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
     keys = wire.Keys(cfg.robot.name)
     kids = Children(args.out)
     session = None

@@ -24,9 +24,6 @@ import argparse
 import contextlib
 import json
 import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -41,6 +38,7 @@ from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, Ti
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.client import NoAnswerError, request, wait_bridge_alive
+from wamqp.service.launch import Child, loopback_endpoint
 
 #: ``--controller`` choices → ``wamqp daemon --controller-factory``.
 CONTROLLERS = {
@@ -102,51 +100,27 @@ class KinematicPlant:
         return RobotState(stamp_s=stamp_s, q_rad=self.q.copy(), dq_rad_s=self.dq.copy())
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _spawn(args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
-    with log_path.open("wb") as f:
-        return subprocess.Popen([sys.executable, "-m", "wamqp.cli", *args], stdout=f,
-                                stderr=subprocess.STDOUT,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-
-def _stop(p: subprocess.Popen[bytes] | None) -> None:
-    if p is None or p.poll() is not None:
-        return
-    p.send_signal(signal.SIGINT)
-    try:
-        p.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait(timeout=10)
-
-
 def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: str,
         workdir: Path, plant: str = "quasistatic") -> dict[str, Any]:
     """Run one benchmark; return the figures (latencies in ms)."""
     cfg = load_config(cfg_path)
     load_start = os.getloadavg()[0]
     keys = wire.Keys(cfg.robot.name)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = loopback_endpoint()
     stats_path = workdir / "bridge-stats.json"
     factory = CONTROLLERS[controller]
     daemon = bridge = None
     session = None
     try:
-        daemon = _spawn(["daemon", "--config", cfg_path, "--listen", endpoint,
-                         "--controller-factory", factory], workdir / "daemon.log")
+        daemon = Child(["daemon", "--config", cfg_path, "--listen", endpoint,
+                        "--controller-factory", factory], workdir / "daemon.log")
         session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
                                                     connect_timeout_s=60.0))
-        bridge = _spawn(["sim", "--config", cfg_path, "--connect", endpoint, "--rate",
-                         str(rate_hz), "--duration", str(seconds), "--stats-json",
-                         str(stats_path)]
-                        + (["--plant-factory", "wamqp.benchmarks.latency:KinematicPlant"]
-                           if plant == "kinematic" else []), workdir / "bridge.log")
+        bridge = Child(["sim", "--config", cfg_path, "--connect", endpoint, "--rate",
+                        str(rate_hz), "--duration", str(seconds), "--stats-json",
+                        str(stats_path)]
+                       + (["--plant-factory", "wamqp.benchmarks.latency:KinematicPlant"]
+                          if plant == "kinematic" else []), workdir / "bridge.log")
         wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
         goal_id = None
         if goal != "none":
@@ -167,7 +141,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
                 last_status = wire.decode(wire.StatusMsg,
                                           request(session, keys.status, None, 2.0))
             time.sleep(0.5)
-        _stop(bridge)
+        bridge.stop()
         goal_status = None
         if goal_id is not None:
             with contextlib.suppress(Exception):
@@ -176,8 +150,9 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
         bstats = json.loads(stats_path.read_text())
     finally:
         zs.close_session(session)
-        _stop(bridge)
-        _stop(daemon)
+        for child in (bridge, daemon):
+            if child is not None:
+                child.stop()
     ms = 1e3
     tick = last_status.tick if last_status else wire.TickStats()
     return {

@@ -35,7 +35,6 @@ import logging
 import math
 import os
 import random
-import subprocess
 import tempfile
 import time
 from collections import Counter
@@ -46,12 +45,13 @@ from typing import Any
 
 import numpy as np
 
-from wamqp.benchmarks.latency import CONTROLLERS, _free_port, _spawn, _stop
+from wamqp.benchmarks.latency import CONTROLLERS
 from wamqp.config import default_config_path, load_config
 from wamqp.exceptions import InvalidMessageError
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.client import NoAnswerError, RequestError, request
+from wamqp.service.launch import Child, loopback_endpoint
 
 log = logging.getLogger("wamqp.soak")
 
@@ -114,13 +114,13 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
     back = scenarios.reachable_object_goal(cfg, distance_m=0.0)
     forth = scenarios.reachable_object_goal(cfg, distance_m=0.02)
     targets = [[float(v) for v in g.object_pose] for g in (forth, back)]
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = loopback_endpoint()
     stats_path = workdir / "bridge-stats.json"
     daemon_args = ["daemon", "--config", cfg_path, "--listen", endpoint, "--no-planner"]
     if controller != "default":
         daemon_args += ["--controller-factory", CONTROLLERS[controller]]
-    daemon: subprocess.Popen[bytes] | None = None
-    bridge: subprocess.Popen[bytes] | None = None
+    daemon: Child | None = None
+    bridge: Child | None = None
     session = None
     churn = Churn()
     rss: list[tuple[float, float]] = []  # (s since the bridge started, MB)
@@ -131,7 +131,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
     daemon_exit: int | None = None
     load_start = os.getloadavg()[0]
     try:
-        daemon = _spawn(daemon_args, workdir / "daemon.log")
+        daemon = Child(daemon_args, workdir / "daemon.log")
         session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
                                                     connect_timeout_s=60.0))
         bridge_args = ["sim", "--config", cfg_path, "--connect", endpoint, "--rate",
@@ -139,7 +139,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
                        str(stats_path), "--stats-window", str(window_s)]
         if PLANTS[plant]:
             bridge_args += ["--plant-factory", str(PLANTS[plant])]
-        bridge = _spawn(bridge_args, workdir / "bridge.log")
+        bridge = Child(bridge_args, workdir / "bridge.log")
         t_bridge = time.monotonic()
         deadline = t_bridge + 60
         while time.monotonic() < deadline:
@@ -178,7 +178,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
                 with contextlib.suppress(RequestError, NoAnswerError):
                     request(session, keys.cancel, b"{}", 2.0)
             time.sleep(0.02)
-        bridge.wait(timeout=seconds + 60)
+        bridge.wait(timeout_s=seconds + 60)
         bstats = json.loads(stats_path.read_text())
         time.sleep(max(0.0, 3 * cfg.service.state_timeout_s))
         for gid in churn.accepted:
@@ -188,10 +188,10 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
         daemon_alive = daemon.poll() is None
     finally:
         zs.close_session(session)
-        _stop(bridge)
+        if bridge is not None:
+            bridge.stop()
         if daemon is not None:
-            _stop(daemon)
-            daemon_exit = daemon.returncode
+            daemon_exit = daemon.stop()
     return _figures(bstats, churn, ended, rss, last_status, statuses, nonfinite_status,
                     daemon_alive, daemon_exit, window_s, seconds, rate_hz, plant, controller,
                     load_start)
