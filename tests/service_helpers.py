@@ -28,9 +28,10 @@ from wamqp.service.launch import Child, free_loopback_port
 CFG = load_config(default_config_path())
 KEYS = wire.Keys(CFG.robot.name)
 PY = sys.executable
-#: Freshness limit of the rig's daemon [s]. Tests that must not see a bridge loss on a
-#: loaded machine pass a longer one; tests of the loss itself wait for its event.
-STATE_TIMEOUT_S = 0.5
+#: Freshness limit of the rig's daemon [s]: long, so that a bridge starved of CPU for a
+#: moment on a loaded machine is not a spurious bridge loss (with 0.5 s, a loaded run of
+#: test_plan_query lost its bridge). Tests of a loss wait for its event, however long.
+STATE_TIMEOUT_S = 5.0
 #: Default bound of a wait for an event [s]: long enough for a loaded 2-core machine,
 #: only reached when the event does not come (then the test fails saying what it awaited).
 WAIT_S = 60.0

@@ -9,20 +9,17 @@
   measured force inside the window.
 
 Each test starts its processes on a fresh TCP port of 127.0.0.1 (Zenoh scouting is off
-by default) and stops them by their own handle. Preload: the settled default grasp
-(≈ 2–3.4 N per contact), up to ≈ 22 N during the reach.
+by default) and stops them by their own handle (:mod:`wamqp.service.launch`). Waits are
+for events (``wait_for``) and durations are counted in bridge steps, not wall seconds,
+so a loaded machine changes how long the tests take, not what they find. Preload: the
+settled default grasp (≈ 2–3.4 N per contact), up to ≈ 22 N during the reach.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import os
 import queue
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -32,55 +29,25 @@ import mujoco
 import numpy as np
 import pytest
 import zenoh
+from service_helpers import WAIT_S, wait_for
 
 from wamqp import scenarios
 from wamqp.config import default_config_path, load_config
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
+from wamqp.service.launch import Child, loopback_endpoint
 from wamqp.sim.mujoco_plant import MujocoPlant
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(300)
 
 CFG = load_config(default_config_path())
 KEYS = wire.Keys(CFG.robot.name)
 DT = 1.0 / CFG.sim.rate_hz
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Child:
-    """A ``python -m wamqp.cli …`` process of this test, output to a log file."""
-
-    def __init__(self, args: list[str], log_path: Path) -> None:
-        self.log_path = log_path
-        self._log = log_path.open("wb")
-        self.popen = subprocess.Popen(
-            [sys.executable, "-m", "wamqp.cli", *args], stdout=self._log,
-            stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-    def stop(self) -> int:
-        """SIGINT, wait for a clean exit (SIGKILL after 10 s)."""
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGINT)
-            try:
-                self.popen.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(timeout=10)
-        self._log.close()
-        return int(self.popen.returncode)
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-
 @pytest.fixture
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{_free_port()}"
+    return loopback_endpoint()
 
 
 @pytest.fixture
@@ -94,7 +61,7 @@ def children(tmp_path: Path) -> Iterator[list[Child]]:
 
 
 def _start(children: list[Child], tmp_path: Path, name: str, args: list[str]) -> Child:
-    c = Child(args, tmp_path / f"{name}.log")
+    c = Child(args, tmp_path / f"{name}.log", name)
     children.append(c)
     return c
 
@@ -127,7 +94,7 @@ def test_published_state_is_mujocos_own_data(endpoint: str, children: list[Child
                         ["mujoco", "--connect", endpoint, "--lockstep", "--watchdog", "5"])
         by_stamp: dict[int, wire.StateMsg] = {}
         seq = 0
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + WAIT_S  # a bound for failures only
         while len(by_stamp) <= n_steps and time.monotonic() < deadline:
             try:
                 msg = states.get(timeout=1.0)
@@ -166,40 +133,53 @@ def test_published_state_is_mujocos_own_data(endpoint: str, children: list[Child
 
 def test_watchdog_stops_the_joints(endpoint: str, children: list[Child],
                                    tmp_path: Path) -> None:
+    """Commands, then none: the bridge's watchdog stops the joints and it keeps
+    publishing. "After the stop" is counted in bridge steps (one state per plant step
+    of ``DT``), so the settling checked is simulated time, whatever the machine."""
     dq_cmd = np.zeros(6)
     dq_cmd[[0, 3]] = [-0.1, 0.1]  # base joints, mirrored [rad/s]
-    states: list[tuple[float, wire.StateMsg]] = []
-    events: list[dict] = []
+    states: list[wire.StateMsg] = []
+    events: list[tuple[int, dict]] = []  # (states received before it, event)
     lock = threading.Lock()
+    settle_steps = round(0.4 / DT)  # the servos and the contacts settle (≈ 0.1 s)
 
     def on_state(smp: zenoh.Sample) -> None:
         with lock:
-            states.append((time.monotonic(), wire.decode(wire.StateMsg, smp.payload.to_bytes())))
+            states.append(wire.decode(wire.StateMsg, smp.payload.to_bytes()))
+
+    def on_event(smp: zenoh.Sample) -> None:
+        with lock:
+            events.append((len(states), json.loads(smp.payload.to_bytes())))
+
+    def count() -> int:
+        with lock:
+            return len(states)
+
+    def stop_after(n: int) -> int | None:
+        with lock:
+            return next((i for i, e in events if i >= n and e["code"] == "watchdog_stop"
+                         and e["source"] == "bridge"), None)
 
     with _listener(endpoint) as s:
         sub = s.declare_subscriber(KEYS.state, on_state)
-        sub_ev = s.declare_subscriber(
-            KEYS.events, lambda smp: events.append(json.loads(smp.payload.to_bytes())))
+        sub_ev = s.declare_subscriber(KEYS.events, on_event)
         pub = s.declare_publisher(KEYS.cmd, encoding=wire.ENCODING)
         bridge = _start(children, tmp_path, "bridge",
-                        ["mujoco", "--connect", endpoint, "--watchdog", "0.1"])
-        deadline = time.monotonic() + 60
-        while not states and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert states, bridge.log()
-        for i in range(40):  # 0.4 s of commands at 100 Hz
+                        ["mujoco", "--connect", endpoint, "--watchdog", "0.5"])
+        wait_for(count, what=f"a first state from the bridge (log {bridge.log_path})")
+        for i in range(40):  # ≈ 0.4 s of commands at 100 Hz (the stimulus, not a wait)
             pub.put(_cmd(i, 0, dq_cmd))
             time.sleep(0.01)
-        t_last = time.monotonic()
-        time.sleep(1.0)
+        n_last = count()
+        i_stop = wait_for(lambda: stop_after(n_last), what="the bridge's watchdog_stop event")
+        wait_for(lambda: count() >= i_stop + settle_steps + 60,
+                 what="states after the stop has settled")
         for ent in (sub, sub_ev, pub):
             ent.undeclare()
     with lock:
-        moving = [m for t, m in states if t < t_last]
-        # watchdog 0.1 s, then the servos and the contacts settle (≈ 0.1 s)
-        after = [m for t, m in states if t > t_last + 0.4]
+        moving = states[:n_last]
+        after = states[i_stop + settle_steps:]
     assert max(np.asarray(m.dq) @ dq_cmd for m in moving) > 0.5 * dq_cmd @ dq_cmd
-    assert len(after) > 50, len(after)  # it keeps publishing (≈ 500 Hz)
     dq_after = np.array([m.dq for m in after])
     assert np.abs(dq_after).max() < 5e-3, np.abs(dq_after).max()
     q_after = np.array([m.q for m in after])
@@ -207,7 +187,6 @@ def test_watchdog_stops_the_joints(endpoint: str, children: list[Child],
     assert moved > 0.01, moved  # ≈ 0.04 rad commanded
     # stopped: what is left is the servo deflection settling against the contacts
     assert np.abs(q_after - q_after[0]).max() < 1e-3
-    assert any(e["code"] == "watchdog_stop" and e["source"] == "bridge" for e in events), events
 
 
 def test_reachable_goal_through_the_daemon(endpoint: str, children: list[Child],
@@ -227,7 +206,7 @@ def test_reachable_goal_through_the_daemon(endpoint: str, children: list[Child],
         np.asarray(wire.decode(wire.StateMsg, smp.payload.to_bytes()).forces)))
 
     def query(key: str, payload: dict | None) -> tuple[bool, dict]:
-        kw: dict = {"timeout": 10.0}
+        kw: dict = {"timeout": 30.0}
         if payload is not None:
             kw.update(payload=json.dumps(payload).encode(), encoding=wire.ENCODING)
         for reply in session.get(key, **kw):
@@ -240,23 +219,17 @@ def test_reachable_goal_through_the_daemon(endpoint: str, children: list[Child],
         ok, data = query(KEYS.status, {"id": goal_id} if goal_id else None)
         return wire.StatusMsg.model_validate(data) if ok else None
 
+    def status_if(pred: object, goal_id: str | None = None) -> wire.StatusMsg | None:
+        st = status(goal_id)
+        return st if st is not None and pred(st) else None  # type: ignore[operator]
+
     try:
-        deadline = time.monotonic() + 60
-        st = None
-        while time.monotonic() < deadline:
-            st = status()
-            if st is not None and st.bridge is wire.BridgeHealth.ALIVE:
-                break
-            time.sleep(0.1)
-        assert st is not None and st.bridge is wire.BridgeHealth.ALIVE, st
+        wait_for(lambda: status_if(lambda s: s.bridge is wire.BridgeHealth.ALIVE),
+                 what="daemon up and bridge alive", poll_s=0.1)
         ok, rep = query(KEYS.goal, {"id": "mj-reach", "object": goal, "timeout_s": 30})
         assert ok, rep
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            st = status("mj-reach")
-            if st is not None and st.state.terminal:
-                break
-            time.sleep(0.2)
+        st = wait_for(lambda: status_if(lambda s: s.state.terminal, "mj-reach"),
+                      timeout_s=240, what="goal mj-reach to end", poll_s=0.2)
     finally:
         sub.undeclare()
         zs.close_session(session)

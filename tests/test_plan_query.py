@@ -2,17 +2,17 @@
 
 The daemon runs in this process with a stand-in planner (so the test controls how
 long planning takes and what it returns); the bridge is a real ``wamqp sim
---lockstep`` process on 127.0.0.1.
+--lockstep`` process on 127.0.0.1. Waits are for events (the stand-in planner is held
+on an event until the test has looked), never timed.
 """
 
 from __future__ import annotations
 
 import json
 import threading
-import time
 from pathlib import Path
 
-from service_helpers import CFG, KEYS, STATE_TIMEOUT_S, Rig, reachable
+from service_helpers import CFG, KEYS, STATE_TIMEOUT_S, WAIT_S, Rig, reachable
 
 from wamqp import scenarios
 from wamqp.control.controller import Controller
@@ -34,7 +34,7 @@ def test_plan_query_returns_waypoints_and_goals_show_planning(tmp_path: Path) ->
         if obstacles and obstacles[0]["radius_m"] > 1.0:
             raise PlanningError("no jamming-free collision-free path found in 0.1 s")
         if obstacles and obstacles[0]["radius_m"] == 0.06:
-            release.wait(20.0)  # hold the goal in `planning` until the test looks
+            release.wait(WAIT_S)  # hold the goal in `planning` until the test looks
         return [scenarios.reachable_object_goal(CFG, distance_m=0.0125), goal]
 
     r = Rig(tmp_path)
@@ -68,14 +68,13 @@ def test_plan_query_returns_waypoints_and_goals_show_planning(tmp_path: Path) ->
         ok, rep = r.goal(id="slow", object=reachable(), obstacles=[{**DISC, "radius_m": 0.06}],
                          timeout_s=300)
         assert ok and rep["state"] == "planning", rep
+        # the daemon serves status while the planner is still held: planning runs in
+        # its own thread (a status answered only after the release would not say so)
         assert r.status("slow").state is wire.GoalState.PLANNING
+        assert not release.is_set()
         release.set()
-        end = r.wait_terminal("slow", 100)
+        end = r.wait_terminal("slow", 240)
         assert end.state is wire.GoalState.SUCCEEDED, end
-        # the daemon kept serving status while planning ran in its own thread
-        t0 = time.monotonic()
-        r.status()
-        assert time.monotonic() - t0 < 2.0
     finally:
         release.set()
         daemon.stop()

@@ -7,8 +7,16 @@ multicast and gossip scouting off in every config). A stand-in "daemon" session 
 ``cmd``. Clients open the shipped ``secure-client.json5`` / ``secure-bridge.json5`` rendered
 onto a temporary certificate directory, with a different certificate where a test needs
 another identity. Each "is denied" check is paired with an allowed action over the same hub
-that must get through, so a broken hub cannot pass as a secure one. Every wait is bounded
-and every session is closed in ``finally``.
+that must get through, so a broken hub cannot pass as a secure one. Every session is
+closed in ``finally``.
+
+Waits: a message that should arrive is waited for (generous bound, ``ARRIVE_S``). That a
+forbidden message did *not* arrive is judged after a **barrier**, not a sleep: the
+sender's session then makes an allowed status query, and its reply comes back over the
+same link after the hub has processed everything that session sent before (and after
+the hub has queued to it anything routed its way before). Only a denied *query* waits
+out a short timeout (``DENIED_WAIT_S``) — and its verdict is the hub's record of the
+queries it got, not the empty reply.
 """
 
 from __future__ import annotations
@@ -18,7 +26,6 @@ import ipaddress
 import json
 import os
 import re
-import socket
 import stat
 import threading
 import time
@@ -35,8 +42,9 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from wamqp.service import certs
 from wamqp.service.certs import CertError, make_certs, render_zenoh_config
+from wamqp.service.launch import loopback_endpoint
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(300)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "zenoh"
 DAEMON_CFG = CONFIG_DIR / "secure-daemon.json5"
@@ -48,12 +56,14 @@ KE_STATUS = "wamqp/wam/status"
 KE_STATE = "wamqp/wam/state"
 KE_CMD = "wamqp/wam/cmd"
 
-#: Client connect timeout in tests: a refused client must fail within about this long.
+#: Client connect timeout in tests: a refused client gives up instead of retrying.
 CONNECT_TIMEOUT_MS = 1000
-#: How long a message that *should* arrive may take.
-ARRIVE_S = 3.0
-#: How long we keep listening for a message that must *not* arrive (after a positive control).
-SETTLE_S = 0.5
+#: Bound of a wait for a message that *should* arrive [s] (only reached on failure).
+ARRIVE_S = 60.0
+#: Bound of an allowed query's wait for its replies [s] (it returns once answered).
+REPLY_S = 60.0
+#: How long a query the ACL denies waits for replies that cannot come [s].
+DENIED_WAIT_S = 2.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -195,12 +205,6 @@ def test_render_points_shipped_configs_at_cert_dir(cert_dir: Path, tmp_path: Pat
 # live sessions
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _drain(sub: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]) -> list[str]:
     """Every payload queued on a FIFO subscriber right now."""
     out: list[str] = []
@@ -253,7 +257,7 @@ def hub(cert_dir: Path) -> Iterator[Hub]:
     session: zenoh.Session | None = None
     endpoint = ""
     for _ in range(3):  # the free port can be taken between probe and bind: retry
-        endpoint = f"tls/127.0.0.1:{_free_port()}"
+        endpoint = loopback_endpoint("tls")
         config = zenoh.Config.from_json5(render_zenoh_config(DAEMON_CFG, cert_dir, endpoint))
         try:
             session = zenoh.open(config)
@@ -322,12 +326,19 @@ def sessions() -> Iterator[Sessions]:
         opened.close_all()
 
 
-def _replies(session: zenoh.Session, key: str, payload: str = "") -> list[str]:
+def _replies(session: zenoh.Session, key: str, payload: str = "",
+             timeout_s: float = REPLY_S) -> list[str]:
     out: list[str] = []
-    for reply in session.get(key, payload=payload, timeout=2.0):
+    for reply in session.get(key, payload=payload, timeout=timeout_s):
         if reply.ok is not None:
             out.append(reply.ok.payload.to_string())
     return out
+
+
+def _barrier(session: zenoh.Session) -> None:
+    """Return once the hub has processed everything ``session`` sent before (module
+    docstring): an allowed status query, answered over the same link."""
+    assert _replies(session, KE_STATUS) == ["idle"]
 
 
 def test_operator_goal_is_accepted(hub: Hub, cert_dir: Path, sessions: Sessions) -> None:
@@ -380,8 +391,9 @@ def test_unauthenticated_clients_are_refused(
     start = time.monotonic()
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         sessions.open(config)
-    # the connect timeout makes the refusal fast instead of a retry loop
-    assert time.monotonic() - start < CONNECT_TIMEOUT_MS / 1000 + 2.0
+    # the connect timeout makes it give up instead of retrying forever (the bound is a
+    # hang guard, far above the 1 s timeout: the refusal's speed is the machine's)
+    assert time.monotonic() - start < CONNECT_TIMEOUT_MS / 1000 + 30.0
     assert hub.goals_seen() == []
     # and the hub still serves legitimate clients (the refusal was about the identity)
     operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
@@ -393,8 +405,9 @@ def test_only_operator_may_send_goals(
     role: str, hub: Hub, cert_dir: Path, sessions: Sessions
 ) -> None:
     other = sessions.open(_role_config(role, cert_dir, hub.endpoint))
-    assert _replies(other, KE_GOAL, role) == []
-    assert _replies(other, "wamqp/wam/cancel") == []
+    assert _replies(other, KE_GOAL, role, timeout_s=DENIED_WAIT_S) == []
+    assert _replies(other, "wamqp/wam/cancel", timeout_s=DENIED_WAIT_S) == []
+    _barrier(other)  # had the hub let the goal query in, it would have recorded it by now
     operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
     assert _replies(operator, KE_GOAL, "operator") == ["accepted"]
     assert hub.goals_seen() == ["operator"]  # the forbidden query never reached the daemon
@@ -416,7 +429,8 @@ def test_only_bridge_may_publish_state_and_only_daemon_cmd(
     operator.put(KE_STATE, "state-from-operator")
     bridge.put(KE_STATE, "state-from-bridge")  # positive control, sent last
     state_seen = _wait_for(hub.state, "state-from-bridge")
-    time.sleep(SETTLE_S)
+    _barrier(operator)  # the hub has processed the operator's forged puts
+    _barrier(bridge)  # ... and anything routed to the bridge is queued ahead of this reply
     state_seen += _drain(hub.state)
     assert state_seen == ["state-from-bridge"]
     # the daemon's local cmd subscriber sees only the daemon's own commands, and the bridge
@@ -429,9 +443,10 @@ def test_only_bridge_receives_cmd(hub: Hub, cert_dir: Path, sessions: Sessions) 
     operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
     bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
     eavesdrop = operator.declare_subscriber(KE_CMD)
+    _barrier(operator)  # the hub knows of the eavesdropper's subscription (ACL permitting)
     bridge_cmd = bridge.declare_subscriber(KE_CMD)
     assert "dq" in _wait_for(bridge_cmd, "dq", resend=lambda: hub.session.put(KE_CMD, "dq"))
-    time.sleep(SETTLE_S)
+    _barrier(operator)  # a command routed to the operator would be ahead of this reply
     assert _drain(eavesdrop) == []
 
 
@@ -464,7 +479,7 @@ def test_liveliness_token_only_for_own_role(hub: Hub, cert_dir: Path, sessions: 
     token = bridge.liveliness().declare_token("wamqp/wam/alive/bridge")
     try:
         assert "wamqp/wam/alive/bridge" in _alive(hub.session, "wamqp/wam/alive/bridge")
-        time.sleep(SETTLE_S)
+        _barrier(operator)  # the hub has processed the impostor's token declaration
         assert _alive(hub.session, "wamqp/wam/alive/bridge") == {"wamqp/wam/alive/bridge"}
         # the daemon's own token does reach the other roles
         daemon_token = hub.session.liveliness().declare_token("wamqp/wam/alive/daemon")
@@ -487,7 +502,7 @@ def test_shipped_files_work_unrendered_from_the_cert_parent_dir(
     """
     assert certs.main(["--out", str(tmp_path / "certs")]) == 0
     monkeypatch.chdir(tmp_path)
-    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    endpoint = loopback_endpoint("tls")
     daemon_config = zenoh.Config.from_file(DAEMON_CFG)
     daemon_config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     daemon = sessions.open(daemon_config)
@@ -508,7 +523,7 @@ def test_ca_bundle_lets_old_and_new_certificates_meet_during_rotation(
     (tmp_path / "bundle.pem").write_bytes(
         (cert_dir / "ca.pem").read_bytes() + (new_dir / "ca.pem").read_bytes()
     )
-    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    endpoint = loopback_endpoint("tls")
     daemon_config = zenoh.Config.from_json5(render_zenoh_config(DAEMON_CFG, cert_dir, endpoint))
     daemon_config.insert_json5("transport/link/tls/root_ca_certificate", bundle)
     daemon = sessions.open(daemon_config)  # still on the old certificate

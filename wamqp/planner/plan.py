@@ -63,9 +63,10 @@ from wamqp.planner.rrt import ClosedLoopRRT, Node, RRTOptions, Tree
 from wamqp.planner.validity import StateChecker
 from wamqp.sim.runlog import RunLog
 
-#: Default RRT iteration budget (docs/planner.md, "Benchmark": every test seed of every
-#: scene in config/scenes plans well within it).
-DEFAULT_BUDGET_ITERATIONS = 400
+#: Default RRT iteration budget (docs/planner.md, "Benchmark": over 30 seeds of each
+#: scene in config/scenes no plan needed more than 60; the margin is for other goals,
+#: and an unplannable goal costs the whole budget before it fails).
+DEFAULT_BUDGET_ITERATIONS = 200
 #: Default outer wall-time guard [s]: only stops a runaway search, never sets the answer.
 DEFAULT_WALL_LIMIT_S = 60.0
 

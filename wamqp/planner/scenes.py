@@ -14,7 +14,7 @@ planner settings live in ``config/scenes/<name>.goal.toml``::
 
     [planner]                            # optional: PlannerOptions fields
     d_safe_m = 0.002
-    budget_iterations = 400              # RRT iterations of `wamqp plan` (not seconds)
+    budget_iterations = 200              # RRT iterations of `wamqp plan` (not seconds)
     seed = 0
     [planner.rrt]                        # optional: RRTOptions fields
     step_m = 0.012
