@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import json
+import tomllib
+
 import numpy as np
 import pytest
 
-from wamqp.config import SceneConfig
-from wamqp.exceptions import ConfigError
+from wamqp.config import SceneConfig, default_config_path, parse_config
+from wamqp.exceptions import ConfigError, InvalidMessageError
 from wamqp.model.equilibrium import Equilibrium
 from wamqp.model.robot import RobotModel
 from wamqp.planner.obstacles import (
     DiscObstacle,
+    DiscSpec,
+    ObstacleSpec,
     PolygonObstacle,
+    PolygonSpec,
     capsules_obstacle_distance,
     chain_ids,
     clearance,
@@ -24,6 +30,7 @@ from wamqp.planner.obstacles import (
     self_collision_pairs,
 )
 from wamqp.planner.validity import StateChecker
+from wamqp.service import protocol as wire
 
 RNG = np.random.default_rng(12345)
 
@@ -132,10 +139,10 @@ def test_capsule_and_disc_distances_match_sampling() -> None:
     assert disc_obstacle_distance(inside, 0.01, poly) < -0.01
 
 
-def test_parse_obstacles_accepts_shape_and_type_and_orients_polygons() -> None:
+def test_parse_obstacles_orients_polygons() -> None:
     obs = parse_obstacles([
         {"shape": "disc", "center_m": [0.1, 0.2], "radius_m": 0.01},
-        {"type": "polygon", "vertices_m": [[0, 0], [0, 1], [1, 1], [1, 0]]},  # clockwise
+        {"shape": "polygon", "vertices_m": [[0, 0], [0, 1], [1, 1], [1, 0]]},  # clockwise
     ])
     assert isinstance(obs[0], DiscObstacle) and obs[0].radius_m == 0.01
     assert isinstance(obs[1], PolygonObstacle)
@@ -148,10 +155,11 @@ def test_parse_obstacles_accepts_shape_and_type_and_orients_polygons() -> None:
 
 @pytest.mark.parametrize(("data", "field"), [
     ({"shape": "disc", "center_m": [0, 0], "radius_m": -1}, "obstacles.0.radius_m"),
-    ({"shape": "disc", "center_m": [0, float("nan")], "radius_m": 1}, "obstacles.0.center_m"),
+    ({"shape": "disc", "center_m": [0, float("nan")], "radius_m": 1}, "obstacles.0.center_m.1"),
     ({"shape": "disc", "radius_m": 1}, "obstacles.0.center_m"),
     ({"shape": "disc", "center_m": [0, 0], "radius_m": 1, "colour": "red"}, "obstacles.0.colour"),
-    ({"shape": "blob"}, "obstacles.0.shape"),
+    ({"shape": "blob"}, "obstacles.0"),  # the message names 'shape' and its values
+    ({"type": "disc", "center_m": [0, 0], "radius_m": 1}, "obstacles.0"),  # the key is shape
     ({"shape": "polygon", "vertices_m": [[0, 0], [1, 0]]}, "obstacles.0.vertices_m"),
     ({"shape": "polygon", "vertices_m": [[0, 0], [2, 0], [1, 0.2], [1, 1]]},
      "obstacles.0.vertices_m"),  # not convex
@@ -162,6 +170,33 @@ def test_parse_errors_name_the_field(data: dict, field: str) -> None:
     with pytest.raises(ConfigError) as exc:
         parse_obstacles([data])
     assert exc.value.field == field
+    # the same schema, the same path: on the wire (goal message) and in a scene file
+    with pytest.raises(InvalidMessageError) as wire_exc:
+        wire.decode(wire.GoalRequest, json.dumps({"object": [0.0, 0.3, 0.0],
+                                                  "obstacles": [data]}))
+    assert wire_exc.value.field == field
+    scene = tomllib.loads(default_config_path().read_text())
+    with pytest.raises(ConfigError) as cfg_exc:
+        parse_config({**scene, "obstacles": [data]}, default_config_path().parent)
+    assert cfg_exc.value.field == field
+
+
+def test_one_obstacle_schema_for_wire_config_and_planner() -> None:
+    """The wire's obstacle models and the scene config's are the planner's own schema,
+    and each builds the planner's geometry."""
+    assert wire.DiscObstacle is DiscSpec and wire.PolygonObstacle is PolygonSpec
+    assert SceneConfig.model_fields["obstacles"].annotation == list[ObstacleSpec]
+    table = {"shape": "polygon", "vertices_m": [[0, 0], [0, 1], [1, 1], [1, 0]]}
+    req = wire.decode(wire.GoalRequest, json.dumps({"object": [0.0, 0.3, 0.0],
+                                                    "obstacles": [table]}))
+    assert req.obstacles is not None
+    from_wire = req.obstacles[0].geometry()
+    from_dict = parse_obstacle(table)
+    assert isinstance(from_wire, PolygonObstacle)
+    np.testing.assert_array_equal(from_wire.vertices_m, from_dict.vertices_m)
+    # the wire format is unchanged: a decoded obstacle encodes back to the same keys
+    again = json.loads(wire.encode(req))["obstacles"][0]
+    assert set(again) == {"shape", "vertices_m"} and again["shape"] == "polygon"
 
 
 def test_chains_and_self_collision(robot: RobotModel, grasp: Equilibrium) -> None:

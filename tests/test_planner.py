@@ -30,7 +30,7 @@ from wamqp.planner.obstacles import (
     disc_obstacle_distance,
     self_collision_pairs,
 )
-from wamqp.planner.plan import start_from_robot_state
+from wamqp.planner.planning import start_from_robot_state
 from wamqp.planner.rollout import EdgeRunner, planning_config
 from wamqp.planner.scenes import Scene, load_scene, scene_paths
 from wamqp.planner.validity import StateChecker

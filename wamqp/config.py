@@ -21,6 +21,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from wamqp.exceptions import ConfigError
+from wamqp.planner.obstacles import ObstacleSpec, error_path
 
 
 def _finite(value: float) -> float:
@@ -266,8 +267,8 @@ class SceneConfig(_Strict):
     sim: SimConfig = Field(default_factory=SimConfig)
     service: ServiceConfig = Field(default_factory=ServiceConfig)
     mujoco: MujocoConfig = Field(default_factory=MujocoConfig)
-    #: Obstacles in the task plane (planner issue); free-form tables validated there.
-    obstacles: list[dict] = Field(default_factory=list)
+    #: Obstacles in the task plane: the one obstacle schema (wamqp.planner.obstacles).
+    obstacles: list[ObstacleSpec] = Field(default_factory=list)
     #: Directory the relative paths are resolved against (set by the loader).
     base_dir: str = "."
 
@@ -283,7 +284,7 @@ class SceneConfig(_Strict):
 
 def _format_validation_error(err: ValidationError) -> ConfigError:
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+    loc = error_path(first["loc"]) or "<root>"  # (drops an obstacle's union tag)
     msg = first["msg"]
     if first["type"] == "extra_forbidden":
         msg = "unknown key"

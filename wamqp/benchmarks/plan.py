@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from wamqp.exceptions import PlanningError
-from wamqp.planner.plan import DEFAULT_WALL_LIMIT_S, execute, plan
+from wamqp.planner.planning import DEFAULT_WALL_LIMIT_S, execute, plan
 from wamqp.planner.scenes import load_scene, scene_paths
 
 

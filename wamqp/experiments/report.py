@@ -172,7 +172,7 @@ def results_markdown(results: Sequence[Result], cfg: SceneConfig, *, command: st
         parts += ["## Obstacle scenes: direct vs planned", "",
                   "The scenes of `config/scenes` (a tripod grasp, obstacles beside the arm "
                   "links), run on the planner's own model (quasi-static plant at the "
-                  "planning rate) by `wamqp.planner.plan.execute`, which stops at the first "
+                  "planning rate) by `wamqp.planner.planning.execute`, which stops at the first "
                   "state closer than `d_safe` to an obstacle or with a force outside the "
                   "window. *direct*: the controller straight to the goal; *planned*: the "
                   "closed-loop RRT's waypoints tracked in turn.", "",

@@ -146,11 +146,11 @@ def run_obstacle_case(case: Case) -> Result:
     straight to the goal) or ``planned`` (closed-loop RRT waypoints tracked in turn).
 
     Both run on the planner's own model (quasi-static plant at the planning rate) with
-    :func:`wamqp.planner.plan.execute`, which stops at the first state closer than
+    :func:`wamqp.planner.planning.execute`, which stops at the first state closer than
     ``d_safe`` to an obstacle or with a force outside the window.
     """
     from wamqp.exceptions import PlanningError
-    from wamqp.planner.plan import execute, plan
+    from wamqp.planner.planning import execute, plan
     from wamqp.planner.scenes import load_scene, scenes_dir
 
     t0 = time.perf_counter()

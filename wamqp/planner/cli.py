@@ -23,7 +23,7 @@ import numpy as np
 
 from wamqp.exceptions import PlanningError, WamqpError
 from wamqp.planner.obstacles import Obstacle, disc_obstacle_distance
-from wamqp.planner.plan import DEFAULT_WALL_LIMIT_S, Execution, Plan, execute, plan
+from wamqp.planner.planning import DEFAULT_WALL_LIMIT_S, Execution, Plan, execute, plan
 from wamqp.planner.rrt import Tree
 from wamqp.planner.scenes import Scene, load_scene
 

@@ -20,11 +20,18 @@ minimum over every link capsule and the object against every obstacle, together 
 arm–arm self-collision between capsules on different kinematic chains. The object
 and the links touch by design, so those pairs are excluded.
 
-Obstacle tables (scene ``[[obstacles]]`` or the goal message's ``obstacles``) use
-the wire's key ``shape`` (``type`` is accepted as an alias)::
+**One obstacle schema** for the scene files' ``[[obstacles]]``, the goal message's
+``obstacles`` (docs/protocol.md) and the planner's input: the pydantic models
+:class:`DiscSpec` / :class:`PolygonSpec` (:data:`ObstacleSpec`, tagged by ``shape``),
+which validate the table and build the geometry (:meth:`DiscSpec.geometry`)::
 
     {shape = "disc", center_m = [x, y], radius_m = r}
     {shape = "polygon", vertices_m = [[x, y], ...]}    # convex, either orientation
+
+Polygons are stored counter-clockwise. Errors name the key as a dotted path
+(``obstacles.0.radius_m``; :func:`error_path` drops pydantic's union tag from it): a
+:class:`~wamqp.exceptions.ConfigError` from :func:`parse_obstacles`, an
+``InvalidMessageError`` from the wire's decoder, the same path either way.
 
 Everything here is a pure function of its arguments.
 """
@@ -34,9 +41,18 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+)
 
 from wamqp.exceptions import ConfigError
 
@@ -70,68 +86,95 @@ Obstacle = DiscObstacle | PolygonObstacle
 
 
 # ---------------------------------------------------------------------------
-# parsing and validation
+# the schema (scene files, wire, planner input)
 
-def _point(value: Any, field: str) -> np.ndarray:
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+#: Field types of the schema (the wire protocol's messages are built on them too).
+Finite = Annotated[float, AfterValidator(_finite)]
+PositiveFinite = Annotated[float, AfterValidator(_finite), Field(gt=0.0)]
+#: A task-plane point ``[x_m, y_m]``.
+Point2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DiscSpec(_Spec):
+    """A disc in the task plane: centre [m], radius [m] (> 0)."""
+
+    shape: Literal["disc"]
+    center_m: Point2
+    radius_m: PositiveFinite
+
+    def geometry(self) -> DiscObstacle:
+        return DiscObstacle(np.asarray(self.center_m, dtype=float), float(self.radius_m))
+
+
+class PolygonSpec(_Spec):
+    """A convex polygon in the task plane: ≥ 3 vertices [m], either orientation (stored
+    counter-clockwise), non-zero area."""
+
+    shape: Literal["polygon"]
+    vertices_m: Annotated[list[Point2], Field(min_length=3)]
+
+    @field_validator("vertices_m")
+    @classmethod
+    def _convex_ccw(cls, value: list[list[float]]) -> list[list[float]]:
+        verts = np.asarray(value, dtype=float)
+        area2 = _signed_area2(verts)
+        if abs(area2) < 1e-12:
+            raise ValueError("polygon has zero area")
+        if area2 < 0:
+            verts = verts[::-1]
+        if not is_convex(verts):
+            raise ValueError("polygon must be convex")
+        return [[float(x), float(y)] for x, y in verts]
+
+    def geometry(self) -> PolygonObstacle:
+        return PolygonObstacle(np.asarray(self.vertices_m, dtype=float))
+
+
+#: One obstacle table, tagged by ``shape``.
+ObstacleSpec = Annotated[DiscSpec | PolygonSpec, Field(discriminator="shape")]
+#: pydantic's tags of the union members, which it puts into error locations.
+_TAGS = ("disc", "polygon")
+_ONE: TypeAdapter[DiscSpec | PolygonSpec] = TypeAdapter(ObstacleSpec)
+_LIST: TypeAdapter[list[DiscSpec | PolygonSpec]] = TypeAdapter(list[ObstacleSpec])
+
+
+def error_path(loc: Sequence[str | int]) -> str:
+    """A pydantic error location as the dotted key path of the table (union tags dropped)."""
+    return ".".join(str(p) for p in loc if p not in _TAGS)
+
+
+def _validate(adapter: TypeAdapter[Any], data: Any, field: str) -> Any:
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError("must be a pair of numbers [x_m, y_m]", field=field) from None
-    if arr.shape != (2,):
-        raise ConfigError("must be a pair of numbers [x_m, y_m]", field=field)
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError("must be finite", field=field)
-    return arr
+        return adapter.validate_python(data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        path = error_path(first["loc"])
+        msg = "unknown key" if first["type"] == "extra_forbidden" else \
+            str(first["msg"]).removeprefix("Value error, ")
+        raise ConfigError(msg, field=f"{field}.{path}" if path else field) from None
+
+
+def parse_obstacles(data: Any, field: str = "obstacles") -> list[Obstacle]:
+    """Obstacle tables (scene or wire dicts) → geometry; :class:`ConfigError` names the key
+    (``obstacles.0.radius_m``)."""
+    return [s.geometry() for s in _validate(_LIST, data, field)]
 
 
 def parse_obstacle(data: Any, field: str = "obstacles.0") -> Obstacle:
-    """One obstacle table → :data:`Obstacle`; :class:`ConfigError` names the bad key."""
-    if not isinstance(data, dict):
-        raise ConfigError("must be a table with a 'shape'", field=field)
-    kind = data.get("shape", data.get("type"))
-    key = "shape" if "shape" in data else "type"
-    if kind == "disc":
-        allowed = {key, "center_m", "radius_m"}
-    elif kind == "polygon":
-        allowed = {key, "vertices_m"}
-    else:
-        raise ConfigError(f"unknown obstacle shape {kind!r} (disc or polygon)",
-                          field=f"{field}.{key}")
-    for k in data:
-        if k not in allowed:
-            raise ConfigError("unknown key", field=f"{field}.{k}")
-    if kind == "disc":
-        if "center_m" not in data:
-            raise ConfigError("missing", field=f"{field}.center_m")
-        if "radius_m" not in data:
-            raise ConfigError("missing", field=f"{field}.radius_m")
-        c = _point(data["center_m"], f"{field}.center_m")
-        r = data["radius_m"]
-        if isinstance(r, bool) or not isinstance(r, int | float) or not math.isfinite(r) \
-                or r <= 0:
-            raise ConfigError("must be a positive finite number", field=f"{field}.radius_m")
-        return DiscObstacle(c, float(r))
-    if "vertices_m" not in data:
-        raise ConfigError("missing", field=f"{field}.vertices_m")
-    raw = data["vertices_m"]
-    if not isinstance(raw, list | tuple) or len(raw) < 3:
-        raise ConfigError("needs at least 3 vertices", field=f"{field}.vertices_m")
-    verts = np.array([_point(v, f"{field}.vertices_m.{i}") for i, v in enumerate(raw)])
-    area2 = _signed_area2(verts)
-    if abs(area2) < 1e-12:
-        raise ConfigError("polygon has zero area", field=f"{field}.vertices_m")
-    if area2 < 0:
-        verts = verts[::-1].copy()
-    if not is_convex(verts):
-        raise ConfigError("polygon must be convex", field=f"{field}.vertices_m")
-    return PolygonObstacle(verts)
-
-
-def parse_obstacles(data: Sequence[Any], field: str = "obstacles") -> list[Obstacle]:
-    """A list of obstacle tables (scene or wire) → validated obstacles."""
-    if not isinstance(data, list | tuple):
-        raise ConfigError("must be a list of obstacle tables", field=field)
-    return [parse_obstacle(d, f"{field}.{i}") for i, d in enumerate(data)]
+    """One obstacle table → :data:`Obstacle`; errors name ``field`` and the key."""
+    spec: DiscSpec | PolygonSpec = _validate(_ONE, data, field)
+    return spec.geometry()
 
 
 def _signed_area2(v: np.ndarray) -> float:

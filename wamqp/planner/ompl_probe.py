@@ -34,7 +34,7 @@ import numpy as np
 
 from wamqp.model.equilibrium import Equilibrium
 from wamqp.model.robot import load_robot
-from wamqp.planner.plan import start_from_robot_state
+from wamqp.planner.planning import start_from_robot_state
 from wamqp.planner.rollout import EdgeRunner, planning_config
 from wamqp.planner.scenes import Scene, load_scene, scene_paths
 from wamqp.planner.validity import StateChecker

@@ -1,7 +1,8 @@
 """Planner scenes: a scene config with ``[[obstacles]]`` plus a goal file beside it.
 
 ``config/scenes/<name>.toml`` is a complete scene config (loadable by
-:func:`~wamqp.config.load_config`; its ``[[obstacles]]`` tables are validated here).
+:func:`~wamqp.config.load_config`, which validates its ``[[obstacles]]`` tables with the
+one obstacle schema, :data:`wamqp.planner.obstacles.ObstacleSpec`).
 Because :class:`~wamqp.config.SceneConfig` forbids unknown keys, the goal and the
 planner settings live in ``config/scenes/<name>.goal.toml``::
 
@@ -33,8 +34,8 @@ import numpy as np
 from wamqp.config import SceneConfig, load_config
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
-from wamqp.planner.obstacles import Obstacle, parse_obstacles
-from wamqp.planner.plan import DEFAULT_BUDGET_ITERATIONS, PlannerOptions, check_budget
+from wamqp.planner.obstacles import Obstacle
+from wamqp.planner.planning import DEFAULT_BUDGET_ITERATIONS, PlannerOptions, check_budget
 from wamqp.planner.rrt import RRTOptions
 
 
@@ -87,7 +88,7 @@ def load_scene(path: str | Path) -> Scene:
     """Load ``<name>.toml`` and ``<name>.goal.toml``; errors name the key."""
     path = Path(path)
     cfg = load_config(path)
-    obstacles = parse_obstacles(list(cfg.obstacles))
+    obstacles = [o.geometry() for o in cfg.obstacles]
     gp = goal_path(path)
     try:
         data = tomllib.loads(gp.read_text())

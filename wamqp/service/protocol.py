@@ -17,13 +17,11 @@ This module only describes messages; it does no math and no networking.
 from __future__ import annotations
 
 import json
-import math
 import re
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import (
-    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -32,6 +30,14 @@ from pydantic import (
 )
 
 from wamqp.exceptions import InvalidMessageError
+from wamqp.planner.obstacles import (
+    DiscSpec,
+    Finite,
+    ObstacleSpec,
+    PolygonSpec,
+    PositiveFinite,
+    error_path,
+)
 
 #: Bumped on any incompatible change of a message or a key expression.
 PROTOCOL_VERSION = 1
@@ -123,16 +129,8 @@ class Level(StrEnum):
 # field types
 
 
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError("must be a finite number")
-    return value
-
-
-Finite = Annotated[float, AfterValidator(_finite)]
-PositiveFinite = Annotated[float, AfterValidator(_finite), Field(gt=0.0)]
+# Finite and PositiveFinite: imported with the obstacle schema (one definition).
 Vector = list[Finite]
-Point2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 Pose = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 GoalId = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.:\-]+$")]
 ContactForce = Annotated[list[Finite], Field(min_length=2, max_length=2)]
@@ -199,22 +197,11 @@ class CmdMsg(_Msg):
 # goals
 
 
-class DiscObstacle(_Part):
-    """A disc in the task plane: centre [m], radius [m]."""
-
-    shape: Literal["disc"]
-    center_m: Point2
-    radius_m: PositiveFinite
-
-
-class PolygonObstacle(_Part):
-    """A convex polygon in the task plane: vertices [m], counter-clockwise."""
-
-    shape: Literal["polygon"]
-    vertices_m: Annotated[list[Point2], Field(min_length=3)]
-
-
-Obstacle = Annotated[DiscObstacle | PolygonObstacle, Field(discriminator="shape")]
+#: Obstacles of a goal: the one schema of :mod:`wamqp.planner.obstacles` (also the scene
+#: files' and the planner's), under the wire's names.
+DiscObstacle = DiscSpec
+PolygonObstacle = PolygonSpec
+Obstacle = ObstacleSpec
 
 
 class GoalRequest(_Msg):
@@ -358,9 +345,8 @@ M = TypeVar("M", bound=BaseModel)
 
 def _loc(err: dict[str, Any], model: type[BaseModel]) -> str:
     # pydantic puts the union member's tag into the location of discriminated
-    # unions (obstacles.0.disc.radius_m); drop it so the path is the wire's.
-    parts = [str(p) for p in err["loc"] if p not in ("disc", "polygon")]
-    return ".".join(parts) or "<message>"
+    # unions (obstacles.0.disc.radius_m); error_path drops it so the path is the wire's.
+    return error_path(err["loc"]) or "<message>"
 
 
 def validation_error(err: ValidationError, model: type[BaseModel]) -> InvalidMessageError:
