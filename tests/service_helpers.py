@@ -36,6 +36,7 @@ STATE_TIMEOUT_S = 5.0
 #: only reached when the event does not come (then the test fails saying what it awaited).
 WAIT_S = 60.0
 
+# The rig's names for the launch helpers (other test modules import them from here).
 free_port = free_loopback_port
 Proc = Child
 

@@ -185,17 +185,20 @@ def _failure(why: str) -> PlanningError:
     return PlanningError(f"no jamming-free collision-free path found in 0 iterations: {why}")
 
 
-def check_budget(budget_iterations: object, wall_limit_s: object) -> None:
-    """``ConfigError`` naming ``budget_iterations`` / ``wall_limit_s`` unless they are a
-    positive integer and a positive finite number of seconds."""
-    if isinstance(budget_iterations, bool) or not isinstance(budget_iterations, int) \
-            or budget_iterations < 1:
-        raise ConfigError(f"must be a positive integer (RRT iterations), got "
-                          f"{budget_iterations!r}", field="budget_iterations")
-    if isinstance(wall_limit_s, bool) or not isinstance(wall_limit_s, int | float) \
-            or not 0 < wall_limit_s < float("inf"):
-        raise ConfigError(f"must be a positive number of seconds, got {wall_limit_s!r}",
-                          field="wall_limit_s")
+def check_budget_iterations(value: object, field: str = "budget_iterations") -> int:
+    """``value`` if it is a positive integer (RRT iterations), else ``ConfigError(field)``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"must be a positive integer (RRT iterations), got {value!r}",
+                          field=field)
+    return value
+
+
+def check_wall_limit(value: object, field: str = "wall_limit_s") -> float:
+    """``value`` if it is a positive finite number of seconds, else ``ConfigError(field)``."""
+    if isinstance(value, bool) or not isinstance(value, int | float) \
+            or not 0 < value < float("inf"):
+        raise ConfigError(f"must be a positive number of seconds, got {value!r}", field=field)
+    return float(value)
 
 
 def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obstacle], *,
@@ -209,7 +212,8 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     (or the outer ``wall_limit_s`` guard) runs out or the goal is blocked, and
     :class:`~wamqp.exceptions.InvalidGoalError` / ``ConfigError`` for bad input.
     """
-    check_budget(budget_iterations, wall_limit_s)
+    check_budget_iterations(budget_iterations)
+    check_wall_limit(wall_limit_s)
     t0 = time.perf_counter()
     opt = options or PlannerOptions()
     obs_list: list[Obstacle] = [
@@ -402,7 +406,8 @@ def make_daemon_planner(cfg: SceneConfig, *,
     an idle one; ``wall_limit_s`` only guards against a runaway search (keep it below
     the daemon's worker timeout).
     """
-    check_budget(budget_iterations, wall_limit_s)
+    check_budget_iterations(budget_iterations)
+    check_wall_limit(wall_limit_s)
 
     def planner(start_state: RobotState | None, goal: Goal,
                 obstacles: list[dict[str, Any]]) -> list[Goal]:

@@ -35,7 +35,11 @@ from wamqp.config import SceneConfig, load_config
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
 from wamqp.planner.obstacles import Obstacle
-from wamqp.planner.planning import DEFAULT_BUDGET_ITERATIONS, PlannerOptions, check_budget
+from wamqp.planner.planning import (
+    DEFAULT_BUDGET_ITERATIONS,
+    PlannerOptions,
+    check_budget_iterations,
+)
 from wamqp.planner.rrt import RRTOptions
 
 
@@ -123,12 +127,8 @@ def load_scene(path: str | Path) -> Scene:
         raise ConfigError("no longer supported: the planner's budget is counted in RRT "
                           "iterations so that its answer does not depend on the machine's "
                           "speed; use budget_iterations = N", field="planner.budget_s")
-    budget_iterations = pl.pop("budget_iterations", DEFAULT_BUDGET_ITERATIONS)
-    try:
-        check_budget(budget_iterations, 1.0)
-    except ConfigError as err:
-        raise ConfigError(f"must be a positive integer (RRT iterations), got "
-                          f"{budget_iterations!r}", field="planner.budget_iterations") from err
+    budget_iterations = check_budget_iterations(
+        pl.pop("budget_iterations", DEFAULT_BUDGET_ITERATIONS), "planner.budget_iterations")
     seed = pl.pop("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"must be a non-negative integer, got {seed!r}", field="planner.seed")
