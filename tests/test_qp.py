@@ -127,3 +127,26 @@ def test_rank_loss_holds_and_counts_as_lost_only_when_it_lasts(cfg, robot, grasp
     assert back.diagnostics.status == TickStatus.OK
     again = ctrl.step(RobotState(1.002, grasp.q_rad, object_pose=far))
     assert again.diagnostics.status == TickStatus.GRASP_UNSETTLED
+
+
+@pytest.mark.parametrize("backend", ["numpy", "casadi"])
+@pytest.mark.parametrize(("kwarg", "value", "key"), [
+    ("field", "perturbd", "controller.field"),
+    ("qp_solver", "osqp", "controller.qp_solver"),
+    ("backend", "cuda", "controller.backend"),
+])
+def test_wrong_names_are_refused_at_construction(cfg, robot, backend, kwarg, value,
+                                                 key) -> None:
+    """A typo is a ConfigError naming the key, not a silent default or a holding tick."""
+    from wamqp.control.factory import make_controller
+    from wamqp.exceptions import ConfigError
+
+    kwargs = {"backend": backend, kwarg: value}
+    with pytest.raises(ConfigError) as err:
+        make_controller(cfg, robot=robot, **kwargs)
+    assert err.value.field == key
+    if kwarg != "backend":
+        with pytest.raises(ConfigError) as err:
+            Controller(cfg, robot=robot, **{kwarg: value})
+        assert err.value.field == key
+

@@ -19,10 +19,10 @@ import time
 import numpy as np
 
 from wamqp.config import SceneConfig
-from wamqp.control.qp import GraspQP, QPData, QPParams, QPSolution
+from wamqp.control.qp import QP_SOLVERS, GraspQP, QPData, QPParams, QPSolution
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
-from wamqp.exceptions import InvalidGoalError, SolverError
-from wamqp.field.fields import naive_field, perturbed_field
+from wamqp.exceptions import ConfigError, InvalidGoalError, SolverError
+from wamqp.field.fields import FIELDS, naive_field, perturbed_field
 from wamqp.field.lyapunov import GoalWeights, goal_errors, lyapunov, lyapunov_gradient
 from wamqp.model.contacts import capsule_disc_geometry, update_active
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
@@ -49,10 +49,17 @@ class Controller:
     """Field + QP controller for one robot/object scene (see module docstring)."""
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
-                 field: str | None = None) -> None:
+                 field: str | None = None, qp_solver: str | None = None) -> None:
         self.cfg = cfg
-        self.robot = robot if robot is not None else load_robot(cfg)
         self.field = field or cfg.controller.field
+        if self.field not in FIELDS:
+            raise ConfigError(f"must be one of {FIELDS}, got {self.field!r}",
+                              field="controller.field")
+        qp_solver = qp_solver or cfg.controller.qp_solver
+        if qp_solver not in QP_SOLVERS:
+            raise ConfigError(f"must be one of {QP_SOLVERS}, got {qp_solver!r}",
+                              field="controller.qp_solver")
+        self.robot = robot if robot is not None else load_robot(cfg)
         self.n_joints = self.robot.n_joints
         self.link_names = list(self.robot.link_names)
         self.k = self.robot.n_capsules
@@ -73,7 +80,7 @@ class Controller:
             force_slack_weight=c.force_slack_weight,
             lyapunov_slack_weight=c.lyapunov_slack_weight,
         )
-        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=c.qp_solver)
+        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=qp_solver)
         vmax = np.minimum(cfg.robot.velocity_max_rad_s, self.robot.velocity_max_rad_s)
         self.velocity_max_rad_s = vmax
         margin = cfg.robot.position_margin_rad

@@ -24,23 +24,25 @@ BACKENDS = ("auto", "numpy", "casadi")
 def make_controller(cfg: SceneConfig, robot: RobotModel | None = None,
                     field: str | None = None, backend: str | None = None,
                     qp_solver: str | None = None) -> Controller:
-    """A controller for ``cfg``; ``backend``/``qp_solver`` override the config."""
+    """A controller for ``cfg``; ``field``/``backend``/``qp_solver`` override the config.
+
+    A name that is not one of the known ones is a :class:`ConfigError` naming the
+    config key (``controller.field``, ``controller.backend``, ``controller.qp_solver``).
+    """
     backend = backend or cfg.controller.backend
     if backend not in BACKENDS:
         raise ConfigError(f"must be one of {BACKENDS}, got {backend!r}",
                           field="controller.backend")
     if backend == "numpy":
-        ctrl = Controller(cfg, robot=robot, field=field)
+        ctrl = Controller(cfg, robot=robot, field=field, qp_solver=qp_solver)
     else:
         from wamqp.control.fast_tick import FastController
 
-        ctrl = FastController(cfg, robot=robot, field=field)
+        ctrl = FastController(cfg, robot=robot, field=field, qp_solver=qp_solver)
         if not ctrl.compiled:
             if backend == "casadi":
                 raise ConfigError(f"compiled tick unavailable: {ctrl.compile_error}",
                                   field="controller.backend")
             log.warning("compiled tick unavailable (%s); using the numpy tick",
                         ctrl.compile_error)
-    if qp_solver is not None:
-        ctrl.qp.primary_solver = qp_solver
     return ctrl

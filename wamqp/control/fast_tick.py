@@ -53,7 +53,7 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.qp import INF, QP_SOLVERS, QPParams
+from wamqp.control.qp import INF, QPParams
 from wamqp.control.types import Command, Diagnostics, RobotState, TickStatus
 from wamqp.exceptions import SolverError
 from wamqp.field.fields import perturbed_field
@@ -557,11 +557,7 @@ class FastController(Controller):
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
                  field: str | None = None, cache_dir: Path | None = None,
                  compiler: str | None = None, qp_solver: str | None = None) -> None:
-        super().__init__(cfg, robot=robot, field=field)
-        if qp_solver is not None:
-            if qp_solver not in QP_SOLVERS:
-                raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
-            self.qp.primary_solver = qp_solver
+        super().__init__(cfg, robot=robot, field=field, qp_solver=qp_solver)
         self.compiled = False
         self.compile_error = ""
         self.fast_ticks = 0

@@ -40,6 +40,9 @@ def smoothstep(x: float, low: float, high: float) -> float:
     return s * s * (3.0 - 2.0 * s)
 
 
+#: The fields a controller can run (``controller.field``).
+FIELDS = ("naive", "perturbed")
+
 @dataclass
 class FieldOutput:
     """Nominal velocity and what went into it."""
