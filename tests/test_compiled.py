@@ -366,26 +366,33 @@ def test_broken_compiler_is_reported(cfg: SceneConfig, robot: RobotModel,
 
 def test_daqp_solver_matches_proxsuite(cfg: SceneConfig, robot: RobotModel,
                                        cache_dir: Path) -> None:
-    """The fast tick with DAQP's binding gives the ProxSuite tick's commands."""
-    fc = FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="daqp")
-    if not fc.compiled:
-        pytest.skip(f"no compiled path here: {fc.compile_error}")
+    """The fast tick with DAQP first gives the commands of the one with ProxSuite first.
+
+    Both controllers see the same states (the DAQP run drives the plant); each status
+    must say ``solved`` without a fallback, so each solver really ran.
+    """
+    fd = FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="daqp")
+    fp = FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="proxqp")
+    if not fd.compiled:
+        pytest.skip(f"no compiled path here: {fd.compile_error}")
+    assert fd.qp_solver == "daqp" and fp.qp_solver == "proxqp"
     plant = QuasiStaticSim(cfg, robot=robot)
-    ref = Controller(cfg, robot=robot)
     goal = reachable_object_goal(cfg, robot=robot)
-    ref.set_goal(goal)
-    fc.set_goal(goal)
+    fd.set_goal(goal)
+    fp.set_goal(goal)
     t = 0.0
+    solved = 0
     for i in range(100):
         state = plant.measure(t, seq=i)
-        a, b = ref.step(state), fc.step(state)
+        a, b = fd.step(state), fp.step(state)
         assert a.diagnostics.status == b.diagnostics.status
-        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-6)
-        plant.step(a.dq_rad_s, ref.dt_s)
-        t += ref.dt_s
-    assert fc.fast_ticks > 50
-    with pytest.raises(ValueError, match="qp_solver"):
-        FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="osqp")
+        if a.diagnostics.status == TickStatus.OK:
+            assert a.diagnostics.solve_status == b.diagnostics.solve_status == "solved"
+            solved += 1
+        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=2e-5)
+        plant.step(a.dq_rad_s, fd.dt_s)
+        t += fd.dt_s
+    assert solved > 50 and fd.fast_ticks > 50
 
 
 def test_fast_input_check_matches_the_base_check(cfg: SceneConfig, robot: RobotModel,

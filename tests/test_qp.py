@@ -150,3 +150,47 @@ def test_wrong_names_are_refused_at_construction(cfg, robot, backend, kwarg, val
             Controller(cfg, robot=robot, **{kwarg: value})
         assert err.value.field == key
 
+
+class _Failing:
+    """A solver stand-in that always fails (counts its calls)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, *args, **kwargs):
+        from wamqp.exceptions import SolverError
+
+        self.calls += 1
+        raise SolverError("injected failure")
+
+
+@pytest.mark.parametrize("primary", ["daqp", "proxqp"])
+def test_fallback_chain(cfg, robot, grasp, primary, monkeypatch) -> None:
+    """Primary fails → the other solver answers; both fail → hold, solver_failure, no NaN."""
+    names = {"daqp": "solve_daqp", "proxqp": "solve_proxqp"}
+    other = "proxqp" if primary == "daqp" else "daqp"
+    from wamqp.control.factory import make_controller
+
+    ctrl = make_controller(cfg, robot=robot, qp_solver=primary)  # the daemon's controller
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    state = RobotState(0.0, grasp.q_rad, object_pose=grasp.object_pose,
+                       contact_forces_n=grasp.forces_n)
+    reference = ctrl.step(state)
+    assert reference.diagnostics.solve_status == "solved"
+
+    first = _Failing()
+    monkeypatch.setattr(ctrl.qp, names[primary], first)
+    cmd = ctrl.step(state)
+    assert first.calls == 1
+    assert cmd.diagnostics.status == TickStatus.OK and cmd.mode == Mode.MOVE
+    assert cmd.diagnostics.solve_status.endswith(f"{other} fallback")
+    assert "injected failure" in cmd.diagnostics.solve_status
+    np.testing.assert_allclose(cmd.dq_rad_s, reference.dq_rad_s, atol=2e-5)
+
+    second = _Failing()
+    monkeypatch.setattr(ctrl.qp, names[other], second)
+    cmd = ctrl.step(state)
+    assert first.calls == 2 and second.calls == 1
+    assert cmd.mode == Mode.HOLD and cmd.diagnostics.status == TickStatus.SOLVER_FAILURE
+    assert np.all(cmd.dq_rad_s == 0.0) and np.all(np.isfinite(cmd.dq_rad_s))
+    assert "injected failure" in cmd.diagnostics.reason
