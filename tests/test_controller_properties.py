@@ -4,6 +4,8 @@ Random but well-formed states near the default grasp — joint perturbations, ob
 poses off the equilibrium, forces anywhere from none to far outside the window, with
 or without the optional fields — must never raise, never give a non-finite command,
 and always respect the velocity limits; anything the controller cannot trust holds.
+The controller under test is the daemon's: ``make_controller(cfg)`` with the config's
+``controller.backend``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from wamqp.control.controller import Controller
+from wamqp.control.factory import make_controller
 from wamqp.control.types import Mode, RobotState, TickStatus
 from wamqp.scenarios import reachable_object_goal, squeeze_goal
 
@@ -25,9 +28,9 @@ FIXTURES_OK = [HealthCheck.function_scoped_fixture]
 
 @pytest.fixture(scope="module")
 def controllers(cfg, robot):
-    reach = Controller(cfg, robot=robot)
+    reach = make_controller(cfg, robot=robot)
     reach.set_goal(reachable_object_goal(cfg, robot=robot))
-    squeeze = Controller(cfg, robot=robot)
+    squeeze = make_controller(cfg, robot=robot)
     squeeze.set_goal(squeeze_goal(cfg, robot))
     return {"reach": reach, "squeeze": squeeze}
 
