@@ -43,8 +43,8 @@ def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(out) == 1, "--json prints exactly one JSON object"
     r = json.loads(out[0])
     _check_report(r, "numpy", 300)
-    assert set(r["stages_us"]) == {"kinematics", "geometry", "maps", "field", "qp_assembly",
-                                   "solve", "post"}
+    assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
+    assert r["compiled"] is False  # backend numpy: CasADi evaluates the graph
 
 
 def test_bench_tick_text(capsys: pytest.CaptureFixture[str]) -> None:
@@ -68,8 +68,8 @@ def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     _check_report(r, "casadi", 150)
     assert r["qp_solver"] == "daqp"
-    assert r["fast_path_ticks"] > 0
-    assert {"compiled_map", "solve"} <= set(r["stages_us"])
+    assert r["compiled"] is True
+    assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
 
 
 def test_bench_tick_compare(capsys: pytest.CaptureFixture[str]) -> None:

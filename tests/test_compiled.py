@@ -1,50 +1,38 @@
-"""The compiled (CasADi → C) tick map against the numpy path and finite differences.
+"""The one tick graph (wamqp.control.stages) against independent references.
 
-Preload: the states are the default grasp's static equilibrium (≈ 2.5–3.1 N normal
-forces) with small perturbations; forces are "measured" as ``k_n δ`` with zero
-tangential part (sticking), the compiled path's domain.
+References, never a second copy of the pipeline: Pinocchio (joint placements,
+frame Jacobians), central finite differences (every map that is a derivative), the
+nonlinear statics of :mod:`wamqp.model.equilibrium` (G f = −w_ext at equilibrium;
+M and F as the response of the solved equilibrium to a servo step), numpy's least
+squares, and qpsolvers (Clarabel, OSQP) on the QP data. The generated C and CasADi's
+own evaluation are two evaluations of the same graph and must agree.
+
+States: the default grasp's static equilibrium (preload ≈ 2.5–3.1 N) and small
+perturbations of it.
 """
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+import qpsolvers
 
-from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.fast_tick import (
-    CompileError,
-    FastController,
-    build_library,
-    point_jacobian,
-    symbolic_chain,
-)
-from wamqp.control.qp import GraspQP, QPData
-from wamqp.control.types import Goal, RobotState, TickStatus
-from wamqp.field.fields import naive_field, perturbed_field
-from wamqp.field.lyapunov import goal_errors, lyapunov, lyapunov_gradient
-from wamqp.model.contacts import capsule_disc_geometry
-from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
-from wamqp.model.grasp import active_maps, incompatibility, squeeze_metric
-from wamqp.model.robot import RobotModel, load_robot
-from wamqp.scenarios import reachable_object_goal, squeeze_goal
+from wamqp.control.native import build_library
+from wamqp.control.qp import INF
+from wamqp.control.stages import CompileError, point_jacobian, symbolic_chain
+from wamqp.control.types import Goal, Mode, RobotState, TickStatus
+from wamqp.exceptions import ConfigError
+from wamqp.model.equilibrium import StaticSolver, contact_law
+from wamqp.model.robot import RobotModel
+from wamqp.scenarios import reachable_object_goal
 from wamqp.sim.quasistatic import QuasiStaticSim
-
-TOL = 1e-9
-
-
-@pytest.fixture(scope="module")
-def cfg() -> SceneConfig:
-    return load_config(default_config_path())
-
-
-@pytest.fixture(scope="module")
-def robot(cfg: SceneConfig) -> RobotModel:
-    return load_robot(cfg)
 
 
 @pytest.fixture(scope="module")
@@ -52,307 +40,404 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("wamqp_cache")
 
 
-def _fast(cfg: SceneConfig, robot: RobotModel, cache_dir: Path,
-          field: str | None = None) -> FastController:
-    fc = FastController(cfg, robot=robot, field=field, cache_dir=cache_dir)
-    if not fc.compiled:
-        pytest.skip(f"no compiled path here: {fc.compile_error}")
-    return fc
+@pytest.fixture(scope="module")
+def native(cfg: SceneConfig, robot: RobotModel, cache_dir: Path) -> Controller:
+    ctrl = Controller(cfg, robot=robot, backend="auto", cache_dir=cache_dir)
+    if not ctrl.compiled:
+        pytest.skip(f"no compiled tick here: {ctrl.compile_error}")
+    return ctrl
 
 
 @pytest.fixture(scope="module")
-def fast(cfg: SceneConfig, robot: RobotModel, cache_dir: Path) -> FastController:
-    return _fast(cfg, robot, cache_dir)
+def interpreted(cfg: SceneConfig, robot: RobotModel) -> Controller:
+    return Controller(cfg, robot=robot, backend="numpy")
 
 
-@pytest.fixture(scope="module")
-def equilibrium(cfg: SceneConfig, robot: RobotModel):
-    return initial_equilibrium(StaticSolver(robot, contact_law(cfg)),
-                               np.asarray(cfg.grasp.q_init_rad),
-                               np.asarray(cfg.object.pose_init))
+def _np(x: ca.DM) -> np.ndarray:
+    return np.asarray(x, dtype=float)
 
 
-def _random_states(cfg: SceneConfig, robot: RobotModel, eq, count: int, seed: int):
-    """States near the grasp: q ± 0.05 mrad, pose ± 20 µm / 5 mrad, forces k_n δ (sticking).
+def _vec(x: ca.DM) -> np.ndarray:
+    return _np(x).ravel()
 
-    (The penetrations at the grasp are ≈ 0.3 mm, so the contact set stays the same.)
-    """
-    rng = np.random.default_rng(seed)
-    kn = cfg.contacts.normal_stiffness_n_per_m
-    out = []
-    for _ in range(count):
-        q = eq.q_rad + 5e-5 * rng.standard_normal(robot.n_joints)
-        pose = eq.object_pose + np.array([2e-5, 2e-5, 5e-3]) * rng.standard_normal(3)
-        kin = robot.kinematics(q)
-        geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m, pose[:2],
-                                    cfg.object.radius_m)
-        forces = np.zeros((robot.n_capsules, 2))
-        forces[:, 0] = kn * np.maximum(geo.penetration_m, 0.0)
-        out.append((q, pose, forces))
+
+def run_stages(ctrl: Controller, q: np.ndarray, pose: np.ndarray,
+               forces: np.ndarray | None = None, effort: np.ndarray | None = None,
+               prev_active: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Call the named stages one after the other (plumbing only); numpy results."""
+    s = ctrl.stages
+    k = ctrl.k
+    prev = np.zeros(k) if prev_active is None else prev_active
+    c = {key: _vec(v) for key, v in s.contacts(q=q, pose=pose, prev_active=prev).items()}
+    meas = np.zeros(2 * k) if forces is None else np.asarray(forces, float).ravel()
+    pf = s.prior_forces(measured=meas, has_measured=float(forces is not None),
+                        penetration=c["penetration"], active=c["active"])
+    out = dict(c)
+    out["sliding"], out["mu_sign"] = _vec(pf["sliding"]), _vec(pf["mu_sign"])
+    mp = s.maps(q=q, normal=c["normal"], tangent=c["tangent"], link_point=c["link_point"],
+                lever=c["lever"], active=c["active"], sliding=pf["sliding"],
+                mu_sign=pf["mu_sign"])
+    out.update({key: _np(v) for key, v in mp.items()})
+    out["full_rank"] = bool(_vec(mp["full_rank"])[0] > 0.5)
+    f = s.forces(prior=pf["forces"], has_measured=float(forces is not None),
+                 has_effort=float(effort is not None),
+                 effort=np.zeros(ctrl.n_joints) if effort is None else effort,
+                 active=c["active"], G=mp["G"], J=mp["J"], full_rank=mp["full_rank"])
+    out["forces"] = _vec(f["forces"])
     return out
 
 
-def _numpy_reference(ctrl: Controller, q: np.ndarray, pose: np.ndarray,
-                     forces: np.ndarray) -> dict:
-    """Everything the numpy tick computes for one state (prev_active = None)."""
-    cfg, c = ctrl.cfg, ctrl.cfg.controller
-    robot = ctrl.robot
-    kin = robot.kinematics(q)
-    geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m, pose[:2],
-                                cfg.object.radius_m)
-    active = geo.penetration_m > 0.0
-    idx = np.nonzero(active)[0]
-    k = robot.n_capsules
-    maps = active_maps(kin, geo, active, np.zeros(k, bool), np.zeros(k),
-                       cfg.contacts.normal_stiffness_n_per_m,
-                       cfg.contacts.tangential_stiffness_n_per_m,
-                       cfg.robot.joint_stiffness_nm_per_rad)
-    assert maps.full_rank
-    goal, w = ctrl.goal, ctrl._weights
-    assert goal is not None and w is not None
-    e_q, e_o = goal_errors(q, pose, goal.q_rad, goal.object_pose)
-    V = lyapunov(e_q, e_o, w)
-    a = lyapunov_gradient(e_q, e_o, maps.M, w)
-    W = squeeze_metric(maps.F, maps.K, c.squeeze_metric_weight)
-    if ctrl.field == "naive":
-        fo = naive_field(a, c.gain_per_s)
-    else:
-        fo = perturbed_field(a, V, maps.M, W, c.gain_per_s, c.decay_per_s, c.rho_low,
-                             c.rho_high, c.pinv_damping)
-    lower = np.minimum(np.maximum(-ctrl.velocity_max_rad_s, (ctrl.q_min_rad - q) / ctrl.dt_s),
-                       0.0)
-    upper = np.maximum(np.minimum(ctrl.velocity_max_rad_s, (ctrl.q_max_rad - q) / ctrl.dt_s),
-                       0.0)
-    qp = GraspQP(ctrl.n_joints, k, ctrl.params)
-    qp.assemble(QPData(u_rad_s=fo.u_rad_s, W=W, active_index=idx,
-                       sliding=np.zeros(idx.size, bool), forces_n=forces[idx], F=maps.F,
-                       D=maps.J - maps.G.T @ maps.M, M=maps.M, a=a, V=V,
-                       dq_lower_rad_s=lower, dq_upper_rad_s=upper))
-    return {"geo": geo, "active": active, "idx": idx, "maps": maps, "W": W, "a": a, "V": V,
-            "e_q": e_q, "e_o": e_o, "field": fo, "qp": qp}
+def _fd(fun, x: np.ndarray, h: float) -> np.ndarray:
+    """Central differences of a vector function, one column per entry of x."""
+    cols = []
+    for j in range(x.size):
+        e = np.zeros_like(x)
+        e[j] = h
+        cols.append((np.ravel(fun(x + e)) - np.ravel(fun(x - e))) / (2 * h))
+    return np.column_stack(cols)
 
 
-def _close(actual: np.ndarray, expected: np.ndarray, what: str, scale: float = 1.0) -> None:
-    np.testing.assert_allclose(actual, expected, rtol=TOL, atol=TOL * scale, err_msg=what)
+def _states(grasp, count: int, seed: int):
+    """Near the grasp: q ± 50 µrad, pose ± 20 µm / 5 mrad (the contact set is kept)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        yield (grasp.q_rad + rng.uniform(-5e-5, 5e-5, grasp.q_rad.size),
+               grasp.object_pose + np.concatenate([rng.uniform(-2e-5, 2e-5, 2),
+                                                   rng.uniform(-5e-3, 5e-3, 1)]))
 
 
-@pytest.mark.parametrize("goal_kind", ["object", "joint", "both"])
-def test_compiled_map_matches_numpy(cfg: SceneConfig, robot: RobotModel, fast: FastController,
-                                    equilibrium, goal_kind: str) -> None:
-    obj = reachable_object_goal(cfg, robot=robot)
-    joint = squeeze_goal(cfg, robot=robot)
-    goal = {"object": obj, "joint": joint,
-            "both": Goal(q_rad=joint.q_rad, object_pose=obj.object_pose)}[goal_kind]
-    ref_ctrl = Controller(cfg, robot=robot)
-    ref_ctrl.set_goal(goal)
-    fast.set_goal(goal)
-    kn = cfg.contacts.normal_stiffness_n_per_m
-    for q, pose, forces in _random_states(cfg, robot, equilibrium, 12, seed=7):
-        ref = _numpy_reference(ref_ctrl, q, pose, forces)
-        out = fast.evaluate(q, pose, forces, None)
-        idx, m = ref["idx"], ref["maps"]
-        rows = np.ravel(np.column_stack([2 * idx, 2 * idx + 1]))
-        inactive_rows = np.setdiff1d(np.arange(2 * robot.n_capsules), rows)
-        _close(out["penetration"], ref["geo"].penetration_m, "penetration")
-        np.testing.assert_array_equal(out["active"] > 0.5, ref["active"])
-        assert not out["sliding"].any()
-        _close(out["G"][:, rows], m.G, "G")
-        _close(out["J"][rows], m.J, "J")
-        _close(out["K"][np.ix_(rows, rows)], m.K, "K", scale=kn)
-        _close(out["M"], m.M, "M")
-        _close(out["F"][rows], m.F, "F", scale=kn)
-        for name in ("G",):
-            assert not out[name][:, inactive_rows].any()
-        for name in ("J", "F"):
-            assert not out[name][inactive_rows].any(), name
-        assert out["cond1"][0] < 1e8 / 3
-        _close(out["W"], ref["W"], "W")
-        _close(out["e_q"], ref["e_q"], "e_q")
-        _close(out["e_o"], ref["e_o"], "e_o")
-        _close(out["V"], [ref["V"]], "V")
-        _close(out["a"], ref["a"], "a")
-        _close(out["u"], ref["field"].u_rad_s, "field u")
-        _close(out["rho"], [ref["field"].rho], "rho")
-        qp = ref["qp"]
-        for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
-            _close(getattr(fast.qp, name), getattr(qp, name), f"QP {name}")
-        ok, probe, at_goal, distance = out["status"]
-        assert ok == 1.0 and np.isfinite(probe)
-        e_q, e_o = ref["e_q"], ref["e_o"]
-        R = cfg.object.radius_m
-        _close([distance], [np.sqrt(e_q @ e_q + e_o[:2] @ e_o[:2] + (R * e_o[2]) ** 2)],
-               "distance")
-        assert (at_goal == 1.0) == ref_ctrl._at_goal(e_q, e_o)
+# -- kinematics and contacts --------------------------------------------------------
 
 
-def test_naive_field_compiles_and_matches(cfg: SceneConfig, robot: RobotModel,
-                                          cache_dir: Path, equilibrium) -> None:
-    fc = _fast(cfg, robot, cache_dir, field="naive")
-    goal = squeeze_goal(cfg, robot=robot)
-    ref_ctrl = Controller(cfg, robot=robot, field="naive")
-    ref_ctrl.set_goal(goal)
-    fc.set_goal(goal)
-    for q, pose, forces in _random_states(cfg, robot, equilibrium, 4, seed=3):
-        ref = _numpy_reference(ref_ctrl, q, pose, forces)
-        out = fc.evaluate(q, pose, forces, None)
-        _close(out["u"], ref["field"].u_rad_s, "naive u")
-        for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
-            _close(getattr(fc.qp, name), getattr(ref["qp"], name), f"QP {name}")
-
-
-def test_post_matches_numpy(cfg: SceneConfig, robot: RobotModel, fast: FastController,
-                            equilibrium) -> None:
-    """χ, aᵀq̇ and the predicted forces for the same q̇."""
-    ref_ctrl = Controller(cfg, robot=robot)
-    goal = reachable_object_goal(cfg, robot=robot)
-    ref_ctrl.set_goal(goal)
-    fast.set_goal(goal)
-    rng = np.random.default_rng(11)
-    for q, pose, forces in _random_states(cfg, robot, equilibrium, 6, seed=5):
-        ref = _numpy_reference(ref_ctrl, q, pose, forces)
-        fast.evaluate(q, pose, forces, None)
-        dq = 0.2 * rng.standard_normal(robot.n_joints)
-        fast._dq[:] = dq
-        assert fast._post() == 0
-        n = robot.n_joints
-        dq = np.clip(dq, fast.qp.lb[:n], fast.qp.ub[:n])
-        np.testing.assert_array_equal(fast.post_out["dq"], dq)
-        m = ref["maps"]
-        chi = incompatibility(dq, m.J, m.K, m.F)
-        pred = forces.copy()
-        pred[ref["idx"]] += (fast.dt_s * (m.F @ dq)).reshape(-1, 2)
-        _close(fast.post_out["chi"], [chi], "chi")
-        _close(fast.post_out["lyapunov_rate"], [ref["a"] @ dq], "a·dq")
-        _close(fast.post_out["predicted"].reshape(-1, 2), pred, "predicted forces")
-
-
-def test_symbolic_chain_matches_pinocchio_and_fd(robot: RobotModel) -> None:
-    """Joint placements equal Pinocchio's; point Jacobians equal central differences."""
+def test_symbolic_chain_matches_pinocchio_placements_and_jacobians(robot: RobotModel) -> None:
+    """Joint placements equal Pinocchio's; point Jacobians equal Pinocchio's frame Jacobians."""
     n = robot.n_joints
     q = ca.SX.sym("q", n)
     chain = symbolic_chain(robot, q)
-    rng = np.random.default_rng(2)
-    outs, names = [], []
-    for i, cap in enumerate(robot.capsules):
-        local = 0.5 * (cap.p0_local_m + cap.p1_local_m) + np.array([0.0, 0.01, 0.0])
-        R, t = chain.rotation[cap.joint_id], chain.translation[cap.joint_id]
-        p = (t + R @ ca.SX(local))[0:2]
-        outs += [p, point_jacobian(robot, chain, i, p)]
-        names += [f"p{i}", f"J{i}"]
-    f = ca.Function("pts", [q], outs)
     place = ca.Function("place", [q], [ca.vertcat(ca.vec(chain.rotation[j]), chain.translation[j])
                                        for j in range(1, robot.model.njoints)])
-    data = robot.model.createData()
+    model, data = robot.model, robot.model.createData()
+    rng = np.random.default_rng(2)
     for _ in range(5):
         qv = rng.uniform(-2.5, 2.5, n)
-        pin.forwardKinematics(robot.model, data, qv)
+        pin.computeJointJacobians(model, data, qv)
+        pin.updateFramePlacements(model, data)
         for j, val in enumerate(place(qv), start=1):
-            val = np.asarray(val).ravel()
+            val = _vec(val)
             np.testing.assert_allclose(val[:9], data.oMi[j].rotation.ravel(order="F"),
                                        atol=1e-12)
             np.testing.assert_allclose(val[9:], data.oMi[j].translation, atol=1e-12)
-        res = f(qv)
+        for i, cap in enumerate(robot.capsules):
+            local = 0.5 * (cap.p0_local_m + cap.p1_local_m) + np.array([0.0, 0.01, 0.0])
+            world = data.oMi[cap.joint_id].act(local)
+            jac = ca.Function("J", [q], [point_jacobian(robot, chain, i, ca.DM(world[:2]))])
+            # Pinocchio: the frame Jacobian of a point of joint cap.joint_id, world-aligned
+            J6 = pin.getJointJacobian(model, data, cap.joint_id, pin.LOCAL_WORLD_ALIGNED)
+            offset = world - data.oMi[cap.joint_id].translation
+            v = J6[:3] + np.cross(J6[3:].T, offset).T  # v_p = v_j + ω × (p − o_j)
+            np.testing.assert_allclose(_np(jac(qv)), v[:2], atol=1e-12, err_msg=f"capsule {i}")
+
+
+def test_contacts_stage_against_sampled_distance_and_fd(robot: RobotModel, native: Controller,
+                                                        grasp, cfg: SceneConfig) -> None:
+    """δ = R + r − dist with dist from densely sampled segments; −∂δ/∂centre = n."""
+    model, data = robot.model, robot.model.createData()
+    R = cfg.object.radius_m
+    for q, pose in _states(grasp, 3, seed=4):
+        out = run_stages(native, q, pose)
+        pin.forwardKinematics(model, data, q)
+        s = np.linspace(0.0, 1.0, 20001)
+        for i, cap in enumerate(robot.capsules):
+            a = data.oMi[cap.joint_id].act(cap.p0_local_m)[:2]
+            b = data.oMi[cap.joint_id].act(cap.p1_local_m)[:2]
+            pts = a[None] + s[:, None] * (b - a)[None]
+            dist = np.min(np.linalg.norm(pts - pose[None, :2], axis=1))
+            assert out["penetration"][i] == pytest.approx(R + cap.radius_m - dist, abs=1e-7)
+
+        def pen(c: np.ndarray, q=q, pose=pose) -> np.ndarray:
+            return run_stages(native, q, np.array([c[0], c[1], pose[2]]))["penetration"]
+
+        grad = _fd(pen, pose[:2].copy(), 1e-7)
+        np.testing.assert_allclose(-grad, out["normal"].reshape(-1, 2), atol=1e-6)
+        t = out["tangent"].reshape(-1, 2)
+        nn = out["normal"].reshape(-1, 2)
+        np.testing.assert_allclose(t, np.column_stack([-nn[:, 1], nn[:, 0]]), atol=1e-15)
+
+
+def test_activation_hysteresis(native: Controller, grasp, cfg: SceneConfig) -> None:
+    """On at δ > 0; a contact that was on stays on down to δ = −hysteresis, then off."""
+    h = cfg.contacts.hysteresis_m
+    q, pose = grasp.q_rad, grasp.object_pose
+    base = run_stages(native, q, pose)
+    i = int(np.argmax(base["penetration"]))
+    normal = base["normal"][2 * i:2 * i + 2]
+    for extra, was_on, expected in [(0.5 * h, True, 1.0), (0.5 * h, False, 0.0),
+                                    (2.0 * h, True, 0.0)]:
+        # move the disc away from link i along its normal until δ_i = −extra
+        shift = base["penetration"][i] + extra
+        p = pose + np.concatenate([shift * normal, [0.0]])
+        prev = np.zeros(native.k)
+        prev[i] = float(was_on)
+        out = run_stages(native, q, p, prev_active=prev)
+        assert out["penetration"][i] == pytest.approx(-extra, abs=1e-9)
+        assert out["active"][i] == expected, (extra, was_on)
+
+
+# -- maps ------------------------------------------------------------------------------
+
+
+def test_contact_jacobian_normal_rows_are_the_penetration_gradient(native: Controller,
+                                                                   grasp) -> None:
+    """Row 2i of J is ∂δ_i/∂q at a fixed object pose (central differences)."""
+    for q, pose in _states(grasp, 3, seed=9):
+        out = run_stages(native, q, pose)
+        active = out["active"] > 0.5
+        fd = _fd(lambda x, pose=pose: run_stages(native, x, pose)["penetration"], q, 1e-7)
+        np.testing.assert_allclose(out["J"][0::2][active], fd[active], atol=1e-7)
+
+
+def test_maps_against_the_nonlinear_statics(cfg: SceneConfig, robot: RobotModel,
+                                            native: Controller, grasp) -> None:
+    """At the solved equilibrium: G f = −w_ext, Jᵀf = K_θ (q_ref − q); and a servo step
+    moves the solved equilibrium by M and its forces by F (to first order)."""
+    out = run_stages(native, grasp.q_rad, grasp.object_pose)
+    f = grasp.forces_n.ravel()
+    np.testing.assert_allclose(out["G"] @ f, -native.wrench_ext, atol=1e-8)
+    kth = cfg.robot.joint_stiffness_nm_per_rad
+    np.testing.assert_allclose(out["J"].T @ f, kth * (grasp.q_ref_rad - grasp.q_rad), atol=1e-8)
+    solver = StaticSolver(robot, contact_law(cfg), tol=1e-12, max_iterations=60)
+    h = 1e-6
+    dpose, dforce = [], []
+    for j in range(robot.n_joints):
+        e = np.zeros(robot.n_joints)
+        e[j] = h
+        plus, minus = solver.solve(grasp.q_ref_rad + e, grasp), solver.solve(
+            grasp.q_ref_rad - e, grasp)
+        dpose.append((plus.object_pose - minus.object_pose) / (2 * h))
+        dforce.append((plus.forces_n - minus.forces_n).ravel() / (2 * h))
+    M_statics, F_statics = np.column_stack(dpose), np.column_stack(dforce)
+    scale_m, scale_f = np.abs(M_statics).max(), np.abs(F_statics).max()
+    np.testing.assert_allclose(out["M"], M_statics, atol=2e-2 * scale_m)
+    np.testing.assert_allclose(out["F"], F_statics, atol=2e-2 * scale_f)
+    # and the internal-force map is internal: G F = 0
+    np.testing.assert_allclose(out["G"] @ out["F"], 0.0, atol=1e-8 * scale_f)
+
+
+def test_rank_decision_in_graph(native: Controller, grasp) -> None:
+    """Full rank at the grasp (cond ≪ 1e8, with numpy's 2-norm cond agreeing within 3×);
+    rank lost with no contact (H = 0) — decided without dividing by det H."""
+    out = run_stages(native, grasp.q_rad, grasp.object_pose)
+    assert out["full_rank"]
+    cond2 = np.linalg.cond(out["H"])
+    assert cond2 / 3.0 - 1e-6 <= float(out["cond"].ravel()[0]) <= 3.0 * cond2 + 1e-6
+    far = run_stages(native, grasp.q_rad, grasp.object_pose + np.array([0.0, 0.8, 0.0]))
+    assert not far["full_rank"] and np.all(far["M"] == 0.0)
+    assert np.all(np.isfinite(far["F"])) and np.all(far["H"] == 0.0)
+
+
+def test_sliding_contact_stiffness(native: Controller, grasp, cfg: SceneConfig) -> None:
+    """A measured force on the cone edge marks the contact sliding: f_t follows μ̃ f_n,
+    so ḟ_t = μ̃ ḟ_n for that contact."""
+    mu = cfg.contacts.friction_mu
+    forces = grasp.forces_n.copy()
+    i = int(np.argmax(forces[:, 0]))
+    forces[i, 1] = -mu * forces[i, 0]
+    out = run_stages(native, grasp.q_rad, grasp.object_pose, forces=forces)
+    assert out["sliding"][i] == 1.0 and out["sliding"].sum() == 1.0
+    assert out["full_rank"]
+    np.testing.assert_allclose(out["F"][2 * i + 1], -mu * out["F"][2 * i], atol=1e-9)
+    np.testing.assert_allclose(out["G"] @ out["F"], 0.0, atol=1e-6 * np.abs(out["F"]).max())
+
+
+# -- forces ----------------------------------------------------------------------------
+
+
+def test_force_estimates(native: Controller, grasp) -> None:
+    """Efforts: the least-norm least-squares f of [Jᵀ; G] f = [τ; −w_ext] (numpy lstsq).
+    Blind: f_n = k_n δ and the least-norm f_t balancing the object."""
+    q, pose = grasp.q_rad, grasp.object_pose
+    base = run_stages(native, q, pose)
+    idx = np.nonzero(base["active"] > 0.5)[0]
+    cols = np.concatenate([2 * idx, 2 * idx + 1])
+    cols.sort()
+    tau = base["J"].T @ grasp.forces_n.ravel() + np.linspace(-0.2, 0.3, native.n_joints)
+    est = run_stages(native, q, pose, effort=tau)["forces"]
+    A = np.vstack([base["J"].T, base["G"]])[:, cols]
+    ref = np.linalg.lstsq(A, np.concatenate([tau, -native.wrench_ext]), rcond=None)[0]
+    # Tikhonov ε = 1e-8 (stages.LSQ_EPS): the least-norm solution to ~2e-6 relative
+    np.testing.assert_allclose(est[cols], ref, atol=1e-5 * np.abs(ref).max())
+    assert np.all(np.delete(est, cols) == 0.0)
+    blind = run_stages(native, q, pose)["forces"].reshape(-1, 2)
+    kn = native.cfg.contacts.normal_stiffness_n_per_m
+    np.testing.assert_allclose(blind[:, 0], kn * np.maximum(base["penetration"], 0.0)
+                               * (base["active"] > 0.5), atol=1e-12)
+    Gt, Gn = base["G"][:, 1::2][:, idx], base["G"][:, 0::2][:, idx]
+    ft = np.linalg.lstsq(Gt, -native.wrench_ext - Gn @ blind[idx, 0], rcond=None)[0]
+    np.testing.assert_allclose(blind[idx, 1], ft, atol=1e-7)
+
+
+# -- field and QP ----------------------------------------------------------------------
+
+
+def test_field_gradient_is_the_lyapunov_rate(native: Controller, grasp, cfg) -> None:
+    """a = dV/dq along q̇ with the object moving by M q̇ (central differences)."""
+    goal = Goal(q_rad=grasp.q_rad + 0.05,
+                object_pose=grasp.object_pose + np.array([0.004, 0.0, 0.05]))
+    native.set_goal(goal)
+    native._load_goal()
+    gb, gl = native._goal, native.functions.goal
+    q, pose = grasp.q_rad, grasp.object_pose
+    out = run_stages(native, q, pose)
+
+    def field(qq: np.ndarray, pp: np.ndarray) -> dict[str, np.ndarray]:
+        res = native.stages.field(
+            q=qq, pose=pp, q_goal=gl.view(gb, "q_goal"), pose_goal=gl.view(gb, "pose_goal"),
+            wq=gl.view(gb, "wq"), p=gl.view(gb, "p"), has_q=1.0, has_o=1.0,
+            tolerances=gl.view(gb, "tolerances"), M=out["M"], F=out["F"], K=out["K"],
+            active=out["active"])
+        return {key: _np(v) for key, v in res.items()}
+
+    f0 = field(q, pose)
+    a = f0["a"].ravel()
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        d = rng.normal(size=q.size)
         h = 1e-6
-        for i in range(robot.n_capsules):
-            jac = np.asarray(res[2 * i + 1])
-            fd = np.empty((2, n))
-            for j in range(n):
-                e = np.zeros(n)
-                e[j] = h
-                fd[:, j] = (np.asarray(f(qv + e)[2 * i]).ravel()
-                            - np.asarray(f(qv - e)[2 * i]).ravel()) / (2 * h)
-            np.testing.assert_allclose(jac, fd, atol=1e-8, err_msg=f"capsule {i}")
+        vp = field(q + h * d, pose + h * out["M"] @ d)["V"].item()
+        vm = field(q - h * d, pose - h * out["M"] @ d)["V"].item()
+        assert (vp - vm) / (2 * h) == pytest.approx(a @ d, rel=1e-6, abs=1e-9)
+    W = f0["W"]
+    np.testing.assert_allclose(W, W.T, atol=1e-12)
+    assert np.linalg.eigvalsh(W).min() >= 1.0 - 1e-9  # I + (psd)
+    u = f0["u"].ravel()
+    assert a @ u < 0.0  # the field decreases V
+    native.clear_goal()
 
 
-def test_contact_jacobian_normal_rows_fd(cfg: SceneConfig, robot: RobotModel,
-                                         fast: FastController, equilibrium) -> None:
-    """Row 2i of J is ∂δ_i/∂q at a fixed object pose (central differences).
-
-    A link moving along n (into the object) deepens the penetration: ``δ̇ = n·J_p q̇``.
-    """
-    fast.set_goal(reachable_object_goal(cfg, robot=robot))
-    for q, pose, forces in _random_states(cfg, robot, equilibrium, 3, seed=9):
-        J = fast.evaluate(q, pose, forces, None)["J"].copy()
-        active = fast.out["active"] > 0.5
-        h = 1e-7
-        fd = np.empty((robot.n_capsules, robot.n_joints))
-        for j in range(robot.n_joints):
-            e = np.zeros(robot.n_joints)
-            e[j] = h
-            dp = fast.evaluate(q + e, pose, forces, None)["penetration"].copy()
-            dm = fast.evaluate(q - e, pose, forces, None)["penetration"].copy()
-            fd[:, j] = (dp - dm) / (2 * h)
-        np.testing.assert_allclose(J[0::2][active], fd[active], atol=1e-7)
-
-
-def test_fast_controller_closed_loop_matches_numpy(cfg: SceneConfig, robot: RobotModel,
-                                                   fast: FastController) -> None:
-    """Same states in, same commands out (to the QP tolerance), on the fast path."""
-    plant = QuasiStaticSim(cfg, robot=robot)
-    ref = Controller(cfg, robot=robot)
-    goal = reachable_object_goal(cfg, robot=robot)
-    fast.reset()
-    ref.set_goal(goal)
-    fast.set_goal(goal)
-    before = fast.fast_ticks
-    t = 0.0
-    for i in range(150):
-        state = plant.measure(t, seq=i)
-        a, b = ref.step(state), fast.step(state)
-        assert a.diagnostics.status == b.diagnostics.status
-        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-6)
-        np.testing.assert_allclose(b.diagnostics.predicted_forces_n,
-                                   a.diagnostics.predicted_forces_n, atol=1e-6)
-        assert abs(a.diagnostics.rho - b.diagnostics.rho) < 1e-6
-        assert np.all(np.isfinite(b.dq_rad_s))
-        plant.step(a.dq_rad_s, ref.dt_s)
-        t += ref.dt_s
-    assert fast.fast_ticks - before > 100
+@pytest.mark.parametrize("kind", ["measured", "effort", "blind", "sliding"])
+def test_in_graph_qp_solution_matches_qpsolvers(cfg: SceneConfig, robot: RobotModel,
+                                                native: Controller, grasp, kind) -> None:
+    """The in-graph DAQP solution solves the QP it was given (Clarabel and OSQP agree)."""
+    ctrl = copy.deepcopy(native)
+    ctrl.reset()
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    forces = grasp.forces_n.copy()
+    if kind == "sliding":
+        i = int(np.argmax(forces[:, 0]))
+        forces[i, 1] = cfg.contacts.friction_mu * forces[i, 0]
+    effort = cfg.robot.joint_stiffness_nm_per_rad * (grasp.q_ref_rad - grasp.q_rad)
+    state = RobotState(0.0, grasp.q_rad, object_pose=grasp.object_pose,
+                       contact_forces_n=forces if kind in ("measured", "sliding") else None,
+                       effort_nm=effort if kind == "effort" else None)
+    cmd = ctrl.step(state)
+    assert cmd.diagnostics.status == TickStatus.OK, cmd.diagnostics.reason
+    assert cmd.diagnostics.solve_status == "solved"
+    if kind == "sliding":
+        assert ctrl.functions.report.view(ctrl._report, "sliding").sum() == 1.0
+    qp = ctrl.qp
+    keep_u, keep_l = qp.up < INF / 2, qp.lo > -INF / 2
+    G = np.vstack([qp.C[keep_u], -qp.C[keep_l]])
+    h = np.concatenate([qp.up[keep_u], -qp.lo[keep_l]])
+    ub = np.where(qp.ub < INF / 2, qp.ub, np.inf)
+    n = ctrl.n_joints
+    for solver, tol in (("clarabel", 2e-5), ("osqp", 2e-3)):
+        opts = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000} if solver == "osqp" else {}
+        x = qpsolvers.solve_qp(qp.H, qp.g, G, h, None, None, qp.lb, ub, solver=solver, **opts)
+        assert x is not None
+        np.testing.assert_allclose(cmd.dq_rad_s, np.clip(x[:n], qp.lb[:n], qp.ub[:n]),
+                                   atol=tol, err_msg=solver)
 
 
-def test_sliding_or_unmeasured_forces_take_the_numpy_path(cfg: SceneConfig, robot: RobotModel,
-                                                          fast: FastController,
-                                                          equilibrium) -> None:
-    goal = reachable_object_goal(cfg, robot=robot)
-    ref = Controller(cfg, robot=robot)
-    for ctrl in (ref, fast):
+# -- the tick: kinds, holds, evaluations --------------------------------------------------
+
+
+def test_generated_c_and_casadi_evaluation_agree(cfg: SceneConfig, robot: RobotModel,
+                                                 native: Controller,
+                                                 interpreted: Controller) -> None:
+    """Two evaluations of the one graph: same commands on a closed loop (both with DAQP)."""
+    for ctrl in (native, interpreted):
         ctrl.reset()
-        ctrl.set_goal(goal)
-    forces = equilibrium.forces_n.copy()
-    on = forces[:, 0] > 0
-    forces[on, 1] = cfg.contacts.friction_mu * forces[on, 0]  # at the cone's edge
-    sliding = RobotState(0.0, equilibrium.q_rad, object_pose=equilibrium.object_pose,
-                         contact_forces_n=forces)
-    unmeasured = RobotState(0.002, equilibrium.q_rad, object_pose=equilibrium.object_pose)
-    for state in (sliding, unmeasured):
-        n0 = fast.numpy_ticks
-        a, b = ref.step(state), fast.step(state)
-        assert fast.numpy_ticks == n0 + 1
+        ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    plant = QuasiStaticSim(cfg, robot=robot)
+    for i in range(60):
+        state = plant.measure(i * native.dt_s, seq=i)
+        a, b = native.step(state), interpreted.step(state)
         assert a.diagnostics.status == b.diagnostics.status
-        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-9)
+        np.testing.assert_allclose(a.dq_rad_s, b.dq_rad_s, atol=1e-9)
+        plant.step(a.dq_rad_s, native.dt_s)
 
 
-def test_no_compiler_falls_back_to_numpy(cfg: SceneConfig, robot: RobotModel, tmp_path: Path,
-                                         monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("kind", ["measured", "effort", "blind"])
+def test_every_tick_kind_runs_the_graph(cfg: SceneConfig, robot: RobotModel,
+                                        native: Controller, kind: str) -> None:
+    """Closed loop with each kind of force information: moves, one native call a tick."""
+    blind_cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(
+        update={"publish_object": kind != "blind"})})
+    plant = QuasiStaticSim(blind_cfg, robot=robot)
+    ctrl = copy.deepcopy(native)
+    ctrl.reset()
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    calls = {"given": 0}
+    real = ctrl._evaluator.run_given
+
+    def counting() -> int:
+        calls["given"] += 1
+        return real()
+
+    ctrl._evaluator.run_given = counting
+    ok = 0
+    for i in range(80):
+        s = plant.measure(i * ctrl.dt_s, seq=i)
+        s = RobotState(s.stamp_s, s.q_rad, dq_rad_s=s.dq_rad_s,
+                       effort_nm=s.effort_nm if kind == "effort" else None,
+                       object_pose=s.object_pose,
+                       contact_forces_n=s.contact_forces_n if kind == "measured" else None,
+                       seq=s.seq)
+        if kind == "effort":
+            assert s.effort_nm is not None
+        cmd = ctrl.step(s)
+        assert np.all(np.isfinite(cmd.dq_rad_s))
+        ok += cmd.diagnostics.status == TickStatus.OK
+        plant.step(cmd.dq_rad_s, ctrl.dt_s)
+    assert ok >= 70
+    assert calls["given"] == 0  # no fallback, no second evaluation
+
+
+def test_rank_loss_then_unsettled_then_lost(cfg: SceneConfig, robot: RobotModel,
+                                            native: Controller, grasp) -> None:
+    """Object out of the arms: grasp_unsettled, then grasp_rank_deficient after
+    grasp_lost_time_s; a hold with zeros, never NaN."""
+    ctrl = copy.deepcopy(native)
+    ctrl.reset()
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    far = grasp.object_pose + np.array([0.0, 0.3, 0.0])
+    seen = []
+    for i in range(60):
+        cmd = ctrl.step(RobotState(i * ctrl.dt_s, grasp.q_rad, object_pose=far,
+                                   contact_forces_n=np.zeros((robot.n_capsules, 2))))
+        assert cmd.mode == Mode.HOLD and np.all(cmd.dq_rad_s == 0.0)
+        seen.append(cmd.diagnostics.status)
+    assert seen[0] == TickStatus.GRASP_UNSETTLED and seen[-1] == TickStatus.GRASP_RANK
+    assert "rank-deficient" in cmd.diagnostics.reason and "0 active" in cmd.diagnostics.reason
+
+
+def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,
+                                            tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setenv("PATH", str(tmp_path))  # no gcc, no cc
     x = ca.SX.sym("x")
     with pytest.raises(CompileError, match="no C compiler"):
         build_library([ca.Function("f", [x], [2 * x])], cache_dir=tmp_path)
-    fc = FastController(cfg, robot=robot, cache_dir=tmp_path / "empty")
-    assert not fc.compiled and "no C compiler" in fc.compile_error
-    ref = Controller(cfg, robot=robot)
+    ctrl = Controller(cfg, robot=robot, backend="auto", cache_dir=tmp_path / "empty")
+    assert not ctrl.compiled and "no C compiler" in ctrl.compile_error
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
     plant = QuasiStaticSim(cfg, robot=robot)
-    goal = reachable_object_goal(cfg, robot=robot)
-    fc.set_goal(goal)
-    ref.set_goal(goal)
-    for i in range(5):
-        state = plant.measure(0.002 * i, seq=i)
-        a, b = ref.step(state), fc.step(state)
-        assert b.diagnostics.status == a.diagnostics.status == TickStatus.OK
-        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-12)
-        plant.step(a.dq_rad_s, ref.dt_s)
-    assert fc.fast_ticks == 0 and fc.numpy_ticks == 5
+    cmd = ctrl.step(plant.measure(0.0))
+    assert cmd.diagnostics.status == TickStatus.OK and cmd.diagnostics.solve_status == "solved"
+    with pytest.raises(ConfigError) as err:
+        Controller(cfg, robot=robot, backend="casadi", cache_dir=tmp_path / "empty2")
+    assert err.value.field == "controller.backend"
 
 
 def test_broken_compiler_is_reported(cfg: SceneConfig, robot: RobotModel,
@@ -360,163 +445,109 @@ def test_broken_compiler_is_reported(cfg: SceneConfig, robot: RobotModel,
     fake = tmp_path / "cc"
     fake.write_text("#!/bin/sh\necho 'cc: broken' >&2\nexit 3\n")
     fake.chmod(0o755)
-    fc = FastController(cfg, robot=robot, cache_dir=tmp_path / "cache", compiler=str(fake))
-    assert not fc.compiled and "broken" in fc.compile_error
+    ctrl = Controller(cfg, robot=robot, backend="auto", cache_dir=tmp_path / "cache",
+                      compiler=str(fake))
+    assert not ctrl.compiled and "broken" in ctrl.compile_error
 
 
-def test_daqp_solver_matches_proxsuite(cfg: SceneConfig, robot: RobotModel,
-                                       cache_dir: Path) -> None:
-    """The fast tick with DAQP first gives the commands of the one with ProxSuite first.
+def test_daqp_first_matches_proxsuite_first(cfg: SceneConfig, robot: RobotModel,
+                                            cache_dir: Path) -> None:
+    """In-graph DAQP against the ProxSuite binding on the same states: same commands.
 
-    Both controllers see the same states (the DAQP run drives the plant); each status
-    must say ``solved`` without a fallback, so each solver really ran.
+    Each status must say ``solved`` without a fallback, so each solver really ran.
     """
-    fd = FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="daqp")
-    fp = FastController(cfg, robot=robot, cache_dir=cache_dir, qp_solver="proxqp")
-    if not fd.compiled:
-        pytest.skip(f"no compiled path here: {fd.compile_error}")
+    fd = Controller(cfg, robot=robot, cache_dir=cache_dir, qp_solver="daqp")
+    fp = Controller(cfg, robot=robot, cache_dir=cache_dir, qp_solver="proxqp")
     assert fd.qp_solver == "daqp" and fp.qp_solver == "proxqp"
     plant = QuasiStaticSim(cfg, robot=robot)
     goal = reachable_object_goal(cfg, robot=robot)
     fd.set_goal(goal)
     fp.set_goal(goal)
-    t = 0.0
     solved = 0
     for i in range(100):
-        state = plant.measure(t, seq=i)
+        state = plant.measure(i * fd.dt_s, seq=i)
         a, b = fd.step(state), fp.step(state)
         assert a.diagnostics.status == b.diagnostics.status
         if a.diagnostics.status == TickStatus.OK:
             assert a.diagnostics.solve_status == b.diagnostics.solve_status == "solved"
+            assert b.diagnostics.solve_iterations > 0  # ProxSuite reports its iterations
             solved += 1
         np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=2e-5)
         plant.step(a.dq_rad_s, fd.dt_s)
-        t += fd.dt_s
-    assert solved > 50 and fd.fast_ticks > 50
+    assert solved > 50
 
 
-def test_fast_input_check_matches_the_base_check(cfg: SceneConfig, robot: RobotModel,
-                                                 fast: FastController, equilibrium) -> None:
-    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
-    n = robot.n_joints
+def test_input_check_messages(native: Controller, grasp) -> None:
+    q, pose, f = grasp.q_rad, grasp.object_pose, grasp.forces_n
+    n = native.n_joints
     bad_q = q.copy()
     bad_q[2] = np.nan
     bad_f = f.copy()
     bad_f[1, 1] = np.inf
-    states = [
-        RobotState(0.0, q),
-        RobotState(0.0, q, dq_rad_s=np.zeros(n), effort_nm=np.ones(n), object_pose=pose,
-                   contact_forces_n=f),
-        RobotState(0.0, bad_q, object_pose=pose),
-        RobotState(0.0, q, object_pose=pose, contact_forces_n=bad_f),
-        RobotState(0.0, q, contact_forces_n=f[:3]),
-        RobotState(0.0, q, effort_nm=np.full(n, -np.inf)),
-        RobotState(float("nan"), q),
-        RobotState(0.0, None),  # type: ignore[arg-type]
-        RobotState(0.0, np.full(n, 1e308), object_pose=pose),
+    cases = [
+        (RobotState(0.0, bad_q, object_pose=pose), "q: non-finite values"),
+        (RobotState(0.0, q, object_pose=pose, contact_forces_n=bad_f), "forces: non-finite"),
+        (RobotState(0.0, q, contact_forces_n=f[:3]), "forces: expected shape"),
+        (RobotState(0.0, q, effort_nm=np.full(n, -np.inf)), "effort: non-finite"),
+        (RobotState(0.0, q, dq_rad_s=np.full(n, np.nan)), "dq: non-finite"),
+        (RobotState(float("nan"), q), "stamp_s: non-finite"),
+        (RobotState(0.0, None), "q: missing"),  # type: ignore[arg-type]
     ]
-    for state in states:
-        assert fast._check_state(state) == Controller._check_state(fast, state)
+    for state, message in cases:
+        cmd = native.step(state)
+        assert cmd.diagnostics.status == TickStatus.BAD_INPUT
+        assert cmd.diagnostics.reason.startswith(message), cmd.diagnostics.reason
+    ok = RobotState(0.0, q, dq_rad_s=np.zeros(n), effort_nm=np.ones(n), object_pose=pose,
+                    contact_forces_n=f)
+    assert native._load_state(ok) == ""
 
 
-def test_at_goal_flag(cfg: SceneConfig, robot: RobotModel, fast: FastController,
-                      equilibrium) -> None:
-    """A goal at the current state is reached; one just outside a tolerance is not."""
-    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
+def test_at_goal_and_goal_changes_reach_the_graph(native: Controller, grasp) -> None:
+    """A goal at the current state is reached; one just outside a tolerance is not;
+    goals replaced many times (addresses get reused) always reach the inputs."""
+    q, pose, f = grasp.q_rad, grasp.object_pose, grasp.forces_n
+    state = RobotState(0.0, q, object_pose=pose, contact_forces_n=f)
     for goal, reached in [
         (Goal(q_rad=q + 0.01, object_pose=pose + np.array([0.002, 0.0, 0.02])), True),
         (Goal(q_rad=q + np.array([0.0, 0.0, 0.03, 0.0, 0.0, 0.0])), False),
         (Goal(object_pose=pose + np.array([0.0, 0.004, 0.0])), False),
         (Goal(object_pose=pose + np.array([0.0, 0.0, -0.04])), False),
     ]:
-        fast.set_goal(goal)
-        out = fast.evaluate(q, pose, f, None)
-        assert (out["status"][2] == 1.0) == reached, goal
-
-
-def test_goal_change_reaches_the_compiled_map(cfg: SceneConfig, robot: RobotModel,
-                                              fast: FastController, equilibrium) -> None:
-    """Goals replaced many times (addresses get reused) always reach the C inputs."""
-    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
-    for i in range(50):
+        native.reset()
+        native.set_goal(goal)
+        assert (native.step(state).diagnostics.status == TickStatus.AT_GOAL) == reached, goal
+    for i in range(30):
+        native.reset()
         target = pose + np.array([0.001 * (i % 7), 0.0, 0.0])
-        fast.set_goal(Goal(object_pose=target.copy()))
-        np.testing.assert_array_equal(fast.evaluate(q, pose, f, None)["e_o"][:2],
-                                      (pose - target)[:2])
-    fast.clear_goal()
-    fast.evaluate(q, pose, f, None)
-    assert fast._in["has_o"][0] == 0.0 and fast._in["has_q"][0] == 0.0
-
-
-def test_rank_deficient_grasp_takes_the_numpy_path(cfg: SceneConfig, robot: RobotModel,
-                                                   fast: FastController, equilibrium) -> None:
-    """With the object out of the arms (no contact, H = 0), the numpy tick holds."""
-    goal = reachable_object_goal(cfg, robot=robot)
-    ref = Controller(cfg, robot=robot)
-    for ctrl in (ref, fast):
-        ctrl.reset()
-        ctrl.set_goal(goal)
-    pose = equilibrium.object_pose + np.array([0.0, 0.3, 0.0])
-    state = RobotState(0.0, equilibrium.q_rad, object_pose=pose,
-                       contact_forces_n=np.zeros((robot.n_capsules, 2)))
-    n0 = fast.numpy_ticks
-    a, b = ref.step(state), fast.step(state)
-    assert fast.numpy_ticks == n0 + 1
-    # first tick of the loss: a hold, not yet a lost grasp (controller.grasp_lost_time_s)
-    assert a.diagnostics.status == b.diagnostics.status == TickStatus.GRASP_UNSETTLED
-    assert b.diagnostics.reason == a.diagnostics.reason
+        native.set_goal(Goal(object_pose=target.copy(), tolerance_pos_m=1e-9))
+        d = native.step(state).diagnostics.distance_to_goal
+        assert d == pytest.approx(0.001 * (i % 7), abs=1e-9)
+    native.clear_goal()
+    assert native.step(state).diagnostics.status == TickStatus.NO_GOAL
 
 
 def test_deep_copy_has_its_own_buffers(cfg: SceneConfig, robot: RobotModel,
-                                       fast: FastController, equilibrium) -> None:
+                                       native: Controller, grasp) -> None:
     """The planner deep-copies a prototype controller: the copy must not share buffers."""
-    import copy
-
-    fast.reset()
-    goal = reachable_object_goal(cfg, robot=robot)
-    fast.set_goal(goal)
-    twin = copy.deepcopy(fast, memo={id(fast.robot): fast.robot, id(fast.cfg): fast.cfg})
-    assert twin.compiled and twin.qp.C is not fast.qp.C and twin.out["qp_C"] is twin.qp.C
-    q, pose, f = equilibrium.q_rad, equilibrium.object_pose, equilibrium.forces_n
-    fast.evaluate(q, pose, f, None)
-    before = fast.qp.C.copy()
+    native.reset()
+    native.set_goal(reachable_object_goal(cfg, robot=robot))
+    twin = copy.deepcopy(native)
+    assert twin.compiled and twin.qp.C is not native.qp.C
+    assert np.shares_memory(twin.qp.C, twin._qp_buf)
+    q, pose, f = grasp.q_rad, grasp.object_pose, grasp.forces_n
+    native.step(RobotState(0.0, q, object_pose=pose, contact_forces_n=f))
+    before = native.qp.C.copy()
     twin.set_goal(Goal(q_rad=q + 0.05))
-    twin.evaluate(q + 1e-5, pose, f, None)
-    np.testing.assert_array_equal(fast.qp.C, before)  # the original is untouched
+    cmd = twin.step(RobotState(0.0, q + 1e-5, object_pose=pose, contact_forces_n=f))
+    np.testing.assert_array_equal(native.qp.C, before)  # the original is untouched
     assert not np.array_equal(twin.qp.C, before)
-    state = RobotState(0.0, q, object_pose=pose, contact_forces_n=f)
-    assert np.all(np.isfinite(twin.step(state).dq_rad_s))
+    assert np.all(np.isfinite(cmd.dq_rad_s))
 
 
 def test_daemon_factory(cfg: SceneConfig) -> None:
-    from wamqp.control.fast_tick import fast_daqp_controller
+    from wamqp.control.fast_tick import FastController, fast_daqp_controller
     from wamqp.service.daemon_main import make_controller
 
     ctrl = make_controller(cfg, "wamqp.control.fast_tick:fast_daqp_controller")
     assert isinstance(ctrl, FastController) and ctrl.qp_solver == "daqp"
     assert fast_daqp_controller(cfg).n_joints == 6
-
-
-def test_integrated_object_pose_matches_numpy(cfg: SceneConfig, robot: RobotModel,
-                                              fast: FastController) -> None:
-    """Bridge without object pose: both integrate v_o = M q̇ the same way."""
-    blind = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"publish_object": False})})
-    plant = QuasiStaticSim(blind, robot=robot)
-    ref = Controller(cfg, robot=robot)
-    goal = reachable_object_goal(cfg, robot=robot)
-    fast.reset()
-    ref.set_goal(goal)
-    fast.set_goal(goal)
-    before = fast.fast_ticks
-    t = 0.0
-    for i in range(120):
-        state = plant.measure(t, seq=i)
-        assert state.object_pose is None
-        a, b = ref.step(state), fast.step(state)
-        assert a.diagnostics.status == b.diagnostics.status
-        np.testing.assert_allclose(b.diagnostics.object_pose, a.diagnostics.object_pose,
-                                   atol=1e-9)
-        np.testing.assert_allclose(b.dq_rad_s, a.dq_rad_s, atol=1e-6)
-        plant.step(a.dq_rad_s, ref.dt_s)
-        t += ref.dt_s
-    assert fast.fast_ticks - before > 100

@@ -164,11 +164,28 @@ class _Failing:
         raise SolverError("injected failure")
 
 
-@pytest.mark.parametrize("primary", ["daqp", "proxqp"])
-def test_fallback_chain(cfg, robot, grasp, primary, monkeypatch) -> None:
-    """Primary fails → the other solver answers; both fail → hold, solver_failure, no NaN."""
-    names = {"daqp": "solve_daqp", "proxqp": "solve_proxqp"}
-    other = "proxqp" if primary == "daqp" else "daqp"
+def _fail_in_graph(ctrl, how: str) -> None:
+    """Make the in-graph solve fail as the generated DAQP can: error code, or NaN in x."""
+    real = ctrl._evaluator.run
+
+    def failing() -> int:
+        if how == "code":
+            return 1  # what the generated tick returns when its DAQP call fails
+        rc = real()
+        ctrl._report[ctrl.functions.report.slices["x_sum"]] = np.nan
+        return rc
+
+    ctrl._evaluator.run = failing
+
+
+@pytest.mark.parametrize(("primary", "how"), [("daqp", "code"), ("daqp", "nan"),
+                                              ("proxqp", "")])
+def test_fallback_chain(cfg, robot, grasp, primary, how, monkeypatch) -> None:
+    """Primary fails → the next solver answers; all fail → hold, solver_failure, no NaN.
+
+    Chains: ``daqp`` = in-graph DAQP → ProxSuite binding → DAQP binding;
+    ``proxqp`` = ProxSuite binding → DAQP binding.
+    """
     from wamqp.control.factory import make_controller
 
     ctrl = make_controller(cfg, robot=robot, qp_solver=primary)  # the daemon's controller
@@ -177,20 +194,24 @@ def test_fallback_chain(cfg, robot, grasp, primary, monkeypatch) -> None:
                        contact_forces_n=grasp.forces_n)
     reference = ctrl.step(state)
     assert reference.diagnostics.solve_status == "solved"
+    bindings = {"proxqp": _Failing(), "daqp": _Failing()}
 
-    first = _Failing()
-    monkeypatch.setattr(ctrl.qp, names[primary], first)
+    if primary == "daqp":
+        _fail_in_graph(ctrl, how)
+        answer = "proxqp"
+    else:
+        monkeypatch.setattr(ctrl.qp, "solve_proxqp", bindings["proxqp"])
+        answer = "daqp"
     cmd = ctrl.step(state)
-    assert first.calls == 1
     assert cmd.diagnostics.status == TickStatus.OK and cmd.mode == Mode.MOVE
-    assert cmd.diagnostics.solve_status.endswith(f"{other} fallback")
-    assert "injected failure" in cmd.diagnostics.solve_status
+    assert cmd.diagnostics.solve_status.endswith(f"{answer} fallback"), \
+        cmd.diagnostics.solve_status
     np.testing.assert_allclose(cmd.dq_rad_s, reference.dq_rad_s, atol=2e-5)
 
-    second = _Failing()
-    monkeypatch.setattr(ctrl.qp, names[other], second)
+    for name, failing in bindings.items():
+        monkeypatch.setattr(ctrl.qp, f"solve_{name}", failing)
     cmd = ctrl.step(state)
-    assert first.calls == 2 and second.calls == 1
+    assert bindings["proxqp"].calls >= 1 and bindings["daqp"].calls == 1
     assert cmd.mode == Mode.HOLD and cmd.diagnostics.status == TickStatus.SOLVER_FAILURE
     assert np.all(cmd.dq_rad_s == 0.0) and np.all(np.isfinite(cmd.dq_rad_s))
     assert "injected failure" in cmd.diagnostics.reason

@@ -44,9 +44,7 @@ import proxsuite
 from tqdm import tqdm
 
 from wamqp.config import SceneConfig, default_config_path, load_config
-from wamqp.control.controller import (
-    Controller,
-)
+from wamqp.control.controller import Controller
 from wamqp.control.factory import make_controller
 from wamqp.control.qp import QP_SOLVERS, GraspQP
 from wamqp.control.types import Goal, TickStatus
@@ -255,8 +253,7 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         "goals_reached": goals_reached,
         "goal_switches": switches,
         "resets": resets,
-        "fast_path_ticks": int(getattr(ctrl, "fast_ticks", 0)),
-        "numpy_path_ticks": int(getattr(ctrl, "numpy_ticks", ticks)),
+        "compiled": bool(ctrl.compiled),
         "compare_us": ({name: _stats_us(v) for name, v in compare_ticks.items()}
                        if compare else {}),
         "targets": TARGETS,
@@ -294,9 +291,7 @@ def format_report(r: dict) -> str:
                f"  max {it['max']:.0f};  fallback solver on {r['fallback_ticks']} ticks")
     out.append(f"  statuses {r['statuses']};  goals reached {r['goals_reached']}, "
                f"resets {r['resets']}")
-    if r["backend"] != "numpy":
-        out.append(f"  compiled path on {r['fast_path_ticks']} ticks, numpy path on "
-                   f"{r['numpy_path_ticks']}")
+    out.append(f"  tick graph evaluated as {'generated C' if r['compiled'] else 'CasADi'}")
     if r.get("compare_us"):
         out.append("  same states, same ticks, rotating order:")
         out += ["  " + line(n, s) for n, s in r["compare_us"].items()]

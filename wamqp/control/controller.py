@@ -1,55 +1,173 @@
 """The controller: one :meth:`Controller.step` per tick, state in → command out.
 
-Per tick: kinematics (Pinocchio) → contact geometry with hysteresis → contact forces
-(measured ▸ estimated from joint efforts ▸ compliance model) → grasp maps ``M, F``
-→ Lyapunov function and the field's nominal velocity → the fixed-shape QP → a
-command. Anything the controller cannot trust (non-finite or wrong-size input,
-rank-deficient grasp, failed solve) yields a *hold* (zero velocity) with a reason —
-never an exception, never a NaN.
+The tick's math is one CasADi graph (:mod:`wamqp.control.stages`): object pose →
+contacts (hysteresis) → forces (measured ▸ from efforts ▸ compliance model) → maps
+``G J K M F`` → Lyapunov function and the field → the fixed-shape QP → its solve
+(CasADi's ``daqp`` conic, in-graph) → post-solve (clip, χ, predicted forces). It is
+evaluated as generated C (:mod:`wamqp.control.native`; one native call per tick on
+preallocated buffers) or, where no C compiler exists, by CasADi itself — the same
+graph either way. Python only fills the input buffers, reads the output buffers and
+keeps the clocks that turn a condition into a status (rank loss lasting
+``grasp_lost_time_s``, a stall lasting ``stall_time_s``).
+
+Anything the controller cannot trust (non-finite or wrong-size input, rank-deficient
+grasp, failed solve) yields a *hold* (zero velocity) with a reason — never an
+exception, never a NaN. A failed in-graph solve falls back to the ProxSuite binding,
+then DAQP's binding, on the same QP data.
 
 The object pose comes from the bridge when it measures it, else it is integrated
 from ``v_o = M q̇`` (with the measured joint motion) starting at the static
 equilibrium of the configured initial grasp.
+
+``controller.backend``: ``casadi`` — generated C, a build failure is a
+:class:`ConfigError`; ``auto`` — generated C when a compiler works, else CasADi's own
+evaluation with a log line saying why; ``numpy`` — CasADi's own evaluation, no C
+(the name is the config's; there is no separate numpy tick any more).
 """
 
 from __future__ import annotations
 
+import copy
+import ctypes
+import hashlib
+import logging
+import math
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 from wamqp.config import SceneConfig
-from wamqp.control.qp import QP_SOLVERS, GraspQP, QPData, QPParams, QPSolution
+from wamqp.control.qp import QP_SOLVERS, GraspQP, QPParams
+from wamqp.control.stages import (
+    QP_FEASIBILITY_TOL,
+    CompileError,
+    TickFunctions,
+    build_stages,
+    build_tick,
+)
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import ConfigError, InvalidGoalError, SolverError
-from wamqp.field.fields import FIELDS, naive_field, perturbed_field
-from wamqp.field.lyapunov import GoalWeights, goal_errors, lyapunov, lyapunov_gradient
-from wamqp.model.contacts import capsule_disc_geometry, update_active
+from wamqp.field.fields import FIELDS
+from wamqp.field.lyapunov import GoalWeights
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
-from wamqp.model.grasp import GraspMaps, active_maps, incompatibility, squeeze_metric
 from wamqp.model.robot import RobotModel, load_robot
 
+log = logging.getLogger("wamqp.controller")
 
-def estimate_forces_from_efforts(maps: GraspMaps, effort_nm: np.ndarray,
-                                 wrench_ext: np.ndarray) -> np.ndarray:
-    """Least-squares contact forces from ``Jᵀ f = τ`` and ``G f = −w_ext`` (2k_a,)."""
-    A = np.vstack([maps.J.T, maps.G])
-    b = np.concatenate([effort_nm, -wrench_ext])
-    return np.linalg.lstsq(A, b, rcond=None)[0]
+#: Values of ``controller.backend`` (see the module docstring).
+BACKENDS = ("auto", "numpy", "casadi")
 
 
-def tangential_from_equilibrium(maps: GraspMaps, fn: np.ndarray,
-                                wrench_ext: np.ndarray) -> np.ndarray:
-    """Least-norm tangential forces balancing the object given the normal ones."""
-    Gn, Gt = maps.G[:, 0::2], maps.G[:, 1::2]
-    return np.linalg.lstsq(Gt, -wrench_ext - Gn @ fn, rcond=None)[0]
+@dataclass
+class _Built:
+    """The tick functions of one scene and, when it could be built, its native library."""
+
+    functions: TickFunctions
+    library: ctypes.PyDLL | None
+    library_path: Path | None
+    error: str
+
+
+#: Built scenes of this process, keyed by scene, field and compiler (construction of a
+#: controller for a scene seen before costs no graph build and no compile).
+_BUILT: dict[str, _Built] = {}
+
+
+def _scene_key(cfg: SceneConfig, robot: RobotModel, field: str, native: bool,
+               cache_dir: Path | None, compiler: str | None) -> str:
+    model = robot.model
+    parts = [cfg.model_dump_json(), field, str(native), str(cache_dir), str(compiler),
+             repr(robot.link_names), repr(robot.radius_m.tolist())]
+    parts += [str(model.jointPlacements[j]) + model.joints[j].shortname()
+              for j in range(model.njoints)]
+    parts += [repr((c.joint_id, c.p0_local_m.tolist(), c.p1_local_m.tolist()))
+              for c in robot.capsules]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+
+def _build(cfg: SceneConfig, robot: RobotModel, field: str, params: QPParams,
+           velocity_max_rad_s: np.ndarray, q_min_rad: np.ndarray, q_max_rad: np.ndarray,
+           native: bool, cache_dir: Path | None, compiler: str | None) -> _Built:
+    key = _scene_key(cfg, robot, field, native, cache_dir, compiler)
+    built = _BUILT.get(key)
+    if built is not None:
+        return built
+    stages = build_stages(robot, cfg, params, field, velocity_max_rad_s, q_min_rad, q_max_rad)
+    functions = build_tick(stages, params)
+    library, path, error = None, None, ""
+    if native:
+        from wamqp.control.native import build_library
+
+        try:
+            path = build_library([functions.tick, functions.tick_given], cache_dir, compiler)
+            library = ctypes.PyDLL(str(path))
+        except (CompileError, OSError) as err:
+            library, path, error = None, None, str(err)
+    built = _Built(functions, library, path, error)
+    _BUILT[key] = built
+    return built
+
+
+class _CasadiEvaluator:
+    """The tick functions evaluated by CasADi (no compiler): same graph, same buffers."""
+
+    def __init__(self, f: TickFunctions, state: np.ndarray, goal: np.ndarray,
+                 memory: np.ndarray, x: np.ndarray, report: np.ndarray,
+                 memory_next: np.ndarray, qp: np.ndarray) -> None:
+        self._f = f
+        self._in = (state, goal, memory)
+        self._x = x
+        self._out = (report, memory_next, qp)
+
+    def _store(self, result: list[ca.DM]) -> None:
+        for buf, value in zip(self._out, result, strict=True):
+            buf[:] = np.asarray(value).ravel()
+
+    def run(self) -> int:
+        """Tick with the in-graph solve; 0 on success."""
+        try:
+            self._store(self._f.tick(*self._in))
+        except RuntimeError:
+            return 1
+        return 0
+
+    def run_given(self) -> int:
+        """Tick with the QP solution taken from the ``x`` buffer; 0 on success."""
+        try:
+            self._store(self._f.tick_given(*self._in, self._x))
+        except RuntimeError:
+            return 1
+        return 0
+
+
+class _NativeEvaluator:
+    """The generated C of the tick functions, bound to the controller's buffers."""
+
+    def __init__(self, lib: ctypes.PyDLL, f: TickFunctions, state: np.ndarray,
+                 goal: np.ndarray, memory: np.ndarray, x: np.ndarray, report: np.ndarray,
+                 memory_next: np.ndarray, qp: np.ndarray) -> None:
+        from wamqp.control.native import CFunction
+
+        outs = [report, memory_next, qp]
+        self.run = CFunction(lib, f.tick, [state, goal, memory], outs)
+        self.run_given = CFunction(lib, f.tick_given, [state, goal, memory, x], outs)
+
+
+#: Report entries read as Python floats every tick.
+_SCALARS = ("full_rank", "cond", "at_goal", "distance", "V", "rho", "chi", "lyapunov_rate",
+            "lyapunov_slack", "qp_violation", "x_sum")
 
 
 class Controller:
     """Field + QP controller for one robot/object scene (see module docstring)."""
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
-                 field: str | None = None, qp_solver: str | None = None) -> None:
+                 field: str | None = None, qp_solver: str | None = None,
+                 backend: str | None = None, cache_dir: Path | None = None,
+                 compiler: str | None = None) -> None:
         self.cfg = cfg
         self.field = field or cfg.controller.field
         if self.field not in FIELDS:
@@ -59,6 +177,10 @@ class Controller:
         if qp_solver not in QP_SOLVERS:
             raise ConfigError(f"must be one of {QP_SOLVERS}, got {qp_solver!r}",
                               field="controller.qp_solver")
+        self.backend = backend or cfg.controller.backend
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"must be one of {BACKENDS}, got {self.backend!r}",
+                              field="controller.backend")
         self.robot = robot if robot is not None else load_robot(cfg)
         self.n_joints = self.robot.n_joints
         self.link_names = list(self.robot.link_names)
@@ -80,17 +202,41 @@ class Controller:
             force_slack_weight=c.force_slack_weight,
             lyapunov_slack_weight=c.lyapunov_slack_weight,
         )
-        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=qp_solver)
         vmax = np.minimum(cfg.robot.velocity_max_rad_s, self.robot.velocity_max_rad_s)
         self.velocity_max_rad_s = vmax
         margin = cfg.robot.position_margin_rad
         self.q_min_rad = self.robot.q_min_rad + margin
         self.q_max_rad = self.robot.q_max_rad - margin
         self.wrench_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
+        built = _build(cfg, self.robot, self.field, self.params, vmax, self.q_min_rad,
+                       self.q_max_rad, self.backend != "numpy", cache_dir, compiler)
+        self._built = built
+        #: The tick graph and its named stages (:mod:`wamqp.control.stages`).
+        self.functions = built.functions
+        self.stages = built.functions.stages
+        #: True when the tick runs as generated C; else CasADi evaluates the graph.
+        self.compiled = built.library is not None
+        #: Why the generated C is not used ("" when it is, or when not asked for).
+        self.compile_error = built.error
+        self.library_path = built.library_path
+        if self.backend == "casadi" and not self.compiled:
+            raise ConfigError(f"compiled tick unavailable: {built.error}",
+                              field="controller.backend")
+        if self.backend == "auto" and not self.compiled:
+            log.warning("compiled tick unavailable (%s); CasADi evaluates the tick graph",
+                        built.error)
+        f = self.functions
+        z = np.zeros
+        self._state, self._goal, self._memory = z(f.state.size), z(f.goal.size), z(f.memory.size)
+        self._memory_next, self._report = z(f.memory.size), z(f.report.size)
+        self._x, self._qp_buf = z(self.n_joints + self.k + 1), z(f.qp.size)
+        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=qp_solver)
+        self._bind()
         self.goal: Goal | None = None
         self._weights: GoalWeights | None = None
-        #: ``None``: :meth:`GraspQP.solve` (DAQP / ProxSuite, each the other's fallback);
-        #: a qpsolvers name sends every tick's QP to that backend instead (cross-checks).
+        #: ``None``: the in-graph DAQP (``qp_solver = daqp``) or the ProxSuite binding
+        #: (``proxqp``), each falling back to the bindings; a qpsolvers name sends every
+        #: tick's QP to that backend instead (cross-checks).
         self.qp_backend: str | None = None
         #: The field's nominal velocity of the last tick (zeros on a hold).
         self.last_field_u = np.zeros(self.n_joints)
@@ -99,27 +245,54 @@ class Controller:
         self.last_stage_times: dict[str, float] = {}
         self.reset()
 
+    def _bind(self) -> None:
+        """QP arrays as views of the tick's output; an evaluator on this copy's buffers."""
+        f, qp = self.functions, self.qp
+        for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
+            setattr(qp, name, f.qp.view(self._qp_buf, name))
+        bufs = (self._state, self._goal, self._memory, self._x, self._report,
+                self._memory_next, self._qp_buf)
+        lib = self._built.library
+        self._evaluator = (_NativeEvaluator(lib, f, *bufs) if lib is not None
+                           else _CasadiEvaluator(f, *bufs))
+        self._loaded_goal: tuple[object, object] = (object(), object())
+        rep = f.report.slices
+        self._ix = {name: rep[name].start for name in _SCALARS}
+
+    def __deepcopy__(self, memo: dict[int, object]) -> Controller:
+        """A copy with its own buffers and cold solvers (the planner copies controllers).
+
+        The native evaluator holds raw buffer addresses and the CasADi functions are
+        immutable, so both are rebound/shared rather than copied.
+        """
+        new = self.__class__.__new__(self.__class__)
+        memo[id(self)] = new
+        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg"}
+        for key, value in self.__dict__.items():
+            setattr(new, key, value if key in shared else copy.deepcopy(value, memo))
+        new._bind()
+        return new
+
     @property
     def qp_solver(self) -> str:
-        """The QP solver tried first (``controller.qp_solver``; the other is its fallback)."""
+        """The QP solver tried first (``controller.qp_solver``; the others are fallbacks)."""
         return self.qp.primary_solver
 
     # -- life cycle -------------------------------------------------------------
     def reset(self, state: RobotState | None = None) -> None:
         """Forget estimates; the object pose restarts from ``state`` or the initial grasp."""
-        self._active: np.ndarray | None = None
         self._stalled_s = 0.0
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
-        self._last_q: np.ndarray | None = None
-        self._last_M: np.ndarray | None = None
         if state is not None and state.object_pose is not None:
-            self._pose = np.array(state.object_pose, dtype=float)
+            pose = np.array(state.object_pose, dtype=float)
         else:
             eq = initial_equilibrium(StaticSolver(self.robot, contact_law(self.cfg)),
                                      np.asarray(self.cfg.grasp.q_init_rad),
                                      np.asarray(self.cfg.object.pose_init))
-            self._pose = eq.object_pose.copy()
+            pose = eq.object_pose.copy()
+        self._memory.fill(0.0)  # no active contact, no M to integrate the pose with
+        self.functions.memory.view(self._memory, "pose")[:] = pose
 
     def set_goal(self, goal: Goal) -> None:
         """Validate and adopt a goal; raises :class:`InvalidGoalError` naming the field."""
@@ -173,18 +346,132 @@ class Controller:
     # -- the tick ----------------------------------------------------------------
     def step(self, state: RobotState) -> Command:
         """One control tick. Never raises on bad numbers; never returns NaN."""
-        t0 = time.perf_counter()
+        pc = time.perf_counter
+        t0 = pc()
         diag = Diagnostics()
-        problem = self._check_state(state)
+        problem = self._load_state(state)
         if problem:
             return self._hold(diag, TickStatus.BAD_INPUT, problem, state, t0)
-        try:
-            return self._tick(state, diag, t0)
-        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as err:
-            return self._hold(diag, TickStatus.SOLVER_FAILURE, f"numerical failure: {err}",
-                              state, t0)
+        self._load_goal()
+        t1 = pc()
+        ev = self._evaluator
+        solved = self.qp_backend is None and self.qp.primary_solver == "daqp" and ev.run() == 0
+        rep = self._report
+        vals = rep.tolist()
+        ix = self._ix
+        solve_note = ""
+        if solved and not (math.isfinite(vals[ix["x_sum"]])
+                           and vals[ix["qp_violation"]] <= QP_FEASIBILITY_TOL):
+            solved = False
+            solve_note = (f"daqp (generated): violation {vals[ix['qp_violation']]:.2e}, "
+                          f"sum(x) {vals[ix['x_sum']]:.3g}; ")
+        elif not solved and self.qp_backend is None and self.qp.primary_solver == "daqp":
+            solve_note = "daqp (generated): failed; "
+        if not solved:
+            self._x.fill(0.0)  # the model and QP data, whatever x; the solve comes later
+            if ev.run_given() != 0:
+                return self._hold(diag, TickStatus.SOLVER_FAILURE, "tick evaluation failed",
+                                  state, t0)
+            vals = rep.tolist()
+        t2 = pc()
+        if not (np.isfinite(self._memory_next).all() and np.isfinite(rep).all()):
+            return self._hold(diag, TickStatus.SOLVER_FAILURE,
+                              "numerical failure: non-finite model output", state, t0)
+        f = self.functions
+        dt_meas = self._measured_dt(state)
+        # remember what the next tick needs (active set, pose, q, M) and report it
+        self._memory[:] = self._memory_next
+        self._last_stamp = state.stamp_s
+        full_rank = vals[ix["full_rank"]] > 0.5
+        if full_rank:
+            self._rank_lost_s = 0.0
+        active = f.report.view(rep, "active") > 0.5
+        diag.active = active
+        diag.object_pose = f.report.view(rep, "pose").copy()
+        diag.forces_n = f.report.view(rep, "forces").copy()
+        if not full_rank:
+            self._rank_lost_s += dt_meas
+            lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
+            n_sliding = int((f.report.view(rep, "sliding") > 0.5).sum())
+            return self._hold(
+                diag, TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
+                f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (cond "
+                f"{vals[ix['cond']]:.2e}, {int(active.sum())} active, {n_sliding} sliding): "
+                "object motion indeterminate", state, t0)
+        if self.goal is None or self._weights is None:
+            return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
+        diag.lyapunov = vals[ix["V"]]
+        diag.distance_to_goal = vals[ix["distance"]]
+        if vals[ix["at_goal"]] > 0.5:
+            self._stalled_s = 0.0
+            return self._hold(diag, TickStatus.AT_GOAL, "goal reached", state, t0)
+        diag.rho = vals[ix["rho"]]
+        self.last_field_u = f.report.view(rep, "u").copy()
+        status, iterations = "solved", 0
+        if not solved:
+            try:
+                sol = (self.qp.solve_qpsolvers(self.qp_backend) if self.qp_backend
+                       else self.qp.solve("proxqp" if solve_note else None))
+            except SolverError as err:
+                return self._hold(diag, TickStatus.SOLVER_FAILURE, f"{solve_note}{err}",
+                                  state, t0)
+            self._x[: self.n_joints] = sol.dq_rad_s
+            self._x[self.n_joints : -1] = sol.force_slack_n
+            self._x[-1] = sol.lyapunov_slack
+            if ev.run_given() != 0 or not np.isfinite(rep).all():
+                return self._hold(diag, TickStatus.SOLVER_FAILURE,
+                                  "post-solve evaluation failed", state, t0)
+            vals = rep.tolist()
+            status = sol.status
+            if solve_note:
+                status = solve_note + ("proxqp fallback" if status == "solved" else status)
+            iterations = sol.iterations
+        diag.lyapunov_rate = vals[ix["lyapunov_rate"]]
+        diag.chi = vals[ix["chi"]]
+        diag.predicted_forces_n = f.report.view(rep, "predicted").copy()
+        slack = f.report.view(rep, "force_slack")
+        command = self._finish(f.report.view(rep, "dq").copy(), vals[ix["lyapunov_slack"]],
+                               float(slack.max()) if self.k else 0.0, status, iterations,
+                               dt_meas, diag, state, t0)
+        self.last_stage_times = {"python_in": t1 - t0, "native_tick": t2 - t1,
+                                 "python_out": pc() - t2}
+        return command
+
+    def _load_state(self, s: RobotState) -> str:
+        """Copy ``s`` into the state buffer; "" when it can be trusted, else why not.
+
+        One finiteness test over everything copied; only when something is wrong does
+        :meth:`_check_state` run, for its message.
+        """
+        n, k = self.n_joints, self.k
+        lay, buf = self.functions.state, self._state
+        if s.q_rad is None or not math.isfinite(s.stamp_s):
+            return self._check_state(s)
+        for name, value, shape, flag in (
+                ("q", s.q_rad, (n,), None), ("pose", s.object_pose, (3,), "has_pose"),
+                ("forces", s.contact_forces_n, (k, 2), "has_forces"),
+                ("effort", s.effort_nm, (n,), "has_effort")):
+            sl = lay.slices[name]
+            if value is None:
+                buf[sl] = 0.0
+                buf[lay.slices[flag].start] = 0.0
+                continue
+            arr = np.asarray(value)
+            if arr.shape != shape:
+                return self._check_state(s)
+            buf[sl] = arr.reshape(-1)
+            if flag is not None:
+                buf[lay.slices[flag].start] = 1.0
+        if not np.isfinite(buf).all():
+            return self._check_state(s)
+        if s.dq_rad_s is not None:
+            dq = np.asarray(s.dq_rad_s)
+            if dq.shape != (n,) or not np.isfinite(dq).all():
+                return self._check_state(s)
+        return ""
 
     def _check_state(self, s: RobotState) -> str:
+        """The message for an untrustworthy state ("" when it is fine)."""
         n, k = self.n_joints, self.k
         checks = [("q", s.q_rad, (n,), True), ("dq", s.dq_rad_s, (n,), False),
                   ("effort", s.effort_nm, (n,), False), ("object", s.object_pose, (3,), False),
@@ -203,51 +490,47 @@ class Controller:
             return "stamp_s: non-finite"
         return ""
 
-    # Pieces of the tick shared with the compiled tick (wamqp.control.fast_tick).
+    def _load_goal(self) -> None:
+        """Goal inputs of the tick (only when the goal object changed).
+
+        Holds references to the goal and weights it loaded, so identity is a safe test.
+        """
+        loaded_goal, loaded_weights = self._loaded_goal
+        if loaded_goal is self.goal and loaded_weights is self._weights:
+            return
+        self._loaded_goal = (self.goal, self._weights)
+        lay, buf = self.functions.goal, self._goal
+        buf.fill(0.0)
+        g, w = self.goal, self._weights
+        if g is None or w is None:
+            return
+        lay.view(buf, "tolerances")[:] = (g.tolerance_q_rad, g.tolerance_pos_m,
+                                         g.tolerance_theta_rad)
+        if g.q_rad is not None:
+            lay.view(buf, "q_goal")[:] = g.q_rad
+            buf[lay.slices["has_q"]] = 1.0
+        if g.object_pose is not None:
+            lay.view(buf, "pose_goal")[:] = g.object_pose
+            buf[lay.slices["has_o"]] = 1.0
+        lay.view(buf, "wq")[:] = np.diag(w.W_q)
+        lay.view(buf, "p")[:] = np.diag(w.P)
+
     def _measured_dt(self, state: RobotState) -> float:
         """Time since the last state [s], the nominal tick when unknown, at most 0.1 s."""
         if self._last_stamp is not None and state.stamp_s > self._last_stamp:
             return min(state.stamp_s - self._last_stamp, 0.1)
         return self.dt_s
 
-    def _estimate_pose(self, q: np.ndarray, state: RobotState) -> np.ndarray:
-        """Object pose: measured, else integrated with the last tick's ``M``."""
-        if state.object_pose is not None:
-            return np.array(state.object_pose, dtype=float)
-        if self._last_M is not None and self._last_q is not None:
-            return self._pose + self._last_M @ (q - self._last_q)
-        return self._pose
-
-    def _remember(self, q: np.ndarray, state: RobotState, pose: np.ndarray,
-                  active: np.ndarray, forces: np.ndarray, M: np.ndarray | None,
-                  diag: Diagnostics) -> None:
-        """Keep what the next tick needs and report the contact state."""
-        self._pose = pose
-        self._active = active
-        self._last_q = q.copy()
-        self._last_stamp = state.stamp_s
-        self._last_M = M
-        if M is not None:
-            self._rank_lost_s = 0.0
-        diag.active = active.copy()
-        diag.object_pose = pose.copy()
-        diag.forces_n = forces
-
-    def _solve(self) -> QPSolution:
-        """The assembled QP with the configured solver(s); raises :class:`SolverError`."""
-        if self.qp_backend is not None:
-            return self.qp.solve_qpsolvers(self.qp_backend)
-        return self.qp.solve()
-
-    def _finish(self, sol: QPSolution, dq: np.ndarray, dt_meas: float, diag: Diagnostics,
+    def _finish(self, dq: np.ndarray, lyapunov_slack: float, force_slack_max_n: float,
+                status: str, iterations: int, dt_meas: float, diag: Diagnostics,
                 state: RobotState, t0: float) -> Command:
         """Stall accounting and the command, once the QP is solved."""
         c = self.cfg.controller
-        diag.solve_status = sol.status
-        diag.solve_iterations = sol.iterations
-        diag.lyapunov_slack = sol.lyapunov_slack
-        diag.force_slack_max_n = float(sol.force_slack_n.max()) if self.k else 0.0
-        if sol.lyapunov_slack > c.stall_slack_rad_s:
+        diag.solve_status = status
+        diag.solve_iterations = iterations
+        diag.lyapunov_slack = lyapunov_slack
+        diag.force_slack_max_n = force_slack_max_n
+        if lyapunov_slack > c.stall_slack_rad_s:
             self._stalled_s += dt_meas
         else:
             self._stalled_s = 0.0
@@ -255,121 +538,10 @@ class Controller:
         if self._stalled_s >= c.stall_time_s:
             return self._hold(diag, TickStatus.STALLED,
                               f"no jamming-free progress for {self._stalled_s:.2f} s "
-                              f"(Lyapunov slack {sol.lyapunov_slack:.3f} rad/s)", state, t0)
+                              f"(Lyapunov slack {lyapunov_slack:.3f} rad/s)", state, t0)
         diag.status = TickStatus.OK
         diag.tick_time_s = time.perf_counter() - t0
         return Command(dq, Mode.MOVE, diag, state.seq)
-
-    def _tick(self, state: RobotState, diag: Diagnostics, t0: float) -> Command:
-        cfg = self.cfg
-        q = np.asarray(state.q_rad, dtype=float)
-        dt_meas = self._measured_dt(state)
-        pose = self._estimate_pose(q, state)
-        pc = time.perf_counter
-        kin = self.robot.kinematics(q)
-        t_kin = pc()
-        geo = capsule_disc_geometry(kin.seg_a_m, kin.seg_b_m, self.robot.radius_m, pose[:2],
-                                    cfg.object.radius_m)
-        active = update_active(self._active, geo.penetration_m, cfg.contacts.hysteresis_m)
-        idx = np.nonzero(active)[0]
-        t_geo = pc()
-        kn = cfg.contacts.normal_stiffness_n_per_m
-        mu = cfg.contacts.friction_mu
-
-        forces = np.zeros((self.k, 2))
-        measured = state.contact_forces_n is not None
-        if measured:
-            forces = np.array(state.contact_forces_n, dtype=float)
-        else:
-            forces[idx, 0] = kn * np.maximum(geo.penetration_m[idx], 0.0)
-        fa = forces[idx]
-        sliding = (fa[:, 0] > 0.0) & (np.abs(fa[:, 1]) >= 0.999 * mu * fa[:, 0])
-        sliding_mu = np.zeros(self.k)
-        sliding_mu[idx] = mu * np.sign(fa[:, 1])
-        sl = np.zeros(self.k, bool)
-        sl[idx] = sliding
-        maps = active_maps(kin, geo, active, sl, sliding_mu, kn,
-                           cfg.contacts.tangential_stiffness_n_per_m,
-                           cfg.robot.joint_stiffness_nm_per_rad)
-        if not measured and idx.size:
-            if state.effort_nm is not None:
-                f = estimate_forces_from_efforts(maps, np.asarray(state.effort_nm), self.wrench_ext)
-                forces[idx] = f.reshape(-1, 2)
-            elif maps.full_rank:
-                forces[idx, 1] = tangential_from_equilibrium(maps, forces[idx, 0], self.wrench_ext)
-        t_maps = pc()
-        self._remember(q, state, pose, active, forces, maps.M if maps.full_rank else None, diag)
-        if not maps.full_rank:
-            self._rank_lost_s += dt_meas
-            lost = self._rank_lost_s >= cfg.controller.grasp_lost_time_s
-            return self._hold(
-                diag, TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
-                f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (cond "
-                f"{maps.h_condition:.2e}, {idx.size} active, {int(sliding.sum())} sliding): "
-                "object motion indeterminate", state, t0)
-        if self.goal is None or self._weights is None:
-            return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
-
-        goal, w = self.goal, self._weights
-        e_q, e_o = goal_errors(q, pose, goal.q_rad, goal.object_pose)
-        V = lyapunov(e_q, e_o, w)
-        diag.lyapunov = V
-        diag.distance_to_goal = float(np.sqrt(e_q @ e_q + e_o[:2] @ e_o[:2]
-                                              + (cfg.object.radius_m * e_o[2]) ** 2))
-        if self._at_goal(e_q, e_o):
-            self._stalled_s = 0.0
-            return self._hold(diag, TickStatus.AT_GOAL, "goal reached", state, t0)
-
-        a = lyapunov_gradient(e_q, e_o, maps.M, w)
-        W = squeeze_metric(maps.F, maps.K, cfg.controller.squeeze_metric_weight)
-        c = cfg.controller
-        if self.field == "naive":
-            fo = naive_field(a, c.gain_per_s)
-        else:
-            fo = perturbed_field(a, V, maps.M, W, c.gain_per_s, c.decay_per_s, c.rho_low,
-                                 c.rho_high, c.pinv_damping)
-        diag.rho = fo.rho
-        self.last_field_u = fo.u_rad_s
-        t_field = pc()
-        lower = np.maximum(-self.velocity_max_rad_s, (self.q_min_rad - q) / self.dt_s)
-        upper = np.minimum(self.velocity_max_rad_s, (self.q_max_rad - q) / self.dt_s)
-        lower = np.minimum(lower, 0.0)
-        upper = np.maximum(upper, 0.0)
-        data = QPData(
-            u_rad_s=fo.u_rad_s, W=W, active_index=idx, sliding=sliding,
-            forces_n=forces[idx], F=maps.F, D=maps.D, M=maps.M, a=a, V=V,
-            dq_lower_rad_s=lower, dq_upper_rad_s=upper,
-        )
-        self.qp.assemble(data)
-        t_asm = pc()
-        try:
-            sol = self._solve()
-        except SolverError as err:
-            return self._hold(diag, TickStatus.SOLVER_FAILURE, str(err), state, t0)
-        t_solve = pc()
-        dq = np.clip(sol.dq_rad_s, lower, upper)
-        diag.lyapunov_rate = float(a @ dq)
-        diag.chi = incompatibility(dq, maps.J, maps.K, maps.F)
-        pred = forces.copy()
-        pred[idx] += (self.dt_s * (maps.F @ dq)).reshape(-1, 2)
-        diag.predicted_forces_n = pred
-        command = self._finish(sol, dq, dt_meas, diag, state, t0)
-        self.last_stage_times = {
-            "kinematics": t_kin - t0, "geometry": t_geo - t_kin, "maps": t_maps - t_geo,
-            "field": t_field - t_maps, "qp_assembly": t_asm - t_field,
-            "solve": t_solve - t_asm, "post": pc() - t_solve}
-        return command
-
-    def _at_goal(self, e_q: np.ndarray, e_o: np.ndarray) -> bool:
-        g = self.goal
-        assert g is not None
-        ok = True
-        if g.q_rad is not None:
-            ok &= bool(np.max(np.abs(e_q)) <= g.tolerance_q_rad)
-        if g.object_pose is not None:
-            ok &= bool(np.linalg.norm(e_o[:2]) <= g.tolerance_pos_m)
-            ok &= bool(abs(e_o[2]) <= g.tolerance_theta_rad)
-        return ok
 
     def _hold(self, diag: Diagnostics, status: TickStatus, reason: str, state: RobotState,
               t0: float) -> Command:

@@ -1,24 +1,20 @@
-"""The configured controller: compiled tick when it can be had, the numpy tick otherwise.
+"""The configured controller (what the daemon runs).
 
-``controller.backend`` picks the implementation — ``casadi`` (the compiled model map of
-:mod:`wamqp.control.fast_tick`, needs a C compiler), ``numpy`` (:class:`Controller`),
-or ``auto`` (compiled if a compiler is found, else numpy, with a log line saying so) —
-and ``controller.qp_solver`` the QP solver tried first. Both give the same commands
-(``tests/test_compiled.py``); docs/performance.md measures them.
+``controller.backend`` picks how the one tick graph is evaluated — ``casadi``
+(generated C, needs a C compiler; a build failure is a :class:`ConfigError`),
+``numpy`` (CasADi's own evaluation of the same graph, no compiler), or ``auto``
+(generated C when a compiler works, else CasADi's evaluation, with a log line saying
+so) — and ``controller.qp_solver`` the QP solver tried first. docs/performance.md
+measures them.
 """
 
 from __future__ import annotations
 
-import logging
-
 from wamqp.config import SceneConfig
-from wamqp.control.controller import Controller
-from wamqp.exceptions import ConfigError
+from wamqp.control.controller import BACKENDS, Controller
 from wamqp.model.robot import RobotModel
 
-log = logging.getLogger("wamqp.controller")
-
-BACKENDS = ("auto", "numpy", "casadi")
+__all__ = ["BACKENDS", "make_controller"]
 
 
 def make_controller(cfg: SceneConfig, robot: RobotModel | None = None,
@@ -29,20 +25,4 @@ def make_controller(cfg: SceneConfig, robot: RobotModel | None = None,
     A name that is not one of the known ones is a :class:`ConfigError` naming the
     config key (``controller.field``, ``controller.backend``, ``controller.qp_solver``).
     """
-    backend = backend or cfg.controller.backend
-    if backend not in BACKENDS:
-        raise ConfigError(f"must be one of {BACKENDS}, got {backend!r}",
-                          field="controller.backend")
-    if backend == "numpy":
-        ctrl = Controller(cfg, robot=robot, field=field, qp_solver=qp_solver)
-    else:
-        from wamqp.control.fast_tick import FastController
-
-        ctrl = FastController(cfg, robot=robot, field=field, qp_solver=qp_solver)
-        if not ctrl.compiled:
-            if backend == "casadi":
-                raise ConfigError(f"compiled tick unavailable: {ctrl.compile_error}",
-                                  field="controller.backend")
-            log.warning("compiled tick unavailable (%s); using the numpy tick",
-                        ctrl.compile_error)
-    return ctrl
+    return Controller(cfg, robot=robot, field=field, qp_solver=qp_solver, backend=backend)

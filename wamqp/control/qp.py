@@ -19,9 +19,15 @@ which is what makes a one-step prediction chatter. ``β = 1`` is the plain windo
 
 ``q̇ = 0`` is always feasible (``lb ≤ 0 ≤ ub`` by construction, slacks absorb any force
 already out of the window) so the controller can always recover. The shape is fixed
-— ``6k + 4`` inequality rows for ``k`` candidate contacts, inactive contacts padded
-with neutral rows — so ProxSuite is *updated* and warm-started every tick, never
-rebuilt, and all matrices are preallocated.
+— ``6k + 4`` inequality rows for ``k`` candidate contacts (row ``6i + r`` for contact
+``i``: window low/high, cone ±, deformation normal/tangential; then convergence and
+the three twist rows), inactive contacts padded with neutral rows.
+
+The QP is *formed* in the tick graph (``wamqp.control.stages``, stage ``qp``) and
+solved there by CasADi's ``daqp`` conic; :class:`GraspQP` holds the same arrays (views
+of the tick's output) and the solver bindings that are its fallbacks and
+cross-checks: ProxSuite (updated and warm-started every tick, never rebuilt), DAQP's
+own binding (warm-started by active set) and any qpsolvers backend.
 """
 
 from __future__ import annotations
@@ -40,24 +46,6 @@ from wamqp.exceptions import SolverError
 INF = 1e20
 #: The solvers :meth:`GraspQP.solve` drives directly (each the other's fallback).
 QP_SOLVERS = ("daqp", "proxqp")
-
-
-@dataclass
-class QPData:
-    """The inputs of one tick (k_a active contacts among k candidates)."""
-
-    u_rad_s: np.ndarray  # (n,) nominal velocity from the field
-    W: np.ndarray  # (n, n) metric
-    active_index: np.ndarray  # (k_a,) candidate indices of active contacts
-    sliding: np.ndarray  # (k_a,) bool
-    forces_n: np.ndarray  # (k_a, 2) current (f_n, f_t)
-    F: np.ndarray  # (2k_a, n)
-    D: np.ndarray  # (2k_a, n) deformation-rate map J − GᵀM
-    M: np.ndarray  # (3, n)
-    a: np.ndarray  # (n,) Lyapunov gradient
-    V: float
-    dq_lower_rad_s: np.ndarray  # (n,)
-    dq_upper_rad_s: np.ndarray  # (n,)
 
 
 @dataclass(frozen=True)
@@ -90,7 +78,11 @@ class QPSolution:
 
 
 class GraspQP:
-    """Preallocated QP of fixed shape; ProxSuite dense, warm-started."""
+    """The QP arrays of fixed shape and the solver bindings that solve them.
+
+    ``H, g, C, lo, up, lb, ub`` are preallocated here; a controller replaces them by
+    views of its tick's output buffer.
+    """
 
     def __init__(self, n_joints: int, n_candidates: int, params: QPParams,
                  primary_solver: str = "daqp") -> None:
@@ -134,75 +126,6 @@ class GraspQP:
             cold = key in ("_solver", "_daqp")
             setattr(new, key, None if cold else copy.deepcopy(value, memo))
         return new
-
-    # -- assembly ---------------------------------------------------------------
-    def assemble(self, d: QPData) -> None:
-        """Fill H, g, C, l, u, box in place from one tick's data."""
-        p = self.params
-        n, k = self.n, self.k
-        dt = p.dt_s
-        H, g, C, lo, up = self.H, self.g, self.C, self.lo, self.up
-        Fn = d.F[0::2]
-        Ft = d.F[1::2]
-        fn = d.forces_n[:, 0]
-        ft = d.forces_n[:, 1]
-        wf = p.force_regulation_weight
-        Hq = d.W + p.velocity_regularization * self._eye_n
-        gq = -d.W @ d.u_rad_s
-        if wf > 0.0 and fn.size:
-            Hq = Hq + (wf * dt * dt) * (Fn.T @ Fn)
-            gq = gq + (wf * dt) * (Fn.T @ (fn - p.force_desired_n))
-        H[:n, :n] = Hq
-        g[:n] = gq
-
-        C.fill(0.0)
-        lo.fill(-INF)
-        up.fill(INF)
-        idx = d.active_index
-        if idx.size:
-            mu = p.friction_mu_safe
-            base = 6 * idx
-            col = n + idx
-            beta = p.force_barrier_gain
-            # normal window as barriers: Δh ≥ −β h − s for h = f_n − f_min and f_max − f_n
-            C[base, :n] = dt * Fn
-            C[base, col] = 1.0
-            lo[base] = -beta * (fn - p.force_min_n)
-            C[base + 1, :n] = dt * Fn
-            C[base + 1, col] = -1.0
-            up[base + 1] = beta * (p.force_max_n - fn)
-            # friction cone (rolling contacts only; a sliding one sits on its edge)
-            roll = ~d.sliding
-            r_idx, r_base, r_col = idx[roll], base[roll], col[roll]
-            if r_idx.size:
-                C[r_base + 2, :n] = dt * (Ft[roll] - mu * Fn[roll])
-                C[r_base + 2, r_col] = -1.0
-                up[r_base + 2] = beta * (mu * fn[roll] - ft[roll])
-                C[r_base + 3, :n] = dt * (-Ft[roll] - mu * Fn[roll])
-                C[r_base + 3, r_col] = -1.0
-                up[r_base + 3] = beta * (mu * fn[roll] + ft[roll])
-                C[r_base + 5, :n] = d.D[1::2][roll]
-                lo[r_base + 5] = -p.contact_velocity_max_m_s
-                up[r_base + 5] = p.contact_velocity_max_m_s
-            # deformation rate, normal component
-            C[base + 4, :n] = d.D[0::2]
-            lo[base + 4] = -p.contact_velocity_max_m_s
-            up[base + 4] = p.contact_velocity_max_m_s
-        # convergence row, normalised to rad/s
-        row = 6 * k
-        a_norm = float(np.sqrt(d.a @ d.a))
-        if a_norm > 1e-12:
-            C[row, :n] = d.a / a_norm
-            C[row, n + k] = -1.0
-            up[row] = -p.decay_per_s * d.V / a_norm
-        # object twist
-        C[row + 1 : row + 4, :n] = d.M
-        twist = np.asarray(p.object_twist_max)
-        lo[row + 1 : row + 4] = -twist
-        up[row + 1 : row + 4] = twist
-        # box: joint velocity window (already contains 0), slacks ≥ 0
-        self.lb[:n] = d.dq_lower_rad_s
-        self.ub[:n] = d.dq_upper_rad_s
 
     # -- solving ----------------------------------------------------------------
     def solve(self, solver: str | None = None) -> QPSolution:

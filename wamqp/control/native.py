@@ -1,0 +1,138 @@
+"""The native tick: the composed CasADi graph generated as C, compiled, called via ctypes.
+
+:func:`build_library` writes the C of the given functions (CasADi's code generator;
+the in-graph ``daqp`` conic becomes calls into the DAQP sources that ship with the
+casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package directory),
+compiles it once with ``gcc -O2`` into a shared library cached under
+``~/.cache/wamqp`` (``$WAMQP_CACHE_DIR``, ``$XDG_CACHE_HOME``) and keyed by the SHA-256
+of the source, the compiler command and the CasADi version. :class:`CFunction` binds
+one generated function to fixed numpy buffers so that a call is one ``ctypes`` call.
+The library is opened with :class:`ctypes.PyDLL` — the call keeps the GIL, so two
+threads never enter the generated code (whose solver memory is a static pool) at once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from wamqp.control.stages import CompileError
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+
+
+def casadi_dir() -> Path:
+    """The casadi wheel's package directory (DAQP headers and static library)."""
+    return Path(ca.__file__).resolve().parent
+
+
+def default_cache_dir() -> Path:
+    """``$WAMQP_CACHE_DIR`` or ``$XDG_CACHE_HOME/wamqp`` or ``~/.cache/wamqp``."""
+    env = os.environ.get("WAMQP_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "wamqp"
+
+
+def find_compiler() -> str | None:
+    """``$CC``, else ``gcc``, else ``cc`` on the PATH; ``None`` when there is none."""
+    cc = os.environ.get("CC")
+    if cc and shutil.which(cc):
+        return cc
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
+                  compiler: str | None = None) -> Path:
+    """Generate C for ``functions``, compile once into the cache; the ``.so`` path.
+
+    The file name is the SHA-256 of the source and the compiler command, written via a
+    temporary file and an atomic rename so concurrent builds never see a partial file.
+    """
+    cc = compiler or find_compiler()
+    if cc is None:
+        raise CompileError("no C compiler (set $CC or install gcc)")
+    cg = ca.CodeGenerator("wamqp_tick.c", {"with_header": False, "casadi_real": "double",
+                                           "casadi_int": "long long int"})
+    for f in functions:
+        cg.add(f)
+    source = cg.dump()
+    pkg = casadi_dir()
+    daqp_lib = pkg / "libdaqpstat.a"
+    link = [f"-I{pkg / 'include'}"]
+    extra = [str(daqp_lib)] if "daqp/api.h" in source else []
+    if extra and not daqp_lib.exists():
+        raise CompileError(f"the generated tick needs DAQP, but {daqp_lib} is missing")
+    key = hashlib.sha256("\n".join([source, cc, *CFLAGS, *link, *extra,
+                                    ca.__version__]).encode())
+    cache = cache_dir if cache_dir is not None else default_cache_dir()
+    lib = cache / f"wamqp_tick_{key.hexdigest()[:24]}.so"
+    if lib.exists():
+        return lib
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache) as tmp:
+        src = Path(tmp) / "wamqp_tick.c"
+        src.write_text(source)
+        out = Path(tmp) / lib.name
+        try:
+            proc = subprocess.run([cc, *CFLAGS, *link, "-o", str(out), str(src), *extra, "-lm"],
+                                  capture_output=True, text=True, timeout=300, check=False)
+        except (OSError, subprocess.TimeoutExpired) as err:
+            raise CompileError(f"{cc} failed to run: {err}") from err
+        if proc.returncode != 0:
+            raise CompileError(f"{cc} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        os.replace(out, lib)
+    return lib
+
+
+class CFunction:
+    """One generated CasADi function bound to fixed numpy input/output buffers.
+
+    ``inputs``/``outputs`` are float64 C-contiguous arrays whose sizes match the
+    function's (dense) arguments; they are bound once and must not be reallocated.
+    Calling costs one ``ctypes`` call (~1 µs) plus the generated code.
+    """
+
+    def __init__(self, lib: ctypes.PyDLL, f: ca.Function, inputs: list[np.ndarray],
+                 outputs: list[np.ndarray]) -> None:
+        if len(inputs) != f.n_in() or len(outputs) != f.n_out():
+            raise CompileError(f"{f.name()}: wrong number of buffers")
+        for i, arr in enumerate(inputs):
+            self._check(arr, f.nnz_in(i), f"{f.name()} input {f.name_in(i)}")
+        for i, arr in enumerate(outputs):
+            self._check(arr, f.nnz_out(i), f"{f.name()} output {f.name_out(i)}")
+        self.inputs, self.outputs = inputs, outputs
+        fn = getattr(lib, f.name())
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                       ctypes.c_int]
+        self._fn = fn
+        n_arg, n_res = max(f.sz_arg(), f.n_in()), max(f.sz_res(), f.n_out())
+        self._arg = (ctypes.c_void_p * n_arg)(*[a.ctypes.data for a in inputs])
+        self._res = (ctypes.c_void_p * n_res)(*[a.ctypes.data for a in outputs])
+        self._iw = np.zeros(max(f.sz_iw(), 1), dtype=np.int64)
+        self._w = np.zeros(max(f.sz_w(), 1), dtype=np.float64)
+        self._args = (ctypes.cast(self._arg, ctypes.c_void_p),
+                      ctypes.cast(self._res, ctypes.c_void_p),
+                      ctypes.c_void_p(self._iw.ctypes.data),
+                      ctypes.c_void_p(self._w.ctypes.data), 0)
+
+    @staticmethod
+    def _check(arr: np.ndarray, nnz: int, what: str) -> None:
+        if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != nnz:
+            raise CompileError(f"{what}: need a contiguous float64 buffer of {nnz} entries")
+
+    def __call__(self) -> int:
+        """Evaluate on the bound buffers; 0 on success."""
+        return int(self._fn(*self._args))
+
+

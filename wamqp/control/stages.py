@@ -1,0 +1,668 @@
+"""The tick's math, written once, as CasADi expressions: contacts → maps → field → QP.
+
+Every formula of the per-tick pipeline lives here, as named ``ca.Function`` stages
+that a reader (and a test) can call one by one, and that :func:`build_tick` composes
+into the one function a tick evaluates — generated as C (:mod:`wamqp.control.fast_tick`)
+or evaluated by CasADi itself where no compiler exists. Shapes are fixed: all ``k``
+candidate contacts are present, an inactive one is a 0/1 mask ``m_i`` on its rows
+(zero rows of ``G``, ``J``, ``K``, neutral QP rows), so no branch depends on data.
+
+Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)``):
+
+``contacts(q, pose, prev_active)``
+    capsule–disc geometry (:mod:`wamqp.model.contacts`): penetration ``δ = R + r − dist``,
+    normal ``n`` (link → object), tangent ``t = rot90(n)``, link witness point
+    ``c = s* + r n``, object lever ``−R n``; activation with hysteresis
+    ``m = [δ > 0] ∨ (m_prev ∧ [δ > −h])``.
+``prior_forces(measured, has_measured, penetration, active)``
+    the forces that decide sliding: measured, else the compliance model
+    ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n]``,
+    ``μ̃ = μ sign f_t``.
+``maps(q, geometry, active, sliding, mu_sign)``
+    (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``),
+    servo compliance in series ``K = K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹`` (``K⁻¹ = K_c⁻¹ +
+    J K_θ⁻¹ Jᵀ`` when ``K_c`` is invertible, and finite when it is not); ``H = G K Gᵀ``,
+    its 1-norm condition ``‖H‖₁ ‖adj H‖₁ / |det H|`` decided without a division
+    (full rank iff ``‖H‖₁ ‖adj H‖₁ < c_max |det H|``); ``M = H⁻¹ G K J``,
+    ``D = J − Gᵀ M`` (``J`` when rank is lost), ``F = K D``.
+``forces(prior, has_measured, has_effort, effort, active, G, J, full_rank)``
+    measured ▸ least squares of ``Jᵀ f = τ, G f = −w_ext`` (from the efforts) ▸ the
+    model normal forces with least-norm tangential ones balancing the object (when
+    the grasp has full rank). The least-squares solves are Tikhonov-regularised by
+    ``ε = 1e−8 · mean diag(AᵀA)``: the least-norm solution to ``O(ε/σ²_min)`` (≈ 2e−6
+    relative at the default grasp) while CasADi's symbolic (unpivoted) solve stays
+    accurate — at 1e−10 it lost 2e−5 N on forces of 1e−9 N.
+``field(q, pose, goal, M, F, K, active)``
+    (:mod:`wamqp.field`) ``e_q``, ``e_o`` (angle wrapped), ``V``, ``a = W_q e_q + MᵀPe_o``,
+    ``W = I + λ_f Fᵀ K_s⁻¹ F`` (``K_s`` the symmetric part), the field's ``u`` and ``ρ``
+    (naive or perturbed), the at-goal flag and the distance to the goal.
+``qp(q, forces, active, sliding, F, D, M, W, u, a, V)``
+    the QP of :mod:`wamqp.control.qp` as dense ``H, g, C, l, u, lb, ub``.
+``post(x, lb, ub, J, K, F, a, forces, active)``
+    clip to the box, ``χ``, ``aᵀq̇``, predicted forces ``f + dt F q̇``.
+
+Matrices cross to numpy transposed (CasADi is column-major): a CasADi ``(c, r)``
+output is the numpy ``(r, c)`` array. Units as in :mod:`wamqp.model.grasp`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from wamqp.config import SceneConfig
+from wamqp.control.qp import INF, QPParams
+from wamqp.exceptions import ConfigError
+from wamqp.field.fields import FIELDS
+from wamqp.model.robot import RobotModel
+
+_TINY = 1e-12
+#: Condition bound of ``H = G K Gᵀ`` above which the grasp counts as rank-deficient.
+MAX_CONDITION = 1e8
+#: κ of the perturbed field: the correction is capped at κ times the naive field's speed.
+CORRECTION_CAP = 3.0
+#: Relative Tikhonov weight of the force least-squares solves (see ``forces``).
+LSQ_EPS = 1e-8
+#: Largest constraint violation a solution may have and still be used.
+QP_FEASIBILITY_TOL = 1e-6
+
+
+class CompileError(RuntimeError):
+    """The native tick could not be built (no compiler, unsupported joint, build error)."""
+
+
+# -- kinematics ------------------------------------------------------------------------
+
+
+def _rodrigues(axis: np.ndarray, angle: ca.SX) -> ca.SX:
+    """Rotation about a unit ``axis`` by ``angle`` (3×3 SX)."""
+    a = axis / np.linalg.norm(axis)
+    K = ca.SX(np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]))
+    return ca.SX.eye(3) + ca.sin(angle) * K + (1.0 - ca.cos(angle)) * (K @ K)
+
+
+_REVOLUTE = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
+             "JointModelRZ": (0.0, 0.0, 1.0)}
+_PRISMATIC = {"JointModelPX": (1.0, 0.0, 0.0), "JointModelPY": (0.0, 1.0, 0.0),
+              "JointModelPZ": (0.0, 0.0, 1.0)}
+
+
+@dataclass
+class SymbolicChain:
+    """World placements and motion axes of every joint, symbolic in ``q``."""
+
+    rotation: list[ca.SX]  # per joint id: 3×3
+    translation: list[ca.SX]  # per joint id: 3×1
+    axis_world: list[ca.SX]  # per joint id: 3×1 (unit)
+    revolute: list[bool]
+    idx_q: list[int]
+
+
+def symbolic_chain(robot: RobotModel, q: ca.SX) -> SymbolicChain:
+    """Forward kinematics of the Pinocchio model as CasADi expressions.
+
+    ``oMi[j] = oMi[parent(j)] · jointPlacements[j] · exp(axis_j q_j)``; raises
+    :class:`CompileError` for joints other than 1-DOF revolute/prismatic
+    (``pinocchio.casadi`` is not in the wheel, so the chain is built here).
+    """
+    model = robot.model
+    rot: list[ca.SX] = [ca.SX.eye(3)]
+    trans: list[ca.SX] = [ca.SX.zeros(3, 1)]
+    axes: list[ca.SX] = [ca.SX.zeros(3, 1)]
+    revolute: list[bool] = [False]
+    idx: list[int] = [-1]
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        name = joint.shortname()
+        if joint.nq != 1 or joint.nv != 1:
+            raise CompileError(f"joint {model.names[j]!r} ({name}) is not 1-DOF")
+        if name in _REVOLUTE or name == "JointModelRevoluteUnaligned":
+            is_rev = True
+        elif name in _PRISMATIC or name == "JointModelPrismaticUnaligned":
+            is_rev = False
+        else:
+            raise CompileError(f"joint {model.names[j]!r} has unsupported type {name}")
+        table = _REVOLUTE if is_rev else _PRISMATIC
+        axis = np.array(table[name]) if name in table else np.asarray(
+            joint.extract().axis, dtype=float)
+        axis = axis / np.linalg.norm(axis)
+        p = int(model.parents[j])
+        place = model.jointPlacements[j]
+        R_pj = rot[p] @ ca.SX(np.asarray(place.rotation))
+        t_pj = trans[p] + rot[p] @ ca.SX(np.asarray(place.translation))
+        qj = q[joint.idx_q]
+        if is_rev:
+            R_j, t_j = R_pj @ _rodrigues(axis, qj), t_pj
+        else:
+            R_j, t_j = R_pj, t_pj + (R_pj @ ca.SX(axis)) * qj
+        rot.append(R_j)
+        trans.append(t_j)
+        axes.append(R_pj @ ca.SX(axis))
+        revolute.append(is_rev)
+        idx.append(int(joint.idx_v))
+    return SymbolicChain(rot, trans, axes, revolute, idx)
+
+
+def capsule_segments(robot: RobotModel, chain: SymbolicChain) -> list[tuple[ca.SX, ca.SX]]:
+    """World endpoints (3×1 each) of every candidate capsule."""
+    out = []
+    for cap in robot.capsules:
+        R, t = chain.rotation[cap.joint_id], chain.translation[cap.joint_id]
+        out.append((t + R @ ca.SX(cap.p0_local_m), t + R @ ca.SX(cap.p1_local_m)))
+    return out
+
+
+def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
+                   point_xy: ca.SX) -> ca.SX:
+    """Translational Jacobian (2×n) of a world point rigidly attached to a capsule."""
+    model = robot.model
+    n = robot.n_joints
+    jid = robot.capsules[capsule_index].joint_id
+    c3 = ca.vertcat(point_xy[0], point_xy[1], 0.0)
+    cols: list[ca.SX] = [ca.SX.zeros(2, 1) for _ in range(n)]
+    for sj in model.supports[jid]:
+        sj = int(sj)
+        if sj == 0:
+            continue
+        w = chain.axis_world[sj]
+        v = ca.cross(w, c3 - chain.translation[sj]) if chain.revolute[sj] else w
+        cols[chain.idx_q[sj]] = v[0:2]
+    return ca.horzcat(*cols)
+
+
+# -- small symbolic helpers -------------------------------------------------------------
+
+
+def _cross2(u: ca.SX, v: ca.SX) -> ca.SX:
+    return u[0] * v[1] - u[1] * v[0]
+
+
+def _smoothstep(x: ca.SX, low: float, high: float) -> ca.SX:
+    """C¹ ramp: 0 below ``low``, 1 above ``high`` (as :func:`wamqp.field.fields.smoothstep`)."""
+    s = ca.fmin(ca.fmax((x - low) / (high - low), 0.0), 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _wrap_angle(x: ca.SX) -> ca.SX:
+    """``π − mod(π − x, 2π)`` with numpy's ``mod`` (result in (−π, π])."""
+    m = ca.fmod(np.pi - x, 2.0 * np.pi)
+    m = ca.if_else(m < 0.0, m + 2.0 * np.pi, m)
+    return np.pi - m
+
+
+def _pairs(mask: ca.SX) -> ca.SX:
+    """``(m_0, m_0, m_1, m_1, …)``: a per-contact mask on the stacked pairs."""
+    return ca.vec(ca.repmat(mask.T, 2, 1))
+
+
+def _masked_symmetric_solve(Ks: ca.SX, pair_mask: ca.SX, rhs: ca.SX) -> ca.SX:
+    """``K_s⁻¹ rhs`` on the active block (identity put on the inactive diagonal)."""
+    return ca.solve(Ks + ca.diag(1.0 - pair_mask), rhs)
+
+
+def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
+    """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others."""
+    AtA = A.T @ A
+    scale = ca.fmax(ca.trace(AtA) / A.shape[1], _TINY)
+    reg = ca.diag(LSQ_EPS * scale * column_mask + (1.0 - column_mask))
+    return column_mask * ca.solve(AtA + reg, A.T @ b)
+
+
+def _adjugate3(H: ca.SX) -> ca.SX:
+    """Adjugate of a 3×3 matrix (``H adj H = det H · I``)."""
+    rows = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            r = [x for x in range(3) if x != j]
+            c = [x for x in range(3) if x != i]
+            minor = H[r[0], c[0]] * H[r[1], c[1]] - H[r[0], c[1]] * H[r[1], c[0]]
+            row.append(((-1) ** (i + j)) * minor)
+        rows.append(ca.horzcat(*row))
+    return ca.vertcat(*rows)
+
+
+def _norm1(A: ca.SX) -> ca.SX:
+    """Matrix 1-norm (largest absolute column sum)."""
+    return ca.mmax(ca.sum1(ca.fabs(A)))
+
+
+# -- the stages -------------------------------------------------------------------------
+
+
+@dataclass
+class Stages:
+    """The named stages of one scene (see the module docstring) and their sizes."""
+
+    n: int
+    k: int
+    contacts: ca.Function
+    prior_forces: ca.Function
+    maps: ca.Function
+    forces: ca.Function
+    pose: ca.Function
+    field: ca.Function
+    qp: ca.Function
+    post: ca.Function
+    fields: dict[str, ca.Function] = field(default_factory=dict)
+
+
+def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_name: str,
+                 velocity_max_rad_s: np.ndarray, q_min_rad: np.ndarray,
+                 q_max_rad: np.ndarray) -> Stages:
+    """The stage functions of one scene: constants (stiffnesses, gains, dt) baked in."""
+    if field_name not in FIELDS:
+        raise ConfigError(f"must be one of {FIELDS}, got {field_name!r}", field="controller.field")
+    n, k = robot.n_joints, robot.n_capsules
+    con, ctl = cfg.contacts, cfg.controller
+    kn, kt, mu = (con.normal_stiffness_n_per_m, con.tangential_stiffness_n_per_m,
+                  con.friction_mu)
+    kth = np.broadcast_to(np.asarray(cfg.robot.joint_stiffness_nm_per_rad, dtype=float), (n,))
+    R_obj = cfg.object.radius_m
+    w_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
+    dt = params.dt_s
+    sym = ca.SX.sym
+
+    # contacts ------------------------------------------------------------------
+    q = sym("q", n)
+    pose = sym("pose", 3)
+    prev = sym("prev_active", k)
+    chain = symbolic_chain(robot, q)
+    center = pose[0:2]
+    pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
+    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
+        a, b = a3[0:2], b3[0:2]
+        r_i = float(robot.radius_m[i])
+        ab = b - a
+        denom = ca.fmax(ca.dot(ab, ab), _TINY)
+        s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
+        closest = a + s * ab
+        d = center - closest
+        dist = ca.sqrt(ca.dot(d, d))
+        # a disc centre exactly on the segment: the segment's left normal keeps it finite
+        degenerate = dist < _TINY
+        left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
+        nrm = ca.if_else(degenerate, left, d / ca.if_else(degenerate, 1.0, dist))
+        delta = R_obj + r_i - dist
+        pen.append(delta)
+        act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -con.hysteresis_m)))
+        nrm_l.append(nrm)
+        tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
+        link_l.append(closest + r_i * nrm)
+        lev_l.append(-R_obj * nrm)
+    penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
+    normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
+    link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
+    contacts = ca.Function(
+        "wamqp_contacts", [q, pose, prev],
+        [penetration, active, normal, tangent, link_point, lever],
+        ["q", "pose", "prev_active"],
+        ["penetration", "active", "normal", "tangent", "link_point", "lever"])
+
+    # forces that decide sliding ------------------------------------------------------
+    measured = sym("measured", 2 * k)
+    has_measured = sym("has_measured")
+    pen_in, act_in = sym("penetration", k), sym("active", k)
+    model_fn = act_in * kn * ca.fmax(pen_in, 0.0)
+    model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, 1)).T)
+    prior = ca.if_else(has_measured > 0.5, measured, model_f)
+    fn_p, ft_p = prior[0::2], prior[1::2]
+    sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
+    mu_sign = mu * ca.sign(ft_p)
+    prior_forces = ca.Function(
+        "wamqp_prior_forces", [measured, has_measured, pen_in, act_in],
+        [prior, sliding, mu_sign], ["measured", "has_measured", "penetration", "active"],
+        ["forces", "sliding", "mu_sign"])
+
+    # maps ----------------------------------------------------------------------
+    nrm_in, tan_in = sym("normal", 2 * k), sym("tangent", 2 * k)
+    link_in, lev_in = sym("link_point", 2 * k), sym("lever", 2 * k)
+    slide_in, musign_in = sym("sliding", k), sym("mu_sign", k)
+    G_cols, J_rows = [], []
+    Kc = ca.SX.zeros(2 * k, 2 * k)
+    for i in range(k):
+        m_i = act_in[i]
+        n_i, t_i, l_i = nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2], lev_in[2 * i:2 * i + 2]
+        G_cols.append(m_i * ca.vertcat(n_i, _cross2(l_i, n_i)))
+        G_cols.append(m_i * ca.vertcat(t_i, _cross2(l_i, t_i)))
+        Jp = point_jacobian(robot, chain, i, link_in[2 * i:2 * i + 2])
+        J_rows.append(m_i * (n_i.T @ Jp))
+        J_rows.append(m_i * (t_i.T @ Jp))
+        sl = slide_in[i]
+        Kc[2 * i, 2 * i] = m_i * kn
+        Kc[2 * i + 1, 2 * i + 1] = m_i * (1.0 - sl) * kt
+        Kc[2 * i + 1, 2 * i] = m_i * sl * musign_in[i] * kn
+    G = ca.horzcat(*G_cols)
+    J = ca.vertcat(*J_rows)
+    S = (J @ ca.diag(ca.SX(1.0 / kth))) @ J.T  # J K_θ⁻¹ Jᵀ
+    K = ca.solve((ca.SX.eye(2 * k) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
+    GK = G @ K
+    H = GK @ G.T
+    adj = _adjugate3(H)
+    det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
+    norms = _norm1(H) * _norm1(adj)
+    full_rank = norms < MAX_CONDITION * ca.fabs(det)
+    cond = ca.if_else(full_rank, norms / ca.if_else(full_rank, ca.fabs(det), 1.0), INF)
+    H_safe = ca.if_else(full_rank, H, ca.SX.eye(3))
+    M = full_rank * ca.solve(H_safe, GK @ J)
+    D = J - G.T @ M
+    F = K @ D
+    maps = ca.Function(
+        "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in],
+        [G, J, K, H, M, F, D, full_rank, cond],
+        ["q", "normal", "tangent", "link_point", "lever", "active", "sliding", "mu_sign"],
+        ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
+
+    # forces ---------------------------------------------------------------------
+    prior_in = sym("prior", 2 * k)
+    has_effort, effort = sym("has_effort"), sym("effort", n)
+    G_in, J_in = sym("G", 3, 2 * k), sym("J", 2 * k, n)
+    full_in = sym("full_rank")
+    pair_mask = _pairs(act_in)
+    f_eff = _least_squares(ca.vertcat(J_in.T, G_in), ca.vertcat(effort, -w_ext), pair_mask)
+    fn_model = prior_in[0::2]
+    ft_bal = _least_squares(G_in[:, 1::2], -w_ext - G_in[:, 0::2] @ fn_model, act_in)
+    f_blind = ca.vec(ca.horzcat(fn_model, full_in * ft_bal).T)
+    f_est = ca.if_else(has_effort > 0.5, f_eff, f_blind)
+    f_out = ca.if_else(has_measured > 0.5, prior_in, f_est)
+    forces = ca.Function(
+        "wamqp_forces", [prior_in, has_measured, has_effort, effort, act_in, G_in, J_in,
+                         full_in],
+        [f_out], ["prior", "has_measured", "has_effort", "effort", "active", "G", "J",
+                  "full_rank"], ["forces"])
+
+    # object pose: measured, else integrated with the last full-rank M ----------------
+    pose_meas, has_pose = sym("pose_measured", 3), sym("has_pose")
+    pose_prev, q_prev = sym("pose_prev", 3), sym("q_prev", n)
+    M_prev, has_M = sym("M_prev", 3, n), sym("has_M")
+    integrated = pose_prev + has_M * (M_prev @ (q - q_prev))
+    pose_est = ca.Function(
+        "wamqp_pose", [q, pose_meas, has_pose, pose_prev, q_prev, M_prev, has_M],
+        [ca.if_else(has_pose > 0.5, pose_meas, integrated)],
+        ["q", "pose_measured", "has_pose", "pose_prev", "q_prev", "M_prev", "has_M"],
+        ["pose"])
+
+    # field ----------------------------------------------------------------------
+    q_goal, x_goal = sym("q_goal", n), sym("pose_goal", 3)
+    wq, pdiag = sym("wq", n), sym("p", 3)
+    has_q, has_o = sym("has_q"), sym("has_o")
+    tol = sym("tolerances", 3)  # joint [rad], position [m], angle [rad]
+    M_in, F_in, K_in = sym("M", 3, n), sym("F", 2 * k, n), sym("K", 2 * k, 2 * k)
+    e_q = has_q * (q - q_goal)
+    e_raw = pose - x_goal
+    e_o = has_o * ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
+    V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, pdiag * e_o))
+    a_grad = wq * e_q + M_in.T @ (pdiag * e_o)
+    Ks = 0.5 * (K_in + K_in.T)
+    W = ca.SX.eye(n) + ctl.squeeze_metric_weight * (
+        F_in.T @ _masked_symmetric_solve(Ks, pair_mask, F_in))
+    W = 0.5 * (W + W.T)
+    gain = ctl.gain_per_s
+    u_naive = -gain * a_grad
+    # perturbed (wamqp.field.fields.perturbed_field)
+    WinvMt = ca.solve(W, M_in.T)
+    pinv = ca.solve(M_in @ WinvMt + ctl.pinv_damping * ca.SX.eye(3), WinvMt.T).T
+    P_m = pinv @ M_in
+    u0m = P_m @ u_naive
+    u0r = u_naive - u0m
+    den = ca.dot(u_naive, W @ u_naive)
+    rho = ca.if_else(den <= 0.0, 0.0,
+                     ca.sqrt(ca.fmax(ca.dot(u0r, W @ u0r), 0.0) / ca.fmax(den, 1e-300)))
+    u_ref = u0m + (1.0 - _smoothstep(rho, ctl.rho_low, ctl.rho_high)) * u0r
+    dvec = P_m @ ca.solve(W, a_grad)
+    ad = ca.dot(a_grad, dvec)
+    need = ca.dot(a_grad, u_ref) + ctl.decay_per_s * V
+    scale = ca.fmax(ca.dot(a_grad, a_grad), 1e-300)
+    d_norm = ca.norm_2(dvec)
+    ok = ca.logic_and(ad > 1e-12 * scale, d_norm > 0.0)
+    lam = ca.fmax(0.0, need / ca.if_else(ok, ad, 1.0))
+    # beyond λ_max, λ → λ_max²/λ: continuous, and vanishing for a hopeless demand
+    lam_max = CORRECTION_CAP * gain * ca.sqrt(scale) / ca.fmax(d_norm, 1e-300)
+    lam = ca.if_else(lam <= lam_max, lam, lam_max * lam_max / ca.fmax(lam, 1e-300))
+    u_pert = u_ref - ca.if_else(ok, lam, 0.0) * dvec
+    at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
+    at_o = 1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1]) * (ca.fabs(e_o[2]) <= tol[2])
+    distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2]) + (R_obj * e_o[2]) ** 2)
+    field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in]
+    field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
+                      "tolerances", "M", "F", "K", "active"]
+    field_out_names = ["e_q", "e_o", "V", "a", "W", "u", "rho", "at_goal", "distance"]
+    fields = {
+        name: ca.Function(f"wamqp_field_{name}", field_in,
+                          [e_q, e_o, V, a_grad, W, u, r, at_q * at_o, distance],
+                          field_in_names, field_out_names)
+        for name, u, r in (("naive", u_naive, ca.SX(0.0)), ("perturbed", u_pert, rho))}
+
+    # QP (wamqp.control.qp) --------------------------------------------------------
+    nv, ni = n + k + 1, 6 * k + 4
+    f_in = sym("forces", 2 * k)
+    D_in, W_in, u_in, a_in = sym("D", 2 * k, n), sym("W", n, n), sym("u", n), sym("a", n)
+    V_in = sym("V")
+    Fn, Ft = F_in[0::2, :], F_in[1::2, :]
+    fn_all, ft_all = f_in[0::2], f_in[1::2]
+    wf = params.force_regulation_weight
+    Hq = W_in + params.velocity_regularization * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
+    gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - params.force_desired_n)))
+    Hqp = ca.SX.zeros(nv, nv)
+    Hqp[:n, :n] = Hq
+    Hqp[n:, n:] = ca.SX.eye(k + 1)
+    gqp = ca.vertcat(gq, params.force_slack_weight * ca.SX.ones(k, 1),
+                     params.lyapunov_slack_weight)
+    C = ca.SX.zeros(ni, nv)
+    lo: list[ca.SX] = [ca.SX(-INF)] * ni
+    up: list[ca.SX] = [ca.SX(INF)] * ni
+    mu_s, vc, beta = (params.friction_mu_safe, params.contact_velocity_max_m_s,
+                      params.force_barrier_gain)
+
+    def sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
+        return ca.if_else(m > 0.5, value, off)
+
+    for i in range(k):
+        m_i, base, col = act_in[i], 6 * i, n + i
+        roll = m_i * (1.0 - slide_in[i])
+        fn, ft = fn_all[i], ft_all[i]
+        # normal window as barriers: Δh ≥ −β h − s for h = f_n − f_min and f_max − f_n
+        C[base, :n] = dt * Fn[i, :]
+        C[base, col] = m_i
+        lo[base] = sel(m_i, -beta * (fn - params.force_min_n), -INF)
+        C[base + 1, :n] = dt * Fn[i, :]
+        C[base + 1, col] = -m_i
+        up[base + 1] = sel(m_i, beta * (params.force_max_n - fn), INF)
+        # friction cone (rolling contacts only; a sliding one sits on its edge)
+        C[base + 2, :n] = roll * dt * (Ft[i, :] - mu_s * Fn[i, :])
+        C[base + 2, col] = -roll
+        up[base + 2] = sel(roll, beta * (mu_s * fn - ft), INF)
+        C[base + 3, :n] = roll * dt * (-Ft[i, :] - mu_s * Fn[i, :])
+        C[base + 3, col] = -roll
+        up[base + 3] = sel(roll, beta * (mu_s * fn + ft), INF)
+        # deformation rate: normal always, tangential for rolling contacts
+        C[base + 4, :n] = m_i * D_in[2 * i, :]
+        lo[base + 4] = sel(m_i, -vc, -INF)
+        up[base + 4] = sel(m_i, vc, INF)
+        C[base + 5, :n] = roll * D_in[2 * i + 1, :]
+        lo[base + 5] = sel(roll, -vc, -INF)
+        up[base + 5] = sel(roll, vc, INF)
+    row = 6 * k
+    a_norm = ca.norm_2(a_in)
+    big = a_norm > 1e-12
+    safe_norm = ca.if_else(big, a_norm, 1.0)
+    C[row, :n] = (big * a_in / safe_norm).T  # convergence row, normalised to rad/s
+    C[row, n + k] = -big
+    up[row] = ca.if_else(big, -params.decay_per_s * V_in / safe_norm, INF)
+    C[row + 1:row + 4, :n] = M_in  # object twist
+    for r in range(3):
+        lo[row + 1 + r] = ca.SX(-params.object_twist_max[r])
+        up[row + 1 + r] = ca.SX(params.object_twist_max[r])
+    lower = ca.fmin(ca.fmax(-velocity_max_rad_s, (q_min_rad - q) / dt), 0.0)
+    upper = ca.fmax(ca.fmin(velocity_max_rad_s, (q_max_rad - q) / dt), 0.0)
+    lb = ca.vertcat(lower, ca.SX.zeros(k + 1, 1))
+    ub = ca.vertcat(upper, INF * ca.SX.ones(k + 1, 1))
+    qp = ca.Function(
+        "wamqp_qp", [q, f_in, act_in, slide_in, F_in, D_in, M_in, W_in, u_in, a_in, V_in],
+        [Hqp, gqp, C, ca.vertcat(*lo), ca.vertcat(*up), lb, ub],
+        ["q", "forces", "active", "sliding", "F", "D", "M", "W", "u", "a", "V"],
+        ["H", "g", "C", "lo", "up", "lb", "ub"])
+
+    # after the solve --------------------------------------------------------------
+    x_in, lb_in, ub_in = sym("x", nv), sym("lb", nv), sym("ub", nv)
+    dq = ca.fmin(ca.fmax(x_in[:n], lb_in[:n]), ub_in[:n])
+    ju = J_in @ dq
+    den_chi = ca.dot(ju, Ks @ ju)
+    fdot = F_in @ dq
+    num = ca.dot(fdot, _masked_symmetric_solve(Ks, pair_mask, fdot))
+    chi = ca.if_else(den_chi <= 1e-300, 0.0,
+                     ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den_chi, 1e-300), 0.0), 1.0)))
+    post = ca.Function(
+        "wamqp_post", [x_in, lb_in, ub_in, J_in, K_in, F_in, a_in, f_in, act_in],
+        [dq, chi, ca.dot(a_in, dq), f_in + dt * fdot, x_in[n:n + k], x_in[n + k]],
+        ["x", "lb", "ub", "J", "K", "F", "a", "forces", "active"],
+        ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
+
+    return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
+                  qp, post, fields)
+
+
+# -- the composed tick -------------------------------------------------------------------
+
+
+@dataclass
+class Layout:
+    """Offsets of the named pieces of one flat vector (numpy order, matrices row-major)."""
+
+    slices: dict[str, slice]
+    shapes: dict[str, tuple[int, ...]]
+    size: int
+
+    @classmethod
+    def of(cls, pieces: list[tuple[str, tuple[int, ...]]]) -> Layout:
+        slices, shapes, off = {}, {}, 0
+        for name, shape in pieces:
+            size = int(np.prod(shape)) if shape else 1
+            slices[name] = slice(off, off + size)
+            shapes[name] = shape
+            off += size
+        return cls(slices, shapes, off)
+
+    def view(self, buf: np.ndarray, name: str) -> np.ndarray:
+        """The piece ``name`` of ``buf`` as a numpy view of its shape."""
+        return buf[self.slices[name]].reshape(self.shapes[name] or (1,))
+
+
+def _flat(x: ca.MX) -> ca.MX:
+    """Row-major flattening (numpy order) of a CasADi matrix."""
+    return ca.vec(x.T)
+
+
+def _unflat(v: ca.MX, shape: tuple[int, ...]) -> ca.MX:
+    if len(shape) <= 1:
+        return v
+    r, c = shape
+    return ca.reshape(v, c, r).T
+
+
+@dataclass
+class TickFunctions:
+    """The composed tick and its buffer layouts.
+
+    ``tick(state, goal, memory) → (report, memory_next, qp)`` solves the QP in-graph with
+    CasADi's ``daqp`` conic; ``tick_given(state, goal, memory, x) → (report, memory_next,
+    qp)`` is the same graph with the QP solution ``x`` given (the fallback solvers and
+    cross-checks use it: with ``x = 0`` for the QP data, then with their solution).
+    """
+
+    stages: Stages
+    tick: ca.Function
+    tick_given: ca.Function
+    state: Layout
+    goal: Layout
+    memory: Layout
+    report: Layout
+    qp: Layout
+
+
+def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
+    """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
+    n, k = stages.n, stages.k
+    nv, ni = n + k + 1, 6 * k + 4
+    state = Layout.of([("q", (n,)), ("pose", (3,)), ("forces", (k, 2)), ("effort", (n,)),
+                       ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
+    goal = Layout.of([("q_goal", (n,)), ("pose_goal", (3,)), ("wq", (n,)), ("p", (3,)),
+                      ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
+    memory = Layout.of([("active", (k,)), ("pose", (3,)), ("q", (n,)), ("M", (3, n)),
+                        ("has_M", ())])
+    report = Layout.of([
+        ("dq", (n,)), ("u", (n,)), ("forces", (k, 2)), ("predicted", (k, 2)),
+        ("active", (k,)), ("sliding", (k,)), ("pose", (3,)), ("force_slack", (k,)),
+        ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
+        ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
+        ("qp_violation", ()), ("x_sum", ())])
+    qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
+                           ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
+
+    s_in, g_in, m_in = (ca.MX.sym(name, lay.size) for name, lay in
+                        (("state", state), ("goal", goal), ("memory", memory)))
+    x_given = ca.MX.sym("x", nv)
+
+    def piece(v: ca.MX, lay: Layout, name: str) -> ca.MX:
+        sl = lay.slices[name]
+        return _unflat(v[sl.start:sl.stop], lay.shapes[name])
+
+    S = {name: piece(s_in, state, name) for name in state.slices}
+    Gl = {name: piece(g_in, goal, name) for name in goal.slices}
+    Mm = {name: piece(m_in, memory, name) for name in memory.slices}
+    q = S["q"]
+    pose = stages.pose(q=q, pose_measured=S["pose"], has_pose=S["has_pose"],
+                       pose_prev=Mm["pose"], q_prev=Mm["q"], M_prev=Mm["M"],
+                       has_M=Mm["has_M"])["pose"]
+    c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"])
+    pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
+                             penetration=c["penetration"], active=c["active"])
+    mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
+                     link_point=c["link_point"], lever=c["lever"], active=c["active"],
+                     sliding=pf["sliding"], mu_sign=pf["mu_sign"])
+    f = stages.forces(prior=pf["forces"], has_measured=S["has_forces"],
+                      has_effort=S["has_effort"], effort=S["effort"], active=c["active"],
+                      G=mp["G"], J=mp["J"], full_rank=mp["full_rank"])["forces"]
+    fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
+                      wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
+                      tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
+                      active=c["active"])
+    qd = stages.qp(q=q, forces=f, active=c["active"], sliding=pf["sliding"], F=mp["F"],
+                   D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"])
+    qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
+    memory_next = ca.densify(ca.vertcat(c["active"], pose, q, _flat(mp["M"]),
+                                        mp["full_rank"]))
+
+    def finish(x: ca.MX) -> ca.MX:
+        po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
+                         a=fd["a"], forces=f, active=c["active"])
+        cx = qd["C"] @ x
+        violation = ca.mmax(ca.vertcat(qd["lo"] - cx, cx - qd["up"], qd["lb"] - x,
+                                       x - qd["ub"], 0.0))
+        pieces = {
+            "dq": po["dq"], "u": fd["u"], "forces": f, "predicted": po["predicted"],
+            "active": c["active"], "sliding": pf["sliding"], "pose": pose,
+            "force_slack": po["force_slack"], "full_rank": mp["full_rank"],
+            "cond": mp["cond"], "at_goal": fd["at_goal"], "distance": fd["distance"],
+            "V": fd["V"], "rho": fd["rho"], "chi": po["chi"],
+            "lyapunov_rate": po["lyapunov_rate"], "lyapunov_slack": po["lyapunov_slack"],
+            "qp_violation": violation,
+            # NaN if any entry of x is (C's fmin/fmax would hide it in the clipped q̇)
+            "x_sum": ca.sum1(x)}
+        return ca.densify(ca.vertcat(*(pieces[name] for name in report.slices)))
+
+    Hs, As = ca.Sparsity.dense(nv, nv), ca.Sparsity.dense(ni, nv)
+    solver = ca.conic("wamqp_daqp", "daqp", {"h": Hs, "a": As},
+                      {"error_on_fail": False, "print_problem": False})
+    sol = solver(h=ca.densify(qd["H"]), g=qd["g"], a=ca.densify(qd["C"]), lba=qd["lo"],
+                 uba=qd["up"], lbx=qd["lb"], ubx=qd["ub"])
+    names_in = ["state", "goal", "memory"]
+    names_out = ["report", "memory_next", "qp"]
+    tick = ca.Function("wamqp_tick", [s_in, g_in, m_in],
+                       [finish(sol["x"]), memory_next, qp_out], names_in, names_out)
+    tick_given = ca.Function("wamqp_tick_given", [s_in, g_in, m_in, x_given],
+                             [finish(x_given), memory_next, qp_out], [*names_in, "x"],
+                             names_out)
+    return TickFunctions(stages, tick, tick_given, state, goal, memory, report, qp_layout)
