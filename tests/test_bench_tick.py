@@ -35,14 +35,39 @@ def _check_report(r: dict, backend: str, ticks: int) -> None:
     # the robot moves: almost every tick solves a QP toward a goal
     assert r["statuses"].get("ok", 0) > ticks // 2
     assert isinstance(r["meets_targets"], bool)
+    assert r["meets_targets"] == all(r["targets_met"].values())
+    assert math.isfinite(r["p99_over_median"]) and r["p99_over_median"] >= 1.0
+
+
+def test_bench_tick_defaults_to_the_daemon_controller(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from wamqp.config import default_config_path, load_config
+
+    cfg = load_config(default_config_path())
+    assert tick.main(["--ticks", "120", "--json", "--no-progress"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1, "--json prints exactly one JSON object"
+    r = json.loads(out[0])
+    _check_report(r, cfg.controller.backend, 120)
+    assert r["qp_solver"] == cfg.controller.qp_solver
+    # every tick kind ran on the same states, each mostly moving
+    assert set(r["kinds_us"]) == set(tick.KINDS)
+    for kind in tick.KINDS:
+        _finite_stats(r["kinds_us"][kind])
+        assert r["kinds_us"][kind]["n"] == 120
+        assert r["kind_statuses"][kind].get("ok", 0) > 60, kind
+    assert r["kind_ratio"]["sensed"] == 1.0
+    assert r["pink_us"] == {} and "pink_speedup" not in r["targets_met"]
 
 
 def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
-    assert tick.main(["--ticks", "300", "--json", "--no-progress"]) == 0
+    assert tick.main(["--ticks", "300", "--backend", "numpy", "--no-kinds", "--json",
+                      "--no-progress"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1, "--json prints exactly one JSON object"
     r = json.loads(out[0])
     _check_report(r, "numpy", 300)
+    assert set(r["kinds_us"]) == {"sensed"}
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
     assert r["compiled"] is False  # backend numpy: CasADi evaluates the graph
 
@@ -50,7 +75,7 @@ def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bench_tick_text(capsys: pytest.CaptureFixture[str]) -> None:
     assert tick.main(["--ticks", "20", "--no-stages", "--no-progress"]) == 0
     out = capsys.readouterr().out
-    assert "median" in out and "p99" in out and "ratio tick/floor" in out
+    assert "median" in out and "p99" in out and "tick/floor median" in out
 
 
 def test_bench_tick_rejects_bad_ticks() -> None:
@@ -64,7 +89,7 @@ def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
     if find_compiler() is None:
         pytest.skip("no C compiler: the casadi backend is unavailable")
     assert tick.main(["--ticks", "150", "--backend", "casadi", "--solver", "daqp", "--json",
-                      "--no-progress"]) == 0
+                      "--no-kinds", "--no-progress"]) == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     _check_report(r, "casadi", 150)
     assert r["qp_solver"] == "daqp"
@@ -77,10 +102,22 @@ def test_bench_tick_compare(capsys: pytest.CaptureFixture[str]) -> None:
 
     if find_compiler() is None:
         pytest.skip("no C compiler: the casadi backend is unavailable")
-    assert tick.main(["--ticks", "60", "--compare", "--no-stages", "--json",
+    assert tick.main(["--ticks", "60", "--compare", "--no-stages", "--no-kinds", "--json",
                       "--no-progress"]) == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(r["compare_us"]) == {f"{b}/{s}" for b, s in tick.CONFIGS}
+    main = f"{r['backend']}/{r['qp_solver']}"
+    assert set(r["compare_us"]) == {f"{b}/{s}" for b, s in tick.CONFIGS} | {main}
     for s in r["compare_us"].values():
         _finite_stats(s)
         assert s["n"] == 60
+
+
+def test_bench_tick_compare_pink(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("pink", reason="the 'bench' extra (pin-pink) is not installed")
+    assert tick.main(["--ticks", "40", "--compare-pink", "--no-kinds", "--json",
+                      "--no-progress"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    _finite_stats(r["pink_us"])
+    assert r["pink_us"]["n"] == 40
+    assert r["pink_speedup"] == pytest.approx(r["pink_us"]["median"] / r["tick_us"]["median"])
+    assert "pink_speedup" in r["targets_met"]

@@ -1,29 +1,37 @@
-"""``wamqp bench tick``: the cost of one controller tick, against the bare floor.
+"""``wamqp bench tick``: the cost of one controller tick, against the floor and Pink.
 
 A moving closed loop on the quasi-static plant (default scene, default grasp): the
 controller chases object goals ±``distance`` along the grasp's squeeze-free direction,
 switching to the other one whenever a goal is reached (or the run stalls), and
 resetting plant and controller if the grasp is lost — so the arms keep moving for the
-whole run. Per tick, only :meth:`Controller.step` is timed (``time.perf_counter``
-around the call); the plant step is not. In the same run, on the same configuration
-and the same QP, it times:
+whole run. The controller is the daemon's (``make_controller(cfg)``: the config's
+``controller.backend`` and ``controller.qp_solver``) unless ``--backend``/``--solver``
+say otherwise. Per tick, only :meth:`Controller.step` is timed (``time.perf_counter``
+around the call); the plant step is not. In the same run, on the same states, it times:
 
 - **floor**: ``pin.computeJointJacobians`` on the tick's ``q`` plus one warm-started
-  update + solve of the QP the controller just assembled, with the controller's own
-  primary solver (:meth:`GraspQP.solve_daqp` or :meth:`GraspQP.solve_proxqp`) on a
-  copy of its arrays, warm-started from the previous tick's QP exactly as the
-  controller's is. The other solver is timed the same way, for scale.
-- **stages**: the durations the tick itself records as it runs
-  (``Controller.last_stage_times``: kinematics, geometry, maps, field, QP assembly,
-  solve, post for the numpy tick; input, compiled map, glue, solve, post for the
-  compiled one).
+  solve of the QP the controller just formed, through DAQP's Python binding
+  (:meth:`GraspQP.solve_daqp` on a copy of its arrays, warm-started from the previous
+  tick's QP). ProxSuite is timed the same way, for scale.
+- **kinds** (``--kinds``, on by default): the same controller fed the same state as
+  *sensed* (measured forces), *efforts* (joint efforts, no forces), *blind* (neither:
+  the compliance model) and *sliding* (measured forces with one contact on its
+  friction-cone edge), each with its own controller so each keeps its own memory;
+  the order rotates tick by tick. Reported as medians and the ratio to *sensed*.
+- **Pink** (``--compare-pink``, needs the ``bench`` extra): one ``pink.solve_ik`` step
+  on the same URDF and the same ``q`` — a ``FrameTask`` per contact link (targets: the
+  links' placements at the initial grasp), a ``PostureTask`` (the initial grasp), the
+  configuration and velocity limits, qpsolvers' ``daqp`` — timed as
+  ``Configuration.update(q)`` + ``solve_ik``.
+- **stages**: the durations the tick records (``Controller.last_stage_times``: Python
+  input, the native call, Python output).
 
-Reported: median / p99 / mean / max in µs, tick/floor ratios, the per-stage
-breakdown, ProxSuite iteration counts, and how many ticks answered with the DAQP
-fallback. ``--json`` prints one JSON object on stdout; a tqdm bar goes to stderr.
-Timings include Python's garbage collector as it runs in the daemon.
+Reported: median / p99 / mean / max in µs; tick/floor; Pink/tick; p99/median; the
+per-kind ratios; ``--json`` prints one JSON object on stdout; a tqdm bar goes to
+stderr. Timings include Python's garbage collector as it runs in the daemon.
 
-Targets (issue 2): median ≤ 40 µs, p99 ≤ 100 µs, tick/floor ≤ 2.5 on 2 cores.
+Targets (issue 9): median tick ≤ 1.0× floor, ≥ 10× faster than Pink, p99 ≤ 3× median,
+each kind within 1.3× of the sensed tick's median.
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ import platform
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -44,21 +52,23 @@ import proxsuite
 from tqdm import tqdm
 
 from wamqp.config import SceneConfig, default_config_path, load_config
-from wamqp.control.controller import Controller
+from wamqp.control.controller import BACKENDS, Controller
 from wamqp.control.factory import make_controller
 from wamqp.control.qp import QP_SOLVERS, GraspQP
-from wamqp.control.types import Goal, TickStatus
+from wamqp.control.types import Goal, RobotState, TickStatus
 from wamqp.exceptions import ConfigError, SolverError
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.robot import RobotModel
 from wamqp.scenarios import free_direction
 from wamqp.sim.quasistatic import QuasiStaticSim
 
-#: Issue-2 targets [µs] and the tick/floor ratio.
-TARGETS = {"tick_median_us": 40.0, "tick_p99_us": 100.0, "ratio_median": 2.5}
-BACKENDS = ("numpy", "casadi", "auto")
+#: Issue-9 targets: tick/floor (median), Pink/tick (median), tick p99/median, kind/sensed.
+TARGETS = {"ratio_median": 1.0, "pink_speedup": 10.0, "p99_over_median": 3.0,
+           "kind_ratio": 1.3}
 #: (backend, solver) pairs that ``--compare`` times side by side.
 CONFIGS = (("numpy", "daqp"), ("numpy", "proxqp"), ("casadi", "daqp"), ("casadi", "proxqp"))
+#: The tick kinds timed by ``--kinds`` (see the module docstring).
+KINDS = ("sensed", "efforts", "blind", "sliding")
 
 
 @dataclass
@@ -104,6 +114,58 @@ def shuttle_goals(cfg: SceneConfig, robot: RobotModel,
             Goal(object_pose=eq.object_pose - distance_m * d))
 
 
+def kind_state(state: RobotState, kind: str, friction_mu: float) -> RobotState:
+    """``state`` as a bridge of the given kind would send it (see the module docstring)."""
+    if kind == "sensed":
+        return state
+    if kind == "sliding":
+        forces = np.array(state.contact_forces_n, dtype=float)
+        i = int(np.argmax(forces[:, 0]))
+        forces[i, 1] = friction_mu * forces[i, 0]  # on the cone's edge: sliding
+        return replace(state, contact_forces_n=forces)
+    return replace(state, contact_forces_n=None,
+                   effort_nm=state.effort_nm if kind == "efforts" else None)
+
+
+class PinkStep:
+    """One Pink differential-IK step on the same URDF, with a comparable task set.
+
+    A ``FrameTask`` per contact link (target: its placement at ``q_ref``), a
+    ``PostureTask`` (target ``q_ref``), configuration and velocity limits; solved with
+    qpsolvers' ``daqp``. :meth:`step` times ``Configuration.update`` + ``solve_ik``.
+    """
+
+    def __init__(self, robot: RobotModel, q_ref: np.ndarray, dt_s: float) -> None:
+        import pink
+        from pink.limits import ConfigurationLimit, VelocityLimit
+        from pink.tasks import FrameTask, PostureTask
+
+        self._pink = pink
+        self.dt_s = dt_s
+        model = robot.model
+        self.configuration = pink.Configuration(model, model.createData(), q_ref)
+        self.tasks = []
+        for link in robot.link_names:
+            task = FrameTask(link, position_cost=1.0, orientation_cost=0.1)
+            task.set_target_from_configuration(self.configuration)
+            self.tasks.append(task)
+        posture = PostureTask(cost=1e-3)
+        posture.set_target(q_ref)
+        self.tasks.append(posture)
+        self.limits = [ConfigurationLimit(model), VelocityLimit(model)]
+
+    def step(self, q_rad: np.ndarray) -> float:
+        """Seconds for one update + solve at ``q_rad``."""
+        t0 = time.perf_counter()
+        self.configuration.update(q_rad)
+        v = self._pink.solve_ik(self.configuration, self.tasks, self.dt_s, solver="daqp",
+                                limits=self.limits, safety_break=False)
+        t1 = time.perf_counter()
+        if not np.all(np.isfinite(v)):
+            raise RuntimeError("Pink returned a non-finite velocity")
+        return t1 - t0
+
+
 class FloorSolver:
     """A copy of the controller's QP, re-solved on its arrays with a bare solver call.
 
@@ -129,36 +191,47 @@ class FloorSolver:
         return time.perf_counter() - t0, sol.iterations
 
 
-def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
+def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
         stages: bool = True, progress: bool = True,
-        cfg: SceneConfig | None = None, qp_solver: str = "daqp",
-        compare: bool = False) -> dict:
+        cfg: SceneConfig | None = None, qp_solver: str | None = None,
+        compare: bool = False, kinds: bool = True, compare_pink: bool = False) -> dict:
     """Run the benchmark and return the report (see module docstring).
 
-    With ``compare``, every other (backend, solver) pair of :data:`CONFIGS` steps the
-    same measured state in the same tick, in an order that rotates tick by tick, so all
-    are timed under the same load and cache conditions (only the first drives the
-    plant); their tick statistics go to ``compare_us``.
+    ``backend``/``qp_solver`` ``None``: the config's (the daemon's controller). With
+    ``compare``, every (backend, solver) pair of :data:`CONFIGS` steps the same
+    measured state in the same tick; with ``kinds``, a controller per tick kind does;
+    with ``compare_pink``, a Pink step does. The order rotates tick by tick, so all are
+    timed under the same load and cache conditions; only the first drives the plant.
     """
     cfg = cfg if cfg is not None else load_config(default_config_path())
     plant = QuasiStaticSim(cfg)
-    ctrl = make_controller(cfg, plant.robot, backend=backend, qp_solver=qp_solver)
-    goals = shuttle_goals(cfg, plant.robot, distance_m)
+    robot = plant.robot
+    ctrl = make_controller(cfg, robot, backend=backend, qp_solver=qp_solver)
+    backend, qp_solver = ctrl.backend, ctrl.qp_solver
+    goals = shuttle_goals(cfg, robot, distance_m)
     which = 0
-    ctrl.set_goal(goals[which])
     label = f"{backend}/{qp_solver}"
-    runners: list[tuple[str, Controller]] = [(label, ctrl)]
+    mu = cfg.contacts.friction_mu
+    # (name, controller, kind): the first drives the plant
+    runners: list[tuple[str, Controller, str]] = [(label, ctrl, "sensed")]
+    if kinds:
+        runners += [(f"kind:{k}", make_controller(cfg, robot, backend=backend,
+                                                  qp_solver=qp_solver), k)
+                    for k in KINDS if k != "sensed"]
     if compare:
-        for b, sv in CONFIGS:
-            if f"{b}/{sv}" != label:
-                other = make_controller(cfg, plant.robot, backend=b, qp_solver=sv)
-                other.set_goal(goals[which])
-                runners.append((f"{b}/{sv}", other))
-    compare_ticks: dict[str, list[float]] = {name: [] for name, _ in runners}
-    floor = FloorSolver(ctrl.qp, qp_solver)
-    other_solver = FloorSolver(ctrl.qp, "proxqp" if qp_solver == "daqp" else "daqp")
-    fdata = plant.robot.model.createData()
-    fmodel = plant.robot.model
+        runners += [(f"{b}/{sv}", make_controller(cfg, robot, backend=b, qp_solver=sv),
+                     "sensed") for b, sv in CONFIGS if f"{b}/{sv}" != label]
+    for _, c, _ in runners:
+        c.set_goal(goals[which])
+    pink = PinkStep(robot, np.asarray(cfg.grasp.q_init_rad, dtype=float), ctrl.dt_s) \
+        if compare_pink else None
+    timed: dict[str, list[float]] = {name: [] for name, _, _ in runners}
+    kind_status: dict[str, Counter[str]] = {k: Counter() for k in KINDS}
+    pink_times: list[float] = []
+    floor = FloorSolver(ctrl.qp, "daqp")
+    other_solver = FloorSolver(ctrl.qp, "proxqp")
+    fdata = robot.model.createData()
+    fmodel = robot.model
     samples = Samples()
     statuses: Counter[str] = Counter()
     solve_statuses: Counter[str] = Counter()
@@ -169,16 +242,26 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
     dt = ctrl.dt_s
     t = 0.0
     pc = time.perf_counter
-    for i in tqdm(range(ticks), desc=f"bench tick ({backend})", unit="tick", file=sys.stderr,
+    n_jobs = len(runners) + (pink is not None)
+    for i in tqdm(range(ticks), desc=f"bench tick ({label})", unit="tick", file=sys.stderr,
                   disable=not progress, mininterval=0.5):
         state = plant.measure(t, seq=i)
         ctrl.last_stage_times = {}
-        r = i % len(runners)
-        for name, c in runners[r:] + runners[:r]:
+        r = i % n_jobs
+        jobs: list[int] = list(range(n_jobs))
+        for j in jobs[r:] + jobs[:r]:
+            if j == len(runners):
+                assert pink is not None
+                pink_times.append(pink.step(np.asarray(state.q_rad, dtype=float)))
+                continue
+            name, c, kind = runners[j]
+            st = kind_state(state, kind, mu)
             ta = pc()
-            out = c.step(state)
+            out = c.step(st)
             tb = pc()
-            compare_ticks[name].append(tb - ta)
+            timed[name].append(tb - ta)
+            if name.startswith("kind:") or c is ctrl:
+                kind_status[kind][out.diagnostics.status.value] += 1
             if c is ctrl:
                 cmd, t0, t1 = out, ta, tb
         d = cmd.diagnostics
@@ -209,13 +292,13 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
             goals_reached += d.status == TickStatus.AT_GOAL
             switches += 1
             which ^= 1
-            for _, c in runners:
+            for _, c, _ in runners:
                 c.set_goal(goals[which])
         elif d.status in (TickStatus.GRASP_RANK, TickStatus.SOLVER_FAILURE,
                           TickStatus.BAD_INPUT):
             resets += 1
             plant.reset()
-            for _, c in runners:
+            for _, c, _ in runners:
                 c.reset()
                 c.set_goal(goals[which])
             t = 0.0
@@ -226,23 +309,32 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
     tick = _stats_us(samples.tick)
     fk = np.asarray(samples.floor_kin)
     fs = np.asarray(samples.floor_solve)
-    floor_total = fk + fs
-    floor = _stats_us(floor_total)
+    floor_stats = _stats_us(fk + fs)
+    kind_us = {"sensed": tick} | {k: _stats_us(timed[f"kind:{k}"]) for k in KINDS
+                                  if kinds and k != "sensed"}
+    pink_us = _stats_us(pink_times) if pink is not None else {}
     report: dict = {
         "benchmark": "tick",
         "backend": backend,
         "qp_solver": qp_solver,
+        "compiled": bool(ctrl.compiled),
         "ticks": ticks,
         "solved_ticks": int(fs.size),
         "tick_us": tick,
         "tick_internal_us": _stats_us(samples.tick_internal),
-        "floor_us": floor,
+        "p99_over_median": tick["p99"] / tick["median"],
+        "floor_us": floor_stats,
         "floor_kinematics_us": _stats_us(fk),
         "floor_solve_us": _stats_us(fs),
         "other_solver": other_solver.solver,
         "other_solver_solve_us": _stats_us(samples.other_solve),
-        "ratio_median": tick["median"] / floor["median"] if fs.size else float("nan"),
-        "ratio_p99": tick["p99"] / floor["p99"] if fs.size else float("nan"),
+        "ratio_median": tick["median"] / floor_stats["median"] if fs.size else float("nan"),
+        "ratio_p99": tick["p99"] / floor_stats["p99"] if fs.size else float("nan"),
+        "pink_us": pink_us,
+        "pink_speedup": (pink_us["median"] / tick["median"]) if pink_us else float("nan"),
+        "kinds_us": kind_us,
+        "kind_ratio": {k: v["median"] / tick["median"] for k, v in kind_us.items()},
+        "kind_statuses": {k: dict(v) for k, v in kind_status.items() if v},
         "stages_us": {name: _stats_us(v) for name, v in samples.stages.items() if v},
         "stages_note": "the tick's own stage timings",
         "solver_iterations": _count_stats(samples.tick_iters),
@@ -253,18 +345,23 @@ def run(ticks: int, backend: str = "numpy", distance_m: float = 0.025,
         "goals_reached": goals_reached,
         "goal_switches": switches,
         "resets": resets,
-        "compiled": bool(ctrl.compiled),
-        "compare_us": ({name: _stats_us(v) for name, v in compare_ticks.items()}
-                       if compare else {}),
+        "compare_us": ({name: _stats_us(v) for name, v in timed.items()
+                        if not name.startswith("kind:")} if compare else {}),
         "targets": TARGETS,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform(), "pinocchio": pin.__version__,
                     "loadavg_1min": os.getloadavg()[0],
                     "proxsuite": getattr(proxsuite, "__version__", "?")},
     }
-    report["meets_targets"] = bool(
-        tick["median"] <= TARGETS["tick_median_us"] and tick["p99"] <= TARGETS["tick_p99_us"]
-        and report["ratio_median"] <= TARGETS["ratio_median"])
+    met = {
+        "ratio_median": report["ratio_median"] <= TARGETS["ratio_median"],
+        "p99_over_median": report["p99_over_median"] <= TARGETS["p99_over_median"],
+        "kind_ratio": all(v <= TARGETS["kind_ratio"] for v in report["kind_ratio"].values()),
+    }
+    if pink is not None:
+        met["pink_speedup"] = report["pink_speedup"] >= TARGETS["pink_speedup"]
+    report["targets_met"] = met
+    report["meets_targets"] = bool(all(met.values()))
     return report
 
 
@@ -274,31 +371,40 @@ def format_report(r: dict) -> str:
         return (f"  {name:<16} median {s['median']:9.1f}  p99 {s['p99']:9.1f}  "
                 f"mean {s['mean']:9.1f}  max {s['max']:9.1f} µs")
 
-    out = [f"tick benchmark — backend {r['backend']}, solver {r['qp_solver']}, "
-           f"{r['ticks']} ticks "
-           f"({r['solved_ticks']} solved), {r['machine']['cpus']} CPUs",
+    how = "generated C" if r["compiled"] else "CasADi evaluation"
+    out = [f"tick benchmark — backend {r['backend']} ({how}), solver {r['qp_solver']}, "
+           f"{r['ticks']} ticks ({r['solved_ticks']} solved), {r['machine']['cpus']} CPUs, "
+           f"load {r['machine']['loadavg_1min']:.1f}",
            line("tick", r["tick_us"]),
            line("floor", r["floor_us"]),
            line("  pin kinematics", r["floor_kinematics_us"]),
-           line(f"  {r['qp_solver']}", r["floor_solve_us"]),
-           line(f"({r['other_solver']}, same QP)", r["other_solver_solve_us"]),
-           f"  ratio tick/floor  median {r['ratio_median']:.2f}  p99 {r['ratio_p99']:.2f}"]
+           line("  daqp binding", r["floor_solve_us"]),
+           line(f"({r['other_solver']}, same QP)", r["other_solver_solve_us"])]
+    if r["pink_us"]:
+        out.append(line("pink solve_ik", r["pink_us"]))
+    out.append(f"  tick/floor median {r['ratio_median']:.2f}  p99 {r['ratio_p99']:.2f};  "
+               f"tick p99/median {r['p99_over_median']:.2f}"
+               + (f";  Pink/tick {r['pink_speedup']:.1f}×" if r["pink_us"] else ""))
+    if len(r["kinds_us"]) > 1:
+        out.append("  tick kinds (same states; ratio to sensed median):")
+        out += [line(k, s) + f"  ×{r['kind_ratio'][k]:.2f}" for k, s in r["kinds_us"].items()]
     if r["stages_us"]:
         out.append(f"  stages ({r['stages_note']}):")
         out += ["  " + line(n, s) for n, s in r["stages_us"].items()]
-    it = r["solver_iterations"]
-    out.append(f"  {r['qp_solver']} iterations median {it['median']:.0f}  p99 {it['p99']:.0f}"
-               f"  max {it['max']:.0f};  fallback solver on {r['fallback_ticks']} ticks")
-    out.append(f"  statuses {r['statuses']};  goals reached {r['goals_reached']}, "
-               f"resets {r['resets']}")
-    out.append(f"  tick graph evaluated as {'generated C' if r['compiled'] else 'CasADi'}")
+    out.append(f"  fallback solver on {r['fallback_ticks']} ticks;  statuses {r['statuses']};"
+               f"  goals reached {r['goals_reached']}, resets {r['resets']}")
     if r.get("compare_us"):
         out.append("  same states, same ticks, rotating order:")
         out += ["  " + line(n, s) for n, s in r["compare_us"].items()]
-    tg = r["targets"]
-    out.append(f"  targets: median ≤ {tg['tick_median_us']:.0f} µs, p99 ≤ "
-               f"{tg['tick_p99_us']:.0f} µs, ratio ≤ {tg['ratio_median']}: "
-               f"{'met' if r['meets_targets'] else 'NOT met'}")
+    tg, met = r["targets"], r["targets_met"]
+    out.append(f"  targets: tick/floor ≤ {tg['ratio_median']} "
+               f"({'met' if met['ratio_median'] else 'NOT met'}), p99/median ≤ "
+               f"{tg['p99_over_median']} ({'met' if met['p99_over_median'] else 'NOT met'}), "
+               f"kinds ≤ {tg['kind_ratio']}× sensed "
+               f"({'met' if met['kind_ratio'] else 'NOT met'})"
+               + (f", Pink/tick ≥ {tg['pink_speedup']} "
+                  f"({'met' if met['pink_speedup'] else 'NOT met'})"
+                  if "pink_speedup" in met else ""))
     return "\n".join(out)
 
 
@@ -306,24 +412,37 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry (``wamqp bench tick``, ``tools/bench_tick.py``); returns the exit code."""
     ap = argparse.ArgumentParser(prog="wamqp bench tick", description=__doc__.split("\n")[0])
     ap.add_argument("--ticks", type=int, default=5000, help="controller ticks (≥ 1)")
-    ap.add_argument("--backend", choices=BACKENDS, default="numpy",
-                    help="numpy path or the compiled CasADi fast path")
-    ap.add_argument("--solver", choices=QP_SOLVERS, default="daqp",
-                    help="QP solver tried first (the floor uses the same one)")
+    ap.add_argument("--backend", choices=BACKENDS, default=None,
+                    help="how the tick graph is evaluated (default: the config's, as the "
+                         "daemon runs it)")
+    ap.add_argument("--solver", choices=QP_SOLVERS, default=None,
+                    help="QP solver tried first (default: the config's)")
     ap.add_argument("--distance", type=float, default=0.025,
                     help="object goal distance along the free direction [m]")
     ap.add_argument("--no-stages", action="store_true", help="skip the per-stage breakdown")
+    ap.add_argument("--no-kinds", action="store_true",
+                    help="skip the efforts / blind / sliding tick kinds")
     ap.add_argument("--compare", action="store_true",
-                    help="also time every other backend/solver on the same states")
+                    help="also time every backend/solver pair on the same states")
+    ap.add_argument("--compare-pink", action="store_true",
+                    help="also time a Pink solve_ik step on the same states (extra 'bench')")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.ticks < 1:
         ap.error("--ticks must be ≥ 1")
+    if args.compare_pink:
+        try:
+            import pink  # noqa: F401
+        except ImportError:
+            print("wamqp bench tick: --compare-pink needs Pink: pip install 'wamqp[bench]'",
+                  file=sys.stderr)
+            return 1
     try:
         report = run(args.ticks, args.backend, args.distance, stages=not args.no_stages,
                      progress=not args.no_progress, qp_solver=args.solver,
-                     compare=args.compare)
+                     compare=args.compare, kinds=not args.no_kinds,
+                     compare_pink=args.compare_pink)
     except (RuntimeError, ConfigError) as err:
         print(f"wamqp bench tick: {err}", file=sys.stderr)
         return 1
