@@ -348,6 +348,30 @@ def test_in_graph_qp_solution_matches_qpsolvers(cfg: SceneConfig, robot: RobotMo
                                    atol=tol, err_msg=solver)
 
 
+def test_post_solve_quantities_by_their_definitions(cfg: SceneConfig, robot: RobotModel,
+                                                    native: Controller, grasp) -> None:
+    """χ = √(ḟᵀK_s⁻¹ḟ / (Jq̇)ᵀK_s(Jq̇)) on the active block, aᵀq̇, f + dt F q̇."""
+    ctrl = copy.deepcopy(native)
+    ctrl.reset()
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    state = RobotState(0.0, grasp.q_rad, object_pose=grasp.object_pose,
+                       contact_forces_n=grasp.forces_n)
+    cmd = ctrl.step(state)
+    assert cmd.diagnostics.status == TickStatus.OK
+    out = run_stages(ctrl, grasp.q_rad, grasp.object_pose, forces=grasp.forces_n)
+    dq = cmd.dq_rad_s
+    pairs = np.repeat(out["active"] > 0.5, 2)
+    Ks = 0.5 * (out["K"] + out["K"].T)[np.ix_(pairs, pairs)]
+    fdot = (out["F"] @ dq)[pairs]
+    ju = (out["J"] @ dq)[pairs]
+    chi = np.sqrt(fdot @ np.linalg.solve(Ks, fdot) / (ju @ Ks @ ju))
+    assert 0.0 < chi <= 1.0
+    assert cmd.diagnostics.chi == pytest.approx(chi, rel=1e-9)
+    np.testing.assert_allclose(cmd.diagnostics.predicted_forces_n.ravel(),
+                               grasp.forces_n.ravel() + ctrl.dt_s * out["F"] @ dq, atol=1e-12)
+    assert cmd.diagnostics.lyapunov_rate < 0.0  # the command decreases V
+
+
 # -- the tick: kinds, holds, evaluations --------------------------------------------------
 
 

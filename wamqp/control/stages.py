@@ -38,8 +38,9 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     (naive or perturbed), the at-goal flag and the distance to the goal.
 ``qp(q, forces, active, sliding, F, D, M, W, u, a, V)``
     the QP of :mod:`wamqp.control.qp` as dense ``H, g, C, l, u, lb, ub``.
-``post(x, lb, ub, J, K, F, a, forces, active)``
-    clip to the box, ``χ``, ``aᵀq̇``, predicted forces ``f + dt F q̇``.
+``post(x, lb, ub, J, K, F, a, forces, squeeze)``
+    clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
+    from the field stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
 
 Matrices cross to numpy transposed (CasADi is column-major): a CasADi ``(c, r)``
 output is the numpy ``(r, c)`` array. Units as in :mod:`wamqp.model.grasp`.
@@ -203,11 +204,19 @@ def _masked_symmetric_solve(Ks: ca.SX, pair_mask: ca.SX, rhs: ca.SX) -> ca.SX:
 
 
 def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
-    """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others."""
-    AtA = A.T @ A
-    scale = ca.fmax(ca.trace(AtA) / A.shape[1], _TINY)
+    """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others.
+
+    ``x = (AᵀA + εI)⁻¹ Aᵀ b = Aᵀ (AAᵀ + εI)⁻¹ b`` (push-through identity): the smaller
+    of the two systems is solved, since the symbolic solve's code grows with its size.
+    Masked-out columns of ``A`` are zero, so they add nothing to ``AAᵀ``.
+    """
+    rows, cols = A.shape
+    scale = ca.fmax(ca.sumsqr(A) / cols, _TINY)  # trace(AᵀA) / columns
+    if rows < cols:
+        y = ca.solve(A @ A.T + LSQ_EPS * scale * ca.SX.eye(rows), b)
+        return column_mask * (A.T @ y)
     reg = ca.diag(LSQ_EPS * scale * column_mask + (1.0 - column_mask))
-    return column_mask * ca.solve(AtA + reg, A.T @ b)
+    return column_mask * ca.solve(A.T @ A + reg, A.T @ b)
 
 
 def _adjugate3(H: ca.SX) -> ca.SX:
@@ -396,9 +405,9 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, pdiag * e_o))
     a_grad = wq * e_q + M_in.T @ (pdiag * e_o)
     Ks = 0.5 * (K_in + K_in.T)
-    W = ca.SX.eye(n) + ctl.squeeze_metric_weight * (
-        F_in.T @ _masked_symmetric_solve(Ks, pair_mask, F_in))
-    W = 0.5 * (W + W.T)
+    squeeze = F_in.T @ _masked_symmetric_solve(Ks, pair_mask, F_in)  # Fᵀ K_s⁻¹ F
+    squeeze = 0.5 * (squeeze + squeeze.T)
+    W = ca.SX.eye(n) + ctl.squeeze_metric_weight * squeeze
     gain = ctl.gain_per_s
     u_naive = -gain * a_grad
     # perturbed (wamqp.field.fields.perturbed_field)
@@ -428,10 +437,11 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in]
     field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
                       "tolerances", "M", "F", "K", "active"]
-    field_out_names = ["e_q", "e_o", "V", "a", "W", "u", "rho", "at_goal", "distance"]
+    field_out_names = ["e_q", "e_o", "V", "a", "W", "u", "rho", "at_goal", "distance",
+                       "squeeze"]
     fields = {
         name: ca.Function(f"wamqp_field_{name}", field_in,
-                          [e_q, e_o, V, a_grad, W, u, r, at_q * at_o, distance],
+                          [e_q, e_o, V, a_grad, W, u, r, at_q * at_o, distance, squeeze],
                           field_in_names, field_out_names)
         for name, u, r in (("naive", u_naive, ca.SX(0.0)), ("perturbed", u_pert, rho))}
 
@@ -508,16 +518,17 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     # after the solve --------------------------------------------------------------
     x_in, lb_in, ub_in = sym("x", nv), sym("lb", nv), sym("ub", nv)
     dq = ca.fmin(ca.fmax(x_in[:n], lb_in[:n]), ub_in[:n])
+    squeeze_in = sym("squeeze", n, n)  # Fᵀ K_s⁻¹ F from the field stage
     ju = J_in @ dq
     den_chi = ca.dot(ju, Ks @ ju)
     fdot = F_in @ dq
-    num = ca.dot(fdot, _masked_symmetric_solve(Ks, pair_mask, fdot))
+    num = ca.dot(dq, squeeze_in @ dq)  # ḟᵀ K_s⁻¹ ḟ
     chi = ca.if_else(den_chi <= 1e-300, 0.0,
                      ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den_chi, 1e-300), 0.0), 1.0)))
     post = ca.Function(
-        "wamqp_post", [x_in, lb_in, ub_in, J_in, K_in, F_in, a_in, f_in, act_in],
+        "wamqp_post", [x_in, lb_in, ub_in, J_in, K_in, F_in, a_in, f_in, squeeze_in],
         [dq, chi, ca.dot(a_in, dq), f_in + dt * fdot, x_in[n:n + k], x_in[n + k]],
-        ["x", "lb", "ub", "J", "K", "F", "a", "forces", "active"],
+        ["x", "lb", "ub", "J", "K", "F", "a", "forces", "squeeze"],
         ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
@@ -586,8 +597,9 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
     """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
     n, k = stages.n, stages.k
     nv, ni = n + k + 1, 6 * k + 4
+    # dq is not used by the math; it rides along so one finiteness test covers the state
     state = Layout.of([("q", (n,)), ("pose", (3,)), ("forces", (k, 2)), ("effort", (n,)),
-                       ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
+                       ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
     goal = Layout.of([("q_goal", (n,)), ("pose_goal", (3,)), ("wq", (n,)), ("p", (3,)),
                       ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
     memory = Layout.of([("active", (k,)), ("pose", (3,)), ("q", (n,)), ("M", (3, n)),
@@ -597,7 +609,7 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
         ("active", (k,)), ("sliding", (k,)), ("pose", (3,)), ("force_slack", (k,)),
         ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
-        ("qp_violation", ()), ("x_sum", ())])
+        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ())])
     qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
                            ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
 
@@ -637,7 +649,7 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
 
     def finish(x: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
-                         a=fd["a"], forces=f, active=c["active"])
+                         a=fd["a"], forces=f, squeeze=fd["squeeze"])
         cx = qd["C"] @ x
         violation = ca.mmax(ca.vertcat(qd["lo"] - cx, cx - qd["up"], qd["lb"] - x,
                                        x - qd["ub"], 0.0))
@@ -650,7 +662,9 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
             "lyapunov_rate": po["lyapunov_rate"], "lyapunov_slack": po["lyapunov_slack"],
             "qp_violation": violation,
             # NaN if any entry of x is (C's fmin/fmax would hide it in the clipped q̇)
-            "x_sum": ca.sum1(x)}
+            "x_sum": ca.sum1(x),
+            # NaN/inf if the carried state is: one sum of the report checks everything
+            "memory_sum": ca.sum1(memory_next)}
         return ca.densify(ca.vertcat(*(pieces[name] for name in report.slices)))
 
     Hs, As = ca.Sparsity.dense(nv, nv), ca.Sparsity.dense(ni, nv)
