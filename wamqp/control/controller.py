@@ -258,6 +258,20 @@ class Controller:
         self._loaded_goal: tuple[object, object] = (object(), object())
         rep = f.report.slices
         self._ix = {name: rep[name].start for name in _SCALARS}
+        self._slack_slice = rep["force_slack"]
+        #: Fixed views of the report buffer (copied out where a caller keeps them).
+        self._out = {name: f.report.view(self._report, name)
+                     for name in ("dq", "u", "forces", "predicted", "active", "sliding",
+                                  "pose", "force_slack")}
+        lay = f.state
+        self._state_fields = tuple(
+            (attr, lay.slices[name], shape, None if flag is None else lay.slices[flag].start)
+            for attr, name, shape, flag in (
+                ("q_rad", "q", (self.n_joints,), None),
+                ("object_pose", "pose", (3,), "has_pose"),
+                ("contact_forces_n", "forces", (self.k, 2), "has_forces"),
+                ("effort_nm", "effort", (self.n_joints,), "has_effort"),
+                ("dq_rad_s", "dq", (self.n_joints,), None)))
 
     def __deepcopy__(self, memo: dict[int, object]) -> Controller:
         """A copy with its own buffers and cold solvers (the planner copies controllers).
@@ -374,10 +388,10 @@ class Controller:
                                   state, t0)
             vals = rep.tolist()
         t2 = pc()
-        if not (np.isfinite(self._memory_next).all() and np.isfinite(rep).all()):
+        if not math.isfinite(sum(vals)):  # the report carries sums of x and the memory
             return self._hold(diag, TickStatus.SOLVER_FAILURE,
                               "numerical failure: non-finite model output", state, t0)
-        f = self.functions
+        out = self._out
         dt_meas = self._measured_dt(state)
         # remember what the next tick needs (active set, pose, q, M) and report it
         self._memory[:] = self._memory_next
@@ -385,14 +399,14 @@ class Controller:
         full_rank = vals[ix["full_rank"]] > 0.5
         if full_rank:
             self._rank_lost_s = 0.0
-        active = f.report.view(rep, "active") > 0.5
+        active = out["active"] > 0.5
         diag.active = active
-        diag.object_pose = f.report.view(rep, "pose").copy()
-        diag.forces_n = f.report.view(rep, "forces").copy()
+        diag.object_pose = out["pose"].copy()
+        diag.forces_n = out["forces"].copy()
         if not full_rank:
             self._rank_lost_s += dt_meas
             lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
-            n_sliding = int((f.report.view(rep, "sliding") > 0.5).sum())
+            n_sliding = int((out["sliding"] > 0.5).sum())
             return self._hold(
                 diag, TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
                 f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (cond "
@@ -406,7 +420,7 @@ class Controller:
             self._stalled_s = 0.0
             return self._hold(diag, TickStatus.AT_GOAL, "goal reached", state, t0)
         diag.rho = vals[ix["rho"]]
-        self.last_field_u = f.report.view(rep, "u").copy()
+        self.last_field_u = out["u"].copy()
         status, iterations = "solved", 0
         if not solved:
             try:
@@ -418,20 +432,19 @@ class Controller:
             self._x[: self.n_joints] = sol.dq_rad_s
             self._x[self.n_joints : -1] = sol.force_slack_n
             self._x[-1] = sol.lyapunov_slack
-            if ev.run_given() != 0 or not np.isfinite(rep).all():
+            if ev.run_given() != 0 or not math.isfinite(sum(vals := rep.tolist())):
                 return self._hold(diag, TickStatus.SOLVER_FAILURE,
                                   "post-solve evaluation failed", state, t0)
-            vals = rep.tolist()
             status = sol.status
             if solve_note:
                 status = solve_note + ("proxqp fallback" if status == "solved" else status)
             iterations = sol.iterations
         diag.lyapunov_rate = vals[ix["lyapunov_rate"]]
         diag.chi = vals[ix["chi"]]
-        diag.predicted_forces_n = f.report.view(rep, "predicted").copy()
-        slack = f.report.view(rep, "force_slack")
-        command = self._finish(f.report.view(rep, "dq").copy(), vals[ix["lyapunov_slack"]],
-                               float(slack.max()) if self.k else 0.0, status, iterations,
+        diag.predicted_forces_n = out["predicted"].copy()
+        slack = vals[self._slack_slice]
+        command = self._finish(out["dq"].copy(), vals[ix["lyapunov_slack"]],
+                               max(slack) if slack else 0.0, status, iterations,
                                dt_meas, diag, state, t0)
         self.last_stage_times = {"python_in": t1 - t0, "native_tick": t2 - t1,
                                  "python_out": pc() - t2}
@@ -443,31 +456,27 @@ class Controller:
         One finiteness test over everything copied; only when something is wrong does
         :meth:`_check_state` run, for its message.
         """
-        n, k = self.n_joints, self.k
-        lay, buf = self.functions.state, self._state
+        buf = self._state
         if s.q_rad is None or not math.isfinite(s.stamp_s):
             return self._check_state(s)
-        for name, value, shape, flag in (
-                ("q", s.q_rad, (n,), None), ("pose", s.object_pose, (3,), "has_pose"),
-                ("forces", s.contact_forces_n, (k, 2), "has_forces"),
-                ("effort", s.effort_nm, (n,), "has_effort")):
-            sl = lay.slices[name]
-            if value is None:
+        for attr, sl, shape, flag in self._state_fields:
+            value = getattr(s, attr)
+            if value is None:  # q is never None here; dq has no flag (the math ignores it)
                 buf[sl] = 0.0
-                buf[lay.slices[flag].start] = 0.0
+                if flag is not None:
+                    buf[flag] = 0.0
                 continue
-            arr = np.asarray(value)
-            if arr.shape != shape:
+            if type(value) is not np.ndarray:
+                value = np.asarray(value)
+            if value.shape != shape:
                 return self._check_state(s)
-            buf[sl] = arr.reshape(-1)
+            buf[sl] = value.reshape(-1)
             if flag is not None:
-                buf[lay.slices[flag].start] = 1.0
-        if not np.isfinite(buf).all():
+                buf[flag] = 1.0
+        # a non-finite entry makes the sum non-finite (a finite overflow only costs the
+        # detailed check, which then finds nothing)
+        if not math.isfinite(sum(buf.tolist())):
             return self._check_state(s)
-        if s.dq_rad_s is not None:
-            dq = np.asarray(s.dq_rad_s)
-            if dq.shape != (n,) or not np.isfinite(dq).all():
-                return self._check_state(s)
         return ""
 
     def _check_state(self, s: RobotState) -> str:

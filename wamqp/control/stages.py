@@ -66,8 +66,9 @@ MAX_CONDITION = 1e8
 CORRECTION_CAP = 3.0
 #: Relative Tikhonov weight of the force least-squares solves (see ``forces``).
 LSQ_EPS = 1e-8
-#: Largest constraint violation a solution may have and still be used.
-QP_FEASIBILITY_TOL = 1e-6
+#: Largest constraint violation [N, rad/s, m/s] an in-graph solution may have and still
+#: be used (DAQP's own primal tolerance is 1e-6; above this the bindings re-solve).
+QP_FEASIBILITY_TOL = 1e-5
 
 
 class CompileError(RuntimeError):
