@@ -17,7 +17,8 @@ around the call); the plant step is not. In the same run, on the same states, it
   *sensed* (measured forces), *efforts* (joint efforts, no forces), *blind* (neither:
   the compliance model) and *sliding* (measured forces with one contact on its
   friction-cone edge), each with its own controller so each keeps its own memory;
-  the order rotates tick by tick. Reported as medians and the ratio to *sensed*.
+  the order of everything timed in a tick is shuffled tick by tick. Reported as
+  medians and the ratio to *sensed*.
 - **Pink** (``--compare-pink``, needs the ``bench`` extra): one ``pink.solve_ik`` step
   on the same URDF and the same ``q`` — a ``FrameTask`` per contact link (targets: the
   links' placements at the initial grasp), a ``PostureTask`` (the initial grasp), the
@@ -200,8 +201,8 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
     ``backend``/``qp_solver`` ``None``: the config's (the daemon's controller). With
     ``compare``, every (backend, solver) pair of :data:`CONFIGS` steps the same
     measured state in the same tick; with ``kinds``, a controller per tick kind does;
-    with ``compare_pink``, a Pink step does. The order rotates tick by tick, so all are
-    timed under the same load and cache conditions; only the first drives the plant.
+    with ``compare_pink``, a Pink step does. The order is shuffled tick by tick, so all
+    are timed under the same load and cache conditions; only the first drives the plant.
     """
     cfg = cfg if cfg is not None else load_config(default_config_path())
     plant = QuasiStaticSim(cfg)
@@ -243,13 +244,14 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
     t = 0.0
     pc = time.perf_counter
     n_jobs = len(runners) + (pink is not None)
+    order_rng = np.random.default_rng(0)
     for i in tqdm(range(ticks), desc=f"bench tick ({label})", unit="tick", file=sys.stderr,
                   disable=not progress, mininterval=0.5):
         state = plant.measure(t, seq=i)
         ctrl.last_stage_times = {}
-        r = i % n_jobs
-        jobs: list[int] = list(range(n_jobs))
-        for j in jobs[r:] + jobs[:r]:
+        # a fresh random order each tick: no job always follows the same one (a cyclic
+        # rotation put the sensed tick right after Pink's cache-flushing step 4 ticks in 5)
+        for j in order_rng.permutation(n_jobs).tolist():
             if j == len(runners):
                 assert pink is not None
                 pink_times.append(pink.step(np.asarray(state.q_rad, dtype=float)))
@@ -394,7 +396,7 @@ def format_report(r: dict) -> str:
     out.append(f"  fallback solver on {r['fallback_ticks']} ticks;  statuses {r['statuses']};"
                f"  goals reached {r['goals_reached']}, resets {r['resets']}")
     if r.get("compare_us"):
-        out.append("  same states, same ticks, rotating order:")
+        out.append("  same states, same ticks, shuffled order:")
         out += ["  " + line(n, s) for n, s in r["compare_us"].items()]
     tg, met = r["targets"], r["targets_met"]
     out.append(f"  targets: tick/floor ≤ {tg['ratio_median']} "
