@@ -2,7 +2,7 @@
 
 Every formula of the per-tick pipeline lives here, as named ``ca.Function`` stages
 that a reader (and a test) can call one by one, and that :func:`build_tick` composes
-into the one function a tick evaluates — generated as C (:mod:`wamqp.control.fast_tick`)
+into the one function a tick evaluates — generated as C (:mod:`wamqp.control.native`)
 or evaluated by CasADi itself where no compiler exists. Shapes are fixed: all ``k``
 candidate contacts are present, an inactive one is a 0/1 mask ``m_i`` on its rows
 (zero rows of ``G``, ``J``, ``K``, neutral QP rows), so no branch depends on data.
