@@ -232,6 +232,7 @@ def test_rank_decision_in_graph(native: Controller, grasp) -> None:
     assert cond2 / 3.0 - 1e-6 <= float(out["cond"].ravel()[0]) <= 3.0 * cond2 + 1e-6
     far = run_stages(native, grasp.q_rad, grasp.object_pose + np.array([0.0, 0.8, 0.0]))
     assert not far["full_rank"] and np.all(far["M"] == 0.0)
+    assert float(far["cond"].ravel()[0]) == INF  # det H = 0 exactly: reported as INF
     assert np.all(np.isfinite(far["F"])) and np.all(far["H"] == 0.0)
 
 

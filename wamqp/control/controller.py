@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from wamqp.config import SceneConfig
-from wamqp.control.qp import QP_SOLVERS, GraspQP, QPParams
+from wamqp.control.qp import INF, QP_SOLVERS, GraspQP, QPParams
 from wamqp.control.stages import (
     QP_FEASIBILITY_TOL,
     CompileError,
@@ -407,10 +407,12 @@ class Controller:
             self._rank_lost_s += dt_meas
             lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
             n_sliding = int((out["sliding"] > 0.5).sum())
+            cond = vals[ix["cond"]]
+            cond_text = f"{cond:.2e}" if cond < INF else "∞"
             return self._hold(
                 diag, TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
-                f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (cond "
-                f"{vals[ix['cond']]:.2e}, {int(active.sum())} active, {n_sliding} sliding): "
+                f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (1-norm cond "
+                f"{cond_text}, {int(active.sum())} active, {n_sliding} sliding): "
                 "object motion indeterminate", state, t0)
         if self.goal is None or self._weights is None:
             return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)

@@ -354,7 +354,9 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
     norms = _norm1(H) * _norm1(adj)
     full_rank = norms < MAX_CONDITION * ca.fabs(det)
-    cond = ca.if_else(full_rank, norms / ca.if_else(full_rank, ca.fabs(det), 1.0), INF)
+    # the 1-norm condition, reported (capped at INF; INF also when det H is exactly 0)
+    nonzero = ca.fabs(det) > 0.0
+    cond = ca.if_else(nonzero, ca.fmin(norms / ca.if_else(nonzero, ca.fabs(det), 1.0), INF), INF)
     H_safe = ca.if_else(full_rank, H, ca.SX.eye(3))
     M = full_rank * ca.solve(H_safe, GK @ J)
     D = J - G.T @ M
