@@ -57,6 +57,7 @@ def test_bench_tick_defaults_to_the_daemon_controller(
         assert r["kinds_us"][kind]["n"] == 120
         assert r["kind_statuses"][kind].get("ok", 0) > 60, kind
     assert r["kind_ratio"]["sensed"] == 1.0
+    assert "kind_ratio" in r["targets_met"]
     assert r["pink_us"] == {} and "pink_speedup" not in r["targets_met"]
 
 
@@ -68,6 +69,7 @@ def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
     r = json.loads(out[0])
     _check_report(r, "numpy", 300)
     assert set(r["kinds_us"]) == {"sensed"}
+    assert "kind_ratio" not in r["targets_met"]  # not measured, so not judged
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
     assert r["compiled"] is False  # backend numpy: CasADi evaluates the graph
 

@@ -358,8 +358,10 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
     met = {
         "ratio_median": report["ratio_median"] <= TARGETS["ratio_median"],
         "p99_over_median": report["p99_over_median"] <= TARGETS["p99_over_median"],
-        "kind_ratio": all(v <= TARGETS["kind_ratio"] for v in report["kind_ratio"].values()),
     }
+    if kinds:
+        met["kind_ratio"] = all(v <= TARGETS["kind_ratio"]
+                                for v in report["kind_ratio"].values())
     if pink is not None:
         met["pink_speedup"] = report["pink_speedup"] >= TARGETS["pink_speedup"]
     report["targets_met"] = met
@@ -399,14 +401,16 @@ def format_report(r: dict) -> str:
         out.append("  same states, same ticks, shuffled order:")
         out += ["  " + line(n, s) for n, s in r["compare_us"].items()]
     tg, met = r["targets"], r["targets_met"]
-    out.append(f"  targets: tick/floor ≤ {tg['ratio_median']} "
-               f"({'met' if met['ratio_median'] else 'NOT met'}), p99/median ≤ "
-               f"{tg['p99_over_median']} ({'met' if met['p99_over_median'] else 'NOT met'}), "
-               f"kinds ≤ {tg['kind_ratio']}× sensed "
-               f"({'met' if met['kind_ratio'] else 'NOT met'})"
-               + (f", Pink/tick ≥ {tg['pink_speedup']} "
-                  f"({'met' if met['pink_speedup'] else 'NOT met'})"
-                  if "pink_speedup" in met else ""))
+    def verdict(key: str) -> str:
+        return "met" if met[key] else "NOT met"
+
+    parts = [f"tick/floor ≤ {tg['ratio_median']} ({verdict('ratio_median')})",
+             f"p99/median ≤ {tg['p99_over_median']} ({verdict('p99_over_median')})"]
+    if "kind_ratio" in met:
+        parts.append(f"kinds ≤ {tg['kind_ratio']}× sensed ({verdict('kind_ratio')})")
+    if "pink_speedup" in met:
+        parts.append(f"Pink/tick ≥ {tg['pink_speedup']} ({verdict('pink_speedup')})")
+    out.append("  targets: " + ", ".join(parts))
     return "\n".join(out)
 
 
