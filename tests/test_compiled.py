@@ -67,22 +67,25 @@ def run_stages(ctrl: Controller, q: np.ndarray, pose: np.ndarray,
     """Call the named stages one after the other (plumbing only); numpy results."""
     s = ctrl.stages
     k = ctrl.k
+    P = ctrl._params
     prev = np.zeros(k) if prev_active is None else prev_active
-    c = {key: _vec(v) for key, v in s.contacts(q=q, pose=pose, prev_active=prev).items()}
+    c = {key: _vec(v) for key, v in s.contacts(q=q, pose=pose, prev_active=prev,
+                                               params=P).items()}
     meas = np.zeros(2 * k) if forces is None else np.asarray(forces, float).ravel()
     pf = s.prior_forces(measured=meas, has_measured=float(forces is not None),
-                        penetration=c["penetration"], active=c["active"])
+                        penetration=c["penetration"], active=c["active"], params=P)
     out = dict(c)
     out["sliding"], out["mu_sign"] = _vec(pf["sliding"]), _vec(pf["mu_sign"])
     mp = s.maps(q=q, normal=c["normal"], tangent=c["tangent"], link_point=c["link_point"],
                 lever=c["lever"], active=c["active"], sliding=pf["sliding"],
-                mu_sign=pf["mu_sign"])
+                mu_sign=pf["mu_sign"], params=P)
     out.update({key: _np(v) for key, v in mp.items()})
     out["full_rank"] = bool(_vec(mp["full_rank"])[0] > 0.5)
     f = s.forces(prior=pf["forces"], has_measured=float(forces is not None),
                  has_effort=float(effort is not None),
                  effort=np.zeros(ctrl.n_joints) if effort is None else effort,
-                 active=c["active"], G=mp["G"], J=mp["J"], full_rank=mp["full_rank"])
+                 active=c["active"], G=mp["G"], J=mp["J"], full_rank=mp["full_rank"],
+                 params=P)
     out["forces"] = _vec(f["forces"])
     return out
 
@@ -295,7 +298,7 @@ def test_field_gradient_is_the_lyapunov_rate(native: Controller, grasp, cfg) -> 
             q=qq, pose=pp, q_goal=gl.view(gb, "q_goal"), pose_goal=gl.view(gb, "pose_goal"),
             wq=gl.view(gb, "wq"), p=gl.view(gb, "p"), has_q=1.0, has_o=1.0,
             tolerances=gl.view(gb, "tolerances"), M=out["M"], F=out["F"], K=out["K"],
-            active=out["active"])
+            active=out["active"], params=native._params)
         return {key: _np(v) for key, v in res.items()}
 
     f0 = field(q, pose)
@@ -567,6 +570,22 @@ def test_deep_copy_has_its_own_buffers(cfg: SceneConfig, robot: RobotModel,
     np.testing.assert_array_equal(native.qp.C, before)  # the original is untouched
     assert not np.array_equal(twin.qp.C, before)
     assert np.all(np.isfinite(cmd.dq_rad_s))
+
+
+def test_one_build_serves_every_scene_of_a_robot(cfg: SceneConfig, robot: RobotModel,
+                                                 native: Controller, grasp) -> None:
+    """The scene's numbers are the graph's params input: another stiffness or rate
+    needs no new C, and the tick follows the new numbers (here k_n → the blind f_n)."""
+    stiffer = cfg.model_copy(update={"contacts": cfg.contacts.model_copy(
+        update={"normal_stiffness_n_per_m": 2.0 * cfg.contacts.normal_stiffness_n_per_m}),
+        "controller": cfg.controller.model_copy(update={"rate_hz": 250.0})})
+    other = Controller(stiffer, robot=robot, backend="auto",
+                       cache_dir=native.library_path.parent)
+    assert other.library_path == native.library_path and other._built is native._built
+    assert other.dt_s == pytest.approx(1 / 250.0)
+    a = run_stages(native, grasp.q_rad, grasp.object_pose)["forces"].reshape(-1, 2)
+    b = run_stages(other, grasp.q_rad, grasp.object_pose)["forces"].reshape(-1, 2)
+    np.testing.assert_allclose(b[:, 0], 2.0 * a[:, 0], rtol=1e-12)
 
 
 def test_daemon_factory(cfg: SceneConfig) -> None:

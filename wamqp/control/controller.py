@@ -47,6 +47,7 @@ from wamqp.control.stages import (
     TickFunctions,
     build_stages,
     build_tick,
+    parameter_values,
 )
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import ConfigError, InvalidGoalError, SolverError
@@ -71,15 +72,16 @@ class _Built:
     error: str
 
 
-#: Built scenes of this process, keyed by scene, field and compiler (construction of a
-#: controller for a scene seen before costs no graph build and no compile).
+#: Built tick graphs of this process, keyed by robot, field and compiler: a controller
+#: for a robot and field seen before costs no graph build and no compile, whatever the
+#: scene's numbers (they are the graph's ``params`` input).
 _BUILT: dict[str, _Built] = {}
 
 
-def _scene_key(cfg: SceneConfig, robot: RobotModel, field: str, native: bool,
-               cache_dir: Path | None, compiler: str | None) -> str:
+def _robot_key(robot: RobotModel, field: str, native: bool, cache_dir: Path | None,
+               compiler: str | None) -> str:
     model = robot.model
-    parts = [cfg.model_dump_json(), field, str(native), str(cache_dir), str(compiler),
+    parts = [field, str(native), str(cache_dir), str(compiler),
              repr(robot.link_names), repr(robot.radius_m.tolist())]
     parts += [str(model.jointPlacements[j]) + model.joints[j].shortname()
               for j in range(model.njoints)]
@@ -88,15 +90,13 @@ def _scene_key(cfg: SceneConfig, robot: RobotModel, field: str, native: bool,
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
-def _build(cfg: SceneConfig, robot: RobotModel, field: str, params: QPParams,
-           velocity_max_rad_s: np.ndarray, q_min_rad: np.ndarray, q_max_rad: np.ndarray,
-           native: bool, cache_dir: Path | None, compiler: str | None) -> _Built:
-    key = _scene_key(cfg, robot, field, native, cache_dir, compiler)
+def _build(robot: RobotModel, field: str, native: bool, cache_dir: Path | None,
+           compiler: str | None) -> _Built:
+    key = _robot_key(robot, field, native, cache_dir, compiler)
     built = _BUILT.get(key)
     if built is not None:
         return built
-    stages = build_stages(robot, cfg, params, field, velocity_max_rad_s, q_min_rad, q_max_rad)
-    functions = build_tick(stages, params)
+    functions = build_tick(build_stages(robot, field))
     library, path, error = None, None, ""
     if native:
         from wamqp.control.native import build_library
@@ -115,10 +115,10 @@ class _CasadiEvaluator:
     """The tick functions evaluated by CasADi (no compiler): same graph, same buffers."""
 
     def __init__(self, f: TickFunctions, state: np.ndarray, goal: np.ndarray,
-                 memory: np.ndarray, x: np.ndarray, report: np.ndarray,
+                 memory: np.ndarray, params: np.ndarray, x: np.ndarray, report: np.ndarray,
                  memory_next: np.ndarray, qp: np.ndarray) -> None:
         self._f = f
-        self._in = (state, goal, memory)
+        self._in = (state, goal, memory, params)
         self._x = x
         self._out = (report, memory_next, qp)
 
@@ -147,13 +147,13 @@ class _NativeEvaluator:
     """The generated C of the tick functions, bound to the controller's buffers."""
 
     def __init__(self, lib: ctypes.PyDLL, f: TickFunctions, state: np.ndarray,
-                 goal: np.ndarray, memory: np.ndarray, x: np.ndarray, report: np.ndarray,
-                 memory_next: np.ndarray, qp: np.ndarray) -> None:
+                 goal: np.ndarray, memory: np.ndarray, params: np.ndarray, x: np.ndarray,
+                 report: np.ndarray, memory_next: np.ndarray, qp: np.ndarray) -> None:
         from wamqp.control.native import CFunction
 
         outs = [report, memory_next, qp]
-        self.run = CFunction(lib, f.tick, [state, goal, memory], outs)
-        self.run_given = CFunction(lib, f.tick_given, [state, goal, memory, x], outs)
+        self.run = CFunction(lib, f.tick, [state, goal, memory, params], outs)
+        self.run_given = CFunction(lib, f.tick_given, [state, goal, memory, params, x], outs)
 
 
 #: Report entries read as Python floats every tick.
@@ -208,8 +208,7 @@ class Controller:
         self.q_min_rad = self.robot.q_min_rad + margin
         self.q_max_rad = self.robot.q_max_rad - margin
         self.wrench_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
-        built = _build(cfg, self.robot, self.field, self.params, vmax, self.q_min_rad,
-                       self.q_max_rad, self.backend != "numpy", cache_dir, compiler)
+        built = _build(self.robot, self.field, self.backend != "numpy", cache_dir, compiler)
         self._built = built
         #: The tick graph and its named stages (:mod:`wamqp.control.stages`).
         self.functions = built.functions
@@ -230,6 +229,9 @@ class Controller:
         self._state, self._goal, self._memory = z(f.state.size), z(f.goal.size), z(f.memory.size)
         self._memory_next, self._report = z(f.memory.size), z(f.report.size)
         self._x, self._qp_buf = z(self.n_joints + self.k + 1), z(f.qp.size)
+        #: The scene's numbers, the graph's ``params`` input (stages.parameter_values).
+        self._params = parameter_values(cfg, self.params, vmax, self.q_min_rad,
+                                        self.q_max_rad)
         self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=qp_solver)
         self._bind()
         self.goal: Goal | None = None
@@ -250,7 +252,7 @@ class Controller:
         f, qp = self.functions, self.qp
         for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
             setattr(qp, name, f.qp.view(self._qp_buf, name))
-        bufs = (self._state, self._goal, self._memory, self._x, self._report,
+        bufs = (self._state, self._goal, self._memory, self._params, self._x, self._report,
                 self._memory_next, self._qp_buf)
         lib = self._built.library
         self._evaluator = (_NativeEvaluator(lib, f, *bufs) if lib is not None

@@ -7,6 +7,11 @@ or evaluated by CasADi itself where no compiler exists. Shapes are fixed: all ``
 candidate contacts are present, an inactive one is a 0/1 mask ``m_i`` on its rows
 (zero rows of ``G``, ``J``, ``K``, neutral QP rows), so no branch depends on data.
 
+Every stage also takes ``params``, the scene's numbers (stiffnesses, friction, dt,
+window, weights, gains, limits; :func:`parameter_layout`), so the graph — and its C —
+depends only on the robot and the field: another scene of the same robot needs no
+new build.
+
 Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)``):
 
 ``contacts(q, pose, prev_active)``
@@ -256,24 +261,66 @@ class Stages:
     field: ca.Function
     qp: ca.Function
     post: ca.Function
+    #: Layout of the ``params`` input every stage takes (see :func:`parameter_layout`).
+    params: Layout
     fields: dict[str, ca.Function] = field(default_factory=dict)
 
 
-def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_name: str,
-                 velocity_max_rad_s: np.ndarray, q_min_rad: np.ndarray,
-                 q_max_rad: np.ndarray) -> Stages:
-    """The stage functions of one scene: constants (stiffnesses, gains, dt) baked in."""
+def parameter_layout(n: int) -> Layout:
+    """The scene's numbers, an input of every stage (so one build serves every scene of
+    the same robot and field: another stiffness, rate or window needs no new C)."""
+    return Layout.of([
+        ("kn", ()), ("kt", ()), ("mu", ()), ("kth", (n,)), ("R_obj", ()), ("w_ext", (3,)),
+        ("hysteresis", ()), ("dt", ()), ("force_min", ()), ("force_max", ()),
+        ("force_desired", ()), ("mu_safe", ()), ("vc", ()), ("twist_max", (3,)),
+        ("decay", ()), ("beta", ()), ("wf", ()), ("eps_v", ()), ("slack_f", ()),
+        ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
+        ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
+        ("q_max", (n,))])
+
+
+def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.ndarray,
+                     q_min_rad: np.ndarray, q_max_rad: np.ndarray) -> np.ndarray:
+    """The ``params`` vector of a scene, in :func:`parameter_layout`'s order."""
+    n = int(np.asarray(velocity_max_rad_s).size)
+    con, ctl = cfg.contacts, cfg.controller
+    values = {
+        "kn": con.normal_stiffness_n_per_m, "kt": con.tangential_stiffness_n_per_m,
+        "mu": con.friction_mu,
+        "kth": np.broadcast_to(np.asarray(cfg.robot.joint_stiffness_nm_per_rad, float), (n,)),
+        "R_obj": cfg.object.radius_m, "w_ext": cfg.object.wrench_ext,
+        "hysteresis": con.hysteresis_m, "dt": params.dt_s, "force_min": params.force_min_n,
+        "force_max": params.force_max_n, "force_desired": params.force_desired_n,
+        "mu_safe": params.friction_mu_safe, "vc": params.contact_velocity_max_m_s,
+        "twist_max": params.object_twist_max, "decay": params.decay_per_s,
+        "beta": params.force_barrier_gain, "wf": params.force_regulation_weight,
+        "eps_v": params.velocity_regularization, "slack_f": params.force_slack_weight,
+        "slack_V": params.lyapunov_slack_weight, "squeeze_w": ctl.squeeze_metric_weight,
+        "gain": ctl.gain_per_s, "pinv_damping": ctl.pinv_damping, "rho_low": ctl.rho_low,
+        "rho_high": ctl.rho_high, "v_max": velocity_max_rad_s, "q_min": q_min_rad,
+        "q_max": q_max_rad}
+    lay = parameter_layout(n)
+    out = np.zeros(lay.size)
+    for name, value in values.items():
+        out[lay.slices[name]] = np.ravel(np.asarray(value, dtype=float))
+    return out
+
+
+def build_stages(robot: RobotModel, field_name: str) -> Stages:
+    """The stage functions of one robot and field; the scene's numbers are the input
+    ``params`` of every stage (:func:`parameter_values`)."""
     if field_name not in FIELDS:
         raise ConfigError(f"must be one of {FIELDS}, got {field_name!r}", field="controller.field")
     n, k = robot.n_joints, robot.n_capsules
-    con, ctl = cfg.contacts, cfg.controller
-    kn, kt, mu = (con.normal_stiffness_n_per_m, con.tangential_stiffness_n_per_m,
-                  con.friction_mu)
-    kth = np.broadcast_to(np.asarray(cfg.robot.joint_stiffness_nm_per_rad, dtype=float), (n,))
-    R_obj = cfg.object.radius_m
-    w_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
-    dt = params.dt_s
     sym = ca.SX.sym
+    playout = parameter_layout(n)
+    P = sym("params", playout.size)
+
+    def par(name: str) -> ca.SX:
+        return P[playout.slices[name]]
+
+    kn, kt, mu, kth = par("kn"), par("kt"), par("mu"), par("kth")
+    R_obj, w_ext, dt = par("R_obj"), par("w_ext"), par("dt")
 
     # contacts ------------------------------------------------------------------
     q = sym("q", n)
@@ -297,7 +344,7 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
         nrm = ca.if_else(degenerate, left, d / ca.if_else(degenerate, 1.0, dist))
         delta = R_obj + r_i - dist
         pen.append(delta)
-        act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -con.hysteresis_m)))
+        act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
         nrm_l.append(nrm)
         tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
         link_l.append(closest + r_i * nrm)
@@ -306,9 +353,9 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
     link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
     contacts = ca.Function(
-        "wamqp_contacts", [q, pose, prev],
+        "wamqp_contacts", [q, pose, prev, P],
         [penetration, active, normal, tangent, link_point, lever],
-        ["q", "pose", "prev_active"],
+        ["q", "pose", "prev_active", "params"],
         ["penetration", "active", "normal", "tangent", "link_point", "lever"])
 
     # forces that decide sliding ------------------------------------------------------
@@ -322,8 +369,8 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
     mu_sign = mu * ca.sign(ft_p)
     prior_forces = ca.Function(
-        "wamqp_prior_forces", [measured, has_measured, pen_in, act_in],
-        [prior, sliding, mu_sign], ["measured", "has_measured", "penetration", "active"],
+        "wamqp_prior_forces", [measured, has_measured, pen_in, act_in, P],
+        [prior, sliding, mu_sign], ["measured", "has_measured", "penetration", "active", "params"],
         ["forces", "sliding", "mu_sign"])
 
     # maps ----------------------------------------------------------------------
@@ -346,7 +393,7 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
         Kc[2 * i + 1, 2 * i] = m_i * sl * musign_in[i] * kn
     G = ca.horzcat(*G_cols)
     J = ca.vertcat(*J_rows)
-    S = (J @ ca.diag(ca.SX(1.0 / kth))) @ J.T  # J K_θ⁻¹ Jᵀ
+    S = (J @ ca.diag(1.0 / kth)) @ J.T  # J K_θ⁻¹ Jᵀ
     K = ca.solve((ca.SX.eye(2 * k) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
     GK = G @ K
     H = GK @ G.T
@@ -362,9 +409,9 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     D = J - G.T @ M
     F = K @ D
     maps = ca.Function(
-        "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in],
+        "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in, P],
         [G, J, K, H, M, F, D, full_rank, cond],
-        ["q", "normal", "tangent", "link_point", "lever", "active", "sliding", "mu_sign"],
+        ["q", "normal", "tangent", "link_point", "lever", "active", "sliding", "mu_sign", "params"],
         ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
 
     # forces ---------------------------------------------------------------------
@@ -381,9 +428,9 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     f_out = ca.if_else(has_measured > 0.5, prior_in, f_est)
     forces = ca.Function(
         "wamqp_forces", [prior_in, has_measured, has_effort, effort, act_in, G_in, J_in,
-                         full_in],
+                         full_in, P],
         [f_out], ["prior", "has_measured", "has_effort", "effort", "active", "G", "J",
-                  "full_rank"], ["forces"])
+                  "full_rank", "params"], ["forces"])
 
     # object pose: measured, else integrated with the last full-rank M ----------------
     pose_meas, has_pose = sym("pose_measured", 3), sym("has_pose")
@@ -391,9 +438,9 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     M_prev, has_M = sym("M_prev", 3, n), sym("has_M")
     integrated = pose_prev + has_M * (M_prev @ (q - q_prev))
     pose_est = ca.Function(
-        "wamqp_pose", [q, pose_meas, has_pose, pose_prev, q_prev, M_prev, has_M],
+        "wamqp_pose", [q, pose_meas, has_pose, pose_prev, q_prev, M_prev, has_M, P],
         [ca.if_else(has_pose > 0.5, pose_meas, integrated)],
-        ["q", "pose_measured", "has_pose", "pose_prev", "q_prev", "M_prev", "has_M"],
+        ["q", "pose_measured", "has_pose", "pose_prev", "q_prev", "M_prev", "has_M", "params"],
         ["pose"])
 
     # field ----------------------------------------------------------------------
@@ -410,22 +457,22 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     Ks = 0.5 * (K_in + K_in.T)
     squeeze = F_in.T @ _masked_symmetric_solve(Ks, pair_mask, F_in)  # Fᵀ K_s⁻¹ F
     squeeze = 0.5 * (squeeze + squeeze.T)
-    W = ca.SX.eye(n) + ctl.squeeze_metric_weight * squeeze
-    gain = ctl.gain_per_s
+    W = ca.SX.eye(n) + par("squeeze_w") * squeeze
+    gain = par("gain")
     u_naive = -gain * a_grad
     # perturbed (wamqp.field.fields.perturbed_field)
     WinvMt = ca.solve(W, M_in.T)
-    pinv = ca.solve(M_in @ WinvMt + ctl.pinv_damping * ca.SX.eye(3), WinvMt.T).T
+    pinv = ca.solve(M_in @ WinvMt + par("pinv_damping") * ca.SX.eye(3), WinvMt.T).T
     P_m = pinv @ M_in
     u0m = P_m @ u_naive
     u0r = u_naive - u0m
     den = ca.dot(u_naive, W @ u_naive)
     rho = ca.if_else(den <= 0.0, 0.0,
                      ca.sqrt(ca.fmax(ca.dot(u0r, W @ u0r), 0.0) / ca.fmax(den, 1e-300)))
-    u_ref = u0m + (1.0 - _smoothstep(rho, ctl.rho_low, ctl.rho_high)) * u0r
+    u_ref = u0m + (1.0 - _smoothstep(rho, par("rho_low"), par("rho_high"))) * u0r
     dvec = P_m @ ca.solve(W, a_grad)
     ad = ca.dot(a_grad, dvec)
-    need = ca.dot(a_grad, u_ref) + ctl.decay_per_s * V
+    need = ca.dot(a_grad, u_ref) + par("decay") * V
     scale = ca.fmax(ca.dot(a_grad, a_grad), 1e-300)
     d_norm = ca.norm_2(dvec)
     ok = ca.logic_and(ad > 1e-12 * scale, d_norm > 0.0)
@@ -437,9 +484,10 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
     at_o = 1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1]) * (ca.fabs(e_o[2]) <= tol[2])
     distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2]) + (R_obj * e_o[2]) ** 2)
-    field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in]
+    field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in,
+                P]
     field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
-                      "tolerances", "M", "F", "K", "active"]
+                      "tolerances", "M", "F", "K", "active", "params"]
     field_out_names = ["e_q", "e_o", "V", "a", "W", "u", "rho", "at_goal", "distance",
                        "squeeze"]
     fields = {
@@ -455,19 +503,18 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     V_in = sym("V")
     Fn, Ft = F_in[0::2, :], F_in[1::2, :]
     fn_all, ft_all = f_in[0::2], f_in[1::2]
-    wf = params.force_regulation_weight
-    Hq = W_in + params.velocity_regularization * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
-    gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - params.force_desired_n)))
+    wf = par("wf")
+    Hq = W_in + par("eps_v") * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
+    gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - par("force_desired"))))
     Hqp = ca.SX.zeros(nv, nv)
     Hqp[:n, :n] = Hq
     Hqp[n:, n:] = ca.SX.eye(k + 1)
-    gqp = ca.vertcat(gq, params.force_slack_weight * ca.SX.ones(k, 1),
-                     params.lyapunov_slack_weight)
+    gqp = ca.vertcat(gq, par("slack_f") * ca.SX.ones(k, 1), par("slack_V"))
     C = ca.SX.zeros(ni, nv)
     lo: list[ca.SX] = [ca.SX(-INF)] * ni
     up: list[ca.SX] = [ca.SX(INF)] * ni
-    mu_s, vc, beta = (params.friction_mu_safe, params.contact_velocity_max_m_s,
-                      params.force_barrier_gain)
+    mu_s, vc, beta = par("mu_safe"), par("vc"), par("beta")
+    force_min, force_max = par("force_min"), par("force_max")
 
     def sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
         return ca.if_else(m > 0.5, value, off)
@@ -479,10 +526,10 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
         # normal window as barriers: Δh ≥ −β h − s for h = f_n − f_min and f_max − f_n
         C[base, :n] = dt * Fn[i, :]
         C[base, col] = m_i
-        lo[base] = sel(m_i, -beta * (fn - params.force_min_n), -INF)
+        lo[base] = sel(m_i, -beta * (fn - force_min), -INF)
         C[base + 1, :n] = dt * Fn[i, :]
         C[base + 1, col] = -m_i
-        up[base + 1] = sel(m_i, beta * (params.force_max_n - fn), INF)
+        up[base + 1] = sel(m_i, beta * (force_max - fn), INF)
         # friction cone (rolling contacts only; a sliding one sits on its edge)
         C[base + 2, :n] = roll * dt * (Ft[i, :] - mu_s * Fn[i, :])
         C[base + 2, col] = -roll
@@ -503,19 +550,20 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     safe_norm = ca.if_else(big, a_norm, 1.0)
     C[row, :n] = (big * a_in / safe_norm).T  # convergence row, normalised to rad/s
     C[row, n + k] = -big
-    up[row] = ca.if_else(big, -params.decay_per_s * V_in / safe_norm, INF)
+    up[row] = ca.if_else(big, -par("decay") * V_in / safe_norm, INF)
     C[row + 1:row + 4, :n] = M_in  # object twist
     for r in range(3):
-        lo[row + 1 + r] = ca.SX(-params.object_twist_max[r])
-        up[row + 1 + r] = ca.SX(params.object_twist_max[r])
-    lower = ca.fmin(ca.fmax(-velocity_max_rad_s, (q_min_rad - q) / dt), 0.0)
-    upper = ca.fmax(ca.fmin(velocity_max_rad_s, (q_max_rad - q) / dt), 0.0)
+        lo[row + 1 + r] = -par("twist_max")[r]
+        up[row + 1 + r] = par("twist_max")[r]
+    v_max = par("v_max")
+    lower = ca.fmin(ca.fmax(-v_max, (par("q_min") - q) / dt), 0.0)
+    upper = ca.fmax(ca.fmin(v_max, (par("q_max") - q) / dt), 0.0)
     lb = ca.vertcat(lower, ca.SX.zeros(k + 1, 1))
     ub = ca.vertcat(upper, INF * ca.SX.ones(k + 1, 1))
     qp = ca.Function(
-        "wamqp_qp", [q, f_in, act_in, slide_in, F_in, D_in, M_in, W_in, u_in, a_in, V_in],
+        "wamqp_qp", [q, f_in, act_in, slide_in, F_in, D_in, M_in, W_in, u_in, a_in, V_in, P],
         [Hqp, gqp, C, ca.vertcat(*lo), ca.vertcat(*up), lb, ub],
-        ["q", "forces", "active", "sliding", "F", "D", "M", "W", "u", "a", "V"],
+        ["q", "forces", "active", "sliding", "F", "D", "M", "W", "u", "a", "V", "params"],
         ["H", "g", "C", "lo", "up", "lb", "ub"])
 
     # after the solve --------------------------------------------------------------
@@ -529,13 +577,13 @@ def build_stages(robot: RobotModel, cfg: SceneConfig, params: QPParams, field_na
     chi = ca.if_else(den_chi <= 1e-300, 0.0,
                      ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den_chi, 1e-300), 0.0), 1.0)))
     post = ca.Function(
-        "wamqp_post", [x_in, lb_in, ub_in, J_in, K_in, F_in, a_in, f_in, squeeze_in],
+        "wamqp_post", [x_in, lb_in, ub_in, J_in, K_in, F_in, a_in, f_in, squeeze_in, P],
         [dq, chi, ca.dot(a_in, dq), f_in + dt * fdot, x_in[n:n + k], x_in[n + k]],
-        ["x", "lb", "ub", "J", "K", "F", "a", "forces", "squeeze"],
+        ["x", "lb", "ub", "J", "K", "F", "a", "forces", "squeeze", "params"],
         ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
-                  qp, post, fields)
+                  qp, post, playout, fields)
 
 
 # -- the composed tick -------------------------------------------------------------------
@@ -580,9 +628,9 @@ def _unflat(v: ca.MX, shape: tuple[int, ...]) -> ca.MX:
 class TickFunctions:
     """The composed tick and its buffer layouts.
 
-    ``tick(state, goal, memory) → (report, memory_next, qp)`` solves the QP in-graph with
-    CasADi's ``daqp`` conic; ``tick_given(state, goal, memory, x) → (report, memory_next,
-    qp)`` is the same graph with the QP solution ``x`` given (the fallback solvers and
+    ``tick(state, goal, memory, params) → (report, memory_next, qp)`` solves the QP
+    in-graph with CasADi's ``daqp`` conic; ``tick_given(state, goal, memory, params, x)``
+    is the same graph with the QP solution ``x`` given (the fallback solvers and
     cross-checks use it: with ``x = 0`` for the QP data, then with their solution).
     """
 
@@ -596,7 +644,7 @@ class TickFunctions:
     qp: Layout
 
 
-def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
+def build_tick(stages: Stages) -> TickFunctions:
     """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
     n, k = stages.n, stages.k
     nv, ni = n + k + 1, 6 * k + 4
@@ -616,8 +664,9 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
     qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
                            ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
 
-    s_in, g_in, m_in = (ca.MX.sym(name, lay.size) for name, lay in
-                        (("state", state), ("goal", goal), ("memory", memory)))
+    s_in, g_in, m_in, p_in = (ca.MX.sym(name, lay.size) for name, lay in
+                              (("state", state), ("goal", goal), ("memory", memory),
+                               ("params", stages.params)))
     x_given = ca.MX.sym("x", nv)
 
     def piece(v: ca.MX, lay: Layout, name: str) -> ca.MX:
@@ -630,29 +679,30 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
     q = S["q"]
     pose = stages.pose(q=q, pose_measured=S["pose"], has_pose=S["has_pose"],
                        pose_prev=Mm["pose"], q_prev=Mm["q"], M_prev=Mm["M"],
-                       has_M=Mm["has_M"])["pose"]
-    c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"])
+                       has_M=Mm["has_M"], params=p_in)["pose"]
+    c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
     pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
-                             penetration=c["penetration"], active=c["active"])
+                             penetration=c["penetration"], active=c["active"], params=p_in)
     mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
                      link_point=c["link_point"], lever=c["lever"], active=c["active"],
-                     sliding=pf["sliding"], mu_sign=pf["mu_sign"])
+                     sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
     f = stages.forces(prior=pf["forces"], has_measured=S["has_forces"],
                       has_effort=S["has_effort"], effort=S["effort"], active=c["active"],
-                      G=mp["G"], J=mp["J"], full_rank=mp["full_rank"])["forces"]
+                      G=mp["G"], J=mp["J"], full_rank=mp["full_rank"], params=p_in)["forces"]
     fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
-                      active=c["active"])
+                      active=c["active"], params=p_in)
     qd = stages.qp(q=q, forces=f, active=c["active"], sliding=pf["sliding"], F=mp["F"],
-                   D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"])
+                   D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
+                   params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
     memory_next = ca.densify(ca.vertcat(c["active"], pose, q, _flat(mp["M"]),
                                         mp["full_rank"]))
 
     def finish(x: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
-                         a=fd["a"], forces=f, squeeze=fd["squeeze"])
+                         a=fd["a"], forces=f, squeeze=fd["squeeze"], params=p_in)
         cx = qd["C"] @ x
         violation = ca.mmax(ca.vertcat(qd["lo"] - cx, cx - qd["up"], qd["lb"] - x,
                                        x - qd["ub"], 0.0))
@@ -675,11 +725,11 @@ def build_tick(stages: Stages, params: QPParams) -> TickFunctions:
                       {"error_on_fail": False, "print_problem": False})
     sol = solver(h=ca.densify(qd["H"]), g=qd["g"], a=ca.densify(qd["C"]), lba=qd["lo"],
                  uba=qd["up"], lbx=qd["lb"], ubx=qd["ub"])
-    names_in = ["state", "goal", "memory"]
+    names_in = ["state", "goal", "memory", "params"]
     names_out = ["report", "memory_next", "qp"]
-    tick = ca.Function("wamqp_tick", [s_in, g_in, m_in],
+    tick = ca.Function("wamqp_tick", [s_in, g_in, m_in, p_in],
                        [finish(sol["x"]), memory_next, qp_out], names_in, names_out)
-    tick_given = ca.Function("wamqp_tick_given", [s_in, g_in, m_in, x_given],
+    tick_given = ca.Function("wamqp_tick_given", [s_in, g_in, m_in, p_in, x_given],
                              [finish(x_given), memory_next, qp_out], [*names_in, "x"],
                              names_out)
     return TickFunctions(stages, tick, tick_given, state, goal, memory, report, qp_layout)
