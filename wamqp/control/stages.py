@@ -244,6 +244,58 @@ def _norm1(A: ca.SX) -> ca.SX:
     return ca.mmax(ca.sum1(ca.fabs(A)))
 
 
+_FIELD_VELOCITY: dict[int, ca.Function] = {}
+
+
+def field_velocity_function(n: int) -> ca.Function:
+    """The fields of :mod:`wamqp.field.fields` for ``n`` joints, as one ``ca.Function``.
+
+    ``(a, V, M, W, gain, decay, rho_low, rho_high, pinv_damping, correction_cap) →
+    (u, u0, rho, lam, correction, progress_possible)``: ``u0 = −k a`` is the naive
+    field, ``u`` the perturbed one (see that module's docstring for the formulas). The
+    tick's ``field`` stage inlines it; :func:`wamqp.field.fields.perturbed_field`
+    evaluates it.
+    """
+    cached = _FIELD_VELOCITY.get(n)
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    a, V, M, W = sym("a", n), sym("V"), sym("M", 3, n), sym("W", n, n)
+    gain, decay, rho_low, rho_high = sym("gain"), sym("decay"), sym("rho_low"), sym("rho_high")
+    damping, cap = sym("pinv_damping"), sym("correction_cap")
+    u0 = -gain * a
+    WinvMt = ca.solve(W, M.T)
+    P_m = ca.solve(M @ WinvMt + damping * ca.SX.eye(3), WinvMt.T).T @ M  # M_W⁺ M
+    u0m = P_m @ u0
+    u0r = u0 - u0m
+    den = ca.dot(u0, W @ u0)
+    rho = ca.if_else(den <= 0.0, 0.0,
+                     ca.sqrt(ca.fmax(ca.dot(u0r, W @ u0r), 0.0) / ca.fmax(den, 1e-300)))
+    u_ref = u0m + (1.0 - _smoothstep(rho, rho_low, rho_high)) * u0r
+    d = P_m @ ca.solve(W, a)
+    ad = ca.dot(a, d)
+    need = ca.dot(a, u_ref) + decay * V
+    scale = ca.fmax(ca.dot(a, a), 1e-300)
+    d_norm = ca.norm_2(d)
+    ok = ca.logic_and(ad > 1e-12 * scale, d_norm > 0.0)
+    lam = ca.fmax(0.0, need / ca.if_else(ok, ad, 1.0))
+    lam_max = cap * gain * ca.sqrt(scale) / ca.fmax(d_norm, 1e-300)
+    # beyond λ_max, λ → λ_max²/λ: continuous at the cap, and vanishing for a hopeless demand
+    lam_faded = ca.if_else(lam <= lam_max, lam, lam_max * lam_max / ca.fmax(lam, 1e-300))
+    lam_out = ca.if_else(ok, lam_faded, 0.0)
+    correction = -lam_out * d
+    possible = ca.if_else(ok, lam <= lam_max, need <= 0.0)
+    f = ca.Function(
+        "wamqp_field_velocity",
+        [a, V, M, W, gain, decay, rho_low, rho_high, damping, cap],
+        [u_ref + correction, u0, rho, lam_out, correction, possible],
+        ["a", "V", "M", "W", "gain", "decay", "rho_low", "rho_high", "pinv_damping",
+         "correction_cap"],
+        ["u", "u0", "rho", "lam", "correction", "progress_possible"])
+    _FIELD_VELOCITY[n] = f
+    return f
+
+
 # -- the stages -------------------------------------------------------------------------
 
 
@@ -458,29 +510,11 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     squeeze = F_in.T @ _masked_symmetric_solve(Ks, pair_mask, F_in)  # Fᵀ K_s⁻¹ F
     squeeze = 0.5 * (squeeze + squeeze.T)
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
-    gain = par("gain")
-    u_naive = -gain * a_grad
-    # perturbed (wamqp.field.fields.perturbed_field)
-    WinvMt = ca.solve(W, M_in.T)
-    pinv = ca.solve(M_in @ WinvMt + par("pinv_damping") * ca.SX.eye(3), WinvMt.T).T
-    P_m = pinv @ M_in
-    u0m = P_m @ u_naive
-    u0r = u_naive - u0m
-    den = ca.dot(u_naive, W @ u_naive)
-    rho = ca.if_else(den <= 0.0, 0.0,
-                     ca.sqrt(ca.fmax(ca.dot(u0r, W @ u0r), 0.0) / ca.fmax(den, 1e-300)))
-    u_ref = u0m + (1.0 - _smoothstep(rho, par("rho_low"), par("rho_high"))) * u0r
-    dvec = P_m @ ca.solve(W, a_grad)
-    ad = ca.dot(a_grad, dvec)
-    need = ca.dot(a_grad, u_ref) + par("decay") * V
-    scale = ca.fmax(ca.dot(a_grad, a_grad), 1e-300)
-    d_norm = ca.norm_2(dvec)
-    ok = ca.logic_and(ad > 1e-12 * scale, d_norm > 0.0)
-    lam = ca.fmax(0.0, need / ca.if_else(ok, ad, 1.0))
-    # beyond λ_max, λ → λ_max²/λ: continuous, and vanishing for a hopeless demand
-    lam_max = CORRECTION_CAP * gain * ca.sqrt(scale) / ca.fmax(d_norm, 1e-300)
-    lam = ca.if_else(lam <= lam_max, lam, lam_max * lam_max / ca.fmax(lam, 1e-300))
-    u_pert = u_ref - ca.if_else(ok, lam, 0.0) * dvec
+    fv = field_velocity_function(n)(
+        a=a_grad, V=V, M=M_in, W=W, gain=par("gain"), decay=par("decay"),
+        rho_low=par("rho_low"), rho_high=par("rho_high"), pinv_damping=par("pinv_damping"),
+        correction_cap=CORRECTION_CAP)
+    u_naive, u_pert, rho = fv["u0"], fv["u"], fv["rho"]
     at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
     at_o = 1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1]) * (ca.fabs(e_o[2]) <= tol[2])
     distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2]) + (R_obj * e_o[2]) ** 2)

@@ -31,17 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wamqp.model.grasp import redundancy_ratio
-
-
-def smoothstep(x: float, low: float, high: float) -> float:
-    """C¹ ramp: 0 below ``low``, 1 above ``high``."""
-    s = min(max((x - low) / (high - low), 0.0), 1.0)
-    return s * s * (3.0 - 2.0 * s)
-
-
 #: The fields a controller can run (``controller.field``).
 FIELDS = ("naive", "perturbed")
+
 
 @dataclass
 class FieldOutput:
@@ -56,8 +48,9 @@ class FieldOutput:
 
 
 def naive_field(a: np.ndarray, gain_per_s: float) -> FieldOutput:
-    """``u = −k a``."""
-    u = -gain_per_s * a
+    """``u = −k a`` (the ``u0`` of :func:`perturbed_field`)."""
+    u = _evaluate(a, 0.0, np.zeros((3, np.size(a))), np.eye(np.size(a)), gain_per_s, 0.0,
+                  0.0, 1.0, 0.0, 0.0)["u0"]
     return FieldOutput(u, u, 0.0, 0.0, np.zeros_like(u), True)
 
 
@@ -79,31 +72,25 @@ def perturbed_field(
     pinv_damping: float,
     correction_cap: float = 3.0,
 ) -> FieldOutput:
-    """The jamming-aware field of the module docstring (κ = ``correction_cap``)."""
-    u0 = -gain_per_s * a
-    # one solve with W for both W⁻¹Mᵀ (the pseudo-inverse) and W⁻¹a (the correction)
-    Winv = np.linalg.solve(W, np.column_stack([M.T, a]))
-    WinvMt, Winv_a = Winv[:, :-1], Winv[:, -1]
-    A = M @ WinvMt + pinv_damping * np.eye(M.shape[0])
-    P_m = np.linalg.solve(A, WinvMt.T).T @ M  # M_W⁺ M
-    u0m = P_m @ u0
-    u0r = u0 - u0m
-    rho = redundancy_ratio(u0, P_m, W)
-    u_ref = u0m + (1.0 - smoothstep(rho, rho_low, rho_high)) * u0r
-    d = P_m @ Winv_a
-    ad = float(a @ d)
-    need = float(a @ u_ref) + decay_per_s * V
-    scale = max(float(a @ a), 1e-300)
-    d_norm = float(np.linalg.norm(d))
-    if ad > 1e-12 * scale and d_norm > 0.0:
-        lam = max(0.0, need / ad)
-        lam_max = correction_cap * gain_per_s * np.sqrt(scale) / d_norm
-        possible = lam <= lam_max
-        if not possible:
-            # Fade rather than saturate: λ_max²/λ is continuous at the cap and → 0 for a
-            # hopeless demand, so a jam gives a small, smooth velocity, not a chattering one.
-            lam = lam_max * lam_max / lam
-        correction = -lam * d
-    else:
-        lam, correction, possible = 0.0, np.zeros_like(a), need <= 0.0
-    return FieldOutput(u_ref + correction, u0, rho, lam, correction, possible)
+    """The jamming-aware field of the module docstring (κ = ``correction_cap``).
+
+    An evaluation of the tick graph's own field
+    (:func:`wamqp.control.stages.field_velocity_function`): the formula exists once.
+    """
+    out = _evaluate(a, V, M, W, gain_per_s, decay_per_s, rho_low, rho_high, pinv_damping,
+                    correction_cap)
+    return FieldOutput(out["u"], out["u0"], float(out["rho"][0]), float(out["lam"][0]),
+                       out["correction"], bool(out["progress_possible"][0] > 0.5))
+
+
+def _evaluate(a: np.ndarray, V: float, M: np.ndarray, W: np.ndarray, gain_per_s: float,
+              decay_per_s: float, rho_low: float, rho_high: float, pinv_damping: float,
+              correction_cap: float) -> dict[str, np.ndarray]:
+    from wamqp.control.stages import field_velocity_function  # (stages imports FIELDS)
+
+    a = np.asarray(a, dtype=float)
+    f = field_velocity_function(a.size)
+    res = f(a=a, V=V, M=np.asarray(M, dtype=float), W=np.asarray(W, dtype=float),
+            gain=gain_per_s, decay=decay_per_s, rho_low=rho_low, rho_high=rho_high,
+            pinv_damping=pinv_damping, correction_cap=correction_cap)
+    return {key: np.asarray(value, dtype=float).ravel() for key, value in res.items()}
