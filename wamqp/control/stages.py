@@ -204,11 +204,6 @@ def _pairs(mask: ca.SX) -> ca.SX:
     return ca.vec(ca.repmat(mask.T, 2, 1))
 
 
-def _masked_symmetric_solve(Ks: ca.SX, pair_mask: ca.SX, rhs: ca.SX) -> ca.SX:
-    """``K_s⁻¹ rhs`` on the active block (identity put on the inactive diagonal)."""
-    return ca.solve(Ks + ca.diag(1.0 - pair_mask), rhs)
-
-
 def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others.
 
@@ -242,6 +237,40 @@ def _adjugate3(H: ca.SX) -> ca.SX:
 def _norm1(A: ca.SX) -> ca.SX:
     """Matrix 1-norm (largest absolute column sum)."""
     return ca.mmax(ca.sum1(ca.fabs(A)))
+
+
+_METRICS: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
+
+
+def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
+    """``(squeeze_form, incompatibility)`` for ``rows`` stacked contact pairs, ``n`` joints.
+
+    ``squeeze_form(F, K, mask) → Fᵀ K_s⁻¹ F`` with ``K_s`` the symmetric part of ``K``
+    and the rows where ``mask = 0`` left out (identity on that diagonal: their ``F`` rows
+    are zero); ``incompatibility(u, J, K, Q) → χ = √(uᵀQu / (Ju)ᵀ K_s (Ju))`` clipped to
+    [0, 1], with ``Q`` the squeeze form. The tick's ``field`` and ``post`` stages inline
+    them; :func:`wamqp.model.grasp.squeeze_metric` and
+    :func:`~wamqp.model.grasp.incompatibility` evaluate them.
+    """
+    cached = _METRICS.get((rows, n))
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    F, K, mask = sym("F", rows, n), sym("K", rows, rows), sym("mask", rows)
+    Ks = 0.5 * (K + K.T)
+    Q = F.T @ ca.solve(Ks + ca.diag(1.0 - mask), F)
+    form = ca.Function("wamqp_squeeze_form", [F, K, mask], [0.5 * (Q + Q.T)],
+                       ["F", "K", "mask"], ["Q"])
+    u, J, Qin = sym("u", n), sym("J", rows, n), sym("Q", n, n)
+    ju = J @ u
+    den = ca.dot(ju, Ks @ ju)
+    num = ca.dot(u, Qin @ u)  # ḟᵀ K_s⁻¹ ḟ with ḟ = F u
+    chi = ca.if_else(den <= 1e-300, 0.0,
+                     ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den, 1e-300), 0.0), 1.0)))
+    incompat = ca.Function("wamqp_incompatibility", [u, J, K, Qin], [chi],
+                           ["u", "J", "K", "Q"], ["chi"])
+    _METRICS[(rows, n)] = (form, incompat)
+    return form, incompat
 
 
 _FIELD_VELOCITY: dict[int, ca.Function] = {}
@@ -506,9 +535,8 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     e_o = has_o * ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
     V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, pdiag * e_o))
     a_grad = wq * e_q + M_in.T @ (pdiag * e_o)
-    Ks = 0.5 * (K_in + K_in.T)
-    squeeze = F_in.T @ _masked_symmetric_solve(Ks, pair_mask, F_in)  # Fᵀ K_s⁻¹ F
-    squeeze = 0.5 * (squeeze + squeeze.T)
+    squeeze_form, incompatibility = metric_functions(2 * k, n)
+    squeeze = squeeze_form(F_in, K_in, pair_mask)  # Fᵀ K_s⁻¹ F
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
     fv = field_velocity_function(n)(
         a=a_grad, V=V, M=M_in, W=W, gain=par("gain"), decay=par("decay"),
@@ -604,12 +632,8 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     x_in, lb_in, ub_in = sym("x", nv), sym("lb", nv), sym("ub", nv)
     dq = ca.fmin(ca.fmax(x_in[:n], lb_in[:n]), ub_in[:n])
     squeeze_in = sym("squeeze", n, n)  # Fᵀ K_s⁻¹ F from the field stage
-    ju = J_in @ dq
-    den_chi = ca.dot(ju, Ks @ ju)
     fdot = F_in @ dq
-    num = ca.dot(dq, squeeze_in @ dq)  # ḟᵀ K_s⁻¹ ḟ
-    chi = ca.if_else(den_chi <= 1e-300, 0.0,
-                     ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den_chi, 1e-300), 0.0), 1.0)))
+    chi = incompatibility(dq, J_in, K_in, squeeze_in)
     post = ca.Function(
         "wamqp_post", [x_in, lb_in, ub_in, J_in, K_in, F_in, a_in, f_in, squeeze_in, P],
         [dq, chi, ca.dot(a_in, dq), f_in + dt * fdot, x_in[n:n + k], x_in[n + k]],

@@ -113,14 +113,23 @@ def grasp_maps(G: np.ndarray, J: np.ndarray, K: np.ndarray,
 
 
 def squeeze_metric(F: np.ndarray, K: np.ndarray, weight: float) -> np.ndarray:
-    """``W = I + λ_f Fᵀ K⁻¹ F`` [1, per rad²]: penalises joint motion that squeezes."""
+    """``W = I + λ_f Fᵀ K_s⁻¹ F`` [1, per rad²]: penalises joint motion that squeezes.
+
+    ``K_s`` is the symmetric part of ``K`` (``K`` itself for sticking contacts). An
+    evaluation of the tick graph's squeeze form
+    (:func:`wamqp.control.stages.metric_functions`).
+    """
     n = F.shape[1]
     if F.shape[0] == 0 or weight == 0.0:
         return np.eye(n)
-    # K is symmetric for sticking contacts (to round-off); a sliding contact makes it
-    # asymmetric, and the metric then uses its symmetric part — one LU solve either way.
-    W = np.eye(n) + weight * (F.T @ np.linalg.solve(0.5 * (K + K.T), F))
-    return 0.5 * (W + W.T)
+    return np.eye(n) + weight * _squeeze_form(F, K)
+
+
+def _squeeze_form(F: np.ndarray, K: np.ndarray) -> np.ndarray:
+    from wamqp.control.stages import metric_functions  # (the stages import the model)
+
+    form, _ = metric_functions(F.shape[0], F.shape[1])
+    return np.asarray(form(F, K, np.ones(F.shape[0])), dtype=float)
 
 
 def weighted_pinv(M: np.ndarray, W: np.ndarray, damping: float) -> np.ndarray:
@@ -140,19 +149,18 @@ def redundancy_ratio(u: np.ndarray, motion_projector: np.ndarray, W: np.ndarray)
 
 
 def incompatibility(u: np.ndarray, J: np.ndarray, K: np.ndarray, F: np.ndarray) -> float:
-    """``χ(u) = √(ḟᵀK⁻¹ḟ / uᵀJᵀKJu)`` ∈ [0, 1]: share of contact motion that is squeeze.
+    """``χ(u) = √(ḟᵀK_s⁻¹ḟ / uᵀJᵀK_sJu)`` ∈ [0, 1]: share of contact motion that is squeeze.
 
-    Uses the symmetric part of ``K`` (sticking contacts make ``K`` symmetric; the
-    identity ``uᵀJᵀKJu = ‖GᵀMu‖²_K + ‖ḟ‖²_{K⁻¹}`` then bounds χ by 1).
+    Uses the symmetric part ``K_s`` of ``K`` (sticking contacts make ``K`` symmetric;
+    the identity ``uᵀJᵀKJu = ‖GᵀMu‖²_K + ‖ḟ‖²_{K⁻¹}`` then bounds χ by 1). An
+    evaluation of the tick graph's own χ (:func:`wamqp.control.stages.metric_functions`).
     """
-    Ks = 0.5 * (K + K.T)
-    ju = J @ u
-    den = float(ju @ Ks @ ju)
-    if den <= 1e-300:
+    from wamqp.control.stages import metric_functions
+
+    if F.shape[0] == 0:
         return 0.0
-    fdot = F @ u
-    num = float(fdot @ np.linalg.solve(Ks, fdot))
-    return float(np.sqrt(np.clip(num / den, 0.0, 1.0)))
+    _, chi = metric_functions(F.shape[0], F.shape[1])
+    return float(chi(np.asarray(u, dtype=float), J, K, _squeeze_form(F, K)))
 
 
 def kernel_basis(A: np.ndarray, tol: float = 1e-9) -> np.ndarray:
