@@ -192,6 +192,17 @@ def _smoothstep(x: ca.SX, low: float, high: float) -> ca.SX:
     return s * s * (3.0 - 2.0 * s)
 
 
+_WRAP: list[ca.Function] = []
+
+
+def wrap_angle_function() -> ca.Function:
+    """``wrap(x) = π − mod(π − x, 2π)`` ∈ (−π, π] as a scalar ``ca.Function``."""
+    if not _WRAP:
+        x = ca.SX.sym("x")
+        _WRAP.append(ca.Function("wamqp_wrap_angle", [x], [_wrap_angle(x)]))
+    return _WRAP[0]
+
+
 def _wrap_angle(x: ca.SX) -> ca.SX:
     """``π − mod(π − x, 2π)`` with numpy's ``mod`` (result in (−π, π])."""
     m = ca.fmod(np.pi - x, 2.0 * np.pi)
@@ -237,6 +248,37 @@ def _adjugate3(H: ca.SX) -> ca.SX:
 def _norm1(A: ca.SX) -> ca.SX:
     """Matrix 1-norm (largest absolute column sum)."""
     return ca.mmax(ca.sum1(ca.fabs(A)))
+
+
+_LYAPUNOV: dict[int, ca.Function] = {}
+
+
+def lyapunov_function(n: int) -> ca.Function:
+    """Goal errors, ``V`` and ``a`` of :mod:`wamqp.field.lyapunov` as one ``ca.Function``.
+
+    ``(q, pose, q_goal, pose_goal, has_q, has_o, wq, p, M) → (e_q, e_o, V, a)`` with
+    ``e_q = has_q (q − q_g)``, ``e_o = has_o (x − x_g)`` (angle wrapped to (−π, π]),
+    ``V = ½ (e_qᵀ W_q e_q + e_oᵀ P e_o)``, ``a = W_q e_q + Mᵀ P e_o``; ``wq``, ``p`` the
+    diagonals of ``W_q``, ``P``. The tick's ``field`` stage inlines it; the functions of
+    :mod:`wamqp.field.lyapunov` evaluate it.
+    """
+    cached = _LYAPUNOV.get(n)
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    q, pose, q_goal, pose_goal = sym("q", n), sym("pose", 3), sym("q_goal", n), sym("pose_goal", 3)
+    has_q, has_o, wq, p, M = sym("has_q"), sym("has_o"), sym("wq", n), sym("p", 3), sym("M", 3, n)
+    e_q = has_q * (q - q_goal)
+    e_raw = pose - pose_goal
+    e_o = has_o * ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
+    V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, p * e_o))
+    a = wq * e_q + M.T @ (p * e_o)
+    f = ca.Function("wamqp_lyapunov", [q, pose, q_goal, pose_goal, has_q, has_o, wq, p, M],
+                    [e_q, e_o, V, a],
+                    ["q", "pose", "q_goal", "pose_goal", "has_q", "has_o", "wq", "p", "M"],
+                    ["e_q", "e_o", "V", "a"])
+    _LYAPUNOV[n] = f
+    return f
 
 
 _METRICS: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
@@ -530,11 +572,9 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     has_q, has_o = sym("has_q"), sym("has_o")
     tol = sym("tolerances", 3)  # joint [rad], position [m], angle [rad]
     M_in, F_in, K_in = sym("M", 3, n), sym("F", 2 * k, n), sym("K", 2 * k, 2 * k)
-    e_q = has_q * (q - q_goal)
-    e_raw = pose - x_goal
-    e_o = has_o * ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
-    V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, pdiag * e_o))
-    a_grad = wq * e_q + M_in.T @ (pdiag * e_o)
+    lv = lyapunov_function(n)(q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q,
+                              has_o=has_o, wq=wq, p=pdiag, M=M_in)
+    e_q, e_o, V, a_grad = lv["e_q"], lv["e_o"], lv["V"], lv["a"]
     squeeze_form, incompatibility = metric_functions(2 * k, n)
     squeeze = squeeze_form(F_in, K_in, pair_mask)  # Fᵀ K_s⁻¹ F
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze

@@ -17,8 +17,13 @@ import numpy as np
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to (−π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(angle_rad), 2.0 * np.pi)
+    """Wrap to (−π, π] (elementwise; :func:`wamqp.control.stages.wrap_angle_function`)."""
+    from wamqp.control.stages import wrap_angle_function  # (the stages import this package)
+
+    x = np.asarray(angle_rad, dtype=float)
+    flat = x.reshape(1, -1)
+    out = np.asarray(wrap_angle_function().map(max(flat.shape[1], 1))(flat), dtype=float)
+    return out.reshape(x.shape) if x.ndim else float(out.ravel()[0])
 
 
 @dataclass(frozen=True)
@@ -40,20 +45,43 @@ class GoalWeights:
 def goal_errors(q_rad: np.ndarray, object_pose: np.ndarray, q_goal: np.ndarray | None,
                 pose_goal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """``(e_q, e_o)``; zeros for an absent target."""
-    e_q = q_rad - q_goal if q_goal is not None else np.zeros_like(q_rad)
-    if pose_goal is None:
-        return e_q, np.zeros(3)
-    e_o = object_pose - pose_goal
-    e_o[2] = wrap_angle(e_o[2])
-    return e_q, e_o
+    q = np.asarray(q_rad, dtype=float)
+    out = _evaluate(q, np.asarray(object_pose, dtype=float), q_goal, pose_goal,
+                    np.zeros(q.size), np.zeros(3), np.zeros((3, q.size)))
+    return out["e_q"], out["e_o"]
 
 
 def lyapunov(e_q: np.ndarray, e_o: np.ndarray, weights: GoalWeights) -> float:
-    """``V`` (dimensionless weights × rad² / m²)."""
-    return 0.5 * float(e_q @ weights.W_q @ e_q + e_o @ weights.P @ e_o)
+    """``V`` (dimensionless weights × rad² / m²); diagonal weights, as
+    :meth:`GoalWeights.for_goal` makes them."""
+    n = np.size(e_q)
+    return float(_from_errors(e_q, e_o, np.zeros((3, n)), weights)["V"][0])
 
 
 def lyapunov_gradient(e_q: np.ndarray, e_o: np.ndarray, M: np.ndarray,
                       weights: GoalWeights) -> np.ndarray:
     """``a = W_q e_q + Mᵀ P e_o`` (n,): ``V̇ = aᵀ q̇``."""
-    return weights.W_q @ e_q + M.T @ (weights.P @ e_o)
+    return _from_errors(e_q, e_o, M, weights)["a"]
+
+
+def _from_errors(e_q: np.ndarray, e_o: np.ndarray, M: np.ndarray,
+                 weights: GoalWeights) -> dict[str, np.ndarray]:
+    """The graph's V and a at given errors (errors as "state", zero goals; the angle
+    error is already wrapped, and wrapping is idempotent)."""
+    e_q = np.asarray(e_q, dtype=float)
+    return _evaluate(e_q, np.asarray(e_o, dtype=float), np.zeros(e_q.size), np.zeros(3),
+                     np.diag(weights.W_q), np.diag(weights.P), np.asarray(M, dtype=float))
+
+
+def _evaluate(q: np.ndarray, pose: np.ndarray, q_goal: np.ndarray | None,
+              pose_goal: np.ndarray | None, wq: np.ndarray, p: np.ndarray,
+              M: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`wamqp.control.stages.lyapunov_function` on numpy values."""
+    from wamqp.control.stages import lyapunov_function
+
+    f = lyapunov_function(q.size)
+    res = f(q=q, pose=pose, q_goal=np.zeros(q.size) if q_goal is None else q_goal,
+            pose_goal=np.zeros(3) if pose_goal is None else pose_goal,
+            has_q=float(q_goal is not None), has_o=float(pose_goal is not None),
+            wq=wq, p=p, M=M)
+    return {key: np.asarray(value, dtype=float).ravel() for key, value in res.items()}
