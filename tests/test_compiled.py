@@ -449,6 +449,29 @@ def test_rank_loss_then_unsettled_then_lost(cfg: SceneConfig, robot: RobotModel,
     assert "rank-deficient" in cmd.diagnostics.reason and "0 active" in cmd.diagnostics.reason
 
 
+def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
+                                        robot: RobotModel) -> None:
+    """The generated DAQP call marks the last multipliers' active set (native.py); the
+    multipliers ride in the memory buffer; the answers are the cold solve's (the
+    CasADi evaluation, which starts cold, agrees in
+    test_generated_c_and_casadi_evaluation_agree)."""
+    from wamqp.control.native import warm_start_daqp
+
+    cg = ca.CodeGenerator("probe.c", {"with_header": False})
+    cg.add(native.functions.tick)
+    source = cg.dump()
+    assert warm_start_daqp(source) != source  # the pattern the patch needs is there
+    ctrl = copy.deepcopy(native)
+    ctrl.reset()
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    plant = QuasiStaticSim(cfg, robot=robot)
+    lam = ctrl.functions.memory.view(ctrl._memory, "lam")
+    assert np.all(lam == 0.0)
+    cmd = ctrl.step(plant.measure(0.0))
+    assert cmd.diagnostics.status == TickStatus.OK
+    assert np.any(lam != 0.0)  # the next solve starts from this active set
+
+
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,
                                             tmp_path: Path,
                                             monkeypatch: pytest.MonkeyPatch) -> None:

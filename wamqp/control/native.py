@@ -28,6 +28,34 @@ from wamqp.control.stages import CompileError
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 
+#: CasADi 3.8's generated DAQP call rebuilds DAQP's working set empty every call and
+#: ignores ``lam_x0``/``lam_a0``. DAQP's ``setup_daqp`` activates every constraint whose
+#: ``sense`` has the ACTIVE bit (1; LOWER = 2 for a lower bound), so marking the
+#: previous solution's active set there warm-starts the solve, as ``daqp.Model`` does.
+_DAQP_SENSE = """  for (i=0;i<p_qp->na;++i) {
+    d->daqp.sense[p_qp->nx+i] = d_qp->lba[i]==d_qp->uba[i] ? 5 : 0;
+  }
+"""
+_DAQP_WARM_START = _DAQP_SENSE + """  /* wamqp: warm start (lam < 0: lower bound) */
+  if (d_qp->lam_x0) for (i=0;i<p_qp->nx;++i)
+    if (d_qp->lam_x0[i]!=0 && !(d->daqp.sense[i]&1))
+      d->daqp.sense[i] |= d_qp->lam_x0[i]<0 ? 3 : 1;
+  if (d_qp->lam_a0) for (i=0;i<p_qp->na;++i)
+    if (d_qp->lam_a0[i]!=0 && !(d->daqp.sense[p_qp->nx+i]&1))
+      d->daqp.sense[p_qp->nx+i] |= d_qp->lam_a0[i]<0 ? 3 : 1;
+"""
+
+
+def warm_start_daqp(source: str) -> str:
+    """The generated source with DAQP warm-started from ``lam_x0``/``lam_a0``.
+
+    Unchanged (cold DAQP, still correct) when the generated code is not the one this
+    patch was written against.
+    """
+    if source.count(_DAQP_SENSE) != 1:
+        return source
+    return source.replace(_DAQP_SENSE, _DAQP_WARM_START)
+
 
 def casadi_dir() -> Path:
     """The casadi wheel's package directory (DAQP headers and static library)."""
@@ -65,7 +93,7 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
                                            "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    source = cg.dump()
+    source = warm_start_daqp(cg.dump())
     pkg = casadi_dir()
     daqp_lib = pkg / "libdaqpstat.a"
     link = [f"-I{pkg / 'include'}"]

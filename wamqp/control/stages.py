@@ -751,8 +751,9 @@ def build_tick(stages: Stages) -> TickFunctions:
                        ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
     goal = Layout.of([("q_goal", (n,)), ("pose_goal", (3,)), ("wq", (n,)), ("p", (3,)),
                       ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
+    # lam: the last in-graph solve's multipliers (box, then rows), its warm start
     memory = Layout.of([("active", (k,)), ("pose", (3,)), ("q", (n,)), ("M", (3, n)),
-                        ("has_M", ())])
+                        ("has_M", ()), ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, 2)), ("predicted", (k, 2)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (3,)), ("force_slack", (k,)),
@@ -795,10 +796,13 @@ def build_tick(stages: Stages) -> TickFunctions:
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
-    memory_next = ca.densify(ca.vertcat(c["active"], pose, q, _flat(mp["M"]),
-                                        mp["full_rank"]))
+    memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"])
 
-    def finish(x: ca.MX) -> ca.MX:
+    def remember(lam: ca.MX) -> ca.MX:
+        # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
+        return ca.densify(ca.vertcat(memory_model, ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
+
+    def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
                          a=fd["a"], forces=f, squeeze=fd["squeeze"], params=p_in)
         cx = qd["C"] @ x
@@ -821,13 +825,17 @@ def build_tick(stages: Stages) -> TickFunctions:
     Hs, As = ca.Sparsity.dense(nv, nv), ca.Sparsity.dense(ni, nv)
     solver = ca.conic("wamqp_daqp", "daqp", {"h": Hs, "a": As},
                       {"error_on_fail": False, "print_problem": False})
+    lam0 = Mm["lam"]
     sol = solver(h=ca.densify(qd["H"]), g=qd["g"], a=ca.densify(qd["C"]), lba=qd["lo"],
-                 uba=qd["up"], lbx=qd["lb"], ubx=qd["ub"])
+                 uba=qd["up"], lbx=qd["lb"], ubx=qd["ub"], lam_x0=lam0[:nv],
+                 lam_a0=lam0[nv:])
     names_in = ["state", "goal", "memory", "params"]
     names_out = ["report", "memory_next", "qp"]
+    mem_solved = remember(ca.vertcat(sol["lam_x"], sol["lam_a"]))
+    mem_given = remember(ca.MX.zeros(nv + ni, 1))  # no multipliers: the next solve is cold
     tick = ca.Function("wamqp_tick", [s_in, g_in, m_in, p_in],
-                       [finish(sol["x"]), memory_next, qp_out], names_in, names_out)
+                       [finish(sol["x"], mem_solved), mem_solved, qp_out], names_in, names_out)
     tick_given = ca.Function("wamqp_tick_given", [s_in, g_in, m_in, p_in, x_given],
-                             [finish(x_given), memory_next, qp_out], [*names_in, "x"],
-                             names_out)
+                             [finish(x_given, mem_given), mem_given, qp_out],
+                             [*names_in, "x"], names_out)
     return TickFunctions(stages, tick, tick_given, state, goal, memory, report, qp_layout)
