@@ -127,3 +127,91 @@ def test_rank_loss_holds_and_counts_as_lost_only_when_it_lasts(cfg, robot, grasp
     assert back.diagnostics.status == TickStatus.OK
     again = ctrl.step(RobotState(1.002, grasp.q_rad, object_pose=far))
     assert again.diagnostics.status == TickStatus.GRASP_UNSETTLED
+
+
+@pytest.mark.parametrize("backend", ["numpy", "casadi"])
+@pytest.mark.parametrize(("kwarg", "value", "key"), [
+    ("field", "perturbd", "controller.field"),
+    ("qp_solver", "osqp", "controller.qp_solver"),
+    ("backend", "cuda", "controller.backend"),
+])
+def test_wrong_names_are_refused_at_construction(cfg, robot, backend, kwarg, value,
+                                                 key) -> None:
+    """A typo is a ConfigError naming the key, not a silent default or a holding tick."""
+    from wamqp.control.factory import make_controller
+    from wamqp.exceptions import ConfigError
+
+    kwargs = {"backend": backend, kwarg: value}
+    with pytest.raises(ConfigError) as err:
+        make_controller(cfg, robot=robot, **kwargs)
+    assert err.value.field == key
+    if kwarg != "backend":
+        with pytest.raises(ConfigError) as err:
+            Controller(cfg, robot=robot, **{kwarg: value})
+        assert err.value.field == key
+
+
+class _Failing:
+    """A solver stand-in that always fails (counts its calls)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, *args, **kwargs):
+        from wamqp.exceptions import SolverError
+
+        self.calls += 1
+        raise SolverError("injected failure")
+
+
+def _fail_in_graph(ctrl, how: str) -> None:
+    """Make the in-graph solve fail as the generated DAQP can: error code, or NaN in x."""
+    real = ctrl._evaluator.run
+
+    def failing() -> int:
+        if how == "code":
+            return 1  # what the generated tick returns when its DAQP call fails
+        rc = real()
+        ctrl._report[ctrl.functions.report.slices["x_sum"]] = np.nan
+        return rc
+
+    ctrl._evaluator.run = failing
+
+
+@pytest.mark.parametrize(("primary", "how"), [("daqp", "code"), ("daqp", "nan"),
+                                              ("proxqp", "")])
+def test_fallback_chain(cfg, robot, grasp, primary, how, monkeypatch) -> None:
+    """Primary fails → the next solver answers; all fail → hold, solver_failure, no NaN.
+
+    Chains: ``daqp`` = in-graph DAQP → ProxSuite binding → DAQP binding;
+    ``proxqp`` = ProxSuite binding → DAQP binding.
+    """
+    from wamqp.control.factory import make_controller
+
+    ctrl = make_controller(cfg, robot=robot, qp_solver=primary)  # the daemon's controller
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    state = RobotState(0.0, grasp.q_rad, object_pose=grasp.object_pose,
+                       contact_forces_n=grasp.forces_n)
+    reference = ctrl.step(state)
+    assert reference.diagnostics.solve_status == "solved"
+    bindings = {"proxqp": _Failing(), "daqp": _Failing()}
+
+    if primary == "daqp":
+        _fail_in_graph(ctrl, how)
+        answer = "proxqp"
+    else:
+        monkeypatch.setattr(ctrl.qp, "solve_proxqp", bindings["proxqp"])
+        answer = "daqp"
+    cmd = ctrl.step(state)
+    assert cmd.diagnostics.status == TickStatus.OK and cmd.mode == Mode.MOVE
+    assert cmd.diagnostics.solve_status.endswith(f"{answer} fallback"), \
+        cmd.diagnostics.solve_status
+    np.testing.assert_allclose(cmd.dq_rad_s, reference.dq_rad_s, atol=2e-5)
+
+    for name, failing in bindings.items():
+        monkeypatch.setattr(ctrl.qp, f"solve_{name}", failing)
+    cmd = ctrl.step(state)
+    assert bindings["proxqp"].calls >= 1 and bindings["daqp"].calls == 1
+    assert cmd.mode == Mode.HOLD and cmd.diagnostics.status == TickStatus.SOLVER_FAILURE
+    assert np.all(cmd.dq_rad_s == 0.0) and np.all(np.isfinite(cmd.dq_rad_s))
+    assert "injected failure" in cmd.diagnostics.reason
