@@ -298,7 +298,7 @@ def test_goal_requests_become_goals_with_default_tolerances(cfg: SceneConfig) ->
 class Judge(FakeController):
     def validate_goal(self, goal: Goal) -> None:
         if goal.q_rad is not None and goal.q_rad[0] > 1:
-            raise InvalidGoalError("outside the limits", field="q.0")
+            raise InvalidJointsError("outside the limits", field="q.0")
         if goal.object_pose is not None and goal.object_pose[0] > 1:
             raise InvalidGoalError("outside the workspace", field="object")
 
@@ -320,7 +320,7 @@ class Strict(FakeController):
 
     def set_goal(self, goal: Goal) -> None:
         if goal.q_rad is not None and goal.q_rad.size != 6:
-            raise InvalidGoalError("wrong size", field="q_rad")
+            raise InvalidJointsError("wrong size", field="q_rad")
         super().set_goal(goal)
 
 

@@ -83,7 +83,7 @@ def test_velocity_and_position_limits_hold(cfg, robot) -> None:
 
 def test_goal_validation_names_fields_and_changes_nothing(cfg, robot) -> None:
     from wamqp.control.types import Goal
-    from wamqp.exceptions import InvalidGoalError
+    from wamqp.exceptions import InvalidGoalError, InvalidJointsError
 
     ctrl = Controller(cfg, robot=robot)
     good = reachable_object_goal(cfg, robot=robot)
@@ -99,6 +99,8 @@ def test_goal_validation_names_fields_and_changes_nothing(cfg, robot) -> None:
         with pytest.raises(InvalidGoalError) as err:
             ctrl.validate_goal(goal)
         assert err.value.field == field
+        # the joint goal's verdicts carry the wire's invalid_joints code themselves
+        assert isinstance(err.value, InvalidJointsError) == field.startswith("q")
         with pytest.raises(InvalidGoalError):
             ctrl.set_goal(goal)
         assert ctrl.goal is good  # a rejected goal leaves the running one alone

@@ -50,7 +50,7 @@ from wamqp.control.stages import (
     parameter_values,
 )
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
-from wamqp.exceptions import ConfigError, InvalidGoalError, SolverError
+from wamqp.exceptions import ConfigError, InvalidGoalError, InvalidJointsError, SolverError
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
@@ -327,13 +327,14 @@ class Controller:
         if goal.q_rad is not None:
             q = np.asarray(goal.q_rad, dtype=float)
             if q.shape != (n,):
-                raise InvalidGoalError(f"expected {n} joint positions, got {q.size}", field="q")
+                raise InvalidJointsError(f"expected {n} joint positions, got {q.size}",
+                                         field="q")
             if not np.all(np.isfinite(q)):
-                raise InvalidGoalError("must be finite", field="q")
+                raise InvalidJointsError("must be finite", field="q")
             bad = np.nonzero((q < self.q_min_rad) | (q > self.q_max_rad))[0]
             if bad.size:
                 j = int(bad[0])
-                raise InvalidGoalError(
+                raise InvalidJointsError(
                     f"joint {self.robot.joint_names[j]} = {q[j]:.3f} rad is outside "
                     f"[{self.q_min_rad[j]:.3f}, {self.q_max_rad[j]:.3f}]", field=f"q.{j}")
         if goal.object_pose is not None:

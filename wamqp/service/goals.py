@@ -139,13 +139,12 @@ def _as_goal_error(err: WamqpError) -> InvalidGoalError:
     """A controller's verdict on a goal as the reply's error, fields in wire names.
 
     The controller names its own fields (``q_rad``, ``q.3``, ``object``): they are
-    translated to the request's, and a joint goal's error is ``invalid_joints`` unless
-    the controller said so itself with :class:`InvalidJointsError`.
+    translated to the request's; the class (a joint goal's :class:`InvalidJointsError`)
+    is the controller's own.
     """
     head, _, rest = (err.field or "").partition(".")
     wname = (_GOAL_FIELDS.get(head, head) + (f".{rest}" if rest else "")) or "<goal>"
-    joints = isinstance(err, InvalidJointsError) or head in ("q", "q_rad")
-    cls = InvalidJointsError if joints else InvalidGoalError
+    cls = InvalidJointsError if isinstance(err, InvalidJointsError) else InvalidGoalError
     return cls(err.message, field=wname)
 
 
