@@ -40,6 +40,7 @@ import importlib
 from wamqp.exceptions import (
     BridgeLostError,
     ClientError,
+    CompileError,
     ConfigError,
     DaemonUnreachableError,
     EquilibriumError,
@@ -94,6 +95,7 @@ __all__ = [
     "BridgeLostError",
     "ClientError",
     "Command",
+    "CompileError",
     "ConfigError",
     "DaemonClient",
     "DaemonUnreachableError",

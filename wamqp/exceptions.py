@@ -80,6 +80,16 @@ class GraspRankError(ModelError):
     code = ErrorCode.GRASP_LOST
 
 
+class CompileError(WamqpError):
+    """The native tick could not be built (no compiler, unsupported joint, build error).
+
+    The controller catches it and evaluates the same graph with CasADi instead, unless
+    ``controller.backend`` asked for the compiled tick (then it is a ConfigError).
+    """
+
+    code = ErrorCode.INTERNAL_ERROR
+
+
 class SolverError(WamqpError):
     """The QP solver failed or returned non-finite data."""
 

@@ -60,7 +60,7 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.qp import INF, QPParams
-from wamqp.exceptions import ConfigError
+from wamqp.exceptions import CompileError, ConfigError
 from wamqp.field.fields import FIELDS
 from wamqp.model.robot import RobotModel
 
@@ -76,8 +76,6 @@ LSQ_EPS = 1e-8
 QP_FEASIBILITY_TOL = 1e-5
 
 
-class CompileError(RuntimeError):
-    """The native tick could not be built (no compiler, unsupported joint, build error)."""
 
 
 # -- kinematics ------------------------------------------------------------------------
