@@ -35,7 +35,8 @@ F_MIN, F_MAX = CFG.grasp.force_min_n, CFG.grasp.force_max_n
 @pytest.fixture(scope="module")
 def suite(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Result]]:
     root = tmp_path_factory.mktemp("experiments")
-    results, _ = run_suite(root / "figures", root / "results.md", quick=True, progress=False)
+    results, _ = run_suite(root / "figures", root / "results.md", quick=True, progress=False,
+                           matrix_seeds=0)  # the matrix: tests/test_robustness_matrix.py
     return root, {r.case.key: r for r in results}
 
 

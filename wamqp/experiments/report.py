@@ -132,8 +132,10 @@ def headline(results: Sequence[Result], cfg: SceneConfig) -> str:
 
 def results_markdown(results: Sequence[Result], cfg: SceneConfig, *, command: str,
                      runtime_s: float, figures: Sequence[str], notes: str = "",
-                     quick: bool = False, revision: str = "") -> str:
-    """The whole ``docs/results.md``."""
+                     quick: bool = False, revision: str = "",
+                     sections: Sequence[str] = ()) -> str:
+    """The whole ``docs/results.md``; ``sections``: further markdown sections (the
+    robustness matrix), placed after the robustness table."""
     squeeze = [r for r in results if r.case.group == "squeeze"]
     reach = [r for r in results if r.case.group == "reach"]
     robust = [r for r in results if r.case.group == "robustness"]
@@ -180,6 +182,7 @@ def results_markdown(results: Sequence[Result], cfg: SceneConfig, *, command: st
     if robust:
         parts += ["## Robustness (QP controller; the controller's model stays nominal)", "",
                   robustness_table(robust, nominal), ""]
+    parts += [sec.rstrip() + "\n" for sec in sections]
     if notes:
         parts += [notes.rstrip(), ""]
     other = [f for f in figures if not f.startswith("headline")]

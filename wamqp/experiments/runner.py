@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from wamqp.sim.runlog import RunLog
 #: planner's budget is wall time, and here it shares two cores with the other runs: with
 #: the scenes' 5 s a loaded machine made ``elbow_left`` fail after 5 RRT iterations.
 PLAN_BUDGET_S = 20.0
+
+C = TypeVar("C")
+R = TypeVar("R")
 
 #: Groups whose runs keep their time series (for the figures).
 KEEP_SERIES = ("squeeze", "reach")
@@ -115,24 +119,28 @@ def summarize(case: Case, log: RunLog, goal_q: np.ndarray | None, goal_pose: np.
     )
 
 
-def run_cases(cases: Iterable[Case], workers: int | None = None,
+def run_cases(cases: Iterable[C], workers: int | None = None,
               config_path: str | None = None,
-              progress: Callable[[Result], None] | None = None) -> list[Result]:
-    """Run ``cases`` on ``workers`` processes (default: the CPU count, at most 2 per
-    the project's budget), calling ``progress`` after each; results in case order."""
+              progress: Callable[[R], None] | None = None,
+              run: Callable[[C, str | None], R] = run_case) -> list[R]:  # type: ignore[assignment]
+    """Run ``cases`` with ``run(case, config_path)`` (default :func:`run_case`; a
+    module-level function, it crosses into the workers) on ``workers`` processes
+    (default: the CPU count, at most 2 per the project's budget), calling ``progress``
+    after each; results in case order. A case needs ``duration_s`` and ``plant`` (for
+    the scheduling)."""
     cases = list(cases)
     n = workers if workers is not None else min(2, os.cpu_count() or 1)
-    out: dict[int, Result] = {}
+    out: dict[int, R] = {}
     if n <= 1:
         for i, c in enumerate(cases):
-            out[i] = run_case(c, config_path)
+            out[i] = run(c, config_path)
             if progress:
                 progress(out[i])
     else:
         # longest first, so that the pool does not end waiting on one long run
         order = sorted(range(len(cases)), key=lambda i: -_cost(cases[i]))
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(run_case, cases[i], config_path): i for i in order}
+            futures = {pool.submit(run, cases[i], config_path): i for i in order}
             for fut in as_completed(futures):
                 i = futures[fut]
                 out[i] = fut.result()
@@ -141,7 +149,7 @@ def run_cases(cases: Iterable[Case], workers: int | None = None,
     return [out[i] for i in range(len(cases))]
 
 
-def _cost(case: Case) -> float:
+def _cost(case: Any) -> float:
     """Rough relative wall cost of a case (for scheduling only)."""
     return case.duration_s * (1.5 if case.plant.startswith("mujoco") else 1.0)
 

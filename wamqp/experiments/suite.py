@@ -11,8 +11,9 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -20,6 +21,13 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.experiments import plots
 from wamqp.experiments.cases import full_set, goal_label, quick_set
 from wamqp.experiments.report import METHOD_LABEL, PLANT_LABEL, outcome_text, results_markdown
+from wamqp.experiments.robustness import (
+    MatrixResult,
+    matrix_cases,
+    matrix_markdown,
+    plot_envelope,
+    run_matrix,
+)
 from wamqp.experiments.runner import Result, run_cases
 from wamqp.plotting import plot_run
 
@@ -91,6 +99,10 @@ NOTES = """\
    only; the planned waypoints have not been executed on MuJoCo.
 """
 
+#: What the robustness matrix's tables alone do not say (written from the run named in
+#: the section; rerun and re-read after a change of the controller or the plants).
+MATRIX_NOTES = ""
+
 
 def _git_revision() -> str:
     """Short commit hash of the working tree ("unknown" outside git)."""
@@ -129,36 +141,78 @@ def _figures(results: Sequence[Result], cfg: SceneConfig, out: Path) -> list[str
     return names
 
 
+#: Robustness matrix (``wamqp.experiments.robustness``): seeds and simulated time limit
+#: [s] of the full and the ``--quick`` suite.
+MATRIX_SEEDS, MATRIX_DURATION_S = 30, 5.0
+QUICK_MATRIX_SEEDS, QUICK_MATRIX_DURATION_S = 2, 2.0
+
+
+def _progress_bar(total: int, desc: str, enabled: bool) -> tuple[Any, Callable[[Any], None]]:
+    """A tqdm bar and the callback that advances it by one run (showing its outcome)."""
+    bar = tqdm(total=total, desc=desc, unit="run", file=sys.stderr, disable=not enabled)
+
+    def tick(r: Any) -> None:
+        bar.set_postfix_str(f"{r.case.key}: {r.outcome}", refresh=False)
+        bar.update(1)
+
+    return bar, tick
+
+
+def run_robustness_matrix(cfg: SceneConfig, out: Path, *, seeds: int, duration_s: float,
+                          workers: int | None = None, config_path: str | None = None,
+                          progress: bool = True, command: str = COMMAND
+                          ) -> tuple[list[MatrixResult], str]:
+    """Run the matrix, write its envelope plot into ``out``; return the results and
+    the markdown section."""
+    cases = matrix_cases(seeds, duration_s=duration_s)
+    bar, tick = _progress_bar(len(cases), "robustness matrix", progress)
+    try:
+        results = run_matrix(cases, workers=workers, config_path=config_path, progress=tick)
+    finally:
+        bar.close()
+    png = plot_envelope(results, out / "robustness_matrix.png",
+                        (cfg.grasp.force_min_n, cfg.grasp.force_max_n))
+    section = matrix_markdown(results, cfg, command=command,
+                              figure=png.name if png is not None else None,
+                              notes=MATRIX_NOTES)
+    return results, section
+
+
 def run_suite(out: Path, results_md: Path | None, quick: bool = False,
               workers: int | None = None, config_path: str | None = None,
-              progress: bool = True) -> tuple[list[Result], float]:
-    """Run the (quick or full) set, write figures to ``out`` and the markdown page.
+              progress: bool = True, matrix_seeds: int | None = None
+              ) -> tuple[list[Result], float]:
+    """Run the (quick or full) set and the robustness matrix (``matrix_seeds`` seeds;
+    None: the set's default, 0: none), write figures to ``out`` and the markdown page.
 
-    Returns the results (in case order) and the wall time [s].
+    Returns the results of the set (in case order) and the wall time [s].
     """
     t0 = time.perf_counter()
     cfg = load_config(config_path or default_config_path())
     cases = quick_set() if quick else full_set()
-    bar = tqdm(total=len(cases), desc="experiments", unit="run", file=sys.stderr,
-               disable=not progress)
-
-    def tick(r: Result) -> None:
-        bar.set_postfix_str(f"{r.case.key}: {r.outcome}", refresh=False)
-        bar.update(1)
-
+    command = COMMAND + (" (quick: --quick)" if quick else "")
+    bar, tick = _progress_bar(len(cases), "experiments", progress)
     try:
         results = run_cases(cases, workers=workers, config_path=config_path, progress=tick)
     finally:
         bar.close()
     out.mkdir(parents=True, exist_ok=True)
     figures = _figures(results, cfg, out)
+    seeds = (QUICK_MATRIX_SEEDS if quick else MATRIX_SEEDS) if matrix_seeds is None \
+        else matrix_seeds
+    sections: list[str] = []
+    if seeds > 0:
+        _, section = run_robustness_matrix(
+            cfg, out, seeds=seeds,
+            duration_s=QUICK_MATRIX_DURATION_S if quick else MATRIX_DURATION_S,
+            workers=workers, config_path=config_path, progress=progress, command=command)
+        sections.append(section)
     runtime = time.perf_counter() - t0
     if results_md is not None:
         results_md.parent.mkdir(parents=True, exist_ok=True)
         results_md.write_text(results_markdown(
-            results, cfg, command=COMMAND + (" (quick: --quick)" if quick else ""),
-            runtime_s=runtime, figures=figures, notes=NOTES, quick=quick,
-            revision=_git_revision()))
+            results, cfg, command=command, runtime_s=runtime, figures=figures, notes=NOTES,
+            quick=quick, revision=_git_revision(), sections=sections))
     return results, runtime
 
 
@@ -182,12 +236,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="also write the metrics as JSON here")
     p.add_argument("--workers", type=int, default=None, help="processes (default ≤ 2)")
     p.add_argument("--config", default=None, help="scene TOML (default: the default scene)")
+    p.add_argument("--matrix-seeds", type=int, default=None,
+                   help="seeds of the robustness matrix (default 30, quick 2; 0: skip it)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     out = Path(args.out)
     md = Path(args.results) if args.results else out.parent / "results.md"
     results, runtime = run_suite(out, md, quick=args.quick, workers=args.workers,
-                                 config_path=args.config, progress=not args.no_progress)
+                                 config_path=args.config, progress=not args.no_progress,
+                                 matrix_seeds=args.matrix_seeds)
     if args.json:
         Path(args.json).write_text(json.dumps([result_record(r) for r in results], indent=1))
     print(f"{len(results)} runs in {runtime:.0f} s; figures in {out}, tables in {md}")

@@ -6,7 +6,9 @@ interface as the quasi-static simulator). The scene comes from
 
 Servo model, per joint and per physics step ``h``:
 
-- the velocity command is clipped to the URDF velocity limit and ramped by a first-order
+- the velocity command is clipped to the URDF velocity limit, optionally delayed by a
+  dead time ``command_delay_s`` (a transport delay: bus and servo-loop latency; the
+  command of ``round(delay/h)`` physics steps ago acts), and ramped by a first-order
   lag of time constant ``τ = max(command_ramp_s, sim.actuator_lag_s)``,
   ``q̇_ref ← q̇_ref + (1 − e^{−h/τ}) (q̇_cmd − q̇_ref)`` (no step from zero, no chatter);
 - the reference integrates it, ``q_ref ← clamp(q_ref + h q̇_ref, q_min, q_max)``, and
@@ -29,6 +31,7 @@ projected on the force-weighted mean planar normal ``n``:
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 
 import mujoco
@@ -90,6 +93,9 @@ class MujocoPlant:
         (:func:`~wamqp.sim.mujoco_scene.generate_mjcf`): the tangential contact
         compliance of the controller's contact law, which MuJoCo's friction lacks.
         False (default): stock MuJoCo friction, tangentially rigid while sticking.
+    command_delay_s:
+        Dead time of the velocity command [s] (≥ 0, rounded to physics steps), in
+        series with the first-order ramp; zero commands fill the line after a reset.
     """
 
     def __init__(
@@ -103,6 +109,7 @@ class MujocoPlant:
         seed: int | None = None,
         params: MujocoConfig | None = None,
         tangential_skin: bool = False,
+        command_delay_s: float = 0.0,
     ) -> None:
         if params is None:
             # a future ``[mujoco]`` table of the scene config, same fields (see docs)
@@ -168,6 +175,11 @@ class MujocoPlant:
             for g in self.scene.link_geoms[link]:
                 self._geom_link[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)] = i
         self._ramp_tau_s = max(params.command_ramp_s, cfg.sim.actuator_lag_s)
+        if not (math.isfinite(command_delay_s) and command_delay_s >= 0.0):
+            raise ConfigError("must be finite and ≥ 0", field="command_delay_s")
+        #: the dead time in physics steps, and the line of commands it holds
+        self._delay_steps = round(command_delay_s / m.opt.timestep)
+        self._delay_line: deque[np.ndarray] = deque(maxlen=self._delay_steps + 1)
         #: Anti-windup: the reference may lead the joint by at most the error at which
         #: the torque saturates, ``τ_max / k_p`` [rad].
         self._following_error_max = self.torque_limits_nm / self.kp
@@ -228,6 +240,7 @@ class MujocoPlant:
         self._q_ref = q0.copy()
         self._dq_ref = np.zeros(self.n_joints)
         self._dq_cmd = np.zeros(self.n_joints)
+        self._clear_delay_line()
         fx, fy, tz = self.cfg.object.wrench_ext
         d.xfrc_applied[self._obj_body] = [fx, fy, 0.0, 0.0, 0.0, tz]
         self._apply_servo()
@@ -263,9 +276,11 @@ class MujocoPlant:
         mujoco.mj_forward(self.model, self.data)
 
     def stop_joints(self) -> None:
-        """Watchdog stop: zero command and zero reference velocity, references frozen."""
+        """Watchdog stop: zero command and zero reference velocity, references frozen
+        (at once: the command delay line is cleared too)."""
         self._dq_cmd = np.zeros(self.n_joints)
         self._dq_ref = np.zeros(self.n_joints)
+        self._clear_delay_line()
         self._apply_servo()
         mujoco.mj_forward(self.model, self.data)
 
@@ -342,10 +357,17 @@ class MujocoPlant:
         ``k_p (q_ref − q) + k_d (q̇_ref − q̇)``."""
         self.data.ctrl[self._act] = self._q_ref + (self.kd / self.kp) * self._dq_ref
 
+    def _clear_delay_line(self) -> None:
+        self._delay_line.clear()
+        self._delay_line.extend(np.zeros(self.n_joints) for _ in range(self._delay_steps + 1))
+
     def _substep(self) -> None:
         h = self.model.opt.timestep
         alpha = 1.0 - math.exp(-h / self._ramp_tau_s)
-        self._dq_ref += alpha * (self._dq_cmd - self._dq_ref)
+        # the line holds delay_steps + 1 commands: after the append, its head is the
+        # command of delay_steps steps ago
+        self._delay_line.append(self._dq_cmd)
+        self._dq_ref += alpha * (self._delay_line[0] - self._dq_ref)
         q_free = self._q_ref + h * self._dq_ref
         q = self.data.qpos[self._qadr]
         lead = self._following_error_max
