@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
@@ -160,16 +161,18 @@ def _progress_bar(total: int, desc: str, enabled: bool) -> tuple[Any, Callable[[
 
 def run_robustness_matrix(cfg: SceneConfig, out: Path, *, seeds: int, duration_s: float,
                           workers: int | None = None, config_path: str | None = None,
-                          progress: bool = True, command: str = COMMAND
-                          ) -> tuple[list[MatrixResult], str]:
-    """Run the matrix, write its envelope plot into ``out``; return the results and
-    the markdown section."""
+                          progress: bool = True, command: str = COMMAND,
+                          json_path: Path | None = None) -> tuple[list[MatrixResult], str]:
+    """Run the matrix, write its envelope plot into ``out`` (and its metrics as JSON
+    to ``json_path``); return the results and the markdown section."""
     cases = matrix_cases(seeds, duration_s=duration_s)
     bar, tick = _progress_bar(len(cases), "robustness matrix", progress)
     try:
         results = run_matrix(cases, workers=workers, config_path=config_path, progress=tick)
     finally:
         bar.close()
+    if json_path is not None:
+        json_path.write_text(json.dumps([matrix_record(r) for r in results], indent=1))
     png = plot_envelope(results, out / "robustness_matrix.png",
                         (cfg.grasp.force_min_n, cfg.grasp.force_max_n))
     section = matrix_markdown(results, cfg, command=command,
@@ -180,8 +183,8 @@ def run_robustness_matrix(cfg: SceneConfig, out: Path, *, seeds: int, duration_s
 
 def run_suite(out: Path, results_md: Path | None, quick: bool = False,
               workers: int | None = None, config_path: str | None = None,
-              progress: bool = True, matrix_seeds: int | None = None
-              ) -> tuple[list[Result], float]:
+              progress: bool = True, matrix_seeds: int | None = None,
+              matrix_json: Path | None = None) -> tuple[list[Result], float]:
     """Run the (quick or full) set and the robustness matrix (``matrix_seeds`` seeds;
     None: the set's default, 0: none), write figures to ``out`` and the markdown page.
 
@@ -205,7 +208,8 @@ def run_suite(out: Path, results_md: Path | None, quick: bool = False,
         _, section = run_robustness_matrix(
             cfg, out, seeds=seeds,
             duration_s=QUICK_MATRIX_DURATION_S if quick else MATRIX_DURATION_S,
-            workers=workers, config_path=config_path, progress=progress, command=command)
+            workers=workers, config_path=config_path, progress=progress, command=command,
+            json_path=matrix_json)
         sections.append(section)
     runtime = time.perf_counter() - t0
     if results_md is not None:
@@ -227,6 +231,18 @@ def result_record(r: Result) -> dict[str, object]:
     return rec
 
 
+def matrix_record(r: MatrixResult) -> dict[str, object]:
+    """A JSON-able record of one matrix run (its plant draw, metrics and verdicts)."""
+    rec: dict[str, object] = {"goal": r.case.goal, "method": r.case.method,
+                              "mode": r.case.mode, **dataclasses.asdict(r.case.draw)}
+    rec.update({k: v for k, v in result_record(r.result).items()
+                if k not in ("group", "plant", "goal", "method", "variation")})
+    rec.update(abort_time_s=r.abort_time_s, watched_peak_n=r.watched_peak_n,
+               force_ok=r.force_ok, contact_kept=r.contact_kept, goal_ok=r.goal_ok,
+               terminal=r.terminal, passed=r.passed)
+    return rec
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="tools/experiments.py", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="short set (under a minute)")
@@ -236,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="also write the metrics as JSON here")
     p.add_argument("--workers", type=int, default=None, help="processes (default ≤ 2)")
     p.add_argument("--config", default=None, help="scene TOML (default: the default scene)")
+    p.add_argument("--matrix-json", default=None,
+                   help="also write the robustness matrix's metrics as JSON here")
     p.add_argument("--matrix-seeds", type=int, default=None,
                    help="seeds of the robustness matrix (default 30, quick 2; 0: skip it)")
     p.add_argument("--no-progress", action="store_true")
@@ -244,7 +262,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     md = Path(args.results) if args.results else out.parent / "results.md"
     results, runtime = run_suite(out, md, quick=args.quick, workers=args.workers,
                                  config_path=args.config, progress=not args.no_progress,
-                                 matrix_seeds=args.matrix_seeds)
+                                 matrix_seeds=args.matrix_seeds,
+                                 matrix_json=Path(args.matrix_json) if args.matrix_json else None)
     if args.json:
         Path(args.json).write_text(json.dumps([result_record(r) for r in results], indent=1))
     print(f"{len(results)} runs in {runtime:.0f} s; figures in {out}, tables in {md}")
