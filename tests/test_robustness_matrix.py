@@ -122,3 +122,16 @@ def test_quick_matrix_runs_end_to_end(tmp_path: Path) -> None:
     assert md.count("\n| 0 |") + md.count("\n| 1 |") >= len(cases)  # every run is listed
     png = plot_envelope(results, tmp_path / "m.png", (1.0, 25.0))
     assert png is not None and png.stat().st_size > 1000
+
+
+def test_identify_tool_reports_the_plant_and_the_estimate() -> None:
+    from wamqp.experiments.identify import identify_seed, table
+
+    row = identify_seed(6, duration_s=0.4)  # a soft plant (×0.29) with four contacts
+    assert row.plant_stiffness_n_per_m == pytest.approx(
+        CFG.contacts.normal_stiffness_n_per_m * draw_plant(6).stiffness_scale)
+    assert row.links >= 2
+    assert math.isfinite(row.identified_n_per_m) and math.isfinite(row.noise_free_n_per_m)
+    k0 = CFG.contacts.normal_stiffness_n_per_m
+    assert 0.02 * k0 <= row.identified_n_per_m <= 50 * k0  # the identifier's bounds
+    assert "| 6 |" in table([row])

@@ -169,15 +169,20 @@ def force_abort_limit_n(cfg: SceneConfig) -> float:
     return DaemonOptions().force_abort_factor * cfg.grasp.force_max_n
 
 
-class _ForceWatch:
+class ForceWatch:
     """The controller, with the normal force the service would check recorded per tick:
-    the measured one, else the controller's estimate (``GoalLifecycle._force_exceeded``)."""
+    the measured one, else the controller's estimate (``GoalLifecycle._force_exceeded``);
+    every state is also handed to ``observe`` (if given) before the tick."""
 
-    def __init__(self, controller: Any) -> None:
+    def __init__(self, controller: Any,
+                 observe: Callable[[RobotState], None] | None = None) -> None:
         self._controller = controller
+        self._observe = observe
         self.watched_n: list[float] = []
 
     def step(self, state: RobotState) -> Any:
+        if self._observe is not None:
+            self._observe(state)
         cmd = self._controller.step(state)
         measured = (state.contact_forces_n if state.contact_forces_n is not None
                     else cmd.diagnostics.forces_n)
@@ -263,7 +268,7 @@ def run_matrix_case(case: MatrixCase, config_path: str | None = None) -> MatrixR
     goal = make_goal(nominal, case.goal, robot)
     plant = make_matrix_plant(nominal, case.draw, blind=case.mode == "blind")
     field_name, use_qp = METHODS[case.method]
-    watch = _ForceWatch(Controller(nominal, robot=robot, field=field_name))
+    watch = ForceWatch(Controller(nominal, robot=robot, field=field_name))
     watch.set_goal(goal)
     log = rollout(watch, plant, case.duration_s, use_qp=use_qp)  # type: ignore[arg-type]
     log, abort_t = apply_force_abort(log, watch.watched_n, force_abort_limit_n(nominal))

@@ -35,8 +35,9 @@ from wamqp.plotting import plot_run
 COMMAND = "make experiments"
 
 #: Observations that the tables alone do not say (kept with the generator so that the
-#: page is rewritten as a whole). Written from the run of 2026-12-14; rerun and re-read
-#: them after a change of the controller or the plants.
+#: page is rewritten as a whole). Written from the run of 2026-12-14, findings 2 and 4
+#: re-read on the run of 2026-12-16 (commit 80af378); rerun and re-read them after a
+#: change of the controller or the plants.
 NOTES = """\
 ## Reading the tables
 
@@ -63,15 +64,16 @@ NOTES = """\
 2. **Stock MuJoCo friction breaks the controller's contact model.** MuJoCo's
    friction has no tangential spring: a sticking contact is tangentially as stiff as
    the servo chain behind it, far stiffer than the model's
-   `contacts.tangential_stiffness_n_per_m`. On the first 2 ms tick of the squeeze the
-   QP's command saturates the friction of all four contacts (|f_t| = μ f_n, and f_n
-   of the links 2 drops from 1.96 to 0.78 N within that tick); the
-   controller classifies all four as sliding, for which the disc's rotation is
-   indeterminate (every normal passes through its centre), so `G K Gᵀ` is
-   rank-deficient and the goal ends `grasp_lost` after one tick. The ±3 cm reaches
-   end the same way; the ±1 and ±2 cm reaches succeed but a contact opens. With the
-   link skins (the tangential compliance the controller's contact law assumes) the
-   MuJoCo results have the same shape as the quasi-static ones.
+   `contacts.tangential_stiffness_n_per_m`. The QP squeeze on stock MuJoCo keeps the
+   forces at or near the window (13.3 N peak, the links 2 dip to 0.75 N, under f_min)
+   and ends `jam_avoided_no_progress` at 1.14 s; the ±1 and ±2 cm reaches succeed but
+   a contact opens on the way, the ±3 cm reaches open one and run into the 8 s
+   limit. (On the run of 2026-12-14 the squeeze and the ±3 cm reaches ended
+   `grasp_lost` on the first tick: the QP's command saturated the friction of all four
+   contacts, the controller classified all four as sliding, for which the disc's
+   rotation is indeterminate, and `G K Gᵀ` lost rank.) With the link skins (the
+   tangential compliance the controller's contact law assumes) the MuJoCo results
+   have the same shape as the quasi-static ones.
 3. **Object goals**: ±1–3 cm along the free direction and a 50 mrad pure rotation
    succeed inside the window on the quasi-static and skinned MuJoCo plants. A pure
    1 cm translation in x is outside the reachable set: the controller stops with
@@ -83,7 +85,7 @@ NOTES = """\
    - contact stiffness ×0.5 is harmless; ×2 and ×5 on the quasi-static plant end the
      2 cm reach `jam_avoided_no_progress` ≈ 1–1.5 mm outside the 3 mm tolerance,
      forces inside the window; on MuJoCo + skins the reach succeeds but a contact
-     opens briefly, and the ×5 squeeze ends `grasp_lost` (as in 2);
+     opens briefly, and the ×5 squeeze stalls only after 4.9 s, 0.08 rad short;
    - actuator lag of 100 ms takes forces out of the window (the QP's one-tick force
      prediction assumes the command acts at once); 30 ms leaves the quasi-static
      reach hovering at the tolerance edge until the time limit;
@@ -102,7 +104,35 @@ NOTES = """\
 
 #: What the robustness matrix's tables alone do not say (written from the run named in
 #: the section; rerun and re-read after a change of the controller or the plants).
-MATRIX_NOTES = ""
+MATRIX_NOTES = """\
+Reading the baseline (the controller as of commit 80af378, 2026-12-16; the per-run
+table below lists every run):
+
+- **Sensed, forces.** The QP keeps the largest force within 1.1 f_max in 82 % of the
+  runs (naive field: 32 %), but the overshoot grows with the plant's stiffness: 1 of 36
+  runs on plants softer than configured, 6 of 44 at ×1–3, 15 of 40 above ×3 (the
+  scatter row of the figure). The one-step prediction `f + dt F q̇` uses the
+  configured `K`; the reaches' first 0.1–0.2 s, when the command ramps up, carry the
+  peak (top row of the figure).
+- **Sensed, contacts.** A contact touching at t = 0 opens in 85 % of the runs,
+  whatever the stiffness (29 of 36 on the soft plants): the stock friction's rigid
+  sticking, not the stiffness, is what the model misses (as in finding 2 above).
+- **Sensed, friction.** 11 of the 13 `grasp_lost` runs are on plants with μ ≥ 0.6
+  against the configured 0.5: the measured `|f_t|` of a contact that still sticks
+  exceeds the model's `μ f_n`, the controller classifies it as sliding, and with all
+  contacts "sliding" `G K Gᵀ` loses rank.
+- **Sensed, squeeze.** 24 of 30 squeezes are still making slow progress at the 5 s
+  limit with the forces in the window (median 96 % of the ticks); none stalls within
+  it, 5 end `grasp_lost`, 1 is forced.
+- **Blind.** Every blind run (120/120) is aborted by the force check on the
+  controller's *estimate*, after 0.02–4 s (median 0.11 s), while the true peak is 10–38
+  N (median 21 N); the estimate read 38–61 N. The effort-based estimate solves
+  `[Jᵀ; G] f = [τ; −w_ext]` with τ the servo's whole torque, which includes its
+  damping `k_d (q̇_ref − q̇)`: when the reference moves and a contact holds the joint,
+  that term is a persistent torque that the estimate reads as contact force (seed 1,
+  +2 cm: 72 N estimated against 37 N true at 0.4 s; on the nominal plant the links-2
+  estimate is off by 7–9 N for the whole reach).
+"""
 
 
 def _git_revision() -> str:
