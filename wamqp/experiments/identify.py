@@ -1,7 +1,8 @@
 """How well the online stiffness identifier (:mod:`wamqp.model.identification`) finds the
 contact stiffness of the robustness matrix's plants, watching a sensed QP run.
 
-``python -m wamqp.experiments.identify [--seeds 10] [--goal reach:0.02] [--duration 3]``
+``python -m wamqp.experiments.identify [--seeds 10] [--goal reach:0.02] [--duration 3]
+[--efforts]``
 
 Per seed: the matrix's plant (:func:`wamqp.experiments.robustness.draw_plant`), the QP
 controller on the goal with forces and pose published; every measured state also feeds
@@ -11,6 +12,12 @@ the identifier (prior: the configured ``k_n``; penetrations from the measured, n
 links) and its relative error, on the drawn plant and on the same plant without joint
 noise. The identifier is only watching: the controller still uses the configured
 stiffness.
+
+``--efforts``: on the same sensed runs, the torque the effort-based force estimate
+would have to explain wrongly, ``‖τ − Jᵀ f‖_∞`` [N·m] with ``f`` the true forces and
+``J`` the true contact Jacobian, per tick (median and 95th percentile), for the raw
+efforts and for the efforts less the arms' inertial torque
+(:func:`wamqp.model.effort.contact_torque_nm`, ``q̈`` from two measured ``q̇``).
 """
 
 from __future__ import annotations
@@ -83,6 +90,66 @@ def identify_seed(seed: int, *, goal: str = "reach:0.02", duration_s: float = 3.
                        k_clean, links)
 
 
+@dataclass
+class EffortRow:
+    seed: int
+    raw_median_nm: float
+    raw_p95_nm: float
+    corrected_median_nm: float
+    corrected_p95_nm: float
+
+
+def effort_residuals(seed: int, *, goal: str = "reach:0.02", duration_s: float = 3.0
+                     ) -> EffortRow:
+    """``‖τ − Jᵀ f‖_∞`` per tick on a sensed run of seed ``seed``'s plant (module
+    docstring), raw and less the inertial torque."""
+    from wamqp.control.controller import Controller
+    from wamqp.model.effort import contact_torque_nm
+    from wamqp.model.grasp import sticking_maps_at
+    from wamqp.model.robot import load_robot
+    from wamqp.sim.rollout import rollout
+
+    cfg = load_config(default_config_path())
+    robot = load_robot(cfg)
+    plant = make_matrix_plant(cfg, draw_plant(seed), blind=False)
+    dt = 1.0 / cfg.controller.rate_hz
+    prev: list[np.ndarray] = []
+    raw: list[float] = []
+    fixed: list[float] = []
+
+    def observe(s: RobotState) -> None:
+        q, pose, f = plant.true_state()
+        touching = f[:, 0] > 0.0
+        if prev and touching.any():
+            maps = sticking_maps_at(robot, q, pose, cfg.object.radius_m,
+                                    cfg.contacts.normal_stiffness_n_per_m,
+                                    cfg.contacts.tangential_stiffness_n_per_m,
+                                    cfg.robot.joint_stiffness_nm_per_rad)
+            if maps.J.shape[0] == 2 * int(touching.sum()):  # same contact set
+                jtf = maps.J.T @ f[touching].reshape(-1)
+                tau_c = contact_torque_nm(robot, q_rad=s.q_rad, dq_rad_s=s.dq_rad_s,
+                                          dq_prev_rad_s=prev[-1], dt_s=dt,
+                                          effort_nm=s.effort_nm)
+                raw.append(float(np.max(np.abs(s.effort_nm - jtf))))
+                fixed.append(float(np.max(np.abs(tau_c - jtf))))
+        prev[:] = [np.asarray(s.dq_rad_s, float)]
+
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(make_goal(cfg, goal, robot))
+    rollout(ForceWatch(ctrl, observe), plant, duration_s)  # type: ignore[arg-type]
+    r, c = np.asarray(raw), np.asarray(fixed)
+    return EffortRow(seed, *(float(np.percentile(x, p)) if x.size else float("nan")
+                             for x in (r, c) for p in (50, 95)))  # type: ignore[arg-type]
+
+
+def effort_table(rows: Sequence[EffortRow]) -> str:
+    return _table(["seed", "raw median [N·m]", "raw p95 [N·m]", "less M q̈ + c: median",
+                   "p95"],
+                  [[str(r.seed), f"{r.raw_median_nm:.3f}", f"{r.raw_p95_nm:.3f}",
+                    f"{r.corrected_median_nm:.3f}", f"{r.corrected_p95_nm:.3f}"]
+                   for r in rows])
+
+
 def table(rows: Sequence[IdentifyRow]) -> str:
     def err(k: float, true: float) -> str:
         return f"{100 * (k / true - 1):+.0f} %"
@@ -103,7 +170,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--goal", default="reach:0.02")
     p.add_argument("--duration", type=float, default=3.0)
+    p.add_argument("--efforts", action="store_true",
+                   help="the effort residuals instead of the stiffness identification")
     args = p.parse_args(argv)
+    if args.efforts:
+        print(effort_table([effort_residuals(s, goal=args.goal, duration_s=args.duration)
+                            for s in range(args.seeds)]))
+        return 0
     rows = [identify_seed(s, goal=args.goal, duration_s=args.duration)
             for s in range(args.seeds)]
     print(table(rows))

@@ -127,11 +127,12 @@ table below lists every run):
 - **Blind.** Every blind run (120/120) is aborted by the force check on the
   controller's *estimate*, after 0.02–4 s (median 0.11 s), while the true peak is 10–38
   N (median 21 N); the estimate read 38–61 N. The effort-based estimate solves
-  `[Jᵀ; G] f = [τ; −w_ext]` with τ the servo's whole torque, which includes its
-  damping `k_d (q̇_ref − q̇)`: when the reference moves and a contact holds the joint,
-  that term is a persistent torque that the estimate reads as contact force (seed 1,
-  +2 cm: 72 N estimated against 37 N true at 0.4 s; on the nominal plant the links-2
-  estimate is off by 7–9 N for the whole reach).
+  `[Jᵀ; G] f = [τ; −w_ext]` with τ the servo's whole torque, of which the arms' own
+  inertial torque `M(q) q̈ + c` (the stiff contacts keep them vibrating; 0.5–0.65 N·m
+  on a base joint) is read as contact force: seed 1, +2 cm, without the abort, 72 N
+  estimated against 37 N true at 0.4 s; on the nominal plant the links-2 estimate is
+  off by 7–10 N for the whole reach, 1.6 N once MuJoCo's `M q̈ + c` is subtracted
+  (docs/method.md, Robustness).
 """
 
 
