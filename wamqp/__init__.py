@@ -42,6 +42,7 @@ from wamqp.exceptions import (
     ClientError,
     ConfigError,
     DaemonUnreachableError,
+    EquilibriumError,
     GoalRejectedError,
     GraspRankError,
     InvalidGoalError,
@@ -83,8 +84,8 @@ _LAZY: dict[str, str] = {
     "load_runlog": "wamqp.sim.runlog",
     "save_runlog": "wamqp.sim.runlog",
     "plot_run": "wamqp.plotting",
-    "Plan": "wamqp.planner.plan",
-    "plan": "wamqp.planner.plan",
+    "Plan": "wamqp.planner.planning",
+    "plan": "wamqp.planner.planning",
     "DaemonClient": "wamqp.service.api_client",
 }
 
@@ -96,6 +97,7 @@ __all__ = [
     "ConfigError",
     "DaemonClient",
     "DaemonUnreachableError",
+    "EquilibriumError",
     "Goal",
     "GoalRejectedError",
     "GraspRankError",
@@ -152,7 +154,7 @@ if TYPE_CHECKING:
     from wamqp.control.factory import make_controller
     from wamqp.control.types import Command, Goal, RobotState, TickStatus
     from wamqp.offline import run_offline
-    from wamqp.planner.plan import Plan, plan
+    from wamqp.planner.planning import Plan, plan
     from wamqp.plotting import plot_run
     from wamqp.scenarios import free_direction, reachable_object_goal, squeeze_goal
     from wamqp.service.api_client import DaemonClient

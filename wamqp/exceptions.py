@@ -40,6 +40,7 @@ class ErrorCode(StrEnum):
     INVALID_CONFIG = "invalid_config"
     SHUTDOWN = "shutdown"
     INTERNAL_ERROR = "internal_error"
+    EQUILIBRIUM_NOT_CONVERGED = "equilibrium_not_converged"
     NO_ANSWER = "no_answer"
 
 
@@ -162,3 +163,13 @@ class PlanningError(WamqpError):
     """The planner found no jamming-free, collision-free path within its budget."""
 
     code = ErrorCode.PLANNING_FAILED
+
+
+class EquilibriumError(ModelError):
+    """The static equilibrium did not converge; ``result`` holds the best iterate."""
+
+    code = ErrorCode.EQUILIBRIUM_NOT_CONVERGED
+
+    def __init__(self, message: str, field: str | None = None, result: object = None) -> None:
+        super().__init__(message, field)
+        self.result = result

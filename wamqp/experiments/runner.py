@@ -24,11 +24,6 @@ from wamqp.model.robot import load_robot
 from wamqp.sim.rollout import rollout
 from wamqp.sim.runlog import RunLog
 
-#: Planning budget of the obstacle runs [s] (at least; the scene's own if larger). The
-#: planner's budget is wall time, and here it shares two cores with the other runs: with
-#: the scenes' 5 s a loaded machine made ``elbow_left`` fail after 5 RRT iterations.
-PLAN_BUDGET_S = 20.0
-
 C = TypeVar("C")
 R = TypeVar("R")
 
@@ -159,11 +154,11 @@ def run_obstacle_case(case: Case) -> Result:
     straight to the goal) or ``planned`` (closed-loop RRT waypoints tracked in turn).
 
     Both run on the planner's own model (quasi-static plant at the planning rate) with
-    :func:`wamqp.planner.plan.execute`, which stops at the first state closer than
+    :func:`wamqp.planner.planning.execute`, which stops at the first state closer than
     ``d_safe`` to an obstacle or with a force outside the window.
     """
     from wamqp.exceptions import PlanningError
-    from wamqp.planner.plan import execute, plan
+    from wamqp.planner.planning import execute, plan
     from wamqp.planner.scenes import load_scene, scenes_dir
 
     t0 = time.perf_counter()
@@ -174,7 +169,7 @@ def run_obstacle_case(case: Case) -> Result:
     if case.method == "planned":
         try:
             result = plan(scene.cfg, scene.goal, scene.obstacles,
-                          budget_s=max(scene.budget_s, PLAN_BUDGET_S), seed=scene.seed,
+                          budget_iterations=scene.budget_iterations, seed=scene.seed,
                           options=opt)
         except PlanningError as err:
             k = len(scene.cfg.contacts.links)
