@@ -155,26 +155,28 @@ def test_disc_centre_from_the_links_on_stock_mujoco() -> None:
 def test_inertial_torque_is_m_qdd_plus_c_and_leaves_the_contact_torque() -> None:
     import pinocchio as pin
 
-    from wamqp.model.effort import contact_torque_nm, inertial_torque_nm
+    from wamqp.model.effort import ArmDynamics
 
     robot = load_robot(CFG)
+    arm = ArmDynamics(robot)
+    inertial_torque_nm = arm.inertial_torque_nm
     rng = np.random.default_rng(3)
     q = np.asarray(CFG.grasp.q_init_rad)
     dq, ddq = rng.normal(0, 0.3, 6), rng.normal(0, 5.0, 6)
     M = pin.crba(robot.model, robot.model.createData(), q)
     M = np.triu(M) + np.triu(M, 1).T
     # at rest the torque is M q̈ (no gravity in the plane, no velocity terms)
-    np.testing.assert_allclose(inertial_torque_nm(robot, q, np.zeros(6), ddq), M @ ddq,
+    np.testing.assert_allclose(inertial_torque_nm(q, np.zeros(6), ddq), M @ ddq,
                                atol=1e-12)
     # velocity terms: c(q, q̇) is quadratic in q̇
-    c1 = inertial_torque_nm(robot, q, dq, np.zeros(6))
-    c2 = inertial_torque_nm(robot, q, 2 * dq, np.zeros(6))
+    c1 = inertial_torque_nm(q, dq, np.zeros(6))
+    c2 = inertial_torque_nm(q, 2 * dq, np.zeros(6))
     np.testing.assert_allclose(c2, 4 * c1, atol=1e-12)
     # a contact torque hidden under the arm's dynamics is recovered
     tau_c = rng.normal(0, 1.0, 6)
     dt = 0.002
     dq_prev = dq - dt * ddq
-    effort = tau_c + inertial_torque_nm(robot, q, dq, ddq)
-    np.testing.assert_allclose(contact_torque_nm(robot, q_rad=q, dq_rad_s=dq,
-                                                 dq_prev_rad_s=dq_prev, dt_s=dt,
-                                                 effort_nm=effort), tau_c, atol=1e-9)
+    effort = tau_c + inertial_torque_nm(q, dq, ddq)
+    np.testing.assert_allclose(arm.contact_torque_nm(q_rad=q, dq_rad_s=dq,
+                                                     dq_prev_rad_s=dq_prev, dt_s=dt,
+                                                     effort_nm=effort), tau_c, atol=1e-9)

@@ -53,6 +53,7 @@ from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, Ti
 from wamqp.exceptions import ConfigError, InvalidGoalError, SolverError
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
+from wamqp.model.effort import ArmDynamics
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.robot import RobotModel, load_robot
 
@@ -242,6 +243,7 @@ class Controller:
         self.qp_backend: str | None = None
         #: The field's nominal velocity of the last tick (zeros on a hold).
         self.last_field_u = np.zeros(self.n_joints)
+        self._arm = ArmDynamics(self.robot)
         #: Stage durations [s] of the last tick that reached the QP (read and cleared
         #: by ``wamqp bench tick``); a few clock reads, so always on.
         self.last_stage_times: dict[str, float] = {}
@@ -266,6 +268,7 @@ class Controller:
                      for name in ("dq", "u", "forces", "predicted", "active", "sliding",
                                   "pose", "force_slack")}
         lay = f.state
+        self._effort_slice = lay.slices["effort"]
         self._state_fields = tuple(
             (attr, lay.slices[name], shape, None if flag is None else lay.slices[flag].start)
             for attr, name, shape, flag in (
@@ -283,9 +286,10 @@ class Controller:
         """
         new = self.__class__.__new__(self.__class__)
         memo[id(self)] = new
-        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg"}
+        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg", "_arm"}
         for key, value in self.__dict__.items():
             setattr(new, key, value if key in shared else copy.deepcopy(value, memo))
+        new._arm = ArmDynamics(new.robot)  # its own Pinocchio data
         new._bind()
         return new
 
@@ -300,6 +304,7 @@ class Controller:
         self._stalled_s = 0.0
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
+        self._dq_prev: np.ndarray | None = None
         if state is not None and state.object_pose is not None:
             pose = np.array(state.object_pose, dtype=float)
         else:
@@ -368,6 +373,7 @@ class Controller:
         problem = self._load_state(state)
         if problem:
             return self._hold(diag, TickStatus.BAD_INPUT, problem, state, t0)
+        self._correct_effort(state)
         self._load_goal()
         t1 = pc()
         ev = self._evaluator
@@ -482,6 +488,28 @@ class Controller:
         if not math.isfinite(sum(buf.tolist())):
             return self._check_state(s)
         return ""
+
+    def _correct_effort(self, s: RobotState) -> None:
+        """When the forces are to be estimated from the efforts (none measured), load
+        the efforts less the arms' own inertial torque ``M(q) q̈ + c(q, q̇)``, ``q̈`` the
+        backward difference of the measured ``q̇`` (zero on the first tick):
+        :class:`wamqp.model.effort.ArmDynamics`. The quasi-static estimate of the
+        ``forces`` stage would read that torque as contact force (docs/method.md,
+        Robustness). Called on a state :meth:`_load_state` accepted."""
+        if s.dq_rad_s is None:
+            self._dq_prev = None
+            return
+        dq = np.asarray(s.dq_rad_s, dtype=float)
+        if s.effort_nm is not None and s.contact_forces_n is None:
+            sl = self._effort_slice
+            prev = dq if self._dq_prev is None else self._dq_prev
+            tau = self._arm.contact_torque_nm(q_rad=np.asarray(s.q_rad, dtype=float),
+                                              dq_rad_s=dq, dq_prev_rad_s=prev,
+                                              dt_s=self._measured_dt(s),
+                                              effort_nm=self._state[sl])
+            if np.all(np.isfinite(tau)):
+                self._state[sl] = tau
+        self._dq_prev = dq.copy()
 
     def _check_state(self, s: RobotState) -> str:
         """The message for an untrustworthy state ("" when it is fine)."""

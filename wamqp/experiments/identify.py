@@ -17,7 +17,7 @@ stiffness.
 would have to explain wrongly, ``‖τ − Jᵀ f‖_∞`` [N·m] with ``f`` the true forces and
 ``J`` the true contact Jacobian, per tick (median and 95th percentile), for the raw
 efforts and for the efforts less the arms' inertial torque
-(:func:`wamqp.model.effort.contact_torque_nm`, ``q̈`` from two measured ``q̇``).
+(:meth:`wamqp.model.effort.ArmDynamics.contact_torque_nm`, ``q̈`` from two measured ``q̇``).
 """
 
 from __future__ import annotations
@@ -104,13 +104,14 @@ def effort_residuals(seed: int, *, goal: str = "reach:0.02", duration_s: float =
     """``‖τ − Jᵀ f‖_∞`` per tick on a sensed run of seed ``seed``'s plant (module
     docstring), raw and less the inertial torque."""
     from wamqp.control.controller import Controller
-    from wamqp.model.effort import contact_torque_nm
+    from wamqp.model.effort import ArmDynamics
     from wamqp.model.grasp import sticking_maps_at
     from wamqp.model.robot import load_robot
     from wamqp.sim.rollout import rollout
 
     cfg = load_config(default_config_path())
     robot = load_robot(cfg)
+    arm = ArmDynamics(robot)
     plant = make_matrix_plant(cfg, draw_plant(seed), blind=False)
     dt = 1.0 / cfg.controller.rate_hz
     prev: list[np.ndarray] = []
@@ -127,9 +128,9 @@ def effort_residuals(seed: int, *, goal: str = "reach:0.02", duration_s: float =
                                     cfg.robot.joint_stiffness_nm_per_rad)
             if maps.J.shape[0] == 2 * int(touching.sum()):  # same contact set
                 jtf = maps.J.T @ f[touching].reshape(-1)
-                tau_c = contact_torque_nm(robot, q_rad=s.q_rad, dq_rad_s=s.dq_rad_s,
-                                          dq_prev_rad_s=prev[-1], dt_s=dt,
-                                          effort_nm=s.effort_nm)
+                tau_c = arm.contact_torque_nm(q_rad=s.q_rad, dq_rad_s=s.dq_rad_s,
+                                              dq_prev_rad_s=prev[-1], dt_s=dt,
+                                              effort_nm=s.effort_nm)
                 raw.append(float(np.max(np.abs(s.effort_nm - jtf))))
                 fixed.append(float(np.max(np.abs(tau_c - jtf))))
         prev[:] = [np.asarray(s.dq_rad_s, float)]

@@ -23,20 +23,26 @@ import pinocchio as pin
 from wamqp.model.robot import RobotModel
 
 
-def inertial_torque_nm(robot: RobotModel, q_rad: np.ndarray, dq_rad_s: np.ndarray,
-                       ddq_rad_s2: np.ndarray) -> np.ndarray:
-    """``M(q) q̈ + c(q, q̇)`` [N·m] by recursive Newton–Euler. Gravity is Pinocchio's
-    default, along −z: the joints of a planar scene move in x–y (checked at load), so
-    it exerts no torque on them."""
-    model = robot.model
-    return np.array(pin.rnea(model, model.createData(), np.asarray(q_rad, float),
-                             np.asarray(dq_rad_s, float), np.asarray(ddq_rad_s2, float)))
+class ArmDynamics:
+    """The arms' rigid-body dynamics (its own Pinocchio data: safe beside the robot's
+    kinematics)."""
 
+    def __init__(self, robot: RobotModel) -> None:
+        self.model = robot.model
+        self.data = robot.model.createData()
 
-def contact_torque_nm(robot: RobotModel, *, q_rad: np.ndarray, dq_rad_s: np.ndarray,
-                      dq_prev_rad_s: np.ndarray, dt_s: float,
-                      effort_nm: np.ndarray) -> np.ndarray:
-    """``τ − M(q) q̈ − c(q, q̇)`` with ``q̈`` the backward difference over ``dt_s`` [s]
-    (module docstring): the torque the contact forces balance, ``Jᵀ f``."""
-    ddq = (np.asarray(dq_rad_s, float) - np.asarray(dq_prev_rad_s, float)) / dt_s
-    return np.asarray(effort_nm, float) - inertial_torque_nm(robot, q_rad, dq_rad_s, ddq)
+    def inertial_torque_nm(self, q_rad: np.ndarray, dq_rad_s: np.ndarray,
+                           ddq_rad_s2: np.ndarray) -> np.ndarray:
+        """``M(q) q̈ + c(q, q̇)`` [N·m] by recursive Newton–Euler. Gravity is
+        Pinocchio's default, along −z: the joints of a planar scene move in x–y (checked
+        at load), so it exerts no torque on them."""
+        return np.array(pin.rnea(self.model, self.data, np.asarray(q_rad, float),
+                                 np.asarray(dq_rad_s, float), np.asarray(ddq_rad_s2, float)))
+
+    def contact_torque_nm(self, *, q_rad: np.ndarray, dq_rad_s: np.ndarray,
+                          dq_prev_rad_s: np.ndarray, dt_s: float,
+                          effort_nm: np.ndarray) -> np.ndarray:
+        """``τ − M(q) q̈ − c(q, q̇)`` with ``q̈`` the backward difference over ``dt_s``
+        [s] (module docstring): the torque the contact forces balance, ``Jᵀ f``."""
+        ddq = (np.asarray(dq_rad_s, float) - np.asarray(dq_prev_rad_s, float)) / dt_s
+        return np.asarray(effort_nm, float) - self.inertial_torque_nm(q_rad, dq_rad_s, ddq)
