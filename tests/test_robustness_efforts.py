@@ -66,3 +66,18 @@ def test_the_correction_needs_two_velocities_and_leaves_measured_forces_alone() 
     other.step(RobotState(stamp_s=2 * ctrl.dt_s, q_rad=q, dq_rad_s=2 * dq, effort_nm=effort,
                           contact_forces_n=forces))
     np.testing.assert_allclose(other._state[sl], effort, atol=1e-12)
+
+
+def test_the_correction_is_off_when_the_config_says_the_arms_are_massless() -> None:
+    from wamqp.experiments.runner import told_about
+
+    cfg = told_about(CFG, "quasistatic")
+    assert not cfg.controller.effort_inertia and CFG.controller.effort_inertia
+    assert told_about(CFG, "mujoco") is CFG
+    ctrl = Controller(cfg, robot=load_robot(CFG))
+    n = ctrl.n_joints
+    q = np.asarray(CFG.grasp.q_init_rad)
+    effort = np.linspace(-1.0, 1.0, n)
+    for i, dq in enumerate((np.zeros(n), np.full(n, 0.01))):
+        ctrl.step(RobotState(stamp_s=i * ctrl.dt_s, q_rad=q, dq_rad_s=dq, effort_nm=effort))
+        np.testing.assert_allclose(ctrl._state[ctrl._effort_slice], effort, atol=1e-12)

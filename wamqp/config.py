@@ -170,6 +170,11 @@ class ControllerConfig(_Strict):
     grasp_lost_time_s: NonNegative = 0.05
     #: Object goals must lie within this distance of the initial object pose [m].
     object_goal_radius_m: Positive = 0.10
+    #: Forces estimated from efforts (none measured) use the efforts less the arms'
+    #: inertial torque ``M(q) q̈ + c`` (``wamqp.model.effort``): right for arms with mass
+    #: (a robot, MuJoCo); false for a plant whose efforts are static torques by
+    #: construction (the quasi-static simulator).
+    effort_inertia: bool = True
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

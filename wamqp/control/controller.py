@@ -493,14 +493,16 @@ class Controller:
         """When the forces are to be estimated from the efforts (none measured), load
         the efforts less the arms' own inertial torque ``M(q) q̈ + c(q, q̇)``, ``q̈`` the
         backward difference of the measured ``q̇`` (zero on the first tick):
-        :class:`wamqp.model.effort.ArmDynamics`. The quasi-static estimate of the
-        ``forces`` stage would read that torque as contact force (docs/method.md,
-        Robustness). Called on a state :meth:`_load_state` accepted."""
+        :class:`wamqp.model.effort.ArmDynamics`; off with ``controller.effort_inertia``.
+        The quasi-static estimate of the ``forces`` stage would read that torque as
+        contact force (docs/method.md, Robustness). Called on a state that
+        :meth:`_load_state` accepted."""
         if s.dq_rad_s is None:
             self._dq_prev = None
             return
         dq = np.asarray(s.dq_rad_s, dtype=float)
-        if s.effort_nm is not None and s.contact_forces_n is None:
+        if (s.effort_nm is not None and s.contact_forces_n is None
+                and self.cfg.controller.effort_inertia):
             sl = self._effort_slice
             prev = dq if self._dq_prev is None else self._dq_prev
             tau = self._arm.contact_torque_nm(q_rad=np.asarray(s.q_rad, dtype=float),
