@@ -35,9 +35,10 @@ from wamqp.plotting import plot_run
 COMMAND = "make experiments"
 
 #: Observations that the tables alone do not say (kept with the generator so that the
-#: page is rewritten as a whole). Written from the run of 2026-12-14, findings 2 and 4
-#: re-read on the run of 2026-12-16 (commit 80af378); rerun and re-read them after a
-#: change of the controller or the plants.
+#: page is rewritten as a whole). Written from the run of 2026-12-14; findings 1, 2 and
+#: 4 re-read on the runs of 2026-12-16 (commits 80af378 and, after the tick became one
+#: graph, wt-robust's merge of it); rerun and re-read them after a change of the
+#: controller or the plants.
 NOTES = """\
 ## Reading the tables
 
@@ -57,16 +58,16 @@ NOTES = """\
    goal by crushing the object (≈ 80 N, over 3 × f_max, object moved < 4 mm); the
    perturbed field without the QP avoids the squeeze but lets the preload fall out of
    the window (a contact opens); the QP controller keeps every force inside the
-   window and ends `jam_avoided_no_progress`. On MuJoCo + skins it stalls only after
-   ≈ 7.8 s, ending 0.03 rad from the squeeze goal (0.30 rad on the quasi-static
-   plant): MuJoCo lets the links slide round the disc, and the controller keeps
-   making slow, jamming-free progress while the forces stay in the window.
+   window and ends `jam_avoided_no_progress` after 1.5–1.6 s, 0.05–0.06 rad short of
+   the squeeze goal, on the quasi-static plant and on MuJoCo + skins alike (on the run
+   of 2026-12-14, before the tick became one graph, MuJoCo + skins stalled only after
+   7.8 s).
 2. **Stock MuJoCo friction breaks the controller's contact model.** MuJoCo's
    friction has no tangential spring: a sticking contact is tangentially as stiff as
    the servo chain behind it, far stiffer than the model's
    `contacts.tangential_stiffness_n_per_m`. The QP squeeze on stock MuJoCo keeps the
-   forces at or near the window (13.3 N peak, the links 2 dip to 0.75 N, under f_min)
-   and ends `jam_avoided_no_progress` at 1.14 s; the ±1 and ±2 cm reaches succeed but
+   forces in the window (11.2 N peak, 1.02 N least) but is still creeping at the 8 s
+   limit; the ±1 and ±2 cm reaches succeed but
    a contact opens on the way, the ±3 cm reaches open one and run into the 8 s
    limit. (On the run of 2026-12-14 the squeeze and the ±3 cm reaches ended
    `grasp_lost` on the first tick: the QP's command saturated the friction of all four
@@ -85,16 +86,18 @@ NOTES = """\
    - contact stiffness ×0.5 is harmless; ×2 and ×5 on the quasi-static plant end the
      2 cm reach `jam_avoided_no_progress` ≈ 1–1.5 mm outside the 3 mm tolerance,
      forces inside the window; on MuJoCo + skins the reach succeeds but a contact
-     opens briefly, and the ×5 squeeze stalls only after 4.9 s, 0.08 rad short;
+     opens briefly; the ×0.5–×5 squeezes stall after 1.2–1.9 s, forces in the window;
    - actuator lag of 100 ms takes forces out of the window (the QP's one-tick force
      prediction assumes the command acts at once); 30 ms leaves the quasi-static
      reach hovering at the tolerance edge until the time limit;
    - joint noise of 1 mrad slows the reach (and touches f_min on the quasi-static
      plant); on the MuJoCo squeeze both noise levels let a contact open;
    - without measured forces and/or object pose the quasi-static runs are unchanged
-     (the effort-based force estimate and the pose integration suffice); on MuJoCo the
-     effort-based estimate (efforts include servo damping and inertia) lets a contact
-     open during the reach, and the squeeze runs up to 24.9 N without stalling.
+     (the effort-based force estimate and the pose integration suffice); on MuJoCo +
+     skins the estimate (from the efforts less the arms' inertial torque, see the
+     matrix below) lets a contact open during the reach (in the window 43–55 % of
+     the ticks; 100 % with `controller.effort_inertia = false`, measured by hand), and
+     the squeeze runs up to 26 N without stalling.
 5. **Obstacle scenes**: every direct run violates `d_safe` within 0.25 s (an arm link
    sweeps into the obstacle); the planned runs reach the goal with several mm of
    clearance and forces in the window (planning budget: the scene's
@@ -105,33 +108,48 @@ NOTES = """\
 #: What the robustness matrix's tables alone do not say (written from the run named in
 #: the section; rerun and re-read after a change of the controller or the plants).
 MATRIX_NOTES = """\
-Reading the baseline (the controller as of commit 80af378, 2026-12-16; the per-run
-table below lists every run):
+Reading the matrix. *Before*: the baseline at commit 80af378 (2026-12-16, the numpy
+tick, efforts used as they are); *now*: this run (the tick as one graph, merged from
+main, and the blind estimate from the efforts less the arms' inertial torque
+`M(q) q̈ + c`, `controller.effort_inertia`). The sensed and naive rows changed only
+with the tick (the effort change does not touch them):
 
-- **Sensed, forces.** The QP keeps the largest force within 1.1 f_max in 82 % of the
-  runs (naive field: 32 %), but the overshoot grows with the plant's stiffness: 1 of 36
-  runs on plants softer than configured, 6 of 44 at ×1–3, 15 of 40 above ×3 (the
+| runs | max f_n ≤ 1.1 f_max | no contact opens | squeeze ok | reaches succeed | terminal |
+|---|---|---|---|---|---|
+| QP sensed, before | 82 % | 15 % | 0 % | 87 % | 79 % |
+| QP blind, before | 83 % | 28 % | 0 % | 0 % | 100 % |
+| naive, before | 32 % | 15 % | 17 % | 44 % | 98 % |
+
+- **Sensed, forces.** The QP keeps the largest force within 1.1 f_max in 80 % of the
+  runs (naive field: 29 %), but the overshoot grows with the plant's stiffness: 1 of 36
+  runs on plants softer than configured, 6 of 44 at ×1–3, 17 of 40 above ×3 (the
   scatter row of the figure). The one-step prediction `f + dt F q̇` uses the
   configured `K`; the reaches' first 0.1–0.2 s, when the command ramps up, carry the
   peak (top row of the figure).
-- **Sensed, contacts.** A contact touching at t = 0 opens in 85 % of the runs,
-  whatever the stiffness (29 of 36 on the soft plants): the stock friction's rigid
+- **Sensed, contacts.** A contact touching at t = 0 opens in 77 % of the runs,
+  whatever the stiffness (25 of 36 on the soft plants): the stock friction's rigid
   sticking, not the stiffness, is what the model misses (as in finding 2 above).
-- **Sensed, friction.** 11 of the 13 `grasp_lost` runs are on plants with μ ≥ 0.6
+- **Sensed, friction.** 12 of the 14 `grasp_lost` runs are on plants with μ ≥ 0.6
   against the configured 0.5: the measured `|f_t|` of a contact that still sticks
   exceeds the model's `μ f_n`, the controller classifies it as sliding, and with all
   contacts "sliding" `G K Gᵀ` loses rank.
-- **Sensed, squeeze.** 24 of 30 squeezes are still making slow progress at the 5 s
-  limit with the forces in the window (median 96 % of the ticks); none stalls within
-  it, 5 end `grasp_lost`, 1 is forced.
-- **Blind.** Every blind run (120/120) is aborted by the force check on the
-  controller's *estimate*, after 0.02–4 s (median 0.11 s), while the true peak is 10–38
-  N (median 21 N); the estimate read 38–61 N. The effort-based estimate solves
-  `[Jᵀ; G] f = [τ; −w_ext]` with τ the servo's whole torque, of which the arms' own
-  inertial torque `M(q) q̈ + c` (the stiff contacts keep them vibrating; 0.5–0.65 N·m
-  on a base joint) is read as contact force: seed 1, +2 cm, without the abort, 72 N
-  estimated against 37 N true at 0.4 s; on the nominal plant the links-2 estimate is
-  off by 7–10 N for the whole reach, 1.6 N once MuJoCo's `M q̈ + c` is subtracted
+- **Sensed, squeeze.** 21 of 30 squeezes are still making slow progress at the 5 s
+  limit with the forces in the window (median 97 % of the ticks); one stalls
+  (`jam_avoided_no_progress`), 6 end `grasp_lost`, 2 are forced. (Two runs of this
+  commit differed in one squeeze, at the time limit in one and forced in the other:
+  the plants are seeded, but the closed loop is not bit-reproducible.)
+- **Blind, before**: every blind run was aborted by the force check on the
+  controller's *estimate* (38–61 N read, 10–38 N true, median run 0.11 s): the
+  quasi-static estimate `[Jᵀ; G] f = [τ; −w_ext]` read the arms' own inertial torque
+  `M(q) q̈ + c` (stiff contacts keep them vibrating; 0.5–0.65 N·m on a base joint) as
+  contact force.
+- **Blind, now**: with that torque taken off the efforts the check fires on real
+  forces — in no run is the true force above 37.5 N while the estimate is below — and
+  the runs last longer (median 0.51 s): 19 of 90 reaches succeed (before 0), but the
+  true forces now have time to overshoot (26 % of the runs ≤ 1.1 f_max, before 83 %
+  on runs cut at 0.1 s; peak 97.7 N on the ×17 plant, one tick before its abort).
+  Blind force regulation is the next target: the blind tick has no measured force for
+  the barrier to start from, and its pose is integrated from the model's equilibrium
   (docs/method.md, Robustness).
 """
 
