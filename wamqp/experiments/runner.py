@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from wamqp.experiments.cases import METHODS, Case, make_goal, make_plant, scene_
 from wamqp.model.robot import load_robot
 from wamqp.sim.rollout import rollout
 from wamqp.sim.runlog import RunLog
+
+C = TypeVar("C")
+R = TypeVar("R")
 
 #: Groups whose runs keep their time series (for the figures).
 KEEP_SERIES = ("squeeze", "reach")
@@ -72,12 +76,22 @@ def run_case(case: Case, config_path: str | None = None) -> Result:
     field_name, use_qp = METHODS[case.method]
     # the controller keeps the nominal model: it does not know of the variation, only
     # of its measurement flags (``[sim]`` is the bridge's table, not the model's)
-    ctrl = Controller(cfg, robot=robot, field=field_name)
+    ctrl = Controller(told_about(cfg, case.plant), robot=robot, field=field_name)
     ctrl.set_goal(goal)
     log = rollout(ctrl, plant, case.duration_s, use_qp=use_qp)
     return summarize(case, log, goal_q=goal.q_rad, goal_pose=goal.object_pose,
                      wall_s=time.perf_counter() - t0,
                      keep=case.group in KEEP_SERIES and case.variation == "nominal")
+
+
+def told_about(cfg: SceneConfig, plant: str) -> SceneConfig:
+    """The controller's config for a plant kind: the quasi-static plant's efforts are
+    static torques (massless arms), so the controller is told not to take the arms'
+    inertia off them (``controller.effort_inertia``); every other plant has mass."""
+    if plant != "quasistatic":
+        return cfg
+    ctl = cfg.controller.model_copy(update={"effort_inertia": False})
+    return cfg.model_copy(update={"controller": ctl})
 
 
 def summarize(case: Case, log: RunLog, goal_q: np.ndarray | None, goal_pose: np.ndarray | None,
@@ -110,24 +124,28 @@ def summarize(case: Case, log: RunLog, goal_q: np.ndarray | None, goal_pose: np.
     )
 
 
-def run_cases(cases: Iterable[Case], workers: int | None = None,
+def run_cases(cases: Iterable[C], workers: int | None = None,
               config_path: str | None = None,
-              progress: Callable[[Result], None] | None = None) -> list[Result]:
-    """Run ``cases`` on ``workers`` processes (default: the CPU count, at most 2 per
-    the project's budget), calling ``progress`` after each; results in case order."""
+              progress: Callable[[R], None] | None = None,
+              run: Callable[[C, str | None], R] = run_case) -> list[R]:  # type: ignore[assignment]
+    """Run ``cases`` with ``run(case, config_path)`` (default :func:`run_case`; a
+    module-level function, it crosses into the workers) on ``workers`` processes
+    (default: the CPU count, at most 2 per the project's budget), calling ``progress``
+    after each; results in case order. A case needs ``duration_s`` and ``plant`` (for
+    the scheduling)."""
     cases = list(cases)
     n = workers if workers is not None else min(2, os.cpu_count() or 1)
-    out: dict[int, Result] = {}
+    out: dict[int, R] = {}
     if n <= 1:
         for i, c in enumerate(cases):
-            out[i] = run_case(c, config_path)
+            out[i] = run(c, config_path)
             if progress:
                 progress(out[i])
     else:
         # longest first, so that the pool does not end waiting on one long run
         order = sorted(range(len(cases)), key=lambda i: -_cost(cases[i]))
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(run_case, cases[i], config_path): i for i in order}
+            futures = {pool.submit(run, cases[i], config_path): i for i in order}
             for fut in as_completed(futures):
                 i = futures[fut]
                 out[i] = fut.result()
@@ -136,7 +154,7 @@ def run_cases(cases: Iterable[Case], workers: int | None = None,
     return [out[i] for i in range(len(cases))]
 
 
-def _cost(case: Case) -> float:
+def _cost(case: Any) -> float:
     """Rough relative wall cost of a case (for scheduling only)."""
     return case.duration_s * (1.5 if case.plant.startswith("mujoco") else 1.0)
 
