@@ -13,9 +13,14 @@ port, the bridge in real time at ``--rate`` (default 1 kHz) for ``--seconds``
   period), the daemon's tick time statistics, and the states it skipped because a
   newer one had arrived (latest value wins).
 
-``--controller fast`` runs the compiled tick (:mod:`wamqp.control.fast_tick`),
-``--controller hold`` a controller that always holds, to measure the service alone.
-Exit status 0 when p99 ≤ ``--target-p99-ms`` and nothing was lost.
+``--controller`` takes one or more of: ``qp`` (the daemon's configured controller),
+``numpy``, ``fast``, ``hold`` (a controller that always holds: the service alone) and
+``echo`` (:mod:`wamqp.benchmarks.echo`: a raw zenoh-python echo in place of the daemon,
+no validation, no controller — the floor). The echo always runs too, back to back with
+the others in the same invocation (``--rounds`` alternates them), and the report puts
+every controller beside it with the ratios median/median and p99/p99, against the
+targets: ``hold`` median ≤ 1.5× the echo's; any other controller ≤ 1 % of states lost
+and p99 ≤ 2× the echo's. Exit status 0 when every target is met.
 """
 
 from __future__ import annotations
@@ -49,6 +54,12 @@ CONTROLLERS = {
     "fast": "wamqp.control.fast_tick:FastController",
     "hold": "wamqp.benchmarks.latency:HoldController",
 }
+#: The floor: :mod:`wamqp.benchmarks.echo` in place of the daemon.
+ECHO = "echo"
+#: Target ratios against the echo of the same invocation (issue 9).
+HOLD_MEDIAN_RATIO_MAX = 1.5
+P99_RATIO_MAX = 2.0
+LOST_FRACTION_MAX = 0.01
 
 
 class HoldController:
@@ -109,11 +120,22 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _spawn(args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
+def _spawn(args: list[str], log_path: Path,
+           module: str = "wamqp.cli") -> subprocess.Popen[bytes]:
     with log_path.open("wb") as f:
-        return subprocess.Popen([sys.executable, "-m", "wamqp.cli", *args], stdout=f,
+        return subprocess.Popen([sys.executable, "-m", module, *args], stdout=f,
                                 stderr=subprocess.STDOUT,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def _wait_token(session: Any, key: str, timeout_s: float) -> None:
+    """Wait for the liveliness token ``key`` (the echo has no status to ask)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(r.ok is not None for r in session.liveliness().get(key, timeout=1.0)):
+            return
+        time.sleep(0.1)
+    raise NoAnswerError(f"no liveliness token {key} within {timeout_s:g} s")
 
 
 def _stop(p: subprocess.Popen[bytes] | None) -> None:
@@ -128,29 +150,40 @@ def _stop(p: subprocess.Popen[bytes] | None) -> None:
 
 
 def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: str,
-        workdir: Path, plant: str = "quasistatic") -> dict[str, Any]:
-    """Run one benchmark; return the figures (latencies in ms)."""
+        workdir: Path, plant: str = "quasistatic", tag: str = "") -> dict[str, Any]:
+    """Run one benchmark of ``controller`` (a :data:`CONTROLLERS` key or :data:`ECHO`);
+    return the figures (latencies in ms). ``tag`` names its log files in ``workdir``."""
     cfg = load_config(cfg_path)
     load_start = os.getloadavg()[0]
     keys = wire.Keys(cfg.robot.name)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    stats_path = workdir / "bridge-stats.json"
-    factory = CONTROLLERS[controller]
+    tag = tag or controller
+    stats_path = workdir / f"bridge-stats-{tag}.json"
+    echo = controller == ECHO
     daemon = bridge = None
     session = None
     try:
-        daemon = _spawn(["daemon", "--config", cfg_path, "--listen", endpoint,
-                         "--controller-factory", factory], workdir / "daemon.log")
+        if echo:
+            daemon = _spawn(["--listen", endpoint, "--robot", cfg.robot.name, "--joints",
+                             str(len(cfg.grasp.q_init_rad))], workdir / f"{tag}.log",
+                            module="wamqp.benchmarks.echo")
+        else:
+            daemon = _spawn(["daemon", "--config", cfg_path, "--listen", endpoint,
+                             "--controller-factory", CONTROLLERS[controller]],
+                            workdir / f"{tag}.log")
         session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
                                                     connect_timeout_s=60.0))
         bridge = _spawn(["sim", "--config", cfg_path, "--connect", endpoint, "--rate",
                          str(rate_hz), "--duration", str(seconds), "--stats-json",
                          str(stats_path)]
                         + (["--plant-factory", "wamqp.benchmarks.latency:KinematicPlant"]
-                           if plant == "kinematic" else []), workdir / "bridge.log")
-        wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
+                           if plant == "kinematic" else []), workdir / f"bridge-{tag}.log")
+        if echo:
+            _wait_token(session, keys.alive_bridge, 60.0)
+        else:
+            wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
         goal_id = None
-        if goal != "none":
+        if goal != "none" and not echo:
             from wamqp import scenarios
 
             g = (scenarios.reachable_object_goal(cfg) if goal == "reachable"
@@ -164,9 +197,10 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
         t_end = time.monotonic() + seconds + 60
         last_status = None
         while bridge.poll() is None and time.monotonic() < t_end:
-            with contextlib.suppress(Exception):
-                last_status = wire.decode(wire.StatusMsg,
-                                          request(session, keys.status, None, 2.0))
+            if not echo:
+                with contextlib.suppress(Exception):
+                    last_status = wire.decode(wire.StatusMsg,
+                                              request(session, keys.status, None, 2.0))
             time.sleep(0.5)
         _stop(bridge)
         goal_status = None
@@ -182,7 +216,8 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
     ms = 1e3
     tick = last_status.tick if last_status else wire.TickStats()
     return {
-        "rate_hz": rate_hz, "seconds": seconds, "controller": controller, "goal": goal,
+        "rate_hz": rate_hz, "seconds": seconds, "controller": controller,
+        "goal": "none" if echo else goal,
         "plant": plant,
         "goal_state": (goal_status.state.value + (f" ({goal_status.error_code.value})"
                        if goal_status.error_code.value else "")) if goal_status else None,
@@ -204,37 +239,112 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
 
 
 def _report(r: dict[str, Any]) -> str:
+    if r["controller"] == ECHO:
+        daemon = "  daemon: none (the echo answers from its Zenoh callback)"
+    else:
+        daemon = (
+            f"  daemon: {r['daemon_ticks']} ticks, mean {r['daemon_tick_mean_ms']:.3f} ms, "
+            f"p99 {r['daemon_tick_p99_ms']:.3f} ms, max {r['daemon_tick_max_ms']:.3f} ms, "
+            f"overruns {r['daemon_tick_overruns']}, states skipped (latest wins) "
+            f"{r['daemon_states_skipped']}, gaps {r['daemon_state_gaps']}")
     return "\n".join([
-        f"wamqp latency benchmark: {r['rate_hz']:g} Hz real time for {r['seconds']:g} s, "
-        f"plant={r['plant']}, controller={r['controller']}, goal={r['goal']}"
+        f"{r['controller']}: {r['rate_hz']:g} Hz real time for {r['seconds']:g} s, "
+        f"plant={r['plant']}, goal={r['goal']}"
         + (f" → {r['goal_state']}" if r["goal_state"] else ""),
         f"  state→command latency: median {r['latency_median_ms']:.3f} ms, "
         f"p99 {r['latency_p99_ms']:.3f} ms, max {r['latency_max_ms']:.3f} ms",
-        f"  states {r['states']}, answered {r['answered']}, lost {r['lost_commands']}, "
-        f"late (> 1/rate) {r['late_commands']}, bridge loop overruns {r['bridge_loop_overruns']}",
-        f"  daemon: {r['daemon_ticks']} ticks, mean {r['daemon_tick_mean_ms']:.3f} ms, "
-        f"p99 {r['daemon_tick_p99_ms']:.3f} ms, max {r['daemon_tick_max_ms']:.3f} ms, "
-        f"overruns {r['daemon_tick_overruns']}, states skipped (latest wins) "
-        f"{r['daemon_states_skipped']}, gaps {r['daemon_state_gaps']}",
+        f"  states {r['states']}, answered {r['answered']}, lost {r['lost_commands']} "
+        f"({100 * r['lost_fraction']:.2f} %), late (> 1/rate) {r['late_commands']}, "
+        f"bridge loop overruns {r['bridge_loop_overruns']}",
+        daemon,
         f"  machine: {r['cpu_count']} CPUs, load average {r['loadavg_1min_start']:.2f} → "
         f"{r['loadavg_1min_end']:.2f} (1 min; includes this benchmark's two processes)",
     ])
 
 
+def merge_rounds(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One controller's rounds as one figure set: counts add up, the latency figures
+    are the worst round's (a median/p99 of medians would hide a bad round)."""
+    if len(runs) == 1:
+        return runs[0]
+    out = dict(runs[0])
+    for key in ("seconds", "states", "answered", "lost_commands", "late_commands",
+                "bridge_loop_overruns", "daemon_ticks", "daemon_tick_overruns"):
+        out[key] = sum(r[key] or 0 for r in runs)
+    for key in ("latency_median_ms", "latency_p99_ms", "latency_max_ms",
+                "daemon_tick_p99_ms", "daemon_tick_max_ms"):
+        out[key] = max(r[key] for r in runs)
+    out["loadavg_1min_end"] = runs[-1]["loadavg_1min_end"]
+    out["lost_fraction"] = out["lost_commands"] / max(out["states"], 1)
+    out["rounds"] = len(runs)
+    return out
+
+
+def judge(floor: dict[str, Any], r: dict[str, Any]) -> dict[str, Any]:
+    """Ratios of ``r`` to the echo ``floor`` and the issue's targets for it."""
+    median_ratio = r["latency_median_ms"] / floor["latency_median_ms"]
+    p99_ratio = r["latency_p99_ms"] / floor["latency_p99_ms"]
+    if r["controller"] == ECHO:
+        return {"median_ratio": 1.0, "p99_ratio": 1.0, "target": "floor", "pass": True}
+    if r["controller"] == "hold":
+        target = f"median ≤ {HOLD_MEDIAN_RATIO_MAX:g}× echo"
+        ok = median_ratio <= HOLD_MEDIAN_RATIO_MAX
+    else:
+        target = f"lost ≤ {100 * LOST_FRACTION_MAX:g} %, p99 ≤ {P99_RATIO_MAX:g}× echo"
+        ok = r["lost_fraction"] <= LOST_FRACTION_MAX and p99_ratio <= P99_RATIO_MAX
+    return {"median_ratio": median_ratio, "p99_ratio": p99_ratio, "target": target,
+            "pass": bool(ok)}
+
+
+def _table(results: list[dict[str, Any]]) -> str:
+    rows = ["| controller | median ms | ×echo | p99 ms | ×echo | max ms | lost % "
+            "| daemon tick p99 ms | target | met |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    for r in results:
+        j = r["vs_echo"]
+        tick = "–" if r["controller"] == ECHO else f"{r['daemon_tick_p99_ms']:.3f}"
+        rows.append(
+            f"| {r['controller']} | {r['latency_median_ms']:.3f} | {j['median_ratio']:.2f} "
+            f"| {r['latency_p99_ms']:.3f} | {j['p99_ratio']:.2f} | {r['latency_max_ms']:.3f} "
+            f"| {100 * r['lost_fraction']:.2f} | {tick} | {j['target']} "
+            f"| {'yes' if j['pass'] else 'NO'} |")
+    return "\n".join(rows)
+
+
+def run_all(cfg_path: str, *, seconds: float, rate_hz: float, controllers: Sequence[str],
+            goal: str, plant: str, workdir: Path, rounds: int = 1) -> list[dict[str, Any]]:
+    """The echo and ``controllers``, ``rounds`` times in turn (``seconds`` [s] each time);
+    one merged result per controller, the echo first, each judged against the echo."""
+    order = [ECHO, *[c for c in dict.fromkeys(controllers) if c != ECHO]]
+    runs: dict[str, list[dict[str, Any]]] = {c: [] for c in order}
+    for i in range(rounds):
+        for c in order:
+            r = run(cfg_path, seconds, rate_hz, c, goal, workdir, plant, tag=f"{c}-{i}")
+            r["lost_fraction"] = r["lost_commands"] / max(r["states"], 1)
+            runs[c].append(r)
+    results = [merge_rounds(runs[c]) for c in order]
+    for r in results:
+        r["vs_echo"] = judge(results[0], r)
+    return results
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="wamqp bench latency", description=__doc__.splitlines()[0])
     p.add_argument("--config", default=str(default_config_path()))
-    p.add_argument("--seconds", type=float, default=30.0, help="run length [s] (default 30)")
+    p.add_argument("--seconds", type=float, default=30.0,
+                   help="run length of each controller per round [s] (default 30)")
     p.add_argument("--rate", type=float, default=1000.0, help="bridge rate [Hz] (default 1000)")
-    p.add_argument("--controller", choices=list(CONTROLLERS), default="qp",
-                   help="qp: the daemon's configured controller (controller.backend); "
-                        "numpy / fast: the numpy or compiled tick; hold: a no-op one "
-                        "(service cost alone)")
+    p.add_argument("--controller", nargs="+", choices=[ECHO, *CONTROLLERS], default=["qp"],
+                   help="one or more of: qp: the daemon's configured controller "
+                        "(controller.backend); numpy / fast: the numpy or compiled tick; "
+                        "hold: a no-op one (service cost alone); echo: a raw Zenoh echo "
+                        "instead of the daemon (the floor; always run)")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="run the echo and the controllers this many times in turn")
     p.add_argument("--goal", choices=["none", "reachable", "squeeze"], default="reachable",
                    help="goal sent at the start (default: reachable)")
     p.add_argument("--plant", choices=["quasistatic", "kinematic"], default="quasistatic",
                    help="bridge plant: the quasi-static sim, or q += dq·dt (transport only)")
-    p.add_argument("--target-p99-ms", type=float, default=1.0)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--keep-logs", type=Path, default=None, metavar="DIR",
                    help="keep the daemon/bridge logs here")
@@ -243,15 +353,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         work = args.keep_logs or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         try:
-            r = run(args.config, args.seconds, args.rate, args.controller, args.goal, work,
-                    args.plant)
+            results = run_all(args.config, seconds=args.seconds, rate_hz=args.rate,
+                              controllers=args.controller, goal=args.goal, plant=args.plant,
+                              workdir=work, rounds=max(1, args.rounds))
         except NoAnswerError as err:
             print(f"wamqp bench latency: {err} (logs: {work})", file=sys.stderr)
             return 1
-    r["target_p99_ms"] = args.target_p99_ms
-    r["pass"] = bool(r["latency_p99_ms"] <= args.target_p99_ms and r["lost_commands"] == 0)
-    print(json.dumps(r, indent=2) if args.json else _report(r))
-    return 0 if r["pass"] else 1
+    ok = all(r["vs_echo"]["pass"] for r in results)
+    if args.json:
+        print(json.dumps({"results": results, "pass": ok}, indent=2))
+    else:
+        print(f"wamqp latency benchmark (rounds {max(1, args.rounds)}; the echo is the floor)")
+        print("\n".join(_report(r) for r in results))
+        print(_table(results))
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
