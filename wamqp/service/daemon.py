@@ -11,16 +11,22 @@ the raised :class:`~wamqp.exceptions.WamqpError`'s ``code``.
 
 Threads:
 
-* Zenoh callback threads: the state subscriber only stores the latest raw sample
-  and wakes the tick thread (*latest value wins*: a slow tick never queues stale
-  states); the goal/cancel/status queryables validate and reply; the liveliness
-  subscriber notes the bridge's token.
-* ``tick`` thread: waits for a fresh state (never busy-waits, so it does not starve
-  the callback threads), applies the rate cap, decodes it, steps the controller,
-  validates and publishes the command, advances the goal life cycle — all in this one
-  thread, no hand-off; when no fresh state arrives for ``state_timeout_s`` or the
-  bridge's liveliness token goes away, it holds and aborts the goal with
-  ``bridge_lost``; it recovers when states return.
+* Zenoh callback threads: the state subscriber runs the tick itself, in the callback,
+  when nothing else is ticking and the last :data:`INLINE_AFTER_TICKS` ticks were
+  short (≤ :data:`INLINE_TICK_BUDGET_S`): decode, step the controller, validate and
+  publish the command, advance the goal life cycle, with no thread hand-off on the
+  way. Otherwise it only stores the latest raw sample and wakes the tick thread
+  (*latest value wins*: while ticks are slow the states that arrive meanwhile
+  supersede each other instead of queueing; after one slow inline tick, the burst that
+  queued behind it is let in before the tick thread takes the newest). The
+  goal/cancel/status queryables validate and reply; the liveliness subscriber notes
+  the bridge's token.
+* ``tick`` thread: ticks the states handed to it (waits for one, never busy-waits,
+  applies the rate cap), and every 5 ms checks the bridge: when no fresh state arrives
+  for ``state_timeout_s`` or the bridge's liveliness token goes away, it holds and
+  aborts the goal with ``bridge_lost``; ticking recovers when states return. One lock
+  (``_tick_lock``) makes the two ways of ticking exclusive, so the intake's seq window
+  sees one state at a time.
 * ``status`` thread: publishes ``…/status`` at ``status_rate_hz`` (≥ 10 Hz).
 * ``planning`` threads (only for goals with obstacles, when a planner is plugged in,
   and one per ``…/plan`` query).
@@ -60,6 +66,19 @@ from wamqp.service.stats import TickStatistics
 from wamqp.service.status import status_msg
 
 log = logging.getLogger(__name__)
+
+#: A tick (decode, step, publish) longer than this [s] hands the next states to the tick
+#: thread instead of ticking in the Zenoh callback: the callback blocks the link's
+#: receive path, so a slow tick there would queue states in the transport, in order,
+#: rather than let the newest supersede them (half the 1 ms period of a 1 kHz bridge).
+INLINE_TICK_BUDGET_S = 0.5e-3
+#: Ticks in a row within the budget before the callback ticks inline (a slow
+#: controller is never ticked there; one slow tick sends the next ones back here).
+INLINE_AFTER_TICKS = 50
+#: After a tick overran the budget in the callback, the states that queued behind it
+#: arrive in a burst: the tick thread waits until none came for this long [s], so that
+#: it takes the newest of them.
+BURST_QUIET_S = 2e-4
 
 __all__ = ["ControllerLike", "Daemon", "DaemonOptions", "Planner"]
 
@@ -164,6 +183,12 @@ class Daemon:
         self._cmd_seq = itertools.count()
         self._status_seq = itertools.count()
 
+        self._tick_lock = threading.Lock()
+        self._min_period_s = 1.0 / self.opts.max_rate_hz if self.opts.max_rate_hz > 0 else 0.0
+        self._last_tick_mono = -float("inf")
+        self._fast_streak = 0  # ticks in a row within INLINE_TICK_BUDGET_S
+        self._inline_overran = False  # the last inline tick overran: a burst follows
+
         self._stop = threading.Event()
         self._stopped = False
         self._threads: list[threading.Thread] = []
@@ -251,8 +276,21 @@ class Daemon:
     # ------------------------------------------------------------------ callbacks
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        """Latest value wins: keep only the newest raw state, wake the tick thread."""
-        self.latest.put(sample.payload.to_bytes())
+        """Tick now, in this thread, if nothing else ticks and the last tick was short
+        and the rate cap allows; else keep the newest raw state for the tick thread."""
+        raw = sample.payload.to_bytes()
+        if (self._fast_streak >= INLINE_AFTER_TICKS and not self._stop.is_set()
+                and self._tick_lock.acquire(blocking=False)):
+            try:
+                if time.monotonic() - self._last_tick_mono >= self._min_period_s:
+                    # a state still waiting for the tick thread is older: superseded
+                    pending = self.latest.take()
+                    self._run_tick(raw, self.clock(), 0 if pending is None else pending[2] + 1)
+                    self._inline_overran = self._fast_streak == 0
+                    return
+            finally:
+                self._tick_lock.release()
+        self.latest.put(raw)
 
     def _on_bridge_token(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
@@ -386,33 +424,54 @@ class Daemon:
     # ------------------------------------------------------------------ tick loop
 
     def _tick_loop(self) -> None:
-        min_period = 1.0 / self.opts.max_rate_hz if self.opts.max_rate_hz > 0 else 0.0
-        last_tick = 0.0
         while not self._stop.is_set():
             fresh = self.latest.wait(0.005)
             if self._stop.is_set():
                 break
-            try:
-                self._check_bridge()
+            with self._tick_lock:
+                try:
+                    self._check_bridge()
+                except Exception:
+                    log.exception("bridge check failed; holding")
+                    with self._lock:
+                        self._publish_hold("tick_error")
                 if not fresh:
                     continue
-                wait = last_tick + min_period - time.monotonic()
+                wait = self._last_tick_mono + self._min_period_s - time.monotonic()
                 if wait > 0:  # rate cap: newer states supersede this one meanwhile
                     self._stop.wait(wait)
+                if self._inline_overran:  # let the burst queued behind it supersede
+                    self._inline_overran = False
+                    while True:
+                        since = self.latest.pending_since()
+                        self._stop.wait(BURST_QUIET_S)
+                        if self.latest.pending_since() == since:
+                            break
                 taken = self.latest.take()
-                if taken is None:
-                    continue
-                last_tick = time.monotonic()
-                self._process(*taken)
-            except Exception:
-                # A bug must not kill the loop (nor leave the arm moving): hold and go on.
-                log.exception("tick failed; holding")
-                with self._lock:
-                    self._publish_hold("tick_error")
+                if taken is not None:
+                    self._run_tick(*taken)
 
-    def _check_bridge(self) -> None:
-        """Stale or token gone → hold, abort the goal ``bridge_lost``."""
-        reason = self.intake.stale_reason(self.latest.pending_since())
+    def _run_tick(self, raw: bytes, t_recv: float, superseded: int) -> None:
+        """One tick of ``raw``; must hold ``_tick_lock``. Never raises."""
+        self._last_tick_mono = time.monotonic()
+        t0 = time.perf_counter()
+        try:
+            # e.g. the token went away just before this state: hold, never act on it
+            self._check_bridge(pending_since=t_recv)
+            self._process(raw, t_recv, superseded)
+        except Exception:
+            # A bug must not kill the loop (nor leave the arm moving): hold and go on.
+            log.exception("tick failed; holding")
+            with self._lock:
+                self._publish_hold("tick_error")
+        fast = time.perf_counter() - t0 <= INLINE_TICK_BUDGET_S
+        self._fast_streak = self._fast_streak + 1 if fast else 0
+
+    def _check_bridge(self, pending_since: float | None = None) -> None:
+        """Stale or token gone → hold, abort the goal ``bridge_lost``; ``pending_since``
+        is when the state about to be ticked arrived (default: the one waiting)."""
+        reason = self.intake.stale_reason(
+            self.latest.pending_since() if pending_since is None else pending_since)
         if reason is None:
             return
         with self._locked():
@@ -480,16 +539,16 @@ class Daemon:
             dq, mode = np.zeros(self.n_joints), Mode.HOLD
         if mode is Mode.HOLD:
             dq = np.zeros(self.n_joints)
-        msg = wire.CmdMsg(seq=next(self._cmd_seq), stamp_s=time.time(), state_seq=state_seq,
-                          dq=dq.tolist(), mode=mode.value)
-        self._pub_cmd.put(wire.encode(msg))
+        self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
+                                          state_seq=state_seq, dq=dq.tolist(),
+                                          mode=mode.value))
 
     def _publish_hold(self, why: str, state_seq: int | None = None) -> None:
         seq = state_seq if state_seq is not None else max(self.intake.last_seq or 0, 0)
-        msg = wire.CmdMsg(seq=next(self._cmd_seq), stamp_s=time.time(), state_seq=seq,
-                          dq=[0.0] * self.n_joints, mode="hold")
         try:
-            self._pub_cmd.put(wire.encode(msg))
+            self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
+                                              state_seq=seq, dq=[0.0] * self.n_joints,
+                                              mode="hold"))
         except Exception as err:
             log.warning("could not publish hold (%s): %s", why, err)
 
