@@ -133,37 +133,58 @@ class StaticSolver:
         Raises :class:`EquilibriumError` when the residual is still ``≥ tol`` after the
         iteration budget, unless ``check=False`` (then see ``Equilibrium.converged``).
         """
-        law = self.law
-        n = self.robot.n_joints
         q = np.array(prev.q_rad if q0 is None else q0, dtype=float)
         pose = np.array(prev.object_pose if pose0 is None else pose0, dtype=float)
         if prev is not None and q0 is None:
             q = q + (q_ref - prev.q_ref_rad)  # warm start: servo motion carries the links
-        kth = law.joint_stiffness_nm_per_rad
-        res = np.inf
-        it = 0
+        last: list[tuple] = []
+
+        def residual(z: np.ndarray) -> np.ndarray:
+            last[:] = [self.residual(q_ref, z[3:], z[:3], prev)]
+            return np.concatenate([last[0][-2], last[0][-1]])
+
         budget = self.max_iterations if prev is not None else self.cold_start_iterations
-        for it in range(1, budget + 1):  # noqa: B007
-            kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = self.residual(
-                q_ref, q, pose, prev)
-            res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
+        z, it, converged = self._newton(np.concatenate([pose, q]), residual,
+                                        lambda: self.newton_matrix(*last[0][2:8]), budget)
+        if not converged:
+            residual(z)
+        return self._result(q_ref, z, last[0], it, check)
+
+    def newton_matrix(self, forces: np.ndarray, stretch: np.ndarray, slipping: np.ndarray,
+                      idx: np.ndarray, G: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """The Newton matrix ``∂(R_o, R_q)/∂(x_o, q)`` without the geometric stiffness
+        (contact stiffness only; a slipping contact's ``f_t`` follows ``±μ f_n``), from
+        the pieces :meth:`residual` returns."""
+        law = self.law
+        n = self.robot.n_joints
+        kth = law.joint_stiffness_nm_per_rad
+        Kc = contact_stiffness(law.normal_stiffness_n_per_m, law.tangential_stiffness_n_per_m,
+                               law.friction_mu * np.sign(forces[idx, 1]), slipping[idx])
+        GK = G @ Kc
+        JK = J.T @ Kc
+        A = np.zeros((3 + n, 3 + n))
+        A[:3, :3] = -GK @ G.T
+        A[:3, 3:] = GK @ J
+        A[3:, :3] = JK @ G.T
+        A[3:, 3:] = -kth * np.eye(n) - JK @ J
+        return A
+
+    def _newton(self, z: np.ndarray, residual, matrix, budget: int
+                ) -> tuple[np.ndarray, int, bool]:
+        """Damped Newton on ``z = (x_o, q)``: ``residual(z)`` → ``R``; ``matrix()`` → the
+        Newton matrix at the last ``z`` given to ``residual``. Returns the last iterate,
+        the iterations and whether ``‖R‖∞ < tol`` there."""
+        law = self.law
+        damping = 1e-6 * max(law.normal_stiffness_n_per_m, 1.0) * np.eye(3)
+        for it in range(1, budget + 1):
+            r = residual(z)
+            res = float(np.abs(r).max())
             if res < self.tol:
-                break
-            # Consistent tangent: a slipping contact's f_t follows ±μ f_n.
-            slip = slipping[idx]
-            Kc = contact_stiffness(law.normal_stiffness_n_per_m,
-                                   law.tangential_stiffness_n_per_m,
-                                   law.friction_mu * np.sign(forces[idx, 1]), slip)
-            GK = G @ Kc
-            JK = J.T @ Kc
-            A = np.zeros((3 + n, 3 + n))
-            A[:3, :3] = -GK @ G.T
-            A[:3, 3:] = GK @ J
-            A[3:, :3] = JK @ G.T
-            A[3:, 3:] = -kth * np.eye(n) - JK @ J
+                return z, it, True
+            A = matrix()
             # Levenberg damping keeps a free object (no contact) from an undetermined step.
-            A[:3, :3] -= 1e-6 * max(law.normal_stiffness_n_per_m, 1.0) * np.eye(3)
-            step = np.linalg.solve(A, -np.concatenate([r_o, r_q]))
+            A[:3, :3] -= damping
+            step = np.linalg.solve(A, -r)
             # Limit each Newton step to a fraction of the disc radius / a small angle.
             step /= max(1.0, np.abs(step[:2]).max() / (0.05 * law.disc_radius_m),
                         np.abs(step[2:]).max() / 0.05)
@@ -171,21 +192,22 @@ class StaticSolver:
             # and a full step can cycle between the two sides of the friction cone.
             alpha = 1.0
             for _ in range(8):
-                out = self.residual(q_ref, q + alpha * step[3:], pose + alpha * step[:3], prev)
-                if max(np.abs(out[-2]).max(), np.abs(out[-1]).max()) < res:
+                if float(np.abs(residual(z + alpha * step)).max()) < res:
                     break
                 alpha *= 0.5
-            pose = pose + alpha * step[:3]
-            q = q + alpha * step[3:]
-        else:
-            kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = self.residual(
-                q_ref, q, pose, prev)
-            res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
+            z = z + alpha * step
+        return z, budget, False
+
+    def _result(self, q_ref: np.ndarray, z: np.ndarray, out: tuple, it: int,
+                check: bool) -> Equilibrium:
+        """The :class:`Equilibrium` at ``z`` from :meth:`residual`'s ``out`` there."""
+        kin, geo, forces, stretch, slipping, *_, r_o, r_q = out
+        res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
         eq = Equilibrium(
-            q_ref_rad=np.array(q_ref, dtype=float), q_rad=q, object_pose=pose,
-            stretch_m=stretch, forces_n=forces, slipping=slipping & (forces[:, 0] > 0),
-            geometry=geo, kinematics=kin, residual=res, iterations=it,
-            converged=bool(res < self.tol),
+            q_ref_rad=np.array(q_ref, dtype=float), q_rad=z[3:].copy(),
+            object_pose=z[:3].copy(), stretch_m=stretch, forces_n=forces,
+            slipping=slipping & (forces[:, 0] > 0), geometry=geo, kinematics=kin,
+            residual=res, iterations=it, converged=bool(res < self.tol),
         )
         if check and not eq.converged:
             touching = int(np.count_nonzero(forces[:, 0] > 0.0))
@@ -217,3 +239,240 @@ def initial_equilibrium(solver: StaticSolver, q_rad: np.ndarray,
     """
     q = np.asarray(q_rad, dtype=float)
     return solver.solve(q, None, q0=q, pose0=np.asarray(pose_guess, dtype=float))
+
+
+# ---------------------------------------------------------------------------
+# compiled Newton (the plant's fast path)
+
+
+def build_residual_function(robot: RobotModel, law: ContactLaw):
+    """``wamqp_eq_residual``: :meth:`StaticSolver.residual` and
+    :meth:`StaticSolver.newton_matrix` as one CasADi function of ``(z, q_ref, prev)``
+    (C-compilable), with the same formulas as
+    :func:`~wamqp.model.contacts.capsule_disc_geometry` and :meth:`StaticSolver._forces`.
+
+    ``z = (x_o, q)``; ``prev`` packs what the incremental tangential spring reads from
+    the previous equilibrium: ``q`` (n), pose (3), the stretch of the contacts that
+    carried load (k, zero elsewhere), tangents and levers (k×2 each, row-major) and the
+    point Jacobians at the link witness points (k×2×n, row-major). Outputs ``r = (R_o,
+    R_q)`` (3+n), the Newton matrix ((3+n)², row-major, no damping) and the smallest
+    centre-to-segment distance [m] (below 1e-12 m the closed form has no normal). The
+    Newton matrix is the numpy one, not the exact Jacobian, on purpose: friction makes
+    the static solution non-unique, and the same iteration lands on the same one.
+    """
+    import casadi as ca
+
+    from wamqp.control.fast_tick import capsule_segments, point_jacobian, symbolic_chain
+
+    n, k = robot.n_joints, robot.n_capsules
+    kn, kt, mu = (law.normal_stiffness_n_per_m, law.tangential_stiffness_n_per_m,
+                  law.friction_mu)
+    z = ca.SX.sym("z", 3 + n)
+    q_ref = ca.SX.sym("q_ref", n)
+    prev = ca.SX.sym("prev", n + 3 + k + 4 * k + 2 * k * n)
+    pose, q = z[:3], z[3:]
+    p_q, p_pose = prev[:n], prev[n:n + 3]
+    off = n + 3
+    p_stretch = prev[off:off + k]
+    p_tan = ca.reshape(prev[off + k:off + 3 * k], 2, k)  # column i: tangent i
+    p_lev = ca.reshape(prev[off + 3 * k:off + 5 * k], 2, k)
+    p_jac = prev[off + 5 * k:]
+    chain = symbolic_chain(robot, q)
+    centre = pose[:2]
+    kth = np.broadcast_to(np.asarray(law.joint_stiffness_nm_per_rad, dtype=float), (n,))
+    r_o = ca.SX(np.asarray(law.wrench_ext, dtype=float).reshape(3))
+    r_q = ca.SX(kth) * (q_ref - q)
+    A = ca.SX.zeros(3 + n, 3 + n)
+    A[3:, 3:] = -ca.diag(ca.SX(kth))
+    dq, dpose = q - p_q, pose - p_pose
+    min_dist = ca.SX(np.inf)
+    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
+        a, b = a3[:2], b3[:2]
+        ab, ap = b - a, centre - a
+        s = ca.fmin(ca.fmax(ca.dot(ap, ab) / ca.fmax(ca.dot(ab, ab), 1e-12), 0.0), 1.0)
+        closest = a + s * ab
+        d = centre - closest
+        dist = ca.sqrt(ca.dot(d, d))
+        min_dist = ca.fmin(min_dist, dist)
+        nrm = d / dist
+        tan = ca.vertcat(-nrm[1], nrm[0])
+        pen = law.disc_radius_m + float(robot.radius_m[i]) - dist
+        lever = -law.disc_radius_m * nrm
+        touch = pen > 0.0
+        fn = kn * ca.fmax(pen, 0.0)
+        jp_prev = ca.reshape(p_jac[2 * n * i:2 * n * (i + 1)], n, 2).T  # 2×n
+        lp = p_lev[:, i]
+        d_obj = dpose[:2] + dpose[2] * ca.vertcat(-lp[1], lp[0])
+        ft_free = kt * (p_stretch[i] + ca.dot(p_tan[:, i], jp_prev @ dq - d_obj))
+        cap = mu * fn
+        ft = ca.fmin(ca.fmax(ft_free, -cap), cap)
+        slip = ca.fabs(ft_free) > cap
+        force = fn * nrm + ft * tan
+        r_o += ca.vertcat(force, lever[0] * force[1] - lever[1] * force[0])
+        Jp = point_jacobian(robot, chain, i, closest + float(robot.radius_m[i]) * nrm)
+        r_q -= Jp.T @ force
+        # this contact's blocks of the Newton matrix (StaticSolver.newton_matrix)
+        G = ca.vertcat(ca.horzcat(nrm, tan),
+                       ca.horzcat(lever[0] * nrm[1] - lever[1] * nrm[0],
+                                  lever[0] * tan[1] - lever[1] * tan[0]))
+        J = ca.vertcat(nrm.T @ Jp, tan.T @ Jp)
+        Kc = ca.vertcat(ca.horzcat(kn, 0.0),
+                        ca.horzcat(ca.if_else(slip, mu * ca.sign(ft) * kn, 0.0),
+                                   ca.if_else(slip, 0.0, kt)))
+        Kc = ca.if_else(touch, Kc, ca.SX.zeros(2, 2))
+        GK, JK = G @ Kc, J.T @ Kc
+        A[:3, :3] -= GK @ G.T
+        A[:3, 3:] += GK @ J
+        A[3:, :3] += JK @ G.T
+        A[3:, 3:] -= JK @ J
+    r = ca.vertcat(r_o, r_q)
+    return ca.Function("wamqp_eq_residual", [z, q_ref, prev],
+                       [r, ca.reshape(A.T, (3 + n) ** 2, 1), min_dist],
+                       ["z", "q_ref", "prev"], ["r", "newton_matrix", "min_dist"])
+
+
+def _function_key(robot: RobotModel, law: ContactLaw) -> str:
+    """What :func:`build_residual_function` depends on, as a string (the cache key)."""
+    model = robot.model
+    parts = [repr(law.normal_stiffness_n_per_m), repr(law.tangential_stiffness_n_per_m),
+             repr(law.friction_mu), repr(law.disc_radius_m),
+             np.asarray(law.joint_stiffness_nm_per_rad, dtype=float).tobytes().hex(),
+             np.asarray(law.wrench_ext, dtype=float).tobytes().hex()]
+    for j in range(1, model.njoints):
+        place = model.jointPlacements[j]
+        parts += [model.joints[j].shortname(), str(model.parents[j]),
+                  place.homogeneous.tobytes().hex()]
+    for cap in robot.capsules:
+        parts += [str(cap.joint_id), np.asarray(cap.p0_local_m).tobytes().hex(),
+                  np.asarray(cap.p1_local_m).tobytes().hex(), repr(cap.radius_m)]
+    return "|".join(parts)
+
+
+#: In-process cache: function key → (CasADi function, loaded library) (a symbolic
+#: build takes ≈ 0.2 s; every plant of a scene shares one).
+_LIBRARIES: dict[str, tuple[object, object]] = {}
+
+
+class CompiledStaticSolver(StaticSolver):
+    """:class:`StaticSolver` whose warm-started steps run Newton on the compiled exact
+    residual and Jacobian (:func:`build_residual_function`, built once with gcc like
+    the controller's fast tick and cached).
+
+    The compiled iterate is only a proposal: the result is the numpy residual
+    (:meth:`StaticSolver.residual`, the reference model, independent of the
+    controller's maps) evaluated at it, and unless that is below ``tol`` the numpy
+    Newton goes on from there. Cold starts (``prev is None``), explicit start points, a
+    degenerate contact geometry, and a machine without a C compiler (``compiled``
+    False, ``compile_error`` says why) take the numpy path throughout.
+    """
+
+    def __init__(self, robot: RobotModel, law: ContactLaw, tol: float = 1e-9,
+                 max_iterations: int = 30, cold_start_iterations: int = 200,
+                 cache_dir=None, compiler: str | None = None) -> None:
+        super().__init__(robot, law, tol, max_iterations, cold_start_iterations)
+        n, k = robot.n_joints, robot.n_capsules
+        self.compile_error: str | None = None
+        #: Steps solved by the compiled Newton / handed to the numpy one.
+        self.compiled_steps = 0
+        self.numpy_steps = 0
+        self._z = np.zeros(3 + n)
+        self._q_ref = np.zeros(n)
+        self._prev = np.zeros(n + 3 + k + 4 * k + 2 * k * n)
+        self._r = np.zeros(3 + n)
+        self._matrix = np.zeros((3 + n) ** 2)
+        self._min_dist = np.zeros(1)
+        self._fn = None
+        self._lib: tuple[object, object] | None = None
+        try:
+            import ctypes
+
+            from wamqp.control.fast_tick import CompileError, build_library
+
+            key = _function_key(robot, law)
+            if key not in _LIBRARIES:
+                f = build_residual_function(robot, law)
+                try:
+                    _LIBRARIES[key] = (
+                        f, ctypes.CDLL(str(build_library([f], cache_dir, compiler))))
+                except (CompileError, OSError) as err:
+                    self.compile_error = str(err)
+            self._lib = _LIBRARIES.get(key)
+            self._bind()
+        except Exception as err:  # an unsupported joint type, no casadi: numpy path
+            self.compile_error = f"{type(err).__name__}: {err}"
+
+    def _bind(self) -> None:
+        """Bind the compiled function to this instance's own buffers."""
+        from wamqp.control.fast_tick import CFunction
+
+        if self._lib is not None:
+            f, lib = self._lib
+            self._fn = CFunction(lib, f, [self._z, self._q_ref, self._prev],  # type: ignore[arg-type]
+                                 [self._r, self._matrix, self._min_dist])
+
+    def __deepcopy__(self, memo: dict[int, object]) -> CompiledStaticSolver:
+        """A copy with its own buffers (the planner copies a prototype plant)."""
+        import copy
+
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            if key not in ("_fn", "_lib"):
+                setattr(new, key, copy.deepcopy(value, memo))
+        new._lib, new._fn = self._lib, None
+        new._bind()
+        return new
+
+    @property
+    def compiled(self) -> bool:
+        return self._fn is not None
+
+    def load(self, q_ref: np.ndarray, prev: Equilibrium) -> None:
+        """Set the compiled function's step inputs: servo references, previous state."""
+        k = self.robot.n_capsules
+        geo = prev.geometry
+        jp = prev.kinematics.point_jacobian(np.arange(k), geo.link_point_m)
+        self._prev[:] = np.concatenate([
+            prev.q_rad, prev.object_pose,
+            np.where(prev.forces_n[:, 0] > 0.0, prev.stretch_m, 0.0),
+            geo.tangent.reshape(-1), geo.lever_m.reshape(-1), jp.reshape(-1)])
+        self._q_ref[:] = q_ref
+
+    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Compiled ``(R, Newton matrix)`` at ``z = (x_o, q)`` for the inputs of
+        :meth:`load` (copies)."""
+        self._z[:] = z
+        self._fn()  # type: ignore[misc]
+        size = self._z.size
+        return self._r.copy(), self._matrix.reshape(size, size).copy()
+
+    def solve(self, q_ref: np.ndarray, prev: Equilibrium | None,
+              q0: np.ndarray | None = None, pose0: np.ndarray | None = None,
+              *, check: bool = True) -> Equilibrium:
+        if self._fn is None or prev is None or q0 is not None or pose0 is not None:
+            self.numpy_steps += 1
+            return super().solve(q_ref, prev, q0, pose0, check=check)
+        self.load(q_ref, prev)
+        # the same start as the numpy path: the servo motion carries the links
+        z = np.concatenate([prev.object_pose, prev.q_rad + (q_ref - prev.q_ref_rad)])
+        size = z.size
+        degenerate = False
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            nonlocal degenerate
+            self._z[:] = x
+            self._fn()  # type: ignore[misc]
+            degenerate |= bool(self._min_dist[0] < 1e-9)
+            return self._r.copy()
+
+        z, it, converged = self._newton(z, residual,
+                                        lambda: self._matrix.reshape(size, size).copy(),
+                                        self.max_iterations)
+        out = self.residual(q_ref, z[3:], z[:3], prev)  # the reference model decides
+        res = float(max(np.abs(out[-2]).max(), np.abs(out[-1]).max()))
+        if res >= self.tol and (converged or degenerate):
+            # rounding at a stick/slip switch, or no normal: the numpy Newton goes on
+            self.numpy_steps += 1
+            return super().solve(q_ref, prev, z[3:].copy(), z[:3].copy(), check=check)
+        self.compiled_steps += 1
+        return self._result(q_ref, z, out, it, check)

@@ -574,9 +574,12 @@ class Daemon:
                 next_warning = next_t + self.opts.insecure_warning_period_s
                 self._warn_insecure()
             try:
+                # the p99 (a percentile, once a second) is taken outside the lock the
+                # tick needs; the message is encoded outside it too
+                tick = self.ticks.snapshot()
                 with self._lock:
-                    payload = wire.encode(self._status_msg(None))
-                self._pub_status.put(payload)
+                    msg = self._status_msg(None, tick)
+                self._pub_status.put(wire.encode(msg))
             except Exception:
                 log.exception("status publish failed")
             delay = next_t - time.monotonic()
@@ -585,9 +588,12 @@ class Daemon:
                 delay = 0.0
             self._stop.wait(delay)
 
-    def _status_msg(self, rec: GoalRecord | EndedGoal | None) -> wire.StatusMsg:
-        """Status of ``rec`` (default: the current goal); must hold ``self._lock``."""
+    def _status_msg(self, rec: GoalRecord | EndedGoal | None,
+                    tick: wire.TickStats | None = None) -> wire.StatusMsg:
+        """Status of ``rec`` (default: the current goal) with the tick statistics
+        ``tick`` (default: now); must hold ``self._lock``."""
         return status_msg(rec, current=self.goals.current, diag=self._last_diag,
-                          intake=self.intake, tick=self.ticks.snapshot(),
+                          intake=self.intake,
+                          tick=self.ticks.snapshot() if tick is None else tick,
                           link_names=self.link_names, now_mono=self.clock(),
                           stamp_s=time.time(), seq=next(self._status_seq))

@@ -7,6 +7,11 @@ positions (servo deflection), with stick/slip per contact
 (:class:`~wamqp.model.equilibrium.StaticSolver`). It never uses the controller's
 linearised maps to move the object, so it can catch the controller's mistakes.
 
+By default the steps run Newton on a compiled residual with its exact Jacobian
+(:class:`~wamqp.model.equilibrium.CompiledStaticSolver`, ≈ 7× faster: a 1 kHz bridge
+keeps real time); every result is still checked against the numpy residual, and
+``compiled=False`` (or a machine without a C compiler) solves with numpy only.
+
 Interface shared with every plant (quasi-static, MuJoCo): ``reset()``,
 ``step(dq_cmd_rad_s, dt_s)``, ``stop_joints()``, ``measure(stamp_s) -> RobotState``,
 ``n_joints``, ``link_names``.
@@ -20,7 +25,13 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.control.types import RobotState
-from wamqp.model.equilibrium import Equilibrium, StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.equilibrium import (
+    CompiledStaticSolver,
+    Equilibrium,
+    StaticSolver,
+    contact_law,
+    initial_equilibrium,
+)
 from wamqp.model.robot import RobotModel, load_robot
 
 log = logging.getLogger("wamqp.sim")
@@ -30,11 +41,13 @@ class QuasiStaticSim:
     """Plant on the nonlinear quasi-static model (see module docstring)."""
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
-                 stiffness_scale: float | None = None) -> None:
+                 stiffness_scale: float | None = None, *, compiled: bool = True) -> None:
         self.cfg = cfg
         self.robot = robot if robot is not None else load_robot(cfg)
         scale = cfg.sim.stiffness_scale if stiffness_scale is None else stiffness_scale
-        self.solver = StaticSolver(self.robot, contact_law(cfg, scale))
+        law = contact_law(cfg, scale)
+        self.solver: StaticSolver = (CompiledStaticSolver(self.robot, law) if compiled
+                                     else StaticSolver(self.robot, law))
         self.link_names = list(self.robot.link_names)
         self._rng = np.random.default_rng(cfg.sim.seed)
         self.reset()
