@@ -14,6 +14,7 @@ BENCHMARKS: dict[str, str] = {
     "latency": "wamqp.benchmarks.latency",
     "plan": "wamqp.benchmarks.plan",
     "soak": "wamqp.benchmarks.soak",
+    "plant": "wamqp.benchmarks.plant",
 }
 
 
