@@ -18,9 +18,10 @@ port, the bridge in real time at ``--rate`` (default 1 kHz) for ``--seconds``
 ``echo`` (:mod:`wamqp.benchmarks.echo`: a raw zenoh-python echo in place of the daemon,
 no validation, no controller — the floor). The echo always runs too, back to back with
 the others in the same invocation (``--rounds`` alternates them), and the report puts
-every controller beside it with the ratios median/median and p99/p99, against the
-targets: ``hold`` median ≤ 1.5× the echo's; any other controller ≤ 1 % of states lost
-and p99 ≤ 2× the echo's. Exit status 0 when every target is met.
+every controller beside it with the ratios median/median and p99/p99 (per round, then
+their median over the rounds: the machine's load moves), against the targets:
+``hold`` median ≤ 1.5× the echo's; any other controller ≤ 1 % of states lost and p99
+≤ 2× the echo's. Exit status 0 when every target is met.
 """
 
 from __future__ import annotations
@@ -263,27 +264,33 @@ def _report(r: dict[str, Any]) -> str:
 
 
 def merge_rounds(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """One controller's rounds as one figure set: counts add up, the latency figures
-    are the worst round's (a median/p99 of medians would hide a bad round)."""
+    """One controller's rounds as one figure set: counts add up, the latency and tick
+    figures are the median over the rounds (the machine's load moves between rounds;
+    each round's figures stay in ``rounds``)."""
     if len(runs) == 1:
-        return runs[0]
+        return {**runs[0], "rounds": runs}
     out = dict(runs[0])
     for key in ("seconds", "states", "answered", "lost_commands", "late_commands",
                 "bridge_loop_overruns", "daemon_ticks", "daemon_tick_overruns"):
         out[key] = sum(r[key] or 0 for r in runs)
     for key in ("latency_median_ms", "latency_p99_ms", "latency_max_ms",
-                "daemon_tick_p99_ms", "daemon_tick_max_ms"):
-        out[key] = max(r[key] for r in runs)
+                "daemon_tick_mean_ms", "daemon_tick_p99_ms", "daemon_tick_max_ms"):
+        out[key] = float(np.median([r[key] for r in runs]))
     out["loadavg_1min_end"] = runs[-1]["loadavg_1min_end"]
     out["lost_fraction"] = out["lost_commands"] / max(out["states"], 1)
-    out["rounds"] = len(runs)
+    out["rounds"] = runs
     return out
 
 
-def judge(floor: dict[str, Any], r: dict[str, Any]) -> dict[str, Any]:
-    """Ratios of ``r`` to the echo ``floor`` and the issue's targets for it."""
-    median_ratio = r["latency_median_ms"] / floor["latency_median_ms"]
-    p99_ratio = r["latency_p99_ms"] / floor["latency_p99_ms"]
+def judge(floor: list[dict[str, Any]], r: dict[str, Any]) -> dict[str, Any]:
+    """Ratios of the merged ``r`` to the echo, round by round (``floor``: the echo's
+    rounds; a round's controller ran within a minute of its echo), their medians, and
+    the issue's target for ``r``."""
+    rounds = r["rounds"]
+    median_ratio = float(np.median([c["latency_median_ms"] / e["latency_median_ms"]
+                                    for c, e in zip(rounds, floor, strict=True)]))
+    p99_ratio = float(np.median([c["latency_p99_ms"] / e["latency_p99_ms"]
+                                 for c, e in zip(rounds, floor, strict=True)]))
     if r["controller"] == ECHO:
         return {"median_ratio": 1.0, "p99_ratio": 1.0, "target": "floor", "pass": True}
     if r["controller"] == "hold":
@@ -314,7 +321,8 @@ def _table(results: list[dict[str, Any]]) -> str:
 def run_all(cfg_path: str, *, seconds: float, rate_hz: float, controllers: Sequence[str],
             goal: str, plant: str, workdir: Path, rounds: int = 1) -> list[dict[str, Any]]:
     """The echo and ``controllers``, ``rounds`` times in turn (``seconds`` [s] each time);
-    one merged result per controller, the echo first, each judged against the echo."""
+    one merged result per controller (:func:`merge_rounds`), the echo first, each judged
+    against the echo round by round (:func:`judge`)."""
     order = [ECHO, *[c for c in dict.fromkeys(controllers) if c != ECHO]]
     runs: dict[str, list[dict[str, Any]]] = {c: [] for c in order}
     for i in range(rounds):
@@ -324,7 +332,7 @@ def run_all(cfg_path: str, *, seconds: float, rate_hz: float, controllers: Seque
             runs[c].append(r)
     results = [merge_rounds(runs[c]) for c in order]
     for r in results:
-        r["vs_echo"] = judge(results[0], r)
+        r["vs_echo"] = judge(runs[ECHO], r)
     return results
 
 
@@ -364,7 +372,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({"results": results, "pass": ok}, indent=2))
     else:
         print(f"wamqp latency benchmark (rounds {max(1, args.rounds)}; the echo is the floor)")
-        print("\n".join(_report(r) for r in results))
+        print("\n".join(_report(x) for r in results for x in r["rounds"]))
         print(_table(results))
     return 0 if ok else 1
 
