@@ -161,6 +161,9 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
     tag = tag or controller
     stats_path = workdir / f"bridge-stats-{tag}.json"
     echo = controller == ECHO
+    # the hold controller never runs a goal (the daemon would abort it: no goal in
+    # the controller), the echo has no goals at all
+    goal = "none" if controller in (ECHO, "hold") else goal
     daemon = bridge = None
     session = None
     try:
@@ -184,7 +187,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
         else:
             wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
         goal_id = None
-        if goal != "none" and not echo:
+        if goal != "none":
             from wamqp import scenarios
 
             g = (scenarios.reachable_object_goal(cfg) if goal == "reachable"
@@ -217,8 +220,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
     ms = 1e3
     tick = last_status.tick if last_status else wire.TickStats()
     return {
-        "rate_hz": rate_hz, "seconds": seconds, "controller": controller,
-        "goal": "none" if echo else goal,
+        "rate_hz": rate_hz, "seconds": seconds, "controller": controller, "goal": goal,
         "plant": plant,
         "goal_state": (goal_status.state.value + (f" ({goal_status.error_code.value})"
                        if goal_status.error_code.value else "")) if goal_status else None,
