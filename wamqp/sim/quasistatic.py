@@ -137,3 +137,9 @@ class QuasiStaticSim:
             contact_forces_n=self.state.forces_n.copy() if sim.publish_forces else None,
             seq=seq,
         )
+
+
+def numpy_plant(cfg: SceneConfig) -> QuasiStaticSim:
+    """The plant on the numpy Newton only (``wamqp sim --plant-factory
+    wamqp.sim.quasistatic:numpy_plant``): the reference, ≈ 7× slower a step."""
+    return QuasiStaticSim(cfg, compiled=False)
