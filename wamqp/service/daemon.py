@@ -38,6 +38,7 @@ import contextlib
 import itertools
 import json
 import logging
+import math
 import threading
 import time
 import uuid
@@ -161,6 +162,7 @@ class Daemon:
         self.planner = planner
         self.keys = wire.Keys(cfg.robot.name)
         self.n_joints = int(controller.n_joints)
+        self._zeros = [0.0] * self.n_joints  # the dq of every hold
         self.link_names = list(controller.link_names)
         self.clock = clock
 
@@ -531,23 +533,27 @@ class Daemon:
 
     def _publish_cmd(self, cmd: Command, state_seq: int) -> None:
         """Validate and publish a command; anything non-finite becomes a hold."""
-        dq = np.asarray(cmd.dq_rad_s, dtype=float).reshape(-1)
         mode = Mode(cmd.mode)
-        if dq.shape != (self.n_joints,) or not np.all(np.isfinite(dq)):
-            self._event(Level.ERROR, "invalid_command",
-                        f"controller produced an invalid command {dq.tolist()}; holding")
-            dq, mode = np.zeros(self.n_joints), Mode.HOLD
         if mode is Mode.HOLD:
-            dq = np.zeros(self.n_joints)
+            dq = self._zeros
+        else:
+            raw = cmd.dq_rad_s
+            # plain floats for the checks and the encoder (numpy's per-call cost is
+            # larger than the arithmetic on 6 numbers)
+            dq = (raw.tolist() if isinstance(raw, np.ndarray) and raw.dtype == np.float64
+                  and raw.ndim == 1 else np.asarray(raw, dtype=float).reshape(-1).tolist())
+            if len(dq) != self.n_joints or not all(map(math.isfinite, dq)):
+                self._event(Level.ERROR, "invalid_command",
+                            f"controller produced an invalid command {dq}; holding")
+                dq, mode = self._zeros, Mode.HOLD
         self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
-                                          state_seq=state_seq, dq=dq.tolist(),
-                                          mode=mode.value))
+                                          state_seq=state_seq, dq=dq, mode=mode.value))
 
     def _publish_hold(self, why: str, state_seq: int | None = None) -> None:
         seq = state_seq if state_seq is not None else max(self.intake.last_seq or 0, 0)
         try:
             self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
-                                              state_seq=seq, dq=[0.0] * self.n_joints,
+                                              state_seq=seq, dq=self._zeros,
                                               mode="hold"))
         except Exception as err:
             log.warning("could not publish hold (%s): %s", why, err)

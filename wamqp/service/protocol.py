@@ -427,9 +427,17 @@ def _dumps(obj: dict[str, Any]) -> bytes:
 def encode_cmd(*, seq: int, stamp_s: float, state_seq: int, dq: list[float],
                mode: str) -> bytes:
     """The bytes of ``encode(CmdMsg(...))`` without building the model: for the daemon's
-    own commands, whose values it has checked (non-finite still raises ``ValueError``)."""
-    return _dumps({"version": PROTOCOL_VERSION, "seq": seq, "stamp_s": stamp_s,
-                   "state_seq": state_seq, "dq": dq, "mode": mode})
+    own commands, whose values it has checked (non-finite still raises ``ValueError``).
+
+    Formatted directly (floats by ``repr``, as ``json`` writes them): a third of
+    ``json.dumps``' time for this one fixed shape."""
+    if not (math.isfinite(stamp_s) and all(map(math.isfinite, dq))):
+        raise ValueError("Out of range float values are not JSON compliant")
+    if mode not in ("move", "hold"):
+        raise ValueError(f"mode: {mode!r} is not move or hold")
+    return (f'{{"version":{PROTOCOL_VERSION},"seq":{int(seq)},"stamp_s":{float(stamp_s)!r},'
+            f'"state_seq":{int(state_seq)},"dq":[{",".join(map(repr, map(float, dq)))}],'
+            f'"mode":"{mode}"}}').encode()
 
 
 def error_reply_for(err: WamqpError) -> bytes:
