@@ -7,24 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
 
 from wamqp.exceptions import InvalidMessageError
 from wamqp.service import protocol as wire
-
-
-def _reference_decode(model: type[wire.M], payload: bytes) -> wire.M:
-    """``decode`` as it was: ``json.loads`` then ``model_validate``."""
-    try:
-        data = json.loads(payload)
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InvalidMessageError(f"not valid JSON: {err}", field="<payload>") from None
-    if not isinstance(data, dict):
-        raise InvalidMessageError("must be a JSON object", field="<payload>")
-    try:
-        return model.model_validate(data)
-    except ValidationError as err:
-        raise wire.validation_error(err, model) from None
 
 
 def test_encode_cmd_writes_the_bytes_of_the_model() -> None:
@@ -80,7 +65,7 @@ PAYLOADS = [
 @pytest.mark.parametrize("model", [wire.StateMsg, wire.CmdMsg, wire.GoalRequest])
 def test_decode_accepts_and_refuses_as_before(model: type, payload: bytes) -> None:
     try:
-        expected = _reference_decode(model, payload)
+        expected = wire.decode_loaded(model, payload)
     except InvalidMessageError as err:
         with pytest.raises(InvalidMessageError) as got:
             wire.decode(model, payload)

@@ -396,8 +396,14 @@ def decode(model: type[M], payload: bytes | str | None) -> M:
         payload = b"{}"
     with contextlib.suppress(ValidationError):
         # pydantic's own JSON parser: 2-4× faster; anything it refuses is judged again
-        # below, so the errors (and what is accepted) stay the same
+        # by decode_loaded, so the errors (and what is accepted) stay the same
         return model.model_validate_json(payload)
+    return decode_loaded(model, payload)
+
+
+def decode_loaded(model: type[M], payload: bytes | str) -> M:
+    """:func:`decode` through ``json.loads`` and ``model_validate``: the path that names
+    the field of every error (and the reference the fast path is tested against)."""
     try:
         data = json.loads(payload)
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
