@@ -250,7 +250,9 @@ class Daemon:
         self.latest.wake()
         for t in self._threads:
             t.join(timeout=2.0)
-        with self._locked():
+        # the tick lock too: a tick running in a Zenoh callback ends before the final
+        # hold, and any later one sees _stop (checked under that lock) and does nothing
+        with self._tick_lock, self._locked():
             self.goals.shutdown()
             with contextlib.suppress(Exception):
                 self.controller.clear_goal()
@@ -455,6 +457,8 @@ class Daemon:
 
     def _run_tick(self, raw: bytes, t_recv: float, superseded: int) -> None:
         """One tick of ``raw``; must hold ``_tick_lock``. Never raises."""
+        if self._stop.is_set():  # stopping: the final hold is (being) published
+            return
         self._last_tick_mono = time.monotonic()
         t0 = time.perf_counter()
         try:
