@@ -111,6 +111,8 @@ class DaemonOptions:
     as a summary (status by id answers for all of them). ``insecure_listen`` lists
     endpoints reachable from other machines without TLS: the daemon warns about them
     at start and every ``insecure_warning_period_s`` [s] (log WARNING + event).
+    ``inline_tick_budget_s`` [s]: ticks run in the Zenoh callback while the last
+    :data:`INLINE_AFTER_TICKS` each took at most this long (0: never).
     """
 
     max_rate_hz: float = 2000.0
@@ -123,6 +125,7 @@ class DaemonOptions:
     ended_history: int = 16384
     insecure_listen: list[str] = field(default_factory=list)
     insecure_warning_period_s: float = 10.0
+    inline_tick_budget_s: float = INLINE_TICK_BUDGET_S
 
     @classmethod
     def from_config(cls, cfg: SceneConfig, **overrides: Any) -> DaemonOptions:
@@ -470,7 +473,7 @@ class Daemon:
             log.exception("tick failed; holding")
             with self._lock:
                 self._publish_hold("tick_error")
-        fast = time.perf_counter() - t0 <= INLINE_TICK_BUDGET_S
+        fast = time.perf_counter() - t0 <= self.opts.inline_tick_budget_s
         self._fast_streak = self._fast_streak + 1 if fast else 0
 
     def _check_bridge(self, pending_since: float | None = None) -> None:
