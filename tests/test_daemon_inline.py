@@ -5,40 +5,27 @@ from __future__ import annotations
 
 import threading
 
-import numpy as np
 from service_helpers import CFG, KEYS, free_port
 
+from wamqp.benchmarks.latency import HoldController
+from wamqp.control.types import Command, RobotState
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.daemon import INLINE_AFTER_TICKS, Daemon, DaemonOptions
 
 
-class _RecordingController:
+class _RecordingController(HoldController):
     """Holds; records which thread ran each step."""
 
     def __init__(self) -> None:
-        self.n_joints = len(CFG.grasp.q_init_rad)
-        self.link_names = list(CFG.contacts.links)
-        self.goal = None
+        super().__init__(CFG)
         self.threads: list[str] = []
         self.seqs: list[int] = []
 
-    def set_goal(self, goal: object) -> None:
-        self.goal = goal
-
-    def clear_goal(self) -> None:
-        self.goal = None
-
-    def reset(self, state: object = None) -> None:
-        pass
-
-    def step(self, state: object) -> object:
-        from wamqp.control.types import Command, Diagnostics, Mode, TickStatus
-
+    def step(self, state: RobotState) -> Command:
         self.threads.append(threading.current_thread().name)
-        self.seqs.append(state.seq)  # type: ignore[attr-defined]
-        return Command(np.zeros(self.n_joints), Mode.HOLD,
-                       Diagnostics(status=TickStatus.NO_GOAL), state.seq)  # type: ignore[attr-defined]
+        self.seqs.append(state.seq)
+        return super().step(state)
 
 
 def _run(budget_s: float, states: int) -> _RecordingController:
