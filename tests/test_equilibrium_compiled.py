@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 
-from wamqp.control.fast_tick import find_compiler
+from wamqp.control.native import find_compiler
 from wamqp.model.equilibrium import CompiledStaticSolver, StaticSolver, contact_law
 from wamqp.sim.quasistatic import QuasiStaticSim
 

@@ -40,6 +40,7 @@ import importlib
 from wamqp.exceptions import (
     BridgeLostError,
     ClientError,
+    CompileError,
     ConfigError,
     DaemonUnreachableError,
     EquilibriumError,
@@ -84,8 +85,8 @@ _LAZY: dict[str, str] = {
     "load_runlog": "wamqp.sim.runlog",
     "save_runlog": "wamqp.sim.runlog",
     "plot_run": "wamqp.plotting",
-    "Plan": "wamqp.planner.plan",
-    "plan": "wamqp.planner.plan",
+    "Plan": "wamqp.planner.planning",
+    "plan": "wamqp.planner.planning",
     "DaemonClient": "wamqp.service.api_client",
 }
 
@@ -94,6 +95,7 @@ __all__ = [
     "BridgeLostError",
     "ClientError",
     "Command",
+    "CompileError",
     "ConfigError",
     "DaemonClient",
     "DaemonUnreachableError",
@@ -154,7 +156,7 @@ if TYPE_CHECKING:
     from wamqp.control.factory import make_controller
     from wamqp.control.types import Command, Goal, RobotState, TickStatus
     from wamqp.offline import run_offline
-    from wamqp.planner.plan import Plan, plan
+    from wamqp.planner.planning import Plan, plan
     from wamqp.plotting import plot_run
     from wamqp.scenarios import free_direction, reachable_object_goal, squeeze_goal
     from wamqp.service.api_client import DaemonClient

@@ -9,7 +9,7 @@ no thread hand-off: only ``json.loads`` to read ``seq`` and ``json.dumps`` to wr
 reply, the least a JSON service can do. ``wamqp bench latency`` runs it beside the
 daemon so that the daemon's figures come with the floor of the same minute.
 
-Run as ``python -m wamqp.benchmarks.echo --listen tcp/127.0.0.1:PORT --robot wam
+Run as ``wamqp bench echo --listen tcp/127.0.0.1:PORT --robot wam
 --joints 6`` (until SIGINT/SIGTERM).
 """
 
@@ -54,7 +54,7 @@ class Echo:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m wamqp.benchmarks.echo",
+    p = argparse.ArgumentParser(prog="wamqp bench echo",
                                 description=__doc__.splitlines()[0])
     p.add_argument("--listen", required=True, metavar="ENDPOINT")
     p.add_argument("--robot", default="wam", help="robot name (key prefix wamqp/<robot>)")

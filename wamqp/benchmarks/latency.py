@@ -30,9 +30,6 @@ import argparse
 import contextlib
 import json
 import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -47,6 +44,7 @@ from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, Ti
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.client import NoAnswerError, request, wait_bridge_alive
+from wamqp.service.launch import Child, loopback_endpoint
 
 #: ``--controller`` choices → ``wamqp daemon --controller-factory``.
 CONTROLLERS = {
@@ -115,20 +113,6 @@ class KinematicPlant:
                           seq=seq)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _spawn(args: list[str], log_path: Path,
-           module: str = "wamqp.cli") -> subprocess.Popen[bytes]:
-    with log_path.open("wb") as f:
-        return subprocess.Popen([sys.executable, "-m", module, *args], stdout=f,
-                                stderr=subprocess.STDOUT,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-
 def _wait_token(session: Any, key: str, timeout_s: float) -> None:
     """Wait for the liveliness token ``key`` (the echo has no status to ask)."""
     deadline = time.monotonic() + timeout_s
@@ -139,17 +123,6 @@ def _wait_token(session: Any, key: str, timeout_s: float) -> None:
     raise NoAnswerError(f"no liveliness token {key} within {timeout_s:g} s")
 
 
-def _stop(p: subprocess.Popen[bytes] | None) -> None:
-    if p is None or p.poll() is not None:
-        return
-    p.send_signal(signal.SIGINT)
-    try:
-        p.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait(timeout=10)
-
-
 def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: str,
         workdir: Path, plant: str = "quasistatic", tag: str = "") -> dict[str, Any]:
     """Run one benchmark of ``controller`` (a :data:`CONTROLLERS` key or :data:`ECHO`);
@@ -157,7 +130,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
     cfg = load_config(cfg_path)
     load_start = os.getloadavg()[0]
     keys = wire.Keys(cfg.robot.name)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = loopback_endpoint()
     tag = tag or controller
     stats_path = workdir / f"bridge-stats-{tag}.json"
     echo = controller == ECHO
@@ -168,20 +141,20 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
     session = None
     try:
         if echo:
-            daemon = _spawn(["--listen", endpoint, "--robot", cfg.robot.name, "--joints",
-                             str(len(cfg.grasp.q_init_rad))], workdir / f"{tag}.log",
-                            module="wamqp.benchmarks.echo")
+            daemon = Child(["bench", "echo", "--listen", endpoint, "--robot", cfg.robot.name,
+                            "--joints", str(len(cfg.grasp.q_init_rad))],
+                           workdir / f"{tag}.log")
         else:
-            daemon = _spawn(["daemon", "--config", cfg_path, "--listen", endpoint,
-                             "--controller-factory", CONTROLLERS[controller]],
-                            workdir / f"{tag}.log")
+            daemon = Child(["daemon", "--config", cfg_path, "--listen", endpoint,
+                            "--controller-factory", CONTROLLERS[controller]],
+                           workdir / f"{tag}.log")
         session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
                                                     connect_timeout_s=60.0))
-        bridge = _spawn(["sim", "--config", cfg_path, "--connect", endpoint, "--rate",
-                         str(rate_hz), "--duration", str(seconds), "--stats-json",
-                         str(stats_path)]
-                        + (["--plant-factory", "wamqp.benchmarks.latency:KinematicPlant"]
-                           if plant == "kinematic" else []), workdir / f"bridge-{tag}.log")
+        bridge = Child(["sim", "--config", cfg_path, "--connect", endpoint, "--rate",
+                        str(rate_hz), "--duration", str(seconds), "--stats-json",
+                        str(stats_path)]
+                       + (["--plant-factory", "wamqp.benchmarks.latency:KinematicPlant"]
+                          if plant == "kinematic" else []), workdir / f"bridge-{tag}.log")
         if echo:
             _wait_token(session, keys.alive_bridge, 60.0)
         else:
@@ -206,7 +179,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
                     last_status = wire.decode(wire.StatusMsg,
                                               request(session, keys.status, None, 2.0))
             time.sleep(0.5)
-        _stop(bridge)
+        bridge.stop()
         goal_status = None
         if goal_id is not None:
             with contextlib.suppress(Exception):
@@ -215,8 +188,9 @@ def run(cfg_path: str, seconds: float, rate_hz: float, controller: str, goal: st
         bstats = json.loads(stats_path.read_text())
     finally:
         zs.close_session(session)
-        _stop(bridge)
-        _stop(daemon)
+        for child in (bridge, daemon):
+            if child is not None:
+                child.stop()
     ms = 1e3
     tick = last_status.tick if last_status else wire.TickStats()
     return {

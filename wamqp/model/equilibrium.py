@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wamqp.config import SceneConfig
-from wamqp.exceptions import EquilibriumError
+from wamqp.exceptions import CompileError, EquilibriumError
 from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
 from wamqp.model.grasp import contact_jacobian, contact_stiffness, grasp_matrix
 from wamqp.model.robot import Kinematics, RobotModel
@@ -262,7 +262,7 @@ def build_residual_function(robot: RobotModel, law: ContactLaw):
     """
     import casadi as ca
 
-    from wamqp.control.fast_tick import capsule_segments, point_jacobian, symbolic_chain
+    from wamqp.control.stages import capsule_segments, point_jacobian, symbolic_chain
 
     n, k = robot.n_joints, robot.n_capsules
     kn, kt, mu = (law.normal_stiffness_n_per_m, law.tangential_stiffness_n_per_m,
@@ -386,14 +386,14 @@ class CompiledStaticSolver(StaticSolver):
         try:
             import ctypes
 
-            from wamqp.control.fast_tick import CompileError, build_library
+            from wamqp.control.native import build_library
 
             key = _function_key(robot, law)
             if key not in _LIBRARIES:
                 f = build_residual_function(robot, law)
                 try:
                     _LIBRARIES[key] = (
-                        f, ctypes.CDLL(str(build_library([f], cache_dir, compiler))))
+                        f, ctypes.PyDLL(str(build_library([f], cache_dir, compiler))))
                 except (CompileError, OSError) as err:
                     self.compile_error = str(err)
             self._lib = _LIBRARIES.get(key)
@@ -403,7 +403,7 @@ class CompiledStaticSolver(StaticSolver):
 
     def _bind(self) -> None:
         """Bind the compiled function to this instance's own buffers."""
-        from wamqp.control.fast_tick import CFunction
+        from wamqp.control.native import CFunction
 
         if self._lib is not None:
             f, lib = self._lib

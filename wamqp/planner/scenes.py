@@ -1,7 +1,8 @@
 """Planner scenes: a scene config with ``[[obstacles]]`` plus a goal file beside it.
 
 ``config/scenes/<name>.toml`` is a complete scene config (loadable by
-:func:`~wamqp.config.load_config`; its ``[[obstacles]]`` tables are validated here).
+:func:`~wamqp.config.load_config`, which validates its ``[[obstacles]]`` tables with the
+one obstacle schema, :data:`wamqp.planner.obstacles.ObstacleSpec`).
 Because :class:`~wamqp.config.SceneConfig` forbids unknown keys, the goal and the
 planner settings live in ``config/scenes/<name>.goal.toml``::
 
@@ -14,7 +15,7 @@ planner settings live in ``config/scenes/<name>.goal.toml``::
 
     [planner]                            # optional: PlannerOptions fields
     d_safe_m = 0.002
-    budget_s = 5.0                       # default time budget of `wamqp plan`
+    budget_iterations = 200              # RRT iterations of `wamqp plan` (not seconds)
     seed = 0
     [planner.rrt]                        # optional: RRTOptions fields
     step_m = 0.012
@@ -33,8 +34,12 @@ import numpy as np
 from wamqp.config import SceneConfig, data_dir, load_config
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
-from wamqp.planner.obstacles import Obstacle, parse_obstacles
-from wamqp.planner.plan import PlannerOptions
+from wamqp.planner.obstacles import Obstacle
+from wamqp.planner.planning import (
+    DEFAULT_BUDGET_ITERATIONS,
+    PlannerOptions,
+    check_budget_iterations,
+)
 from wamqp.planner.rrt import RRTOptions
 
 
@@ -48,7 +53,7 @@ class Scene:
     goal: Goal
     obstacles: list[Obstacle]
     options: PlannerOptions
-    budget_s: float
+    budget_iterations: int
     seed: int
 
 
@@ -87,7 +92,7 @@ def load_scene(path: str | Path) -> Scene:
     """Load ``<name>.toml`` and ``<name>.goal.toml``; errors name the key."""
     path = Path(path)
     cfg = load_config(path)
-    obstacles = parse_obstacles(list(cfg.obstacles))
+    obstacles = [o.geometry() for o in cfg.obstacles]
     gp = goal_path(path)
     try:
         data = tomllib.loads(gp.read_text())
@@ -118,8 +123,15 @@ def load_scene(path: str | Path) -> Scene:
     goal = Goal(object_pose=_vector(g["object"], 3, "goal.object"),
                 q_rad=_vector(g["q"], None, "goal.q") if "q" in g else None, **tol)
     pl = dict(data.get("planner", {}))
-    budget_s = float(pl.pop("budget_s", 5.0))
-    seed = int(pl.pop("seed", 0))
+    if "budget_s" in pl:
+        raise ConfigError("no longer supported: the planner's budget is counted in RRT "
+                          "iterations so that its answer does not depend on the machine's "
+                          "speed; use budget_iterations = N", field="planner.budget_s")
+    budget_iterations = check_budget_iterations(
+        pl.pop("budget_iterations", DEFAULT_BUDGET_ITERATIONS), "planner.budget_iterations")
+    seed = pl.pop("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"must be a non-negative integer, got {seed!r}", field="planner.seed")
     rrt = dict(pl.pop("rrt", {}))
     for k in pl:
         if k not in _fields(PlannerOptions) or k == "rrt":
@@ -129,4 +141,4 @@ def load_scene(path: str | Path) -> Scene:
             raise ConfigError("unknown key", field=f"planner.rrt.{k}")
     options = PlannerOptions(**pl, rrt=RRTOptions(**rrt))
     name = path.stem
-    return Scene(name, path, cfg, goal, obstacles, options, budget_s, seed)
+    return Scene(name, path, cfg, goal, obstacles, options, budget_iterations, seed)
