@@ -32,9 +32,9 @@ import zenoh
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
-from wamqp.service.bridge import load_runlog
 from wamqp.service.client import request, wait_bridge_alive, wait_for_goal
 from wamqp.service.launch import Child, free_loopback_port
+from wamqp.sim.runlog import load_runlog
 
 log = logging.getLogger("wamqp.demo")
 

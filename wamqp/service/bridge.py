@@ -37,7 +37,7 @@ import zenoh
 from wamqp.exceptions import ConfigError, InvalidMessageError, WamqpError
 from wamqp.service import protocol as wire
 from wamqp.sim.plant import Plant
-from wamqp.sim.runlog import RunLog, load_runlog, save_runlog  # noqa: F401  (their old home)
+from wamqp.sim.runlog import RunLog
 
 log = logging.getLogger(__name__)
 

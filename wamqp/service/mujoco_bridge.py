@@ -22,8 +22,8 @@ import sys
 from collections.abc import Callable, Sequence
 
 from wamqp.config import SceneConfig
-from wamqp.service.bridge import Plant
 from wamqp.service.sim_bridge import run_bridge
+from wamqp.sim.plant import Plant
 
 PROG = "wamqp mujoco"
 

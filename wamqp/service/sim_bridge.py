@@ -21,7 +21,9 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.exceptions import WamqpError
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
-from wamqp.service.bridge import MAX_RATE_HZ, BridgeOptions, BridgeRunner, Plant, save_runlog
+from wamqp.service.bridge import MAX_RATE_HZ, BridgeOptions, BridgeRunner
+from wamqp.sim.plant import Plant
+from wamqp.sim.runlog import save_runlog
 
 log = logging.getLogger("wamqp.sim")
 
