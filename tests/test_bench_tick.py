@@ -25,6 +25,12 @@ def _check_report(r: dict, backend: str, ticks: int) -> None:
         _finite_stats(r[key])
     assert r["tick_us"]["n"] == ticks
     assert 0 < r["solved_ticks"] <= ticks
+    # the floor is a shuffled job solving the previous tick's QP: every solved tick's
+    # QP but the last is timed; the fixed-order placement is timed on every one
+    _finite_stats(r["floor_fixed_order_us"])
+    assert r["floor_fixed_order_us"]["n"] == r["solved_ticks"]
+    assert r["solved_ticks"] - 1 <= r["floor_us"]["n"] <= r["solved_ticks"]
+    assert math.isfinite(r["ratio_median_fixed_order"])
     assert math.isfinite(r["ratio_median"]) and r["ratio_median"] > 0.0
     assert math.isfinite(r["ratio_p99"]) and r["ratio_p99"] > 0.0
     assert r["stages_us"], "no per-stage breakdown"

@@ -9,10 +9,14 @@ whole run. The controller is the daemon's (``make_controller(cfg)``: the config'
 say otherwise. Per tick, only :meth:`Controller.step` is timed (``time.perf_counter``
 around the call); the plant step is not. In the same run, on the same states, it times:
 
-- **floor**: ``pin.computeJointJacobians`` on the tick's ``q`` plus one warm-started
-  solve of the QP the controller just formed, through DAQP's Python binding
-  (:meth:`GraspQP.solve_daqp` on a copy of its arrays, warm-started from the previous
-  tick's QP). ProxSuite is timed the same way, for scale.
+- **floor**: ``pin.computeJointJacobians`` on a tick's ``q`` plus one warm-started
+  solve of the QP the controller formed from it, through DAQP's Python binding
+  (:meth:`GraspQP.solve_daqp` on a copy of its arrays, warm-started from the QP before).
+  It is one more job of the shuffled tick: it solves the previous tick's QP (copied
+  untimed when that tick ended), so it can run anywhere in the order. Run last, as it
+  used to be, it always followed Pink's Pinocchio and DAQP calls and the copy of its
+  arrays, i.e. it ran warm; that placement is still timed, as ``floor_fixed_order``,
+  with ProxSuite the same way for scale.
 - **kinds** (``--kinds``, on by default): the same controller fed the same state as
   *sensed* (measured forces), *efforts* (joint efforts, no forces), *blind* (neither:
   the compliance model) and *sliding* (measured forces with one contact on its
@@ -170,7 +174,7 @@ class PinkStep:
 class FloorSolver:
     """A copy of the controller's QP, re-solved on its arrays with a bare solver call.
 
-    Warm-started from its own previous result, i.e. from the previous tick's QP — the
+    Warm-started from its own previous result, i.e. from the QP loaded before — the
     same warm start the controller's solver gets.
     """
 
@@ -179,11 +183,15 @@ class FloorSolver:
         self.solver = solver
         self.copy = copy.deepcopy(qp)  # own arrays, cold solver workspaces
 
-    def solve(self) -> tuple[float, int]:
-        """Update + solve on the controller's current arrays; (seconds, iterations)."""
+    def load(self) -> None:
+        """Copy the controller's current QP arrays (untimed)."""
         src, dst = self.qp, self.copy
         for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
             getattr(dst, name)[...] = getattr(src, name)
+
+    def solve(self) -> tuple[float, int]:
+        """Update + solve on the loaded arrays; (seconds, iterations)."""
+        dst = self.copy
         t0 = time.perf_counter()
         try:
             sol = dst.solve_daqp() if self.solver == "daqp" else dst.solve_proxqp()
@@ -230,7 +238,11 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
     kind_status: dict[str, Counter[str]] = {k: Counter() for k in KINDS}
     pink_times: list[float] = []
     floor = FloorSolver(ctrl.qp, "daqp")
+    fixed_floor = FloorSolver(ctrl.qp, "daqp")
     other_solver = FloorSolver(ctrl.qp, "proxqp")
+    floor_q: np.ndarray | None = None  # q of the QP loaded into ``floor``, not yet timed
+    fixed_kin: list[float] = []
+    fixed_solve: list[float] = []
     fdata = robot.model.createData()
     fmodel = robot.model
     samples = Samples()
@@ -243,7 +255,9 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
     dt = ctrl.dt_s
     t = 0.0
     pc = time.perf_counter
-    n_jobs = len(runners) + (pink is not None)
+    pink_job = len(runners) if pink is not None else -1
+    floor_job = len(runners) + (pink is not None)
+    n_jobs = floor_job + 1
     order_rng = np.random.default_rng(0)
     for i in tqdm(range(ticks), desc=f"bench tick ({label})", unit="tick", file=sys.stderr,
                   disable=not progress, mininterval=0.5):
@@ -252,7 +266,18 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
         # a fresh random order each tick: no job always follows the same one (a cyclic
         # rotation put the sensed tick right after Pink's cache-flushing step 4 ticks in 5)
         for j in order_rng.permutation(n_jobs).tolist():
-            if j == len(runners):
+            if j == floor_job:
+                if floor_q is not None:
+                    t2 = pc()
+                    pin.computeJointJacobians(fmodel, fdata, floor_q)
+                    t3 = pc()
+                    samples.floor_kin.append(t3 - t2)
+                    dt_solve, iters = floor.solve()
+                    samples.floor_solve.append(dt_solve)
+                    samples.floor_iters.append(iters)
+                    floor_q = None
+                continue
+            if j == pink_job:
                 assert pink is not None
                 pink_times.append(pink.step(np.asarray(state.q_rad, dtype=float)))
                 continue
@@ -278,13 +303,15 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
         if solved:
             samples.tick_iters.append(d.solve_iterations)
             q = np.asarray(state.q_rad, dtype=float)
+            floor.load()  # timed in the next tick's shuffled order
+            floor_q = q.copy()
             t2 = pc()
             pin.computeJointJacobians(fmodel, fdata, q)
             t3 = pc()
-            samples.floor_kin.append(t3 - t2)
-            dt_solve, iters = floor.solve()
-            samples.floor_solve.append(dt_solve)
-            samples.floor_iters.append(iters)
+            fixed_kin.append(t3 - t2)
+            fixed_floor.load()
+            fixed_solve.append(fixed_floor.solve()[0])
+            other_solver.load()
             samples.other_solve.append(other_solver.solve()[0])
             if stages:
                 for name, v in ctrl.last_stage_times.items():
@@ -321,13 +348,17 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
         "qp_solver": qp_solver,
         "compiled": bool(ctrl.compiled),
         "ticks": ticks,
-        "solved_ticks": int(fs.size),
+        "solved_ticks": len(fixed_solve),
         "tick_us": tick,
         "tick_internal_us": _stats_us(samples.tick_internal),
         "p99_over_median": tick["p99"] / tick["median"],
         "floor_us": floor_stats,
         "floor_kinematics_us": _stats_us(fk),
         "floor_solve_us": _stats_us(fs),
+        "floor_fixed_order_us": _stats_us(np.asarray(fixed_kin) + np.asarray(fixed_solve)),
+        "ratio_median_fixed_order": (tick["median"] / float(np.median(
+            np.asarray(fixed_kin) + np.asarray(fixed_solve)) * 1e6) if fixed_kin
+                                     else float("nan")),
         "other_solver": other_solver.solver,
         "other_solver_solve_us": _stats_us(samples.other_solve),
         "ratio_median": tick["median"] / floor_stats["median"] if fs.size else float("nan"),
@@ -383,10 +414,12 @@ def format_report(r: dict) -> str:
            line("floor", r["floor_us"]),
            line("  pin kinematics", r["floor_kinematics_us"]),
            line("  daqp binding", r["floor_solve_us"]),
+           line("floor, run last", r["floor_fixed_order_us"]),
            line(f"({r['other_solver']}, same QP)", r["other_solver_solve_us"])]
     if r["pink_us"]:
         out.append(line("pink solve_ik", r["pink_us"]))
-    out.append(f"  tick/floor median {r['ratio_median']:.2f}  p99 {r['ratio_p99']:.2f};  "
+    out.append(f"  tick/floor median {r['ratio_median']:.2f}  p99 {r['ratio_p99']:.2f} "
+               f"(floor run last: {r['ratio_median_fixed_order']:.2f});  "
                f"tick p99/median {r['p99_over_median']:.2f}"
                + (f";  Pink/tick {r['pink_speedup']:.1f}×" if r["pink_us"] else ""))
     if len(r["kinds_us"]) > 1:

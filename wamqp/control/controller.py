@@ -35,6 +35,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -262,15 +263,17 @@ class Controller:
         self._loaded_goal: tuple[object, object] = (object(), object())
         rep = f.report.slices
         self._ix = {name: rep[name].start for name in _SCALARS}
-        self._slack_slice = rep["force_slack"]
-        #: Fixed views of the report buffer (copied out where a caller keeps them).
-        self._out = {name: f.report.view(self._report, name)
-                     for name in ("dq", "u", "forces", "predicted", "active", "sliding",
-                                  "pose", "force_slack")}
+        self._i_x_sum, self._i_violation = self._ix["x_sum"], self._ix["qp_violation"]
+        #: Slices of the report's arrays (views of the copy a tick hands out).
+        self._report_slices = SimpleNamespace(**{
+            name: rep[name] for name in ("dq", "u", "forces", "predicted", "active",
+                                         "sliding", "pose", "force_slack")})
         lay = f.state
         self._effort_slice = lay.slices["effort"]
+        # (attribute, view of the state buffer in the attribute's shape, flag index)
         self._state_fields = tuple(
-            (attr, lay.slices[name], shape, None if flag is None else lay.slices[flag].start)
+            (attr, self._state[lay.slices[name]].reshape(shape), shape,
+             None if flag is None else lay.slices[flag].start)
             for attr, name, shape, flag in (
                 ("q_rad", "q", (self.n_joints,), None),
                 ("object_pose", "pose", (3,), "has_pose"),
@@ -367,98 +370,126 @@ class Controller:
 
     # -- the tick ----------------------------------------------------------------
     def step(self, state: RobotState) -> Command:
-        """One control tick. Never raises on bad numbers; never returns NaN."""
+        """One control tick. Never raises on bad numbers; never returns NaN.
+
+        The Python around the native call is kept to a few fixed costs (it is a third
+        of a tick, docs/performance.md): one ``tolist`` of the report for the scalars,
+        one copy of it whose views the command and diagnostics carry, and the
+        diagnostics built once, at the return, from what the tick reached.
+        """
         pc = time.perf_counter
         t0 = pc()
-        diag = Diagnostics()
         problem = self._load_state(state)
         if problem:
-            return self._hold(diag, TickStatus.BAD_INPUT, problem, state, t0)
+            return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
         self._correct_effort(state)
         self._load_goal()
         t1 = pc()
         ev = self._evaluator
-        solved = self.qp_backend is None and self.qp.primary_solver == "daqp" and ev.run() == 0
+        in_graph = self.qp_backend is None and self.qp.primary_solver == "daqp"
+        solved = in_graph and ev.run() == 0
         rep = self._report
         vals = rep.tolist()
-        ix = self._ix
+        i_x_sum, i_violation = self._i_x_sum, self._i_violation
         solve_note = ""
-        if solved and not (math.isfinite(vals[ix["x_sum"]])
-                           and vals[ix["qp_violation"]] <= QP_FEASIBILITY_TOL):
+        if solved and not (math.isfinite(vals[i_x_sum])
+                           and vals[i_violation] <= QP_FEASIBILITY_TOL):
             solved = False
-            solve_note = (f"daqp (generated): violation {vals[ix['qp_violation']]:.2e}, "
-                          f"sum(x) {vals[ix['x_sum']]:.3g}; ")
-        elif not solved and self.qp_backend is None and self.qp.primary_solver == "daqp":
+            solve_note = (f"daqp (generated): violation {vals[i_violation]:.2e}, "
+                          f"sum(x) {vals[i_x_sum]:.3g}; ")
+        elif not solved and in_graph:
             solve_note = "daqp (generated): failed; "
         if not solved:
             self._x.fill(0.0)  # the model and QP data, whatever x; the solve comes later
             if ev.run_given() != 0:
-                return self._hold(diag, TickStatus.SOLVER_FAILURE, "tick evaluation failed",
+                return self._hold(TickStatus.SOLVER_FAILURE, "tick evaluation failed",
                                   state, t0)
             vals = rep.tolist()
         t2 = pc()
         if not math.isfinite(sum(vals)):  # the report carries sums of x and the memory
-            return self._hold(diag, TickStatus.SOLVER_FAILURE,
+            return self._hold(TickStatus.SOLVER_FAILURE,
                               "numerical failure: non-finite model output", state, t0)
-        out = self._out
         dt_meas = self._measured_dt(state)
         # remember what the next tick needs (active set, pose, q, M) and report it
         self._memory[:] = self._memory_next
         self._last_stamp = state.stamp_s
-        full_rank = vals[ix["full_rank"]] > 0.5
-        if full_rank:
+        r = self._report_slices
+        ix = self._ix
+        out = rep.copy()  # the command and diagnostics hold views of this copy
+        active = out[r.active] > 0.5
+        pose = out[r.pose]
+        forces = out[r.forces].reshape(self.k, 2)
+        if vals[ix["full_rank"]] > 0.5:
             self._rank_lost_s = 0.0
-        active = out["active"] > 0.5
-        diag.active = active
-        diag.object_pose = out["pose"].copy()
-        diag.forces_n = out["forces"].copy()
-        if not full_rank:
+        else:
             self._rank_lost_s += dt_meas
             lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
-            n_sliding = int((out["sliding"] > 0.5).sum())
+            n_sliding = int((out[r.sliding] > 0.5).sum())
             cond = vals[ix["cond"]]
             cond_text = f"{cond:.2e}" if cond < INF else "∞"
             return self._hold(
-                diag, TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
+                TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
                 f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (1-norm cond "
                 f"{cond_text}, {int(active.sum())} active, {n_sliding} sliding): "
-                "object motion indeterminate", state, t0)
+                "object motion indeterminate", state, t0,
+                active=active, object_pose=pose, forces_n=forces)
         if self.goal is None or self._weights is None:
-            return self._hold(diag, TickStatus.NO_GOAL, "no goal", state, t0)
-        diag.lyapunov = vals[ix["V"]]
-        diag.distance_to_goal = vals[ix["distance"]]
+            return self._hold(TickStatus.NO_GOAL, "no goal", state, t0, active=active,
+                              object_pose=pose, forces_n=forces)
+        lyapunov, distance = vals[ix["V"]], vals[ix["distance"]]
         if vals[ix["at_goal"]] > 0.5:
             self._stalled_s = 0.0
-            return self._hold(diag, TickStatus.AT_GOAL, "goal reached", state, t0)
-        diag.rho = vals[ix["rho"]]
-        self.last_field_u = out["u"].copy()
+            return self._hold(TickStatus.AT_GOAL, "goal reached", state, t0, active=active,
+                              object_pose=pose, forces_n=forces, lyapunov=lyapunov,
+                              distance_to_goal=distance)
+        rho = vals[ix["rho"]]
+        self.last_field_u = out[r.u]
         status, iterations = "solved", 0
         if not solved:
+            seen = {"active": active, "object_pose": pose, "forces_n": forces,
+                    "lyapunov": lyapunov, "distance_to_goal": distance, "rho": rho}
             try:
                 sol = (self.qp.solve_qpsolvers(self.qp_backend) if self.qp_backend
                        else self.qp.solve("proxqp" if solve_note else None))
             except SolverError as err:
-                return self._hold(diag, TickStatus.SOLVER_FAILURE, f"{solve_note}{err}",
-                                  state, t0)
+                return self._hold(TickStatus.SOLVER_FAILURE, f"{solve_note}{err}", state,
+                                  t0, **seen)
             self._x[: self.n_joints] = sol.dq_rad_s
             self._x[self.n_joints : -1] = sol.force_slack_n
             self._x[-1] = sol.lyapunov_slack
             if ev.run_given() != 0 or not math.isfinite(sum(vals := rep.tolist())):
-                return self._hold(diag, TickStatus.SOLVER_FAILURE,
-                                  "post-solve evaluation failed", state, t0)
+                return self._hold(TickStatus.SOLVER_FAILURE,
+                                  "post-solve evaluation failed", state, t0, **seen)
+            out = rep.copy()  # with this solve's post-solve entries
             status = sol.status
             if solve_note:
                 status = solve_note + ("proxqp fallback" if status == "solved" else status)
             iterations = sol.iterations
-        diag.lyapunov_rate = vals[ix["lyapunov_rate"]]
-        diag.chi = vals[ix["chi"]]
-        diag.predicted_forces_n = out["predicted"].copy()
-        slack = vals[self._slack_slice]
-        command = self._finish(out["dq"].copy(), vals[ix["lyapunov_slack"]],
-                               max(slack) if slack else 0.0, status, iterations,
-                               dt_meas, diag, state, t0)
+        lyapunov_slack = vals[ix["lyapunov_slack"]]
+        slack = vals[r.force_slack]
+        c = self.cfg.controller
+        if lyapunov_slack > c.stall_slack_rad_s:
+            self._stalled_s += dt_meas
+        else:
+            self._stalled_s = 0.0
+        stalled = self._stalled_s >= c.stall_time_s
+        diag = Diagnostics(
+            status=TickStatus.STALLED if stalled else TickStatus.OK, active=active,
+            forces_n=forces, predicted_forces_n=out[r.predicted].reshape(self.k, 2),
+            object_pose=pose, rho=rho, chi=vals[ix["chi"]], lyapunov=lyapunov,
+            lyapunov_rate=vals[ix["lyapunov_rate"]], lyapunov_slack=lyapunov_slack,
+            force_slack_max_n=max(slack) if slack else 0.0, stalled_for_s=self._stalled_s,
+            distance_to_goal=distance, solve_status=status, solve_iterations=iterations)
+        if stalled:
+            diag.reason = (f"no jamming-free progress for {self._stalled_s:.2f} s "
+                           f"(Lyapunov slack {lyapunov_slack:.3f} rad/s)")
+            command = Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
+        else:
+            command = Command(out[r.dq], Mode.MOVE, diag, state.seq)
+        t3 = pc()
+        diag.tick_time_s = t3 - t0
         self.last_stage_times = {"python_in": t1 - t0, "native_tick": t2 - t1,
-                                 "python_out": pc() - t2}
+                                 "python_out": t3 - t2}
         return command
 
     def _load_state(self, s: RobotState) -> str:
@@ -470,10 +501,10 @@ class Controller:
         buf = self._state
         if s.q_rad is None or not math.isfinite(s.stamp_s):
             return self._check_state(s)
-        for attr, sl, shape, flag in self._state_fields:
+        for attr, view, shape, flag in self._state_fields:
             value = getattr(s, attr)
             if value is None:  # q is never None here; dq has no flag (the math ignores it)
-                buf[sl] = 0.0
+                view.fill(0.0)
                 if flag is not None:
                     buf[flag] = 0.0
                 continue
@@ -481,7 +512,7 @@ class Controller:
                 value = np.asarray(value)
             if value.shape != shape:
                 return self._check_state(s)
-            buf[sl] = value.reshape(-1)
+            view[...] = value
             if flag is not None:
                 buf[flag] = 1.0
         # a non-finite entry makes the sum non-finite (a finite overflow only costs the
@@ -506,11 +537,11 @@ class Controller:
                 and self.cfg.controller.effort_inertia):
             sl = self._effort_slice
             prev = dq if self._dq_prev is None else self._dq_prev
-            tau = self._arm.contact_torque_nm(q_rad=np.asarray(s.q_rad, dtype=float),
+            tau = self._arm.contact_torque_nm(q_rad=self._state_fields[0][1],
                                               dq_rad_s=dq, dq_prev_rad_s=prev,
                                               dt_s=self._measured_dt(s),
                                               effort_nm=self._state[sl])
-            if np.all(np.isfinite(tau)):
+            if math.isfinite(sum(tau.tolist())):  # cheaper than np.isfinite on 6 entries
                 self._state[sl] = tau
         self._dq_prev = dq.copy()
 
@@ -565,33 +596,12 @@ class Controller:
             return min(state.stamp_s - self._last_stamp, 0.1)
         return self.dt_s
 
-    def _finish(self, dq: np.ndarray, lyapunov_slack: float, force_slack_max_n: float,
-                status: str, iterations: int, dt_meas: float, diag: Diagnostics,
-                state: RobotState, t0: float) -> Command:
-        """Stall accounting and the command, once the QP is solved."""
-        c = self.cfg.controller
-        diag.solve_status = status
-        diag.solve_iterations = iterations
-        diag.lyapunov_slack = lyapunov_slack
-        diag.force_slack_max_n = force_slack_max_n
-        if lyapunov_slack > c.stall_slack_rad_s:
-            self._stalled_s += dt_meas
-        else:
-            self._stalled_s = 0.0
-        diag.stalled_for_s = self._stalled_s
-        if self._stalled_s >= c.stall_time_s:
-            return self._hold(diag, TickStatus.STALLED,
-                              f"no jamming-free progress for {self._stalled_s:.2f} s "
-                              f"(Lyapunov slack {lyapunov_slack:.3f} rad/s)", state, t0)
-        diag.status = TickStatus.OK
-        diag.tick_time_s = time.perf_counter() - t0
-        return Command(dq, Mode.MOVE, diag, state.seq)
-
-    def _hold(self, diag: Diagnostics, status: TickStatus, reason: str, state: RobotState,
-              t0: float) -> Command:
+    def _hold(self, status: TickStatus, reason: str, state: RobotState, t0: float,
+              **seen: object) -> Command:
+        """A zero command with ``status`` and ``reason``; ``seen``: the diagnostics the
+        tick got to (the others keep their defaults)."""
         if status != TickStatus.STALLED:
             self.last_field_u = np.zeros(self.n_joints)
-        diag.status = status
-        diag.reason = reason
+        diag = Diagnostics(status=status, reason=reason, **seen)  # type: ignore[arg-type]
         diag.tick_time_s = time.perf_counter() - t0
         return Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
