@@ -69,7 +69,7 @@ def test_reachable_goal_out_of_range_names_the_field(cfg: SceneConfig, robot: Ro
 
 def test_reachable_goal_the_controller_accepts(cfg: SceneConfig, robot: RobotModel) -> None:
     """Every distance the function accepts is a goal the controller accepts too."""
-    ctrl = wamqp.make_controller(cfg, robot=robot, backend="numpy")
+    ctrl = wamqp.make_controller(cfg, robot=robot, backend="interpreted")
     for dist in (-0.08, -0.03, 0.03, 0.08):
         try:
             goal = wamqp.reachable_object_goal(cfg, distance_m=dist, robot=robot)
@@ -114,7 +114,7 @@ def test_run_offline_returns_a_full_runlog(cfg: SceneConfig, robot: RobotModel) 
 
 def test_run_offline_uses_the_given_controller(cfg: SceneConfig, robot: RobotModel) -> None:
     goal = wamqp.reachable_object_goal(cfg, distance_m=0.02, robot=robot)
-    ctrl = wamqp.make_controller(cfg, robot=robot, backend="numpy")
+    ctrl = wamqp.make_controller(cfg, robot=robot, backend="interpreted")
     run = wamqp.run_offline(cfg, goal, duration_s=5 * cfg.dt_s, controller=ctrl)
     assert ctrl.goal is goal and len(run.t_s) == 5
     with pytest.raises(wamqp.WamqpError) as err:

@@ -68,16 +68,16 @@ def test_bench_tick_defaults_to_the_daemon_controller(
 
 
 def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
-    assert tick.main(["--ticks", "300", "--backend", "numpy", "--no-kinds", "--json",
+    assert tick.main(["--ticks", "300", "--backend", "interpreted", "--no-kinds", "--json",
                       "--no-progress"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1, "--json prints exactly one JSON object"
     r = json.loads(out[0])
-    _check_report(r, "numpy", 300)
+    _check_report(r, "interpreted", 300)
     assert set(r["kinds_us"]) == {"sensed"}
     assert "kind_ratio" not in r["targets_met"]  # not measured, so not judged
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
-    assert r["compiled"] is False  # backend numpy: CasADi evaluates the graph
+    assert r["compiled"] is False  # backend interpreted: CasADi evaluates the graph
 
 
 def test_bench_tick_text(capsys: pytest.CaptureFixture[str]) -> None:
@@ -95,11 +95,11 @@ def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
     from wamqp.control.fast_tick import find_compiler
 
     if find_compiler() is None:
-        pytest.skip("no C compiler: the casadi backend is unavailable")
-    assert tick.main(["--ticks", "150", "--backend", "casadi", "--solver", "daqp", "--json",
+        pytest.skip("no C compiler: the compiled backend is unavailable")
+    assert tick.main(["--ticks", "150", "--backend", "compiled", "--solver", "daqp", "--json",
                       "--no-kinds", "--no-progress"]) == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    _check_report(r, "casadi", 150)
+    _check_report(r, "compiled", 150)
     assert r["qp_solver"] == "daqp"
     assert r["compiled"] is True
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
@@ -109,7 +109,7 @@ def test_bench_tick_compare(capsys: pytest.CaptureFixture[str]) -> None:
     from wamqp.control.fast_tick import find_compiler
 
     if find_compiler() is None:
-        pytest.skip("no C compiler: the casadi backend is unavailable")
+        pytest.skip("no C compiler: the compiled backend is unavailable")
     assert tick.main(["--ticks", "60", "--compare", "--no-stages", "--no-kinds", "--json",
                       "--no-progress"]) == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -50,7 +50,7 @@ def native(cfg: SceneConfig, robot: RobotModel, cache_dir: Path) -> Controller:
 
 @pytest.fixture(scope="module")
 def interpreted(cfg: SceneConfig, robot: RobotModel) -> Controller:
-    return Controller(cfg, robot=robot, backend="numpy")
+    return Controller(cfg, robot=robot, backend="interpreted")
 
 
 def _np(x: ca.DM) -> np.ndarray:
@@ -487,7 +487,7 @@ def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,
     cmd = ctrl.step(plant.measure(0.0))
     assert cmd.diagnostics.status == TickStatus.OK and cmd.diagnostics.solve_status == "solved"
     with pytest.raises(ConfigError) as err:
-        Controller(cfg, robot=robot, backend="casadi", cache_dir=tmp_path / "empty2")
+        Controller(cfg, robot=robot, backend="compiled", cache_dir=tmp_path / "empty2")
     assert err.value.field == "controller.backend"
 
 

@@ -131,7 +131,7 @@ def test_rank_loss_holds_and_counts_as_lost_only_when_it_lasts(cfg, robot, grasp
     assert again.diagnostics.status == TickStatus.GRASP_UNSETTLED
 
 
-@pytest.mark.parametrize("backend", ["numpy", "casadi"])
+@pytest.mark.parametrize("backend", ["interpreted", "compiled"])
 @pytest.mark.parametrize(("kwarg", "value", "key"), [
     ("field", "perturbd", "controller.field"),
     ("qp_solver", "osqp", "controller.qp_solver"),

@@ -88,7 +88,7 @@ links = {links!r}
 q_init_rad = {[0.0] * n!r}   # placeholder: `wamqp grasp` finds it
 
 [controller]
-backend = "numpy"   # no compile step for a rig used once
+backend = "interpreted"   # no compile step for a rig used once
 """)
     return scene
 

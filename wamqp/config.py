@@ -125,9 +125,10 @@ class ControllerConfig(_Strict):
     #: QP solver tried first, the other being its fallback: DAQP (exact active set,
     #: warm-started) or ProxSuite dense (warm-started). docs/performance.md measures both.
     qp_solver: Literal["daqp", "proxqp"] = "daqp"
-    #: Tick implementation: ``casadi`` (compiled model map, needs a C compiler),
-    #: ``numpy``, or ``auto`` (compiled when a compiler exists, else numpy).
-    backend: Literal["auto", "numpy", "casadi"] = "auto"
+    #: How the one tick graph is evaluated: ``compiled`` (generated C, needs a C
+    #: compiler), ``interpreted`` (CasADi's own evaluation of the same graph), or
+    #: ``auto`` (compiled when a compiler works, else interpreted, with a log line).
+    backend: Literal["auto", "interpreted", "compiled"] = "auto"
     #: Field gain k in ``u₀ = −k a`` [1/s].
     gain_per_s: Positive = 1.5
     #: Required Lyapunov decay rate γ in ``V̇ ≤ −γV`` [1/s].

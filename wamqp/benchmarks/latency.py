@@ -14,7 +14,7 @@ port, the bridge in real time at ``--rate`` (default 1 kHz) for ``--seconds``
   newer one had arrived (latest value wins).
 
 ``--controller`` takes one or more of: ``qp`` (the daemon's configured controller),
-``numpy``, ``fast``, ``hold`` (a controller that always holds: the service alone) and
+``hold`` (a controller that always holds: the service alone) and
 ``echo`` (:mod:`wamqp.benchmarks.echo`: a raw zenoh-python echo in place of the daemon,
 no validation, no controller — the floor). The echo always runs too, back to back with
 the others in the same invocation (``--rounds`` alternates them), and the report puts
@@ -49,8 +49,6 @@ from wamqp.service.launch import Child, loopback_endpoint
 #: ``--controller`` choices → ``wamqp daemon --controller-factory``.
 CONTROLLERS = {
     "qp": "wamqp.control.factory:make_controller",
-    "numpy": "wamqp.control.controller:Controller",
-    "fast": "wamqp.control.fast_tick:FastController",
     "hold": "wamqp.benchmarks.latency:HoldController",
 }
 #: The floor: :mod:`wamqp.benchmarks.echo` in place of the daemon.
@@ -320,7 +318,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=1000.0, help="bridge rate [Hz] (default 1000)")
     p.add_argument("--controller", nargs="+", choices=[ECHO, *CONTROLLERS], default=["qp"],
                    help="one or more of: qp: the daemon's configured controller "
-                        "(controller.backend); numpy / fast: the numpy or compiled tick; "
+                        "(controller.backend, controller.qp_solver); "
                         "hold: a no-op one (service cost alone); echo: a raw Zenoh echo "
                         "instead of the daemon (the floor; always run)")
     p.add_argument("--rounds", type=int, default=1,

@@ -71,7 +71,8 @@ from wamqp.sim.quasistatic import QuasiStaticSim
 TARGETS = {"ratio_median": 1.0, "pink_speedup": 10.0, "p99_over_median": 3.0,
            "kind_ratio": 1.3}
 #: (backend, solver) pairs that ``--compare`` times side by side.
-CONFIGS = (("numpy", "daqp"), ("numpy", "proxqp"), ("casadi", "daqp"), ("casadi", "proxqp"))
+CONFIGS = (("interpreted", "daqp"), ("interpreted", "proxqp"), ("compiled", "daqp"),
+           ("compiled", "proxqp"))
 #: The tick kinds timed by ``--kinds`` (see the module docstring).
 KINDS = ("sensed", "efforts", "blind", "sliding")
 

@@ -19,10 +19,10 @@ The object pose comes from the bridge when it measures it, else it is integrated
 from ``v_o = M q̇`` (with the measured joint motion) starting at the static
 equilibrium of the configured initial grasp.
 
-``controller.backend``: ``casadi`` — generated C, a build failure is a
+``controller.backend``: ``compiled`` — generated C, a build failure is a
 :class:`ConfigError`; ``auto`` — generated C when a compiler works, else CasADi's own
-evaluation with a log line saying why; ``numpy`` — CasADi's own evaluation, no C
-(the name is the config's; there is no separate numpy tick any more).
+evaluation with a log line saying why; ``interpreted`` — CasADi's own evaluation of the
+same graph, no C compiler needed.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from wamqp.model.robot import RobotModel, load_robot
 log = logging.getLogger("wamqp.controller")
 
 #: Values of ``controller.backend`` (see the module docstring).
-BACKENDS = ("auto", "numpy", "casadi")
+BACKENDS = ("auto", "interpreted", "compiled")
 
 
 @dataclass
@@ -210,7 +210,7 @@ class Controller:
         self.q_min_rad = self.robot.q_min_rad + margin
         self.q_max_rad = self.robot.q_max_rad - margin
         self.wrench_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
-        built = _build(self.robot, self.field, self.backend != "numpy", cache_dir, compiler)
+        built = _build(self.robot, self.field, self.backend != "interpreted", cache_dir, compiler)
         self._built = built
         #: The tick graph and its named stages (:mod:`wamqp.control.stages`).
         self.functions = built.functions
@@ -220,7 +220,7 @@ class Controller:
         #: Why the generated C is not used ("" when it is, or when not asked for).
         self.compile_error = built.error
         self.library_path = built.library_path
-        if self.backend == "casadi" and not self.compiled:
+        if self.backend == "compiled" and not self.compiled:
             raise ConfigError(f"compiled tick unavailable: {built.error}",
                               field="controller.backend")
         if self.backend == "auto" and not self.compiled:

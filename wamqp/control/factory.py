@@ -1,8 +1,8 @@
 """The configured controller (what the daemon runs).
 
-``controller.backend`` picks how the one tick graph is evaluated — ``casadi``
+``controller.backend`` picks how the one tick graph is evaluated — ``compiled``
 (generated C, needs a C compiler; a build failure is a :class:`ConfigError`),
-``numpy`` (CasADi's own evaluation of the same graph, no compiler), or ``auto``
+``interpreted`` (CasADi's own evaluation of the same graph, no compiler), or ``auto``
 (generated C when a compiler works, else CasADi's evaluation, with a log line saying
 so) — and ``controller.qp_solver`` the QP solver tried first. docs/performance.md
 measures them.
@@ -17,7 +17,7 @@ from wamqp.model.robot import RobotModel
 __all__ = ["BACKENDS", "make_controller"]
 
 
-def make_controller(cfg: SceneConfig, robot: RobotModel | None = None,
+def make_controller(cfg: SceneConfig, robot: RobotModel | None = None, *,
                     field: str | None = None, backend: str | None = None,
                     qp_solver: str | None = None) -> Controller:
     """A controller for ``cfg``; ``field``/``backend``/``qp_solver`` override the config.
