@@ -57,25 +57,62 @@ class RobotConfig(_Strict):
     velocity_max_rad_s: Positive = 0.5
     #: Margin kept from the URDF position limits.
     position_margin_rad: NonNegative = 0.02
+    #: Joints removed from the model at fixed positions (name → rad or m), e.g. a
+    #: head pan and gripper fingers (``pinocchio.buildReducedModel``); every other key
+    #: that counts joints (``grasp.q_init_rad`` …) counts the remaining ones.
+    locked_joints: dict[str, Finite] = Field(default_factory=dict)
 
 
 class ObjectConfig(_Strict):
-    """The held object. Planar disc for now."""
+    """The held object: a disc in a planar scene; a sphere, cylinder or box in 3-D.
 
-    shape: Literal["disc"] = "disc"
+    Dimensions in the object's own frame (origin at its centre of mass): a disc or
+    sphere has ``radius_m``; a cylinder ``radius_m`` and ``length_m`` along its z-axis;
+    a box the full edge lengths ``size_m`` (x, y, z). Mass and inertia matter where the
+    object's weight does (``gravity_m_s2`` non-zero, 3-D scenes); the inertia defaults
+    to the uniform solid's (:func:`wamqp.model.primitives.uniform_inertia`).
+    """
+
+    shape: Literal["disc", "sphere", "cylinder", "box"] = "disc"
     radius_m: Positive = 0.12
-    #: Nominal pose (x, y, θ) [m, m, rad]; the true initial pose is the static
-    #: equilibrium found from here.
+    length_m: Positive | None = None
+    size_m: FiniteList | None = None
+    mass_kg: Positive = 0.5
+    #: Principal moments of inertia about the centre of mass, object axes [kg·m²];
+    #: None: the uniform solid's.
+    inertia_kgm2: FiniteList | None = None
+    #: Gravitational acceleration in the world [m/s²]; zero for the horizontal plane.
+    gravity_m_s2: FiniteList = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    #: Nominal pose: planar (x, y, θ) [m, m, rad]; spatial (x, y, z, qx, qy, qz, qw)
+    #: [m, unit quaternion, scalar last as in Pinocchio]. The true initial pose is the
+    #: static equilibrium found from here.
     pose_init: FiniteList = Field(default_factory=lambda: [0.0, 0.30, 0.0])
-    #: External wrench on the object (fx, fy, τz) [N, N, N·m]; zero in the plane.
+    #: External wrench on the object besides gravity: planar (fx, fy, τz), spatial
+    #: (fx, fy, fz, τx, τy, τz) about the centre of mass [N, N·m].
     wrench_ext: FiniteList = Field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     @model_validator(mode="after")
     def _sizes(self) -> ObjectConfig:
-        if len(self.pose_init) != 3:
-            raise ValueError("pose_init must have 3 entries (x_m, y_m, theta_rad)")
-        if len(self.wrench_ext) != 3:
-            raise ValueError("wrench_ext must have 3 entries (fx_n, fy_n, tau_nm)")
+        if len(self.pose_init) not in (3, 7):
+            raise ValueError("pose_init must have 3 entries (x_m, y_m, theta_rad) or, in "
+                             "3-D, 7 (x_m, y_m, z_m, qx, qy, qz, qw)")
+        if len(self.pose_init) == 7:
+            norm = math.sqrt(sum(v * v for v in self.pose_init[3:]))
+            if abs(norm - 1.0) > 1e-6:
+                raise ValueError(f"the quaternion of pose_init has norm {norm:.6g}, not 1")
+        if len(self.wrench_ext) not in (3, 6):
+            raise ValueError("wrench_ext must have 3 entries (fx_n, fy_n, tau_nm) or, in "
+                             "3-D, 6 (force [N], torque [N·m])")
+        if len(self.gravity_m_s2) != 3:
+            raise ValueError("gravity_m_s2 must have 3 entries (x, y, z) [m/s²]")
+        if self.shape == "cylinder" and self.length_m is None:
+            raise ValueError("a cylinder needs length_m")
+        if self.shape == "box" and (
+                self.size_m is None or len(self.size_m) != 3 or min(self.size_m) <= 0):
+            raise ValueError("a box needs size_m, 3 positive edge lengths [m]")
+        if self.inertia_kgm2 is not None and (
+                len(self.inertia_kgm2) != 3 or min(self.inertia_kgm2) <= 0):
+            raise ValueError("inertia_kgm2 must be 3 positive principal moments [kg·m²]")
         return self
 
 
@@ -94,6 +131,9 @@ class ContactConfig(_Strict):
     friction_mu: Positive = 0.5
     #: A contact activates at penetration > 0 and deactivates below ``-hysteresis_m``.
     hysteresis_m: NonNegative = 0.0005
+    #: Spatial scenes: facets m of the pyramid inscribed in the friction cone,
+    #: ``cⱼᵀ f_t ≤ μ_s cos(π/m) f_n`` (unused in the plane, where the cone is two rows).
+    friction_pyramid_facets: int = Field(4, ge=4, le=64)
 
 
 class GraspConfig(_Strict):
@@ -258,6 +298,10 @@ class ServiceConfig(_Strict):
 class SceneConfig(_Strict):
     """The whole scene file."""
 
+    #: 2: planar rig in the world x–y plane (SE(2), frames (n, t), twist (vx, vy, ω));
+    #: 3: spatial rig (SE(3), frames (n, t1, t2), twist (v, ω)). A planar scene whose
+    #: URDF moves a link out of the plane is a ConfigError naming this key.
+    dimension: Literal[2, 3] = 2
     robot: RobotConfig = Field(default_factory=RobotConfig)
     object: ObjectConfig = Field(default_factory=ObjectConfig)
     contacts: ContactConfig = Field(default_factory=ContactConfig)
@@ -271,10 +315,48 @@ class SceneConfig(_Strict):
     #: Directory the relative paths are resolved against (set by the loader).
     base_dir: str = "."
 
+    @model_validator(mode="after")
+    def _dimension(self) -> SceneConfig:
+        obj = self.object
+        planar = self.dimension == 2
+        # ConfigError passes through pydantic untouched and names the key itself.
+        if planar != (obj.shape == "disc"):
+            raise ConfigError(f"a {obj.shape} needs dimension = "
+                              f"{2 if obj.shape == 'disc' else 3} (planar scenes hold a disc, "
+                              "spatial ones a sphere, cylinder or box)", field="object.shape")
+        want = 3 if planar else 7
+        if len(obj.pose_init) != want:
+            raise ConfigError(f"needs {want} entries with dimension = {self.dimension}",
+                              field="object.pose_init")
+        if len(obj.wrench_ext) != (3 if planar else 6) and "wrench_ext" in obj.model_fields_set:
+            raise ConfigError(f"needs {3 if planar else 6} entries with dimension = "
+                              f"{self.dimension}", field="object.wrench_ext")
+        return self
+
     @property
     def urdf_path(self) -> Path:
+        """``robot.urdf`` resolved: relative to the scene file, or a ``package://`` URI.
+
+        ``package://<pkg>/<path>`` resolves in :func:`wamqp.model.robot.package_dirs`
+        (e.g. ``package://example-robot-data/robots/baxter_description/urdf/baxter.urdf``).
+        """
+        if self.robot.urdf.startswith("package://"):
+            from wamqp.model.robot import package_dirs
+
+            rel = self.robot.urdf[len("package://"):]
+            for root in package_dirs():
+                if (Path(root) / rel).is_file():
+                    return Path(root) / rel
+            return Path(rel)
         p = Path(self.robot.urdf)
         return p if p.is_absolute() else Path(self.base_dir) / p
+
+    @property
+    def wrench_ext(self) -> list[float]:
+        """``object.wrench_ext`` in the scene's dimension (3 or 6 entries; unset: zero)."""
+        w = list(self.object.wrench_ext)
+        size = 3 if self.dimension == 2 else 6
+        return w if len(w) == size else [0.0] * size
 
     @property
     def dt_s(self) -> float:
@@ -358,6 +440,10 @@ def check_against_urdf(cfg: SceneConfig) -> None:
     if not urdf.is_file():
         raise ConfigError(f"URDF not found at {urdf}", field="robot.urdf")
     model = pin.buildModelFromUrdf(str(urdf))
+    if cfg.robot.locked_joints:
+        from wamqp.model.robot import _reduce
+
+        model, _ = _reduce(model, pin.GeometryModel(), dict(cfg.robot.locked_joints))
     frame_names = {f.name for f in model.frames}
     for i, link in enumerate(cfg.contacts.links):
         if link not in frame_names:

@@ -1,10 +1,13 @@
 """The arms: Pinocchio kinematics of the URDF and the candidate contact capsules.
 
-Everything is planar in the task plane (world x–y): each configured contact link is
-a capsule whose segment is the axis of the link's URDF collision cylinder (URDF has
-no capsule primitive; the cylinder's radius is the capsule's). Joint count, number of
-arms and link names all come from the URDF and the config — nothing here assumes
-six joints or two arms.
+A scene is planar (``dimension = 2``: everything lives in the task plane, world x–y,
+and every joint must keep its links there) or spatial (``dimension = 3``: any chain).
+Each configured contact link is a capsule whose segment is the axis of the link's URDF
+collision cylinder (URDF has no capsule primitive; the cylinder's radius is the
+capsule's). Joint count, number of arms and link names all come from the URDF and the
+config — nothing here assumes six joints or two arms. Joints the scene locks
+(``robot.locked_joints``: name → position) are removed with
+``pinocchio.buildReducedModel`` before anything else sees the model.
 
 Per configuration ``q`` [rad] :meth:`RobotModel.kinematics` returns the capsule
 segments in the world and the data to build the translational Jacobian of any point
@@ -14,9 +17,11 @@ origin, so::
 
     J_p(c) = S_i ⊙ (v_O,xy + [−c_y; c_x] ω_z)
 
-with ``S_i`` the support mask of capsule *i* (1 for the joints that move it). This is
-the same as the LOCAL_WORLD_ALIGNED Jacobian of the point, computed with one
-Pinocchio call for all capsules. Units: m, rad, m/rad.
+with ``S_i`` the support mask of capsule *i* (1 for the joints that move it); in 3-D
+the same rigid-body transport reads ``J_p(c) = S_i ⊙ (v_O + ω × c) = S_i ⊙ (v_O − [c]× ω)``.
+This is the LOCAL_WORLD_ALIGNED Jacobian of the point, computed with one Pinocchio call
+for all capsules (tests compare it with ``getFrameJacobian`` and finite differences).
+Units: m, rad, m/rad.
 """
 
 from __future__ import annotations
@@ -45,9 +50,10 @@ class Capsule:
 class Kinematics:
     """Capsule geometry and Jacobian data at one configuration.
 
-    Shapes for ``k`` capsules and ``n`` joints: ``seg_a_m``, ``seg_b_m`` (k, 2);
-    ``jac_lin`` (2, n) world-origin linear rows, ``jac_ang`` (n,) angular-z row of
-    ``data.J``; ``support`` (k, n) mask of the joints that move each capsule.
+    Shapes for ``k`` capsules, ``n`` joints and dimension ``d`` (2 or 3): ``seg_a_m``,
+    ``seg_b_m`` (k, d); ``jac_lin`` (d, n) world-origin linear rows; ``jac_ang`` the
+    angular rows of ``data.J``: (n,) the z row in 2-D, (3, n) in 3-D; ``support``
+    (k, n) mask of the joints that move each capsule.
     """
 
     q_rad: np.ndarray
@@ -57,13 +63,24 @@ class Kinematics:
     jac_ang: np.ndarray
     support: np.ndarray
 
+    @property
+    def dimension(self) -> int:
+        return int(self.seg_a_m.shape[1])
+
     def point_jacobian(self, capsule_index: np.ndarray, points_m: np.ndarray) -> np.ndarray:
-        """Translational Jacobians (m, 2, n) of world points on the given capsules."""
+        """Translational Jacobians (m, d, n) of world points on the given capsules."""
         p = np.asarray(points_m)
         w = self.jac_ang
-        jac = np.empty((p.shape[0], 2, w.shape[0]))
-        jac[:, 0, :] = self.jac_lin[0] - p[:, 1:2] * w
-        jac[:, 1, :] = self.jac_lin[1] + p[:, 0:1] * w
+        if w.ndim == 1:
+            jac = np.empty((p.shape[0], 2, w.shape[0]))
+            jac[:, 0, :] = self.jac_lin[0] - p[:, 1:2] * w
+            jac[:, 1, :] = self.jac_lin[1] + p[:, 0:1] * w
+        else:
+            # v_O + ω × c, component-wise
+            jac = np.empty((p.shape[0], 3, w.shape[1]))
+            jac[:, 0, :] = self.jac_lin[0] + w[1] * p[:, 2:3] - w[2] * p[:, 1:2]
+            jac[:, 1, :] = self.jac_lin[1] + w[2] * p[:, 0:1] - w[0] * p[:, 2:3]
+            jac[:, 2, :] = self.jac_lin[2] + w[0] * p[:, 1:2] - w[1] * p[:, 0:1]
         jac *= self.support[np.asarray(capsule_index)][:, None, :]
         return jac
 
@@ -71,14 +88,29 @@ class Kinematics:
 class RobotModel:
     """Pinocchio model of the URDF plus the candidate contact capsules."""
 
-    def __init__(self, urdf_path: str | Path, contact_links: list[str]) -> None:
+    def __init__(self, urdf_path: str | Path, contact_links: list[str], *,
+                 dimension: int = 2, locked_joints: dict[str, float] | None = None,
+                 package_dirs: list[str] | None = None) -> None:
         urdf_path = str(urdf_path)
-        self.model = pin.buildModelFromUrdf(urdf_path)
-        self.data = self.model.createData()
-        if self.model.nq != self.model.nv:
+        if dimension not in (2, 3):
+            raise ConfigError(f"must be 2 or 3, got {dimension!r}", field="dimension")
+        self.dimension = dimension
+        model = pin.buildModelFromUrdf(urdf_path)
+        if model.nq != model.nv:
             raise ConfigError("only revolute/prismatic joints are supported (nq != nv)",
                               field="robot.urdf")
-        geom = pin.buildGeomFromUrdf(self.model, urdf_path, pin.GeometryType.COLLISION)
+        dirs = _package_dirs() if package_dirs is None else list(package_dirs)
+        try:
+            geom = pin.buildGeomFromUrdf(model, urdf_path, pin.GeometryType.COLLISION,
+                                         package_dirs=dirs)
+        except ValueError as err:  # a mesh the package directories do not resolve
+            raise ConfigError(f"collision geometry does not load: {err}",
+                              field="robot.urdf") from None
+        if locked_joints:
+            model, geom = _reduce(model, geom, locked_joints)
+        self.model = model
+        self.data = self.model.createData()
+        self.locked_joints = dict(locked_joints or {})
         frame_of = {f.name: i for i, f in enumerate(self.model.frames)}
         by_frame: dict[int, pin.GeometryObject] = {}
         for obj in geom.geometryObjects:
@@ -140,8 +172,9 @@ class RobotModel:
         if bad.size:
             raise ConfigError(
                 f"joint {self.joint_names[bad[0]]!r} moves out of the task plane "
-                "(joints must be revolute about z or prismatic in x–y)",
-                field="robot.urdf",
+                "(joints must be revolute about z or prismatic in x–y; a spatial rig "
+                "sets dimension = 3)",
+                field="dimension",
             )
 
     def kinematics(self, q_rad: np.ndarray) -> Kinematics:
@@ -157,14 +190,67 @@ class RobotModel:
         for u, jid in enumerate(self._unique_joints):
             homog[u] = oMi[jid].homogeneous
         h = homog[self._capsule_slot]
-        seg_a = np.matmul(h[:, :2, :], self._p0h[:, :, None])[:, :, 0]
-        seg_b = np.matmul(h[:, :2, :], self._p1h[:, :, None])[:, :, 0]
+        d = self.dimension
+        seg_a = np.matmul(h[:, :d, :], self._p0h[:, :, None])[:, :, 0]
+        seg_b = np.matmul(h[:, :d, :], self._p1h[:, :, None])[:, :, 0]
         jac = np.asarray(data.J).reshape(6, model.nv)
-        return Kinematics(q.copy(), seg_a, seg_b, jac[0:2].copy(), jac[5].copy(), self._support)
+        if d == 2:
+            return Kinematics(q.copy(), seg_a, seg_b, jac[0:2].copy(), jac[5].copy(),
+                              self._support)
+        return Kinematics(q.copy(), seg_a, seg_b, jac[0:3].copy(), jac[3:6].copy(),
+                          self._support)
+
+
+def _reduce(model: pin.Model, geom: pin.GeometryModel,
+            locked_joints: dict[str, float]) -> tuple[pin.Model, pin.GeometryModel]:
+    """The model with ``locked_joints`` (name → position [rad|m]) fixed at their values."""
+    q_ref = pin.neutral(model)
+    ids = []
+    for name, value in locked_joints.items():
+        if not model.existJointName(name):
+            raise ConfigError(f"joint {name!r} is not in the URDF",
+                              field=f"robot.locked_joints.{name}")
+        jid = model.getJointId(name)
+        joint = model.joints[jid]
+        if joint.nq != 1:
+            raise ConfigError(f"joint {name!r} has {joint.nq} coordinates, only 1-DOF "
+                              "joints can be locked", field=f"robot.locked_joints.{name}")
+        lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+        if not lo - 1e-12 <= value <= hi + 1e-12:
+            raise ConfigError(f"{value} is outside the URDF limits [{lo:.6g}, {hi:.6g}]",
+                              field=f"robot.locked_joints.{name}")
+        q_ref[joint.idx_q] = value
+        ids.append(jid)
+    return pin.buildReducedModel(model, geom, sorted(ids), q_ref)
+
+
+def _package_dirs() -> list[str]:  # RobotModel's parameter shadows the name
+    return package_dirs()
+
+
+def package_dirs() -> list[str]:
+    """Where ``package://`` URIs of a URDF resolve: cmeel's ``share`` in site-packages.
+
+    ``example-robot-data`` (a dependency) installs its robots there, as
+    ``<site-packages>/cmeel.prefix/share/example-robot-data/robots/...``.
+    """
+    import site
+    import sysconfig
+
+    roots = [sysconfig.get_paths()["purelib"], *site.getsitepackages()]
+    out = []
+    for root in roots:
+        share = Path(root) / "cmeel.prefix" / "share"
+        if share.is_dir() and str(share) not in out:
+            out.append(str(share))
+    return out
 
 
 def load_robot(cfg) -> RobotModel:
-    """Build the robot model of a scene config and check it is planar."""
-    robot = RobotModel(cfg.urdf_path, list(cfg.contacts.links))
-    robot.check_planar(np.asarray(cfg.grasp.q_init_rad))
+    """Build the robot model of a scene config; a planar scene must have a planar URDF."""
+    dimension = int(getattr(cfg, "dimension", 2))
+    robot = RobotModel(cfg.urdf_path, list(cfg.contacts.links), dimension=dimension,
+                       locked_joints=dict(getattr(cfg.robot, "locked_joints", {}) or {}))
+    if dimension == 2:
+        robot.check_planar(np.asarray(cfg.grasp.q_init_rad))
     return robot
