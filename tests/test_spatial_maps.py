@@ -1,0 +1,161 @@
+"""Spatial grasp maps: G, J against finite differences of the geometry, M against the
+3-D nonlinear statics, F self-balanced, the friction pyramid, the SE(3) pose error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from spatial_helpers import closing_q, finger_rig
+
+from wamqp.model.primitives import ObjectGeometry, Primitive
+from wamqp.model.robot import RobotModel
+from wamqp.model.spatial_maps import (
+    compliant_maps,
+    contact_jacobian,
+    friction_pyramid,
+    grasp_matrix,
+    gravity_wrench,
+    integrate_pose,
+    pose_error,
+    pose_weight,
+    pyramid_rows,
+    quaternion_to_rotation,
+    sticking_maps_at,
+)
+from wamqp.model.spatial_statics import SpatialContactLaw, SpatialStaticSolver
+
+SPHERE = Primitive("sphere", radius_m=0.1)
+KN, KT, KTH = 1.0e4, 5.0e3, 200.0
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory) -> RobotModel:
+    return finger_rig(Path(tmp_path_factory.mktemp("rig")))
+
+
+def _geometry(robot: RobotModel) -> ObjectGeometry:
+    return ObjectGeometry(SPHERE, robot.radius_m, np.full(robot.n_capsules, 0.1))
+
+
+def test_grasp_matrix_is_the_wrench_of_the_contact_forces() -> None:
+    rng = np.random.default_rng(0)
+    frame = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0].T for _ in range(4)])
+    lever = rng.normal(size=(4, 3))
+    f = rng.normal(size=(4, 3))
+    world = np.einsum("kab,ka->kb", frame, f)  # Σ_a f_a axis_a
+    expected = np.concatenate([world.sum(0), np.cross(lever, world).sum(0)])
+    np.testing.assert_allclose(grasp_matrix(frame, lever) @ f.reshape(-1), expected,
+                               atol=1e-12)
+
+
+def test_contact_jacobian_normal_rows_are_the_penetration_rate(rig: RobotModel) -> None:
+    geom = _geometry(rig)
+    rng = np.random.default_rng(1)
+    q = closing_q(0.118, rng, 0.3)
+    p, R = np.array([0.003, -0.002, 0.001]), pin.exp3(np.array([0.1, 0.2, -0.1]))
+    kin = rig.kinematics(q)
+    geo = geom(kin.seg_a_m, kin.seg_b_m, p, R)
+    idx = np.arange(rig.n_capsules)
+    J = contact_jacobian(kin.point_jacobian(idx, geo.link_point_m), geo.frame)
+    h = 1e-6
+    for j in range(rig.n_joints):
+        dq = np.zeros(rig.n_joints)
+        dq[j] = h
+
+        def pen(qq):
+            k = rig.kinematics(qq)
+            return geom(k.seg_a_m, k.seg_b_m, p, R).penetration_m
+
+        fd = (pen(q + dq) - pen(q - dq)) / (2 * h)
+        np.testing.assert_allclose(J[0::3, j], fd, atol=1e-7)
+
+
+def test_grasp_matrix_transpose_is_the_object_point_velocity(rig: RobotModel) -> None:
+    """dδ/dt under an object twist v_o is −(Gᵀ v_o)_n; tangential rows move the point."""
+    geom = _geometry(rig)
+    q = closing_q(0.118, np.random.default_rng(2), 0.3)
+    kin = rig.kinematics(q)
+    p, R = np.zeros(3), np.eye(3)
+    geo = geom(kin.seg_a_m, kin.seg_b_m, p, R)
+    G = grasp_matrix(geo.frame, geo.lever_m)
+    twist = np.random.default_rng(3).normal(size=6)
+    h = 1e-6
+    pen = [geom(kin.seg_a_m, kin.seg_b_m, *integrate_pose(p, R, s * h * twist)).penetration_m
+           for s in (1, -1)]
+    np.testing.assert_allclose((pen[0] - pen[1]) / (2 * h), -(G.T @ twist)[0::3], atol=1e-7)
+
+
+def test_motion_map_matches_the_nonlinear_statics(rig: RobotModel) -> None:
+    """M = H⁻¹GKJ against a finite difference of the 3-D equilibrium in q_ref, at
+    0.1–1 N preload per contact and no gravity (geometric stiffness is what M leaves
+    out)."""
+    geom = _geometry(rig)
+    law = SpatialContactLaw(KN, KT, 0.8, KTH, np.zeros(6))
+    solver = SpatialStaticSolver(rig, geom, law, tol=1e-10)
+    q_ref = closing_q(0.1199, np.random.default_rng(4), 0.2)
+    eq0 = solver.solve(q_ref, None, q0=q_ref, position0=np.zeros(3), rotation0=np.eye(3),
+                       friction=False)
+    assert np.all((eq0.forces_n[:, 0] > 0.05) & (eq0.forces_n[:, 0] < 2.0))
+    maps, touching = sticking_maps_at(rig, geom, eq0.q_rad, eq0.position_m, eq0.rotation,
+                                      KN, KT, KTH)
+    assert touching.all() and maps.full_rank
+    h = 1e-5
+    fd = np.zeros_like(maps.M)
+    for j in range(rig.n_joints):
+        dq = np.zeros(rig.n_joints)
+        dq[j] = h
+        poses = []
+        for s in (1, -1):
+            eq = solver.solve(q_ref + s * dq, eq0, q0=eq0.q_rad + s * dq,
+                              position0=eq0.position_m, rotation0=eq0.rotation)
+            poses.append(np.concatenate([eq.position_m, pin.log3(eq.rotation @ eq0.rotation.T)]))
+        fd[:, j] = (poses[0] - poses[1]) / (2 * h)
+    scale = np.abs(maps.M).max()
+    assert scale > 0.05  # the object does move with the joints
+    np.testing.assert_allclose(maps.M, fd, atol=0.01 * scale)  # measured: 0.2 %
+    # self-balanced internal forces and the K-split of the contact motion
+    np.testing.assert_allclose(maps.G @ maps.F, 0.0, atol=1e-6 * np.abs(maps.F).max())
+    np.testing.assert_allclose(maps.F, maps.K @ (maps.J - maps.G.T @ maps.M), atol=1e-9)
+    assert maps.H.shape == (6, 6) and maps.J.shape == (18, 12) and maps.G.shape == (6, 18)
+
+
+def test_rank_deficient_grasp_is_flagged_not_regularised() -> None:
+    # two opposed normal-only contacts cannot hold the six object directions
+    frame = np.stack([np.eye(3), -np.eye(3)])
+    G = grasp_matrix(frame, np.array([[-0.1, 0, 0], [0.1, 0, 0]]))
+    K = np.diag([1e4, 0, 0] * 2)
+    maps = compliant_maps(G, np.eye(6), K)
+    assert not maps.full_rank and np.all(maps.M == 0.0)
+
+
+@pytest.mark.parametrize("facets", [4, 6, 8])
+def test_friction_pyramid_is_inscribed_in_the_cone(facets: int) -> None:
+    mu_s = 0.4
+    A = friction_pyramid(facets, mu_s)
+    rng = np.random.default_rng(facets)
+    phi = rng.uniform(0, 2 * np.pi, 500)
+    fn = rng.uniform(0.5, 10, 500)
+    for ratio, inside in ((np.cos(np.pi / facets) * 0.999, True), (1.001, False)):
+        f = np.column_stack([fn, ratio * mu_s * fn * np.cos(phi), ratio * mu_s * fn * np.sin(phi)])
+        ok = np.all(f @ A.T <= 1e-12, axis=1)
+        assert ok.all() if inside else not ok.any()
+    # the pyramid's vertices lie on the cone
+    vert = 2 * np.pi * (np.arange(facets) + 0.5) / facets
+    f = np.column_stack([np.ones(facets), mu_s * np.cos(vert), mu_s * np.sin(vert)])
+    np.testing.assert_allclose((f @ A.T).max(axis=1), 0.0, atol=1e-12)
+    assert pyramid_rows(3, facets, mu_s).shape == (3 * facets, 9)
+
+
+def test_pose_error_is_the_world_rotation_vector() -> None:
+    quat = np.array([0.1, -0.2, 0.3, 0.9])
+    rg = quaternion_to_rotation(quat / np.linalg.norm(quat))
+    dtheta = np.array([0.05, -0.02, 0.1])
+    p, R = integrate_pose(np.array([1.0, 2.0, 3.0]), rg, np.concatenate([[0.1, 0, 0], dtheta]))
+    e = pose_error(p, R, np.array([1.0, 2.0, 3.0]), rg)
+    np.testing.assert_allclose(e, np.concatenate([[0.1, 0, 0], dtheta]), atol=1e-12)
+    np.testing.assert_allclose(np.diag(pose_weight(0.2)), [1, 1, 1, 0.04, 0.04, 0.04])
+    w = gravity_wrench(2.0, np.array([0, 0, -9.81]), np.array([0.1, 0, 0]))
+    np.testing.assert_allclose(w, [0, 0, -19.62, 0, 1.962, 0])

@@ -1,0 +1,233 @@
+"""Nonlinear quasi-static equilibrium of a spatial compliant enclosure under gravity.
+
+The 3-D counterpart of :mod:`wamqp.model.equilibrium`, written for any twist size so
+that the planar solver can become its 2-D configuration later (the residual, the
+Newton matrix and the step are the same formulas with 3-D frames). Unknowns: the
+object pose ``(p, R)`` [m, SO(3)] and the actual joint positions ``q`` [rad], which
+differ from the servo references ``q_ref`` by the servo deflection. Per contact the
+normal force is ``f_n = k_n max(δ, 0)`` and the tangential force ``f_t = k_t s`` with
+``s`` the tangential spring stretch, a world vector in the tangent plane, capped on the
+round cone ``‖f_t‖ ≤ μ f_n`` (slip scales it back radially; the controller's pyramid is
+inscribed in this cone, so what it allows the plant allows). Equilibrium::
+
+    R_o = Σ_i G_i f_i + w_ext + w_g = 0                            (object, 6) [N, N·m]
+    R_q = K_θ (q_ref − q) − Σ_i J_iᵀ f_i = 0                       (joints, n) [N·m]
+
+with ``w_g = (m g, 0)`` the object's weight at its centre of mass. The stretch grows by
+the relative tangential displacement of the material points at the contact since a
+reference state (link minus object, ``J_p Δq − (Δp + Δθ × r)``, then projected on the
+current tangent plane): rolling leaves it unchanged, the incremental spring model of the
+plane.
+
+:func:`initial_equilibrium` is the grasp being taken: first the enclosure closes with
+relaxed tangential springs and no load (the normal forces alone balance, as the grasp
+search arranges), then the weight is applied from there, the tangential springs stretch
+as the object sags, and friction carries the load.
+
+Solved by damped Newton iterations with backtracking on ``‖R‖_∞``; the Newton matrix is
+the contact stiffness (no geometric stiffness), so convergence is linear. An unconverged
+solve raises :class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pinocchio as pin
+
+from wamqp.exceptions import EquilibriumError
+from wamqp.model.primitives import ObjectGeometry, SpatialContactGeometry
+from wamqp.model.robot import Kinematics, RobotModel
+from wamqp.model.spatial_maps import contact_jacobian, contact_stiffness, grasp_matrix
+
+
+@dataclass
+class SpatialContactLaw:
+    """Compliant contact parameters of the (simulated, true) spatial system."""
+
+    normal_stiffness_n_per_m: float
+    tangential_stiffness_n_per_m: float
+    friction_mu: float
+    joint_stiffness_nm_per_rad: float
+    #: Weight and any other external wrench at the centre of mass (6,) [N, N·m].
+    wrench_ext: np.ndarray
+    #: Step limit of the object's translation [m] (a fraction of its size).
+    step_m: float = 0.005
+
+
+@dataclass
+class SpatialEquilibrium:
+    """A solved static state; forces per candidate link ``(f_n, f_t1, f_t2)`` [N]."""
+
+    q_ref_rad: np.ndarray
+    q_rad: np.ndarray
+    position_m: np.ndarray
+    rotation: np.ndarray
+    stretch_m: np.ndarray  # (k, 3) world-frame tangential stretch
+    forces_n: np.ndarray  # (k, 3) in the contact frames
+    slipping: np.ndarray  # (k,) bool
+    geometry: SpatialContactGeometry
+    kinematics: Kinematics
+    residual: float
+    iterations: int
+    converged: bool = True
+
+    @property
+    def touching(self) -> np.ndarray:
+        return self.forces_n[:, 0] > 0.0
+
+
+class SpatialStaticSolver:
+    """Equilibrium of one robot and one primitive object under a :class:`SpatialContactLaw`."""
+
+    def __init__(self, robot: RobotModel, geometry: ObjectGeometry, law: SpatialContactLaw,
+                 tol: float = 1e-8, max_iterations: int = 40,
+                 cold_start_iterations: int = 300) -> None:
+        self.robot = robot
+        self.geometry = geometry
+        self.law = law
+        self.tol = tol
+        self.max_iterations = max_iterations
+        self.cold_start_iterations = max(cold_start_iterations, max_iterations)
+
+    def _forces(self, kin: Kinematics, p: np.ndarray, R: np.ndarray,
+                ref: SpatialEquilibrium | None, friction: bool):
+        law = self.law
+        geo = self.geometry(kin.seg_a_m, kin.seg_b_m, p, R,
+                            None if ref is None else ref.geometry.axis)
+        touching = geo.penetration_m > 0.0
+        fn = law.normal_stiffness_n_per_m * np.where(touching, geo.penetration_m, 0.0)
+        k = fn.shape[0]
+        normal = geo.normal
+        if ref is None or not friction:
+            stretch = np.zeros((k, 3))
+        else:
+            Jp = ref.kinematics.point_jacobian(np.arange(k), ref.geometry.link_point_m)
+            d_link = Jp @ (kin.q_rad - ref.q_rad)
+            dtheta = pin.log3(R @ ref.rotation.T)
+            d_obj = (p - ref.position_m)[None, :] + np.cross(dtheta, ref.geometry.lever_m)
+            stretch = np.where(ref.touching[:, None], ref.stretch_m, 0.0) + d_link - d_obj
+            stretch -= np.einsum("ij,ij->i", stretch, normal)[:, None] * normal
+        ft = law.tangential_stiffness_n_per_m * stretch
+        norm = np.linalg.norm(ft, axis=1)
+        cap = law.friction_mu * fn
+        slipping = norm > cap
+        ft *= np.where(slipping, cap / np.maximum(norm, 1e-300), 1.0)[:, None]
+        ft[~touching] = 0.0
+        stretch = ft / law.tangential_stiffness_n_per_m
+        forces = np.column_stack([fn, np.einsum("kj,kj->k", geo.frame[:, 1], ft),
+                                  np.einsum("kj,kj->k", geo.frame[:, 2], ft)])
+        return geo, touching, forces, stretch, slipping
+
+    def residual(self, q_ref: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarray,
+                 ref: SpatialEquilibrium | None, wrench: np.ndarray, friction: bool = True):
+        """Residual ``(R_o, R_q)`` and the pieces of the Newton step."""
+        kin = self.robot.kinematics(q)
+        geo, touching, forces, stretch, slipping = self._forces(kin, p, R, ref, friction)
+        idx = np.nonzero(touching)[0]
+        G = grasp_matrix(geo.frame[idx], geo.lever_m[idx])
+        J = contact_jacobian(kin.point_jacobian(idx, geo.link_point_m[idx]), geo.frame[idx])
+        f = forces[idx].reshape(-1)
+        r_o = G @ f + wrench
+        r_q = self.law.joint_stiffness_nm_per_rad * (q_ref - q) - J.T @ f
+        return kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q
+
+    def solve(self, q_ref: np.ndarray, ref: SpatialEquilibrium | None, *,
+              q0: np.ndarray, position0: np.ndarray, rotation0: np.ndarray,
+              wrench: np.ndarray | None = None, friction: bool = True,
+              check: bool = True, budget: int | None = None) -> SpatialEquilibrium:
+        """Equilibrium at servo references ``q_ref``; tangential stretch measured from ``ref``.
+
+        ``friction=False`` keeps the tangential springs relaxed (``f_t = 0``);
+        ``wrench`` defaults to the law's. Raises :class:`EquilibriumError` when
+        ``‖R‖_∞ ≥ tol`` after the budget, unless ``check=False``.
+        """
+        law = self.law
+        n = self.robot.n_joints
+        w = law.wrench_ext if wrench is None else np.asarray(wrench, dtype=float)
+        q = np.array(q0, dtype=float)
+        p = np.array(position0, dtype=float)
+        R = np.array(rotation0, dtype=float)
+        kth = law.joint_stiffness_nm_per_rad
+        if budget is None:
+            budget = self.max_iterations if ref is not None else self.cold_start_iterations
+        res, it = np.inf, 0
+        out = self.residual(q_ref, q, p, R, ref, w, friction)
+        for it in range(1, budget + 1):  # noqa: B007
+            kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = out
+            res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
+            if res < self.tol:
+                break
+            slip = slipping[idx] | (not friction)
+            ft = forces[idx, 1:]
+            direction = ft / np.maximum(np.linalg.norm(ft, axis=1, keepdims=True), 1e-300)
+            Kc = contact_stiffness(law.normal_stiffness_n_per_m,
+                                   law.tangential_stiffness_n_per_m, slip,
+                                   direction, law.friction_mu if friction else 0.0)
+            GK, JK = G @ Kc, J.T @ Kc
+            A = np.zeros((6 + n, 6 + n))
+            A[:6, :6] = -GK @ G.T - 1e-6 * max(law.normal_stiffness_n_per_m, 1.0) * np.eye(6)
+            A[:6, 6:] = GK @ J
+            A[6:, :6] = JK @ G.T
+            A[6:, 6:] = -kth * np.eye(n) - JK @ J
+            step = np.linalg.solve(A, -np.concatenate([r_o, r_q]))
+            step /= max(1.0, np.abs(step[:3]).max() / law.step_m,
+                        np.abs(step[3:]).max() / 0.05)
+            alpha = 1.0
+            for _ in range(10):
+                p_try, R_try = p + alpha * step[:3], pin.exp3(alpha * step[3:6]) @ R
+                trial = self.residual(q_ref, q + alpha * step[6:], p_try, R_try, ref, w,
+                                      friction)
+                if max(np.abs(trial[-2]).max(), np.abs(trial[-1]).max()) < res:
+                    break
+                alpha *= 0.5
+            p, R, q, out = p_try, R_try, q + alpha * step[6:], trial
+        else:
+            kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = out
+            res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
+        kin, geo, forces, stretch, slipping = out[:5]
+        eq = SpatialEquilibrium(
+            q_ref_rad=np.array(q_ref, dtype=float), q_rad=q, position_m=p, rotation=R,
+            stretch_m=stretch, forces_n=forces, slipping=slipping & (forces[:, 0] > 0),
+            geometry=geo, kinematics=kin, residual=res, iterations=it,
+            converged=bool(res < self.tol))
+        if check and not eq.converged:
+            raise EquilibriumError(
+                f"spatial static equilibrium not converged: residual {res:.3g} N after "
+                f"{it} Newton iterations, {int(np.count_nonzero(eq.touching))} touching "
+                "contact(s)", result=eq)
+        return eq
+
+
+def initial_equilibrium(solver: SpatialStaticSolver, q_ref: np.ndarray,
+                        position_m: np.ndarray, rotation: np.ndarray) -> SpatialEquilibrium:
+    """Take the grasp at servo references ``q_ref``: close unloaded, then load it.
+
+    Stage 1 solves with relaxed tangential springs and no external wrench (the
+    enclosure closing on the object at its nominal pose); stage 2 applies the weight
+    and the external wrench from there, with the stretch measured from stage 1.
+    """
+    q_ref = np.asarray(q_ref, dtype=float)
+    closed = solver.solve(q_ref, None, q0=q_ref, position0=position_m, rotation0=rotation,
+                          wrench=np.zeros(6), friction=False)
+    closed = replace(closed, stretch_m=np.zeros_like(closed.stretch_m))
+    return solver.solve(q_ref, closed, q0=closed.q_rad, position0=closed.position_m,
+                        rotation0=closed.rotation, budget=solver.cold_start_iterations)
+
+
+def spatial_contact_law(cfg, stiffness_scale: float = 1.0) -> SpatialContactLaw:
+    """The contact law of a spatial scene: stiffnesses (scaled), weight + external wrench."""
+    from wamqp.model.primitives import primitive_from_config
+    from wamqp.model.spatial_maps import gravity_wrench
+
+    obj = cfg.object
+    size = primitive_from_config(obj).characteristic_length_m
+    return SpatialContactLaw(
+        normal_stiffness_n_per_m=cfg.contacts.normal_stiffness_n_per_m * stiffness_scale,
+        tangential_stiffness_n_per_m=cfg.contacts.tangential_stiffness_n_per_m
+        * stiffness_scale,
+        friction_mu=cfg.contacts.friction_mu,
+        joint_stiffness_nm_per_rad=cfg.robot.joint_stiffness_nm_per_rad,
+        wrench_ext=gravity_wrench(obj.mass_kg, obj.gravity_m_s2) + np.asarray(cfg.wrench_ext),
+        step_m=0.05 * size)
