@@ -158,3 +158,25 @@ def test_object_geometry_picks_a_method_per_shape() -> None:
         geo = ObjectGeometry(CYLINDER, r, length, method=method)(a, b, np.zeros(3), np.eye(3))
         np.testing.assert_allclose(geo.penetration_m, RADIUS + 0.12 - 0.3, atol=1e-8)
         np.testing.assert_allclose(geo.normal, [[-1, 0, 0], [1, 0, 0]], atol=1e-4)
+
+
+def test_segment_distance_matches_coal() -> None:
+    from wamqp.model.primitives import segment_distance
+
+    rng = np.random.default_rng(8)
+    a, b = rng.normal(size=(300, 3)), rng.normal(size=(300, 3))
+    c, d = rng.normal(size=(300, 3)), rng.normal(size=(300, 3))
+    c[:20], d[:20] = a[:20] + 0.3, b[:20] + 0.3  # parallel pairs
+    mine = segment_distance(a, b, c, d)
+    caps = CoalGeometry(Primitive("sphere", radius_m=1.0), np.zeros(1), np.ones(1))
+    req, res = caps.request, caps.result
+    from wamqp.model.primitives import _rotation_from_z
+
+    for i in range(300):
+        s1 = coal.Capsule(0.0, float(np.linalg.norm(b[i] - a[i])))
+        s2 = coal.Capsule(0.0, float(np.linalg.norm(d[i] - c[i])))
+        t1 = coal.Transform3s(_rotation_from_z(b[i] - a[i]), 0.5 * (a[i] + b[i]))
+        t2 = coal.Transform3s(_rotation_from_z(d[i] - c[i]), 0.5 * (c[i] + d[i]))
+        res.clear()
+        ref = max(coal.distance(s1, t1, s2, t2, req, res), 0.0)
+        assert abs(mine[i] - ref) < 1e-6, i

@@ -28,6 +28,7 @@ from wamqp.config import default_config_path, load_config
 from wamqp.exceptions import ConfigError, WamqpError
 from wamqp.model.grasp_search import MAX_H_CONDITION, GraspSearch, find_grasp
 from wamqp.model.robot import load_robot
+from wamqp.model.spatial_grasp import SpatialGraspSearch, find_spatial_grasp
 
 log = logging.getLogger("wamqp.grasp")
 
@@ -54,7 +55,8 @@ def write_scene(source: Path, out: Path, q_init_rad: np.ndarray, urdf_path: Path
     another directory, so that the copy still finds its URDF.
     """
     doc = tomlkit.parse(source.read_text())
-    if source.resolve().parent != out.resolve().parent:
+    uri = str(doc.get("robot", {}).get("urdf", "")).startswith("package://")
+    if source.resolve().parent != out.resolve().parent and not uri:
         if "robot" not in doc:
             doc["robot"] = tomlkit.table()
         rel = os.path.relpath(urdf_path.resolve(), out.resolve().parent)
@@ -72,21 +74,71 @@ def write_scene(source: Path, out: Path, q_init_rad: np.ndarray, urdf_path: Path
     out.write_text(text)
 
 
+def _print_forces(q_init_rad: np.ndarray, names: list[str], forces_n: np.ndarray) -> None:
+    """``q_init_rad`` and the touching links' forces (f_n, f_t) or (f_n, f_t1, f_t2)."""
+    print(f"q_init_rad = [{', '.join(f'{v:.8f}' for v in q_init_rad)}]")
+    cols = ["f_n"] + (["f_t"] if forces_n.shape[1] == 2 else ["f_t1", "f_t2"])
+    width = max(12, *(len(n) for n in names))
+    print(f"{'link':>{width}} " + " ".join(f"{c + ' [N]':>9}" for c in cols))
+    for name, f in zip(names, forces_n, strict=True):
+        if f[0] > 0.0:
+            print(f"{name:>{width}} " + " ".join(f"{v:9.4f}" for v in f))
+
+
 def _print(found: GraspSearch, names: list[str]) -> None:
     rep = found.report
     eq = rep.equilibrium
     assert eq is not None
-    print(f"q_init_rad = [{', '.join(f'{v:.8f}' for v in found.q_init_rad)}]")
-    print(f"{'link':>12} {'f_n [N]':>9} {'f_t [N]':>9}")
-    for name, (fn, ft) in zip(names, rep.forces_n, strict=True):
-        if fn > 0.0:
-            print(f"{name:>12} {fn:9.4f} {ft:9.4f}")
+    _print_forces(found.q_init_rad, names, rep.forces_n)
     print(f"object pose (equilibrium) = [{', '.join(f'{v:.6f}' for v in eq.object_pose)}]")
     print(f"equilibrium residual = {rep.residual_n:.3g} N, |G f + w_ext| = "
           f"{rep.balance_n:.3g} N, cond(S H S) = {rep.h_condition:.3g} "
           f"(limit {MAX_H_CONDITION:.0e}; cond(H) in SI units {rep.h_condition_si:.3g})")
     print(f"preload {found.preload_n} N, largest error {found.preload_error_n:.3g} N; "
           f"{found.starts} start(s), {found.evaluations} residual evaluations")
+
+
+def _print_spatial(found: SpatialGraspSearch, names: list[str]) -> None:
+    rep = found.report
+    eq = rep.equilibrium
+    assert eq is not None
+    _print_forces(found.q_init_rad, names, rep.forces_n)
+    print(f"object position (equilibrium, under its weight) = "
+          f"[{', '.join(f'{v:.6f}' for v in eq.position_m)}] m")
+    print(f"equilibrium residual = {rep.residual_n:.3g} N, cond(S H S) = "
+          f"{rep.h_condition:.3g} (limit {MAX_H_CONDITION:.0e}; SI {rep.h_condition_si:.3g}), "
+          f"friction pyramid use {rep.friction_use:.2f} (≤ 1)")
+    print(f"preload {found.preload_n} N; {found.starts} start(s), {found.evaluations} "
+          "residual evaluations")
+
+
+def _spatial(args: argparse.Namespace, path: Path, cfg, robot) -> int:
+    """``wamqp grasp`` on a spatial scene (:func:`find_spatial_grasp`)."""
+    log.info("spatial scene %s: %d joints, %d candidate links, %s at %s", path,
+             robot.n_joints, robot.n_capsules, cfg.object.shape, cfg.object.pose_init)
+    try:
+        found = find_spatial_grasp(cfg, robot, args.links, preload_n=args.preload_n,
+                                   max_starts=args.max_starts, seed=args.seed,
+                                   links_field="--links" if args.links else "contacts.links")
+    except ConfigError as err:
+        print(f"wamqp grasp: {err}", file=sys.stderr)
+        return 1 if err.field in ("--links", "contacts.links") else 2
+    _print_spatial(found, robot.link_names)
+    return _write(args, path, found.q_init_rad, cfg.urdf_path)
+
+
+def _write(args: argparse.Namespace, path: Path, q_init_rad: np.ndarray, urdf: Path) -> int:
+    """``--out``: write the scene copy and load it (it must pass the load-time check)."""
+    if args.out:
+        out = Path(args.out)
+        try:
+            write_scene(path, out, q_init_rad, urdf)
+            load_config(out)  # the copy passes the load-time check
+        except (OSError, WamqpError) as err:
+            print(f"wamqp grasp: {err}", file=sys.stderr)
+            return 2
+        log.info("wrote %s (grasp.q_init_rad replaced, the rest kept)", out)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -100,6 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise WamqpError("must be a positive fraction", field="--preload-tolerance")
         cfg = load_config(path, check_grasp=False)
         robot = load_robot(cfg)
+        if cfg.dimension == 3:
+            return _spatial(args, path, cfg, robot)
         log.info("scene %s: %d joints, %d candidate links, disc R = %g m at %s", path,
                  robot.n_joints, robot.n_capsules, cfg.object.radius_m, cfg.object.pose_init)
         found = find_grasp(cfg, robot, args.links, preload_n=args.preload_n,
@@ -113,16 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wamqp grasp: {err}", file=sys.stderr)
         return 2
     _print(found, robot.link_names)
-    if args.out:
-        out = Path(args.out)
-        try:
-            write_scene(path, out, found.q_init_rad, cfg.urdf_path)
-            load_config(out)  # the copy passes the load-time check
-        except (OSError, WamqpError) as err:
-            print(f"wamqp grasp: {err}", file=sys.stderr)
-            return 2
-        log.info("wrote %s (grasp.q_init_rad replaced, the rest kept)", out)
-    return 0
+    return _write(args, path, found.q_init_rad, cfg.urdf_path)
 
 
 if __name__ == "__main__":

@@ -149,12 +149,19 @@ def grasp_report(cfg: SceneConfig, robot: RobotModel, q_ref_rad: np.ndarray) -> 
 
 
 def check_initial_grasp(cfg: SceneConfig, source: str | None = None) -> None:
-    """Raise :class:`ConfigError` on ``grasp.q_init_rad`` unless it grasps the disc.
+    """Raise :class:`ConfigError` on ``grasp.q_init_rad`` unless it grasps the object
+    (the disc by :func:`grasp_report`; in a spatial scene by
+    :func:`~wamqp.model.spatial_grasp.spatial_grasp_report`).
 
     ``source`` (the scene file) only makes the suggested command concrete.
     """
     robot = load_robot(cfg)
-    report = grasp_report(cfg, robot, np.asarray(cfg.grasp.q_init_rad))
+    if cfg.dimension == 3:
+        from wamqp.model.spatial_grasp import spatial_grasp_report
+
+        report = spatial_grasp_report(cfg, robot, np.asarray(cfg.grasp.q_init_rad))
+    else:
+        report = grasp_report(cfg, robot, np.asarray(cfg.grasp.q_init_rad))
     if report.ok:
         return
     where = f" --config {source}" if source else " --config <scene.toml>"
@@ -178,8 +185,10 @@ class GraspSearch:
     evaluations: int  # residual evaluations, all starts
 
 
-class _Residual:
-    """The least-squares residual of the search (module docstring), in preloads."""
+class SearchResidual:
+    """What every grasp-search residual holds: the touching set ``touch``, the target
+    penetration ``δ_d = f_d / k_n`` [m], the clearance [m], the pull toward the start,
+    the arm-arm capsule pairs; counts its evaluations."""
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel, touch: np.ndarray,
                  preload_n: float, clearance_m: float, reg_weight: float) -> None:
@@ -187,15 +196,23 @@ class _Residual:
         self.touch = touch
         self.k_n = cfg.contacts.normal_stiffness_n_per_m
         self.delta_d = preload_n / self.k_n
-        self.center = np.asarray(cfg.object.pose_init[:2], dtype=float)
-        self.disc_radius_m = cfg.object.radius_m
-        self.w_xy = np.asarray(cfg.object.wrench_ext[:2], dtype=float)
         self.clearance_m = clearance_m
         self.reg_weight = reg_weight
         self.pairs = self_collision_pairs(chain_ids(
             list(robot.model.parents), [c.joint_id for c in robot.capsules]))
         self.q_start = np.zeros(robot.n_joints)
         self.evaluations = 0
+
+
+class _Residual(SearchResidual):
+    """The least-squares residual of the search (module docstring), in preloads."""
+
+    def __init__(self, cfg: SceneConfig, robot: RobotModel, touch: np.ndarray,
+                 preload_n: float, clearance_m: float, reg_weight: float) -> None:
+        super().__init__(cfg, robot, touch, preload_n, clearance_m, reg_weight)
+        self.center = np.asarray(cfg.object.pose_init[:2], dtype=float)
+        self.disc_radius_m = cfg.object.radius_m
+        self.w_xy = np.asarray(cfg.object.wrench_ext[:2], dtype=float)
 
     def geometry(self, q: np.ndarray):
         kin = self.robot.kinematics(q)
@@ -272,6 +289,74 @@ def reachable_links(cfg: SceneConfig, robot: RobotModel, preload_n: float, *,
     return out
 
 
+def servo_references(kin, normal: np.ndarray, link_point_m: np.ndarray,
+                     penetration_m: np.ndarray, touch: np.ndarray,
+                     normal_stiffness_n_per_m: float, joint_stiffness_nm_per_rad: float
+                     ) -> np.ndarray:
+    """``q_ref = q + K_θ⁻¹ Jᵀ f`` [rad]: the joint equation at the actual ``q = kin.q_rad``
+    with relaxed springs, ``f = (k_n max(δ, 0), 0…)`` on the ``touch`` links (any dimension)."""
+    idx = np.nonzero(touch)[0]
+    fn = normal_stiffness_n_per_m * np.maximum(penetration_m[idx], 0.0)
+    Jp = kin.point_jacobian(idx, link_point_m[idx])
+    return kin.q_rad + np.einsum("ij,ijn->n", fn[:, None] * normal[idx], Jp) \
+        / joint_stiffness_nm_per_rad
+
+
+def solve_start(res, q0: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], count: int,
+                clearance_m: float, *, max_error: float, max_nfev: int
+                ) -> tuple[np.ndarray, str]:
+    """One least-squares start of a grasp search: the solution and, when it is rejected,
+    why (empty when kept). ``res`` is the search's residual (``q_start``, ``arm_gap_m``).
+
+    A local minimum far from every target (a residual entry other than the pull to the
+    start above ``max_error`` preloads) is rejected before the costlier equilibrium
+    check, and so is a solution whose arms come closer than ``clearance_m``.
+    """
+    res.q_start = q0
+    sol = least_squares(res, q0, bounds=bounds, max_nfev=max_nfev,
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    if np.abs(sol.fun[:-q0.shape[0]]).max() > max_error:
+        log.debug("start %d: local minimum, cost %.3g", count, sol.cost)
+        return sol.x, f"start {count}: least squares stopped at a local minimum"
+    gap = res.arm_gap_m(sol.x)
+    if gap < clearance_m:
+        log.debug("start %d: arms %.1f mm apart", count, gap * 1e3)
+        return sol.x, f"start {count}: arms {gap * 1e3:.1f} mm apart"
+    return sol.x, ""
+
+
+def screened_starts(cfg: SceneConfig, robot: RobotModel, res, geometry, report_fn,
+                    links: list[str], *, max_starts: int, seed: int, clearance_m: float,
+                    max_error: float, max_nfev: int):
+    """The starts of a grasp search, each solved, turned into servo references and
+    checked: yields ``(count, q, q_ref, report, note)``, ``note`` empty when the start
+    passed (``report.ok`` with exactly ``links`` touching), else why not (``q_ref`` and
+    ``report`` are then None when it failed before the check). ``geometry(q)`` gives
+    ``(kin, contact geometry)``, ``report_fn(cfg, robot, q_ref)`` the check."""
+    lo, hi = _joint_box(cfg, robot)
+    touch = np.array([n in links for n in robot.link_names])
+    for count, q0 in enumerate(_starts(cfg, robot, max_starts, seed), start=1):
+        q, note = solve_start(res, q0, (lo, hi), count, clearance_m, max_error=max_error,
+                              max_nfev=max_nfev)
+        if note:
+            yield count, q, None, None, note
+            continue
+        kin, geo = geometry(q)
+        q_ref = servo_references(kin, geo.normal, geo.link_point_m, geo.penetration_m, touch,
+                                 cfg.contacts.normal_stiffness_n_per_m,
+                                 cfg.robot.joint_stiffness_nm_per_rad)
+        if np.any(q_ref < robot.q_min_rad) or np.any(q_ref > robot.q_max_rad):
+            yield count, q, None, None, f"start {count}: servo references outside the URDF limits"
+            continue
+        report = report_fn(cfg, robot, q_ref)
+        extra = sorted(set(report.touching) - set(links))
+        problems = report.problems + ([f"{', '.join(extra)} touch(es) too"] if extra else [])
+        if problems:
+            log.debug("start %d rejected: %s", count, "; ".join(problems))
+        yield count, q, q_ref, report, (f"start {count}: " + "; ".join(problems)
+                                        if problems else "")
+
+
 def find_grasp(cfg: SceneConfig, robot: RobotModel | None = None,
                links: Sequence[str] | None = None, *, preload_n: float | None = None,
                clearance_m: float = 0.002, preload_tolerance: float = 0.05,
@@ -317,48 +402,20 @@ def find_grasp(cfg: SceneConfig, robot: RobotModel | None = None,
                           f"{len(links)} ({', '.join(links) or 'none'})", field=links_field)
     touch = np.array([n in links for n in robot.link_names])
     res = _Residual(cfg, robot, touch, f_d, clearance_m, reg_weight)
-    lo, hi = _joint_box(cfg, robot)
-    kth = cfg.robot.joint_stiffness_nm_per_rad
     best_note = "no start converged"
     best: GraspSearch | None = None
-    for count, q0 in enumerate(_starts(cfg, robot, max_starts, seed), start=1):
-        res.q_start = q0
-        sol = least_squares(res, q0, bounds=(lo, hi), max_nfev=400,
-                            xtol=1e-12, ftol=1e-12, gtol=1e-12)
-        q = sol.x
-        kin, geo = res.geometry(q)
-        idx = np.nonzero(touch)[0]
-        fn = cfg.contacts.normal_stiffness_n_per_m * np.maximum(geo.penetration_m, 0.0)
-        # A local minimum far from every target is rejected before the (costlier)
-        # equilibrium check: a preload off by more than half, or contacts elsewhere.
-        if np.abs(sol.fun[:-robot.n_joints]).max() > 0.5:
-            best_note = f"start {count}: least squares stopped at a local minimum"
-            log.debug("start %d: local minimum, cost %.3g", count, sol.cost)
-            continue
-        gap = res.arm_gap_m(q)
-        if gap < clearance_m:
-            best_note = f"start {count}: arms {gap * 1e3:.1f} mm apart"
-            log.debug("start %d: %s", count, best_note)
-            continue
-        Jp = kin.point_jacobian(idx, geo.link_point_m[idx])
-        # joint equation K_θ (q_ref − q) = Jᵀ f with f = (f_n, 0) per contact
-        q_ref = q + np.einsum("ij,ijn->n", fn[idx, None] * geo.normal[idx], Jp) / kth
-        if np.any(q_ref < robot.q_min_rad) or np.any(q_ref > robot.q_max_rad):
-            best_note = f"start {count}: servo references outside the URDF limits"
-            continue
-        report = grasp_report(cfg, robot, q_ref)
-        extra = sorted(set(report.touching) - set(links))
-        if not report.ok or extra:
-            problems = report.problems + ([f"{', '.join(extra)} touch(es) too"] if extra else [])
-            best_note = f"start {count}: " + "; ".join(problems)
-            log.debug("start %d rejected: %s", count, "; ".join(problems))
+    for count, q, q_ref, report, note in screened_starts(
+            cfg, robot, res, res.geometry, grasp_report, list(links), max_starts=max_starts,
+            seed=seed, clearance_m=clearance_m, max_error=0.5, max_nfev=400):
+        if note:
+            best_note = note
             continue
         err = float(np.abs(report.forces_n[touch, 0] - f_d).max())
         found = GraspSearch(q_ref, q, list(links), report, f_d, err, count, res.evaluations)
         if best is None or err < best.preload_error_n:
             best = found
         if err <= preload_tolerance * f_d:
-            log.info("start %d converged after %d evaluations (%d in all)", count, sol.nfev,
+            log.info("start %d converged (%d residual evaluations in all)", count,
                      res.evaluations)
             return found
         log.info("start %d: balanced, but a preload is off by %.3g N", count, err)

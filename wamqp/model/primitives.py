@@ -396,3 +396,27 @@ class ObjectGeometry:
             return self._coal(seg_a_m, seg_b_m, position_m, rotation, previous_axis)
         return capsule_primitive_geometry(seg_a_m, seg_b_m, self.radius_m, self.prim,
                                           position_m, rotation, previous_axis)
+
+
+def segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distance (m,) [m] between 3-D segments ``[a, b]`` and ``[c, d]`` (m, 3 each).
+
+    The closest pair of the two lines, each parameter clamped to its segment and the
+    other recomputed from the clamped one (Ericson, *Real-Time Collision Detection*
+    §5.1.9); parallel segments take ``s = 0``.
+    """
+    d1, d2, r = b - a, d - c, a - c
+    aa = np.einsum("ij,ij->i", d1, d1)
+    ee = np.einsum("ij,ij->i", d2, d2)
+    ff = np.einsum("ij,ij->i", d2, r)
+    cc = np.einsum("ij,ij->i", d1, r)
+    bb = np.einsum("ij,ij->i", d1, d2)
+    den = aa * ee - bb * bb
+    s = np.where(den > _TINY, np.clip((bb * ff - cc * ee) / np.maximum(den, _TINY), 0.0, 1.0),
+                 0.0)
+    t = (bb * s + ff) / np.maximum(ee, _TINY)
+    t_clamped = np.clip(t, 0.0, 1.0)
+    s = np.where(t != t_clamped,
+                 np.clip((bb * t_clamped - cc) / np.maximum(aa, _TINY), 0.0, 1.0), s)
+    gap = (a + s[:, None] * d1) - (c + t_clamped[:, None] * d2)
+    return np.linalg.norm(gap, axis=1)

@@ -19,10 +19,10 @@ reference state (link minus object, ``J_p Δq − (Δp + Δθ × r)``, then proj
 current tangent plane): rolling leaves it unchanged, the incremental spring model of the
 plane.
 
-:func:`initial_equilibrium` is the grasp being taken: first the enclosure closes with
-relaxed tangential springs and no load (the normal forces alone balance, as the grasp
-search arranges), then the weight is applied from there, the tangential springs stretch
-as the object sags, and friction carries the load.
+:func:`initial_equilibrium` is the grasp being taken: first the enclosure closes on the
+object held at its nominal pose, tangential springs relaxed; then it is let go, its
+weight stretches the tangential springs as it sags, and friction carries the load (the
+grasp search arranges that the normal forces alone balance, so it barely moves).
 
 Solved by damped Newton iterations with backtracking on ``‖R‖_∞``; the Newton matrix is
 the contact stiffness (no geometric stiffness), so convergence is linear. An unconverged
@@ -136,12 +136,15 @@ class SpatialStaticSolver:
     def solve(self, q_ref: np.ndarray, ref: SpatialEquilibrium | None, *,
               q0: np.ndarray, position0: np.ndarray, rotation0: np.ndarray,
               wrench: np.ndarray | None = None, friction: bool = True,
-              check: bool = True, budget: int | None = None) -> SpatialEquilibrium:
+              hold_object: bool = False, check: bool = True,
+              budget: int | None = None) -> SpatialEquilibrium:
         """Equilibrium at servo references ``q_ref``; tangential stretch measured from ``ref``.
 
         ``friction=False`` keeps the tangential springs relaxed (``f_t = 0``);
-        ``wrench`` defaults to the law's. Raises :class:`EquilibriumError` when
-        ``‖R‖_∞ ≥ tol`` after the budget, unless ``check=False``.
+        ``hold_object`` keeps the object at ``(position0, rotation0)`` and solves the
+        joint equation ``R_q = 0`` alone (the residual is then ``‖R_q‖_∞``);
+        ``wrench`` defaults to the law's. Raises :class:`EquilibriumError` when the
+        residual is ``≥ tol`` after the budget, unless ``check=False``.
         """
         law = self.law
         n = self.robot.n_joints
@@ -153,10 +156,15 @@ class SpatialStaticSolver:
         if budget is None:
             budget = self.max_iterations if ref is not None else self.cold_start_iterations
         res, it = np.inf, 0
+        free = 0.0 if hold_object else 1.0  # weight of R_o in the residual norm
+
+        def norm(r_o: np.ndarray, r_q: np.ndarray) -> float:
+            return float(max(free * np.abs(r_o).max(), np.abs(r_q).max()))
+
         out = self.residual(q_ref, q, p, R, ref, w, friction)
         for it in range(1, budget + 1):  # noqa: B007
             kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = out
-            res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
+            res = norm(r_o, r_q)
             if res < self.tol:
                 break
             slip = slipping[idx] | (not friction)
@@ -171,7 +179,10 @@ class SpatialStaticSolver:
             A[:6, 6:] = GK @ J
             A[6:, :6] = JK @ G.T
             A[6:, 6:] = -kth * np.eye(n) - JK @ J
-            step = np.linalg.solve(A, -np.concatenate([r_o, r_q]))
+            if hold_object:
+                step = np.concatenate([np.zeros(6), np.linalg.solve(A[6:, 6:], -r_q)])
+            else:
+                step = np.linalg.solve(A, -np.concatenate([r_o, r_q]))
             step /= max(1.0, np.abs(step[:3]).max() / law.step_m,
                         np.abs(step[3:]).max() / 0.05)
             alpha = 1.0
@@ -179,13 +190,12 @@ class SpatialStaticSolver:
                 p_try, R_try = p + alpha * step[:3], pin.exp3(alpha * step[3:6]) @ R
                 trial = self.residual(q_ref, q + alpha * step[6:], p_try, R_try, ref, w,
                                       friction)
-                if max(np.abs(trial[-2]).max(), np.abs(trial[-1]).max()) < res:
+                if norm(trial[-2], trial[-1]) < res:
                     break
                 alpha *= 0.5
             p, R, q, out = p_try, R_try, q + alpha * step[6:], trial
         else:
-            kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = out
-            res = float(max(np.abs(r_o).max(), np.abs(r_q).max()))
+            res = norm(out[-2], out[-1])
         kin, geo, forces, stretch, slipping = out[:5]
         eq = SpatialEquilibrium(
             q_ref_rad=np.array(q_ref, dtype=float), q_rad=q, position_m=p, rotation=R,
@@ -202,15 +212,15 @@ class SpatialStaticSolver:
 
 def initial_equilibrium(solver: SpatialStaticSolver, q_ref: np.ndarray,
                         position_m: np.ndarray, rotation: np.ndarray) -> SpatialEquilibrium:
-    """Take the grasp at servo references ``q_ref``: close unloaded, then load it.
+    """Take the grasp at servo references ``q_ref``: close on the held object, release it.
 
-    Stage 1 solves with relaxed tangential springs and no external wrench (the
-    enclosure closing on the object at its nominal pose); stage 2 applies the weight
-    and the external wrench from there, with the stretch measured from stage 1.
+    Stage 1 keeps the object at its nominal pose (held there while the arms close)
+    and solves the joint equation with relaxed tangential springs; stage 2 lets it go
+    under its weight and the external wrench, the stretch measured from stage 1.
     """
     q_ref = np.asarray(q_ref, dtype=float)
     closed = solver.solve(q_ref, None, q0=q_ref, position0=position_m, rotation0=rotation,
-                          wrench=np.zeros(6), friction=False)
+                          friction=False, hold_object=True)
     closed = replace(closed, stretch_m=np.zeros_like(closed.stretch_m))
     return solver.solve(q_ref, closed, q0=closed.q_rad, position0=closed.position_m,
                         rotation0=closed.rotation, budget=solver.cold_start_iterations)

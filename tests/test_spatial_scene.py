@@ -1,0 +1,128 @@
+"""The spatial default scene (Baxter hugging a 2 kg box): config keys, the load-time
+grasp check, the grasp search and ``wamqp grasp`` on it."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wamqp.config import data_dir, load_config, parse_config
+from wamqp.exceptions import ConfigError
+from wamqp.grasp_cli import main as grasp_main
+from wamqp.model.primitives import object_inertia
+from wamqp.model.robot import load_robot
+from wamqp.model.spatial_grasp import MIN_CONTACTS, find_spatial_grasp, spatial_grasp_report
+from wamqp.model.spatial_maps import friction_pyramid
+
+SCENE = data_dir() / "spatial" / "baxter_box.toml"
+HUG = ["left_upper_elbow_visual", "left_upper_forearm_visual", "right_upper_elbow_visual",
+       "right_upper_forearm_visual"]
+
+
+def _data() -> dict:
+    return tomllib.loads(SCENE.read_text())
+
+
+def _parse(data: dict, check_grasp: bool = True):
+    return parse_config(data, base_dir=SCENE.parent, check_grasp=check_grasp)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(SCENE)  # runs the load-time grasp check
+
+
+def test_the_shipped_grasp_holds_the_box(cfg) -> None:
+    robot = load_robot(cfg)
+    assert robot.n_joints == 14 and cfg.dimension == 3
+    rep = spatial_grasp_report(cfg, robot, np.asarray(cfg.grasp.q_init_rad))
+    assert rep.ok, rep.problems
+    assert len(rep.touching) >= MIN_CONTACTS
+    eq = rep.equilibrium
+    fn = eq.forces_n[eq.touching, 0]
+    assert np.all((fn >= cfg.grasp.force_min_n) & (fn <= cfg.grasp.force_max_n))
+    mu_s = (1 - cfg.controller.friction_margin) * cfg.contacts.friction_mu
+    A = friction_pyramid(cfg.contacts.friction_pyramid_facets, mu_s)
+    assert np.all(eq.forces_n[eq.touching] @ A.T <= 0.0)
+    # the contacts carry the 2 kg box: total contact force = −weight
+    world = np.einsum("kab,ka->b", eq.geometry.frame, eq.forces_n)
+    np.testing.assert_allclose(world, [0.0, 0.0, 2.0 * 9.81], atol=1e-7)
+    assert 0.0 < 0.40 - eq.position_m[2] < 0.01  # it sagged, by less than a centimetre
+    assert rep.h_condition < 100.0
+
+
+def test_box_inertia_defaults_to_the_uniform_solid(cfg) -> None:
+    m, (a, b, c) = 2.0, (0.30, 0.40, 0.30)
+    np.testing.assert_allclose(object_inertia(cfg.object),
+                               m / 12 * np.array([b * b + c * c, a * a + c * c, a * a + b * b]))
+
+
+def test_placeholder_grasp_fails_at_load_naming_the_key() -> None:
+    data = _data()
+    data["grasp"]["q_init_rad"] = [0.0] * 14
+    with pytest.raises(ConfigError) as err:
+        _parse(data)
+    assert err.value.field == "grasp.q_init_rad"
+    assert "does not settle" in str(err.value) and "wamqp grasp" in str(err.value)
+
+
+def test_too_little_friction_fails_the_pyramid_check() -> None:
+    data = _data()
+    data["contacts"]["friction_mu"] = 0.25  # μ_s cos(π/8) f_n ≈ 3.7 N < the 6 N needed
+    with pytest.raises(ConfigError) as err:
+        _parse(data)
+    assert err.value.field == "grasp.q_init_rad"
+    assert "friction pyramid" in str(err.value) or "does not settle" in str(err.value)
+
+
+@pytest.mark.parametrize(("edit", "field"), [
+    (lambda d: d["object"].update(shape="disc"), "object.shape"),
+    (lambda d: d["object"].update(pose_init=[0.5, 0.0, 0.4]), "object.pose_init"),
+    (lambda d: d["object"].update(pose_init=[0.5, 0, 0.4, 0, 0, 0, 2.0]), "object"),
+    (lambda d: d["object"].update(wrench_ext=[0.0, 0.0, 0.0]), "object.wrench_ext"),
+    (lambda d: d["object"].pop("size_m"), "object"),
+    (lambda d: d["contacts"].update(friction_pyramid_facets=3),
+     "contacts.friction_pyramid_facets"),
+    (lambda d: d["robot"]["locked_joints"].update(head_tilt=0.0), "robot.locked_joints.head_tilt"),
+    (lambda d: d["robot"]["locked_joints"].pop("head_pan"), "grasp.q_init_rad"),
+])
+def test_bad_spatial_keys_are_named(edit, field) -> None:
+    data = _data()
+    edit(data)
+    with pytest.raises(ConfigError) as err:
+        _parse(data, check_grasp=False)
+    assert err.value.field == field
+
+
+def test_planar_scene_with_a_spatial_urdf_names_dimension() -> None:
+    data = _data()
+    data["dimension"] = 2
+    data["object"] = {"shape": "disc", "radius_m": 0.15, "pose_init": [0.55, 0.0, 0.0]}
+    with pytest.raises(ConfigError) as err:
+        _parse(data)
+    assert err.value.field == "dimension"
+
+
+def test_grasp_search_finds_the_hug_from_a_rough_start() -> None:
+    data = _data()
+    rough = [-0.8, -0.4, 0.0, 1.0, 0.0, 0.0, 0.0]  # arms forward, elbows bent 1 rad
+    data["grasp"]["q_init_rad"] = rough + list(np.multiply(rough, [-1, 1, -1, 1, -1, 1, -1]))
+    cfg = _parse(data, check_grasp=False)
+    robot = load_robot(cfg)
+    found = find_spatial_grasp(cfg, robot, HUG, max_starts=1)
+    assert found.report.ok and sorted(found.report.touching) == sorted(HUG)
+    fn = found.report.forces_n[[robot.link_names.index(n) for n in HUG], 0]
+    np.testing.assert_allclose(fn, cfg.grasp.force_desired_n, rtol=0.05)
+
+
+def test_cli_writes_a_scene_that_loads(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "baxter.toml"
+    assert grasp_main(["--config", str(SCENE), "--links", *HUG, "--max-starts", "1",
+                       "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "friction pyramid use" in text and "f_t2 [N]" in text
+    assert load_config(out).robot.urdf.startswith("package://")
+    assert grasp_main(["--config", str(SCENE), "--links", "left_wrist"]) == 1
