@@ -118,15 +118,17 @@ def object_inertia(obj) -> np.ndarray:
 # Point-to-primitive signed distance, in the primitive's frame
 
 
-def _box2(q: np.ndarray, sign_dir: np.ndarray):
-    """Signed distance of points to an axis-aligned box given ``q = |x| − h`` (…, d).
+def _box_sd(q: np.ndarray) -> np.ndarray:
+    """Signed distance of points to an axis-aligned box given ``q = |x| − h`` (…, d)."""
+    outside = np.maximum(q, 0.0)
+    return np.sqrt(np.einsum("...i,...i->...", outside, outside)) + np.minimum(q.max(-1), 0.0)
 
-    Returns ``sd`` and the gradient in the folded coordinates (``sign_dir`` unfolds it).
-    """
+
+def _box2(q: np.ndarray, sign_dir: np.ndarray):
+    """:func:`_box_sd` and its gradient in the folded coordinates (``sign_dir`` unfolds it)."""
     outside = np.maximum(q, 0.0)
     out_norm = np.sqrt(np.einsum("...i,...i->...", outside, outside))
-    qmax = q.max(axis=-1)
-    sd = out_norm + np.minimum(qmax, 0.0)
+    sd = out_norm + np.minimum(q.max(axis=-1), 0.0)
     grad = np.where((out_norm > _TINY)[..., None],
                     outside / np.maximum(out_norm, _TINY)[..., None], 0.0)
     inside = out_norm <= _TINY
@@ -170,16 +172,19 @@ def _sphere_t(a: np.ndarray, d: np.ndarray) -> np.ndarray:
     return np.clip(-np.einsum("ij,ij->i", a, d) / dd, 0.0, 1.0)
 
 
+_SIGNS = np.array([1.0, -1.0])[None, :, None]
+_PAIRS = np.triu_indices(6, 1)
+
+
 def _box_t(h: np.ndarray, a: np.ndarray, d: np.ndarray, tie_m: float = 1e-9) -> np.ndarray:
     k = a.shape[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         # crossings of the 6 face planes x_j = ±h_j
         cross = np.concatenate([(h - a) / d, (-h - a) / d], axis=1)  # (k, 6)
         # crossings of the inside pieces σ_i x_i − h_i = σ_j x_j − h_j
-        sig = np.array([1.0, -1.0])
-        lines_c = (sig[None, :, None] * a[:, None, :] - h).reshape(k, 6)  # offsets
-        lines_s = (sig[None, :, None] * d[:, None, :]).reshape(k, 6)  # slopes
-        iu, ju = np.triu_indices(6, 1)
+        lines_c = (_SIGNS * a[:, None, :] - h).reshape(k, 6)  # offsets
+        lines_s = (_SIGNS * d[:, None, :]).reshape(k, 6)  # slopes
+        iu, ju = _PAIRS
         inner = (lines_c[:, ju] - lines_c[:, iu]) / (lines_s[:, iu] - lines_s[:, ju])
     cross = np.where(np.isfinite(cross), cross, 0.0)
     inner = np.where(np.isfinite(inner), inner, 0.0)
@@ -196,7 +201,7 @@ def _box_t(h: np.ndarray, a: np.ndarray, d: np.ndarray, tie_m: float = 1e-9) -> 
     stat = np.clip(np.where(den > _TINY, -num / np.maximum(den, _TINY), mid), lo, hi)
     cand = np.clip(np.concatenate([knots, stat, inner], axis=1), 0.0, 1.0)  # (k, 30)
     x = a[:, None, :] + cand[:, :, None] * d[:, None, :]
-    sd, _ = _box2(np.abs(x) - h, np.ones_like(x))
+    sd = _box_sd(np.abs(x) - h)
     best = sd.min(axis=1, keepdims=True)
     near = sd <= best + tie_m
     t_lo = np.where(near, cand, np.inf).min(axis=1)
