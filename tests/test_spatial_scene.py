@@ -36,7 +36,7 @@ def cfg():
 
 
 def test_the_shipped_grasp_holds_the_box(cfg) -> None:
-    robot = load_robot(cfg)
+    robot = load_robot(cfg, spatial=True)
     assert robot.n_joints == 14 and cfg.dimension == 3
     rep = spatial_grasp_report(cfg, robot, np.asarray(cfg.grasp.q_init_rad))
     assert rep.ok, rep.problems
@@ -111,7 +111,7 @@ def test_grasp_search_finds_the_hug_from_a_rough_start() -> None:
     rough = [-0.8, -0.4, 0.0, 1.0, 0.0, 0.0, 0.0]  # arms forward, elbows bent 1 rad
     data["grasp"]["q_init_rad"] = rough + list(np.multiply(rough, [-1, 1, -1, 1, -1, 1, -1]))
     cfg = _parse(data, check_grasp=False)
-    robot = load_robot(cfg)
+    robot = load_robot(cfg, spatial=True)
     found = find_spatial_grasp(cfg, robot, HUG, max_starts=1)
     assert found.report.ok and sorted(found.report.touching) == sorted(HUG)
     fn = found.report.forces_n[[robot.link_names.index(n) for n in HUG], 0]
@@ -126,3 +126,9 @@ def test_cli_writes_a_scene_that_loads(tmp_path: Path, capsys) -> None:
     assert "friction pyramid use" in text and "f_t2 [N]" in text
     assert load_config(out).robot.urdf.startswith("package://")
     assert grasp_main(["--config", str(SCENE), "--links", "left_wrist"]) == 1
+
+
+def test_planar_only_consumers_refuse_a_spatial_scene_by_name(cfg) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_robot(cfg)  # what the controller, the plants and the planner call
+    assert err.value.field == "dimension"

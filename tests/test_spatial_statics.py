@@ -68,3 +68,25 @@ def test_warm_started_step_follows_the_servos(rig: RobotModel) -> None:
                        rotation0=eq0.rotation)
     assert eq1.converged and eq1.iterations < solver.max_iterations
     assert eq1.position_m[0] < eq0.position_m[0] - 0.5e-3
+
+
+def test_a_tilted_cylinder_is_held_under_gravity(rig: RobotModel) -> None:
+    """coal's geometry in the Newton loop: six fingers, a cylinder tilted so that no
+    finger lies along its side or flat on a cap (those would be line contacts)."""
+    import pinocchio as pin
+
+    cylinder = Primitive("cylinder", radius_m=0.1, half_length_m=0.1)
+    geom = ObjectGeometry(cylinder, rig.radius_m, np.full(rig.n_capsules, 0.1))
+    assert geom.method == "coal"
+    R = pin.exp3(np.array([0.5, 0.3, 0.2]))
+    q_ref = closing_q(0.10)
+    for _ in range(3):  # slide each finger back to a 2 mm penetration
+        kin = rig.kinematics(q_ref)
+        pen = geom(kin.seg_a_m, kin.seg_b_m, np.zeros(3), R).penetration_m
+        q_ref[1::2] -= pen - 0.002
+    solver = SpatialStaticSolver(rig, geom, SpatialContactLaw(1e4, 5e3, 0.8, 1e5, WEIGHT))
+    eq = initial_equilibrium(solver, q_ref, np.zeros(3), R)
+    assert eq.converged and np.count_nonzero(eq.touching) == 6
+    world = np.einsum("kab,ka->b", eq.geometry.frame, eq.forces_n)
+    np.testing.assert_allclose(world, -WEIGHT[:3], atol=1e-6)
+    assert np.all(np.linalg.norm(eq.forces_n[:, 1:], axis=1) <= 0.8 * eq.forces_n[:, 0] + 1e-9)

@@ -151,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not (np.isfinite(args.preload_tolerance) and args.preload_tolerance > 0):
             raise WamqpError("must be a positive fraction", field="--preload-tolerance")
         cfg = load_config(path, check_grasp=False)
-        robot = load_robot(cfg)
+        robot = load_robot(cfg, spatial=True)
         if cfg.dimension == 3:
             return _spatial(args, path, cfg, robot)
         log.info("scene %s: %d joints, %d candidate links, disc R = %g m at %s", path,

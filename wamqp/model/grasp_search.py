@@ -155,7 +155,7 @@ def check_initial_grasp(cfg: SceneConfig, source: str | None = None) -> None:
 
     ``source`` (the scene file) only makes the suggested command concrete.
     """
-    robot = load_robot(cfg)
+    robot = load_robot(cfg, spatial=True)
     if cfg.dimension == 3:
         from wamqp.model.spatial_grasp import spatial_grasp_report
 
