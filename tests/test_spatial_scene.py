@@ -132,3 +132,42 @@ def test_planar_only_consumers_refuse_a_spatial_scene_by_name(cfg) -> None:
     with pytest.raises(ConfigError) as err:
         load_robot(cfg)  # what the controller, the plants and the planner call
     assert err.value.field == "dimension"
+
+
+def test_open_loop_lift_moves_the_box_as_m_predicts(cfg) -> None:
+    """Servo references stepped along a (damped) M⁺ lift: the 3-D statics follow, the box
+    rises as the summed M-predictions say and stays inside the friction pyramid.
+    No force regulation: the squeeze slackens as it rises (the QP's job, issue 11)."""
+    from wamqp.model.grasp import weighted_pinv
+    from wamqp.model.spatial_grasp import nominal_pose, object_geometry
+    from wamqp.model.spatial_maps import sticking_maps_at
+    from wamqp.model.spatial_statics import (
+        SpatialStaticSolver,
+        initial_equilibrium,
+        spatial_contact_law,
+    )
+
+    robot = load_robot(cfg, spatial=True)
+    geom = object_geometry(cfg, robot)
+    solver = SpatialStaticSolver(robot, geom, spatial_contact_law(cfg))
+    q_ref = np.asarray(cfg.grasp.q_init_rad, dtype=float).copy()
+    eq = initial_equilibrium(solver, q_ref, *nominal_pose(cfg))
+    c = cfg.contacts
+    stiff = (c.normal_stiffness_n_per_m, c.tangential_stiffness_n_per_m,
+             cfg.robot.joint_stiffness_nm_per_rad)
+    mu_s = (1 - cfg.controller.friction_margin) * c.friction_mu
+    A = friction_pyramid(c.friction_pyramid_facets, mu_s)
+    z0, predicted = eq.position_m[2], 0.0
+    for _ in range(8):
+        maps, _ = sticking_maps_at(robot, geom, eq.q_rad, eq.position_m, eq.rotation, *stiff)
+        # damped: the box's fore-aft translation is nearly uncontrollable in this grasp
+        # (smallest singular value of M 0.006 m/rad), an exact inverse would open the arms
+        dq = weighted_pinv(maps.M, np.eye(robot.n_joints), 1e-3) @ [0, 0, 4e-4, 0, 0, 0]
+        predicted += float((maps.M @ dq)[2])
+        q_ref = q_ref + dq
+        eq = solver.solve(q_ref, eq, q0=eq.q_rad + dq, position0=eq.position_m,
+                          rotation0=eq.rotation)
+        assert np.all(eq.forces_n[eq.touching] @ A.T <= 0.0)
+    assert np.count_nonzero(eq.touching) == 4
+    assert predicted > 2e-3
+    np.testing.assert_allclose(eq.position_m[2] - z0, predicted, rtol=0.15)  # measured 0.4 %
