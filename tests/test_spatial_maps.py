@@ -159,3 +159,20 @@ def test_pose_error_is_the_world_rotation_vector() -> None:
     np.testing.assert_allclose(np.diag(pose_weight(0.2)), [1, 1, 1, 0.04, 0.04, 0.04])
     w = gravity_wrench(2.0, np.array([0, 0, -9.81]), np.array([0.1, 0, 0]))
     np.testing.assert_allclose(w, [0, 0, -19.62, 0, 1.962, 0])
+
+
+def test_planar_maps_are_the_three_row_case(cfg, robot, grasp) -> None:
+    """On the default planar cradle, compliant_maps (any twist size) gives the planar
+    grasp_maps exactly: the spatial maps are a configuration, not a second formula."""
+    from wamqp.model.grasp import grasp_maps
+    from wamqp.model.grasp import sticking_maps_at as planar_maps_at
+
+    planar = planar_maps_at(robot, grasp.q_rad, grasp.object_pose, cfg.object.radius_m,
+                            cfg.contacts.normal_stiffness_n_per_m,
+                            cfg.contacts.tangential_stiffness_n_per_m,
+                            cfg.robot.joint_stiffness_nm_per_rad)
+    generic = compliant_maps(planar.G, planar.J, planar.K)
+    reference = grasp_maps(planar.G, planar.J, planar.K)
+    for name in ("H", "M", "F", "D"):
+        np.testing.assert_array_equal(getattr(generic, name), getattr(reference, name))
+    assert generic.full_rank and generic.h_condition == reference.h_condition
