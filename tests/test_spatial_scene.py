@@ -126,6 +126,9 @@ def test_cli_writes_a_scene_that_loads(tmp_path: Path, capsys) -> None:
     assert "friction pyramid use" in text and "f_t2 [N]" in text
     assert load_config(out).robot.urdf.startswith("package://")
     assert grasp_main(["--config", str(SCENE), "--links", "left_wrist"]) == 1
+    assert "need at least 4 links" in capsys.readouterr().err
+    assert grasp_main(["--config", str(SCENE), "--links", *HUG, "--preload-n", "90"]) == 2
+    assert "--preload-n" in capsys.readouterr().err
 
 
 def test_planar_only_consumers_refuse_a_spatial_scene_by_name(cfg) -> None:

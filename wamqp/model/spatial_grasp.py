@@ -153,6 +153,9 @@ def spatial_grasp_report(cfg: SceneConfig, robot: RobotModel,
                             f"{np.linalg.norm(eq.forces_n[i, 1:]):.3g} N leaves the friction "
                             f"pyramid (μ_s = {mu_s:.3g}, {facets} facets) at f_n = "
                             f"{fn[i]:.3g} N")
+    moved = float(np.linalg.norm(eq.position_m - p0))
+    if problems and moved > 0.1 * ell:
+        problems.append(f"the object settles {moved:.3g} m away from object.pose_init")
     return SpatialGraspReport(q_ref, eq, touching, eq.forces_n, eq.residual, cond, use,
                               problems, maps.h_condition)
 
