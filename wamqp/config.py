@@ -78,6 +78,8 @@ class ObjectConfig(_Strict):
     radius_m: Positive = 0.12
     length_m: Positive | None = None
     size_m: FiniteList | None = None
+    #: [kg]. The planar MuJoCo plant still reads its own ``mujoco.object_mass_kg``
+    #: (same default); the two are to become this one key (issue 11).
     mass_kg: Positive = 0.5
     #: Principal moments of inertia about the centre of mass, object axes [kg·m²];
     #: None: the uniform solid's.
