@@ -444,9 +444,9 @@ def check_against_urdf(cfg: SceneConfig) -> None:
         raise ConfigError(f"URDF not found at {urdf}", field="robot.urdf")
     model = pin.buildModelFromUrdf(str(urdf))
     if cfg.robot.locked_joints:
-        from wamqp.model.robot import _reduce
+        from wamqp.model.robot import reduce_model
 
-        model, _ = _reduce(model, pin.GeometryModel(), dict(cfg.robot.locked_joints))
+        model, _ = reduce_model(model, pin.GeometryModel(), dict(cfg.robot.locked_joints))
     frame_names = {f.name for f in model.frames}
     for i, link in enumerate(cfg.contacts.links):
         if link not in frame_names:

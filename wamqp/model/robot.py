@@ -107,7 +107,7 @@ class RobotModel:
             raise ConfigError(f"collision geometry does not load: {err}",
                               field="robot.urdf") from None
         if locked_joints:
-            model, geom = _reduce(model, geom, locked_joints)
+            model, geom = reduce_model(model, geom, locked_joints)
         self.model = model
         self.data = self.model.createData()
         self.locked_joints = dict(locked_joints or {})
@@ -201,7 +201,7 @@ class RobotModel:
                           self._support)
 
 
-def _reduce(model: pin.Model, geom: pin.GeometryModel,
+def reduce_model(model: pin.Model, geom: pin.GeometryModel,
             locked_joints: dict[str, float]) -> tuple[pin.Model, pin.GeometryModel]:
     """The model with ``locked_joints`` (name → position [rad|m]) fixed at their values."""
     q_ref = pin.neutral(model)
