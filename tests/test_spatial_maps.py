@@ -176,3 +176,54 @@ def test_planar_maps_are_the_three_row_case(cfg, robot, grasp) -> None:
     for name in ("H", "M", "F", "D"):
         np.testing.assert_array_equal(getattr(generic, name), getattr(reference, name))
     assert generic.full_rank and generic.h_condition == reference.h_condition
+
+
+def test_the_tick_graph_maps_stage_in_3d_matches_the_model() -> None:
+    """stages.spatial_maps_function (the planar maps stage's contact_maps configured with
+    3-D frames) gives the numpy spatial maps on the Baxter grasp, inactive candidates
+    masked out, and flags a rank-deficient grasp."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.control.stages import parameter_layout, spatial_maps_function
+    from wamqp.model.robot import load_robot
+    from wamqp.model.spatial_grasp import nominal_pose, object_geometry
+    from wamqp.model.spatial_statics import initial_equilibrium, spatial_contact_law
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    robot = load_robot(cfg, spatial=True)
+    geom = object_geometry(cfg, robot)
+    solver = SpatialStaticSolver(robot, geom, spatial_contact_law(cfg))
+    eq = initial_equilibrium(solver, np.asarray(cfg.grasp.q_init_rad), *nominal_pose(cfg))
+    c = cfg.contacts
+    kth = cfg.robot.joint_stiffness_nm_per_rad
+    ref, touching = sticking_maps_at(robot, geom, eq.q_rad, eq.position_m, eq.rotation,
+                                     c.normal_stiffness_n_per_m,
+                                     c.tangential_stiffness_n_per_m, kth)
+    lay = parameter_layout(robot.n_joints)
+    params = np.zeros(lay.size)
+    params[lay.slices["kn"]] = c.normal_stiffness_n_per_m
+    params[lay.slices["kt"]] = c.tangential_stiffness_n_per_m
+    params[lay.slices["kth"]] = kth
+    geo = eq.geometry
+    f = spatial_maps_function(robot)
+    k = robot.n_capsules
+    out = f(q=eq.q_rad, frame=geo.frame.reshape(-1), link_point=geo.link_point_m.reshape(-1),
+            lever=geo.lever_m.reshape(-1), active=touching.astype(float), sliding=np.zeros(k),
+            slip=np.zeros(2 * k), params=params)
+    rows = np.repeat(touching, 3)  # the active contacts' rows of the padded maps
+    assert bool(out["full_rank"])
+    for name, atol in (("H", 1e-6), ("M", 1e-9), ("F", 1e-6)):
+        mine = np.asarray(out[name])
+        mine = mine[rows] if name == "F" else mine
+        np.testing.assert_allclose(mine, getattr(ref, name), rtol=1e-9, atol=atol)
+    np.testing.assert_allclose(np.asarray(out["G"])[:, rows], ref.G, atol=1e-12)
+    assert np.all(np.asarray(out["J"])[~rows] == 0.0)
+    np.testing.assert_allclose(float(out["cond"]), np.linalg.norm(ref.H, 1)
+                               * np.linalg.norm(np.linalg.inv(ref.H), 1), rtol=1e-6)
+    # one contact left: rank lost, M zero, D the contact motion itself
+    one = np.zeros(k)
+    one[int(np.nonzero(touching)[0][0])] = 1.0
+    lost = f(q=eq.q_rad, frame=geo.frame.reshape(-1), link_point=geo.link_point_m.reshape(-1),
+             lever=geo.lever_m.reshape(-1), active=one, sliding=np.zeros(k),
+             slip=np.zeros(2 * k), params=params)
+    assert not bool(lost["full_rank"]) and np.all(np.asarray(lost["M"]) == 0.0)
+    assert np.isfinite(float(lost["cond"])) and float(lost["cond"]) > 1e8

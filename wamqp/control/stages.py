@@ -160,20 +160,22 @@ def capsule_segments(robot: RobotModel, chain: SymbolicChain) -> list[tuple[ca.S
 
 
 def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
-                   point_xy: ca.SX) -> ca.SX:
-    """Translational Jacobian (2×n) of a world point rigidly attached to a capsule."""
+                   point: ca.SX) -> ca.SX:
+    """Translational Jacobian (d×n) of a world point (d×1, d = 2 in the task plane or 3)
+    rigidly attached to a capsule."""
     model = robot.model
     n = robot.n_joints
     jid = robot.capsules[capsule_index].joint_id
-    c3 = ca.vertcat(point_xy[0], point_xy[1], 0.0)
-    cols: list[ca.SX] = [ca.SX.zeros(2, 1) for _ in range(n)]
+    d = point.numel()
+    c3 = point if d == 3 else ca.vertcat(point[0], point[1], 0.0)
+    cols: list[ca.SX] = [ca.SX.zeros(d, 1) for _ in range(n)]
     for sj in model.supports[jid]:
         sj = int(sj)
         if sj == 0:
             continue
         w = chain.axis_world[sj]
         v = ca.cross(w, c3 - chain.translation[sj]) if chain.revolute[sj] else w
-        cols[chain.idx_q[sj]] = v[0:2]
+        cols[chain.idx_q[sj]] = v[0:d]
     return ca.horzcat(*cols)
 
 
@@ -365,6 +367,102 @@ def field_velocity_function(n: int) -> ca.Function:
     return f
 
 
+def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.SX]],
+                 link_points: list[ca.SX], levers: list[ca.SX], active: ca.SX,
+                 stiffness_blocks: list[ca.SX], kth: ca.SX) -> tuple[ca.SX, ...]:
+    """``G, J, K, H, M, D, F, full_rank, cond`` of masked contacts in any dimension.
+
+    Contact *i* has the unit axes ``frames[i]`` (normal first; ``d = 2`` in the task
+    plane, ``(n, t1, t2)`` in 3-D), the link witness point and object lever (d×1), the
+    mask ``active[i]`` and its contact stiffness block ``K_c,i`` (d×d, already masked).
+    The twist has ``w = 3`` (plane) or ``6`` rows: ``G_i`` columns ``(a, r × a)`` per
+    axis ``a``, ``J_i`` rows ``aᵀ J_p``. ``K = K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹``,
+    ``H = G K Gᵀ``, ``M = H⁻¹ G K J`` (0 when rank is lost), ``D = J − Gᵀ M``, ``F = K D``.
+    Rank: with ``w = 3`` the 1-norm condition ``‖H‖₁ ‖adj H‖₁ / |det H|`` decided
+    without a division (full rank iff ``‖H‖₁ ‖adj H‖₁ < c_max |det H|``); with ``w = 6``
+    ``‖H‖₁ ‖(H + εI)⁻¹‖₁`` with ``ε = 1e−14 ‖H‖₁`` (finite for a singular ``H``, where it
+    is ≈ 1e14 ≫ ``c_max``).
+    """
+    d = len(frames[0])
+    w = 3 if d == 2 else 6
+    G_cols, J_rows = [], []
+    rows = d * len(frames)
+    Kc = ca.SX.zeros(rows, rows)
+    for i, axes in enumerate(frames):
+        m_i = active[i]
+        Jp = point_jacobian(robot, chain, i, link_points[i])
+        for a in axes:
+            moment = _cross2(levers[i], a) if d == 2 else ca.cross(levers[i], a)
+            G_cols.append(m_i * ca.vertcat(a, moment))
+            J_rows.append(m_i * (a.T @ Jp))
+        Kc[d * i:d * i + d, d * i:d * i + d] = stiffness_blocks[i]
+    G = ca.horzcat(*G_cols)
+    J = ca.vertcat(*J_rows)
+    S = (J @ ca.diag(1.0 / kth)) @ J.T  # J K_θ⁻¹ Jᵀ
+    K = ca.solve((ca.SX.eye(rows) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
+    GK = G @ K
+    H = GK @ G.T
+    if w == 3:
+        adj = _adjugate3(H)
+        det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
+        norms = _norm1(H) * _norm1(adj)
+        full_rank = norms < MAX_CONDITION * ca.fabs(det)
+        # the 1-norm condition, reported (capped at INF; INF also when det H is exactly 0)
+        nonzero = ca.fabs(det) > 0.0
+        cond = ca.if_else(nonzero, ca.fmin(norms / ca.if_else(nonzero, ca.fabs(det), 1.0),
+                                           INF), INF)
+    else:
+        h1 = _norm1(H)
+        eps = 1e-14 * ca.fmax(h1, _TINY)
+        estimate = h1 * _norm1(ca.solve(H + eps * ca.SX.eye(w), ca.SX.eye(w)))
+        full_rank = estimate < MAX_CONDITION
+        cond = ca.fmin(estimate, INF)
+    H_safe = ca.if_else(full_rank, H, ca.SX.eye(w))
+    M = full_rank * ca.solve(H_safe, GK @ J)
+    D = J - G.T @ M
+    F = K @ D
+    return G, J, K, H, M, D, F, full_rank, cond
+
+
+def spatial_maps_function(robot: RobotModel) -> ca.Function:
+    """The maps stage of a spatial robot (``dimension = 3``) as one ``ca.Function``.
+
+    ``(q, frame, link_point, lever, active, sliding, slip, params) → (G, J, K, H, M, F,
+    D, full_rank, cond)``: ``frame`` (k×9, rows ``n, t1, t2`` of each contact, numpy
+    order), ``link_point`` and ``lever`` (k×3), ``slip`` (k×2) the sliding friction
+    ``μ̃ d`` in ``(t1, t2)``; sticking ``K_c,i = diag(k_n, k_t, k_t)``, sliding
+    ``[[k_n,0,0], [μ̃ d₁ k_n,0,0], [μ̃ d₂ k_n,0,0]]``. The same :func:`contact_maps` as
+    the planar maps stage, configured with 3-D frames (docs/method.md, "Spatial").
+    """
+    n, k = robot.n_joints, robot.n_capsules
+    sym = ca.SX.sym
+    playout = parameter_layout(n)
+    P = sym("params", playout.size)
+    kn, kt = P[playout.slices["kn"]], P[playout.slices["kt"]]
+    kth = P[playout.slices["kth"]]
+    q = sym("q", n)
+    frame, link, lever = sym("frame", 9 * k), sym("link_point", 3 * k), sym("lever", 3 * k)
+    act, slide, slip = sym("active", k), sym("sliding", k), sym("slip", 2 * k)
+    chain = symbolic_chain(robot, q)
+    frames, links, levers, blocks = [], [], [], []
+    for i in range(k):
+        m_i, sl = act[i], slide[i]
+        frames.append([frame[9 * i + 3 * j:9 * i + 3 * j + 3] for j in range(3)])
+        links.append(link[3 * i:3 * i + 3])
+        levers.append(lever[3 * i:3 * i + 3])
+        block = ca.SX.zeros(3, 3)
+        block[0, 0] = m_i * kn
+        block[1, 1] = block[2, 2] = m_i * (1.0 - sl) * kt
+        block[1, 0] = m_i * sl * slip[2 * i] * kn
+        block[2, 0] = m_i * sl * slip[2 * i + 1] * kn
+        blocks.append(block)
+    out = contact_maps(robot, chain, frames, links, levers, act, blocks, kth)
+    return ca.Function(
+        "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, P], list(out),
+        ["q", "frame", "link_point", "lever", "active", "sliding", "slip", "params"],
+        ["G", "J", "K", "H", "M", "D", "F", "full_rank", "cond"])
+
+
 # -- the stages -------------------------------------------------------------------------
 
 
@@ -498,37 +596,19 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     nrm_in, tan_in = sym("normal", 2 * k), sym("tangent", 2 * k)
     link_in, lev_in = sym("link_point", 2 * k), sym("lever", 2 * k)
     slide_in, musign_in = sym("sliding", k), sym("mu_sign", k)
-    G_cols, J_rows = [], []
-    Kc = ca.SX.zeros(2 * k, 2 * k)
+    frames, links, levers, blocks = [], [], [], []
     for i in range(k):
-        m_i = act_in[i]
-        n_i, t_i, l_i = nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2], lev_in[2 * i:2 * i + 2]
-        G_cols.append(m_i * ca.vertcat(n_i, _cross2(l_i, n_i)))
-        G_cols.append(m_i * ca.vertcat(t_i, _cross2(l_i, t_i)))
-        Jp = point_jacobian(robot, chain, i, link_in[2 * i:2 * i + 2])
-        J_rows.append(m_i * (n_i.T @ Jp))
-        J_rows.append(m_i * (t_i.T @ Jp))
-        sl = slide_in[i]
-        Kc[2 * i, 2 * i] = m_i * kn
-        Kc[2 * i + 1, 2 * i + 1] = m_i * (1.0 - sl) * kt
-        Kc[2 * i + 1, 2 * i] = m_i * sl * musign_in[i] * kn
-    G = ca.horzcat(*G_cols)
-    J = ca.vertcat(*J_rows)
-    S = (J @ ca.diag(1.0 / kth)) @ J.T  # J K_θ⁻¹ Jᵀ
-    K = ca.solve((ca.SX.eye(2 * k) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
-    GK = G @ K
-    H = GK @ G.T
-    adj = _adjugate3(H)
-    det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
-    norms = _norm1(H) * _norm1(adj)
-    full_rank = norms < MAX_CONDITION * ca.fabs(det)
-    # the 1-norm condition, reported (capped at INF; INF also when det H is exactly 0)
-    nonzero = ca.fabs(det) > 0.0
-    cond = ca.if_else(nonzero, ca.fmin(norms / ca.if_else(nonzero, ca.fabs(det), 1.0), INF), INF)
-    H_safe = ca.if_else(full_rank, H, ca.SX.eye(3))
-    M = full_rank * ca.solve(H_safe, GK @ J)
-    D = J - G.T @ M
-    F = K @ D
+        m_i, sl = act_in[i], slide_in[i]
+        frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
+        links.append(link_in[2 * i:2 * i + 2])
+        levers.append(lev_in[2 * i:2 * i + 2])
+        block = ca.SX.zeros(2, 2)
+        block[0, 0] = m_i * kn
+        block[1, 1] = m_i * (1.0 - sl) * kt
+        block[1, 0] = m_i * sl * musign_in[i] * kn
+        blocks.append(block)
+    G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links, levers,
+                                                         act_in, blocks, kth)
     maps = ca.Function(
         "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in, P],
         [G, J, K, H, M, F, D, full_rank, cond],
