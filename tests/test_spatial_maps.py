@@ -227,3 +227,57 @@ def test_the_tick_graph_maps_stage_in_3d_matches_the_model() -> None:
              slip=np.zeros(2 * k), params=params)
     assert not bool(lost["full_rank"]) and np.all(np.asarray(lost["M"]) == 0.0)
     assert np.isfinite(float(lost["cond"])) and float(lost["cond"]) > 1e8
+
+
+def _vec(value) -> np.ndarray:
+    """A CasADi column as a flat numpy array (numpy functions on a DM misbehave)."""
+    return np.asarray(value, dtype=float).ravel()
+
+
+@pytest.mark.parametrize("shape", ["box", "sphere"])
+def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> None:
+    """stages.spatial_contacts_function (SX closed forms) against primitives.py on the
+    Baxter arms around the box / a sphere in random configurations near the grasp."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.control.stages import parameter_layout, spatial_contacts_function
+    from wamqp.model.primitives import capsule_primitive_geometry, tangent_axis
+    from wamqp.model.robot import load_robot
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    robot = load_robot(cfg, spatial=True)
+    prim = (Primitive("box", half_extents_m=(0.15, 0.2, 0.15)) if shape == "box"
+            else Primitive("sphere", radius_m=0.2))
+    f = spatial_contacts_function(robot, prim)
+    k, n = robot.n_capsules, robot.n_joints
+    params = np.zeros(parameter_layout(n).size)
+    params[parameter_layout(n).slices["hysteresis"]] = 5e-4
+    rng = np.random.default_rng(9)
+    touching = 0
+    for _ in range(10):
+        q = np.asarray(cfg.grasp.q_init_rad) + rng.normal(0.0, 0.05, n)
+        quat = rng.normal(size=4) * np.array([0.05, 0.05, 0.05, 1.0])
+        quat /= np.linalg.norm(quat)
+        position = np.array([0.55, 0.0, 0.40]) + rng.normal(0.0, 0.01, 3)
+        prev_axis = np.zeros((k, 3))
+        prev_axis[:, 2] = 1.0
+        out = f(q=q, pose=np.concatenate([position, quat]), prev_active=np.zeros(k),
+                prev_axis=prev_axis.reshape(-1), params=params)
+        kin = robot.kinematics(q)
+        R = quaternion_to_rotation(quat)
+        ref = capsule_primitive_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m, prim,
+                                         position, R, previous_axis=np.full(k, 2))
+        np.testing.assert_allclose(_vec(out["penetration"]), ref.penetration_m, atol=1e-12)
+        # frames where the capsule's axis is outside the object (deeper, the normal is
+        # the medial axis' and floating-point ties pick it)
+        ok = ref.penetration_m < robot.radius_m
+        np.testing.assert_allclose(_vec(out["frame"]).reshape(k, 3, 3)[ok], ref.frame[ok],
+                                   atol=1e-9)
+        np.testing.assert_allclose(_vec(out["link_point"]).reshape(k, 3)[ok],
+                                   ref.link_point_m[ok], atol=1e-9)
+        np.testing.assert_allclose(_vec(out["lever"]).reshape(k, 3)[ok], ref.lever_m[ok],
+                                   atol=1e-9)
+        axis = np.argmax(_vec(out["axis"]).reshape(k, 3), axis=1)
+        np.testing.assert_array_equal(axis[ok], tangent_axis(ref.normal, np.full(k, 2))[ok])
+        np.testing.assert_array_equal(_vec(out["active"]), ref.penetration_m > 0)
+        touching += int(np.count_nonzero((ref.penetration_m > 0) & ok))
+    assert touching >= 10  # penetrating contacts compared, over the ten draws

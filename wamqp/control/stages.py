@@ -62,6 +62,7 @@ from wamqp.config import SceneConfig
 from wamqp.control.qp import INF, QPParams
 from wamqp.exceptions import CompileError, ConfigError
 from wamqp.field.fields import FIELDS
+from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
 
 _TINY = 1e-12
@@ -461,6 +462,129 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
         "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, P], list(out),
         ["q", "frame", "link_point", "lever", "active", "sliding", "slip", "params"],
         ["G", "J", "K", "H", "M", "D", "F", "full_rank", "cond"])
+
+
+def _quaternion_rotation(quat: ca.SX) -> ca.SX:
+    """Rotation matrix of a quaternion ``(qx, qy, qz, qw)`` (normalised here)."""
+    x, y, z, w = (quat[i] / ca.norm_2(quat) for i in range(4))
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        ca.horzcat(2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
+
+
+def _box_distance(x: ca.SX, h: np.ndarray) -> tuple[ca.SX, ca.SX]:
+    """Signed distance and unit gradient of a point (object frame) to the box ``|x| ≤ h``
+    (as :func:`wamqp.model.primitives.signed_distance`)."""
+    sign = [ca.if_else(x[j] < 0.0, -1.0, 1.0) for j in range(3)]
+    qv = [ca.fabs(x[j]) - h[j] for j in range(3)]
+    out = ca.vertcat(*(ca.fmax(v, 0.0) for v in qv))
+    out_norm = ca.norm_2(out)
+    qmax = ca.fmax(qv[0], ca.fmax(qv[1], qv[2]))
+    sd = out_norm + ca.fmin(qmax, 0.0)
+    outside = out_norm > _TINY
+    face = [ca.logic_and(qv[0] >= qv[1], qv[0] >= qv[2])]
+    face.append(ca.logic_and(ca.logic_not(face[0]), qv[1] >= qv[2]))
+    face.append(ca.logic_and(ca.logic_not(face[0]), ca.logic_not(face[1])))
+    grad = ca.vertcat(*(sign[j] * ca.if_else(outside, out[j] / ca.if_else(outside, out_norm, 1.0),
+                                             face[j]) for j in range(3)))
+    return sd, grad
+
+
+def _box_parameter(a: ca.SX, d: ca.SX, h: np.ndarray, tie_m: float = 1e-9) -> ca.SX:
+    """``t*`` on the segment ``a + t d`` (object frame) minimising the box's signed
+    distance: the best of the ends, the face crossings, the crossings of the inside
+    faces' linear pieces and the stationary point of every outside piece (each sign
+    pattern of the clamped coordinates), the midpoint of a flat minimum."""
+    def guarded(num: ca.SX, den: ca.SX) -> ca.SX:
+        ok = ca.fabs(den) > _TINY
+        return ca.if_else(ok, num / ca.if_else(ok, den, 1.0), 0.0)
+
+    cand = [ca.SX(0.0), ca.SX(1.0)]
+    for j in range(3):
+        cand += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
+    lines = [(sg * a[j] - h[j], sg * d[j]) for sg in (1.0, -1.0) for j in range(3)]
+    for i in range(6):
+        for j in range(i + 1, 6):
+            cand.append(guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1]))
+    for pattern in np.ndindex(3, 3, 3):
+        sig = np.asarray(pattern) - 1.0
+        if not sig.any():
+            continue
+        num = sum((a[j] - sig[j] * h[j]) * d[j] for j in range(3) if sig[j])
+        den = sum(d[j] * d[j] for j in range(3) if sig[j])
+        cand.append(guarded(-num, den))
+    ts = [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in cand]
+    sds = [_box_distance(a + t * d, h)[0] for t in ts]
+    best = sds[0]
+    for v in sds[1:]:
+        best = ca.fmin(best, v)
+    t_lo, t_hi = ca.SX(INF), ca.SX(-INF)
+    for t, v in zip(ts, sds, strict=True):
+        near = v <= best + tie_m
+        t_lo = ca.fmin(t_lo, ca.if_else(near, t, INF))
+        t_hi = ca.fmax(t_hi, ca.if_else(near, t, -INF))
+    return 0.5 * (t_lo + t_hi)
+
+
+def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function:
+    """The contacts stage of a spatial robot against a sphere or box, one ``ca.Function``.
+
+    ``(q, pose, prev_active, prev_axis, params) → (penetration, active, frame,
+    link_point, lever, axis)``: ``pose = (x, y, z, qx, qy, qz, qw)``; the geometry of
+    :mod:`wamqp.model.primitives` (closed forms; the numpy copy serves the plant and the
+    grasp tools, tests hold the two equal), activation with hysteresis as in the plane,
+    the tangent basis from the world axis ``prev_axis`` (one-hot, k×3) kept until
+    ``|n·e| > 0.9`` (:func:`wamqp.model.primitives.tangent_axis`), ``axis`` the one used.
+    A cylinder is a :class:`CompileError` for now (its closed form is an iteration).
+    """
+    if prim.shape not in ("sphere", "box"):
+        raise CompileError(f"no in-graph contact geometry for a {prim.shape!r} yet")
+    n, k = robot.n_joints, robot.n_capsules
+    sym = ca.SX.sym
+    playout = parameter_layout(n)
+    P = sym("params", playout.size)
+    q, pose = sym("q", n), sym("pose", 7)
+    prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
+    chain = symbolic_chain(robot, q)
+    p, R = pose[0:3], _quaternion_rotation(pose[3:7])
+    h = np.asarray(prim.half_extents_m, dtype=float)
+    outs: list[list[ca.SX]] = [[] for _ in range(6)]
+    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
+        r_i = float(robot.radius_m[i])
+        a_l, b_l = R.T @ (a3 - p), R.T @ (b3 - p)
+        d_l = b_l - a_l
+        if prim.shape == "sphere":
+            t = ca.fmin(ca.fmax(-ca.dot(a_l, d_l) / ca.fmax(ca.dot(d_l, d_l), _TINY), 0.0), 1.0)
+            s_l = a_l + t * d_l
+            dist = ca.norm_2(s_l)
+            far = dist > _TINY
+            sd = dist - prim.radius_m
+            grad = ca.if_else(far, s_l / ca.if_else(far, dist, 1.0), ca.vertcat(0.0, 0.0, 1.0))
+        else:
+            s_l = a_l + _box_parameter(a_l, d_l, h) * d_l
+            sd, grad = _box_distance(s_l, h)
+        nrm = -(R @ grad)
+        s_w = R @ s_l + p
+        delta = r_i - sd
+        e = prev_axis[3 * i:3 * i + 3]
+        aligned = ca.fabs(ca.dot(nrm, e)) > AXIS_SWITCH_COS
+        an = [ca.fabs(nrm[j]) for j in range(3)]
+        least = [ca.logic_and(an[0] <= an[1], an[0] <= an[2])]
+        least.append(ca.logic_and(ca.logic_not(least[0]), an[1] <= an[2]))
+        least.append(ca.logic_and(ca.logic_not(least[0]), ca.logic_not(least[1])))
+        axis = ca.if_else(aligned, ca.vertcat(*least), e)
+        t1 = axis - ca.dot(axis, nrm) * nrm
+        t1 = t1 / ca.fmax(ca.norm_2(t1), _TINY)
+        obj = s_w + sd * nrm
+        for slot, value in enumerate((
+                delta, ca.fmax(delta > 0.0, prev[i] * (delta > -P[playout.slices["hysteresis"]])),
+                ca.vertcat(nrm, t1, ca.cross(nrm, t1)), s_w + r_i * nrm, obj - p, axis)):
+            outs[slot].append(value)
+    names = ["penetration", "active", "frame", "link_point", "lever", "axis"]
+    return ca.Function("wamqp_spatial_contacts", [q, pose, prev, prev_axis, P],
+                       [ca.vertcat(*o) for o in outs],
+                       ["q", "pose", "prev_active", "prev_axis", "params"], names)
 
 
 # -- the stages -------------------------------------------------------------------------
