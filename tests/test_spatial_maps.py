@@ -281,3 +281,34 @@ def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> No
         np.testing.assert_array_equal(_vec(out["active"]), ref.penetration_m > 0)
         touching += int(np.count_nonzero((ref.penetration_m > 0) & ok))
     assert touching >= 10  # penetrating contacts compared, over the ten draws
+
+
+def test_the_tick_graph_qp_rows_in_3d_are_the_friction_pyramid() -> None:
+    """stages.contact_rows configured in 3-D: the window, one barrier row per pyramid
+    facet (friction_pyramid's rows), three deformation rows — the planar stage's rows
+    are the same function with the two-row cone and two deformation rows."""
+    import casadi as ca
+
+    from wamqp.control.stages import contact_rows, friction_facets
+
+    n, m, mu_s, dt, beta = 5, 8, 0.56, 0.002, 0.1
+    facets = friction_facets(3, m)
+    rows = 2 + m + 3
+    C = ca.SX.zeros(rows, n + 1)
+    lo, up = [ca.SX(-1e20)] * rows, [ca.SX(1e20)] * rows
+    f, F, D = ca.SX.sym("f", 3), ca.SX.sym("F", 3, n), ca.SX.sym("D", 3, n)
+    count = contact_rows(C, lo, up, 0, n, n, ca.SX(1.0), ca.SX(1.0), f, F, D, facets, dt=dt,
+                         beta=beta, mu_s=mu_s, vc=0.05, force_min=1.0, force_max=30.0)
+    assert count == rows
+    fun = ca.Function("rows", [f, F, D], [C, ca.vertcat(*lo), ca.vertcat(*up)])
+    rng = np.random.default_rng(11)
+    fv, Fv, Dv = np.array([12.0, 2.0, -1.5]), rng.normal(size=(3, n)), rng.normal(size=(3, n))
+    Cv, lov, upv = (np.asarray(x) for x in fun(fv, Fv, Dv))
+    np.testing.assert_allclose(lov[2 + m:, 0], -0.05)  # deformation rates within ±v_c
+    A = friction_pyramid(m, mu_s)
+    np.testing.assert_allclose(Cv[2:2 + m, :n], dt * (A @ Fv), atol=1e-12)
+    np.testing.assert_allclose(Cv[2:2 + m, n], -1.0)
+    np.testing.assert_allclose(upv[2:2 + m, 0], -beta * (A @ fv), atol=1e-12)
+    np.testing.assert_allclose(Cv[2 + m:, :n], Dv)
+    np.testing.assert_allclose(Cv[0, :n], dt * Fv[0])
+    assert len(friction_facets(2)) == 2

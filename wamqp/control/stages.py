@@ -587,6 +587,58 @@ def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function
                        ["q", "pose", "prev_active", "prev_axis", "params"], names)
 
 
+def _sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
+    return ca.if_else(m > 0.5, value, off)
+
+
+def friction_facets(dimension: int, facets: int = 4) -> list[tuple[np.ndarray, float]]:
+    """Friction rows ``(c, κ)``: ``cᵀ f_t ≤ κ μ_s f_n`` per row. In the plane the cone is
+    the two rows ``±f_t ≤ μ_s f_n``; in 3-D the inscribed pyramid of
+    :func:`wamqp.model.spatial_maps.friction_pyramid` (``κ = cos(π/m)``)."""
+    if dimension == 2:
+        return [(np.array([1.0]), 1.0), (np.array([-1.0]), 1.0)]
+    from wamqp.model.spatial_maps import friction_pyramid
+
+    return [(row[1:], float(-row[0])) for row in friction_pyramid(facets, 1.0)]
+
+
+def contact_rows(C: ca.SX, lo: list, up: list, base: int, col: int, n: int, m_i: ca.SX,
+                 roll: ca.SX, f_i: ca.SX, F_i: ca.SX, D_i: ca.SX,
+                 facets: list[tuple[np.ndarray, float]], *, dt: ca.SX, beta: ca.SX,
+                 mu_s: ca.SX, vc: ca.SX, force_min: ca.SX, force_max: ca.SX) -> int:
+    """The QP rows of one contact from ``base`` (its slack in column ``col``); the count.
+
+    ``f_i`` its force ``(f_n, f_t…)`` (d), ``F_i``, ``D_i`` its rows of ``F`` and ``D``
+    (d×n); ``m_i`` the active mask, ``roll`` active and not sliding. Rows, in order: the
+    normal window as barriers (``Δh ≥ −β h − s`` for ``h = f_n − f_min`` and
+    ``f_max − f_n``); one row per friction facet for rolling contacts (a sliding one
+    sits on the cone's edge), ``cᵀ(f_t + dt F_t q̇) ≤ κ μ_s (f_n + dt F_n q̇)`` as a
+    barrier; the deformation rates, normal always, tangential when rolling.
+    """
+    fn, Fn = f_i[0], F_i[0, :]
+    C[base, :n] = dt * Fn
+    C[base, col] = m_i
+    lo[base] = _sel(m_i, -beta * (fn - force_min), -INF)
+    C[base + 1, :n] = dt * Fn
+    C[base + 1, col] = -m_i
+    up[base + 1] = _sel(m_i, beta * (force_max - fn), INF)
+    d = f_i.numel()
+    for j, (c, kappa) in enumerate(facets):
+        r = base + 2 + j
+        ct_F = sum(float(c[a]) * F_i[1 + a, :] for a in range(d - 1))
+        ct_f = sum(float(c[a]) * f_i[1 + a] for a in range(d - 1))
+        C[r, :n] = roll * dt * (ct_F - kappa * mu_s * Fn)
+        C[r, col] = -roll
+        up[r] = _sel(roll, beta * (kappa * mu_s * fn - ct_f), INF)
+    r0 = base + 2 + len(facets)
+    for a in range(d):
+        mask = m_i if a == 0 else roll
+        C[r0 + a, :n] = mask * D_i[a, :]
+        lo[r0 + a] = _sel(mask, -vc, -INF)
+        up[r0 + a] = _sel(mask, vc, INF)
+    return 2 + len(facets) + d
+
+
 # -- the stages -------------------------------------------------------------------------
 
 
@@ -805,8 +857,8 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     f_in = sym("forces", 2 * k)
     D_in, W_in, u_in, a_in = sym("D", 2 * k, n), sym("W", n, n), sym("u", n), sym("a", n)
     V_in = sym("V")
-    Fn, Ft = F_in[0::2, :], F_in[1::2, :]
-    fn_all, ft_all = f_in[0::2], f_in[1::2]
+    Fn = F_in[0::2, :]
+    fn_all = f_in[0::2]
     wf = par("wf")
     Hq = W_in + par("eps_v") * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
     gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - par("force_desired"))))
@@ -820,34 +872,13 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     mu_s, vc, beta = par("mu_safe"), par("vc"), par("beta")
     force_min, force_max = par("force_min"), par("force_max")
 
-    def sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
-        return ca.if_else(m > 0.5, value, off)
-
+    facets = friction_facets(2)
     for i in range(k):
-        m_i, base, col = act_in[i], 6 * i, n + i
-        roll = m_i * (1.0 - slide_in[i])
-        fn, ft = fn_all[i], ft_all[i]
-        # normal window as barriers: Δh ≥ −β h − s for h = f_n − f_min and f_max − f_n
-        C[base, :n] = dt * Fn[i, :]
-        C[base, col] = m_i
-        lo[base] = sel(m_i, -beta * (fn - force_min), -INF)
-        C[base + 1, :n] = dt * Fn[i, :]
-        C[base + 1, col] = -m_i
-        up[base + 1] = sel(m_i, beta * (force_max - fn), INF)
-        # friction cone (rolling contacts only; a sliding one sits on its edge)
-        C[base + 2, :n] = roll * dt * (Ft[i, :] - mu_s * Fn[i, :])
-        C[base + 2, col] = -roll
-        up[base + 2] = sel(roll, beta * (mu_s * fn - ft), INF)
-        C[base + 3, :n] = roll * dt * (-Ft[i, :] - mu_s * Fn[i, :])
-        C[base + 3, col] = -roll
-        up[base + 3] = sel(roll, beta * (mu_s * fn + ft), INF)
-        # deformation rate: normal always, tangential for rolling contacts
-        C[base + 4, :n] = m_i * D_in[2 * i, :]
-        lo[base + 4] = sel(m_i, -vc, -INF)
-        up[base + 4] = sel(m_i, vc, INF)
-        C[base + 5, :n] = roll * D_in[2 * i + 1, :]
-        lo[base + 5] = sel(roll, -vc, -INF)
-        up[base + 5] = sel(roll, vc, INF)
+        m_i = act_in[i]
+        contact_rows(C, lo, up, 6 * i, n + i, n, m_i, m_i * (1.0 - slide_in[i]),
+                     f_in[2 * i:2 * i + 2], F_in[2 * i:2 * i + 2, :], D_in[2 * i:2 * i + 2, :],
+                     facets, dt=dt, beta=beta, mu_s=mu_s, vc=vc, force_min=force_min,
+                     force_max=force_max)
     row = 6 * k
     a_norm = ca.norm_2(a_in)
     big = a_norm > 1e-12
