@@ -312,3 +312,47 @@ def test_the_tick_graph_qp_rows_in_3d_are_the_friction_pyramid() -> None:
     np.testing.assert_allclose(Cv[2 + m:, :n], Dv)
     np.testing.assert_allclose(Cv[0, :n], dt * Fv[0])
     assert len(friction_facets(2)) == 2
+
+
+def test_the_tick_graph_pose_error_lyapunov_and_integration_in_3d() -> None:
+    """stages.lyapunov_function(n, 3) and integrate_pose_expression against the numpy
+    spatial pose error and pose integration; the field's velocity with 6 twist rows."""
+    import casadi as ca
+    import pinocchio as pin
+
+    from wamqp.control.stages import (
+        field_velocity_function,
+        integrate_pose_expression,
+        lyapunov_function,
+    )
+
+    rng = np.random.default_rng(12)
+    n = 5
+    rot = pin.exp3(rng.normal(size=3) * 0.5)
+    quat = pin.Quaternion(rot).coeffs()  # (x, y, z, w)
+    pose = np.concatenate([rng.normal(size=3), quat])
+    twist = rng.normal(size=6) * 0.1
+    pose_sym, inc = ca.SX.sym("pose", 7), ca.SX.sym("inc", 6)
+    integ = ca.Function("i", [pose_sym, inc], [integrate_pose_expression(pose_sym, inc)])
+    moved = np.asarray(integ(pose, twist)).ravel()
+    p_ref, R_ref = integrate_pose(pose[:3], rot, twist)
+    np.testing.assert_allclose(moved[:3], p_ref, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_rotation(moved[3:]), R_ref, atol=1e-12)
+    # V and a at a goal 0.3 rad and a few cm away
+    turn = pin.exp3(np.array([0.1, -0.2, 0.2]))
+    goal = np.concatenate([pose[:3] + 0.03, pin.Quaternion(turn @ rot).coeffs()])
+    q, qg, wq, pd = rng.normal(size=n), rng.normal(size=n), np.ones(n), np.diag(pose_weight(0.3))
+    M = rng.normal(size=(6, n))
+    out = lyapunov_function(n, 3)(q=q, pose=pose, q_goal=qg, pose_goal=goal, has_q=1.0,
+                                  has_o=1.0, wq=wq, p=pd, M=M)
+    e_o = pose_error(pose[:3], rot, goal[:3], quaternion_to_rotation(goal[3:]))
+    np.testing.assert_allclose(np.asarray(out["e_o"]).ravel(), e_o, atol=1e-9)
+    V = 0.5 * ((q - qg) @ (q - qg) + e_o @ (pd * e_o))
+    np.testing.assert_allclose(float(out["V"]), V, rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(out["a"]).ravel(), (q - qg) + M.T @ (pd * e_o),
+                               atol=1e-9)
+    fv = field_velocity_function(n, 6)(a=np.asarray(out["a"]), V=V, M=M, W=np.eye(n),
+                                       gain=1.5, decay=0.5, rho_low=0.6, rho_high=0.9,
+                                       pinv_damping=1e-6, correction_cap=3.0)
+    u = np.asarray(fv["u"]).ravel()
+    assert np.all(np.isfinite(u)) and float(np.asarray(out["a"]).ravel() @ u) < 0.0

@@ -251,34 +251,78 @@ def _norm1(A: ca.SX) -> ca.SX:
     return ca.mmax(ca.sum1(ca.fabs(A)))
 
 
-_LYAPUNOV: dict[int, ca.Function] = {}
+_LYAPUNOV: dict[tuple[int, int], ca.Function] = {}
 
 
-def lyapunov_function(n: int) -> ca.Function:
+def _log3(R: ca.SX) -> ca.SX:
+    """Rotation vector ``log(R)^∨`` (3×1) of a rotation matrix (as ``pinocchio.log3``;
+    the small-angle branch uses ``θ/sin θ ≈ 1 + θ²/6``; not meant for ``θ`` near π)."""
+    c = ca.fmin(ca.fmax(0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0), -1.0), 1.0)
+    theta = ca.acos(c)
+    v = 0.5 * ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])
+    small = theta < 1e-4
+    factor = ca.if_else(small, 1.0 + theta * theta / 6.0,
+                        theta / ca.if_else(small, 1.0, ca.sin(theta)))
+    return factor * v
+
+
+def pose_error_expression(pose: ca.SX, pose_goal: ca.SX) -> ca.SX:
+    """``e_o``: planar ``(Δx, Δy, wrap Δθ)`` for 3-entry poses; spatial
+    ``(p − p_g, log(R R_gᵀ)^∨)`` for ``(x, y, z, qx, qy, qz, qw)`` poses (as
+    :func:`wamqp.model.spatial_maps.pose_error`)."""
+    if pose.numel() == 3:
+        e_raw = pose - pose_goal
+        return ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
+    R, R_g = _quaternion_rotation(pose[3:7]), _quaternion_rotation(pose_goal[3:7])
+    return ca.vertcat(pose[0:3] - pose_goal[0:3], _log3(R @ R_g.T))
+
+
+def integrate_pose_expression(pose: ca.SX, increment: ca.SX) -> ca.SX:
+    """The pose after a twist increment: planar ``x + Δx``; spatial ``p + Δp`` and the
+    quaternion of ``exp(Δθ) R`` (world-frame rotation increment, as
+    :func:`wamqp.model.spatial_maps.integrate_pose`), ``(qx, qy, qz, qw)`` order."""
+    if pose.numel() == 3:
+        return pose + increment
+    dth = increment[3:6]
+    angle = ca.norm_2(dth)
+    small = angle < 1e-9
+    half_sinc = ca.if_else(small, 0.5 - angle * angle / 48.0,
+                           ca.sin(0.5 * angle) / ca.if_else(small, 1.0, angle))
+    dv, dw = half_sinc * dth, ca.cos(0.5 * angle)  # the increment's quaternion
+    v, w = pose[3:6], pose[6]
+    qv = dw * v + w * dv + ca.cross(dv, v)
+    qw = dw * w - ca.dot(dv, v)
+    quat = ca.vertcat(qv, qw)
+    return ca.vertcat(pose[0:3] + increment[0:3], quat / ca.norm_2(quat))
+
+
+def lyapunov_function(n: int, dimension: int = 2) -> ca.Function:
     """Goal errors, ``V`` and ``a`` of :mod:`wamqp.field.lyapunov` as one ``ca.Function``.
 
     ``(q, pose, q_goal, pose_goal, has_q, has_o, wq, p, M) → (e_q, e_o, V, a)`` with
     ``e_q = has_q (q − q_g)``, ``e_o = has_o (x − x_g)`` (angle wrapped to (−π, π]),
     ``V = ½ (e_qᵀ W_q e_q + e_oᵀ P e_o)``, ``a = W_q e_q + Mᵀ P e_o``; ``wq``, ``p`` the
     diagonals of ``W_q``, ``P``. The tick's ``field`` stage inlines it; the functions of
-    :mod:`wamqp.field.lyapunov` evaluate it.
+    :mod:`wamqp.field.lyapunov` evaluate it. ``dimension = 3``: poses
+    ``(x, y, z, qx, qy, qz, qw)``, ``e_o`` (6) by :func:`pose_error_expression`, ``M`` 6×n.
     """
-    cached = _LYAPUNOV.get(n)
+    cached = _LYAPUNOV.get((n, dimension))
     if cached is not None:
         return cached
     sym = ca.SX.sym
-    q, pose, q_goal, pose_goal = sym("q", n), sym("pose", 3), sym("q_goal", n), sym("pose_goal", 3)
-    has_q, has_o, wq, p, M = sym("has_q"), sym("has_o"), sym("wq", n), sym("p", 3), sym("M", 3, n)
+    size, w = (3, 3) if dimension == 2 else (7, 6)  # pose entries, twist rows
+    q, pose, q_goal = sym("q", n), sym("pose", size), sym("q_goal", n)
+    pose_goal = sym("pose_goal", size)
+    has_q, has_o, wq, p, M = sym("has_q"), sym("has_o"), sym("wq", n), sym("p", w), sym("M", w, n)
     e_q = has_q * (q - q_goal)
-    e_raw = pose - pose_goal
-    e_o = has_o * ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
+    e_o = has_o * pose_error_expression(pose, pose_goal)
     V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, p * e_o))
     a = wq * e_q + M.T @ (p * e_o)
     f = ca.Function("wamqp_lyapunov", [q, pose, q_goal, pose_goal, has_q, has_o, wq, p, M],
                     [e_q, e_o, V, a],
                     ["q", "pose", "q_goal", "pose_goal", "has_q", "has_o", "wq", "p", "M"],
                     ["e_q", "e_o", "V", "a"])
-    _LYAPUNOV[n] = f
+    _LYAPUNOV[(n, dimension)] = f
     return f
 
 
@@ -316,28 +360,28 @@ def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
     return form, incompat
 
 
-_FIELD_VELOCITY: dict[int, ca.Function] = {}
+_FIELD_VELOCITY: dict[tuple[int, int], ca.Function] = {}
 
 
-def field_velocity_function(n: int) -> ca.Function:
+def field_velocity_function(n: int, twist: int = 3) -> ca.Function:
     """The fields of :mod:`wamqp.field.fields` for ``n`` joints, as one ``ca.Function``.
 
     ``(a, V, M, W, gain, decay, rho_low, rho_high, pinv_damping, correction_cap) →
     (u, u0, rho, lam, correction, progress_possible)``: ``u0 = −k a`` is the naive
     field, ``u`` the perturbed one (see that module's docstring for the formulas). The
     tick's ``field`` stage inlines it; :func:`wamqp.field.fields.perturbed_field`
-    evaluates it.
+    evaluates it. ``twist``: rows of ``M`` (3 in the plane, 6 in 3-D).
     """
-    cached = _FIELD_VELOCITY.get(n)
+    cached = _FIELD_VELOCITY.get((n, twist))
     if cached is not None:
         return cached
     sym = ca.SX.sym
-    a, V, M, W = sym("a", n), sym("V"), sym("M", 3, n), sym("W", n, n)
+    a, V, M, W = sym("a", n), sym("V"), sym("M", twist, n), sym("W", n, n)
     gain, decay, rho_low, rho_high = sym("gain"), sym("decay"), sym("rho_low"), sym("rho_high")
     damping, cap = sym("pinv_damping"), sym("correction_cap")
     u0 = -gain * a
     WinvMt = ca.solve(W, M.T)
-    P_m = ca.solve(M @ WinvMt + damping * ca.SX.eye(3), WinvMt.T).T @ M  # M_W⁺ M
+    P_m = ca.solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T @ M  # M_W⁺ M
     u0m = P_m @ u0
     u0r = u0 - u0m
     den = ca.dot(u0, W @ u0)
@@ -364,7 +408,7 @@ def field_velocity_function(n: int) -> ca.Function:
         ["a", "V", "M", "W", "gain", "decay", "rho_low", "rho_high", "pinv_damping",
          "correction_cap"],
         ["u", "u0", "rho", "lam", "correction", "progress_possible"])
-    _FIELD_VELOCITY[n] = f
+    _FIELD_VELOCITY[(n, twist)] = f
     return f
 
 
@@ -813,7 +857,7 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     pose_meas, has_pose = sym("pose_measured", 3), sym("has_pose")
     pose_prev, q_prev = sym("pose_prev", 3), sym("q_prev", n)
     M_prev, has_M = sym("M_prev", 3, n), sym("has_M")
-    integrated = pose_prev + has_M * (M_prev @ (q - q_prev))
+    integrated = integrate_pose_expression(pose_prev, has_M * (M_prev @ (q - q_prev)))
     pose_est = ca.Function(
         "wamqp_pose", [q, pose_meas, has_pose, pose_prev, q_prev, M_prev, has_M, P],
         [ca.if_else(has_pose > 0.5, pose_meas, integrated)],
