@@ -198,7 +198,7 @@ def test_the_tick_graph_maps_stage_in_3d_matches_the_model() -> None:
     ref, touching = sticking_maps_at(robot, geom, eq.q_rad, eq.position_m, eq.rotation,
                                      c.normal_stiffness_n_per_m,
                                      c.tangential_stiffness_n_per_m, kth)
-    lay = parameter_layout(robot.n_joints)
+    lay = parameter_layout(robot.n_joints, 3)
     params = np.zeros(lay.size)
     params[lay.slices["kn"]] = c.normal_stiffness_n_per_m
     params[lay.slices["kt"]] = c.tangential_stiffness_n_per_m
@@ -249,8 +249,8 @@ def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> No
             else Primitive("sphere", radius_m=0.2))
     f = spatial_contacts_function(robot, prim)
     k, n = robot.n_capsules, robot.n_joints
-    params = np.zeros(parameter_layout(n).size)
-    params[parameter_layout(n).slices["hysteresis"]] = 5e-4
+    params = np.zeros(parameter_layout(n, 3).size)
+    params[parameter_layout(n, 3).slices["hysteresis"]] = 5e-4
     rng = np.random.default_rng(9)
     touching = 0
     for _ in range(10):

@@ -217,9 +217,9 @@ def _wrap_angle(x: ca.SX) -> ca.SX:
     return np.pi - m
 
 
-def _pairs(mask: ca.SX) -> ca.SX:
-    """``(m_0, m_0, m_1, m_1, …)``: a per-contact mask on the stacked pairs."""
-    return ca.vec(ca.repmat(mask.T, 2, 1))
+def _pairs(mask: ca.SX, d: int = 2) -> ca.SX:
+    """``(m_0, m_0, m_1, m_1, …)``: a per-contact mask on the stacked pairs (``d`` each)."""
+    return ca.vec(ca.repmat(mask.T, d, 1))
 
 
 def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
@@ -487,7 +487,7 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
     """
     n, k = robot.n_joints, robot.n_capsules
     sym = ca.SX.sym
-    playout = parameter_layout(n)
+    playout = parameter_layout(n, robot.dimension)
     P = sym("params", playout.size)
     kn, kt = P[playout.slices["kn"]], P[playout.slices["kt"]]
     kth = P[playout.slices["kth"]]
@@ -592,7 +592,7 @@ def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function
         raise CompileError(f"no in-graph contact geometry for a {prim.shape!r} yet")
     n, k = robot.n_joints, robot.n_capsules
     sym = ca.SX.sym
-    playout = parameter_layout(n)
+    playout = parameter_layout(n, robot.dimension)
     P = sym("params", playout.size)
     q, pose = sym("q", n), sym("pose", 7)
     prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
@@ -709,15 +709,24 @@ class Stages:
     #: Layout of the ``params`` input every stage takes (see :func:`parameter_layout`).
     params: Layout
     fields: dict[str, ca.Function] = field(default_factory=dict)
+    #: 2 (task plane) or 3 (spatial); the QP's variables and rows.
+    dimension: int = 2
+    nv: int = 0
+    ni: int = 0
 
 
-def parameter_layout(n: int) -> Layout:
+def parameter_layout(n: int, dimension: int = 2) -> Layout:
     """The scene's numbers, an input of every stage (so one build serves every scene of
-    the same robot and field: another stiffness, rate or window needs no new C)."""
+    the same robot and field: another stiffness, rate or window needs no new C).
+
+    ``R_obj`` is the disc's radius in the plane and the object's characteristic length
+    ``ℓ`` in 3-D; ``w_ext`` and ``twist_max`` have the twist's size (3 or 6); in 3-D
+    ``w_ext`` includes the object's weight."""
+    w = 3 if dimension == 2 else 6
     return Layout.of([
-        ("kn", ()), ("kt", ()), ("mu", ()), ("kth", (n,)), ("R_obj", ()), ("w_ext", (3,)),
+        ("kn", ()), ("kt", ()), ("mu", ()), ("kth", (n,)), ("R_obj", ()), ("w_ext", (w,)),
         ("hysteresis", ()), ("dt", ()), ("force_min", ()), ("force_max", ()),
-        ("force_desired", ()), ("mu_safe", ()), ("vc", ()), ("twist_max", (3,)),
+        ("force_desired", ()), ("mu_safe", ()), ("vc", ()), ("twist_max", (w,)),
         ("decay", ()), ("beta", ()), ("wf", ()), ("eps_v", ()), ("slack_f", ()),
         ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
@@ -729,36 +738,56 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
     """The ``params`` vector of a scene, in :func:`parameter_layout`'s order."""
     n = int(np.asarray(velocity_max_rad_s).size)
     con, ctl = cfg.contacts, cfg.controller
+    length, w_ext, twist = cfg.object.radius_m, cfg.object.wrench_ext, params.object_twist_max
+    if cfg.dimension == 3:
+        from wamqp.model.primitives import primitive_from_config
+        from wamqp.model.spatial_maps import gravity_wrench
+
+        length = primitive_from_config(cfg.object).characteristic_length_m
+        w_ext = gravity_wrench(cfg.object.mass_kg, cfg.object.gravity_m_s2) + cfg.wrench_ext
+        # (v_x, v_y, ω) of the plane: every translation within max(v_x, v_y), rotation ω
+        v, om = max(twist[0], twist[1]), twist[2]
+        twist = (v, v, v, om, om, om)
     values = {
         "kn": con.normal_stiffness_n_per_m, "kt": con.tangential_stiffness_n_per_m,
         "mu": con.friction_mu,
         "kth": np.broadcast_to(np.asarray(cfg.robot.joint_stiffness_nm_per_rad, float), (n,)),
-        "R_obj": cfg.object.radius_m, "w_ext": cfg.object.wrench_ext,
+        "R_obj": length, "w_ext": w_ext,
         "hysteresis": con.hysteresis_m, "dt": params.dt_s, "force_min": params.force_min_n,
         "force_max": params.force_max_n, "force_desired": params.force_desired_n,
         "mu_safe": params.friction_mu_safe, "vc": params.contact_velocity_max_m_s,
-        "twist_max": params.object_twist_max, "decay": params.decay_per_s,
+        "twist_max": twist, "decay": params.decay_per_s,
         "beta": params.force_barrier_gain, "wf": params.force_regulation_weight,
         "eps_v": params.velocity_regularization, "slack_f": params.force_slack_weight,
         "slack_V": params.lyapunov_slack_weight, "squeeze_w": ctl.squeeze_metric_weight,
         "gain": ctl.gain_per_s, "pinv_damping": ctl.pinv_damping, "rho_low": ctl.rho_low,
         "rho_high": ctl.rho_high, "v_max": velocity_max_rad_s, "q_min": q_min_rad,
         "q_max": q_max_rad}
-    lay = parameter_layout(n)
+    lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
         out[lay.slices[name]] = np.ravel(np.asarray(value, dtype=float))
     return out
 
 
-def build_stages(robot: RobotModel, field_name: str) -> Stages:
+def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None = None,
+                 facets: int = 4) -> Stages:
     """The stage functions of one robot and field; the scene's numbers are the input
-    ``params`` of every stage (:func:`parameter_values`)."""
+    ``params`` of every stage (:func:`parameter_values`).
+
+    A spatial robot (``robot.dimension == 3``) takes the object ``primitive`` (sphere or
+    box) and the friction pyramid's ``facets``: the same stages with frames of 3 axes,
+    twist 6, poses ``(x, y, z, qx, qy, qz, qw)`` (docs/method.md, "Spatial").
+    """
     if field_name not in FIELDS:
         raise ConfigError(f"must be one of {FIELDS}, got {field_name!r}", field="controller.field")
     n, k = robot.n_joints, robot.n_capsules
+    spatial = robot.dimension == 3
+    if spatial and primitive is None:
+        raise CompileError("a spatial robot's tick needs the object primitive")
+    d, w, ps = (3, 6, 7) if spatial else (2, 3, 3)  # frame axes, twist rows, pose entries
     sym = ca.SX.sym
-    playout = parameter_layout(n)
+    playout = parameter_layout(n, robot.dimension)
     P = sym("params", playout.size)
 
     def par(name: str) -> ca.SX:
@@ -769,88 +798,111 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
 
     # contacts ------------------------------------------------------------------
     q = sym("q", n)
-    pose = sym("pose", 3)
+    pose = sym("pose", ps)
     prev = sym("prev_active", k)
     chain = symbolic_chain(robot, q)
-    center = pose[0:2]
-    pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
-    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        a, b = a3[0:2], b3[0:2]
-        r_i = float(robot.radius_m[i])
-        ab = b - a
-        denom = ca.fmax(ca.dot(ab, ab), _TINY)
-        s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
-        closest = a + s * ab
-        d = center - closest
-        dist = ca.sqrt(ca.dot(d, d))
-        # a disc centre exactly on the segment: the segment's left normal keeps it finite
-        degenerate = dist < _TINY
-        left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
-        nrm = ca.if_else(degenerate, left, d / ca.if_else(degenerate, 1.0, dist))
-        delta = R_obj + r_i - dist
-        pen.append(delta)
-        act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
-        nrm_l.append(nrm)
-        tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
-        link_l.append(closest + r_i * nrm)
-        lev_l.append(-R_obj * nrm)
-    penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
-    normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
-    link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
-    contacts = ca.Function(
-        "wamqp_contacts", [q, pose, prev, P],
-        [penetration, active, normal, tangent, link_point, lever],
-        ["q", "pose", "prev_active", "params"],
-        ["penetration", "active", "normal", "tangent", "link_point", "lever"])
+    if spatial:
+        contacts = spatial_contacts_function(robot, primitive)
+    else:
+        center = pose[0:2]
+        pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
+        for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
+            a, b = a3[0:2], b3[0:2]
+            r_i = float(robot.radius_m[i])
+            ab = b - a
+            denom = ca.fmax(ca.dot(ab, ab), _TINY)
+            s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
+            closest = a + s * ab
+            dv = center - closest
+            dist = ca.sqrt(ca.dot(dv, dv))
+            # a disc centre exactly on the segment: the segment's left normal keeps it finite
+            degenerate = dist < _TINY
+            left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
+            nrm = ca.if_else(degenerate, left, dv / ca.if_else(degenerate, 1.0, dist))
+            delta = R_obj + r_i - dist
+            pen.append(delta)
+            act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
+            nrm_l.append(nrm)
+            tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
+            link_l.append(closest + r_i * nrm)
+            lev_l.append(-R_obj * nrm)
+        penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
+        normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
+        link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
+        contacts = ca.Function(
+            "wamqp_contacts", [q, pose, prev, P],
+            [penetration, active, normal, tangent, link_point, lever],
+            ["q", "pose", "prev_active", "params"],
+            ["penetration", "active", "normal", "tangent", "link_point", "lever"])
 
     # forces that decide sliding ------------------------------------------------------
-    measured = sym("measured", 2 * k)
+    measured = sym("measured", d * k)
     has_measured = sym("has_measured")
     pen_in, act_in = sym("penetration", k), sym("active", k)
     model_fn = act_in * kn * ca.fmax(pen_in, 0.0)
-    model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, 1)).T)
+    model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, d - 1)).T)
     prior = ca.if_else(has_measured > 0.5, measured, model_f)
-    fn_p, ft_p = prior[0::2], prior[1::2]
-    sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
-    mu_sign = mu * ca.sign(ft_p)
+    fn_p = prior[0::d]
+    if spatial:
+        ft1, ft2 = prior[1::3], prior[2::3]
+        ft_norm = ca.sqrt(ft1 * ft1 + ft2 * ft2)
+        sliding = act_in * (fn_p > 0.0) * (ft_norm >= 0.999 * mu * fn_p)
+        moving = ft_norm > 0.0
+        safe = ca.if_else(moving, ft_norm, 1.0)
+        slide_dir = mu * ca.vec(ca.horzcat(moving * ft1 / safe, moving * ft2 / safe).T)
+        slide_name = "slip"
+    else:
+        ft_p = prior[1::2]
+        sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
+        slide_dir = mu * ca.sign(ft_p)
+        slide_name = "mu_sign"
     prior_forces = ca.Function(
         "wamqp_prior_forces", [measured, has_measured, pen_in, act_in, P],
-        [prior, sliding, mu_sign], ["measured", "has_measured", "penetration", "active", "params"],
-        ["forces", "sliding", "mu_sign"])
+        [prior, sliding, slide_dir],
+        ["measured", "has_measured", "penetration", "active", "params"],
+        ["forces", "sliding", slide_name])
 
     # maps ----------------------------------------------------------------------
-    nrm_in, tan_in = sym("normal", 2 * k), sym("tangent", 2 * k)
-    link_in, lev_in = sym("link_point", 2 * k), sym("lever", 2 * k)
-    slide_in, musign_in = sym("sliding", k), sym("mu_sign", k)
-    frames, links, levers, blocks = [], [], [], []
-    for i in range(k):
-        m_i, sl = act_in[i], slide_in[i]
-        frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
-        links.append(link_in[2 * i:2 * i + 2])
-        levers.append(lev_in[2 * i:2 * i + 2])
-        block = ca.SX.zeros(2, 2)
-        block[0, 0] = m_i * kn
-        block[1, 1] = m_i * (1.0 - sl) * kt
-        block[1, 0] = m_i * sl * musign_in[i] * kn
-        blocks.append(block)
-    G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links, levers,
-                                                         act_in, blocks, kth)
-    maps = ca.Function(
-        "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in, P],
-        [G, J, K, H, M, F, D, full_rank, cond],
-        ["q", "normal", "tangent", "link_point", "lever", "active", "sliding", "mu_sign", "params"],
-        ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
+    slide_in = sym("sliding", k)
+    if spatial:
+        maps = spatial_maps_function(robot)
+    else:
+        nrm_in, tan_in = sym("normal", 2 * k), sym("tangent", 2 * k)
+        link_in, lev_in = sym("link_point", 2 * k), sym("lever", 2 * k)
+        musign_in = sym("mu_sign", k)
+        frames, links, levers, blocks = [], [], [], []
+        for i in range(k):
+            m_i, sl = act_in[i], slide_in[i]
+            frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
+            links.append(link_in[2 * i:2 * i + 2])
+            levers.append(lev_in[2 * i:2 * i + 2])
+            block = ca.SX.zeros(2, 2)
+            block[0, 0] = m_i * kn
+            block[1, 1] = m_i * (1.0 - sl) * kt
+            block[1, 0] = m_i * sl * musign_in[i] * kn
+            blocks.append(block)
+        G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
+                                                             levers, act_in, blocks, kth)
+        maps = ca.Function(
+            "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in,
+                           P],
+            [G, J, K, H, M, F, D, full_rank, cond],
+            ["q", "normal", "tangent", "link_point", "lever", "active", "sliding",
+             "mu_sign", "params"],
+            ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
 
     # forces ---------------------------------------------------------------------
-    prior_in = sym("prior", 2 * k)
+    prior_in = sym("prior", d * k)
     has_effort, effort = sym("has_effort"), sym("effort", n)
-    G_in, J_in = sym("G", 3, 2 * k), sym("J", 2 * k, n)
+    G_in, J_in = sym("G", w, d * k), sym("J", d * k, n)
     full_in = sym("full_rank")
-    pair_mask = _pairs(act_in)
+    pair_mask = _pairs(act_in, d)
     f_eff = _least_squares(ca.vertcat(J_in.T, G_in), ca.vertcat(effort, -w_ext), pair_mask)
-    fn_model = prior_in[0::2]
-    ft_bal = _least_squares(G_in[:, 1::2], -w_ext - G_in[:, 0::2] @ fn_model, act_in)
-    f_blind = ca.vec(ca.horzcat(fn_model, full_in * ft_bal).T)
+    fn_model = prior_in[0::d]
+    tangential = [d * i + a for i in range(k) for a in range(1, d)]
+    ft_bal = _least_squares(G_in[:, tangential], -w_ext - G_in[:, 0::d] @ fn_model,
+                            _pairs(act_in, d - 1))
+    f_blind = ca.vec(ca.horzcat(fn_model, full_in * ca.reshape(ft_bal, d - 1, k).T).T)
     f_est = ca.if_else(has_effort > 0.5, f_eff, f_blind)
     f_out = ca.if_else(has_measured > 0.5, prior_in, f_est)
     forces = ca.Function(
@@ -860,9 +912,9 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
                   "full_rank", "params"], ["forces"])
 
     # object pose: measured, else integrated with the last full-rank M ----------------
-    pose_meas, has_pose = sym("pose_measured", 3), sym("has_pose")
-    pose_prev, q_prev = sym("pose_prev", 3), sym("q_prev", n)
-    M_prev, has_M = sym("M_prev", 3, n), sym("has_M")
+    pose_meas, has_pose = sym("pose_measured", ps), sym("has_pose")
+    pose_prev, q_prev = sym("pose_prev", ps), sym("q_prev", n)
+    M_prev, has_M = sym("M_prev", w, n), sym("has_M")
     integrated = integrate_pose_expression(pose_prev, has_M * (M_prev @ (q - q_prev)))
     pose_est = ca.Function(
         "wamqp_pose", [q, pose_meas, has_pose, pose_prev, q_prev, M_prev, has_M, P],
@@ -871,25 +923,33 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
         ["pose"])
 
     # field ----------------------------------------------------------------------
-    q_goal, x_goal = sym("q_goal", n), sym("pose_goal", 3)
-    wq, pdiag = sym("wq", n), sym("p", 3)
+    q_goal, x_goal = sym("q_goal", n), sym("pose_goal", ps)
+    wq, pdiag = sym("wq", n), sym("p", w)
     has_q, has_o = sym("has_q"), sym("has_o")
     tol = sym("tolerances", 3)  # joint [rad], position [m], angle [rad]
-    M_in, F_in, K_in = sym("M", 3, n), sym("F", 2 * k, n), sym("K", 2 * k, 2 * k)
-    lv = lyapunov_function(n)(q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q,
-                              has_o=has_o, wq=wq, p=pdiag, M=M_in)
+    M_in, F_in, K_in = sym("M", w, n), sym("F", d * k, n), sym("K", d * k, d * k)
+    lv = lyapunov_function(n, robot.dimension)(
+        q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q, has_o=has_o, wq=wq,
+        p=pdiag, M=M_in)
     e_q, e_o, V, a_grad = lv["e_q"], lv["e_o"], lv["V"], lv["a"]
-    squeeze_form, incompatibility = metric_functions(2 * k, n)
+    squeeze_form, incompatibility = metric_functions(d * k, n)
     squeeze = squeeze_form(F_in, K_in, pair_mask)  # Fᵀ K_s⁻¹ F
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
-    fv = field_velocity_function(n)(
+    fv = field_velocity_function(n, w)(
         a=a_grad, V=V, M=M_in, W=W, gain=par("gain"), decay=par("decay"),
         rho_low=par("rho_low"), rho_high=par("rho_high"), pinv_damping=par("pinv_damping"),
         correction_cap=CORRECTION_CAP)
     u_naive, u_pert, rho = fv["u0"], fv["u"], fv["rho"]
     at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
-    at_o = 1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1]) * (ca.fabs(e_o[2]) <= tol[2])
-    distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2]) + (R_obj * e_o[2]) ** 2)
+    if spatial:
+        e_p, e_r = e_o[0:3], e_o[3:6]
+        at_o = 1.0 - has_o + has_o * (ca.norm_2(e_p) <= tol[1]) * (ca.norm_2(e_r) <= tol[2])
+        distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_p, e_p) + R_obj ** 2 * ca.dot(e_r, e_r))
+    else:
+        at_o = (1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1])
+                * (ca.fabs(e_o[2]) <= tol[2]))
+        distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2])
+                           + (R_obj * e_o[2]) ** 2)
     field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in,
                 P]
     field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
@@ -903,12 +963,14 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
         for name, u, r in (("naive", u_naive, ca.SX(0.0)), ("perturbed", u_pert, rho))}
 
     # QP (wamqp.control.qp) --------------------------------------------------------
-    nv, ni = n + k + 1, 6 * k + 4
-    f_in = sym("forces", 2 * k)
-    D_in, W_in, u_in, a_in = sym("D", 2 * k, n), sym("W", n, n), sym("u", n), sym("a", n)
+    friction = friction_facets(d, facets)
+    per_contact = 2 + len(friction) + d
+    nv, ni = n + k + 1, per_contact * k + 1 + w
+    f_in = sym("forces", d * k)
+    D_in, W_in, u_in, a_in = sym("D", d * k, n), sym("W", n, n), sym("u", n), sym("a", n)
     V_in = sym("V")
-    Fn = F_in[0::2, :]
-    fn_all = f_in[0::2]
+    Fn = F_in[0::d, :]
+    fn_all = f_in[0::d]
     wf = par("wf")
     Hq = W_in + par("eps_v") * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
     gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - par("force_desired"))))
@@ -921,23 +983,21 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     up: list[ca.SX] = [ca.SX(INF)] * ni
     mu_s, vc, beta = par("mu_safe"), par("vc"), par("beta")
     force_min, force_max = par("force_min"), par("force_max")
-
-    facets = friction_facets(2)
     for i in range(k):
         m_i = act_in[i]
-        contact_rows(C, lo, up, 6 * i, n + i, n, m_i, m_i * (1.0 - slide_in[i]),
-                     f_in[2 * i:2 * i + 2], F_in[2 * i:2 * i + 2, :], D_in[2 * i:2 * i + 2, :],
-                     facets, dt=dt, beta=beta, mu_s=mu_s, vc=vc, force_min=force_min,
+        contact_rows(C, lo, up, per_contact * i, n + i, n, m_i, m_i * (1.0 - slide_in[i]),
+                     f_in[d * i:d * i + d], F_in[d * i:d * i + d, :], D_in[d * i:d * i + d, :],
+                     friction, dt=dt, beta=beta, mu_s=mu_s, vc=vc, force_min=force_min,
                      force_max=force_max)
-    row = 6 * k
+    row = per_contact * k
     a_norm = ca.norm_2(a_in)
     big = a_norm > 1e-12
     safe_norm = ca.if_else(big, a_norm, 1.0)
     C[row, :n] = (big * a_in / safe_norm).T  # convergence row, normalised to rad/s
     C[row, n + k] = -big
     up[row] = ca.if_else(big, -par("decay") * V_in / safe_norm, INF)
-    C[row + 1:row + 4, :n] = M_in  # object twist
-    for r in range(3):
+    C[row + 1:row + 1 + w, :n] = M_in  # object twist
+    for r in range(w):
         lo[row + 1 + r] = -par("twist_max")[r]
         up[row + 1 + r] = par("twist_max")[r]
     v_max = par("v_max")
@@ -964,7 +1024,7 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
         ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
-                  qp, post, playout, fields)
+                  qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni)
 
 
 # -- the composed tick -------------------------------------------------------------------
@@ -1028,18 +1088,22 @@ class TickFunctions:
 def build_tick(stages: Stages) -> TickFunctions:
     """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
     n, k = stages.n, stages.k
-    nv, ni = n + k + 1, 6 * k + 4
+    nv, ni = stages.nv, stages.ni
+    spatial = stages.dimension == 3
+    d, w, ps = (3, 6, 7) if spatial else (2, 3, 3)  # frame axes, twist rows, pose entries
     # dq is not used by the math; it rides along so one finiteness test covers the state
-    state = Layout.of([("q", (n,)), ("pose", (3,)), ("forces", (k, 2)), ("effort", (n,)),
+    state = Layout.of([("q", (n,)), ("pose", (ps,)), ("forces", (k, d)), ("effort", (n,)),
                        ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
-    goal = Layout.of([("q_goal", (n,)), ("pose_goal", (3,)), ("wq", (n,)), ("p", (3,)),
+    goal = Layout.of([("q_goal", (n,)), ("pose_goal", (ps,)), ("wq", (n,)), ("p", (w,)),
                       ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
-    # lam: the last in-graph solve's multipliers (box, then rows), its warm start
-    memory = Layout.of([("active", (k,)), ("pose", (3,)), ("q", (n,)), ("M", (3, n)),
-                        ("has_M", ()), ("lam", (nv + ni,))])
+    # lam: the last in-graph solve's multipliers (box, then rows), its warm start; in 3-D
+    # the contacts' tangent axes (one-hot) carry their hysteresis
+    axes = [("axis", (k, 3))] if spatial else []
+    memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
+                        ("has_M", ()), *axes, ("lam", (nv + ni,))])
     report = Layout.of([
-        ("dq", (n,)), ("u", (n,)), ("forces", (k, 2)), ("predicted", (k, 2)),
-        ("active", (k,)), ("sliding", (k,)), ("pose", (3,)), ("force_slack", (k,)),
+        ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
+        ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
         ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
         ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ())])
@@ -1062,12 +1126,21 @@ def build_tick(stages: Stages) -> TickFunctions:
     pose = stages.pose(q=q, pose_measured=S["pose"], has_pose=S["has_pose"],
                        pose_prev=Mm["pose"], q_prev=Mm["q"], M_prev=Mm["M"],
                        has_M=Mm["has_M"], params=p_in)["pose"]
-    c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
+    if spatial:
+        c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"],
+                            prev_axis=_flat(Mm["axis"]), params=p_in)
+    else:
+        c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
     pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
                              penetration=c["penetration"], active=c["active"], params=p_in)
-    mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
-                     link_point=c["link_point"], lever=c["lever"], active=c["active"],
-                     sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
+    if spatial:
+        mp = stages.maps(q=q, frame=c["frame"], link_point=c["link_point"], lever=c["lever"],
+                         active=c["active"], sliding=pf["sliding"], slip=pf["slip"],
+                         params=p_in)
+    else:
+        mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
+                         link_point=c["link_point"], lever=c["lever"], active=c["active"],
+                         sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
     f = stages.forces(prior=pf["forces"], has_measured=S["has_forces"],
                       has_effort=S["has_effort"], effort=S["effort"], active=c["active"],
                       G=mp["G"], J=mp["J"], full_rank=mp["full_rank"], params=p_in)["forces"]
@@ -1079,7 +1152,8 @@ def build_tick(stages: Stages) -> TickFunctions:
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
-    memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"])
+    memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
+                              *([c["axis"]] if spatial else []))
 
     def remember(lam: ca.MX) -> ca.MX:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
