@@ -96,3 +96,46 @@ def test_the_spatial_tick_lifts_the_box_in_the_quasi_static_loop(rig) -> None:
         assert np.all(eq.forces_n[touching] @ A.T <= 1e-9)  # inside the pyramid
     assert V[-1] < 0.5 * V[0]  # the error shrinks (measured: to 22 % in 150 ticks)
     assert eq.position_m[2] - start[2] > 0.004  # it rises (measured 7.0 mm), held by four links
+
+
+def test_make_controller_steps_the_baxter_scene_in_the_quasi_static_loop() -> None:
+    """make_controller(baxter).step(state): the Controller (CasADi-evaluated tick) on the
+    spatial scene, the 3-D statics as the plant, a goal 1 cm above the grasp."""
+    from wamqp.control.factory import make_controller
+    from wamqp.control.types import Goal, RobotState, TickStatus
+    from wamqp.exceptions import InvalidGoalError
+
+    cfg = load_config(SCENE)
+    ctl = make_controller(cfg, backend="numpy")
+    robot = ctl.robot
+    plant = SpatialStaticSolver(robot, object_geometry(cfg, robot), spatial_contact_law(cfg))
+    q_ref = np.asarray(cfg.grasp.q_init_rad, dtype=float).copy()
+    eq = initial_equilibrium(plant, q_ref, *nominal_pose(cfg))
+    quat = pin.Quaternion(eq.rotation).coeffs()
+    with pytest.raises(InvalidGoalError) as err:
+        ctl.set_goal(Goal(object_pose=np.array([0.55, 0.0, 0.41])))
+    assert err.value.field == "object"
+    target = np.concatenate([eq.position_m + np.array([0.0, 0.0, 0.01]), quat])
+    ctl.set_goal(Goal(object_pose=target, tolerance_pos_m=0.002))
+    dt = ctl.dt_s
+    statuses, V = [], []
+    for tick in range(600):
+        state = RobotState(stamp_s=tick * dt, q_rad=eq.q_rad.copy(), seq=tick,
+                           object_pose=np.concatenate(
+                               [eq.position_m, pin.Quaternion(eq.rotation).coeffs()]))
+        cmd = ctl.step(state)
+        statuses.append(cmd.diagnostics.status)
+        V.append(cmd.diagnostics.lyapunov)
+        assert np.all(np.isfinite(cmd.dq_rad_s))
+        q_ref = q_ref + dt * cmd.dq_rad_s
+        eq = plant.solve(q_ref, eq, q0=eq.q_rad + dt * cmd.dq_rad_s,
+                         position0=eq.position_m, rotation0=eq.rotation)
+        fn = eq.forces_n[eq.touching, 0]
+        assert np.count_nonzero(eq.touching) == 4
+        assert np.all((fn > cfg.grasp.force_min_n) & (fn < cfg.grasp.force_max_n))
+    assert all(s == TickStatus.OK for s in statuses)
+    assert V[-1] < 0.15 * V[0]  # measured: 5.0e-3 → 5.8e-4
+    # the lift itself is done to about a millimetre; the box drifts ≈ 2.7 mm fore-aft,
+    # the grasp's nearly uncontrollable direction (smallest singular value of M)
+    assert abs(eq.position_m[2] - target[2]) < 0.0015
+    assert abs(eq.position_m[0] - target[0]) < 0.005

@@ -54,9 +54,27 @@ from wamqp.exceptions import ConfigError, InvalidGoalError, InvalidJointsError, 
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.primitives import primitive_from_config
 from wamqp.model.robot import RobotModel, load_robot
+from wamqp.model.spatial_maps import pose_weight
 
 log = logging.getLogger("wamqp.controller")
+
+
+def _spatial_initial_pose(cfg: SceneConfig, robot: RobotModel) -> np.ndarray:
+    """The object's pose ``(x, y, z, qx, qy, qz, qw)`` in the initial grasp's 3-D statics."""
+    import pinocchio as pin
+
+    from wamqp.model.spatial_grasp import nominal_pose, object_geometry
+    from wamqp.model.spatial_statics import (
+        SpatialStaticSolver,
+        spatial_contact_law,
+    )
+    from wamqp.model.spatial_statics import initial_equilibrium as spatial_initial
+
+    solver = SpatialStaticSolver(robot, object_geometry(cfg, robot), spatial_contact_law(cfg))
+    eq = spatial_initial(solver, np.asarray(cfg.grasp.q_init_rad), *nominal_pose(cfg))
+    return np.concatenate([eq.position_m, pin.Quaternion(eq.rotation).coeffs()])
 
 #: Values of ``controller.backend`` (see the module docstring).
 BACKENDS = ("auto", "numpy", "casadi")
@@ -79,9 +97,9 @@ _BUILT: dict[str, _Built] = {}
 
 
 def _robot_key(robot: RobotModel, field: str, native: bool, cache_dir: Path | None,
-               compiler: str | None) -> str:
+               compiler: str | None, spatial: tuple | None = None) -> str:
     model = robot.model
-    parts = [field, str(native), str(cache_dir), str(compiler),
+    parts = [field, str(native), str(cache_dir), str(compiler), repr(spatial),
              repr(robot.link_names), repr(robot.radius_m.tolist())]
     parts += [str(model.jointPlacements[j]) + model.joints[j].shortname()
               for j in range(model.njoints)]
@@ -91,12 +109,13 @@ def _robot_key(robot: RobotModel, field: str, native: bool, cache_dir: Path | No
 
 
 def _build(robot: RobotModel, field: str, native: bool, cache_dir: Path | None,
-           compiler: str | None) -> _Built:
-    key = _robot_key(robot, field, native, cache_dir, compiler)
+           compiler: str | None, spatial: tuple | None = None) -> _Built:
+    """``spatial``: ``(primitive, facets)`` of a spatial scene (the graph depends on them)."""
+    key = _robot_key(robot, field, native, cache_dir, compiler, spatial)
     built = _BUILT.get(key)
     if built is not None:
         return built
-    functions = build_tick(build_stages(robot, field))
+    functions = build_tick(build_stages(robot, field, *(spatial or ())))
     library, path, error = None, None, ""
     if native:
         from wamqp.control.native import build_library
@@ -181,7 +200,10 @@ class Controller:
         if self.backend not in BACKENDS:
             raise ConfigError(f"must be one of {BACKENDS}, got {self.backend!r}",
                               field="controller.backend")
-        self.robot = robot if robot is not None else load_robot(cfg)
+        #: 3: a spatial scene (poses with a quaternion, frames of three axes, twist 6).
+        self.dimension = cfg.dimension
+        spatial = self.dimension == 3
+        self.robot = robot if robot is not None else load_robot(cfg, spatial=spatial)
         self.n_joints = self.robot.n_joints
         self.link_names = list(self.robot.link_names)
         self.k = self.robot.n_capsules
@@ -208,7 +230,10 @@ class Controller:
         self.q_min_rad = self.robot.q_min_rad + margin
         self.q_max_rad = self.robot.q_max_rad - margin
         self.wrench_ext = np.asarray(cfg.object.wrench_ext, dtype=float)
-        built = _build(self.robot, self.field, self.backend != "numpy", cache_dir, compiler)
+        spec = ((primitive_from_config(cfg.object), cfg.contacts.friction_pyramid_facets)
+                if spatial else None)
+        built = _build(self.robot, self.field, self.backend != "numpy", cache_dir, compiler,
+                       spec)
         self._built = built
         #: The tick graph and its named stages (:mod:`wamqp.control.stages`).
         self.functions = built.functions
@@ -232,7 +257,8 @@ class Controller:
         #: The scene's numbers, the graph's ``params`` input (stages.parameter_values).
         self._params = parameter_values(cfg, self.params, vmax, self.q_min_rad,
                                         self.q_max_rad)
-        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=qp_solver)
+        self.qp = GraspQP(self.n_joints, self.k, self.params, primary_solver=qp_solver,
+                          n_rows=self.stages.ni)
         self._bind()
         self.goal: Goal | None = None
         self._weights: GoalWeights | None = None
@@ -266,12 +292,13 @@ class Controller:
                      for name in ("dq", "u", "forces", "predicted", "active", "sliding",
                                   "pose", "force_slack")}
         lay = f.state
+        pose_size, d = (7, 3) if self.dimension == 3 else (3, 2)
         self._state_fields = tuple(
             (attr, lay.slices[name], shape, None if flag is None else lay.slices[flag].start)
             for attr, name, shape, flag in (
                 ("q_rad", "q", (self.n_joints,), None),
-                ("object_pose", "pose", (3,), "has_pose"),
-                ("contact_forces_n", "forces", (self.k, 2), "has_forces"),
+                ("object_pose", "pose", (pose_size,), "has_pose"),
+                ("contact_forces_n", "forces", (self.k, d), "has_forces"),
                 ("effort_nm", "effort", (self.n_joints,), "has_effort"),
                 ("dq_rad_s", "dq", (self.n_joints,), None)))
 
@@ -302,6 +329,8 @@ class Controller:
         self._last_stamp: float | None = None
         if state is not None and state.object_pose is not None:
             pose = np.array(state.object_pose, dtype=float)
+        elif self.dimension == 3:
+            pose = _spatial_initial_pose(self.cfg, self.robot)
         else:
             eq = initial_equilibrium(StaticSolver(self.robot, contact_law(self.cfg)),
                                      np.asarray(self.cfg.grasp.q_init_rad),
@@ -309,14 +338,23 @@ class Controller:
             pose = eq.object_pose.copy()
         self._memory.fill(0.0)  # no active contact, no M to integrate the pose with
         self.functions.memory.view(self._memory, "pose")[:] = pose
+        if self.dimension == 3:  # every tangent basis starts from world z
+            self.functions.memory.view(self._memory, "axis")[:, 2] = 1.0
 
     def set_goal(self, goal: Goal) -> None:
         """Validate and adopt a goal; raises :class:`InvalidGoalError` naming the field."""
         self.validate_goal(goal)
         self.goal = goal
-        self._weights = GoalWeights.for_goal(
-            self.n_joints, goal.q_rad is not None, goal.object_pose is not None,
-            self.cfg.controller.object_weight, self.cfg.object.radius_m)
+        if self.dimension == 3:
+            n, w = self.n_joints, self.cfg.controller.object_weight
+            ell = primitive_from_config(self.cfg.object).characteristic_length_m
+            self._weights = GoalWeights(
+                np.eye(n) if goal.q_rad is not None else np.zeros((n, n)),
+                w * pose_weight(ell) if goal.object_pose is not None else np.zeros((6, 6)))
+        else:
+            self._weights = GoalWeights.for_goal(
+                self.n_joints, goal.q_rad is not None, goal.object_pose is not None,
+                self.cfg.controller.object_weight, self.cfg.object.radius_m)
         self._stalled_s = 0.0
 
     def validate_goal(self, goal: Goal) -> None:
@@ -339,13 +377,18 @@ class Controller:
                     f"[{self.q_min_rad[j]:.3f}, {self.q_max_rad[j]:.3f}]", field=f"q.{j}")
         if goal.object_pose is not None:
             x = np.asarray(goal.object_pose, dtype=float)
-            if x.shape != (3,):
-                raise InvalidGoalError(f"expected [x, y, theta], got {x.size} values",
+            size, what = ((7, "[x, y, z, qx, qy, qz, qw]") if self.dimension == 3
+                          else (3, "[x, y, theta]"))
+            if x.shape != (size,):
+                raise InvalidGoalError(f"expected {what}, got {x.size} values",
                                        field="object")
             if not np.all(np.isfinite(x)):
                 raise InvalidGoalError("must be finite", field="object")
-            home = np.asarray(self.cfg.object.pose_init[:2])
-            dist = float(np.linalg.norm(x[:2] - home))
+            if size == 7 and abs(float(np.linalg.norm(x[3:])) - 1.0) > 1e-6:
+                raise InvalidGoalError("the quaternion must have norm 1", field="object")
+            dims = size - 4 if size == 7 else 2  # the position's entries
+            home = np.asarray(self.cfg.object.pose_init[:dims])
+            dist = float(np.linalg.norm(x[:dims] - home))
             if dist > self.cfg.controller.object_goal_radius_m:
                 raise InvalidGoalError(
                     f"{dist:.3f} m from the grasp centre, outside the object workspace "
@@ -487,9 +530,11 @@ class Controller:
     def _check_state(self, s: RobotState) -> str:
         """The message for an untrustworthy state ("" when it is fine)."""
         n, k = self.n_joints, self.k
+        pose_size, d = (7, 3) if self.dimension == 3 else (3, 2)
         checks = [("q", s.q_rad, (n,), True), ("dq", s.dq_rad_s, (n,), False),
-                  ("effort", s.effort_nm, (n,), False), ("object", s.object_pose, (3,), False),
-                  ("forces", s.contact_forces_n, (k, 2), False)]
+                  ("effort", s.effort_nm, (n,), False),
+                  ("object", s.object_pose, (pose_size,), False),
+                  ("forces", s.contact_forces_n, (k, d), False)]
         for name, value, shape, required in checks:
             if value is None:
                 if required:

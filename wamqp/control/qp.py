@@ -85,12 +85,13 @@ class GraspQP:
     """
 
     def __init__(self, n_joints: int, n_candidates: int, params: QPParams,
-                 primary_solver: str = "daqp") -> None:
+                 primary_solver: str = "daqp", n_rows: int | None = None) -> None:
         self.n = n_joints
         self.k = n_candidates
         self.params = params
         self.n_var = n_joints + n_candidates + 1
-        self.n_in = 6 * n_candidates + 4
+        #: Constraint rows: ``6k + 4`` in the plane; a spatial tick says its own.
+        self.n_in = 6 * n_candidates + 4 if n_rows is None else n_rows
         self.H = np.zeros((self.n_var, self.n_var))
         self.g = np.zeros(self.n_var)
         self.C = np.zeros((self.n_in, self.n_var))
