@@ -133,7 +133,7 @@ def test_cli_writes_a_scene_that_loads(tmp_path: Path, capsys) -> None:
 
 def test_planar_only_consumers_refuse_a_spatial_scene_by_name(cfg) -> None:
     with pytest.raises(ConfigError) as err:
-        load_robot(cfg)  # what the controller, the plants and the planner call
+        load_robot(cfg)  # what the plants, the planner and the service call
     assert err.value.field == "dimension"
 
 

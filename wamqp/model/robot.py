@@ -250,15 +250,15 @@ def load_robot(cfg, *, spatial: bool = False) -> RobotModel:
     """Build the robot model of a scene config; a planar scene must have a planar URDF.
 
     A spatial scene (``dimension = 3``) is refused with a :class:`ConfigError` naming
-    ``dimension`` unless the caller says it handles one (``spatial=True``): the
-    controller tick, the plants and the planner are planar for now (issue 11), and
-    a clear error beats a shape mismatch deep inside them.
+    ``dimension`` unless the caller says it handles one (``spatial=True``): the plants,
+    the planner and the service are planar for now (issue 11), and a clear error beats
+    a shape mismatch deep inside them.
     """
     dimension = int(getattr(cfg, "dimension", 2))
     if dimension == 3 and not spatial:
         raise ConfigError("spatial scenes (dimension = 3) are not supported here yet: "
-                          "the geometry, maps, statics and `wamqp grasp` take them, the "
-                          "controller, plants and planner are planar (issue 11)",
+                          "the model, `wamqp grasp` and the controller take them, the "
+                          "plants, planner and service are planar (issue 11)",
                           field="dimension")
     robot = RobotModel(cfg.urdf_path, list(cfg.contacts.links), dimension=dimension,
                        locked_joints=dict(getattr(cfg.robot, "locked_joints", {}) or {}))
