@@ -134,7 +134,7 @@ def test_make_controller_steps_the_baxter_scene_in_the_quasi_static_loop() -> No
         assert np.count_nonzero(eq.touching) == 4
         assert np.all((fn > cfg.grasp.force_min_n) & (fn < cfg.grasp.force_max_n))
     assert all(s == TickStatus.OK for s in statuses)
-    assert V[-1] < 0.15 * V[0]  # measured: 5.0e-3 → 5.8e-4
+    assert V[-1] < 0.15 * V[0]  # measured: 5.0e-3 → 5.5e-4
     # the lift itself is done to about a millimetre; the box drifts ≈ 2.7 mm fore-aft,
     # the grasp's nearly uncontrollable direction (smallest singular value of M)
     assert abs(eq.position_m[2] - target[2]) < 0.0015
