@@ -47,11 +47,12 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
     from the field stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
 
-Spatial scenes (issue 11): :func:`contact_maps`, :func:`contact_rows`,
+Spatial scenes (issue 11): the same stages configured with frames of 3 axes, twist 6
+and poses ``(x, y, z, qx, qy, qz, qw)`` — :func:`contact_maps`, :func:`contact_rows`,
 :func:`lyapunov_function`, :func:`field_velocity_function` and
-:func:`integrate_pose_expression` are written for frames of 2 or 3 axes (twist 3 or 6);
-:func:`spatial_contacts_function` and :func:`spatial_maps_function` are the contacts
-and maps stages in 3-D. The 3-D tick is not composed yet (docs/method.md, "Spatial").
+:func:`integrate_pose_expression` take either size; :func:`spatial_contacts_function`
+and :func:`spatial_maps_function` are the contacts and maps stages in 3-D, chosen by
+:func:`build_stages` for a robot with ``dimension == 3`` (docs/method.md, "Spatial").
 
 Matrices cross to numpy transposed (CasADi is column-major): a CasADi ``(c, r)``
 output is the numpy ``(r, c)`` array. Units as in :mod:`wamqp.model.grasp`.
