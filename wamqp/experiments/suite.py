@@ -7,12 +7,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -20,14 +22,23 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.experiments import plots
 from wamqp.experiments.cases import full_set, goal_label, quick_set
 from wamqp.experiments.report import METHOD_LABEL, PLANT_LABEL, outcome_text, results_markdown
+from wamqp.experiments.robustness import (
+    MatrixResult,
+    matrix_cases,
+    matrix_markdown,
+    plot_envelope,
+    run_matrix,
+)
 from wamqp.experiments.runner import Result, run_cases
 from wamqp.plotting import plot_run
 
 COMMAND = "make experiments"
 
 #: Observations that the tables alone do not say (kept with the generator so that the
-#: page is rewritten as a whole). Written from the run of 2026-12-14; rerun and re-read
-#: them after a change of the controller or the plants.
+#: page is rewritten as a whole). Written from the run of 2026-12-14; findings 1, 2 and
+#: 4 re-read on the runs of 2026-12-16 (commits 80af378 and, after the tick became one
+#: graph, wt-robust's merge of it); rerun and re-read them after a change of the
+#: controller or the plants.
 NOTES = """\
 ## Reading the tables
 
@@ -47,22 +58,23 @@ NOTES = """\
    goal by crushing the object (≈ 80 N, over 3 × f_max, object moved < 4 mm); the
    perturbed field without the QP avoids the squeeze but lets the preload fall out of
    the window (a contact opens); the QP controller keeps every force inside the
-   window and ends `jam_avoided_no_progress`. On MuJoCo + skins it stalls only after
-   ≈ 7.8 s, ending 0.03 rad from the squeeze goal (0.30 rad on the quasi-static
-   plant): MuJoCo lets the links slide round the disc, and the controller keeps
-   making slow, jamming-free progress while the forces stay in the window.
+   window and ends `jam_avoided_no_progress` after 1.5–1.6 s, 0.05–0.06 rad short of
+   the squeeze goal, on the quasi-static plant and on MuJoCo + skins alike (on the run
+   of 2026-12-14, before the tick became one graph, MuJoCo + skins stalled only after
+   7.8 s).
 2. **Stock MuJoCo friction breaks the controller's contact model.** MuJoCo's
    friction has no tangential spring: a sticking contact is tangentially as stiff as
    the servo chain behind it, far stiffer than the model's
-   `contacts.tangential_stiffness_n_per_m`. On the first 2 ms tick of the squeeze the
-   QP's command saturates the friction of all four contacts (|f_t| = μ f_n, and f_n
-   of the links 2 drops from 1.96 to 0.78 N within that tick); the
-   controller classifies all four as sliding, for which the disc's rotation is
-   indeterminate (every normal passes through its centre), so `G K Gᵀ` is
-   rank-deficient and the goal ends `grasp_lost` after one tick. The ±3 cm reaches
-   end the same way; the ±1 and ±2 cm reaches succeed but a contact opens. With the
-   link skins (the tangential compliance the controller's contact law assumes) the
-   MuJoCo results have the same shape as the quasi-static ones.
+   `contacts.tangential_stiffness_n_per_m`. The QP squeeze on stock MuJoCo keeps the
+   forces in the window (11.2 N peak, 1.02 N least) but is still creeping at the 8 s
+   limit; the ±1 and ±2 cm reaches succeed but
+   a contact opens on the way, the ±3 cm reaches open one and run into the 8 s
+   limit. (On the run of 2026-12-14 the squeeze and the ±3 cm reaches ended
+   `grasp_lost` on the first tick: the QP's command saturated the friction of all four
+   contacts, the controller classified all four as sliding, for which the disc's
+   rotation is indeterminate, and `G K Gᵀ` lost rank.) With the link skins (the
+   tangential compliance the controller's contact law assumes) the MuJoCo results
+   have the same shape as the quasi-static ones.
 3. **Object goals**: ±1–3 cm along the free direction and a 50 mrad pure rotation
    succeed inside the window on the quasi-static and skinned MuJoCo plants. A pure
    1 cm translation in x is outside the reachable set: the controller stops with
@@ -74,21 +86,71 @@ NOTES = """\
    - contact stiffness ×0.5 is harmless; ×2 and ×5 on the quasi-static plant end the
      2 cm reach `jam_avoided_no_progress` ≈ 1–1.5 mm outside the 3 mm tolerance,
      forces inside the window; on MuJoCo + skins the reach succeeds but a contact
-     opens briefly, and the ×5 squeeze ends `grasp_lost` (as in 2);
+     opens briefly; the ×0.5–×5 squeezes stall after 1.2–1.9 s, forces in the window;
    - actuator lag of 100 ms takes forces out of the window (the QP's one-tick force
      prediction assumes the command acts at once); 30 ms leaves the quasi-static
      reach hovering at the tolerance edge until the time limit;
    - joint noise of 1 mrad slows the reach (and touches f_min on the quasi-static
      plant); on the MuJoCo squeeze both noise levels let a contact open;
    - without measured forces and/or object pose the quasi-static runs are unchanged
-     (the effort-based force estimate and the pose integration suffice); on MuJoCo the
-     effort-based estimate (efforts include servo damping and inertia) lets a contact
-     open during the reach, and the squeeze runs up to 24.9 N without stalling.
+     (the effort-based force estimate and the pose integration suffice); on MuJoCo +
+     skins the estimate (from the efforts less the arms' inertial torque, see the
+     matrix below) lets a contact open during the reach (in the window 43–55 % of
+     the ticks; 100 % with `controller.effort_inertia = false`, measured by hand), and
+     the squeeze runs up to 26 N without stalling.
 5. **Obstacle scenes**: every direct run violates `d_safe` within 0.25 s (an arm link
    sweeps into the obstacle); the planned runs reach the goal with several mm of
    clearance and forces in the window (planning budget: the scene's
    `budget_iterations`, RRT iterations, so the same plan on any machine). These run on
    the planner's quasi-static model only; the planned waypoints have not been executed on MuJoCo.
+"""
+
+#: What the robustness matrix's tables alone do not say (written from the run named in
+#: the section; rerun and re-read after a change of the controller or the plants).
+MATRIX_NOTES = """\
+Reading the matrix. *Before*: the baseline at commit 80af378 (2026-12-16, the numpy
+tick, efforts used as they are); *now*: this run (the tick as one graph, merged from
+main, and the blind estimate from the efforts less the arms' inertial torque
+`M(q) q̈ + c`, `controller.effort_inertia`). The sensed and naive rows changed only
+with the tick (the effort change does not touch them):
+
+| runs | max f_n ≤ 1.1 f_max | no contact opens | squeeze ok | reaches succeed | terminal |
+|---|---|---|---|---|---|
+| QP sensed, before | 82 % | 15 % | 0 % | 87 % | 79 % |
+| QP blind, before | 83 % | 28 % | 0 % | 0 % | 100 % |
+| naive, before | 32 % | 15 % | 17 % | 44 % | 98 % |
+
+- **Sensed, forces.** The QP keeps the largest force within 1.1 f_max in 80 % of the
+  runs (naive field: 29 %), but the overshoot grows with the plant's stiffness: 1 of 36
+  runs on plants softer than configured, 6 of 44 at ×1–3, 17 of 40 above ×3 (the
+  scatter row of the figure). The one-step prediction `f + dt F q̇` uses the
+  configured `K`; the reaches' first 0.1–0.2 s, when the command ramps up, carry the
+  peak (top row of the figure).
+- **Sensed, contacts.** A contact touching at t = 0 opens in 77 % of the runs,
+  whatever the stiffness (25 of 36 on the soft plants): the stock friction's rigid
+  sticking, not the stiffness, is what the model misses (as in finding 2 above).
+- **Sensed, friction.** 12 of the 14 `grasp_lost` runs are on plants with μ ≥ 0.6
+  against the configured 0.5: the measured `|f_t|` of a contact that still sticks
+  exceeds the model's `μ f_n`, the controller classifies it as sliding, and with all
+  contacts "sliding" `G K Gᵀ` loses rank.
+- **Sensed, squeeze.** 21 of 30 squeezes are still making slow progress at the 5 s
+  limit with the forces in the window (median 97 % of the ticks); one stalls
+  (`jam_avoided_no_progress`), 6 end `grasp_lost`, 2 are forced. (Two runs of this
+  commit differed in one squeeze, at the time limit in one and forced in the other:
+  the plants are seeded, but the closed loop is not bit-reproducible.)
+- **Blind, before**: every blind run was aborted by the force check on the
+  controller's *estimate* (38–61 N read, 10–38 N true, median run 0.11 s): the
+  quasi-static estimate `[Jᵀ; G] f = [τ; −w_ext]` read the arms' own inertial torque
+  `M(q) q̈ + c` (stiff contacts keep them vibrating; 0.5–0.65 N·m on a base joint) as
+  contact force.
+- **Blind, now**: with that torque taken off the efforts the check fires on real
+  forces — in no run is the true force above 37.5 N while the estimate is below — and
+  the runs last longer (median 0.51 s): 19 of 90 reaches succeed (before 0), but the
+  true forces now have time to overshoot (26 % of the runs ≤ 1.1 f_max, before 83 %
+  on runs cut at 0.1 s; peak 97.7 N on the ×17 plant, one tick before its abort).
+  Blind force regulation is the next target: the blind tick has no measured force for
+  the barrier to start from, and its pose is integrated from the model's equilibrium
+  (docs/method.md, Robustness).
 """
 
 
@@ -129,36 +191,81 @@ def _figures(results: Sequence[Result], cfg: SceneConfig, out: Path) -> list[str
     return names
 
 
+#: Robustness matrix (``wamqp.experiments.robustness``): seeds and simulated time limit
+#: [s] of the full and the ``--quick`` suite.
+MATRIX_SEEDS, MATRIX_DURATION_S = 30, 5.0
+QUICK_MATRIX_SEEDS, QUICK_MATRIX_DURATION_S = 2, 2.0
+
+
+def _progress_bar(total: int, desc: str, enabled: bool) -> tuple[Any, Callable[[Any], None]]:
+    """A tqdm bar and the callback that advances it by one run (showing its outcome)."""
+    bar = tqdm(total=total, desc=desc, unit="run", file=sys.stderr, disable=not enabled)
+
+    def tick(r: Any) -> None:
+        bar.set_postfix_str(f"{r.case.key}: {r.outcome}", refresh=False)
+        bar.update(1)
+
+    return bar, tick
+
+
+def run_robustness_matrix(cfg: SceneConfig, out: Path, *, seeds: int, duration_s: float,
+                          workers: int | None = None, config_path: str | None = None,
+                          progress: bool = True, command: str = COMMAND,
+                          json_path: Path | None = None) -> tuple[list[MatrixResult], str]:
+    """Run the matrix, write its envelope plot into ``out`` (and its metrics as JSON
+    to ``json_path``); return the results and the markdown section."""
+    cases = matrix_cases(seeds, duration_s=duration_s)
+    bar, tick = _progress_bar(len(cases), "robustness matrix", progress)
+    try:
+        results = run_matrix(cases, workers=workers, config_path=config_path, progress=tick)
+    finally:
+        bar.close()
+    if json_path is not None:
+        json_path.write_text(json.dumps([matrix_record(r) for r in results], indent=1))
+    png = plot_envelope(results, out / "robustness_matrix.png",
+                        (cfg.grasp.force_min_n, cfg.grasp.force_max_n))
+    section = matrix_markdown(results, cfg, command=command,
+                              figure=png.name if png is not None else None,
+                              notes=MATRIX_NOTES)
+    return results, section
+
+
 def run_suite(out: Path, results_md: Path | None, quick: bool = False,
               workers: int | None = None, config_path: str | None = None,
-              progress: bool = True) -> tuple[list[Result], float]:
-    """Run the (quick or full) set, write figures to ``out`` and the markdown page.
+              progress: bool = True, matrix_seeds: int | None = None,
+              matrix_json: Path | None = None) -> tuple[list[Result], float]:
+    """Run the (quick or full) set and the robustness matrix (``matrix_seeds`` seeds;
+    None: the set's default, 0: none), write figures to ``out`` and the markdown page.
 
-    Returns the results (in case order) and the wall time [s].
+    Returns the results of the set (in case order) and the wall time [s].
     """
     t0 = time.perf_counter()
     cfg = load_config(config_path or default_config_path())
     cases = quick_set() if quick else full_set()
-    bar = tqdm(total=len(cases), desc="experiments", unit="run", file=sys.stderr,
-               disable=not progress)
-
-    def tick(r: Result) -> None:
-        bar.set_postfix_str(f"{r.case.key}: {r.outcome}", refresh=False)
-        bar.update(1)
-
+    command = COMMAND + (" (quick: --quick)" if quick else "")
+    bar, tick = _progress_bar(len(cases), "experiments", progress)
     try:
         results = run_cases(cases, workers=workers, config_path=config_path, progress=tick)
     finally:
         bar.close()
     out.mkdir(parents=True, exist_ok=True)
     figures = _figures(results, cfg, out)
+    seeds = (QUICK_MATRIX_SEEDS if quick else MATRIX_SEEDS) if matrix_seeds is None \
+        else matrix_seeds
+    sections: list[str] = []
+    if seeds > 0:
+        _, section = run_robustness_matrix(
+            cfg, out, seeds=seeds,
+            duration_s=QUICK_MATRIX_DURATION_S if quick else MATRIX_DURATION_S,
+            workers=workers, config_path=config_path, progress=progress, command=command,
+            json_path=matrix_json)
+        sections.append(section)
     runtime = time.perf_counter() - t0
     if results_md is not None:
         results_md.parent.mkdir(parents=True, exist_ok=True)
         results_md.write_text(results_markdown(
-            results, cfg, command=COMMAND + (" (quick: --quick)" if quick else ""),
-            runtime_s=runtime, figures=figures, notes=NOTES, quick=quick,
-            revision=_git_revision()))
+            results, cfg, command=command, runtime_s=runtime, figures=figures, notes=NOTES,
+            quick=quick, revision=_git_revision(), sections=sections))
     return results, runtime
 
 
@@ -173,6 +280,18 @@ def result_record(r: Result) -> dict[str, object]:
     return rec
 
 
+def matrix_record(r: MatrixResult) -> dict[str, object]:
+    """A JSON-able record of one matrix run (its plant draw, metrics and verdicts)."""
+    rec: dict[str, object] = {"goal": r.case.goal, "method": r.case.method,
+                              "mode": r.case.mode, **dataclasses.asdict(r.case.draw)}
+    rec.update({k: v for k, v in result_record(r.result).items()
+                if k not in ("group", "plant", "goal", "method", "variation")})
+    rec.update(abort_time_s=r.abort_time_s, watched_peak_n=r.watched_peak_n,
+               force_ok=r.force_ok, contact_kept=r.contact_kept, goal_ok=r.goal_ok,
+               terminal=r.terminal, passed=r.passed)
+    return rec
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="tools/experiments.py", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="short set (under a minute)")
@@ -182,12 +301,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="also write the metrics as JSON here")
     p.add_argument("--workers", type=int, default=None, help="processes (default ≤ 2)")
     p.add_argument("--config", default=None, help="scene TOML (default: the default scene)")
+    p.add_argument("--matrix-json", default=None,
+                   help="also write the robustness matrix's metrics as JSON here")
+    p.add_argument("--matrix-seeds", type=int, default=None,
+                   help="seeds of the robustness matrix (default 30, quick 2; 0: skip it)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     out = Path(args.out)
     md = Path(args.results) if args.results else out.parent / "results.md"
     results, runtime = run_suite(out, md, quick=args.quick, workers=args.workers,
-                                 config_path=args.config, progress=not args.no_progress)
+                                 config_path=args.config, progress=not args.no_progress,
+                                 matrix_seeds=args.matrix_seeds,
+                                 matrix_json=Path(args.matrix_json) if args.matrix_json else None)
     if args.json:
         Path(args.json).write_text(json.dumps([result_record(r) for r in results], indent=1))
     print(f"{len(results)} runs in {runtime:.0f} s; figures in {out}, tables in {md}")

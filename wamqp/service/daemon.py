@@ -11,16 +11,22 @@ the raised :class:`~wamqp.exceptions.WamqpError`'s ``code``.
 
 Threads:
 
-* Zenoh callback threads: the state subscriber only stores the latest raw sample
-  and wakes the tick thread (*latest value wins*: a slow tick never queues stale
-  states); the goal/cancel/status queryables validate and reply; the liveliness
-  subscriber notes the bridge's token.
-* ``tick`` thread: waits for a fresh state (never busy-waits, so it does not starve
-  the callback threads), applies the rate cap, decodes it, steps the controller,
-  validates and publishes the command, advances the goal life cycle — all in this one
-  thread, no hand-off; when no fresh state arrives for ``state_timeout_s`` or the
-  bridge's liveliness token goes away, it holds and aborts the goal with
-  ``bridge_lost``; it recovers when states return.
+* Zenoh callback threads: the state subscriber runs the tick itself, in the callback,
+  when nothing else is ticking and the last :data:`INLINE_AFTER_TICKS` ticks were
+  short (≤ :data:`INLINE_TICK_BUDGET_S`): decode, step the controller, validate and
+  publish the command, advance the goal life cycle, with no thread hand-off on the
+  way. Otherwise it only stores the latest raw sample and wakes the tick thread
+  (*latest value wins*: while ticks are slow the states that arrive meanwhile
+  supersede each other instead of queueing; after one slow inline tick, the burst that
+  queued behind it is let in before the tick thread takes the newest). The
+  goal/cancel/status queryables validate and reply; the liveliness subscriber notes
+  the bridge's token.
+* ``tick`` thread: ticks the states handed to it (waits for one, never busy-waits,
+  applies the rate cap), and every 5 ms checks the bridge: when no fresh state arrives
+  for ``state_timeout_s`` or the bridge's liveliness token goes away, it holds and
+  aborts the goal with ``bridge_lost``; ticking recovers when states return. One lock
+  (``_tick_lock``) makes the two ways of ticking exclusive, so the intake's seq window
+  sees one state at a time.
 * ``status`` thread: publishes ``…/status`` at ``status_rate_hz`` (≥ 10 Hz).
 * ``planning`` threads (only for goals with obstacles, when a planner is plugged in,
   and one per ``…/plan`` query).
@@ -32,6 +38,7 @@ import contextlib
 import itertools
 import json
 import logging
+import math
 import threading
 import time
 import uuid
@@ -60,6 +67,19 @@ from wamqp.service.stats import TickStatistics
 from wamqp.service.status import status_msg
 
 log = logging.getLogger(__name__)
+
+#: A tick (decode, step, publish) longer than this [s] hands the next states to the tick
+#: thread instead of ticking in the Zenoh callback: the callback blocks the link's
+#: receive path, so a slow tick there would queue states in the transport, in order,
+#: rather than let the newest supersede them (half the 1 ms period of a 1 kHz bridge).
+INLINE_TICK_BUDGET_S = 0.5e-3
+#: Ticks in a row within the budget before the callback ticks inline (a slow
+#: controller is never ticked there; one slow tick sends the next ones back here).
+INLINE_AFTER_TICKS = 50
+#: After a tick overran the budget in the callback, the states that queued behind it
+#: arrive in a burst: the tick thread waits until none came for this long [s], so that
+#: it takes the newest of them.
+BURST_QUIET_S = 2e-4
 
 __all__ = ["ControllerLike", "Daemon", "DaemonOptions", "Planner"]
 
@@ -91,6 +111,8 @@ class DaemonOptions:
     as a summary (status by id answers for all of them). ``insecure_listen`` lists
     endpoints reachable from other machines without TLS: the daemon warns about them
     at start and every ``insecure_warning_period_s`` [s] (log WARNING + event).
+    ``inline_tick_budget_s`` [s]: ticks run in the Zenoh callback while the last
+    :data:`INLINE_AFTER_TICKS` each took at most this long (0: never).
     """
 
     max_rate_hz: float = 2000.0
@@ -103,6 +125,7 @@ class DaemonOptions:
     ended_history: int = 16384
     insecure_listen: list[str] = field(default_factory=list)
     insecure_warning_period_s: float = 10.0
+    inline_tick_budget_s: float = INLINE_TICK_BUDGET_S
 
     @classmethod
     def from_config(cls, cfg: SceneConfig, **overrides: Any) -> DaemonOptions:
@@ -142,6 +165,7 @@ class Daemon:
         self.planner = planner
         self.keys = wire.Keys(cfg.robot.name)
         self.n_joints = int(controller.n_joints)
+        self._zeros = [0.0] * self.n_joints  # the dq of every hold
         self.link_names = list(controller.link_names)
         self.clock = clock
 
@@ -163,6 +187,12 @@ class Daemon:
         self._last_diag: Diagnostics | None = None
         self._cmd_seq = itertools.count()
         self._status_seq = itertools.count()
+
+        self._tick_lock = threading.Lock()
+        self._min_period_s = 1.0 / self.opts.max_rate_hz if self.opts.max_rate_hz > 0 else 0.0
+        self._last_tick_mono = -float("inf")
+        self._fast_streak = 0  # ticks in a row within INLINE_TICK_BUDGET_S
+        self._inline_overran = False  # the last inline tick overran: a burst follows
 
         self._stop = threading.Event()
         self._stopped = False
@@ -223,7 +253,9 @@ class Daemon:
         self.latest.wake()
         for t in self._threads:
             t.join(timeout=2.0)
-        with self._locked():
+        # the tick lock too: a tick running in a Zenoh callback ends before the final
+        # hold, and any later one sees _stop (checked under that lock) and does nothing
+        with self._tick_lock, self._locked():
             self.goals.shutdown()
             with contextlib.suppress(Exception):
                 self.controller.clear_goal()
@@ -251,8 +283,21 @@ class Daemon:
     # ------------------------------------------------------------------ callbacks
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        """Latest value wins: keep only the newest raw state, wake the tick thread."""
-        self.latest.put(sample.payload.to_bytes())
+        """Tick now, in this thread, if nothing else ticks and the last tick was short
+        and the rate cap allows; else keep the newest raw state for the tick thread."""
+        raw = sample.payload.to_bytes()
+        if (self._fast_streak >= INLINE_AFTER_TICKS and not self._stop.is_set()
+                and self._tick_lock.acquire(blocking=False)):
+            try:
+                if time.monotonic() - self._last_tick_mono >= self._min_period_s:
+                    # a state still waiting for the tick thread is older: superseded
+                    pending = self.latest.take()
+                    self._run_tick(raw, self.clock(), 0 if pending is None else pending[2] + 1)
+                    self._inline_overran = self._fast_streak == 0
+                    return
+            finally:
+                self._tick_lock.release()
+        self.latest.put(raw)
 
     def _on_bridge_token(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
@@ -386,33 +431,56 @@ class Daemon:
     # ------------------------------------------------------------------ tick loop
 
     def _tick_loop(self) -> None:
-        min_period = 1.0 / self.opts.max_rate_hz if self.opts.max_rate_hz > 0 else 0.0
-        last_tick = 0.0
         while not self._stop.is_set():
             fresh = self.latest.wait(0.005)
             if self._stop.is_set():
                 break
-            try:
-                self._check_bridge()
+            with self._tick_lock:
+                try:
+                    self._check_bridge()
+                except Exception:
+                    log.exception("bridge check failed; holding")
+                    with self._lock:
+                        self._publish_hold("tick_error")
                 if not fresh:
                     continue
-                wait = last_tick + min_period - time.monotonic()
+                wait = self._last_tick_mono + self._min_period_s - time.monotonic()
                 if wait > 0:  # rate cap: newer states supersede this one meanwhile
                     self._stop.wait(wait)
+                if self._inline_overran:  # let the burst queued behind it supersede
+                    self._inline_overran = False
+                    while True:
+                        since = self.latest.pending_since()
+                        self._stop.wait(BURST_QUIET_S)
+                        if self.latest.pending_since() == since:
+                            break
                 taken = self.latest.take()
-                if taken is None:
-                    continue
-                last_tick = time.monotonic()
-                self._process(*taken)
-            except Exception:
-                # A bug must not kill the loop (nor leave the arm moving): hold and go on.
-                log.exception("tick failed; holding")
-                with self._lock:
-                    self._publish_hold("tick_error")
+                if taken is not None:
+                    self._run_tick(*taken)
 
-    def _check_bridge(self) -> None:
-        """Stale or token gone → hold, abort the goal ``bridge_lost``."""
-        reason = self.intake.stale_reason(self.latest.pending_since())
+    def _run_tick(self, raw: bytes, t_recv: float, superseded: int) -> None:
+        """One tick of ``raw``; must hold ``_tick_lock``. Never raises."""
+        if self._stop.is_set():  # stopping: the final hold is (being) published
+            return
+        self._last_tick_mono = time.monotonic()
+        t0 = time.perf_counter()
+        try:
+            # e.g. the token went away just before this state: hold, never act on it
+            self._check_bridge(pending_since=t_recv)
+            self._process(raw, t_recv, superseded)
+        except Exception:
+            # A bug must not kill the loop (nor leave the arm moving): hold and go on.
+            log.exception("tick failed; holding")
+            with self._lock:
+                self._publish_hold("tick_error")
+        fast = time.perf_counter() - t0 <= self.opts.inline_tick_budget_s
+        self._fast_streak = self._fast_streak + 1 if fast else 0
+
+    def _check_bridge(self, pending_since: float | None = None) -> None:
+        """Stale or token gone → hold, abort the goal ``bridge_lost``; ``pending_since``
+        is when the state about to be ticked arrived (default: the one waiting)."""
+        reason = self.intake.stale_reason(
+            self.latest.pending_since() if pending_since is None else pending_since)
         if reason is None:
             return
         with self._locked():
@@ -472,24 +540,28 @@ class Daemon:
 
     def _publish_cmd(self, cmd: Command, state_seq: int) -> None:
         """Validate and publish a command; anything non-finite becomes a hold."""
-        dq = np.asarray(cmd.dq_rad_s, dtype=float).reshape(-1)
         mode = Mode(cmd.mode)
-        if dq.shape != (self.n_joints,) or not np.all(np.isfinite(dq)):
-            self._event(Level.ERROR, "invalid_command",
-                        f"controller produced an invalid command {dq.tolist()}; holding")
-            dq, mode = np.zeros(self.n_joints), Mode.HOLD
         if mode is Mode.HOLD:
-            dq = np.zeros(self.n_joints)
-        msg = wire.CmdMsg(seq=next(self._cmd_seq), stamp_s=time.time(), state_seq=state_seq,
-                          dq=dq.tolist(), mode=mode.value)
-        self._pub_cmd.put(wire.encode(msg))
+            dq = self._zeros
+        else:
+            raw = cmd.dq_rad_s
+            # plain floats for the checks and the encoder (numpy's per-call cost is
+            # larger than the arithmetic on 6 numbers)
+            dq = (raw.tolist() if isinstance(raw, np.ndarray) and raw.dtype == np.float64
+                  and raw.ndim == 1 else np.asarray(raw, dtype=float).reshape(-1).tolist())
+            if len(dq) != self.n_joints or not all(map(math.isfinite, dq)):
+                self._event(Level.ERROR, "invalid_command",
+                            f"controller produced an invalid command {dq}; holding")
+                dq, mode = self._zeros, Mode.HOLD
+        self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
+                                          state_seq=state_seq, dq=dq, mode=mode.value))
 
     def _publish_hold(self, why: str, state_seq: int | None = None) -> None:
         seq = state_seq if state_seq is not None else max(self.intake.last_seq or 0, 0)
-        msg = wire.CmdMsg(seq=next(self._cmd_seq), stamp_s=time.time(), state_seq=seq,
-                          dq=[0.0] * self.n_joints, mode="hold")
         try:
-            self._pub_cmd.put(wire.encode(msg))
+            self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
+                                              state_seq=seq, dq=self._zeros,
+                                              mode="hold"))
         except Exception as err:
             log.warning("could not publish hold (%s): %s", why, err)
 
@@ -515,9 +587,12 @@ class Daemon:
                 next_warning = next_t + self.opts.insecure_warning_period_s
                 self._warn_insecure()
             try:
+                # the p99 (a percentile, once a second) is taken outside the lock the
+                # tick needs; the message is encoded outside it too
+                tick = self.ticks.snapshot()
                 with self._lock:
-                    payload = wire.encode(self._status_msg(None))
-                self._pub_status.put(payload)
+                    msg = self._status_msg(None, tick)
+                self._pub_status.put(wire.encode(msg))
             except Exception:
                 log.exception("status publish failed")
             delay = next_t - time.monotonic()
@@ -526,9 +601,12 @@ class Daemon:
                 delay = 0.0
             self._stop.wait(delay)
 
-    def _status_msg(self, rec: GoalRecord | EndedGoal | None) -> wire.StatusMsg:
-        """Status of ``rec`` (default: the current goal); must hold ``self._lock``."""
+    def _status_msg(self, rec: GoalRecord | EndedGoal | None,
+                    tick: wire.TickStats | None = None) -> wire.StatusMsg:
+        """Status of ``rec`` (default: the current goal) with the tick statistics
+        ``tick`` (default: now); must hold ``self._lock``."""
         return status_msg(rec, current=self.goals.current, diag=self._last_diag,
-                          intake=self.intake, tick=self.ticks.snapshot(),
+                          intake=self.intake,
+                          tick=self.ticks.snapshot() if tick is None else tick,
                           link_names=self.link_names, now_mono=self.clock(),
                           stamp_s=time.time(), seq=next(self._status_seq))
