@@ -47,6 +47,13 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
     from the field stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
 
+Spatial scenes (issue 11): the same stages configured with frames of 3 axes, twist 6
+and poses ``(x, y, z, qx, qy, qz, qw)`` — :func:`contact_maps`, :func:`contact_rows`,
+:func:`lyapunov_function`, :func:`field_velocity_function` and
+:func:`integrate_pose_expression` take either size; :func:`spatial_contacts_function`
+and :func:`spatial_maps_function` are the contacts and maps stages in 3-D, chosen by
+:func:`build_stages` for a robot with ``dimension == 3`` (docs/method.md, "Spatial").
+
 Matrices cross to numpy transposed (CasADi is column-major): a CasADi ``(c, r)``
 output is the numpy ``(r, c)`` array. Units as in :mod:`wamqp.model.grasp`.
 """
@@ -62,6 +69,7 @@ from wamqp.config import SceneConfig
 from wamqp.control.qp import INF, QPParams
 from wamqp.exceptions import CompileError, ConfigError
 from wamqp.field.fields import FIELDS
+from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
 
 _TINY = 1e-12
@@ -160,20 +168,22 @@ def capsule_segments(robot: RobotModel, chain: SymbolicChain) -> list[tuple[ca.S
 
 
 def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
-                   point_xy: ca.SX) -> ca.SX:
-    """Translational Jacobian (2×n) of a world point rigidly attached to a capsule."""
+                   point: ca.SX) -> ca.SX:
+    """Translational Jacobian (d×n) of a world point (d×1, d = 2 in the task plane or 3)
+    rigidly attached to a capsule."""
     model = robot.model
     n = robot.n_joints
     jid = robot.capsules[capsule_index].joint_id
-    c3 = ca.vertcat(point_xy[0], point_xy[1], 0.0)
-    cols: list[ca.SX] = [ca.SX.zeros(2, 1) for _ in range(n)]
+    d = point.numel()
+    c3 = point if d == 3 else ca.vertcat(point[0], point[1], 0.0)
+    cols: list[ca.SX] = [ca.SX.zeros(d, 1) for _ in range(n)]
     for sj in model.supports[jid]:
         sj = int(sj)
         if sj == 0:
             continue
         w = chain.axis_world[sj]
         v = ca.cross(w, c3 - chain.translation[sj]) if chain.revolute[sj] else w
-        cols[chain.idx_q[sj]] = v[0:2]
+        cols[chain.idx_q[sj]] = v[0:d]
     return ca.horzcat(*cols)
 
 
@@ -208,9 +218,9 @@ def _wrap_angle(x: ca.SX) -> ca.SX:
     return np.pi - m
 
 
-def _pairs(mask: ca.SX) -> ca.SX:
-    """``(m_0, m_0, m_1, m_1, …)``: a per-contact mask on the stacked pairs."""
-    return ca.vec(ca.repmat(mask.T, 2, 1))
+def _pairs(mask: ca.SX, d: int = 2) -> ca.SX:
+    """``(m_0, m_0, m_1, m_1, …)``: a per-contact mask on the stacked pairs (``d`` each)."""
+    return ca.vec(ca.repmat(mask.T, d, 1))
 
 
 def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
@@ -248,34 +258,78 @@ def _norm1(A: ca.SX) -> ca.SX:
     return ca.mmax(ca.sum1(ca.fabs(A)))
 
 
-_LYAPUNOV: dict[int, ca.Function] = {}
+_LYAPUNOV: dict[tuple[int, int], ca.Function] = {}
 
 
-def lyapunov_function(n: int) -> ca.Function:
+def _log3(R: ca.SX) -> ca.SX:
+    """Rotation vector ``log(R)^∨`` (3×1) of a rotation matrix (as ``pinocchio.log3``;
+    the small-angle branch uses ``θ/sin θ ≈ 1 + θ²/6``; not meant for ``θ`` near π)."""
+    c = ca.fmin(ca.fmax(0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0), -1.0), 1.0)
+    theta = ca.acos(c)
+    v = 0.5 * ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])
+    small = theta < 1e-4
+    factor = ca.if_else(small, 1.0 + theta * theta / 6.0,
+                        theta / ca.if_else(small, 1.0, ca.sin(theta)))
+    return factor * v
+
+
+def pose_error_expression(pose: ca.SX, pose_goal: ca.SX) -> ca.SX:
+    """``e_o``: planar ``(Δx, Δy, wrap Δθ)`` for 3-entry poses; spatial
+    ``(p − p_g, log(R R_gᵀ)^∨)`` for ``(x, y, z, qx, qy, qz, qw)`` poses (as
+    :func:`wamqp.model.spatial_maps.pose_error`)."""
+    if pose.numel() == 3:
+        e_raw = pose - pose_goal
+        return ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
+    R, R_g = _quaternion_rotation(pose[3:7]), _quaternion_rotation(pose_goal[3:7])
+    return ca.vertcat(pose[0:3] - pose_goal[0:3], _log3(R @ R_g.T))
+
+
+def integrate_pose_expression(pose: ca.SX, increment: ca.SX) -> ca.SX:
+    """The pose after a twist increment: planar ``x + Δx``; spatial ``p + Δp`` and the
+    quaternion of ``exp(Δθ) R`` (world-frame rotation increment, as
+    :func:`wamqp.model.spatial_maps.integrate_pose`), ``(qx, qy, qz, qw)`` order."""
+    if pose.numel() == 3:
+        return pose + increment
+    dth = increment[3:6]
+    angle = ca.norm_2(dth)
+    small = angle < 1e-9
+    half_sinc = ca.if_else(small, 0.5 - angle * angle / 48.0,
+                           ca.sin(0.5 * angle) / ca.if_else(small, 1.0, angle))
+    dv, dw = half_sinc * dth, ca.cos(0.5 * angle)  # the increment's quaternion
+    v, w = pose[3:6], pose[6]
+    qv = dw * v + w * dv + ca.cross(dv, v)
+    qw = dw * w - ca.dot(dv, v)
+    quat = ca.vertcat(qv, qw)
+    return ca.vertcat(pose[0:3] + increment[0:3], quat / ca.norm_2(quat))
+
+
+def lyapunov_function(n: int, dimension: int = 2) -> ca.Function:
     """Goal errors, ``V`` and ``a`` of :mod:`wamqp.field.lyapunov` as one ``ca.Function``.
 
     ``(q, pose, q_goal, pose_goal, has_q, has_o, wq, p, M) → (e_q, e_o, V, a)`` with
     ``e_q = has_q (q − q_g)``, ``e_o = has_o (x − x_g)`` (angle wrapped to (−π, π]),
     ``V = ½ (e_qᵀ W_q e_q + e_oᵀ P e_o)``, ``a = W_q e_q + Mᵀ P e_o``; ``wq``, ``p`` the
     diagonals of ``W_q``, ``P``. The tick's ``field`` stage inlines it; the functions of
-    :mod:`wamqp.field.lyapunov` evaluate it.
+    :mod:`wamqp.field.lyapunov` evaluate it. ``dimension = 3``: poses
+    ``(x, y, z, qx, qy, qz, qw)``, ``e_o`` (6) by :func:`pose_error_expression`, ``M`` 6×n.
     """
-    cached = _LYAPUNOV.get(n)
+    cached = _LYAPUNOV.get((n, dimension))
     if cached is not None:
         return cached
     sym = ca.SX.sym
-    q, pose, q_goal, pose_goal = sym("q", n), sym("pose", 3), sym("q_goal", n), sym("pose_goal", 3)
-    has_q, has_o, wq, p, M = sym("has_q"), sym("has_o"), sym("wq", n), sym("p", 3), sym("M", 3, n)
+    size, w = (3, 3) if dimension == 2 else (7, 6)  # pose entries, twist rows
+    q, pose, q_goal = sym("q", n), sym("pose", size), sym("q_goal", n)
+    pose_goal = sym("pose_goal", size)
+    has_q, has_o, wq, p, M = sym("has_q"), sym("has_o"), sym("wq", n), sym("p", w), sym("M", w, n)
     e_q = has_q * (q - q_goal)
-    e_raw = pose - pose_goal
-    e_o = has_o * ca.vertcat(e_raw[0], e_raw[1], _wrap_angle(e_raw[2]))
+    e_o = has_o * pose_error_expression(pose, pose_goal)
     V = 0.5 * (ca.dot(e_q, wq * e_q) + ca.dot(e_o, p * e_o))
     a = wq * e_q + M.T @ (p * e_o)
     f = ca.Function("wamqp_lyapunov", [q, pose, q_goal, pose_goal, has_q, has_o, wq, p, M],
                     [e_q, e_o, V, a],
                     ["q", "pose", "q_goal", "pose_goal", "has_q", "has_o", "wq", "p", "M"],
                     ["e_q", "e_o", "V", "a"])
-    _LYAPUNOV[n] = f
+    _LYAPUNOV[(n, dimension)] = f
     return f
 
 
@@ -313,28 +367,28 @@ def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
     return form, incompat
 
 
-_FIELD_VELOCITY: dict[int, ca.Function] = {}
+_FIELD_VELOCITY: dict[tuple[int, int], ca.Function] = {}
 
 
-def field_velocity_function(n: int) -> ca.Function:
+def field_velocity_function(n: int, twist: int = 3) -> ca.Function:
     """The fields of :mod:`wamqp.field.fields` for ``n`` joints, as one ``ca.Function``.
 
     ``(a, V, M, W, gain, decay, rho_low, rho_high, pinv_damping, correction_cap) →
     (u, u0, rho, lam, correction, progress_possible)``: ``u0 = −k a`` is the naive
     field, ``u`` the perturbed one (see that module's docstring for the formulas). The
     tick's ``field`` stage inlines it; :func:`wamqp.field.fields.perturbed_field`
-    evaluates it.
+    evaluates it. ``twist``: rows of ``M`` (3 in the plane, 6 in 3-D).
     """
-    cached = _FIELD_VELOCITY.get(n)
+    cached = _FIELD_VELOCITY.get((n, twist))
     if cached is not None:
         return cached
     sym = ca.SX.sym
-    a, V, M, W = sym("a", n), sym("V"), sym("M", 3, n), sym("W", n, n)
+    a, V, M, W = sym("a", n), sym("V"), sym("M", twist, n), sym("W", n, n)
     gain, decay, rho_low, rho_high = sym("gain"), sym("decay"), sym("rho_low"), sym("rho_high")
     damping, cap = sym("pinv_damping"), sym("correction_cap")
     u0 = -gain * a
     WinvMt = ca.solve(W, M.T)
-    P_m = ca.solve(M @ WinvMt + damping * ca.SX.eye(3), WinvMt.T).T @ M  # M_W⁺ M
+    P_m = ca.solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T @ M  # M_W⁺ M
     u0m = P_m @ u0
     u0r = u0 - u0m
     den = ca.dot(u0, W @ u0)
@@ -361,8 +415,279 @@ def field_velocity_function(n: int) -> ca.Function:
         ["a", "V", "M", "W", "gain", "decay", "rho_low", "rho_high", "pinv_damping",
          "correction_cap"],
         ["u", "u0", "rho", "lam", "correction", "progress_possible"])
-    _FIELD_VELOCITY[n] = f
+    _FIELD_VELOCITY[(n, twist)] = f
     return f
+
+
+def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.SX]],
+                 link_points: list[ca.SX], levers: list[ca.SX], active: ca.SX,
+                 stiffness_blocks: list[ca.SX], kth: ca.SX) -> tuple[ca.SX, ...]:
+    """``G, J, K, H, M, D, F, full_rank, cond`` of masked contacts in any dimension.
+
+    Contact *i* has the unit axes ``frames[i]`` (normal first; ``d = 2`` in the task
+    plane, ``(n, t1, t2)`` in 3-D), the link witness point and object lever (d×1), the
+    mask ``active[i]`` and its contact stiffness block ``K_c,i`` (d×d, already masked).
+    The twist has ``w = 3`` (plane) or ``6`` rows: ``G_i`` columns ``(a, r × a)`` per
+    axis ``a``, ``J_i`` rows ``aᵀ J_p``. ``K = K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹``,
+    ``H = G K Gᵀ``, ``M = H⁻¹ G K J`` (0 when rank is lost), ``D = J − Gᵀ M``, ``F = K D``.
+    Rank: with ``w = 3`` the 1-norm condition ``‖H‖₁ ‖adj H‖₁ / |det H|`` decided
+    without a division (full rank iff ``‖H‖₁ ‖adj H‖₁ < c_max |det H|``); with ``w = 6``
+    ``‖H‖₁ ‖(H + εI)⁻¹‖₁`` with ``ε = 1e−14 ‖H‖₁`` (finite for a singular ``H``, where it
+    is ≈ 1e14 ≫ ``c_max``).
+    """
+    d = len(frames[0])
+    w = 3 if d == 2 else 6
+    G_cols, J_rows = [], []
+    rows = d * len(frames)
+    Kc = ca.SX.zeros(rows, rows)
+    for i, axes in enumerate(frames):
+        m_i = active[i]
+        Jp = point_jacobian(robot, chain, i, link_points[i])
+        for a in axes:
+            moment = _cross2(levers[i], a) if d == 2 else ca.cross(levers[i], a)
+            G_cols.append(m_i * ca.vertcat(a, moment))
+            J_rows.append(m_i * (a.T @ Jp))
+        Kc[d * i:d * i + d, d * i:d * i + d] = stiffness_blocks[i]
+    G = ca.horzcat(*G_cols)
+    J = ca.vertcat(*J_rows)
+    S = (J @ ca.diag(1.0 / kth)) @ J.T  # J K_θ⁻¹ Jᵀ
+    K = ca.solve((ca.SX.eye(rows) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
+    GK = G @ K
+    H = GK @ G.T
+    if w == 3:
+        adj = _adjugate3(H)
+        det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
+        norms = _norm1(H) * _norm1(adj)
+        full_rank = norms < MAX_CONDITION * ca.fabs(det)
+        # the 1-norm condition, reported (capped at INF; INF also when det H is exactly 0)
+        nonzero = ca.fabs(det) > 0.0
+        cond = ca.if_else(nonzero, ca.fmin(norms / ca.if_else(nonzero, ca.fabs(det), 1.0),
+                                           INF), INF)
+    else:
+        h1 = _norm1(H)
+        eps = 1e-14 * ca.fmax(h1, _TINY)
+        estimate = h1 * _norm1(ca.solve(H + eps * ca.SX.eye(w), ca.SX.eye(w)))
+        full_rank = estimate < MAX_CONDITION
+        cond = ca.fmin(estimate, INF)
+    H_safe = ca.if_else(full_rank, H, ca.SX.eye(w))
+    M = full_rank * ca.solve(H_safe, GK @ J)
+    D = J - G.T @ M
+    F = K @ D
+    return G, J, K, H, M, D, F, full_rank, cond
+
+
+def spatial_maps_function(robot: RobotModel) -> ca.Function:
+    """The maps stage of a spatial robot (``dimension = 3``) as one ``ca.Function``.
+
+    ``(q, frame, link_point, lever, active, sliding, slip, params) → (G, J, K, H, M, F,
+    D, full_rank, cond)``: ``frame`` (k×9, rows ``n, t1, t2`` of each contact, numpy
+    order), ``link_point`` and ``lever`` (k×3), ``slip`` (k×2) the sliding friction
+    ``μ̃ d`` in ``(t1, t2)``; sticking ``K_c,i = diag(k_n, k_t, k_t)``, sliding
+    ``[[k_n,0,0], [μ̃ d₁ k_n,0,0], [μ̃ d₂ k_n,0,0]]``. The same :func:`contact_maps` as
+    the planar maps stage, configured with 3-D frames (docs/method.md, "Spatial").
+    """
+    n, k = robot.n_joints, robot.n_capsules
+    sym = ca.SX.sym
+    playout = parameter_layout(n, robot.dimension)
+    P = sym("params", playout.size)
+    kn, kt = P[playout.slices["kn"]], P[playout.slices["kt"]]
+    kth = P[playout.slices["kth"]]
+    q = sym("q", n)
+    frame, link, lever = sym("frame", 9 * k), sym("link_point", 3 * k), sym("lever", 3 * k)
+    act, slide, slip = sym("active", k), sym("sliding", k), sym("slip", 2 * k)
+    chain = symbolic_chain(robot, q)
+    frames, links, levers, blocks = [], [], [], []
+    for i in range(k):
+        m_i, sl = act[i], slide[i]
+        frames.append([frame[9 * i + 3 * j:9 * i + 3 * j + 3] for j in range(3)])
+        links.append(link[3 * i:3 * i + 3])
+        levers.append(lever[3 * i:3 * i + 3])
+        block = ca.SX.zeros(3, 3)
+        block[0, 0] = m_i * kn
+        block[1, 1] = block[2, 2] = m_i * (1.0 - sl) * kt
+        block[1, 0] = m_i * sl * slip[2 * i] * kn
+        block[2, 0] = m_i * sl * slip[2 * i + 1] * kn
+        blocks.append(block)
+    out = contact_maps(robot, chain, frames, links, levers, act, blocks, kth)
+    return ca.Function(
+        "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, P], list(out),
+        ["q", "frame", "link_point", "lever", "active", "sliding", "slip", "params"],
+        ["G", "J", "K", "H", "M", "D", "F", "full_rank", "cond"])
+
+
+def _quaternion_rotation(quat: ca.SX) -> ca.SX:
+    """Rotation matrix of a quaternion ``(qx, qy, qz, qw)`` (normalised here)."""
+    x, y, z, w = (quat[i] / ca.norm_2(quat) for i in range(4))
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        ca.horzcat(2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
+
+
+def _box_distance(x: ca.SX, h: np.ndarray) -> tuple[ca.SX, ca.SX]:
+    """Signed distance and unit gradient of a point (object frame) to the box ``|x| ≤ h``
+    (as :func:`wamqp.model.primitives.signed_distance`)."""
+    sign = [ca.if_else(x[j] < 0.0, -1.0, 1.0) for j in range(3)]
+    qv = [ca.fabs(x[j]) - h[j] for j in range(3)]
+    out = ca.vertcat(*(ca.fmax(v, 0.0) for v in qv))
+    out_norm = ca.norm_2(out)
+    qmax = ca.fmax(qv[0], ca.fmax(qv[1], qv[2]))
+    sd = out_norm + ca.fmin(qmax, 0.0)
+    outside = out_norm > _TINY
+    face = [ca.logic_and(qv[0] >= qv[1], qv[0] >= qv[2])]
+    face.append(ca.logic_and(ca.logic_not(face[0]), qv[1] >= qv[2]))
+    face.append(ca.logic_and(ca.logic_not(face[0]), ca.logic_not(face[1])))
+    grad = ca.vertcat(*(sign[j] * ca.if_else(outside, out[j] / ca.if_else(outside, out_norm, 1.0),
+                                             face[j]) for j in range(3)))
+    return sd, grad
+
+
+def _box_parameter(a: ca.SX, d: ca.SX, h: np.ndarray, tie_m: float = 1e-9) -> ca.SX:
+    """``t*`` on the segment ``a + t d`` (object frame) minimising the box's signed
+    distance: the best of the ends, the face crossings, the crossings of the inside
+    faces' linear pieces and the stationary point of every outside piece (each sign
+    pattern of the clamped coordinates), the midpoint of a flat minimum."""
+    def guarded(num: ca.SX, den: ca.SX) -> ca.SX:
+        ok = ca.fabs(den) > _TINY
+        return ca.if_else(ok, num / ca.if_else(ok, den, 1.0), 0.0)
+
+    cand = [ca.SX(0.0), ca.SX(1.0)]
+    for j in range(3):
+        cand += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
+    lines = [(sg * a[j] - h[j], sg * d[j]) for sg in (1.0, -1.0) for j in range(3)]
+    for i in range(6):
+        for j in range(i + 1, 6):
+            cand.append(guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1]))
+    for pattern in np.ndindex(3, 3, 3):
+        sig = np.asarray(pattern) - 1.0
+        if not sig.any():
+            continue
+        num = sum((a[j] - sig[j] * h[j]) * d[j] for j in range(3) if sig[j])
+        den = sum(d[j] * d[j] for j in range(3) if sig[j])
+        cand.append(guarded(-num, den))
+    ts = [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in cand]
+    sds = [_box_distance(a + t * d, h)[0] for t in ts]
+    best = sds[0]
+    for v in sds[1:]:
+        best = ca.fmin(best, v)
+    t_lo, t_hi = ca.SX(INF), ca.SX(-INF)
+    for t, v in zip(ts, sds, strict=True):
+        near = v <= best + tie_m
+        t_lo = ca.fmin(t_lo, ca.if_else(near, t, INF))
+        t_hi = ca.fmax(t_hi, ca.if_else(near, t, -INF))
+    return 0.5 * (t_lo + t_hi)
+
+
+def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function:
+    """The contacts stage of a spatial robot against a sphere or box, one ``ca.Function``.
+
+    ``(q, pose, prev_active, prev_axis, params) → (penetration, active, frame,
+    link_point, lever, axis)``: ``pose = (x, y, z, qx, qy, qz, qw)``; the geometry of
+    :mod:`wamqp.model.primitives` (closed forms; the numpy copy serves the plant and the
+    grasp tools, tests hold the two equal), activation with hysteresis as in the plane,
+    the tangent basis from the world axis ``prev_axis`` (one-hot, k×3) kept until
+    ``|n·e| > 0.9`` (:func:`wamqp.model.primitives.tangent_axis`), ``axis`` the one used.
+    A cylinder is a :class:`CompileError` for now (its closed form is an iteration).
+    """
+    if prim.shape not in ("sphere", "box"):
+        raise CompileError(f"no in-graph contact geometry for a {prim.shape!r} yet")
+    n, k = robot.n_joints, robot.n_capsules
+    sym = ca.SX.sym
+    playout = parameter_layout(n, robot.dimension)
+    P = sym("params", playout.size)
+    q, pose = sym("q", n), sym("pose", 7)
+    prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
+    chain = symbolic_chain(robot, q)
+    p, R = pose[0:3], _quaternion_rotation(pose[3:7])
+    h = np.asarray(prim.half_extents_m, dtype=float)
+    outs: list[list[ca.SX]] = [[] for _ in range(6)]
+    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
+        r_i = float(robot.radius_m[i])
+        a_l, b_l = R.T @ (a3 - p), R.T @ (b3 - p)
+        d_l = b_l - a_l
+        if prim.shape == "sphere":
+            t = ca.fmin(ca.fmax(-ca.dot(a_l, d_l) / ca.fmax(ca.dot(d_l, d_l), _TINY), 0.0), 1.0)
+            s_l = a_l + t * d_l
+            dist = ca.norm_2(s_l)
+            far = dist > _TINY
+            sd = dist - prim.radius_m
+            grad = ca.if_else(far, s_l / ca.if_else(far, dist, 1.0), ca.vertcat(0.0, 0.0, 1.0))
+        else:
+            s_l = a_l + _box_parameter(a_l, d_l, h) * d_l
+            sd, grad = _box_distance(s_l, h)
+        nrm = -(R @ grad)
+        s_w = R @ s_l + p
+        delta = r_i - sd
+        e = prev_axis[3 * i:3 * i + 3]
+        aligned = ca.fabs(ca.dot(nrm, e)) > AXIS_SWITCH_COS
+        an = [ca.fabs(nrm[j]) for j in range(3)]
+        least = [ca.logic_and(an[0] <= an[1], an[0] <= an[2])]
+        least.append(ca.logic_and(ca.logic_not(least[0]), an[1] <= an[2]))
+        least.append(ca.logic_and(ca.logic_not(least[0]), ca.logic_not(least[1])))
+        axis = ca.if_else(aligned, ca.vertcat(*least), e)
+        t1 = axis - ca.dot(axis, nrm) * nrm
+        t1 = t1 / ca.fmax(ca.norm_2(t1), _TINY)
+        obj = s_w + sd * nrm
+        for slot, value in enumerate((
+                delta, ca.fmax(delta > 0.0, prev[i] * (delta > -P[playout.slices["hysteresis"]])),
+                ca.vertcat(nrm, t1, ca.cross(nrm, t1)), s_w + r_i * nrm, obj - p, axis)):
+            outs[slot].append(value)
+    names = ["penetration", "active", "frame", "link_point", "lever", "axis"]
+    return ca.Function("wamqp_spatial_contacts", [q, pose, prev, prev_axis, P],
+                       [ca.vertcat(*o) for o in outs],
+                       ["q", "pose", "prev_active", "prev_axis", "params"], names)
+
+
+def _sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
+    return ca.if_else(m > 0.5, value, off)
+
+
+def friction_facets(dimension: int, facets: int = 4) -> list[tuple[np.ndarray, float]]:
+    """Friction rows ``(c, κ)``: ``cᵀ f_t ≤ κ μ_s f_n`` per row. In the plane the cone is
+    the two rows ``±f_t ≤ μ_s f_n``; in 3-D the inscribed pyramid of
+    :func:`wamqp.model.spatial_maps.friction_pyramid` (``κ = cos(π/m)``)."""
+    if dimension == 2:
+        return [(np.array([1.0]), 1.0), (np.array([-1.0]), 1.0)]
+    from wamqp.model.spatial_maps import friction_pyramid
+
+    return [(row[1:], float(-row[0])) for row in friction_pyramid(facets, 1.0)]
+
+
+def contact_rows(C: ca.SX, lo: list, up: list, base: int, col: int, n: int, m_i: ca.SX,
+                 roll: ca.SX, f_i: ca.SX, F_i: ca.SX, D_i: ca.SX,
+                 facets: list[tuple[np.ndarray, float]], *, dt: ca.SX, beta: ca.SX,
+                 mu_s: ca.SX, vc: ca.SX, force_min: ca.SX, force_max: ca.SX) -> int:
+    """The QP rows of one contact from ``base`` (its slack in column ``col``); the count.
+
+    ``f_i`` its force ``(f_n, f_t…)`` (d), ``F_i``, ``D_i`` its rows of ``F`` and ``D``
+    (d×n); ``m_i`` the active mask, ``roll`` active and not sliding. Rows, in order: the
+    normal window as barriers (``Δh ≥ −β h − s`` for ``h = f_n − f_min`` and
+    ``f_max − f_n``); one row per friction facet for rolling contacts (a sliding one
+    sits on the cone's edge), ``cᵀ(f_t + dt F_t q̇) ≤ κ μ_s (f_n + dt F_n q̇)`` as a
+    barrier; the deformation rates, normal always, tangential when rolling.
+    """
+    fn, Fn = f_i[0], F_i[0, :]
+    C[base, :n] = dt * Fn
+    C[base, col] = m_i
+    lo[base] = _sel(m_i, -beta * (fn - force_min), -INF)
+    C[base + 1, :n] = dt * Fn
+    C[base + 1, col] = -m_i
+    up[base + 1] = _sel(m_i, beta * (force_max - fn), INF)
+    d = f_i.numel()
+    for j, (c, kappa) in enumerate(facets):
+        r = base + 2 + j
+        ct_F = sum(float(c[a]) * F_i[1 + a, :] for a in range(d - 1))
+        ct_f = sum(float(c[a]) * f_i[1 + a] for a in range(d - 1))
+        C[r, :n] = roll * dt * (ct_F - kappa * mu_s * Fn)
+        C[r, col] = -roll
+        up[r] = _sel(roll, beta * (kappa * mu_s * fn - ct_f), INF)
+    r0 = base + 2 + len(facets)
+    for a in range(d):
+        mask = m_i if a == 0 else roll
+        C[r0 + a, :n] = mask * D_i[a, :]
+        lo[r0 + a] = _sel(mask, -vc, -INF)
+        up[r0 + a] = _sel(mask, vc, INF)
+    return 2 + len(facets) + d
 
 
 # -- the stages -------------------------------------------------------------------------
@@ -385,15 +710,24 @@ class Stages:
     #: Layout of the ``params`` input every stage takes (see :func:`parameter_layout`).
     params: Layout
     fields: dict[str, ca.Function] = field(default_factory=dict)
+    #: 2 (task plane) or 3 (spatial); the QP's variables and rows.
+    dimension: int = 2
+    nv: int = 0
+    ni: int = 0
 
 
-def parameter_layout(n: int) -> Layout:
+def parameter_layout(n: int, dimension: int = 2) -> Layout:
     """The scene's numbers, an input of every stage (so one build serves every scene of
-    the same robot and field: another stiffness, rate or window needs no new C)."""
+    the same robot and field: another stiffness, rate or window needs no new C).
+
+    ``R_obj`` is the disc's radius in the plane and the object's characteristic length
+    ``ℓ`` in 3-D; ``w_ext`` and ``twist_max`` have the twist's size (3 or 6); in 3-D
+    ``w_ext`` includes the object's weight."""
+    w = 3 if dimension == 2 else 6
     return Layout.of([
-        ("kn", ()), ("kt", ()), ("mu", ()), ("kth", (n,)), ("R_obj", ()), ("w_ext", (3,)),
+        ("kn", ()), ("kt", ()), ("mu", ()), ("kth", (n,)), ("R_obj", ()), ("w_ext", (w,)),
         ("hysteresis", ()), ("dt", ()), ("force_min", ()), ("force_max", ()),
-        ("force_desired", ()), ("mu_safe", ()), ("vc", ()), ("twist_max", (3,)),
+        ("force_desired", ()), ("mu_safe", ()), ("vc", ()), ("twist_max", (w,)),
         ("decay", ()), ("beta", ()), ("wf", ()), ("eps_v", ()), ("slack_f", ()),
         ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
@@ -405,36 +739,56 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
     """The ``params`` vector of a scene, in :func:`parameter_layout`'s order."""
     n = int(np.asarray(velocity_max_rad_s).size)
     con, ctl = cfg.contacts, cfg.controller
+    length, w_ext, twist = cfg.object.radius_m, cfg.object.wrench_ext, params.object_twist_max
+    if cfg.dimension == 3:
+        from wamqp.model.primitives import primitive_from_config
+        from wamqp.model.spatial_maps import gravity_wrench
+
+        length = primitive_from_config(cfg.object).characteristic_length_m
+        w_ext = gravity_wrench(cfg.object.mass_kg, cfg.object.gravity_m_s2) + cfg.wrench_ext
+        # (v_x, v_y, ω) of the plane: every translation within max(v_x, v_y), rotation ω
+        v, om = max(twist[0], twist[1]), twist[2]
+        twist = (v, v, v, om, om, om)
     values = {
         "kn": con.normal_stiffness_n_per_m, "kt": con.tangential_stiffness_n_per_m,
         "mu": con.friction_mu,
         "kth": np.broadcast_to(np.asarray(cfg.robot.joint_stiffness_nm_per_rad, float), (n,)),
-        "R_obj": cfg.object.radius_m, "w_ext": cfg.object.wrench_ext,
+        "R_obj": length, "w_ext": w_ext,
         "hysteresis": con.hysteresis_m, "dt": params.dt_s, "force_min": params.force_min_n,
         "force_max": params.force_max_n, "force_desired": params.force_desired_n,
         "mu_safe": params.friction_mu_safe, "vc": params.contact_velocity_max_m_s,
-        "twist_max": params.object_twist_max, "decay": params.decay_per_s,
+        "twist_max": twist, "decay": params.decay_per_s,
         "beta": params.force_barrier_gain, "wf": params.force_regulation_weight,
         "eps_v": params.velocity_regularization, "slack_f": params.force_slack_weight,
         "slack_V": params.lyapunov_slack_weight, "squeeze_w": ctl.squeeze_metric_weight,
         "gain": ctl.gain_per_s, "pinv_damping": ctl.pinv_damping, "rho_low": ctl.rho_low,
         "rho_high": ctl.rho_high, "v_max": velocity_max_rad_s, "q_min": q_min_rad,
         "q_max": q_max_rad}
-    lay = parameter_layout(n)
+    lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
         out[lay.slices[name]] = np.ravel(np.asarray(value, dtype=float))
     return out
 
 
-def build_stages(robot: RobotModel, field_name: str) -> Stages:
+def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None = None,
+                 facets: int = 4) -> Stages:
     """The stage functions of one robot and field; the scene's numbers are the input
-    ``params`` of every stage (:func:`parameter_values`)."""
+    ``params`` of every stage (:func:`parameter_values`).
+
+    A spatial robot (``robot.dimension == 3``) takes the object ``primitive`` (sphere or
+    box) and the friction pyramid's ``facets``: the same stages with frames of 3 axes,
+    twist 6, poses ``(x, y, z, qx, qy, qz, qw)`` (docs/method.md, "Spatial").
+    """
     if field_name not in FIELDS:
         raise ConfigError(f"must be one of {FIELDS}, got {field_name!r}", field="controller.field")
     n, k = robot.n_joints, robot.n_capsules
+    spatial = robot.dimension == 3
+    if spatial and primitive is None:
+        raise CompileError("a spatial robot's tick needs the object primitive")
+    d, w, ps = (3, 6, 7) if spatial else (2, 3, 3)  # frame axes, twist rows, pose entries
     sym = ca.SX.sym
-    playout = parameter_layout(n)
+    playout = parameter_layout(n, robot.dimension)
     P = sym("params", playout.size)
 
     def par(name: str) -> ca.SX:
@@ -445,106 +799,111 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
 
     # contacts ------------------------------------------------------------------
     q = sym("q", n)
-    pose = sym("pose", 3)
+    pose = sym("pose", ps)
     prev = sym("prev_active", k)
     chain = symbolic_chain(robot, q)
-    center = pose[0:2]
-    pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
-    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        a, b = a3[0:2], b3[0:2]
-        r_i = float(robot.radius_m[i])
-        ab = b - a
-        denom = ca.fmax(ca.dot(ab, ab), _TINY)
-        s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
-        closest = a + s * ab
-        d = center - closest
-        dist = ca.sqrt(ca.dot(d, d))
-        # a disc centre exactly on the segment: the segment's left normal keeps it finite
-        degenerate = dist < _TINY
-        left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
-        nrm = ca.if_else(degenerate, left, d / ca.if_else(degenerate, 1.0, dist))
-        delta = R_obj + r_i - dist
-        pen.append(delta)
-        act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
-        nrm_l.append(nrm)
-        tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
-        link_l.append(closest + r_i * nrm)
-        lev_l.append(-R_obj * nrm)
-    penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
-    normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
-    link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
-    contacts = ca.Function(
-        "wamqp_contacts", [q, pose, prev, P],
-        [penetration, active, normal, tangent, link_point, lever],
-        ["q", "pose", "prev_active", "params"],
-        ["penetration", "active", "normal", "tangent", "link_point", "lever"])
+    if spatial:
+        contacts = spatial_contacts_function(robot, primitive)
+    else:
+        center = pose[0:2]
+        pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
+        for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
+            a, b = a3[0:2], b3[0:2]
+            r_i = float(robot.radius_m[i])
+            ab = b - a
+            denom = ca.fmax(ca.dot(ab, ab), _TINY)
+            s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
+            closest = a + s * ab
+            dv = center - closest
+            dist = ca.sqrt(ca.dot(dv, dv))
+            # a disc centre exactly on the segment: the segment's left normal keeps it finite
+            degenerate = dist < _TINY
+            left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
+            nrm = ca.if_else(degenerate, left, dv / ca.if_else(degenerate, 1.0, dist))
+            delta = R_obj + r_i - dist
+            pen.append(delta)
+            act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
+            nrm_l.append(nrm)
+            tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
+            link_l.append(closest + r_i * nrm)
+            lev_l.append(-R_obj * nrm)
+        penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
+        normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
+        link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
+        contacts = ca.Function(
+            "wamqp_contacts", [q, pose, prev, P],
+            [penetration, active, normal, tangent, link_point, lever],
+            ["q", "pose", "prev_active", "params"],
+            ["penetration", "active", "normal", "tangent", "link_point", "lever"])
 
     # forces that decide sliding ------------------------------------------------------
-    measured = sym("measured", 2 * k)
+    measured = sym("measured", d * k)
     has_measured = sym("has_measured")
     pen_in, act_in = sym("penetration", k), sym("active", k)
     model_fn = act_in * kn * ca.fmax(pen_in, 0.0)
-    model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, 1)).T)
+    model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, d - 1)).T)
     prior = ca.if_else(has_measured > 0.5, measured, model_f)
-    fn_p, ft_p = prior[0::2], prior[1::2]
-    sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
-    mu_sign = mu * ca.sign(ft_p)
+    fn_p = prior[0::d]
+    if spatial:
+        ft1, ft2 = prior[1::3], prior[2::3]
+        ft_norm = ca.sqrt(ft1 * ft1 + ft2 * ft2)
+        sliding = act_in * (fn_p > 0.0) * (ft_norm >= 0.999 * mu * fn_p)
+        moving = ft_norm > 0.0
+        safe = ca.if_else(moving, ft_norm, 1.0)
+        slide_dir = mu * ca.vec(ca.horzcat(moving * ft1 / safe, moving * ft2 / safe).T)
+        slide_name = "slip"
+    else:
+        ft_p = prior[1::2]
+        sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
+        slide_dir = mu * ca.sign(ft_p)
+        slide_name = "mu_sign"
     prior_forces = ca.Function(
         "wamqp_prior_forces", [measured, has_measured, pen_in, act_in, P],
-        [prior, sliding, mu_sign], ["measured", "has_measured", "penetration", "active", "params"],
-        ["forces", "sliding", "mu_sign"])
+        [prior, sliding, slide_dir],
+        ["measured", "has_measured", "penetration", "active", "params"],
+        ["forces", "sliding", slide_name])
 
     # maps ----------------------------------------------------------------------
-    nrm_in, tan_in = sym("normal", 2 * k), sym("tangent", 2 * k)
-    link_in, lev_in = sym("link_point", 2 * k), sym("lever", 2 * k)
-    slide_in, musign_in = sym("sliding", k), sym("mu_sign", k)
-    G_cols, J_rows = [], []
-    Kc = ca.SX.zeros(2 * k, 2 * k)
-    for i in range(k):
-        m_i = act_in[i]
-        n_i, t_i, l_i = nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2], lev_in[2 * i:2 * i + 2]
-        G_cols.append(m_i * ca.vertcat(n_i, _cross2(l_i, n_i)))
-        G_cols.append(m_i * ca.vertcat(t_i, _cross2(l_i, t_i)))
-        Jp = point_jacobian(robot, chain, i, link_in[2 * i:2 * i + 2])
-        J_rows.append(m_i * (n_i.T @ Jp))
-        J_rows.append(m_i * (t_i.T @ Jp))
-        sl = slide_in[i]
-        Kc[2 * i, 2 * i] = m_i * kn
-        Kc[2 * i + 1, 2 * i + 1] = m_i * (1.0 - sl) * kt
-        Kc[2 * i + 1, 2 * i] = m_i * sl * musign_in[i] * kn
-    G = ca.horzcat(*G_cols)
-    J = ca.vertcat(*J_rows)
-    S = (J @ ca.diag(1.0 / kth)) @ J.T  # J K_θ⁻¹ Jᵀ
-    K = ca.solve((ca.SX.eye(2 * k) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
-    GK = G @ K
-    H = GK @ G.T
-    adj = _adjugate3(H)
-    det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
-    norms = _norm1(H) * _norm1(adj)
-    full_rank = norms < MAX_CONDITION * ca.fabs(det)
-    # the 1-norm condition, reported (capped at INF; INF also when det H is exactly 0)
-    nonzero = ca.fabs(det) > 0.0
-    cond = ca.if_else(nonzero, ca.fmin(norms / ca.if_else(nonzero, ca.fabs(det), 1.0), INF), INF)
-    H_safe = ca.if_else(full_rank, H, ca.SX.eye(3))
-    M = full_rank * ca.solve(H_safe, GK @ J)
-    D = J - G.T @ M
-    F = K @ D
-    maps = ca.Function(
-        "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in, P],
-        [G, J, K, H, M, F, D, full_rank, cond],
-        ["q", "normal", "tangent", "link_point", "lever", "active", "sliding", "mu_sign", "params"],
-        ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
+    slide_in = sym("sliding", k)
+    if spatial:
+        maps = spatial_maps_function(robot)
+    else:
+        nrm_in, tan_in = sym("normal", 2 * k), sym("tangent", 2 * k)
+        link_in, lev_in = sym("link_point", 2 * k), sym("lever", 2 * k)
+        musign_in = sym("mu_sign", k)
+        frames, links, levers, blocks = [], [], [], []
+        for i in range(k):
+            m_i, sl = act_in[i], slide_in[i]
+            frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
+            links.append(link_in[2 * i:2 * i + 2])
+            levers.append(lev_in[2 * i:2 * i + 2])
+            block = ca.SX.zeros(2, 2)
+            block[0, 0] = m_i * kn
+            block[1, 1] = m_i * (1.0 - sl) * kt
+            block[1, 0] = m_i * sl * musign_in[i] * kn
+            blocks.append(block)
+        G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
+                                                             levers, act_in, blocks, kth)
+        maps = ca.Function(
+            "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in,
+                           P],
+            [G, J, K, H, M, F, D, full_rank, cond],
+            ["q", "normal", "tangent", "link_point", "lever", "active", "sliding",
+             "mu_sign", "params"],
+            ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
 
     # forces ---------------------------------------------------------------------
-    prior_in = sym("prior", 2 * k)
+    prior_in = sym("prior", d * k)
     has_effort, effort = sym("has_effort"), sym("effort", n)
-    G_in, J_in = sym("G", 3, 2 * k), sym("J", 2 * k, n)
+    G_in, J_in = sym("G", w, d * k), sym("J", d * k, n)
     full_in = sym("full_rank")
-    pair_mask = _pairs(act_in)
+    pair_mask = _pairs(act_in, d)
     f_eff = _least_squares(ca.vertcat(J_in.T, G_in), ca.vertcat(effort, -w_ext), pair_mask)
-    fn_model = prior_in[0::2]
-    ft_bal = _least_squares(G_in[:, 1::2], -w_ext - G_in[:, 0::2] @ fn_model, act_in)
-    f_blind = ca.vec(ca.horzcat(fn_model, full_in * ft_bal).T)
+    fn_model = prior_in[0::d]
+    tangential = [d * i + a for i in range(k) for a in range(1, d)]
+    ft_bal = _least_squares(G_in[:, tangential], -w_ext - G_in[:, 0::d] @ fn_model,
+                            _pairs(act_in, d - 1))
+    f_blind = ca.vec(ca.horzcat(fn_model, full_in * ca.reshape(ft_bal, d - 1, k).T).T)
     f_est = ca.if_else(has_effort > 0.5, f_eff, f_blind)
     f_out = ca.if_else(has_measured > 0.5, prior_in, f_est)
     forces = ca.Function(
@@ -554,10 +913,10 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
                   "full_rank", "params"], ["forces"])
 
     # object pose: measured, else integrated with the last full-rank M ----------------
-    pose_meas, has_pose = sym("pose_measured", 3), sym("has_pose")
-    pose_prev, q_prev = sym("pose_prev", 3), sym("q_prev", n)
-    M_prev, has_M = sym("M_prev", 3, n), sym("has_M")
-    integrated = pose_prev + has_M * (M_prev @ (q - q_prev))
+    pose_meas, has_pose = sym("pose_measured", ps), sym("has_pose")
+    pose_prev, q_prev = sym("pose_prev", ps), sym("q_prev", n)
+    M_prev, has_M = sym("M_prev", w, n), sym("has_M")
+    integrated = integrate_pose_expression(pose_prev, has_M * (M_prev @ (q - q_prev)))
     pose_est = ca.Function(
         "wamqp_pose", [q, pose_meas, has_pose, pose_prev, q_prev, M_prev, has_M, P],
         [ca.if_else(has_pose > 0.5, pose_meas, integrated)],
@@ -565,25 +924,33 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
         ["pose"])
 
     # field ----------------------------------------------------------------------
-    q_goal, x_goal = sym("q_goal", n), sym("pose_goal", 3)
-    wq, pdiag = sym("wq", n), sym("p", 3)
+    q_goal, x_goal = sym("q_goal", n), sym("pose_goal", ps)
+    wq, pdiag = sym("wq", n), sym("p", w)
     has_q, has_o = sym("has_q"), sym("has_o")
     tol = sym("tolerances", 3)  # joint [rad], position [m], angle [rad]
-    M_in, F_in, K_in = sym("M", 3, n), sym("F", 2 * k, n), sym("K", 2 * k, 2 * k)
-    lv = lyapunov_function(n)(q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q,
-                              has_o=has_o, wq=wq, p=pdiag, M=M_in)
+    M_in, F_in, K_in = sym("M", w, n), sym("F", d * k, n), sym("K", d * k, d * k)
+    lv = lyapunov_function(n, robot.dimension)(
+        q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q, has_o=has_o, wq=wq,
+        p=pdiag, M=M_in)
     e_q, e_o, V, a_grad = lv["e_q"], lv["e_o"], lv["V"], lv["a"]
-    squeeze_form, incompatibility = metric_functions(2 * k, n)
+    squeeze_form, incompatibility = metric_functions(d * k, n)
     squeeze = squeeze_form(F_in, K_in, pair_mask)  # Fᵀ K_s⁻¹ F
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
-    fv = field_velocity_function(n)(
+    fv = field_velocity_function(n, w)(
         a=a_grad, V=V, M=M_in, W=W, gain=par("gain"), decay=par("decay"),
         rho_low=par("rho_low"), rho_high=par("rho_high"), pinv_damping=par("pinv_damping"),
         correction_cap=CORRECTION_CAP)
     u_naive, u_pert, rho = fv["u0"], fv["u"], fv["rho"]
     at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
-    at_o = 1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1]) * (ca.fabs(e_o[2]) <= tol[2])
-    distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2]) + (R_obj * e_o[2]) ** 2)
+    if spatial:
+        e_p, e_r = e_o[0:3], e_o[3:6]
+        at_o = 1.0 - has_o + has_o * (ca.norm_2(e_p) <= tol[1]) * (ca.norm_2(e_r) <= tol[2])
+        distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_p, e_p) + R_obj ** 2 * ca.dot(e_r, e_r))
+    else:
+        at_o = (1.0 - has_o + has_o * (ca.norm_2(e_o[0:2]) <= tol[1])
+                * (ca.fabs(e_o[2]) <= tol[2]))
+        distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2])
+                           + (R_obj * e_o[2]) ** 2)
     field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in,
                 P]
     field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
@@ -597,12 +964,14 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
         for name, u, r in (("naive", u_naive, ca.SX(0.0)), ("perturbed", u_pert, rho))}
 
     # QP (wamqp.control.qp) --------------------------------------------------------
-    nv, ni = n + k + 1, 6 * k + 4
-    f_in = sym("forces", 2 * k)
-    D_in, W_in, u_in, a_in = sym("D", 2 * k, n), sym("W", n, n), sym("u", n), sym("a", n)
+    friction = friction_facets(d, facets)
+    per_contact = 2 + len(friction) + d
+    nv, ni = n + k + 1, per_contact * k + 1 + w
+    f_in = sym("forces", d * k)
+    D_in, W_in, u_in, a_in = sym("D", d * k, n), sym("W", n, n), sym("u", n), sym("a", n)
     V_in = sym("V")
-    Fn, Ft = F_in[0::2, :], F_in[1::2, :]
-    fn_all, ft_all = f_in[0::2], f_in[1::2]
+    Fn = F_in[0::d, :]
+    fn_all = f_in[0::d]
     wf = par("wf")
     Hq = W_in + par("eps_v") * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
     gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - par("force_desired"))))
@@ -615,44 +984,21 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
     up: list[ca.SX] = [ca.SX(INF)] * ni
     mu_s, vc, beta = par("mu_safe"), par("vc"), par("beta")
     force_min, force_max = par("force_min"), par("force_max")
-
-    def sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
-        return ca.if_else(m > 0.5, value, off)
-
     for i in range(k):
-        m_i, base, col = act_in[i], 6 * i, n + i
-        roll = m_i * (1.0 - slide_in[i])
-        fn, ft = fn_all[i], ft_all[i]
-        # normal window as barriers: Δh ≥ −β h − s for h = f_n − f_min and f_max − f_n
-        C[base, :n] = dt * Fn[i, :]
-        C[base, col] = m_i
-        lo[base] = sel(m_i, -beta * (fn - force_min), -INF)
-        C[base + 1, :n] = dt * Fn[i, :]
-        C[base + 1, col] = -m_i
-        up[base + 1] = sel(m_i, beta * (force_max - fn), INF)
-        # friction cone (rolling contacts only; a sliding one sits on its edge)
-        C[base + 2, :n] = roll * dt * (Ft[i, :] - mu_s * Fn[i, :])
-        C[base + 2, col] = -roll
-        up[base + 2] = sel(roll, beta * (mu_s * fn - ft), INF)
-        C[base + 3, :n] = roll * dt * (-Ft[i, :] - mu_s * Fn[i, :])
-        C[base + 3, col] = -roll
-        up[base + 3] = sel(roll, beta * (mu_s * fn + ft), INF)
-        # deformation rate: normal always, tangential for rolling contacts
-        C[base + 4, :n] = m_i * D_in[2 * i, :]
-        lo[base + 4] = sel(m_i, -vc, -INF)
-        up[base + 4] = sel(m_i, vc, INF)
-        C[base + 5, :n] = roll * D_in[2 * i + 1, :]
-        lo[base + 5] = sel(roll, -vc, -INF)
-        up[base + 5] = sel(roll, vc, INF)
-    row = 6 * k
+        m_i = act_in[i]
+        contact_rows(C, lo, up, per_contact * i, n + i, n, m_i, m_i * (1.0 - slide_in[i]),
+                     f_in[d * i:d * i + d], F_in[d * i:d * i + d, :], D_in[d * i:d * i + d, :],
+                     friction, dt=dt, beta=beta, mu_s=mu_s, vc=vc, force_min=force_min,
+                     force_max=force_max)
+    row = per_contact * k
     a_norm = ca.norm_2(a_in)
     big = a_norm > 1e-12
     safe_norm = ca.if_else(big, a_norm, 1.0)
     C[row, :n] = (big * a_in / safe_norm).T  # convergence row, normalised to rad/s
     C[row, n + k] = -big
     up[row] = ca.if_else(big, -par("decay") * V_in / safe_norm, INF)
-    C[row + 1:row + 4, :n] = M_in  # object twist
-    for r in range(3):
+    C[row + 1:row + 1 + w, :n] = M_in  # object twist
+    for r in range(w):
         lo[row + 1 + r] = -par("twist_max")[r]
         up[row + 1 + r] = par("twist_max")[r]
     v_max = par("v_max")
@@ -679,7 +1025,7 @@ def build_stages(robot: RobotModel, field_name: str) -> Stages:
         ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
-                  qp, post, playout, fields)
+                  qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni)
 
 
 # -- the composed tick -------------------------------------------------------------------
@@ -743,18 +1089,22 @@ class TickFunctions:
 def build_tick(stages: Stages) -> TickFunctions:
     """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
     n, k = stages.n, stages.k
-    nv, ni = n + k + 1, 6 * k + 4
+    nv, ni = stages.nv, stages.ni
+    spatial = stages.dimension == 3
+    d, w, ps = (3, 6, 7) if spatial else (2, 3, 3)  # frame axes, twist rows, pose entries
     # dq is not used by the math; it rides along so one finiteness test covers the state
-    state = Layout.of([("q", (n,)), ("pose", (3,)), ("forces", (k, 2)), ("effort", (n,)),
+    state = Layout.of([("q", (n,)), ("pose", (ps,)), ("forces", (k, d)), ("effort", (n,)),
                        ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
-    goal = Layout.of([("q_goal", (n,)), ("pose_goal", (3,)), ("wq", (n,)), ("p", (3,)),
+    goal = Layout.of([("q_goal", (n,)), ("pose_goal", (ps,)), ("wq", (n,)), ("p", (w,)),
                       ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
-    # lam: the last in-graph solve's multipliers (box, then rows), its warm start
-    memory = Layout.of([("active", (k,)), ("pose", (3,)), ("q", (n,)), ("M", (3, n)),
-                        ("has_M", ()), ("lam", (nv + ni,))])
+    # lam: the last in-graph solve's multipliers (box, then rows), its warm start; in 3-D
+    # the contacts' tangent axes (one-hot) carry their hysteresis
+    axes = [("axis", (k, 3))] if spatial else []
+    memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
+                        ("has_M", ()), *axes, ("lam", (nv + ni,))])
     report = Layout.of([
-        ("dq", (n,)), ("u", (n,)), ("forces", (k, 2)), ("predicted", (k, 2)),
-        ("active", (k,)), ("sliding", (k,)), ("pose", (3,)), ("force_slack", (k,)),
+        ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
+        ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
         ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
         ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ())])
@@ -777,12 +1127,21 @@ def build_tick(stages: Stages) -> TickFunctions:
     pose = stages.pose(q=q, pose_measured=S["pose"], has_pose=S["has_pose"],
                        pose_prev=Mm["pose"], q_prev=Mm["q"], M_prev=Mm["M"],
                        has_M=Mm["has_M"], params=p_in)["pose"]
-    c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
+    if spatial:
+        c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"],
+                            prev_axis=_flat(Mm["axis"]), params=p_in)
+    else:
+        c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
     pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
                              penetration=c["penetration"], active=c["active"], params=p_in)
-    mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
-                     link_point=c["link_point"], lever=c["lever"], active=c["active"],
-                     sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
+    if spatial:
+        mp = stages.maps(q=q, frame=c["frame"], link_point=c["link_point"], lever=c["lever"],
+                         active=c["active"], sliding=pf["sliding"], slip=pf["slip"],
+                         params=p_in)
+    else:
+        mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
+                         link_point=c["link_point"], lever=c["lever"], active=c["active"],
+                         sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
     f = stages.forces(prior=pf["forces"], has_measured=S["has_forces"],
                       has_effort=S["has_effort"], effort=S["effort"], active=c["active"],
                       G=mp["G"], J=mp["J"], full_rank=mp["full_rank"], params=p_in)["forces"]
@@ -794,7 +1153,8 @@ def build_tick(stages: Stages) -> TickFunctions:
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
-    memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"])
+    memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
+                              *([c["axis"]] if spatial else []))
 
     def remember(lam: ca.MX) -> ca.MX:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
