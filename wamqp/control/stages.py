@@ -15,7 +15,8 @@ new build.
 Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)``):
 
 ``contacts(q, pose, prev_active)``
-    capsule–disc geometry (:mod:`wamqp.model.contacts`): penetration ``δ = R + r − dist``,
+    capsule–disc geometry (:func:`wamqp.model.symbolic.capsule_disc`, which
+    :mod:`wamqp.model.contacts` evaluates): penetration ``δ = R + r − dist``,
     normal ``n`` (link → object), tangent ``t = rot90(n)``, link witness point
     ``c = s* + r n``, object lever ``−R n``; activation with hysteresis
     ``m = [δ > 0] ∨ (m_prev ∧ [δ > −h])``.
@@ -24,7 +25,8 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n]``,
     ``μ̃ = μ sign f_t``.
 ``maps(q, geometry, active, sliding, mu_sign)``
-    (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``),
+    (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``;
+    the blocks of :mod:`wamqp.model.symbolic`),
     servo compliance in series ``K = K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹`` (``K⁻¹ = K_c⁻¹ +
     J K_θ⁻¹ Jᵀ`` when ``K_c`` is invertible, and finite when it is not); ``H = G K Gᵀ``,
     its 1-norm condition ``‖H‖₁ ‖adj H‖₁ / |det H|`` decided without a division
@@ -71,6 +73,12 @@ from wamqp.exceptions import CompileError, ConfigError
 from wamqp.field.fields import FIELDS
 from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
+from wamqp.model.symbolic import (
+    capsule_disc,
+    normal_force,
+    planar_stiffness_block,
+    wrench_column,
+)
 
 _TINY = 1e-12
 #: Condition bound of ``H = G K Gᵀ`` above which the grasp counts as rank-deficient.
@@ -188,10 +196,6 @@ def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
 
 
 # -- small symbolic helpers -------------------------------------------------------------
-
-
-def _cross2(u: ca.SX, v: ca.SX) -> ca.SX:
-    return u[0] * v[1] - u[1] * v[0]
 
 
 def _smoothstep(x: ca.SX, low: float, high: float) -> ca.SX:
@@ -444,8 +448,7 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
         m_i = active[i]
         Jp = point_jacobian(robot, chain, i, link_points[i])
         for a in axes:
-            moment = _cross2(levers[i], a) if d == 2 else ca.cross(levers[i], a)
-            G_cols.append(m_i * ca.vertcat(a, moment))
+            G_cols.append(m_i * wrench_column(a, levers[i]))
             J_rows.append(m_i * (a.T @ Jp))
         Kc[d * i:d * i + d, d * i:d * i + d] = stiffness_blocks[i]
     G = ca.horzcat(*G_cols)
@@ -808,25 +811,14 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
         center = pose[0:2]
         pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
         for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-            a, b = a3[0:2], b3[0:2]
-            r_i = float(robot.radius_m[i])
-            ab = b - a
-            denom = ca.fmax(ca.dot(ab, ab), _TINY)
-            s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
-            closest = a + s * ab
-            dv = center - closest
-            dist = ca.sqrt(ca.dot(dv, dv))
-            # a disc centre exactly on the segment: the segment's left normal keeps it finite
-            degenerate = dist < _TINY
-            left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
-            nrm = ca.if_else(degenerate, left, dv / ca.if_else(degenerate, 1.0, dist))
-            delta = R_obj + r_i - dist
+            geo = capsule_disc(a3[0:2], b3[0:2], float(robot.radius_m[i]), center, R_obj)
+            delta = geo.penetration
             pen.append(delta)
             act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
-            nrm_l.append(nrm)
-            tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
-            link_l.append(closest + r_i * nrm)
-            lev_l.append(-R_obj * nrm)
+            nrm_l.append(geo.normal)
+            tan_l.append(geo.tangent)
+            link_l.append(geo.link_point)
+            lev_l.append(geo.lever)
         penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
         normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
         link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
@@ -840,7 +832,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     measured = sym("measured", d * k)
     has_measured = sym("has_measured")
     pen_in, act_in = sym("penetration", k), sym("active", k)
-    model_fn = act_in * kn * ca.fmax(pen_in, 0.0)
+    model_fn = act_in * normal_force(kn, pen_in)
     model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, d - 1)).T)
     prior = ca.if_else(has_measured > 0.5, measured, model_f)
     fn_p = prior[0::d]
@@ -877,11 +869,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
             frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
             links.append(link_in[2 * i:2 * i + 2])
             levers.append(lev_in[2 * i:2 * i + 2])
-            block = ca.SX.zeros(2, 2)
-            block[0, 0] = m_i * kn
-            block[1, 1] = m_i * (1.0 - sl) * kt
-            block[1, 0] = m_i * sl * musign_in[i] * kn
-            blocks.append(block)
+            blocks.append(m_i * planar_stiffness_block(kn, kt, sl, musign_in[i]))
         G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
                                                              levers, act_in, blocks, kth)
         maps = ca.Function(

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-_TINY = 1e-12
+from wamqp.model.symbolic import capsule_disc_function
 
 
 @dataclass
@@ -40,34 +40,26 @@ def capsule_disc_geometry(
     center_m: np.ndarray,
     disc_radius_m: float,
 ) -> ContactGeometry:
-    """Closest-point geometry between k capsules and one disc (see module docstring)."""
-    ab = seg_b_m - seg_a_m
-    ap = center_m[None, :] - seg_a_m
-    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), _TINY)
-    s = np.clip(np.einsum("ij,ij->i", ap, ab) / denom, 0.0, 1.0)
-    closest = seg_a_m + s[:, None] * ab
-    d = center_m[None, :] - closest
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    # A disc centre exactly on a segment has no defined normal; pick the segment's
-    # left normal so the geometry stays finite (the penetration is then huge anyway).
-    degenerate = dist < _TINY
-    safe = np.where(degenerate, 1.0, dist)
-    normal = d / safe[:, None]
-    if degenerate.any():
-        left = np.stack([-ab[:, 1], ab[:, 0]], axis=1)
-        left /= np.maximum(np.linalg.norm(left, axis=1, keepdims=True), _TINY)
-        normal[degenerate] = left[degenerate]
-    tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
-    penetration = disc_radius_m + capsule_radius_m - dist
-    link_point = closest + capsule_radius_m[:, None] * normal
-    object_point = center_m[None, :] - disc_radius_m * normal
+    """Closest-point geometry between k capsules and one disc (see module docstring).
+
+    An evaluation of :func:`wamqp.model.symbolic.capsule_disc_function`, the expressions
+    the tick's contacts stage and the compiled statics are built from: the formula
+    exists once.
+    """
+    a = np.asarray(seg_a_m, dtype=float)
+    k = a.shape[0]
+    x = np.concatenate([a.reshape(-1), np.asarray(seg_b_m, dtype=float).reshape(-1),
+                        np.broadcast_to(np.asarray(capsule_radius_m, dtype=float), (k,)),
+                        np.asarray(center_m, dtype=float).reshape(2), [float(disc_radius_m)]])
+    y = np.asarray(capsule_disc_function(k)(x), dtype=float).reshape(-1)
+    frames = y[k:].reshape(4, k, 2)
     return ContactGeometry(
-        penetration_m=penetration,
-        normal=normal,
-        tangent=tangent,
-        link_point_m=link_point,
-        object_point_m=object_point,
-        lever_m=object_point - center_m[None, :],
+        penetration_m=y[:k],
+        normal=frames[0],
+        tangent=frames[1],
+        link_point_m=frames[2],
+        object_point_m=frames[3] + np.asarray(center_m, dtype=float)[None, :2],
+        lever_m=frames[3],
     )
 
 

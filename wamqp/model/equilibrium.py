@@ -248,8 +248,8 @@ def initial_equilibrium(solver: StaticSolver, q_rad: np.ndarray,
 def build_residual_function(robot: RobotModel, law: ContactLaw):
     """``wamqp_eq_residual``: :meth:`StaticSolver.residual` and
     :meth:`StaticSolver.newton_matrix` as one CasADi function of ``(z, q_ref, prev)``
-    (C-compilable), with the same formulas as
-    :func:`~wamqp.model.contacts.capsule_disc_geometry` and :meth:`StaticSolver._forces`.
+    (C-compilable), built from the contact blocks of :mod:`wamqp.model.symbolic` (the
+    geometry, contact law, wrench columns and ``K_c`` the tick's stages use).
 
     ``z = (x_o, q)``; ``prev`` packs what the incremental tangential spring reads from
     the previous equilibrium: ``q`` (n), pose (3), the stretch of the contacts that
@@ -263,6 +263,13 @@ def build_residual_function(robot: RobotModel, law: ContactLaw):
     import casadi as ca
 
     from wamqp.control.stages import capsule_segments, point_jacobian, symbolic_chain
+    from wamqp.model.symbolic import (
+        capped_tangential_force,
+        capsule_disc,
+        normal_force,
+        planar_stiffness_block,
+        wrench_column,
+    )
 
     n, k = robot.n_joints, robot.n_capsules
     kn, kt, mu = (law.normal_stiffness_n_per_m, law.tangential_stiffness_n_per_m,
@@ -287,39 +294,24 @@ def build_residual_function(robot: RobotModel, law: ContactLaw):
     dq, dpose = q - p_q, pose - p_pose
     min_dist = ca.SX(np.inf)
     for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        a, b = a3[:2], b3[:2]
-        ab, ap = b - a, centre - a
-        s = ca.fmin(ca.fmax(ca.dot(ap, ab) / ca.fmax(ca.dot(ab, ab), 1e-12), 0.0), 1.0)
-        closest = a + s * ab
-        d = centre - closest
-        dist = ca.sqrt(ca.dot(d, d))
-        min_dist = ca.fmin(min_dist, dist)
-        nrm = d / dist
-        tan = ca.vertcat(-nrm[1], nrm[0])
-        pen = law.disc_radius_m + float(robot.radius_m[i]) - dist
-        lever = -law.disc_radius_m * nrm
-        touch = pen > 0.0
-        fn = kn * ca.fmax(pen, 0.0)
+        geo = capsule_disc(a3[:2], b3[:2], float(robot.radius_m[i]), centre, law.disc_radius_m)
+        nrm, tan, lever = geo.normal, geo.tangent, geo.lever
+        min_dist = ca.fmin(min_dist, geo.distance)
+        touch = geo.penetration > 0.0
+        fn = normal_force(kn, geo.penetration)
         jp_prev = ca.reshape(p_jac[2 * n * i:2 * n * (i + 1)], n, 2).T  # 2×n
         lp = p_lev[:, i]
         d_obj = dpose[:2] + dpose[2] * ca.vertcat(-lp[1], lp[0])
         ft_free = kt * (p_stretch[i] + ca.dot(p_tan[:, i], jp_prev @ dq - d_obj))
-        cap = mu * fn
-        ft = ca.fmin(ca.fmax(ft_free, -cap), cap)
-        slip = ca.fabs(ft_free) > cap
+        ft, slip = capped_tangential_force(ft_free, fn, mu)
         force = fn * nrm + ft * tan
-        r_o += ca.vertcat(force, lever[0] * force[1] - lever[1] * force[0])
-        Jp = point_jacobian(robot, chain, i, closest + float(robot.radius_m[i]) * nrm)
+        r_o += wrench_column(force, lever)
+        Jp = point_jacobian(robot, chain, i, geo.link_point)
         r_q -= Jp.T @ force
         # this contact's blocks of the Newton matrix (StaticSolver.newton_matrix)
-        G = ca.vertcat(ca.horzcat(nrm, tan),
-                       ca.horzcat(lever[0] * nrm[1] - lever[1] * nrm[0],
-                                  lever[0] * tan[1] - lever[1] * tan[0]))
+        G = ca.horzcat(wrench_column(nrm, lever), wrench_column(tan, lever))
         J = ca.vertcat(nrm.T @ Jp, tan.T @ Jp)
-        Kc = ca.vertcat(ca.horzcat(kn, 0.0),
-                        ca.horzcat(ca.if_else(slip, mu * ca.sign(ft) * kn, 0.0),
-                                   ca.if_else(slip, 0.0, kt)))
-        Kc = ca.if_else(touch, Kc, ca.SX.zeros(2, 2))
+        Kc = touch * planar_stiffness_block(kn, kt, slip, mu * ca.sign(ft))
         GK, JK = G @ Kc, J.T @ Kc
         A[:3, :3] -= GK @ G.T
         A[:3, 3:] += GK @ J
