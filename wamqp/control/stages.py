@@ -75,8 +75,9 @@ from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
 from wamqp.model.symbolic import (
     capsule_disc,
+    jacobian_rows,
     normal_force,
-    planar_stiffness_block,
+    stiffness_block,
     wrench_column,
 )
 
@@ -447,9 +448,8 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
     for i, axes in enumerate(frames):
         m_i = active[i]
         Jp = point_jacobian(robot, chain, i, link_points[i])
-        for a in axes:
-            G_cols.append(m_i * wrench_column(a, levers[i]))
-            J_rows.append(m_i * (a.T @ Jp))
+        G_cols += [m_i * wrench_column(a, levers[i]) for a in axes]
+        J_rows.append(m_i * jacobian_rows(axes, Jp))
         Kc[d * i:d * i + d, d * i:d * i + d] = stiffness_blocks[i]
     G = ca.horzcat(*G_cols)
     J = ca.vertcat(*J_rows)
@@ -505,12 +505,7 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
         frames.append([frame[9 * i + 3 * j:9 * i + 3 * j + 3] for j in range(3)])
         links.append(link[3 * i:3 * i + 3])
         levers.append(lever[3 * i:3 * i + 3])
-        block = ca.SX.zeros(3, 3)
-        block[0, 0] = m_i * kn
-        block[1, 1] = block[2, 2] = m_i * (1.0 - sl) * kt
-        block[1, 0] = m_i * sl * slip[2 * i] * kn
-        block[2, 0] = m_i * sl * slip[2 * i + 1] * kn
-        blocks.append(block)
+        blocks.append(m_i * stiffness_block(kn, kt, sl, [slip[2 * i], slip[2 * i + 1]]))
     out = contact_maps(robot, chain, frames, links, levers, act, blocks, kth)
     return ca.Function(
         "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, P], list(out),
@@ -869,7 +864,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
             frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
             links.append(link_in[2 * i:2 * i + 2])
             levers.append(lev_in[2 * i:2 * i + 2])
-            blocks.append(m_i * planar_stiffness_block(kn, kt, sl, musign_in[i]))
+            blocks.append(m_i * stiffness_block(kn, kt, sl, [musign_in[i]]))
         G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
                                                              levers, act_in, blocks, kth)
         maps = ca.Function(

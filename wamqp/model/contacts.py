@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wamqp.model.symbolic import capsule_disc_function
+from wamqp.model.symbolic import capsule_disc_function, evaluate
 
 
 @dataclass
@@ -51,7 +51,7 @@ def capsule_disc_geometry(
     x = np.concatenate([a.reshape(-1), np.asarray(seg_b_m, dtype=float).reshape(-1),
                         np.broadcast_to(np.asarray(capsule_radius_m, dtype=float), (k,)),
                         np.asarray(center_m, dtype=float).reshape(2), [float(disc_radius_m)]])
-    y = np.asarray(capsule_disc_function(k)(x), dtype=float).reshape(-1)
+    y = evaluate(capsule_disc_function(k), x)
     frames = y[k:].reshape(4, k, 2)
     return ContactGeometry(
         penetration_m=y[:k],

@@ -266,8 +266,9 @@ def build_residual_function(robot: RobotModel, law: ContactLaw):
     from wamqp.model.symbolic import (
         capped_tangential_force,
         capsule_disc,
+        jacobian_rows,
         normal_force,
-        planar_stiffness_block,
+        stiffness_block,
         wrench_column,
     )
 
@@ -310,8 +311,8 @@ def build_residual_function(robot: RobotModel, law: ContactLaw):
         r_q -= Jp.T @ force
         # this contact's blocks of the Newton matrix (StaticSolver.newton_matrix)
         G = ca.horzcat(wrench_column(nrm, lever), wrench_column(tan, lever))
-        J = ca.vertcat(nrm.T @ Jp, tan.T @ Jp)
-        Kc = touch * planar_stiffness_block(kn, kt, slip, mu * ca.sign(ft))
+        J = jacobian_rows([nrm, tan], Jp)
+        Kc = touch * stiffness_block(kn, kt, slip, [mu * ca.sign(ft)])
         GK, JK = G @ Kc, J.T @ Kc
         A[:3, :3] -= GK @ G.T
         A[:3, 3:] += GK @ J

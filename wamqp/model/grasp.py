@@ -25,32 +25,29 @@ import numpy as np
 
 from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
 from wamqp.model.robot import Kinematics, RobotModel
-
-
-def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """z-component of the planar cross product, row-wise."""
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+from wamqp.model.symbolic import map_block
 
 
 def grasp_matrix(normal: np.ndarray, tangent: np.ndarray, lever_m: np.ndarray) -> np.ndarray:
-    """``G`` (3, 2k) for k contacts with the given frames and object-side levers."""
+    """``G`` (3, 2k) for k contacts with the given frames and object-side levers.
+
+    This function and :func:`contact_jacobian`, :func:`contact_stiffness` evaluate the
+    blocks the tick's maps stage is built from
+    (:func:`wamqp.model.symbolic.map_block_function`): the formulas exist once.
+    """
     k = normal.shape[0]
-    G = np.empty((3, 2 * k))
-    G[0:2, 0::2] = normal.T
-    G[0:2, 1::2] = tangent.T
-    G[2, 0::2] = cross2(lever_m, normal)
-    G[2, 1::2] = cross2(lever_m, tangent)
-    return G
+    frame = np.stack([normal, tangent], axis=1)
+    return map_block("G", np.concatenate([frame.reshape(-1), np.reshape(lever_m, -1)]),
+                     (3, 2 * k), k=k, d=2)
 
 
 def contact_jacobian(point_jacobians: np.ndarray, normal: np.ndarray,
                      tangent: np.ndarray) -> np.ndarray:
     """``J`` (2k, n) from the point Jacobians (k, 2, n) and the contact frames."""
     k, _, n = point_jacobians.shape
-    J = np.empty((2 * k, n))
-    J[0::2] = np.einsum("ij,ijn->in", normal, point_jacobians)
-    J[1::2] = np.einsum("ij,ijn->in", tangent, point_jacobians)
-    return J
+    frame = np.stack([normal, tangent], axis=1)
+    return map_block("J", np.concatenate([frame.reshape(-1), point_jacobians.reshape(-1)]),
+                     (2 * k, n), k=k, d=2, n=n)
 
 
 def contact_stiffness(
@@ -61,12 +58,10 @@ def contact_stiffness(
 ) -> np.ndarray:
     """Contact-only stiffness ``K_c`` (2k, 2k); sliding contacts get ``[[k_n,0],[μ̃k_n,0]]``."""
     k = sliding.shape[0]
-    Kc = np.zeros((2 * k, 2 * k))
-    idx = np.arange(k)
-    Kc[2 * idx, 2 * idx] = normal_stiffness_n_per_m
-    Kc[2 * idx + 1, 2 * idx + 1] = np.where(sliding, 0.0, tangential_stiffness_n_per_m)
-    Kc[2 * idx + 1, 2 * idx] = np.where(sliding, sliding_mu * normal_stiffness_n_per_m, 0.0)
-    return Kc
+    x = np.concatenate([[normal_stiffness_n_per_m, tangential_stiffness_n_per_m],
+                        np.asarray(sliding, dtype=float),
+                        np.broadcast_to(np.asarray(sliding_mu, dtype=float), (k,))])
+    return map_block("Kc", x, (2 * k, 2 * k), k=k, d=2)
 
 
 def series_stiffness(Kc: np.ndarray, J: np.ndarray,

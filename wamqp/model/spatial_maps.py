@@ -29,25 +29,29 @@ import pinocchio as pin
 from wamqp.model.grasp import GraspMaps, series_stiffness
 from wamqp.model.primitives import ObjectGeometry, SpatialContactGeometry
 from wamqp.model.robot import Kinematics, RobotModel
+from wamqp.model.symbolic import map_block
 
 #: Twist size of each dimension: SE(2) → 3, SE(3) → 6.
 TWIST_SIZE = {2: 3, 3: 6}
 
 
 def grasp_matrix(frame: np.ndarray, lever_m: np.ndarray) -> np.ndarray:
-    """``G`` (6, 3k) from contact frames (k, 3, 3) (rows n, t1, t2) and levers (k, 3)."""
+    """``G`` (6, 3k) from contact frames (k, 3, 3) (rows n, t1, t2) and levers (k, 3).
+
+    This function and :func:`contact_jacobian`, :func:`contact_stiffness` evaluate the
+    blocks the tick's spatial maps stage is built from
+    (:func:`wamqp.model.symbolic.map_block_function`): the formulas exist once.
+    """
     k = frame.shape[0]
-    G = np.empty((6, 3 * k))
-    G[:3] = frame.transpose(2, 0, 1).reshape(3, 3 * k)
-    moment = np.cross(lever_m[:, None, :], frame)  # (k, 3, 3): r × each axis
-    G[3:] = moment.transpose(2, 0, 1).reshape(3, 3 * k)
-    return G
+    x = np.concatenate([np.reshape(frame, -1), np.reshape(lever_m, -1)])
+    return map_block("G", x, (6, 3 * k), k=k, d=3)
 
 
 def contact_jacobian(point_jacobians: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """``J`` (3k, n) from the point Jacobians (k, 3, n) and the frames (k, 3, 3)."""
     k, _, n = point_jacobians.shape
-    return np.einsum("kab,kbn->kan", frame, point_jacobians).reshape(3 * k, n)
+    x = np.concatenate([np.reshape(frame, -1), point_jacobians.reshape(-1)])
+    return map_block("J", x, (3 * k, n), k=k, d=3, n=n)
 
 
 def contact_stiffness(normal_stiffness_n_per_m: float, tangential_stiffness_n_per_m: float,
@@ -58,18 +62,12 @@ def contact_stiffness(normal_stiffness_n_per_m: float, tangential_stiffness_n_pe
     ``slip_direction`` (k, 2) in ``(t1, t2)``, ``f_t = μ̃ f_n d``) get
     ``[[k_n,0,0], [μ̃ k_n d1,0,0], [μ̃ k_n d2,0,0]]``."""
     k = sliding.shape[0]
-    Kc = np.zeros((3 * k, 3 * k))
-    idx = 3 * np.arange(k)
-    Kc[idx, idx] = normal_stiffness_n_per_m
-    kt = np.where(sliding, 0.0, tangential_stiffness_n_per_m)
-    Kc[idx + 1, idx + 1] = kt
-    Kc[idx + 2, idx + 2] = kt
-    if slip_direction is not None and np.any(sliding):
-        mu = np.broadcast_to(np.asarray(sliding_mu, dtype=float), (k,))
-        gain = np.where(sliding, mu * normal_stiffness_n_per_m, 0.0)
-        Kc[idx + 1, idx] = gain * slip_direction[:, 0]
-        Kc[idx + 2, idx] = gain * slip_direction[:, 1]
-    return Kc
+    mu = np.broadcast_to(np.asarray(sliding_mu, dtype=float), (k,))
+    slip = (np.zeros((k, 2)) if slip_direction is None
+            else mu[:, None] * np.asarray(slip_direction, dtype=float))
+    x = np.concatenate([[normal_stiffness_n_per_m, tangential_stiffness_n_per_m],
+                        np.asarray(sliding, dtype=float), slip.reshape(-1)])
+    return map_block("Kc", x, (3 * k, 3 * k), k=k, d=3)
 
 
 def compliant_maps(G: np.ndarray, J: np.ndarray, K: np.ndarray,

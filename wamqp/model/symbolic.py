@@ -21,15 +21,19 @@ max(δ, 0)`` [N], the tangential spring's free force capped at the friction cone
 ``f_t = clip(f_t,free, −μ f_n, μ f_n)``, slipping when ``|f_t,free| > μ f_n``.
 
 Wrench column of a contact axis ``a`` at lever ``r``: ``(a, r × a)`` (planar: the
-z-component ``r_x a_y − r_y a_x``). Planar contact stiffness block ``K_c,i``: sticking
-``diag(k_n, k_t)``, sliding ``[[k_n, 0], [μ̃ k_n, 0]]`` (``μ̃ = μ sign f_t``).
+z-component ``r_x a_y − r_y a_x``), a column of ``G``; the rows ``aᵀ J_p`` of ``J``;
+contact stiffness block ``K_c,i``: sticking ``diag(k_n, k_t, …)``, sliding
+``[[k_n, 0], [μ̃ k_n, 0]]`` in the plane (``μ̃ = μ sign f_t``), ``μ̃ d k_n`` down the
+normal column in 3-D.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 #: Below this a length (squared or not) counts as zero [m, m²].
 TINY = 1e-12
@@ -93,8 +97,8 @@ def capsule_disc_function(k: int) -> ca.Function:
         for slot, value in enumerate((g.penetration, g.normal, g.tangent, g.link_point,
                                       g.lever)):
             pieces[slot].append(value)
-    f = ca.Function("wamqp_capsule_disc", [x], [ca.vertcat(*(v for p in pieces for v in p))],
-                    ["x"], ["y"])
+    f = ca.Function("wamqp_capsule_disc", [x],
+                    [ca.densify(ca.vertcat(*(v for p in pieces for v in p)))], ["x"], ["y"])
     _CAPSULE_DISC[k] = f
     return f
 
@@ -106,16 +110,102 @@ def wrench_column(axis: ca.SX, lever: ca.SX) -> ca.SX:
     return ca.vertcat(axis, moment)
 
 
-def planar_stiffness_block(normal_stiffness: ca.SX | float,
-                           tangential_stiffness: ca.SX | float, sliding: ca.SX,
-                           sliding_mu: ca.SX) -> ca.SX:
-    """``K_c,i`` (2×2): sticking ``diag(k_n, k_t)``; sliding (``sliding`` = 1)
-    ``[[k_n, 0], [μ̃ k_n, 0]]`` with ``μ̃ = sliding_mu`` (``μ sign f_t``) [N/m]."""
-    block = ca.SX.zeros(2, 2)
+def jacobian_rows(axes: list[ca.SX], point_jacobian: ca.SX) -> ca.SX:
+    """``[a₁ … a_d]ᵀ J_p`` (d×n): one contact's rows of the contact Jacobian ``J``."""
+    return ca.vertcat(*(a.T @ point_jacobian for a in axes))
+
+
+def stiffness_block(normal_stiffness: ca.SX | float, tangential_stiffness: ca.SX | float,
+                    sliding: ca.SX, slip: list[ca.SX]) -> ca.SX:
+    """``K_c,i`` (d×d, ``d = 1 + len(slip)``) [N/m]: sticking ``diag(k_n, k_t, …)``;
+    sliding (``sliding`` = 1) ``k_n`` in the normal column only, ``K[j, 0] = slip_j k_n``
+    with ``slip`` the friction ``μ̃ d`` along the tangents (planar: ``μ̃ = μ sign f_t``)."""
+    d = 1 + len(slip)
+    block = ca.SX.zeros(d, d)
     block[0, 0] = normal_stiffness
-    block[1, 1] = (1.0 - sliding) * tangential_stiffness
-    block[1, 0] = sliding * sliding_mu * normal_stiffness
+    for j, slip_j in enumerate(slip, start=1):
+        block[j, j] = (1.0 - sliding) * tangential_stiffness
+        block[j, 0] = sliding * slip_j * normal_stiffness
     return block
+
+
+_MAP_BLOCKS: dict[tuple[str, int, int, int], ca.Function] = {}
+
+
+def map_block_function(kind: str, k: int, d: int, n: int = 0) -> ca.Function:
+    """``G``, ``J`` or ``K_c`` of ``k`` contacts with ``d``-axis frames as a ``ca.Function``
+    of one flat vector (numpy row-major order in and out; cached), for the numpy model
+    API (:mod:`wamqp.model.grasp`, :mod:`wamqp.model.spatial_maps`):
+
+    - ``"G"``: ``(frame (k×d×d, rows the axes), lever (k×d)) → G`` (w × dk), columns
+      :func:`wrench_column`;
+    - ``"J"``: ``(frame, point Jacobians (k×d×n)) → J`` (dk × n), rows :func:`jacobian_rows`;
+    - ``"Kc"``: ``(k_n, k_t, sliding (k), slip (k×(d−1))) → K_c`` (dk × dk), blocks
+      :func:`stiffness_block`.
+    """
+    key = (kind, k, d, n)
+    cached = _MAP_BLOCKS.get(key)
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    frame = sym("frame", k * d * d)
+    axes = [[frame[d * (d * i + j):d * (d * i + j) + d] for j in range(d)] for i in range(k)]
+    if kind == "G":
+        lever = sym("lever", k * d)
+        x = ca.vertcat(frame, lever)
+        out = ca.horzcat(*(wrench_column(a, lever[d * i:d * i + d])
+                           for i in range(k) for a in axes[i]))
+    elif kind == "J":
+        jac = sym("point_jacobians", k * d * n)
+        x = ca.vertcat(frame, jac)
+        out = ca.vertcat(*(jacobian_rows(axes[i], ca.reshape(
+            jac[d * n * i:d * n * (i + 1)], n, d).T) for i in range(k)))
+    elif kind == "Kc":
+        x = sym("x", 2 + k + k * (d - 1))
+        kn, kt, sliding, slip = x[0], x[1], x[2:2 + k], x[2 + k:]
+        out = ca.diagcat(*(stiffness_block(kn, kt, sliding[i], [
+            slip[(d - 1) * i + j] for j in range(d - 1)]) for i in range(k)))
+    else:
+        raise ValueError(f"unknown map block {kind!r}")
+    f = ca.Function(f"wamqp_{kind}_block", [x], [ca.vec(ca.densify(out).T)], ["x"], ["y"])
+    _MAP_BLOCKS[key] = f
+    return f
+
+
+_LOCAL = threading.local()
+
+
+def evaluate(f: ca.Function, x: np.ndarray) -> np.ndarray:
+    """``f(x)`` of a function of one dense flat input and output, as a new numpy array.
+
+    Through CasADi's buffer API (the numeric evaluation bound to numpy memory, ≈1 µs
+    of call overhead instead of the ≈30 µs of converting arguments to and from ``DM``:
+    the quasi-static plant evaluates these on every step). One buffer per function and
+    thread, so concurrent callers never share memory.
+    """
+    buffers = getattr(_LOCAL, "buffers", None)
+    if buffers is None:
+        buffers = _LOCAL.buffers = {}
+    entry = buffers.get(id(f))
+    if entry is None:
+        x_buf, y_buf = np.zeros(f.nnz_in(0)), np.zeros(f.nnz_out(0))
+        buf, run = f.buffer()
+        buf.set_arg(0, memoryview(x_buf))
+        buf.set_res(0, memoryview(y_buf))
+        entry = buffers[id(f)] = (f, buf, run, x_buf, y_buf)  # (f, buf kept alive)
+    _, _, run, x_buf, y_buf = entry
+    x_buf[:] = x
+    run()
+    return y_buf.copy()
+
+
+def map_block(kind: str, x: np.ndarray, shape: tuple[int, int], *, k: int, d: int,
+              n: int = 0) -> np.ndarray:
+    """:func:`map_block_function` evaluated at the flat numpy ``x``, as a ``shape``
+    array (an empty one for ``k = 0``, which has no expression)."""
+    if k == 0:
+        return np.zeros(shape)
+    return evaluate(map_block_function(kind, k, d, n), x).reshape(shape)
 
 
 def normal_force(normal_stiffness: ca.SX | float, penetration: ca.SX) -> ca.SX:
