@@ -236,11 +236,14 @@ def _vec(value) -> np.ndarray:
 
 @pytest.mark.parametrize("shape", ["box", "sphere"])
 def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> None:
-    """stages.spatial_contacts_function (SX closed forms) against primitives.py on the
-    Baxter arms around the box / a sphere in random configurations near the grasp."""
+    """stages.spatial_contacts_function on the Baxter arms around the box / a sphere in
+    random configurations near the grasp: its symbolic chain and quaternion against
+    Pinocchio's kinematics and rotation feeding primitives.py (which evaluates the same
+    closed forms, wamqp.model.symbolic), and its penetrations against coal's distances
+    (an independent geometry)."""
     from wamqp.config import data_dir, load_config
     from wamqp.control.stages import parameter_layout, spatial_contacts_function
-    from wamqp.model.primitives import capsule_primitive_geometry, tangent_axis
+    from wamqp.model.primitives import CoalGeometry, capsule_primitive_geometry, tangent_axis
     from wamqp.model.robot import load_robot
 
     cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
@@ -267,6 +270,12 @@ def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> No
         ref = capsule_primitive_geometry(kin.seg_a_m, kin.seg_b_m, robot.radius_m, prim,
                                          position, R, previous_axis=np.full(k, 2))
         np.testing.assert_allclose(_vec(out["penetration"]), ref.penetration_m, atol=1e-12)
+        lengths = np.linalg.norm(kin.seg_b_m - kin.seg_a_m, axis=1)
+        coal_geo = CoalGeometry(prim, robot.radius_m, lengths)(kin.seg_a_m, kin.seg_b_m,
+                                                                position, R)
+        outside = ref.penetration_m < robot.radius_m
+        np.testing.assert_allclose(_vec(out["penetration"])[outside],
+                                   coal_geo.penetration_m[outside], atol=1e-8)
         # frames where the capsule's axis is outside the object (deeper, the normal is
         # the medial axis' and floating-point ties pick it)
         ok = ref.penetration_m < robot.radius_m

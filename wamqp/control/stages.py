@@ -75,6 +75,7 @@ from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
 from wamqp.model.symbolic import (
     capsule_disc,
+    capsule_primitive,
     jacobian_rows,
     normal_force,
     stiffness_block,
@@ -522,69 +523,16 @@ def _quaternion_rotation(quat: ca.SX) -> ca.SX:
         ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
 
 
-def _box_distance(x: ca.SX, h: np.ndarray) -> tuple[ca.SX, ca.SX]:
-    """Signed distance and unit gradient of a point (object frame) to the box ``|x| ≤ h``
-    (as :func:`wamqp.model.primitives.signed_distance`)."""
-    sign = [ca.if_else(x[j] < 0.0, -1.0, 1.0) for j in range(3)]
-    qv = [ca.fabs(x[j]) - h[j] for j in range(3)]
-    out = ca.vertcat(*(ca.fmax(v, 0.0) for v in qv))
-    out_norm = ca.norm_2(out)
-    qmax = ca.fmax(qv[0], ca.fmax(qv[1], qv[2]))
-    sd = out_norm + ca.fmin(qmax, 0.0)
-    outside = out_norm > _TINY
-    face = [ca.logic_and(qv[0] >= qv[1], qv[0] >= qv[2])]
-    face.append(ca.logic_and(ca.logic_not(face[0]), qv[1] >= qv[2]))
-    face.append(ca.logic_and(ca.logic_not(face[0]), ca.logic_not(face[1])))
-    grad = ca.vertcat(*(sign[j] * ca.if_else(outside, out[j] / ca.if_else(outside, out_norm, 1.0),
-                                             face[j]) for j in range(3)))
-    return sd, grad
-
-
-def _box_parameter(a: ca.SX, d: ca.SX, h: np.ndarray, tie_m: float = 1e-9) -> ca.SX:
-    """``t*`` on the segment ``a + t d`` (object frame) minimising the box's signed
-    distance: the best of the ends, the face crossings, the crossings of the inside
-    faces' linear pieces and the stationary point of every outside piece (each sign
-    pattern of the clamped coordinates), the midpoint of a flat minimum."""
-    def guarded(num: ca.SX, den: ca.SX) -> ca.SX:
-        ok = ca.fabs(den) > _TINY
-        return ca.if_else(ok, num / ca.if_else(ok, den, 1.0), 0.0)
-
-    cand = [ca.SX(0.0), ca.SX(1.0)]
-    for j in range(3):
-        cand += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
-    lines = [(sg * a[j] - h[j], sg * d[j]) for sg in (1.0, -1.0) for j in range(3)]
-    for i in range(6):
-        for j in range(i + 1, 6):
-            cand.append(guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1]))
-    for pattern in np.ndindex(3, 3, 3):
-        sig = np.asarray(pattern) - 1.0
-        if not sig.any():
-            continue
-        num = sum((a[j] - sig[j] * h[j]) * d[j] for j in range(3) if sig[j])
-        den = sum(d[j] * d[j] for j in range(3) if sig[j])
-        cand.append(guarded(-num, den))
-    ts = [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in cand]
-    sds = [_box_distance(a + t * d, h)[0] for t in ts]
-    best = sds[0]
-    for v in sds[1:]:
-        best = ca.fmin(best, v)
-    t_lo, t_hi = ca.SX(INF), ca.SX(-INF)
-    for t, v in zip(ts, sds, strict=True):
-        near = v <= best + tie_m
-        t_lo = ca.fmin(t_lo, ca.if_else(near, t, INF))
-        t_hi = ca.fmax(t_hi, ca.if_else(near, t, -INF))
-    return 0.5 * (t_lo + t_hi)
-
-
 def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function:
     """The contacts stage of a spatial robot against a sphere or box, one ``ca.Function``.
 
     ``(q, pose, prev_active, prev_axis, params) → (penetration, active, frame,
     link_point, lever, axis)``: ``pose = (x, y, z, qx, qy, qz, qw)``; the geometry of
-    :mod:`wamqp.model.primitives` (closed forms; the numpy copy serves the plant and the
-    grasp tools, tests hold the two equal), activation with hysteresis as in the plane,
-    the tangent basis from the world axis ``prev_axis`` (one-hot, k×3) kept until
-    ``|n·e| > 0.9`` (:func:`wamqp.model.primitives.tangent_axis`), ``axis`` the one used.
+    :func:`wamqp.model.symbolic.capsule_primitive` (closed forms, which
+    :func:`wamqp.model.primitives.capsule_primitive_geometry` evaluates), activation
+    with hysteresis as in the plane, the tangent basis from the world axis
+    ``prev_axis`` (one-hot, k×3) kept until ``|n·e| > 0.9``
+    (:func:`wamqp.model.primitives.tangent_axis`), ``axis`` the one used.
     A cylinder is a :class:`CompileError` for now (its closed form is an iteration).
     """
     if prim.shape not in ("sphere", "box"):
@@ -597,38 +545,16 @@ def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function
     prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
     chain = symbolic_chain(robot, q)
     p, R = pose[0:3], _quaternion_rotation(pose[3:7])
-    h = np.asarray(prim.half_extents_m, dtype=float)
     outs: list[list[ca.SX]] = [[] for _ in range(6)]
     for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        r_i = float(robot.radius_m[i])
-        a_l, b_l = R.T @ (a3 - p), R.T @ (b3 - p)
-        d_l = b_l - a_l
-        if prim.shape == "sphere":
-            t = ca.fmin(ca.fmax(-ca.dot(a_l, d_l) / ca.fmax(ca.dot(d_l, d_l), _TINY), 0.0), 1.0)
-            s_l = a_l + t * d_l
-            dist = ca.norm_2(s_l)
-            far = dist > _TINY
-            sd = dist - prim.radius_m
-            grad = ca.if_else(far, s_l / ca.if_else(far, dist, 1.0), ca.vertcat(0.0, 0.0, 1.0))
-        else:
-            s_l = a_l + _box_parameter(a_l, d_l, h) * d_l
-            sd, grad = _box_distance(s_l, h)
-        nrm = -(R @ grad)
-        s_w = R @ s_l + p
-        delta = r_i - sd
-        e = prev_axis[3 * i:3 * i + 3]
-        aligned = ca.fabs(ca.dot(nrm, e)) > AXIS_SWITCH_COS
-        an = [ca.fabs(nrm[j]) for j in range(3)]
-        least = [ca.logic_and(an[0] <= an[1], an[0] <= an[2])]
-        least.append(ca.logic_and(ca.logic_not(least[0]), an[1] <= an[2]))
-        least.append(ca.logic_and(ca.logic_not(least[0]), ca.logic_not(least[1])))
-        axis = ca.if_else(aligned, ca.vertcat(*least), e)
-        t1 = axis - ca.dot(axis, nrm) * nrm
-        t1 = t1 / ca.fmax(ca.norm_2(t1), _TINY)
-        obj = s_w + sd * nrm
+        c = capsule_primitive(a3, b3, float(robot.radius_m[i]), p, R,
+                              prev_axis[3 * i:3 * i + 3], shape=prim.shape,
+                              radius_m=prim.radius_m, half_extents_m=prim.half_extents_m,
+                              switch_cos=AXIS_SWITCH_COS)
+        delta = c.penetration
         for slot, value in enumerate((
                 delta, ca.fmax(delta > 0.0, prev[i] * (delta > -P[playout.slices["hysteresis"]])),
-                ca.vertcat(nrm, t1, ca.cross(nrm, t1)), s_w + r_i * nrm, obj - p, axis)):
+                c.frame, c.link_point, c.lever, c.axis)):
             outs[slot].append(value)
     names = ["penetration", "active", "frame", "link_point", "lever", "axis"]
     return ca.Function("wamqp_spatial_contacts", [q, pose, prev, prev_axis, P],

@@ -22,17 +22,21 @@ Because ``t*`` minimises ``sd`` along the segment, the derivative of ``δ`` with
 held still is ``dδ/dq = n·J_p(c)`` (envelope theorem; ``n·(ω × r n) = 0`` moves ``J_p``
 from ``s*`` to ``c``) — tests check it by finite differences.
 
-How ``t*`` is found (closed forms, all vectorised over the capsules):
+How ``t*`` is found (sphere and box: closed forms written once as CasADi expressions,
+:func:`wamqp.model.symbolic.capsule_primitive`, which the tick's spatial contacts stage
+is built from and :func:`capsule_primitive_geometry` evaluates):
 
 - sphere: the projection of the centre onto the segment;
 - box: ``sd`` along a line is piecewise quadratic outside and piecewise linear inside,
-  so its minimum is at one of ≤ 30 candidates (the ends, the 6 face crossings, the
-  stationary point of each quadratic piece, the 15 crossings of the inside faces'
-  linear pieces), all evaluated at once. A capsule parallel to a face (a line contact)
-  has a flat minimum; the midpoint of the flat set is taken, so the witness point is
-  the centre of the line contact rather than an arbitrary end;
+  so its minimum is at one of a fixed set of candidates (the ends, the 6 face
+  crossings, the 15 crossings of the inside faces' linear pieces, the stationary point
+  of every outside piece — each sign pattern of the clamped coordinates), all
+  evaluated. A capsule parallel to a face (a line contact) has a flat minimum; the
+  midpoint of the flat set is taken, so the witness point is the centre of the line
+  contact rather than an arbitrary end;
 - cylinder: ``sd`` along the line is convex but not piecewise polynomial: golden-section
-  search, :data:`CYLINDER_ITERATIONS` steps (``0.618⁴⁰ ≈ 4e-9`` of the segment length).
+  search in numpy, :data:`CYLINDER_ITERATIONS` steps (``0.618⁴⁰ ≈ 4e-9`` of the segment
+  length).
 
 :class:`CoalGeometry` computes the same with coal (the collision library under
 Pinocchio: GJK/EPA, signed distance on penetration). Tests compare the two on random
@@ -118,14 +122,9 @@ def object_inertia(obj) -> np.ndarray:
 # Point-to-primitive signed distance, in the primitive's frame
 
 
-def _box_sd(q: np.ndarray) -> np.ndarray:
-    """Signed distance of points to an axis-aligned box given ``q = |x| − h`` (…, d)."""
-    outside = np.maximum(q, 0.0)
-    return np.sqrt(np.einsum("...i,...i->...", outside, outside)) + np.minimum(q.max(-1), 0.0)
-
-
 def _box2(q: np.ndarray, sign_dir: np.ndarray):
-    """:func:`_box_sd` and its gradient in the folded coordinates (``sign_dir`` unfolds it)."""
+    """Signed distance of points to an axis-aligned box given ``q = |x| − h`` (…, d) and
+    its gradient in the folded coordinates (``sign_dir`` unfolds it)."""
     outside = np.maximum(q, 0.0)
     out_norm = np.sqrt(np.einsum("...i,...i->...", outside, outside))
     sd = out_norm + np.minimum(q.max(axis=-1), 0.0)
@@ -167,48 +166,6 @@ def signed_distance(prim: Primitive, x: np.ndarray) -> tuple[np.ndarray, np.ndar
 # Closest segment parameter t* (closed forms)
 
 
-def _sphere_t(a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    dd = np.maximum(np.einsum("ij,ij->i", d, d), _TINY)
-    return np.clip(-np.einsum("ij,ij->i", a, d) / dd, 0.0, 1.0)
-
-
-_SIGNS = np.array([1.0, -1.0])[None, :, None]
-_PAIRS = np.triu_indices(6, 1)
-
-
-def _box_t(h: np.ndarray, a: np.ndarray, d: np.ndarray, tie_m: float = 1e-9) -> np.ndarray:
-    k = a.shape[0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # crossings of the 6 face planes x_j = ±h_j
-        cross = np.concatenate([(h - a) / d, (-h - a) / d], axis=1)  # (k, 6)
-        # crossings of the inside pieces σ_i x_i − h_i = σ_j x_j − h_j
-        lines_c = (_SIGNS * a[:, None, :] - h).reshape(k, 6)  # offsets
-        lines_s = (_SIGNS * d[:, None, :]).reshape(k, 6)  # slopes
-        iu, ju = _PAIRS
-        inner = (lines_c[:, ju] - lines_c[:, iu]) / (lines_s[:, iu] - lines_s[:, ju])
-    cross = np.where(np.isfinite(cross), cross, 0.0)
-    inner = np.where(np.isfinite(inner), inner, 0.0)
-    # stationary point of each outside piece between consecutive crossings
-    knots = np.sort(np.clip(np.concatenate([np.zeros((k, 1)), cross, np.ones((k, 1))], 1),
-                        0.0, 1.0), axis=1)  # (k, 8)
-    lo, hi = knots[:, :-1], knots[:, 1:]
-    mid = 0.5 * (lo + hi)
-    xm = a[:, None, :] + mid[:, :, None] * d[:, None, :]  # (k, 7, 3)
-    clamped = np.abs(xm) > h
-    target = np.sign(xm) * h
-    num = np.where(clamped, (a[:, None, :] - target) * d[:, None, :], 0.0).sum(-1)
-    den = np.where(clamped, d[:, None, :] ** 2, 0.0).sum(-1)
-    stat = np.clip(np.where(den > _TINY, -num / np.maximum(den, _TINY), mid), lo, hi)
-    cand = np.clip(np.concatenate([knots, stat, inner], axis=1), 0.0, 1.0)  # (k, 30)
-    x = a[:, None, :] + cand[:, :, None] * d[:, None, :]
-    sd = _box_sd(np.abs(x) - h)
-    best = sd.min(axis=1, keepdims=True)
-    near = sd <= best + tie_m
-    t_lo = np.where(near, cand, np.inf).min(axis=1)
-    t_hi = np.where(near, cand, -np.inf).max(axis=1)
-    return 0.5 * (t_lo + t_hi)
-
-
 def _golden_t(prim: Primitive, a: np.ndarray, d: np.ndarray,
               iterations: int = CYLINDER_ITERATIONS) -> np.ndarray:
     k = a.shape[0]
@@ -233,15 +190,12 @@ def _golden_t(prim: Primitive, a: np.ndarray, d: np.ndarray,
 
 
 def segment_parameter(prim: Primitive, a_local: np.ndarray, b_local: np.ndarray) -> np.ndarray:
-    """``t*`` (k,) minimising ``sd`` on segments ``a→b`` given in the object frame."""
-    d = b_local - a_local
-    if prim.shape == "sphere":
-        return _sphere_t(a_local, d)
-    if prim.shape == "box":
-        return _box_t(np.asarray(prim.half_extents_m, dtype=float), a_local, d)
+    """``t*`` (k,) minimising ``sd`` on segments ``a→b`` given in the object frame (the
+    cylinder's golden section; the sphere's and box's closed forms are expressions,
+    :func:`wamqp.model.symbolic.capsule_primitive`)."""
     if prim.shape == "cylinder":
-        return _golden_t(prim, a_local, d)
-    raise ConfigError(f"no spatial geometry for a {prim.shape!r}", field="object.shape")
+        return _golden_t(prim, a_local, b_local - a_local)
+    raise ConfigError(f"no numpy segment search for a {prim.shape!r}", field="object.shape")
 
 
 # ---------------------------------------------------------------------------------------
@@ -305,9 +259,17 @@ def capsule_primitive_geometry(seg_a_m: np.ndarray, seg_b_m: np.ndarray,
                                position_m: np.ndarray, rotation: np.ndarray,
                                previous_axis: np.ndarray | None = None
                                ) -> SpatialContactGeometry:
-    """Closed-form geometry of k capsules against the primitive at ``(p, R_o)``."""
+    """Closed-form geometry of k capsules against the primitive at ``(p, R_o)``.
+
+    Sphere and box: an evaluation of :func:`wamqp.model.symbolic.capsule_primitive_function`,
+    the expressions the tick's spatial contacts stage is built from (the formula exists
+    once). Cylinder: golden-section search on :func:`signed_distance` (no in-graph form).
+    """
     p = np.asarray(position_m, dtype=float)
     R = np.asarray(rotation, dtype=float)
+    r = np.asarray(capsule_radius_m, dtype=float)
+    if prim.shape in ("sphere", "box"):
+        return _closed_form_geometry(seg_a_m, seg_b_m, r, prim, p, R, previous_axis)
     a_l = (seg_a_m - p) @ R  # Rᵀ(a − p), row-wise
     b_l = (seg_b_m - p) @ R
     t = segment_parameter(prim, a_l, b_l)
@@ -315,9 +277,30 @@ def capsule_primitive_geometry(seg_a_m: np.ndarray, seg_b_m: np.ndarray,
     sd, grad = signed_distance(prim, s_l)
     normal = -grad @ R.T
     s = s_l @ R.T + p
-    r = np.asarray(capsule_radius_m, dtype=float)
     return _frames(normal, s + r[:, None] * normal, s + sd[:, None] * normal, p, r - sd,
                    previous_axis)
+
+
+def _closed_form_geometry(seg_a_m: np.ndarray, seg_b_m: np.ndarray, radius_m: np.ndarray,
+                          prim: Primitive, p: np.ndarray, R: np.ndarray,
+                          previous_axis: np.ndarray | None) -> SpatialContactGeometry:
+    from wamqp.model.symbolic import capsule_primitive_function, evaluate
+
+    a = np.asarray(seg_a_m, dtype=float)
+    k = a.shape[0]
+    prev = np.full(k, 2) if previous_axis is None else np.asarray(previous_axis, dtype=int)
+    x = np.concatenate([a.reshape(-1), np.asarray(seg_b_m, dtype=float).reshape(-1),
+                        np.broadcast_to(radius_m, (k,)), p, R.reshape(-1),
+                        np.eye(3)[prev].reshape(-1)])
+    f = capsule_primitive_function(k, shape=prim.shape, radius_m=prim.radius_m,
+                                   half_extents_m=prim.half_extents_m,
+                                   switch_cos=AXIS_SWITCH_COS)
+    y = evaluate(f, x)
+    lever = y[13 * k:16 * k].reshape(k, 3)
+    return SpatialContactGeometry(
+        penetration_m=y[:k], frame=y[k:10 * k].reshape(k, 3, 3),
+        link_point_m=y[10 * k:13 * k].reshape(k, 3), object_point_m=lever + p[None, :],
+        lever_m=lever, axis=np.argmax(y[16 * k:].reshape(k, 3), axis=1))
 
 
 class CoalGeometry:

@@ -219,3 +219,145 @@ def capped_tangential_force(free_force: ca.SX, normal: ca.SX, mu: ca.SX | float
     friction cone ``|f_t| ≤ μ f_n``, and whether the cap acts (``|f_t,free| > μ f_n``)."""
     cap = mu * normal
     return ca.fmin(ca.fmax(free_force, -cap), cap), ca.fabs(free_force) > cap
+
+
+# -- spatial: capsule against a sphere or box ------------------------------------------
+
+
+def box_distance(x: ca.SX, h: np.ndarray) -> tuple[ca.SX, ca.SX]:
+    """Signed distance and unit gradient of a point (object frame) to the box ``|x| ≤ h``
+    (as :func:`wamqp.model.primitives.signed_distance`, its numpy form for batches of points)."""
+    sign = [ca.if_else(x[j] < 0.0, -1.0, 1.0) for j in range(3)]
+    qv = [ca.fabs(x[j]) - h[j] for j in range(3)]
+    out = ca.vertcat(*(ca.fmax(v, 0.0) for v in qv))
+    out_norm = ca.norm_2(out)
+    qmax = ca.fmax(qv[0], ca.fmax(qv[1], qv[2]))
+    sd = out_norm + ca.fmin(qmax, 0.0)
+    outside = out_norm > TINY
+    face = [ca.logic_and(qv[0] >= qv[1], qv[0] >= qv[2])]
+    face.append(ca.logic_and(ca.logic_not(face[0]), qv[1] >= qv[2]))
+    face.append(ca.logic_and(ca.logic_not(face[0]), ca.logic_not(face[1])))
+    grad = ca.vertcat(*(sign[j] * ca.if_else(outside, out[j] / ca.if_else(outside, out_norm, 1.0),
+                                             face[j]) for j in range(3)))
+    return sd, grad
+
+
+def box_parameter(a: ca.SX, d: ca.SX, h: np.ndarray, tie_m: float = 1e-9) -> ca.SX:
+    """``t*`` on the segment ``a + t d`` (object frame) minimising the box's signed
+    distance: the best of the ends, the face crossings, the crossings of the inside
+    faces' linear pieces and the stationary point of every outside piece (each sign
+    pattern of the clamped coordinates), the midpoint of a flat minimum."""
+    def guarded(num: ca.SX, den: ca.SX) -> ca.SX:
+        ok = ca.fabs(den) > TINY
+        return ca.if_else(ok, num / ca.if_else(ok, den, 1.0), 0.0)
+
+    cand = [ca.SX(0.0), ca.SX(1.0)]
+    for j in range(3):
+        cand += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
+    lines = [(sg * a[j] - h[j], sg * d[j]) for sg in (1.0, -1.0) for j in range(3)]
+    for i in range(6):
+        for j in range(i + 1, 6):
+            cand.append(guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1]))
+    for pattern in np.ndindex(3, 3, 3):
+        sig = np.asarray(pattern) - 1.0
+        if not sig.any():
+            continue
+        num = sum((a[j] - sig[j] * h[j]) * d[j] for j in range(3) if sig[j])
+        den = sum(d[j] * d[j] for j in range(3) if sig[j])
+        cand.append(guarded(-num, den))
+    ts = [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in cand]
+    sds = [box_distance(a + t * d, h)[0] for t in ts]
+    best = sds[0]
+    for v in sds[1:]:
+        best = ca.fmin(best, v)
+    t_lo, t_hi = ca.SX(np.inf), ca.SX(-np.inf)
+    for t, v in zip(ts, sds, strict=True):
+        near = v <= best + tie_m
+        t_lo = ca.fmin(t_lo, ca.if_else(near, t, np.inf))
+        t_hi = ca.fmax(t_hi, ca.if_else(near, t, -np.inf))
+    return 0.5 * (t_lo + t_hi)
+
+
+@dataclass
+class CapsulePrimitive:
+    """One capsule against a sphere or box, as expressions (world frame, lengths in m)."""
+
+    penetration: ca.SX  # δ = r − sd
+    frame: ca.SX  # 9×1: n, t1, t2
+    link_point: ca.SX  # 3×1
+    lever: ca.SX  # 3×1 object point − object position
+    axis: ca.SX  # 3×1 one-hot world axis the tangent t1 is projected from
+
+
+def capsule_primitive(a: ca.SX, b: ca.SX, capsule_radius: float | ca.SX, position: ca.SX,
+                      rotation: ca.SX, previous_axis: ca.SX, *, shape: str, radius_m: float,
+                      half_extents_m, switch_cos: float) -> CapsulePrimitive:
+    """Closed-form geometry of one capsule (segment ``a→b``, world, 3×1 each) against a
+    sphere or box at ``(p, R_o)`` (:mod:`wamqp.model.primitives` states the method):
+    the segment in the object frame, its parameter ``t*`` minimising the signed
+    distance, normal ``n = −R_o ∇sd`` (link → object), penetration ``r − sd``, the
+    tangent basis from the one-hot world axis ``previous_axis`` kept while
+    ``|n·e| ≤ switch_cos`` (else the axis least aligned with ``n``), ``t2 = n × t1``."""
+    a_l, b_l = rotation.T @ (a - position), rotation.T @ (b - position)
+    d_l = b_l - a_l
+    if shape == "sphere":
+        t = ca.fmin(ca.fmax(-ca.dot(a_l, d_l) / ca.fmax(ca.dot(d_l, d_l), TINY), 0.0), 1.0)
+        s_l = a_l + t * d_l
+        dist = ca.norm_2(s_l)
+        far = dist > TINY
+        sd = dist - radius_m
+        grad = ca.if_else(far, s_l / ca.if_else(far, dist, 1.0), ca.vertcat(0.0, 0.0, 1.0))
+    elif shape == "box":
+        h = np.asarray(half_extents_m, dtype=float)
+        s_l = a_l + box_parameter(a_l, d_l, h) * d_l
+        sd, grad = box_distance(s_l, h)
+    else:
+        raise ValueError(f"no closed-form capsule geometry for a {shape!r}")
+    nrm = -(rotation @ grad)
+    s_w = rotation @ s_l + position
+    e = previous_axis
+    aligned = ca.fabs(ca.dot(nrm, e)) > switch_cos
+    an = [ca.fabs(nrm[j]) for j in range(3)]
+    least = [ca.logic_and(an[0] <= an[1], an[0] <= an[2])]
+    least.append(ca.logic_and(ca.logic_not(least[0]), an[1] <= an[2]))
+    least.append(ca.logic_and(ca.logic_not(least[0]), ca.logic_not(least[1])))
+    axis = ca.if_else(aligned, ca.vertcat(*least), e)
+    t1 = axis - ca.dot(axis, nrm) * nrm
+    t1 = t1 / ca.fmax(ca.norm_2(t1), TINY)
+    return CapsulePrimitive(penetration=capsule_radius - sd,
+                            frame=ca.vertcat(nrm, t1, ca.cross(nrm, t1)),
+                            link_point=s_w + capsule_radius * nrm,
+                            lever=s_w + sd * nrm - position, axis=axis)
+
+
+_CAPSULE_PRIMITIVE: dict[tuple, ca.Function] = {}
+
+
+def capsule_primitive_function(k: int, *, shape: str, radius_m: float, half_extents_m,
+                               switch_cos: float) -> ca.Function:
+    """:func:`capsule_primitive` of ``k`` capsules as a ``ca.Function`` of one flat vector
+    (numpy row-major order; cached): ``x = (a (k×3), b (k×3), r (k), p (3), R (3×3),
+    previous axis (k×3, one-hot))`` → ``y = (penetration (k), frame (k×3×3), link_point
+    (k×3), lever (k×3), axis (k×3))``. What
+    :func:`wamqp.model.primitives.capsule_primitive_geometry` evaluates."""
+    key = (k, shape, float(radius_m), tuple(np.ravel(half_extents_m)), float(switch_cos))
+    cached = _CAPSULE_PRIMITIVE.get(key)
+    if cached is not None:
+        return cached
+    x = ca.SX.sym("x", 10 * k + 12)
+    p = x[7 * k:7 * k + 3]
+    R = ca.reshape(x[7 * k + 3:7 * k + 12], 3, 3).T
+    prev = x[7 * k + 12:]
+    pieces: list[list[ca.SX]] = [[] for _ in range(5)]
+    for i in range(k):
+        c = capsule_primitive(x[3 * i:3 * i + 3], x[3 * k + 3 * i:3 * k + 3 * i + 3],
+                              x[6 * k + i], p, R, prev[3 * i:3 * i + 3], shape=shape,
+                              radius_m=radius_m, half_extents_m=half_extents_m,
+                              switch_cos=switch_cos)
+        for slot, value in enumerate((c.penetration, c.frame, c.link_point, c.lever, c.axis)):
+            pieces[slot].append(value)
+    f = ca.Function("wamqp_capsule_primitive", [x],
+                    [ca.densify(ca.vertcat(*(v for piece in pieces for v in piece)))],
+                    ["x"], ["y"])
+    _CAPSULE_PRIMITIVE[key] = f
+    return f
