@@ -15,7 +15,8 @@ new build.
 Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)``):
 
 ``contacts(q, pose, prev_active)``
-    capsule–disc geometry (:mod:`wamqp.model.contacts`): penetration ``δ = R + r − dist``,
+    capsule–disc geometry (:func:`wamqp.model.symbolic.capsule_disc`, which
+    :mod:`wamqp.model.contacts` evaluates): penetration ``δ = R + r − dist``,
     normal ``n`` (link → object), tangent ``t = rot90(n)``, link witness point
     ``c = s* + r n``, object lever ``−R n``; activation with hysteresis
     ``m = [δ > 0] ∨ (m_prev ∧ [δ > −h])``.
@@ -24,7 +25,8 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n]``,
     ``μ̃ = μ sign f_t``.
 ``maps(q, geometry, active, sliding, mu_sign)``
-    (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``),
+    (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``;
+    the blocks of :mod:`wamqp.model.symbolic`),
     servo compliance in series ``K = K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹`` (``K⁻¹ = K_c⁻¹ +
     J K_θ⁻¹ Jᵀ`` when ``K_c`` is invertible, and finite when it is not); ``H = G K Gᵀ``,
     its 1-norm condition ``‖H‖₁ ‖adj H‖₁ / |det H|`` decided without a division
@@ -71,6 +73,14 @@ from wamqp.exceptions import CompileError, ConfigError
 from wamqp.field.fields import FIELDS
 from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
+from wamqp.model.symbolic import (
+    capsule_disc,
+    capsule_primitive,
+    jacobian_rows,
+    normal_force,
+    stiffness_block,
+    wrench_column,
+)
 
 _TINY = 1e-12
 #: Condition bound of ``H = G K Gᵀ`` above which the grasp counts as rank-deficient.
@@ -188,10 +198,6 @@ def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
 
 
 # -- small symbolic helpers -------------------------------------------------------------
-
-
-def _cross2(u: ca.SX, v: ca.SX) -> ca.SX:
-    return u[0] * v[1] - u[1] * v[0]
 
 
 def _smoothstep(x: ca.SX, low: float, high: float) -> ca.SX:
@@ -443,10 +449,8 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
     for i, axes in enumerate(frames):
         m_i = active[i]
         Jp = point_jacobian(robot, chain, i, link_points[i])
-        for a in axes:
-            moment = _cross2(levers[i], a) if d == 2 else ca.cross(levers[i], a)
-            G_cols.append(m_i * ca.vertcat(a, moment))
-            J_rows.append(m_i * (a.T @ Jp))
+        G_cols += [m_i * wrench_column(a, levers[i]) for a in axes]
+        J_rows.append(m_i * jacobian_rows(axes, Jp))
         Kc[d * i:d * i + d, d * i:d * i + d] = stiffness_blocks[i]
     G = ca.horzcat(*G_cols)
     J = ca.vertcat(*J_rows)
@@ -502,12 +506,7 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
         frames.append([frame[9 * i + 3 * j:9 * i + 3 * j + 3] for j in range(3)])
         links.append(link[3 * i:3 * i + 3])
         levers.append(lever[3 * i:3 * i + 3])
-        block = ca.SX.zeros(3, 3)
-        block[0, 0] = m_i * kn
-        block[1, 1] = block[2, 2] = m_i * (1.0 - sl) * kt
-        block[1, 0] = m_i * sl * slip[2 * i] * kn
-        block[2, 0] = m_i * sl * slip[2 * i + 1] * kn
-        blocks.append(block)
+        blocks.append(m_i * stiffness_block(kn, kt, sl, [slip[2 * i], slip[2 * i + 1]]))
     out = contact_maps(robot, chain, frames, links, levers, act, blocks, kth)
     return ca.Function(
         "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, P], list(out),
@@ -524,69 +523,16 @@ def _quaternion_rotation(quat: ca.SX) -> ca.SX:
         ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
 
 
-def _box_distance(x: ca.SX, h: np.ndarray) -> tuple[ca.SX, ca.SX]:
-    """Signed distance and unit gradient of a point (object frame) to the box ``|x| ≤ h``
-    (as :func:`wamqp.model.primitives.signed_distance`)."""
-    sign = [ca.if_else(x[j] < 0.0, -1.0, 1.0) for j in range(3)]
-    qv = [ca.fabs(x[j]) - h[j] for j in range(3)]
-    out = ca.vertcat(*(ca.fmax(v, 0.0) for v in qv))
-    out_norm = ca.norm_2(out)
-    qmax = ca.fmax(qv[0], ca.fmax(qv[1], qv[2]))
-    sd = out_norm + ca.fmin(qmax, 0.0)
-    outside = out_norm > _TINY
-    face = [ca.logic_and(qv[0] >= qv[1], qv[0] >= qv[2])]
-    face.append(ca.logic_and(ca.logic_not(face[0]), qv[1] >= qv[2]))
-    face.append(ca.logic_and(ca.logic_not(face[0]), ca.logic_not(face[1])))
-    grad = ca.vertcat(*(sign[j] * ca.if_else(outside, out[j] / ca.if_else(outside, out_norm, 1.0),
-                                             face[j]) for j in range(3)))
-    return sd, grad
-
-
-def _box_parameter(a: ca.SX, d: ca.SX, h: np.ndarray, tie_m: float = 1e-9) -> ca.SX:
-    """``t*`` on the segment ``a + t d`` (object frame) minimising the box's signed
-    distance: the best of the ends, the face crossings, the crossings of the inside
-    faces' linear pieces and the stationary point of every outside piece (each sign
-    pattern of the clamped coordinates), the midpoint of a flat minimum."""
-    def guarded(num: ca.SX, den: ca.SX) -> ca.SX:
-        ok = ca.fabs(den) > _TINY
-        return ca.if_else(ok, num / ca.if_else(ok, den, 1.0), 0.0)
-
-    cand = [ca.SX(0.0), ca.SX(1.0)]
-    for j in range(3):
-        cand += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
-    lines = [(sg * a[j] - h[j], sg * d[j]) for sg in (1.0, -1.0) for j in range(3)]
-    for i in range(6):
-        for j in range(i + 1, 6):
-            cand.append(guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1]))
-    for pattern in np.ndindex(3, 3, 3):
-        sig = np.asarray(pattern) - 1.0
-        if not sig.any():
-            continue
-        num = sum((a[j] - sig[j] * h[j]) * d[j] for j in range(3) if sig[j])
-        den = sum(d[j] * d[j] for j in range(3) if sig[j])
-        cand.append(guarded(-num, den))
-    ts = [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in cand]
-    sds = [_box_distance(a + t * d, h)[0] for t in ts]
-    best = sds[0]
-    for v in sds[1:]:
-        best = ca.fmin(best, v)
-    t_lo, t_hi = ca.SX(INF), ca.SX(-INF)
-    for t, v in zip(ts, sds, strict=True):
-        near = v <= best + tie_m
-        t_lo = ca.fmin(t_lo, ca.if_else(near, t, INF))
-        t_hi = ca.fmax(t_hi, ca.if_else(near, t, -INF))
-    return 0.5 * (t_lo + t_hi)
-
-
 def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function:
     """The contacts stage of a spatial robot against a sphere or box, one ``ca.Function``.
 
     ``(q, pose, prev_active, prev_axis, params) → (penetration, active, frame,
     link_point, lever, axis)``: ``pose = (x, y, z, qx, qy, qz, qw)``; the geometry of
-    :mod:`wamqp.model.primitives` (closed forms; the numpy copy serves the plant and the
-    grasp tools, tests hold the two equal), activation with hysteresis as in the plane,
-    the tangent basis from the world axis ``prev_axis`` (one-hot, k×3) kept until
-    ``|n·e| > 0.9`` (:func:`wamqp.model.primitives.tangent_axis`), ``axis`` the one used.
+    :func:`wamqp.model.symbolic.capsule_primitive` (closed forms, which
+    :func:`wamqp.model.primitives.capsule_primitive_geometry` evaluates), activation
+    with hysteresis as in the plane, the tangent basis from the world axis
+    ``prev_axis`` (one-hot, k×3) kept until ``|n·e| > 0.9``
+    (:func:`wamqp.model.primitives.tangent_axis`), ``axis`` the one used.
     A cylinder is a :class:`CompileError` for now (its closed form is an iteration).
     """
     if prim.shape not in ("sphere", "box"):
@@ -599,38 +545,16 @@ def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function
     prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
     chain = symbolic_chain(robot, q)
     p, R = pose[0:3], _quaternion_rotation(pose[3:7])
-    h = np.asarray(prim.half_extents_m, dtype=float)
     outs: list[list[ca.SX]] = [[] for _ in range(6)]
     for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        r_i = float(robot.radius_m[i])
-        a_l, b_l = R.T @ (a3 - p), R.T @ (b3 - p)
-        d_l = b_l - a_l
-        if prim.shape == "sphere":
-            t = ca.fmin(ca.fmax(-ca.dot(a_l, d_l) / ca.fmax(ca.dot(d_l, d_l), _TINY), 0.0), 1.0)
-            s_l = a_l + t * d_l
-            dist = ca.norm_2(s_l)
-            far = dist > _TINY
-            sd = dist - prim.radius_m
-            grad = ca.if_else(far, s_l / ca.if_else(far, dist, 1.0), ca.vertcat(0.0, 0.0, 1.0))
-        else:
-            s_l = a_l + _box_parameter(a_l, d_l, h) * d_l
-            sd, grad = _box_distance(s_l, h)
-        nrm = -(R @ grad)
-        s_w = R @ s_l + p
-        delta = r_i - sd
-        e = prev_axis[3 * i:3 * i + 3]
-        aligned = ca.fabs(ca.dot(nrm, e)) > AXIS_SWITCH_COS
-        an = [ca.fabs(nrm[j]) for j in range(3)]
-        least = [ca.logic_and(an[0] <= an[1], an[0] <= an[2])]
-        least.append(ca.logic_and(ca.logic_not(least[0]), an[1] <= an[2]))
-        least.append(ca.logic_and(ca.logic_not(least[0]), ca.logic_not(least[1])))
-        axis = ca.if_else(aligned, ca.vertcat(*least), e)
-        t1 = axis - ca.dot(axis, nrm) * nrm
-        t1 = t1 / ca.fmax(ca.norm_2(t1), _TINY)
-        obj = s_w + sd * nrm
+        c = capsule_primitive(a3, b3, float(robot.radius_m[i]), p, R,
+                              prev_axis[3 * i:3 * i + 3], shape=prim.shape,
+                              radius_m=prim.radius_m, half_extents_m=prim.half_extents_m,
+                              switch_cos=AXIS_SWITCH_COS)
+        delta = c.penetration
         for slot, value in enumerate((
                 delta, ca.fmax(delta > 0.0, prev[i] * (delta > -P[playout.slices["hysteresis"]])),
-                ca.vertcat(nrm, t1, ca.cross(nrm, t1)), s_w + r_i * nrm, obj - p, axis)):
+                c.frame, c.link_point, c.lever, c.axis)):
             outs[slot].append(value)
     names = ["penetration", "active", "frame", "link_point", "lever", "axis"]
     return ca.Function("wamqp_spatial_contacts", [q, pose, prev, prev_axis, P],
@@ -808,25 +732,14 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
         center = pose[0:2]
         pen, act, nrm_l, tan_l, link_l, lev_l = [], [], [], [], [], []
         for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-            a, b = a3[0:2], b3[0:2]
-            r_i = float(robot.radius_m[i])
-            ab = b - a
-            denom = ca.fmax(ca.dot(ab, ab), _TINY)
-            s = ca.fmin(ca.fmax(ca.dot(center - a, ab) / denom, 0.0), 1.0)
-            closest = a + s * ab
-            dv = center - closest
-            dist = ca.sqrt(ca.dot(dv, dv))
-            # a disc centre exactly on the segment: the segment's left normal keeps it finite
-            degenerate = dist < _TINY
-            left = ca.vertcat(-ab[1], ab[0]) / ca.fmax(ca.norm_2(ab), _TINY)
-            nrm = ca.if_else(degenerate, left, dv / ca.if_else(degenerate, 1.0, dist))
-            delta = R_obj + r_i - dist
+            geo = capsule_disc(a3[0:2], b3[0:2], float(robot.radius_m[i]), center, R_obj)
+            delta = geo.penetration
             pen.append(delta)
             act.append(ca.fmax(delta > 0.0, prev[i] * (delta > -par("hysteresis"))))
-            nrm_l.append(nrm)
-            tan_l.append(ca.vertcat(-nrm[1], nrm[0]))
-            link_l.append(closest + r_i * nrm)
-            lev_l.append(-R_obj * nrm)
+            nrm_l.append(geo.normal)
+            tan_l.append(geo.tangent)
+            link_l.append(geo.link_point)
+            lev_l.append(geo.lever)
         penetration, active = ca.vertcat(*pen), ca.vertcat(*act)
         normal, tangent = ca.vertcat(*nrm_l), ca.vertcat(*tan_l)
         link_point, lever = ca.vertcat(*link_l), ca.vertcat(*lev_l)
@@ -840,7 +753,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     measured = sym("measured", d * k)
     has_measured = sym("has_measured")
     pen_in, act_in = sym("penetration", k), sym("active", k)
-    model_fn = act_in * kn * ca.fmax(pen_in, 0.0)
+    model_fn = act_in * normal_force(kn, pen_in)
     model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, d - 1)).T)
     prior = ca.if_else(has_measured > 0.5, measured, model_f)
     fn_p = prior[0::d]
@@ -877,11 +790,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
             frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
             links.append(link_in[2 * i:2 * i + 2])
             levers.append(lev_in[2 * i:2 * i + 2])
-            block = ca.SX.zeros(2, 2)
-            block[0, 0] = m_i * kn
-            block[1, 1] = m_i * (1.0 - sl) * kt
-            block[1, 0] = m_i * sl * musign_in[i] * kn
-            blocks.append(block)
+            blocks.append(m_i * stiffness_block(kn, kt, sl, [musign_in[i]]))
         G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
                                                              levers, act_in, blocks, kth)
         maps = ca.Function(
