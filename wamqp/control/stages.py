@@ -223,6 +223,35 @@ def _pairs(mask: ca.SX, d: int = 2) -> ca.SX:
     return ca.vec(ca.repmat(mask.T, d, 1))
 
 
+#: Systems of this size and larger are solved by a call node (see :func:`_solve`).
+LOOP_SOLVE_SIZE = 9
+_SOLVE: dict[tuple[int, int], ca.Function] = {}
+
+
+def _solve(A: ca.SX, b: ca.SX) -> ca.SX:
+    """``A⁻¹ b`` for a square ``A`` (n×n) and ``b`` (n×m).
+
+    From ``n = LOOP_SOLVE_SIZE`` on, one SX call node to an MX function solving with
+    CasADi's ``qr`` linear solver (Householder QR on the dense pattern), ``never_inline``
+    and cached per ``(n, m)``: its generated C is CasADi's loop code, shared by every
+    solve of that shape. ``ca.solve`` on SX unrolls the elimination into O(n³)
+    straight-line instructions per solve (a 12×12 system with 6 columns: ≈ 6 500), and
+    the generated tick's size is what a real tick pays for, reloading it into a cold
+    instruction cache (docs/performance.md, issue 9). Below that size the unrolled code
+    is small and faster than the loops (and the call's copies of its arguments).
+    """
+    n, m = A.shape[0], b.shape[1]
+    if n < LOOP_SOLVE_SIZE:
+        return ca.solve(A, b)
+    f = _SOLVE.get((n, m))
+    if f is None:
+        A_mx, b_mx = ca.MX.sym("A", n, n), ca.MX.sym("b", n, m)
+        f = ca.Function(f"wamqp_solve_{n}x{m}", [A_mx, b_mx], [ca.solve(A_mx, b_mx, "qr")],
+                        ["A", "b"], ["x"], {"never_inline": True})
+        _SOLVE[(n, m)] = f
+    return f(ca.densify(A), ca.densify(b))
+
+
 def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others.
 
@@ -233,10 +262,10 @@ def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     rows, cols = A.shape
     scale = ca.fmax(ca.sumsqr(A) / cols, _TINY)  # trace(AᵀA) / columns
     if rows < cols:
-        y = ca.solve(A @ A.T + LSQ_EPS * scale * ca.SX.eye(rows), b)
+        y = _solve(A @ A.T + LSQ_EPS * scale * ca.SX.eye(rows), b)
         return column_mask * (A.T @ y)
     reg = ca.diag(LSQ_EPS * scale * column_mask + (1.0 - column_mask))
-    return column_mask * ca.solve(A.T @ A + reg, A.T @ b)
+    return column_mask * _solve(A.T @ A + reg, A.T @ b)
 
 
 def _adjugate3(H: ca.SX) -> ca.SX:
@@ -352,7 +381,7 @@ def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
     sym = ca.SX.sym
     F, K, mask = sym("F", rows, n), sym("K", rows, rows), sym("mask", rows)
     Ks = 0.5 * (K + K.T)
-    Q = F.T @ ca.solve(Ks + ca.diag(1.0 - mask), F)
+    Q = F.T @ _solve(Ks + ca.diag(1.0 - mask), F)
     form = ca.Function("wamqp_squeeze_form", [F, K, mask], [0.5 * (Q + Q.T)],
                        ["F", "K", "mask"], ["Q"])
     u, J, Qin = sym("u", n), sym("J", rows, n), sym("Q", n, n)
@@ -387,15 +416,16 @@ def field_velocity_function(n: int, twist: int = 3) -> ca.Function:
     gain, decay, rho_low, rho_high = sym("gain"), sym("decay"), sym("rho_low"), sym("rho_high")
     damping, cap = sym("pinv_damping"), sym("correction_cap")
     u0 = -gain * a
-    WinvMt = ca.solve(W, M.T)
-    P_m = ca.solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T @ M  # M_W⁺ M
+    Winv_Mt_a = _solve(W, ca.horzcat(M.T, a))  # one factorisation of W for both
+    WinvMt, Winv_a = Winv_Mt_a[:, :twist], Winv_Mt_a[:, twist]
+    P_m = _solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T @ M  # M_W⁺ M
     u0m = P_m @ u0
     u0r = u0 - u0m
     den = ca.dot(u0, W @ u0)
     rho = ca.if_else(den <= 0.0, 0.0,
                      ca.sqrt(ca.fmax(ca.dot(u0r, W @ u0r), 0.0) / ca.fmax(den, 1e-300)))
     u_ref = u0m + (1.0 - _smoothstep(rho, rho_low, rho_high)) * u0r
-    d = P_m @ ca.solve(W, a)
+    d = P_m @ Winv_a
     ad = ca.dot(a, d)
     need = ca.dot(a, u_ref) + decay * V
     scale = ca.fmax(ca.dot(a, a), 1e-300)
@@ -450,8 +480,10 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
         Kc[d * i:d * i + d, d * i:d * i + d] = stiffness_blocks[i]
     G = ca.horzcat(*G_cols)
     J = ca.vertcat(*J_rows)
-    S = (J @ ca.diag(1.0 / kth)) @ J.T  # J K_θ⁻¹ Jᵀ
-    K = ca.solve((ca.SX.eye(rows) + S @ Kc).T, Kc.T).T  # K_c (I + S K_c)⁻¹
+    # K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹ = K_c − K_c J (K_θ + Jᵀ K_c J)⁻¹ Jᵀ K_c (Woodbury): a
+    # system of n joints instead of one of d·k contact rows
+    JtKc = J.T @ Kc
+    K = Kc - (Kc @ J) @ _solve(ca.diag(kth) + JtKc @ J, JtKc)
     GK = G @ K
     H = GK @ G.T
     if w == 3:
@@ -466,11 +498,11 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
     else:
         h1 = _norm1(H)
         eps = 1e-14 * ca.fmax(h1, _TINY)
-        estimate = h1 * _norm1(ca.solve(H + eps * ca.SX.eye(w), ca.SX.eye(w)))
+        estimate = h1 * _norm1(_solve(H + eps * ca.SX.eye(w), ca.SX.eye(w)))
         full_rank = estimate < MAX_CONDITION
         cond = ca.fmin(estimate, INF)
     H_safe = ca.if_else(full_rank, H, ca.SX.eye(w))
-    M = full_rank * ca.solve(H_safe, GK @ J)
+    M = full_rank * _solve(H_safe, GK @ J)
     D = J - G.T @ M
     F = K @ D
     return G, J, K, H, M, D, F, full_rank, cond
