@@ -1174,9 +1174,13 @@ def build_tick(stages: Stages) -> TickFunctions:
         mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
                          link_point=c["link_point"], lever=c["lever"], active=c["active"],
                          sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
-    f = stages.forces(prior=pf["forces"], has_measured=S["has_forces"],
-                      has_effort=S["has_effort"], effort=S["effort"], active=c["active"],
-                      G=mp["G"], J=mp["J"], full_rank=mp["full_rank"], params=p_in)["forces"]
+    # the stage passes measured forces through; a switch skips it then, so a sensed
+    # tick neither runs nor loads into its instruction cache the estimation's code
+    forces_in = stages.forces.sx_in()
+    measured_forces = ca.Function("wamqp_forces_measured", forces_in, [forces_in[0]])
+    forces_switch = ca.Function.if_else("wamqp_forces_switch", measured_forces, stages.forces)
+    f = forces_switch(S["has_forces"] > 0.5, pf["forces"], S["has_forces"], S["has_effort"],
+                      S["effort"], c["active"], mp["G"], mp["J"], mp["full_rank"], p_in)
     fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
