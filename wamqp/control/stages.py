@@ -252,6 +252,17 @@ def _solve(A: ca.SX, b: ca.SX) -> ca.SX:
     return f(ca.densify(A), ca.densify(b))
 
 
+def _gram(A: ca.SX) -> ca.SX:
+    """``A Aᵀ`` with each entry once (``A @ A.T`` on SX builds both triangles: 2052
+    against 1224 instructions for the forces stage's 9×12)."""
+    rows = A.shape[0]
+    G = ca.SX(rows, rows)
+    for i in range(rows):
+        for j in range(i, rows):
+            G[i, j] = G[j, i] = ca.dot(A[i, :].T, A[j, :].T)
+    return G
+
+
 def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others.
 
@@ -262,10 +273,10 @@ def _least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     rows, cols = A.shape
     scale = ca.fmax(ca.sumsqr(A) / cols, _TINY)  # trace(AᵀA) / columns
     if rows < cols:
-        y = _solve(A @ A.T + LSQ_EPS * scale * ca.SX.eye(rows), b)
+        y = _solve(_gram(A) + LSQ_EPS * scale * ca.SX.eye(rows), b)
         return column_mask * (A.T @ y)
     reg = ca.diag(LSQ_EPS * scale * column_mask + (1.0 - column_mask))
-    return column_mask * _solve(A.T @ A + reg, A.T @ b)
+    return column_mask * _solve(_gram(A.T) + reg, A.T @ b)
 
 
 def _adjugate3(H: ca.SX) -> ca.SX:

@@ -36,13 +36,14 @@ class ArmDynamics:
         """``M(q) q̈ + c(q, q̇)`` [N·m] by recursive Newton–Euler. Gravity is
         Pinocchio's default, along −z: the joints of a planar scene move in x–y (checked
         at load), so it exerts no torque on them."""
-        return np.array(pin.rnea(self.model, self.data, np.asarray(q_rad, float),
-                                 np.asarray(dq_rad_s, float), np.asarray(ddq_rad_s2, float)))
+        # rnea returns a fresh array (not a view of data.tau): no copy needed
+        return pin.rnea(self.model, self.data, np.asarray(q_rad, float),
+                        np.asarray(dq_rad_s, float), np.asarray(ddq_rad_s2, float))
 
     def contact_torque_nm(self, *, q_rad: np.ndarray, dq_rad_s: np.ndarray,
                           dq_prev_rad_s: np.ndarray, dt_s: float,
                           effort_nm: np.ndarray) -> np.ndarray:
         """``τ − M(q) q̈ − c(q, q̇)`` with ``q̈`` the backward difference over ``dt_s``
         [s] (module docstring): the torque the contact forces balance, ``Jᵀ f``."""
-        ddq = (np.asarray(dq_rad_s, float) - np.asarray(dq_prev_rad_s, float)) / dt_s
-        return np.asarray(effort_nm, float) - self.inertial_torque_nm(q_rad, dq_rad_s, ddq)
+        ddq = (np.asarray(dq_rad_s, float) - dq_prev_rad_s) / dt_s
+        return effort_nm - self.inertial_torque_nm(q_rad, dq_rad_s, ddq)
