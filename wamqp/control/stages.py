@@ -1129,6 +1129,26 @@ class TickFunctions:
     qp: Layout
 
 
+def forces_switch_function(stages: Stages) -> ca.Function:
+    """``(which, *forces inputs) → forces``: the ``forces`` stage as a switch of three.
+
+    ``which`` 0: the measured forces (the stage's pass-through), 1: the estimate from
+    the efforts, 2: the blind one — each the stage with its flags fixed, so SX drops
+    the branches it does not take. The stage itself is branch-free; switched, a tick
+    neither runs nor loads into its instruction cache the code of the estimates it does
+    not use (docs/performance.md, issue 9).
+    """
+    fi = stages.forces.sx_in()
+
+    def fixed(name: str, has_effort: float) -> ca.Function:
+        return ca.Function(name, fi, [stages.forces(fi[0], 0.0, has_effort, *fi[3:])])
+
+    return ca.Function.conditional(
+        "wamqp_forces_switch",
+        [ca.Function("wamqp_forces_measured", fi, [fi[0]]), fixed("wamqp_forces_effort", 1.0)],
+        fixed("wamqp_forces_blind", 0.0))
+
+
 def build_tick(stages: Stages) -> TickFunctions:
     """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
     n, k = stages.n, stages.k
@@ -1185,13 +1205,10 @@ def build_tick(stages: Stages) -> TickFunctions:
         mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
                          link_point=c["link_point"], lever=c["lever"], active=c["active"],
                          sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
-    # the stage passes measured forces through; a switch skips it then, so a sensed
-    # tick neither runs nor loads into its instruction cache the estimation's code
-    forces_in = stages.forces.sx_in()
-    measured_forces = ca.Function("wamqp_forces_measured", forces_in, [forces_in[0]])
-    forces_switch = ca.Function.if_else("wamqp_forces_switch", measured_forces, stages.forces)
-    f = forces_switch(S["has_forces"] > 0.5, pf["forces"], S["has_forces"], S["has_effort"],
-                      S["effort"], c["active"], mp["G"], mp["J"], mp["full_rank"], p_in)
+    forces_switch = forces_switch_function(stages)
+    which = ca.if_else(S["has_forces"] > 0.5, 0, ca.if_else(S["has_effort"] > 0.5, 1, 2))
+    f = forces_switch(which, pf["forces"], S["has_forces"], S["has_effort"], S["effort"],
+                      c["active"], mp["G"], mp["J"], mp["full_rank"], p_in)
     fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
