@@ -137,6 +137,16 @@ def test_planar_only_consumers_refuse_a_spatial_scene_by_name(cfg) -> None:
     assert err.value.field == "dimension"
 
 
+@pytest.mark.parametrize("command", ["daemon", "sim"])
+def test_service_entry_points_refuse_a_spatial_scene_naming_dimension(command, capsys) -> None:
+    # protocol v1 is planar: the daemon (which can build a spatial controller) and the
+    # sim bridge must refuse before any Zenoh session is opened, not run mismatched shapes
+    from wamqp.cli import main as cli_main
+
+    assert cli_main([command, "--config", str(SCENE)]) == 2
+    assert "dimension:" in capsys.readouterr().err
+
+
 def test_open_loop_lift_moves_the_box_as_m_predicts(cfg) -> None:
     """Servo references stepped along a (damped) M⁺ lift: the 3-D statics follow, the box
     rises as the summed M-predictions say and stays inside the friction pyramid.
