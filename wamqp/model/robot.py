@@ -246,6 +246,16 @@ def package_dirs() -> list[str]:
     return out
 
 
+def require_planar(cfg) -> None:
+    """Refuse a spatial scene (``dimension = 3``) with a :class:`ConfigError` naming
+    ``dimension``: for the parts that are planar for now (plants, planner, service)."""
+    if int(getattr(cfg, "dimension", 2)) == 3:
+        raise ConfigError("spatial scenes (dimension = 3) are not supported here yet: "
+                          "the model, `wamqp grasp` and the controller take them, the "
+                          "plants, planner and service are planar (issue 11)",
+                          field="dimension")
+
+
 def load_robot(cfg, *, spatial: bool = False) -> RobotModel:
     """Build the robot model of a scene config; a planar scene must have a planar URDF.
 
@@ -255,11 +265,8 @@ def load_robot(cfg, *, spatial: bool = False) -> RobotModel:
     a shape mismatch deep inside them.
     """
     dimension = int(getattr(cfg, "dimension", 2))
-    if dimension == 3 and not spatial:
-        raise ConfigError("spatial scenes (dimension = 3) are not supported here yet: "
-                          "the model, `wamqp grasp` and the controller take them, the "
-                          "plants, planner and service are planar (issue 11)",
-                          field="dimension")
+    if not spatial:
+        require_planar(cfg)
     robot = RobotModel(cfg.urdf_path, list(cfg.contacts.links), dimension=dimension,
                        locked_joints=dict(getattr(cfg.robot, "locked_joints", {}) or {}))
     if dimension == 2:

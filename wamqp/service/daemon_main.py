@@ -21,7 +21,7 @@ from typing import Any
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.types import Goal, RobotState
 from wamqp.exceptions import ConfigError, PlanningError, WamqpError
-from wamqp.model.robot import load_robot
+from wamqp.model.robot import require_planar
 from wamqp.service import zenoh_session as zs
 from wamqp.service.daemon import Daemon, DaemonOptions
 from wamqp.service.planning import Planner
@@ -140,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config)
         # protocol v1 is planar (3-value poses, (f_n, f_t) forces): a spatial scene is
         # refused here, naming `dimension`, until protocol v2 (issue 12)
-        load_robot(cfg)
+        require_planar(cfg)
         if args.status_rate is not None and args.status_rate < 10.0:
             raise ConfigError("must be at least 10 Hz", field="--status-rate")
         controller = make_controller(cfg, args.controller_factory)
