@@ -92,7 +92,7 @@ def test_bench_tick_rejects_bad_ticks() -> None:
 
 
 def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
-    from wamqp.control.fast_tick import find_compiler
+    from wamqp.control.native import find_compiler
 
     if find_compiler() is None:
         pytest.skip("no C compiler: the compiled backend is unavailable")
@@ -106,7 +106,7 @@ def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_bench_tick_compare(capsys: pytest.CaptureFixture[str]) -> None:
-    from wamqp.control.fast_tick import find_compiler
+    from wamqp.control.native import find_compiler
 
     if find_compiler() is None:
         pytest.skip("no C compiler: the compiled backend is unavailable")

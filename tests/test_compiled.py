@@ -612,9 +612,8 @@ def test_one_build_serves_every_scene_of_a_robot(cfg: SceneConfig, robot: RobotM
 
 
 def test_daemon_factory(cfg: SceneConfig) -> None:
-    from wamqp.control.fast_tick import FastController, fast_daqp_controller
     from wamqp.service.daemon_main import make_controller
 
-    ctrl = make_controller(cfg, "wamqp.control.fast_tick:fast_daqp_controller")
-    assert isinstance(ctrl, FastController) and ctrl.qp_solver == "daqp"
-    assert fast_daqp_controller(cfg).n_joints == 6
+    ctrl = make_controller(cfg, "wamqp.control.factory:make_controller")
+    assert isinstance(ctrl, Controller) and ctrl.qp_solver == cfg.controller.qp_solver
+    assert ctrl.n_joints == 6
