@@ -21,24 +21,23 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from wamqp.exceptions import ConfigError
-from wamqp.planner.obstacles import ObstacleSpec, error_path
-
-
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError("must be a finite number")
-    return value
+from wamqp.planner.obstacles import (
+    Finite,
+    ObstacleSpec,
+    PositiveFinite,
+    check_finite,
+    error_path,
+)
 
 
 def _finite_list(values: list[float]) -> list[float]:
     for v in values:
-        _finite(v)
+        check_finite(v)
     return values
 
 
-Finite = Annotated[float, AfterValidator(_finite)]
-Positive = Annotated[float, AfterValidator(_finite), Field(gt=0.0)]
-NonNegative = Annotated[float, AfterValidator(_finite), Field(ge=0.0)]
+Positive = PositiveFinite
+NonNegative = Annotated[float, AfterValidator(check_finite), Field(ge=0.0)]
 FiniteList = Annotated[list[float], AfterValidator(_finite_list)]
 
 

@@ -89,15 +89,17 @@ Obstacle = DiscObstacle | PolygonObstacle
 # the schema (scene files, wire, planner input)
 
 
-def _finite(value: float) -> float:
+def check_finite(value: float) -> float:
+    """pydantic after-validator: NaN and ±inf are refused (the error names the field)."""
     if not math.isfinite(value):
         raise ValueError("must be a finite number")
     return value
 
 
-#: Field types of the schema (the wire protocol's messages are built on them too).
-Finite = Annotated[float, AfterValidator(_finite)]
-PositiveFinite = Annotated[float, AfterValidator(_finite), Field(gt=0.0)]
+#: Field types of the schema (the wire protocol's messages and the scene config are
+#: built on them too).
+Finite = Annotated[float, AfterValidator(check_finite)]
+PositiveFinite = Annotated[float, AfterValidator(check_finite), Field(gt=0.0)]
 #: A task-plane point ``[x_m, y_m]``.
 Point2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
