@@ -50,7 +50,7 @@ from wamqp.config import default_config_path, load_config
 from wamqp.exceptions import InvalidMessageError
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
-from wamqp.service.client import NoAnswerError, RequestError, request
+from wamqp.service.client import NoAnswerError, RequestError, request, wait_bridge_alive
 from wamqp.service.launch import Child, loopback_endpoint
 
 log = logging.getLogger("wamqp.soak")
@@ -141,15 +141,10 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
             bridge_args += ["--plant-factory", str(PLANTS[plant])]
         bridge = Child(bridge_args, workdir / "bridge.log")
         t_bridge = time.monotonic()
-        deadline = t_bridge + 60
-        while time.monotonic() < deadline:
-            with contextlib.suppress(RequestError, NoAnswerError, InvalidMessageError):
-                st = wire.decode(wire.StatusMsg, request(session, keys.status, None, 2.0))
-                if st.bridge is wire.BridgeHealth.ALIVE:
-                    break
-            time.sleep(0.1)
-        else:
-            raise RuntimeError(f"bridge not alive within 60 s; see {workdir}")
+        try:
+            wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
+        except NoAnswerError as err:
+            raise NoAnswerError(f"{err}; see {workdir}") from None
         churn_end = t_bridge + seconds - 2.0
         next_goal = time.monotonic()
         next_rss = next_status = time.monotonic()
