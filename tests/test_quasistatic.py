@@ -55,3 +55,33 @@ def test_publish_flags_and_noise(cfg, robot) -> None:
     a, b = sim.measure(0.0), sim.measure(0.0)
     assert a.object_pose is None and a.contact_forces_n is None
     assert not np.allclose(a.q_rad, b.q_rad)
+
+
+def test_the_quasi_static_plant_serves_a_spatial_scene() -> None:
+    """dimension = 3: the same plant on the 3-D statics; Baxter holds the 2 kg box by
+    friction, the pose is (x, y, z, qx, qy, qz, qw), the forces (f_n, f_t1, f_t2)."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.sim.plant import TruthPlant
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    sim = QuasiStaticSim(cfg)
+    assert isinstance(sim, TruthPlant)
+    state = sim.measure(0.0)
+    assert state.q_rad.shape == (14,)
+    assert state.object_pose.shape == (7,)
+    assert abs(np.linalg.norm(state.object_pose[3:]) - 1.0) < 1e-12
+    assert state.contact_forces_n.shape == (len(cfg.contacts.links), 3)
+    touching = state.contact_forces_n[:, 0] > 0
+    assert np.count_nonzero(touching) >= 4
+    # the weight is carried by friction: the tangential forces' vertical share is not 0
+    assert np.abs(state.contact_forces_n[touching, 1:]).max() > 0.5
+    z0 = sim.state.position_m[2]
+    lift = np.zeros(14)
+    # both shoulders' pitch joints (index 1 and 8) raise the arms together
+    lift[[1, 8]] = -0.2
+    for _ in range(20):
+        sim.step(lift, 0.002)
+    assert sim.unconverged_steps == 0
+    assert sim.state.position_m[2] > z0 + 1e-3  # the box rises with the arms
+    sim.reset()
+    assert abs(sim.state.position_m[2] - z0) < 1e-12

@@ -77,6 +77,12 @@ class SpatialEquilibrium:
     def touching(self) -> np.ndarray:
         return self.forces_n[:, 0] > 0.0
 
+    @property
+    def object_pose(self) -> np.ndarray:
+        """Position [m] and unit quaternion ``(qx, qy, qz, qw)`` (7,): the spatial
+        ``RobotState.object_pose`` and ``object.pose_init`` convention."""
+        return np.concatenate([self.position_m, pin.Quaternion(self.rotation).coeffs()])
+
 
 class SpatialStaticSolver:
     """Equilibrium of one robot and one primitive object under a :class:`SpatialContactLaw`."""
@@ -208,6 +214,16 @@ class SpatialStaticSolver:
                 f"{it} Newton iterations, {int(np.count_nonzero(eq.touching))} touching "
                 "contact(s)", result=eq)
         return eq
+
+
+    def step(self, q_ref: np.ndarray, prev: SpatialEquilibrium, *,
+             check: bool = True) -> SpatialEquilibrium:
+        """Equilibrium at new servo references ``q_ref``, started from ``prev``: the
+        joints warm-started by the reference increment, the object where it was, the
+        tangential stretch measured from ``prev`` (the plant's step)."""
+        q_ref = np.asarray(q_ref, dtype=float)
+        return self.solve(q_ref, prev, q0=prev.q_rad + (q_ref - prev.q_ref_rad),
+                          position0=prev.position_m, rotation0=prev.rotation, check=check)
 
 
 def initial_equilibrium(solver: SpatialStaticSolver, q_ref: np.ndarray,

@@ -141,8 +141,10 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
 
 
 def _quasistatic(cfg: SceneConfig) -> Plant:
+    from wamqp.model.robot import require_planar
     from wamqp.sim.quasistatic import QuasiStaticSim
 
+    require_planar(cfg)  # the plant is spatial too, protocol v1's messages are not
     return QuasiStaticSim(cfg)
 
 

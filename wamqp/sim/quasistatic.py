@@ -7,6 +7,11 @@ positions (servo deflection), with stick/slip per contact
 (:class:`~wamqp.model.equilibrium.StaticSolver`). It never uses the controller's
 linearised maps to move the object, so it can catch the controller's mistakes.
 
+A spatial scene (``dimension = 3``) is the same plant on the 3-D statics under gravity
+(:class:`~wamqp.model.spatial_statics.SpatialStaticSolver`): the object pose is then
+position and unit quaternion ``(x, y, z, qx, qy, qz, qw)`` and the forces per candidate
+link ``(f_n, f_t1, f_t2)`` [N] in the solver's contact frames.
+
 By default the steps run Newton on a compiled residual with its exact Jacobian
 (:class:`~wamqp.model.equilibrium.CompiledStaticSolver`, ≈ 7× faster: a 1 kHz bridge
 keeps real time); every result is still checked against the numpy residual, and
@@ -33,6 +38,7 @@ from wamqp.model.equilibrium import (
     initial_equilibrium,
 )
 from wamqp.model.robot import RobotModel, load_robot
+from wamqp.model.spatial_statics import SpatialEquilibrium, SpatialStaticSolver
 
 log = logging.getLogger("wamqp.sim")
 
@@ -43,11 +49,20 @@ class QuasiStaticSim:
     def __init__(self, cfg: SceneConfig, robot: RobotModel | None = None,
                  stiffness_scale: float | None = None, *, compiled: bool = True) -> None:
         self.cfg = cfg
-        self.robot = robot if robot is not None else load_robot(cfg)
+        self.spatial = int(cfg.dimension) == 3
+        self.robot = robot if robot is not None else load_robot(cfg, spatial=self.spatial)
         scale = cfg.sim.stiffness_scale if stiffness_scale is None else stiffness_scale
-        law = contact_law(cfg, scale)
-        self.solver: StaticSolver = (CompiledStaticSolver(self.robot, law) if compiled
-                                     else StaticSolver(self.robot, law))
+        self.solver: StaticSolver | SpatialStaticSolver
+        if self.spatial:
+            from wamqp.model.spatial_grasp import object_geometry
+            from wamqp.model.spatial_statics import spatial_contact_law
+
+            self.solver = SpatialStaticSolver(self.robot, object_geometry(cfg, self.robot),
+                                              spatial_contact_law(cfg, scale))
+        else:
+            law = contact_law(cfg, scale)
+            self.solver = (CompiledStaticSolver(self.robot, law) if compiled
+                           else StaticSolver(self.robot, law))
         self.link_names = list(self.robot.link_names)
         self._rng = np.random.default_rng(cfg.sim.seed)
         self.reset()
@@ -58,15 +73,23 @@ class QuasiStaticSim:
 
     def reset(self) -> None:
         """Back to the configured initial grasp, object settled in equilibrium."""
-        self.state = initial_equilibrium(self.solver, np.asarray(self.cfg.grasp.q_init_rad),
-                                         np.asarray(self.cfg.object.pose_init))
+        q_init = np.asarray(self.cfg.grasp.q_init_rad, dtype=float)
+        self.state: Equilibrium | SpatialEquilibrium
+        if self.spatial:
+            from wamqp.model.spatial_grasp import nominal_pose
+            from wamqp.model.spatial_statics import initial_equilibrium as spatial_initial
+
+            self.state = spatial_initial(self.solver, q_init, *nominal_pose(self.cfg))
+        else:
+            self.state = initial_equilibrium(self.solver, q_init,
+                                             np.asarray(self.cfg.object.pose_init))
         self.time_s = 0.0
         #: Steps whose equilibrium residual stayed above ``accept_residual``.
         self.unconverged_steps = 0
         self._dq_applied = np.zeros(self.n_joints)
         self._dq_measured = np.zeros(self.n_joints)
 
-    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> Equilibrium:
+    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> Equilibrium | SpatialEquilibrium:
         """Advance by ``dt_s`` with commanded joint velocities [rad/s]."""
         dq_cmd = np.asarray(dq_cmd_rad_s, dtype=float)
         if dq_cmd.shape != (self.n_joints,) or not np.all(np.isfinite(dq_cmd)):
@@ -89,13 +112,14 @@ class QuasiStaticSim:
     #: Bisection depth limit (a step is split into at most 2**depth substeps).
     max_depth = 6
 
-    def _solve_bisecting(self, prev: Equilibrium, q_ref: np.ndarray, depth: int) -> Equilibrium:
+    def _solve_bisecting(self, prev, q_ref: np.ndarray, depth: int):
         """Solve; if Newton stalls (stick/slip switching in a large step), halve the step.
 
         The incremental friction model is path-dependent, so a failed step is redone as
         two half steps rather than accepted with a residual force imbalance.
         """
-        eq = self.solver.solve(q_ref, prev, check=False)
+        eq = (self.solver.step(q_ref, prev, check=False) if self.spatial
+              else self.solver.solve(q_ref, prev, check=False))
         if eq.residual <= self.accept_residual or depth >= self.max_depth:
             if eq.residual > self.accept_residual:
                 if self.unconverged_steps == 0:
@@ -119,7 +143,8 @@ class QuasiStaticSim:
         return kth * (self.state.q_ref_rad - self.state.q_rad)
 
     def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, object_pose, forces)`` of the plant, without noise (for logs)."""
+        """``(q, object_pose, forces)`` of the plant, without noise (for logs); a spatial
+        pose is ``(x, y, z, qx, qy, qz, qw)``, spatial forces ``(f_n, f_t1, f_t2)``."""
         st = self.state
         return st.q_rad.copy(), st.object_pose.copy(), st.forces_n.copy()
 
