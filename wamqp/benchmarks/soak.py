@@ -102,10 +102,16 @@ def _finite_status(st: wire.StatusMsg) -> bool:
 
 
 def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: str,
-        window_s: float, goal_period_s: float, workdir: Path, seed: int = 0) -> dict[str, Any]:
+        window_s: float, goal_period_s: float, workdir: Path, seed: int = 0,
+        actions: int | None = None) -> dict[str, Any]:
     """Run one soak of ``seconds`` [s] with the bridge at ``rate_hz`` [Hz], latency
     windows of ``window_s`` [s] and a churn action every ≈ ``goal_period_s`` [s];
-    logs go to ``workdir``. Returns the figures (latencies in ms, memory in MB)."""
+    logs go to ``workdir``. Returns the figures (latencies in ms, memory in MB).
+
+    With ``actions`` the soak is counted, not timed: exactly that many churn actions
+    (each followed by a status poll), then the bridge is stopped; ``seconds`` is only
+    the outer guard on the bridge. What it did then depends on the seed, not on how
+    fast the machine is (the test uses this)."""
     from wamqp import scenarios
 
     cfg = load_config(cfg_path)
@@ -145,7 +151,7 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
             wait_bridge_alive(session, keys, 60.0, poll_s=0.1)
         except NoAnswerError as err:
             raise NoAnswerError(f"{err}; see {workdir}") from None
-        churn_end = t_bridge + seconds - 2.0
+        churn_end = t_bridge + seconds - 2.0 if actions is None else math.inf
         next_goal = time.monotonic()
         next_rss = next_status = time.monotonic()
         n_goal = 0
@@ -168,11 +174,19 @@ def run(cfg_path: str, seconds: float, rate_hz: float, plant: str, controller: s
                 next_goal += goal_period_s * rng.uniform(0.5, 1.5)
                 n_goal += 1
                 _churn_step(session, keys, rng, churn, n_goal, targets, last_status)
+                if actions is not None:
+                    next_status = now  # one status poll per counted action
+                    if n_goal >= actions:
+                        churn_end = now
             if now >= churn_end and not final_cancel:
                 final_cancel = True  # end the running goal while the bridge still runs
                 with contextlib.suppress(RequestError, NoAnswerError):
                     request(session, keys.cancel, b"{}", 2.0)
+                if actions is not None:
+                    break
             time.sleep(0.02)
+        if actions is not None:
+            bridge.stop()  # SIGINT: the bridge writes its stats and exits 0
         bridge.wait(timeout_s=seconds + 60)
         bstats = json.loads(stats_path.read_text())
         time.sleep(max(0.0, 3 * cfg.service.state_timeout_s))
