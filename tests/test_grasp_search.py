@@ -84,6 +84,9 @@ def test_named_link_that_cannot_reach_is_an_error_naming_links(cfg, robot, capsy
     assert "a_link1 cannot reach" in capsys.readouterr().err
     with pytest.raises(ConfigError, match=r"not one of contacts\.links"):
         find_grasp(cfg, robot, ["a_link2", "nope"])
+    # a name that is not a candidate link is bad input (2), unlike a search that fails (1)
+    assert grasp_main(["--links", "a_link2", "nope"]) == 2
+    assert "--links: 'nope' not in contacts.links" in capsys.readouterr().err
 
 
 def test_equal_preloads_that_cannot_balance_are_reported(cfg, robot) -> None:

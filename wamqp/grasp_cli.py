@@ -8,7 +8,8 @@ Examples::
 
 The math is :mod:`wamqp.model.grasp_search`. The copy written by ``--out`` is the
 scene file with only ``grasp.q_init_rad`` replaced (tomlkit keeps every comment and
-the layout). Exit status 0 on success, 1 when no grasp was found, 2 on bad input.
+the layout). Exit status 0 on success, 1 when no grasp was found with valid links, 2 on
+bad input (an unknown link name, a preload outside the window, a bad option).
 """
 
 from __future__ import annotations
@@ -152,6 +153,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise WamqpError("must be a positive fraction", field="--preload-tolerance")
         cfg = load_config(path, check_grasp=False)
         robot = load_robot(cfg, spatial=True)
+        unknown = [n for n in args.links or [] if n not in robot.link_names]
+        if unknown:  # a typo is bad input (2), not a search that found nothing (1)
+            raise WamqpError(f"{', '.join(map(repr, unknown))} not in contacts.links "
+                             f"({', '.join(robot.link_names)})", field="--links")
         if cfg.dimension == 3:
             return _spatial(args, path, cfg, robot)
         log.info("scene %s: %d joints, %d candidate links, disc R = %g m at %s", path,
