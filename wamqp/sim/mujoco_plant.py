@@ -42,13 +42,15 @@ from wamqp.control.types import RobotState
 from wamqp.exceptions import ConfigError, ModelError
 from wamqp.sim.mujoco_scene import (
     OBJECT_BODY,
-    OBJECT_GEOM,
-    OBJECT_JOINTS,
     MujocoConfig,
     Scene,
     build_model,
     default_servo_gains,
+    is_spatial,
+    quat_wxyz_to_xyzw,
+    quat_xyzw_to_wxyz,
     read_chain,
+    spatial_robot,
 )
 
 GainLike = float | Sequence[float] | np.ndarray
@@ -121,7 +123,13 @@ class MujocoPlant:
         if timestep_s is not None:
             params = params.model_copy(update={"timestep_s": float(timestep_s)})
         self.cfg = cfg
-        chain = read_chain(cfg)
+        #: dimension = 3: the object is a free body under gravity (module docstring)
+        self.spatial = is_spatial(cfg)
+        #: the controller's robot model of a spatial scene (reduced model, capsules): the
+        #: scene's chain and capsules and the contact frames of the force readout
+        self.robot_model = spatial_robot(cfg) if self.spatial else None
+        pin_model = self.robot_model.model if self.robot_model is not None else None
+        chain = read_chain(cfg, pin_model)
         self.n_joints: int = len(chain)
         self.joint_names: list[str] = [j.name for j in chain]
         self.link_names: list[str] = list(cfg.contacts.links)
@@ -133,7 +141,7 @@ class MujocoPlant:
             gains = _per_joint(kd, self.n_joints, "kd").tolist()
             params = params.model_copy(update={"servo_kd_nms_per_rad": gains})
         self.params = params
-        self.kp, self.kd = default_servo_gains(cfg, params)
+        self.kp, self.kd = default_servo_gains(cfg, params, pin_model)
         if torque_limits_nm is None and params.torque_limits_nm is not None:
             torque_limits_nm = params.torque_limits_nm
         self.torque_limits_nm = (
@@ -151,7 +159,7 @@ class MujocoPlant:
                   if self.tangential_skin else None)
         self.model, self.scene = build_model(
             cfg, params, kp=self.kp, kd=self.kd, torque_limits=self.torque_limits_nm,
-            skin_stiffness_n_per_m=skin_k,
+            skin_stiffness_n_per_m=skin_k, robot=self.robot_model,
         )
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -165,11 +173,26 @@ class MujocoPlant:
             ],
             dtype=int,
         )
-        oid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in OBJECT_JOINTS]
-        self._obj_qadr = np.array([m.jnt_qposadr[i] for i in oid], dtype=int)
-        self._obj_vadr = np.array([m.jnt_dofadr[i] for i in oid], dtype=int)
+        # the object's qpos/qvel entries: planar (x, y, θ); spatial (x, y, z, w, qx, qy,
+        # qz) and (vx, vy, vz, ω in the body frame)
+        oid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
+               for n in self.scene.object_joints]
+        self._obj_qadr = np.concatenate(
+            [np.arange(m.jnt_qposadr[i], m.jnt_qposadr[i] + _QPOS_SIZE[int(m.jnt_type[i])])
+             for i in oid]).astype(int)
+        self._obj_vadr = np.concatenate(
+            [np.arange(m.jnt_dofadr[i], m.jnt_dofadr[i] + _DOF_SIZE[int(m.jnt_type[i])])
+             for i in oid]).astype(int)
         self._obj_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
-        self._obj_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, OBJECT_GEOM)
+        self._obj_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM,
+                                           self.scene.object_geom)
+        self._geometry = None
+        if self.robot_model is not None:
+            from wamqp.model.spatial_grasp import object_geometry
+
+            self._geometry = object_geometry(cfg, self.robot_model)
+        #: the tangent-axis hysteresis of the spatial readout frames (primitives)
+        self._tangent_axis: np.ndarray | None = None
         self._geom_link = np.full(m.ngeom, -1, dtype=int)
         for i, link in enumerate(self.link_names):
             for g in self.scene.link_geoms[link]:
@@ -212,13 +235,26 @@ class MujocoPlant:
 
     @property
     def effort_nm(self) -> np.ndarray:
-        """Applied (clamped) servo torques [N·m]."""
-        return self.data.actuator_force[self._act].copy()
+        """Applied joint torques [N·m]: the clamped servo torque, plus in a spatial scene
+        the gravity compensation of the arms (MuJoCo's ``qfrc_actuator``)."""
+        return self.data.qfrc_actuator[self._vadr].copy()
 
     @property
     def object_pose(self) -> np.ndarray:
-        """True object pose (x_m, y_m, theta_rad)."""
-        return self.data.qpos[self._obj_qadr].copy()
+        """True object pose: planar (x_m, y_m, theta_rad); spatial (x, y, z [m], qx, qy,
+        qz, qw), the wire's order (MuJoCo's quaternion is (w, x, y, z))."""
+        pose = self.data.qpos[self._obj_qadr]
+        if self.spatial:
+            return np.concatenate([pose[:3], quat_wxyz_to_xyzw(pose[3:])])
+        return pose.copy()
+
+    def _set_object_pose(self, pose: np.ndarray) -> None:
+        pose = np.asarray(pose, float)
+        if self.spatial:
+            q = quat_xyzw_to_wxyz(pose[3:])
+            pose = np.concatenate([pose[:3], q / np.linalg.norm(q)])
+        self.data.qpos[self._obj_qadr] = pose
+        self.data.qvel[self._obj_vadr] = 0.0
 
     @property
     def q_ref(self) -> np.ndarray:
@@ -227,25 +263,38 @@ class MujocoPlant:
 
     # ------------------------------------------------------------------ interface
     def reset(self) -> None:
-        """Arms at ``cfg.grasp.q_init_rad``, disc at ``cfg.object.pose_init``, settled.
+        """Arms at ``cfg.grasp.q_init_rad``, object at ``cfg.object.pose_init``, settled.
 
-        The servos hold ``q_init`` while the disc settles for ``params.settle_s``
+        The servos hold ``q_init`` while the object settles for ``params.settle_s``
         (contact and ground damping bring it to its equilibrium); the clock restarts at 0.
+        A spatial object is first *held* at ``pose_init`` for ``settle_s`` while the arms
+        close on it and their servos deflect, then let go for ``settle_s`` more: its
+        weight loads the friction as it sags (the quasi-static plant's
+        ``initial_equilibrium``, two stages likewise).
         """
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         q0 = np.asarray(self.cfg.grasp.q_init_rad, float)
         d.qpos[self._qadr] = q0
-        d.qpos[self._obj_qadr] = np.asarray(self.cfg.object.pose_init, float)
+        pose0 = np.asarray(self.cfg.object.pose_init, float)
+        self._set_object_pose(pose0)
         self._q_ref = q0.copy()
         self._dq_ref = np.zeros(self.n_joints)
         self._dq_cmd = np.zeros(self.n_joints)
         self._clear_delay_line()
-        fx, fy, tz = self.cfg.object.wrench_ext
-        d.xfrc_applied[self._obj_body] = [fx, fy, 0.0, 0.0, 0.0, tz]
+        self._tangent_axis = None
+        if self.spatial:
+            d.xfrc_applied[self._obj_body] = np.asarray(self.cfg.wrench_ext, float)
+        else:
+            fx, fy, tz = self.cfg.object.wrench_ext
+            d.xfrc_applied[self._obj_body] = [fx, fy, 0.0, 0.0, 0.0, tz]
         self._apply_servo()
         mujoco.mj_forward(m, d)
         n = round(self.params.settle_s / m.opt.timestep)
+        if self.spatial:
+            for _ in range(n):  # stage 1: the object held where the grasp was planned
+                self._substep()
+                self._set_object_pose(pose0)
         for _ in range(n):
             self._substep()
         d.time = 0.0
@@ -303,8 +352,9 @@ class MujocoPlant:
         )
 
     def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(q [rad], object pose (x_m, y_m, theta_rad), forces (k, 2) [N])``: the true,
-        noise-free state whatever the publish flags (for logs and experiments)."""
+        """``(q [rad], object pose, forces [N])``: the true, noise-free state whatever the
+        publish flags (for logs and experiments); planar pose (x, y, θ) and forces (k, 2),
+        spatial (x, y, z, qx, qy, qz, qw) and (k, 3)."""
         return self.q, self.object_pose, self.contact_forces()
 
     # ------------------------------------------------------------------ contacts
@@ -335,7 +385,10 @@ class MujocoPlant:
         return out
 
     def contact_forces(self) -> np.ndarray:
-        """Per candidate link ``(f_n, f_t)`` [N], wire convention (module docstring)."""
+        """Per candidate link ``(f_n, f_t)`` [N] (planar) or ``(f_n, f_t1, f_t2)`` [N]
+        (spatial), wire convention (module docstring)."""
+        if self.spatial:
+            return self._spatial_contact_forces()
         n_links = len(self.link_names)
         total = np.zeros((n_links, 2))
         weighted_n = np.zeros((n_links, 2))
@@ -350,6 +403,35 @@ class MujocoPlant:
             n = weighted_n[i] / norm
             out[i] = (float(total[i] @ n), float(total[i] @ rot90(n)))
         return out
+
+    def contact_frames(self) -> np.ndarray:
+        """Spatial scenes: the controller's contact frames (k, 3, 3), rows ``(n, t1, t2)``,
+        at the plant's true state (:class:`~wamqp.model.primitives.ObjectGeometry` on the
+        robot model's capsules; tangents by :func:`~wamqp.model.primitives.tangent_basis`
+        with the tangent-axis hysteresis carried from the previous call)."""
+        if self._geometry is None or self.robot_model is None:
+            raise ModelError("contact frames are spatial only", field="dimension")
+        from wamqp.model.spatial_maps import quaternion_to_rotation
+
+        kin = self.robot_model.kinematics(self.q)
+        pose = self.object_pose
+        geo = self._geometry(kin.seg_a_m, kin.seg_b_m, pose[:3],
+                             quaternion_to_rotation(pose[3:]), self._tangent_axis)
+        self._tangent_axis = geo.axis
+        return geo.frame
+
+    def _spatial_contact_forces(self) -> np.ndarray:
+        """``f_i = frame_i F_i``: the total force of link *i* on the object (world axes,
+        summed over its MuJoCo contacts) in the controller's contact frame of that link;
+        zero for a link MuJoCo has no contact for."""
+        total = np.zeros((len(self.link_names), 3))
+        touched = np.zeros(len(self.link_names), dtype=bool)
+        for link, _, _, force in self.contacts():
+            total[link] += force
+            touched[link] = True
+        forces = np.einsum("kab,kb->ka", self.contact_frames(), total)
+        forces[~touched] = 0.0
+        return forces
 
     # ------------------------------------------------------------------ internals
     def _apply_servo(self) -> None:
@@ -380,5 +462,11 @@ class MujocoPlant:
         self._apply_servo()
         mujoco.mj_step(self.model, self.data)
 
+
+#: qpos / qvel sizes of MuJoCo's joint types (free, ball, slide, hinge)
+_QPOS_SIZE = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4,
+              int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
+_DOF_SIZE = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3,
+             int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
 
 __all__ = ["MujocoConfig", "MujocoPlant", "Scene", "rot90"]

@@ -59,6 +59,8 @@ from wamqp.exceptions import ConfigError
 OBJECT_BODY = "object"
 OBJECT_GEOM = "object_disc"
 OBJECT_JOINTS = ("object_x", "object_y", "object_theta")
+#: A spatial object's joints: world slides x, y, z and a ball joint about its centre.
+SPATIAL_OBJECT_JOINTS = ("object_x", "object_y", "object_z", "object_rotation")
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,9 @@ class Scene:
     link_geoms: dict[str, list[str]]  #: MuJoCo geom names of each candidate link
     actuator_names: list[str]  #: one servo per joint, same order
     pair_names: list[str]
+    object_geom: str = OBJECT_GEOM  #: the object's geom
+    #: the object's joints: planar (x, y, θ), spatial :data:`SPATIAL_OBJECT_JOINTS`
+    object_joints: tuple[str, ...] | list[str] = OBJECT_JOINTS
 
 
 def _pin() -> Any:
@@ -110,15 +115,18 @@ def _pin() -> Any:
     return pin
 
 
-def read_chain(cfg: SceneConfig) -> list[JointInfo]:
+def read_chain(cfg: SceneConfig, model: Any | None = None) -> list[JointInfo]:
     """The URDF's actuated joints in Pinocchio order, with placements, axes and limits.
 
+    ``model``: the Pinocchio model to read (a spatial scene's reduced model, locked
+    joints removed, :func:`spatial_robot`); None: the URDF's full model.
     The axis is read from the joint's motion subspace at the neutral configuration,
     ``S = J_local[:, idx_v]``: angular part ≠ 0 → hinge about it, else slide along the
     linear part. Joints with ``nq ≠ 1`` (continuous, floating, planar) are rejected.
     """
     pin = _pin()
-    model = pin.buildModelFromUrdf(str(cfg.urdf_path))
+    if model is None:
+        model = pin.buildModelFromUrdf(str(cfg.urdf_path))
     data = model.createData()
     q0 = pin.neutral(model)
     pin.computeJointJacobians(model, data, q0)
@@ -134,7 +142,7 @@ def read_chain(cfg: SceneConfig) -> list[JointInfo]:
         else:
             kind, axis = "slide", S[:3] / np.linalg.norm(S[:3])
         placement = model.jointPlacements[j]
-        quat = pin.Quaternion(placement.rotation).coeffs()  # (x, y, z, w)
+        quat = quat_xyzw_to_wxyz(pin.Quaternion(placement.rotation).coeffs())
         inertia = model.inertias[j]
         parent = int(model.parents[j])
         links = [f.name for f in model.frames if f.parentJoint == j and f.type == pin.BODY]
@@ -144,7 +152,7 @@ def read_chain(cfg: SceneConfig) -> list[JointInfo]:
                 link=links[0] if links else f"{name}_body",
                 parent=model.names[parent] if parent > 0 else None,
                 pos=np.array(placement.translation),
-                quat=np.array([quat[3], quat[0], quat[1], quat[2]]),
+                quat=quat,
                 axis=np.array(axis),
                 kind=kind,
                 lower=float(model.lowerPositionLimit[iq]),
@@ -206,22 +214,66 @@ def read_capsules(cfg: SceneConfig) -> list[Capsule]:
     return out
 
 
+def quat_xyzw_to_wxyz(quat_xyzw: Any) -> np.ndarray:
+    """Pinocchio's / the wire's quaternion ``(qx, qy, qz, qw)`` in MuJoCo's ``(w, x, y, z)``."""
+    x, y, z, w = (float(v) for v in quat_xyzw)
+    return np.array([w, x, y, z])
+
+
+def quat_wxyz_to_xyzw(quat_wxyz: Any) -> np.ndarray:
+    """MuJoCo's ``(w, x, y, z)`` in Pinocchio's / the wire's ``(qx, qy, qz, qw)``."""
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    return np.array([x, y, z, w])
+
+
+def is_spatial(cfg: SceneConfig) -> bool:
+    """A spatial scene (``dimension = 3``): box, sphere or cylinder under gravity."""
+    return int(getattr(cfg, "dimension", 2)) == 3
+
+
+def spatial_robot(cfg: SceneConfig) -> Any:
+    """The controller's robot model of a spatial scene (:func:`wamqp.model.robot.load_robot`):
+    locked joints removed (``pinocchio.buildReducedModel``), candidate capsules from the
+    URDF's collision cylinders — the one source of the MuJoCo chain and capsules."""
+    from wamqp.model.robot import load_robot
+
+    return load_robot(cfg, spatial=True)
+
+
+def robot_capsules(robot: Any) -> list[Capsule]:
+    """The candidate capsules of a :class:`~wamqp.model.robot.RobotModel` (segment in the
+    parent joint frame, radius): exactly the controller's segments and radii."""
+    return [
+        Capsule(link=c.link, joint=robot.model.names[c.joint_id],
+                a=np.array(c.p0_local_m), b=np.array(c.p1_local_m), radius=float(c.radius_m))
+        for c in robot.capsules
+    ]
+
+
+def object_mass_kg(cfg: SceneConfig, params: MujocoConfig) -> float:
+    """The object's mass [kg]: ``object.mass_kg`` in a spatial scene, the planar plant's
+    ``mujoco.object_mass_kg`` in a planar one (to become one key, issue 11)."""
+    return float(cfg.object.mass_kg if is_spatial(cfg) else params.object_mass_kg)
+
+
 def _fmt(values: Any) -> str:
     return " ".join(f"{float(v):.12g}" for v in np.ravel(values))
 
 
 def default_servo_gains(
-    cfg: SceneConfig, params: MujocoConfig
+    cfg: SceneConfig, params: MujocoConfig, model: Any | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Servo gains ``(k_p, k_d)`` per joint.
 
     ``k_p`` defaults to ``robot.joint_stiffness_nm_per_rad`` (the servo stiffness the
     controller's compliance model assumes); ``k_d = 2 ζ √(k_p M_jj)`` with ``M_jj`` the
     diagonal of the joint-space inertia at ``q_init`` (critical damping of each joint
-    alone).
+    alone). ``model``: the Pinocchio model (a spatial scene's reduced one); None: the
+    URDF's.
     """
     pin = _pin()
-    model = pin.buildModelFromUrdf(str(cfg.urdf_path))
+    if model is None:
+        model = pin.buildModelFromUrdf(str(cfg.urdf_path))
     n = model.nv
     kp_src = params.servo_kp_nm_per_rad
     kp = np.broadcast_to(
@@ -248,6 +300,7 @@ def generate_mjcf(
     torque_limits: np.ndarray,
     pair_solref: dict[str, tuple[float, float]] | None = None,
     skin_stiffness_n_per_m: float | None = None,
+    robot: Any | None = None,
 ) -> Scene:
     """Write the MJCF of the scene (pure: same inputs, same XML).
 
@@ -261,10 +314,25 @@ def generate_mjcf(
     tangential spring (a sticking contact is rigid tangentially, soft only in
     velocity); the skin gives a side contact the tangential compliance ``k_t`` of the
     controller's contact law, in series with MuJoCo's sticking friction and its slip
-    at ``μ f_n``. None (default): the capsules are fixed to the links.
+    at ``μ f_n``. In a spatial scene the skin also turns about the capsule axis on a
+    torsional spring ``k_t r²``: a tangential force ``f`` at the surface twists it by
+    ``f r / (k_t r²)``, moving the contact point ``f / k_t`` round the circumference, so
+    both tangent directions get the compliance ``k_t`` and the normal stays rigid.
+    None (default): the capsules are fixed to the links.
+
+    ``robot``: a spatial scene's :func:`spatial_robot` (built when None). A spatial
+    scene (module docstring, "Spatial scenes") takes its chain from the reduced model
+    and only the candidate capsules, puts the object on three slides and a ball joint,
+    turns gravity on and compensates the arms' weight in the servos.
     """
-    joints = read_chain(cfg)
-    capsules = read_capsules(cfg)
+    spatial = is_spatial(cfg)
+    if spatial:
+        robot = spatial_robot(cfg) if robot is None else robot
+        joints, capsules = read_chain(cfg, robot.model), robot_capsules(robot)
+        gravity = np.asarray(cfg.object.gravity_m_s2, float)
+    else:
+        joints, capsules = read_chain(cfg), read_capsules(cfg)
+        gravity = np.zeros(3)
     names = [j.name for j in joints]
     root = ET.Element("mujoco", model=f"wamqp_{cfg.robot.name}")
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
@@ -272,7 +340,7 @@ def generate_mjcf(
         root,
         "option",
         timestep=f"{params.timestep_s:.12g}",
-        gravity="0 0 0",
+        gravity=_fmt(gravity),
         integrator="implicitfast",
         cone="elliptic",
         impratio=f"{params.impratio:.12g}",
@@ -284,6 +352,10 @@ def generate_mjcf(
         body = ET.SubElement(
             bodies[j.parent], "body", name=j.link, pos=_fmt(j.pos), quat=_fmt(j.quat)
         )
+        if spatial:
+            # the servos hold the arms' weight (Baxter's controller compensates gravity),
+            # as the controller's compliance model and the quasi-static plant assume
+            body.set("gravcomp", "1")
         bodies[j.name] = body
         inertia = j.inertia
         ET.SubElement(
@@ -295,7 +367,7 @@ def generate_mjcf(
                 [inertia[i, k] for i, k in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
             ),
         )
-        ET.SubElement(
+        joint = ET.SubElement(
             body,
             "joint",
             name=j.name,
@@ -304,6 +376,8 @@ def generate_mjcf(
             range=_fmt([j.lower, j.upper]),
             limited="true",
         )
+        if spatial:
+            joint.set("actuatorgravcomp", "true")  # the compensation is a motor torque
         for k, cap in enumerate(c for c in capsules if c.joint == j.name):
             gname = f"{cap.link}_capsule{k}"
             length = float(np.linalg.norm(cap.b - cap.a))
@@ -314,34 +388,20 @@ def generate_mjcf(
             else:
                 parent = body
                 if skin_stiffness_n_per_m is not None and cap.link in link_geoms:
-                    parent = _skin_body(body, gname, (cap.b - cap.a) / length,
-                                        skin_stiffness_n_per_m)
+                    parent = _skin_body(body, gname, cap, skin_stiffness_n_per_m,
+                                        twist=spatial)
                 ET.SubElement(parent, "geom", name=gname, type="capsule",
                               fromto=_fmt(np.concatenate([cap.a, cap.b])),
                               size=f"{cap.radius:.12g}", contype="0", conaffinity="0",
                               mass="0")
             if cap.link in link_geoms:
                 link_geoms[cap.link].append(gname)
-    # The object: a disc on planar joints.
-    R = cfg.object.radius_m
-    r_max = max(c.radius for c in capsules)
-    half_height = max(1.5 * r_max, 0.01)
-    m_o = params.object_mass_kg
-    i_zz = 0.5 * m_o * R**2
-    i_xx = m_o * (3 * R**2 + (2 * half_height) ** 2) / 12.0
-    obj = ET.SubElement(world, "body", name=OBJECT_BODY, pos="0 0 0")
-    ET.SubElement(obj, "inertial", pos="0 0 0", mass=f"{m_o:.12g}",
-                  diaginertia=_fmt([i_xx, i_xx, i_zz]))
-    c_lin, c_rot = params.object_damping_n_s_per_m, params.object_damping_nm_s_per_rad
-    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[0], type="slide", axis="1 0 0",
-                  damping=f"{c_lin:.12g}")
-    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[1], type="slide", axis="0 1 0",
-                  damping=f"{c_lin:.12g}")
-    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[2], type="hinge", axis="0 0 1",
-                  damping=f"{c_rot:.12g}")
-    ET.SubElement(obj, "geom", name=OBJECT_GEOM, type="cylinder",
-                  size=_fmt([R, half_height]), contype="0", conaffinity="0", mass="0")
-    # Contacts: only candidate links against the disc.
+    if spatial:
+        object_geom, object_joints = _spatial_object(world, cfg, params)
+    else:
+        r_max = max(c.radius for c in capsules)
+        object_geom, object_joints = _disc_object(world, cfg, params, r_max)
+    # Contacts: only candidate links against the object.
     contact = ET.SubElement(root, "contact")
     d = params.contact_impedance
     mu = cfg.contacts.friction_mu
@@ -352,7 +412,7 @@ def generate_mjcf(
             pname = f"{gname}__object"
             pair_names.append(pname)
             ET.SubElement(
-                contact, "pair", name=pname, geom1=gname, geom2=OBJECT_GEOM, condim="3",
+                contact, "pair", name=pname, geom1=gname, geom2=object_geom, condim="3",
                 friction=_fmt([mu, mu, 0.005, 0.0001, 0.0001]),
                 solref=_fmt([s, b]), solimp=_fmt([d, d, 0.001, 0.5, 2.0]),
             )
@@ -375,23 +435,101 @@ def generate_mjcf(
         link_geoms=link_geoms,
         actuator_names=actuator_names,
         pair_names=pair_names,
+        object_geom=object_geom,
+        object_joints=object_joints,
     )
+
+
+def _disc_object(world: ET.Element, cfg: SceneConfig, params: MujocoConfig,
+                 r_max: float) -> tuple[str, list[str]]:
+    """The planar disc: a cylinder on ``slide x, slide y, hinge z`` (``qpos = (x, y, θ)``);
+    half height ``max(1.5 r_max, 0.01)`` so the capsules hit its side wall."""
+    R = cfg.object.radius_m
+    half_height = max(1.5 * r_max, 0.01)
+    m_o = params.object_mass_kg
+    i_zz = 0.5 * m_o * R**2
+    i_xx = m_o * (3 * R**2 + (2 * half_height) ** 2) / 12.0
+    obj = ET.SubElement(world, "body", name=OBJECT_BODY, pos="0 0 0")
+    ET.SubElement(obj, "inertial", pos="0 0 0", mass=f"{m_o:.12g}",
+                  diaginertia=_fmt([i_xx, i_xx, i_zz]))
+    c_lin, c_rot = params.object_damping_n_s_per_m, params.object_damping_nm_s_per_rad
+    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[0], type="slide", axis="1 0 0",
+                  damping=f"{c_lin:.12g}")
+    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[1], type="slide", axis="0 1 0",
+                  damping=f"{c_lin:.12g}")
+    ET.SubElement(obj, "joint", name=OBJECT_JOINTS[2], type="hinge", axis="0 0 1",
+                  damping=f"{c_rot:.12g}")
+    ET.SubElement(obj, "geom", name=OBJECT_GEOM, type="cylinder",
+                  size=_fmt([R, half_height]), contype="0", conaffinity="0", mass="0")
+    return OBJECT_GEOM, list(OBJECT_JOINTS)
+
+
+def _spatial_object(world: ET.Element, cfg: SceneConfig,
+                    params: MujocoConfig) -> tuple[str, list[str]]:
+    """The spatial object: its primitive (box half extents, sphere radius, cylinder radius
+    and half length along its z) at the body origin = centre of mass, ``object.mass_kg``
+    and the principal inertia :func:`~wamqp.model.primitives.object_inertia`, on three
+    world slides and a ball joint (``qpos = (x, y, z, w, qx, qy, qz)``, the ball about
+    the centre of mass): a free body whose translation and rotation can be damped
+    separately (``mujoco.object_damping_*``, drag of the air standing in for the
+    planar table's)."""
+    from wamqp.model.primitives import object_inertia, primitive_from_config
+
+    prim = primitive_from_config(cfg.object)
+    if prim.shape == "box":
+        gtype, size = "box", list(prim.half_extents_m)
+    elif prim.shape == "sphere":
+        gtype, size = "sphere", [prim.radius_m]
+    else:
+        gtype, size = "cylinder", [prim.radius_m, prim.half_length_m]
+    obj = ET.SubElement(world, "body", name=OBJECT_BODY, pos="0 0 0")
+    ET.SubElement(obj, "inertial", pos="0 0 0", mass=f"{float(cfg.object.mass_kg):.12g}",
+                  diaginertia=_fmt(object_inertia(cfg.object)))
+    c_lin, c_rot = params.object_damping_n_s_per_m, params.object_damping_nm_s_per_rad
+    for name, axis in zip(SPATIAL_OBJECT_JOINTS[:3], ("1 0 0", "0 1 0", "0 0 1"),
+                          strict=True):
+        ET.SubElement(obj, "joint", name=name, type="slide", axis=axis,
+                      damping=f"{c_lin:.12g}")
+    ET.SubElement(obj, "joint", name=SPATIAL_OBJECT_JOINTS[3], type="ball",
+                  damping=f"{c_rot:.12g}")
+    name = f"object_{prim.shape}"
+    ET.SubElement(obj, "geom", name=name, type=gtype, size=_fmt(size), contype="0",
+                  conaffinity="0", mass="0")
+    return name, list(SPATIAL_OBJECT_JOINTS)
 
 
 #: Mass of a link's skin body [kg] (see ``skin_stiffness_n_per_m``).
 SKIN_MASS_KG = 0.02
 
 
-def _skin_body(body: ET.Element, gname: str, axis: np.ndarray, k_t: float) -> ET.Element:
-    """A light body on ``body`` sliding along ``axis`` (link frame) on a spring ``k_t``."""
+def _skin_body(body: ET.Element, gname: str, cap: Capsule, k_t: float, *,
+               twist: bool = False) -> ET.Element:
+    """A light body on ``body`` sliding along the capsule's axis (link frame) on a spring
+    ``k_t`` [N/m]; with ``twist`` also turning about that axis on ``k_t r²`` [N·m/rad].
+
+    Its mass is :data:`SKIN_MASS_KG`; as a thin shell of the capsule's radius ``r`` and
+    length ``ℓ`` its inertia is ``m r²`` about the axis, ``m (r²/2 + ℓ²/12)`` across, so
+    sliding and twisting share the natural frequency ``√(k_t/m)``; both springs are
+    critically damped.
+    """
     if not (k_t > 0 and math.isfinite(k_t)):
         raise ConfigError("must be a positive stiffness", field="skin_stiffness_n_per_m")
+    length = float(np.linalg.norm(cap.b - cap.a))
+    axis = (cap.b - cap.a) / length
+    m, r = SKIN_MASS_KG, cap.radius
+    along = np.outer(axis, axis)
+    inertia = m * r**2 * along + m * (r**2 / 2 + length**2 / 12) * (np.eye(3) - along)
     skin = ET.SubElement(body, "body", name=f"{gname}_skin", pos="0 0 0")
-    ET.SubElement(skin, "inertial", pos="0 0 0", mass=f"{SKIN_MASS_KG:.12g}",
-                  diaginertia=_fmt([1e-7, 1e-7, 1e-7]))
+    ET.SubElement(skin, "inertial", pos=_fmt(0.5 * (cap.a + cap.b)), mass=f"{m:.12g}",
+                  fullinertia=_fmt([inertia[i, k] for i, k in
+                                    ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]))
+    damping = 2.0 * math.sqrt(k_t * m)
     ET.SubElement(skin, "joint", name=f"{gname}_skin_slide", type="slide", axis=_fmt(axis),
-                  stiffness=f"{k_t:.12g}",
-                  damping=f"{2.0 * math.sqrt(k_t * SKIN_MASS_KG):.12g}")
+                  stiffness=f"{k_t:.12g}", damping=f"{damping:.12g}")
+    if twist:
+        ET.SubElement(skin, "joint", name=f"{gname}_skin_twist", type="hinge",
+                      pos=_fmt(cap.a), axis=_fmt(axis), stiffness=f"{k_t * r**2:.12g}",
+                      damping=f"{damping * r**2:.12g}")
     return skin
 
 
@@ -406,7 +544,6 @@ def contact_solref(
     scale = (1.0 - impedance) * inv_mass_approx
     return (-k_n * scale, -c_n * scale)
 
-
 def build_model(
     cfg: SceneConfig,
     params: MujocoConfig,
@@ -415,20 +552,24 @@ def build_model(
     kd: np.ndarray,
     torque_limits: np.ndarray,
     skin_stiffness_n_per_m: float | None = None,
+    robot: Any | None = None,
 ) -> tuple[Any, Scene]:
     """Compile the scene twice: once to read ``invweight0``, then with calibrated solref.
 
     Returns ``(mujoco.MjModel, Scene)``. The normal stiffness is
-    ``cfg.contacts.normal_stiffness_n_per_m × cfg.sim.stiffness_scale``.
+    ``cfg.contacts.normal_stiffness_n_per_m × cfg.sim.stiffness_scale``; ``robot`` as in
+    :func:`generate_mjcf`.
     """
     import mujoco
 
+    if is_spatial(cfg) and robot is None:
+        robot = spatial_robot(cfg)
     first = generate_mjcf(cfg, params, kp=kp, kd=kd, torque_limits=torque_limits,
-                          skin_stiffness_n_per_m=skin_stiffness_n_per_m)
+                          skin_stiffness_n_per_m=skin_stiffness_n_per_m, robot=robot)
     m0 = mujoco.MjModel.from_xml_string(first.xml)
     obj_body = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
     k_n = cfg.contacts.normal_stiffness_n_per_m * cfg.sim.stiffness_scale
-    c_n = 2.0 * params.contact_damping_ratio * math.sqrt(k_n * params.object_mass_kg)
+    c_n = 2.0 * params.contact_damping_ratio * math.sqrt(k_n * object_mass_kg(cfg, params))
     solref: dict[str, tuple[float, float]] = {}
     for link in cfg.contacts.links:
         gid = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_GEOM, first.link_geoms[link][0])
@@ -437,6 +578,6 @@ def build_model(
         solref[link] = contact_solref(k_n, c_n, params.contact_impedance, inv_mass)
     scene = generate_mjcf(
         cfg, params, kp=kp, kd=kd, torque_limits=torque_limits, pair_solref=solref,
-        skin_stiffness_n_per_m=skin_stiffness_n_per_m,
+        skin_stiffness_n_per_m=skin_stiffness_n_per_m, robot=robot,
     )
     return mujoco.MjModel.from_xml_string(scene.xml), scene
