@@ -1,4 +1,4 @@
-"""MuJoCo plant: velocity-commanded servo arms enclosing a disc, physics by MuJoCo.
+"""MuJoCo plant: velocity-commanded servo arms enclosing an object, physics by MuJoCo.
 
 The hardware-bridge stand-in's physics (the Zenoh runner drives it through the same
 interface as the quasi-static simulator). The scene comes from
@@ -16,7 +16,9 @@ Servo model, per joint and per physics step ``h``:
   (anti-windup: a jammed, torque-limited joint does not store a runaway reference that
   would snap it forward when the jam releases); at either bound ``q̇_ref`` is zeroed;
 - MuJoCo applies ``τ = clamp(k_p (q_ref − q) + k_d (q̇_ref − q̇), ±τ_max)`` [N·m]
-  (the URDF ``effort`` limits by default); that torque is the published effort.
+  (the URDF ``effort`` limits by default); that torque is the published effort. In a
+  spatial scene MuJoCo adds the arms' gravity torque ``g(q)`` (``gravcomp``, outside
+  the clamp) and the published effort is the sum, ``qfrc_actuator``.
 
 Contact forces on the wire (``cfg.contacts.links`` order, shape ``(n_links, 2)``): for
 every MuJoCo contact between a link capsule and the disc, ``mj_contactForce`` gives the
@@ -26,6 +28,15 @@ link first, so ``F`` is the force of the link on the object and the frame normal
 from the link into the object. Per link the forces are summed, ``F = Σ F_k``, and
 projected on the force-weighted mean planar normal ``n``:
 ``f_n = F·n`` (≥ 0, compressive), ``f_t = F·rot90(n)``, ``rot90(x, y) = (−y, x)``.
+
+Spatial scenes (``dimension = 3``): the object pose is ``(x, y, z, qx, qy, qz, qw)``
+(MuJoCo's ``(w, x, y, z)`` converted by :func:`~wamqp.sim.mujoco_scene.quat_wxyz_to_xyzw`
+and back, nowhere else), and the forces ``(k, 3)`` are ``f_i = frame_i F_i``: the summed
+force of link *i* on the object in the controller's contact frame of that link, rows
+``(n, t1, t2)`` from :class:`~wamqp.model.primitives.ObjectGeometry` on the robot
+model's capsules at the plant's true state (normal link → object, tangents by
+``tangent_basis`` with the tangent-axis hysteresis the quasi-static plant uses); links
+with no MuJoCo contact report zeros. The effort includes the arms' gravity compensation.
 """
 
 from __future__ import annotations
@@ -71,7 +82,8 @@ def _per_joint(value: GainLike, n: int, name: str) -> np.ndarray:
 
 
 class MujocoPlant:
-    """Two (or more) velocity-servoed arms and a disc, simulated by MuJoCo.
+    """Two (or more) velocity-servoed arms and a disc (planar) or a box, sphere or
+    cylinder under gravity (spatial), simulated by MuJoCo.
 
     Parameters
     ----------
@@ -90,8 +102,9 @@ class MujocoPlant:
         The remaining MuJoCo parameters (:class:`MujocoConfig`); None: ``cfg.mujoco``
         if the scene config has that table, else the defaults.
     tangential_skin:
-        Put each candidate link capsule on a "skin" sliding along its axis on a spring
-        of ``contacts.tangential_stiffness_n_per_m × sim.stiffness_scale`` [N/m]
+        Put each candidate link capsule on a "skin" sliding along its axis (and, in a
+        spatial scene, twisting about it) on a spring of
+        ``contacts.tangential_stiffness_n_per_m × sim.stiffness_scale`` [N/m]
         (:func:`~wamqp.sim.mujoco_scene.generate_mjcf`): the tangential contact
         compliance of the controller's contact law, which MuJoCo's friction lacks.
         False (default): stock MuJoCo friction, tangentially rigid while sticking.

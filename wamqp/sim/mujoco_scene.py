@@ -15,13 +15,30 @@ the MuJoCo plant and the controller's model cannot drift apart:
 - the object is a disc: a cylinder geom (radius ``cfg.object.radius_m``, axis z, half
   height ``≥ 1.5 ×`` the largest link radius so that the capsules touch its side wall,
   never its rim) on three joints ``slide x, slide y, hinge z``, so ``qpos = (x, y, θ)``;
-- gravity is off (the task plane is horizontal), and the only contacts are explicit
+- gravity is off in a planar scene (the task plane is horizontal), and the only
+  contacts are explicit
   ``<pair>`` elements between each candidate link's capsules and the disc (every geom has
   ``contype = conaffinity = 0``): arms do not collide with each other;
 - every joint is driven by an affine (``general``) actuator that is a PD servo,
   ``τ = clamp(k_p (u − q) − k_d q̇, ±τ_max)`` with ``u = q_ref + (k_d/k_p) q̇_ref``, i.e.
   ``τ = k_p (q_ref − q) + k_d (q̇_ref − q̇)``; MuJoCo's ``implicitfast`` integrator
   treats the ``−k_d q̇`` term implicitly, so stiff servos stay stable at the timestep.
+
+Spatial scenes (``dimension = 3``, e.g. Baxter hugging a box) differ in four places:
+
+- the chain is the controller's *reduced* model (:func:`spatial_robot`:
+  ``robot.locked_joints`` removed by ``pinocchio.buildReducedModel``, their placements
+  and inertias merged into the neighbours), and the only geoms are the candidate
+  capsules of that model (:func:`robot_capsules`: the controller's segments and radii,
+  so no collision mesh is ever read);
+- the object is its primitive (box, sphere, cylinder) with ``object.mass_kg`` and the
+  inertia of :func:`~wamqp.model.primitives.object_inertia`, on world slides x, y, z and
+  a ball joint about its centre of mass (:data:`SPATIAL_OBJECT_JOINTS`): a free body;
+- gravity is ``object.gravity_m_s2``, on the arms too, and every arm body has
+  ``gravcomp = 1`` with ``actuatorgravcomp``: the servos carry the arms' weight (as
+  Baxter's own controller does, and as the controller's compliance model and the
+  quasi-static plant assume), and that torque is part of the actuator force;
+- the contact damping's mass is ``object.mass_kg`` (:func:`object_mass_kg`).
 
 Soft contacts (``solref``/``solimp``). With constant impedance ``d`` (``solimp = (d, d,
 …)``) and the *direct* form ``solref = (−s, −b)``, MuJoCo uses ``K = s/d²``, ``B = b/d``,
