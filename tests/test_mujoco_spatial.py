@@ -4,7 +4,7 @@ forces in the controller's contact frames checked against independent statics, e
 and a sensed closed-loop lift.
 
 Measured on the shipped scene (docs/mujoco.md, "Spatial scenes"): settled preloads
-25.2 N (upper arms) and 22.7 N (forearms), the box 0.02 mm (stock) / 0.65 mm (skin)
+25.2 N (upper arms) and 22.7 N (forearms), the box 0.02 mm (stock) / 0.63 mm (skin)
 below ``pose_init``, creeping ≈ 0.05 mm in 1 s of holding.
 """
 
@@ -240,3 +240,38 @@ def test_the_mujoco_bridge_factory_builds_and_steps_the_spatial_plant(cfg) -> No
     plant.step(np.zeros(14), DT)
     assert plant.time_s == pytest.approx(DT)
     assert abs(plant.object_pose[2] - z0) < 1e-4
+
+
+def test_the_skin_springs_balance_the_contact_force_along_and_about_the_axis(cfg) -> None:
+    """With ``tangential_skin`` each capsule's skin slides along its axis on ``k_t`` and
+    twists about it on ``k_t r²``: at rest the springs carry the contact force's axial
+    component and its moment about the axis — the tangential compliance ``1/k_t`` in
+    both tangent directions."""
+    plant = MujocoPlant(cfg, tangential_skin=True)
+    m, d = plant.model, plant.data
+    k_t = cfg.contacts.tangential_stiffness_n_per_m * cfg.sim.stiffness_scale
+    robot = load_robot(cfg, spatial=True)
+    kin = robot.kinematics(plant.q)
+    loaded = 0
+    for i, link in enumerate(plant.link_names):
+        gname = plant.scene.link_geoms[link][0]
+        slide = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{gname}_skin_slide")
+        twist = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{gname}_skin_twist")
+        assert m.jnt_stiffness[slide] == pytest.approx(k_t)
+        assert m.jnt_stiffness[twist] == pytest.approx(k_t * robot.radius_m[i] ** 2)
+        a, b = kin.seg_a_m[i], kin.seg_b_m[i]
+        u = (b - a) / np.linalg.norm(b - a)
+        axial, moment = 0.0, 0.0
+        for li, point, _, force in plant.contacts():  # force of the link on the object
+            if li == i:
+                axial += float(-force @ u)
+                moment += float(np.cross(point - a, -force) @ u)
+        s = d.qpos[m.jnt_qposadr[slide]]
+        phi = d.qpos[m.jnt_qposadr[twist]]
+        # the skin's own axis in the world, as MuJoCo has it (sign of the joint axes)
+        u_mj = d.xaxis[slide]
+        sign = float(np.sign(u_mj @ u))
+        assert sign * k_t * s == pytest.approx(axial, abs=0.02)
+        assert sign * k_t * robot.radius_m[i] ** 2 * phi == pytest.approx(moment, abs=0.002)
+        loaded += abs(moment) > 0.05
+    assert loaded >= 2  # the weight twists the skins: the test is not of zeros

@@ -524,23 +524,28 @@ def _skin_body(body: ET.Element, gname: str, cap: Capsule, k_t: float, *,
     """A light body on ``body`` sliding along the capsule's axis (link frame) on a spring
     ``k_t`` [N/m]; with ``twist`` also turning about that axis on ``k_t r²`` [N·m/rad].
 
-    Its mass is :data:`SKIN_MASS_KG`; as a thin shell of the capsule's radius ``r`` and
-    length ``ℓ`` its inertia is ``m r²`` about the axis, ``m (r²/2 + ℓ²/12)`` across, so
-    sliding and twisting share the natural frequency ``√(k_t/m)``; both springs are
-    critically damped.
+    Its mass is :data:`SKIN_MASS_KG`, both springs critically damped. A twisting skin is
+    a thin shell of the capsule's radius ``r`` and length ``ℓ``: inertia ``m r²`` about
+    the axis, ``m (r²/2 + ℓ²/12)`` across, so twisting and sliding share the natural
+    frequency ``√(k_t/m)``; a sliding-only skin (planar) is a point mass.
     """
     if not (k_t > 0 and math.isfinite(k_t)):
         raise ConfigError("must be a positive stiffness", field="skin_stiffness_n_per_m")
     length = float(np.linalg.norm(cap.b - cap.a))
     axis = (cap.b - cap.a) / length
     m, r = SKIN_MASS_KG, cap.radius
-    along = np.outer(axis, axis)
-    inertia = m * r**2 * along + m * (r**2 / 2 + length**2 / 12) * (np.eye(3) - along)
-    skin = ET.SubElement(body, "body", name=f"{gname}_skin", pos="0 0 0")
-    ET.SubElement(skin, "inertial", pos=_fmt(0.5 * (cap.a + cap.b)), mass=f"{m:.12g}",
-                  fullinertia=_fmt([inertia[i, k] for i, k in
-                                    ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]))
     damping = 2.0 * math.sqrt(k_t * m)
+    skin = ET.SubElement(body, "body", name=f"{gname}_skin", pos="0 0 0")
+    if twist:
+        skin.set("gravcomp", "1")  # part of the arm: its weight is the servos', not the spring's
+        along = np.outer(axis, axis)
+        inertia = m * r**2 * along + m * (r**2 / 2 + length**2 / 12) * (np.eye(3) - along)
+        ET.SubElement(skin, "inertial", pos=_fmt(0.5 * (cap.a + cap.b)), mass=f"{m:.12g}",
+                      fullinertia=_fmt([inertia[i, k] for i, k in
+                                        ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]))
+    else:
+        ET.SubElement(skin, "inertial", pos="0 0 0", mass=f"{m:.12g}",
+                      diaginertia=_fmt([1e-7, 1e-7, 1e-7]))
     ET.SubElement(skin, "joint", name=f"{gname}_skin_slide", type="slide", axis=_fmt(axis),
                   stiffness=f"{k_t:.12g}", damping=f"{damping:.12g}")
     if twist:
