@@ -10,7 +10,6 @@ below ``pose_init``, creeping ≈ 0.05 mm in 1 s of holding.
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -20,8 +19,11 @@ from wamqp.exceptions import ModelError
 from wamqp.model.primitives import CoalGeometry, object_inertia, primitive_from_config
 from wamqp.model.robot import load_robot
 from wamqp.model.spatial_maps import quaternion_to_rotation
-from wamqp.sim.mujoco_plant import MujocoPlant
 from wamqp.sim.plant import TruthPlant
+
+# MuJoCo is an extra (``wamqp[mujoco]``): without it this file is skipped, nothing else
+mujoco = pytest.importorskip("mujoco")
+from wamqp.sim.mujoco_plant import MujocoPlant  # noqa: E402  (imports mujoco)
 
 SCENE = data_dir() / "spatial" / "baxter_box.toml"
 DT = 0.002  # controller tick [s]
