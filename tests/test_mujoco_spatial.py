@@ -277,3 +277,29 @@ def test_the_skin_springs_balance_the_contact_force_along_and_about_the_axis(cfg
         assert sign * k_t * robot.radius_m[i] ** 2 * phi == pytest.approx(moment, abs=0.002)
         loaded += abs(moment) > 0.05
     assert loaded >= 2  # the weight twists the skins: the test is not of zeros
+
+
+@pytest.mark.parametrize(("shape", "extra", "gtype", "size"), [
+    ("sphere", {"radius_m": 0.15}, "mjGEOM_SPHERE", [0.15]),
+    ("cylinder", {"radius_m": 0.12, "length_m": 0.40}, "mjGEOM_CYLINDER", [0.12, 0.20]),
+])
+def test_sphere_and_cylinder_objects_are_generated_from_the_config(shape, extra, gtype,
+                                                                   size) -> None:
+    import tomllib
+
+    from wamqp.config import MujocoConfig, parse_config
+    from wamqp.sim.mujoco_scene import build_model
+
+    data = tomllib.loads(SCENE.read_text())
+    data["object"] = {k: v for k, v in data["object"].items() if k != "size_m"}
+    data["object"].update(shape=shape, mass_kg=1.5, **extra)
+    cfg = parse_config(data, base_dir=SCENE.parent, check_grasp=False)
+    n = 14
+    m, scene = build_model(cfg, MujocoConfig(), kp=np.full(n, 800.0), kd=np.full(n, 5.0),
+                           torque_limits=np.full(n, 50.0))
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, scene.object_geom)
+    assert m.geom_type[g] == getattr(mujoco.mjtGeom, gtype)
+    np.testing.assert_allclose(m.geom_size[g, :len(size)], size)
+    body = m.geom_bodyid[g]
+    assert m.body_mass[body] == pytest.approx(1.5)
+    np.testing.assert_allclose(m.body_inertia[body], object_inertia(cfg.object))
