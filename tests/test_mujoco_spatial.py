@@ -234,6 +234,30 @@ def test_a_sensed_lift_rises_with_forces_in_the_window(cfg) -> None:
     assert V[-1] < 0.5 * V[0]
 
 
+def test_a_stock_lift_through_a_sliding_contact_never_fails_the_solve(cfg) -> None:
+    """Stock MuJoCo friction (no skin): after ≈ 0.18 s a contact reaches the friction
+    limit and the controller classifies it sliding. That tick's squeeze form used to be
+    NaN in the generated C (a singular ``K_s``, tests/test_squeeze_form.py): the tick
+    held with ``solver_failure``. Every tick must solve."""
+    from wamqp.control.factory import make_controller
+    from wamqp.control.types import Goal, TickStatus
+
+    plant = MujocoPlant(cfg)
+    ctl = make_controller(cfg)
+    target = plant.object_pose.copy()
+    target[2] += 0.03
+    ctl.set_goal(Goal(object_pose=target, tolerance_pos_m=0.003))
+    sliding_seen = 0
+    for i in range(200):
+        cmd = ctl.step(plant.measure(i * ctl.dt_s, seq=i))
+        assert cmd.diagnostics.status not in (TickStatus.SOLVER_FAILURE,
+                                              TickStatus.BAD_INPUT), (i, cmd.diagnostics.reason)
+        assert np.all(np.isfinite(cmd.dq_rad_s))
+        sliding_seen += bool(np.any(ctl._report[ctl._report_slices.sliding] > 0.5))
+        plant.step(cmd.dq_rad_s, ctl.dt_s)
+    assert sliding_seen > 0  # the case this test is about did happen
+
+
 def test_the_mujoco_bridge_factory_builds_and_steps_the_spatial_plant(cfg) -> None:
     from wamqp.service.mujoco_bridge import plant_factory
 

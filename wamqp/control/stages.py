@@ -89,6 +89,11 @@ MAX_CONDITION = 1e8
 CORRECTION_CAP = 3.0
 #: Relative Tikhonov weight of the force least-squares solves (see ``forces``).
 LSQ_EPS = 1e-8
+#: Relative Tikhonov weight of the squeeze form's ``K_s`` solve. A spatial sliding
+#: contact has no stiffness along the tangent across its slip, so ``K_s`` is singular
+#: there by construction; ``F`` has no row in that direction, so the form is the
+#: pseudo-inverse's, and the regularisation only keeps the solve finite.
+SQUEEZE_EPS = 1e-9
 #: Largest constraint violation [N, rad/s, m/s] an in-graph solution may have and still
 #: be used (DAQP's own primal tolerance is 1e-6; above this the bindings re-solve).
 QP_FEASIBILITY_TOL = 1e-5
@@ -385,9 +390,11 @@ _METRICS: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
 def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
     """``(squeeze_form, incompatibility)`` for ``rows`` stacked contact pairs, ``n`` joints.
 
-    ``squeeze_form(F, K, mask) → Fᵀ K_s⁻¹ F`` with ``K_s`` the symmetric part of ``K``
-    and the rows where ``mask = 0`` left out (identity on that diagonal: their ``F`` rows
-    are zero); ``incompatibility(u, J, K, Q) → χ = √(uᵀQu / (Ju)ᵀ K_s (Ju))`` clipped to
+    ``squeeze_form(F, K, mask) → Fᵀ (K_s + εI)⁻¹ F`` with ``K_s`` the symmetric part of
+    ``K`` and the rows where ``mask = 0`` left out (identity on that diagonal: their ``F``
+    rows are zero); ``ε = SQUEEZE_EPS · tr|K_s| / rows`` keeps the solve finite where
+    ``K_s`` is singular (a spatial sliding contact: its null direction carries no ``F``);
+    ``incompatibility(u, J, K, Q) → χ = √(uᵀQu / (Ju)ᵀ K_s (Ju))`` clipped to
     [0, 1], with ``Q`` the squeeze form. The tick's ``field`` and ``post`` stages inline
     them; :func:`wamqp.model.grasp.squeeze_metric` and
     :func:`~wamqp.model.grasp.incompatibility` evaluate them.
@@ -398,7 +405,8 @@ def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
     sym = ca.SX.sym
     F, K, mask = sym("F", rows, n), sym("K", rows, rows), sym("mask", rows)
     Ks = 0.5 * (K + K.T)
-    Q = F.T @ _solve(Ks + ca.diag(1.0 - mask), F)
+    eps = SQUEEZE_EPS * ca.fmax(ca.sum1(ca.fabs(ca.diag(Ks))) / rows, _TINY)
+    Q = F.T @ _solve(Ks + ca.diag(1.0 - mask) + eps * ca.SX.eye(rows), F)
     form = ca.Function("wamqp_squeeze_form", [F, K, mask], [0.5 * (Q + Q.T)],
                        ["F", "K", "mask"], ["Q"])
     u, J, Qin = sym("u", n), sym("J", rows, n), sym("Q", n, n)

@@ -1,0 +1,74 @@
+"""The squeeze form ``Fᵀ K_s⁻¹ F`` where ``K_s`` is singular: a spatial sliding contact.
+
+A sliding contact in 3-D has no stiffness along the tangent across its slip, so the
+symmetric part of the series stiffness is singular there by construction, and ``F`` has
+no row in that direction. The form must be the pseudo-inverse's, and finite in the
+generated C as well as in CasADi's own evaluation (the C QR on the exactly singular
+system gave NaN: Baxter on stock MuJoCo held with ``solver_failure`` at its first
+sliding contact). Reference: numpy's pseudo-inverse.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from wamqp.control.native import CFunction, build_library
+from wamqp.control.stages import metric_functions
+
+K_N, K_T, K_THETA = 10000.0, 5000.0, 800.0
+
+
+def _scenario(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three 3-D contacts (9 rows: the solve's loop-code size), the second sliding."""
+    rng = np.random.default_rng(seed)
+    k, n = 3, 7
+    Kc = np.zeros((3 * k, 3 * k))
+    for i in range(k):
+        b = np.diag([K_N, K_T, K_T])
+        if i == 1:  # sliding: k_n in the normal column, friction μ̃ d along the tangents
+            d = rng.normal(size=2)
+            d /= np.linalg.norm(d)
+            b = np.zeros((3, 3))
+            b[0, 0] = K_N
+            b[1:, 0] = 0.56 * d * K_N
+        Kc[3 * i:3 * i + 3, 3 * i:3 * i + 3] = b
+    J = rng.normal(scale=0.3, size=(3 * k, n))
+    K = Kc - Kc @ J @ np.linalg.solve(K_THETA * np.eye(n) + J.T @ Kc @ J, J.T @ Kc)
+    D = rng.normal(scale=0.3, size=(3 * k, n))
+    return K @ D, K, np.ones(3 * k)
+
+
+def _reference(F: np.ndarray, K: np.ndarray) -> np.ndarray:
+    Ks = 0.5 * (K + K.T)
+    return F.T @ np.linalg.pinv(Ks, rcond=1e-10) @ F
+
+
+def test_the_symmetric_stiffness_of_a_sliding_spatial_contact_is_singular() -> None:
+    _, K, _ = _scenario(0)
+    Ks = 0.5 * (K + K.T)
+    assert np.linalg.matrix_rank(Ks, tol=1e-9 * np.abs(Ks).max()) == Ks.shape[0] - 1
+
+
+def test_casadi_evaluation_is_the_pseudo_inverse_form() -> None:
+    for seed in range(5):
+        F, K, mask = _scenario(seed)
+        form, _ = metric_functions(F.shape[0], F.shape[1])
+        Q = np.asarray(form(F, K, mask), dtype=float)
+        ref = _reference(F, K)
+        np.testing.assert_allclose(Q, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+
+
+def test_generated_c_is_finite_and_the_pseudo_inverse_form(tmp_path) -> None:
+    F, K, mask = _scenario(0)
+    form, _ = metric_functions(F.shape[0], F.shape[1])
+    lib = ctypes.PyDLL(str(build_library([form], cache_dir=tmp_path)))
+    # CasADi's C takes column-major dense buffers
+    ins = [np.ascontiguousarray(a.T.ravel()) for a in (F, K)] + [mask.copy()]
+    out = np.zeros(F.shape[1] ** 2)
+    assert CFunction(lib, form, ins, [out])() == 0
+    Q = out.reshape(F.shape[1], F.shape[1]).T
+    assert np.all(np.isfinite(Q))
+    ref = _reference(F, K)
+    np.testing.assert_allclose(Q, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
