@@ -300,7 +300,15 @@ def test_mujoco_config_from_toml(tmp_path: Path) -> None:
     path.write_text("[mujoco]\ntimestep_s = 0.001\nimpratio = 20.0\n")
     params = MujocoConfig.from_toml(path)
     assert params.timestep_s == 0.001 and params.impratio == 20.0
-    assert params.object_mass_kg == MujocoConfig().object_mass_kg
+    assert params.settle_s == MujocoConfig().settle_s
+
+
+def test_the_old_mujoco_mass_key_names_where_it_moved() -> None:
+    data = tomllib.loads(default_config_path().read_text())
+    data["mujoco"]["object_mass_kg"] = 0.5
+    with pytest.raises(ConfigError, match=r"moved to object\.mass_kg") as err:
+        parse_config(data, default_config_path().parent, check_grasp=False)
+    assert err.value.field == "mujoco"
 
 
 # ---------------------------------------------------------------------- jamming

@@ -77,8 +77,7 @@ class ObjectConfig(_Strict):
     radius_m: Positive = 0.12
     length_m: Positive | None = None
     size_m: FiniteList | None = None
-    #: [kg]. The planar MuJoCo plant still reads its own ``mujoco.object_mass_kg``
-    #: (same default); the two are to become this one key (issue 11).
+    #: [kg]: the one mass every plant uses (MuJoCo's body, the spatial statics' weight).
     mass_kg: Positive = 0.5
     #: Principal moments of inertia about the centre of mass, object axes [kg·m²];
     #: None: the uniform solid's.
@@ -262,8 +261,6 @@ class MujocoConfig(_Strict):
     #: Time constant of the first-order ramp of the velocity command [s]; the scene's
     #: ``sim.actuator_lag_s`` is used instead when larger.
     command_ramp_s: float = Field(0.02, gt=0.0)
-    #: Object mass [kg]; its inertia is the uniform disc's ``½ m R²``.
-    object_mass_kg: float = Field(0.5, gt=0.0)
     #: Viscous damping of the object to the ground [N·s/m] and [N·m·s/rad].
     object_damping_n_s_per_m: float = Field(5.0, ge=0.0)
     object_damping_nm_s_per_rad: float = Field(0.05, ge=0.0)
@@ -275,6 +272,15 @@ class MujocoConfig(_Strict):
     impratio: float = Field(200.0, gt=0.0)
     #: Settling time of :meth:`MujocoPlant.reset` [s].
     settle_s: float = Field(0.5, ge=0.0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_keys(cls, data: object) -> object:
+        # an old scene's key names where its value now lives, not just "unknown key"
+        if isinstance(data, dict) and "object_mass_kg" in data:
+            raise ValueError("mujoco.object_mass_kg moved to object.mass_kg (one mass for "
+                             "every plant)")
+        return data
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MujocoConfig:

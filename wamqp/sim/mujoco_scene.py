@@ -267,10 +267,9 @@ def robot_capsules(robot: Any) -> list[Capsule]:
     ]
 
 
-def object_mass_kg(cfg: SceneConfig, params: MujocoConfig) -> float:
-    """The object's mass [kg]: ``object.mass_kg`` in a spatial scene, the planar plant's
-    ``mujoco.object_mass_kg`` in a planar one (to become one key, issue 11)."""
-    return float(cfg.object.mass_kg if is_spatial(cfg) else params.object_mass_kg)
+def object_mass_kg(cfg: SceneConfig) -> float:
+    """The object's mass [kg]: ``object.mass_kg``, planar or spatial."""
+    return float(cfg.object.mass_kg)
 
 
 def _fmt(values: Any) -> str:
@@ -463,7 +462,7 @@ def _disc_object(world: ET.Element, cfg: SceneConfig, params: MujocoConfig,
     half height ``max(1.5 r_max, 0.01)`` so the capsules hit its side wall."""
     R = cfg.object.radius_m
     half_height = max(1.5 * r_max, 0.01)
-    m_o = params.object_mass_kg
+    m_o = object_mass_kg(cfg)
     i_zz = 0.5 * m_o * R**2
     i_xx = m_o * (3 * R**2 + (2 * half_height) ** 2) / 12.0
     obj = ET.SubElement(world, "body", name=OBJECT_BODY, pos="0 0 0")
@@ -591,7 +590,7 @@ def build_model(
     m0 = mujoco.MjModel.from_xml_string(first.xml)
     obj_body = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
     k_n = cfg.contacts.normal_stiffness_n_per_m * cfg.sim.stiffness_scale
-    c_n = 2.0 * params.contact_damping_ratio * math.sqrt(k_n * object_mass_kg(cfg, params))
+    c_n = 2.0 * params.contact_damping_ratio * math.sqrt(k_n * object_mass_kg(cfg))
     solref: dict[str, tuple[float, float]] = {}
     for link in cfg.contacts.links:
         gid = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_GEOM, first.link_geoms[link][0])
