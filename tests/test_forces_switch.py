@@ -2,7 +2,8 @@
 
 build_tick calls :func:`wamqp.control.stages.forces_switch_function` so that a tick
 runs only the estimate it uses; the switch must return exactly what the stage does for
-every combination of the flags (``has_measured``, ``has_effort``).
+every combination of the flags (``has_measured``, ``has_effort``), the efforts' case
+on the efforts less the arms' inertial torque (the ``contact_torque`` stage).
 """
 
 from __future__ import annotations
@@ -32,7 +33,15 @@ def test_switch_is_the_stage(stages, has_measured: int, has_effort: int) -> None
         args[4] = (rng.random(stages.k) > 0.3).astype(float)  # active contacts
         args[7] = 1.0  # full rank
         args[8] = np.abs(args[8]) + 0.1  # positive parameters
-        expected = np.asarray(stages.forces(*args)).ravel()
-        got = np.asarray(switch(which, *args)).ravel()
+        # q, dq, has_dq, dq_prev, has_dq_prev, dt: the efforts less the inertial torque
+        extra = [rng.normal(size=stages.n), rng.normal(size=stages.n), 1.0,
+                 rng.normal(size=stages.n), 1.0, 0.002]
+        args[8][-1] = 1.0  # params.effort_inertia
+        effort = np.asarray(stages.contact_torque(*extra, args[3], args[8])).ravel()
+        assert np.abs(effort - args[3]).max() > 1e-3  # the correction is not nothing
+        expected = np.asarray(stages.forces(*args[:3], effort, *args[4:])).ravel()
+        if not (has_effort and not has_measured):  # only the efforts' case corrects
+            expected = np.asarray(stages.forces(*args)).ravel()
+        got = np.asarray(switch(which, *args, *extra)).ravel()
         assert np.all(np.isfinite(expected))
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)

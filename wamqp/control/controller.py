@@ -1,8 +1,9 @@
 """The controller: one :meth:`Controller.step` per tick, state in → command out.
 
 The tick's math is one CasADi graph (:mod:`wamqp.control.stages`): object pose →
-contacts (hysteresis) → forces (measured ▸ from efforts ▸ compliance model) → maps
-``G J K M F`` → Lyapunov function and the field → the fixed-shape QP → its solve
+contacts (hysteresis) → forces (measured ▸ from efforts less the arms' inertial torque ▸
+compliance model) → maps ``G J K M F`` → Lyapunov function and the field → the
+fixed-shape QP → its solve
 (CasADi's ``daqp`` conic, in-graph) → post-solve (clip, χ, predicted forces). It is
 evaluated as generated C (:mod:`wamqp.control.native`; one native call per tick on
 preallocated buffers) or, where no C compiler exists, by CasADi itself — the same
@@ -54,7 +55,6 @@ from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, Ti
 from wamqp.exceptions import ConfigError, InvalidGoalError, InvalidJointsError, SolverError
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
-from wamqp.model.effort import ArmDynamics
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.primitives import primitive_from_config
 from wamqp.model.robot import RobotModel, load_robot
@@ -107,6 +107,9 @@ def _robot_key(robot: RobotModel, field: str, native: bool, cache_dir: Path | No
               for j in range(model.njoints)]
     parts += [repr((c.joint_id, c.p0_local_m.tolist(), c.p1_local_m.tolist()))
               for c in robot.capsules]
+    # the inertial torque of the efforts' tick has the model's dynamics as constants
+    parts += [repr((Y.mass, Y.lever.tolist(), Y.inertia.tolist())) for Y in model.inertias]
+    parts += [repr((model.gravity.linear.tolist(), model.armature.tolist()))]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
@@ -270,7 +273,6 @@ class Controller:
         self.qp_backend: str | None = None
         #: The field's nominal velocity of the last tick (zeros on a hold).
         self.last_field_u = np.zeros(self.n_joints)
-        self._arm = ArmDynamics(self.robot)
         #: Stage durations [s] of the last tick that reached the QP (read and cleared
         #: by ``wamqp bench tick``); a few clock reads, so always on.
         self.last_stage_times: dict[str, float] = {}
@@ -296,7 +298,7 @@ class Controller:
                                          "sliding", "pose", "force_slack")})
         lay = f.state
         pose_size, d = (7, 3) if self.dimension == 3 else (3, 2)
-        self._effort_slice = lay.slices["effort"]
+        self._i_dt = lay.slices["dt"].start
         # (attribute, view of the state buffer in the attribute's shape, flag index)
         self._state_fields = tuple(
             (attr, self._state[lay.slices[name]].reshape(shape), shape,
@@ -306,7 +308,7 @@ class Controller:
                 ("object_pose", "pose", (pose_size,), "has_pose"),
                 ("contact_forces_n", "forces", (self.k, d), "has_forces"),
                 ("effort_nm", "effort", (self.n_joints,), "has_effort"),
-                ("dq_rad_s", "dq", (self.n_joints,), None)))
+                ("dq_rad_s", "dq", (self.n_joints,), "has_dq")))
 
     def __deepcopy__(self, memo: dict[int, object]) -> Controller:
         """A copy with its own buffers and cold solvers (the planner copies controllers).
@@ -316,10 +318,9 @@ class Controller:
         """
         new = self.__class__.__new__(self.__class__)
         memo[id(self)] = new
-        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg", "_arm"}
+        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg"}
         for key, value in self.__dict__.items():
             setattr(new, key, value if key in shared else copy.deepcopy(value, memo))
-        new._arm = ArmDynamics(new.robot)  # its own Pinocchio data
         new._bind()
         return new
 
@@ -334,7 +335,6 @@ class Controller:
         self._stalled_s = 0.0
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
-        self._dq_prev: np.ndarray | None = None
         if state is not None and state.object_pose is not None:
             pose = np.array(state.object_pose, dtype=float)
         elif self.dimension == 3:
@@ -425,7 +425,8 @@ class Controller:
         problem = self._load_state(state)
         if problem:
             return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
-        self._correct_effort(state)
+        dt_meas = self._measured_dt(state)
+        self._state[self._i_dt] = dt_meas  # the efforts' tick differences q̇ over it
         self._load_goal()
         t1 = pc()
         ev = self._evaluator
@@ -452,8 +453,7 @@ class Controller:
         if not math.isfinite(sum(vals)):  # the report carries sums of x and the memory
             return self._hold(TickStatus.SOLVER_FAILURE,
                               "numerical failure: non-finite model output", state, t0)
-        dt_meas = self._measured_dt(state)
-        # remember what the next tick needs (active set, pose, q, M) and report it
+        # remember what the next tick needs (active set, pose, q, M, q̇) and report it
         self._memory[:] = self._memory_next
         self._last_stamp = state.stamp_s
         r = self._report_slices
@@ -546,7 +546,7 @@ class Controller:
             return self._check_state(s)
         for attr, view, shape, flag in self._state_fields:
             value = getattr(s, attr)
-            if value is None:  # q is never None here; dq has no flag (the math ignores it)
+            if value is None:  # q is never None here
                 view.fill(0.0)
                 if flag is not None:
                     buf[flag] = 0.0
@@ -563,30 +563,6 @@ class Controller:
         if not math.isfinite(sum(buf.tolist())):
             return self._check_state(s)
         return ""
-
-    def _correct_effort(self, s: RobotState) -> None:
-        """When the forces are to be estimated from the efforts (none measured), load
-        the efforts less the arms' own inertial torque ``M(q) q̈ + c(q, q̇)``, ``q̈`` the
-        backward difference of the measured ``q̇`` (zero on the first tick):
-        :class:`wamqp.model.effort.ArmDynamics`; off with ``controller.effort_inertia``.
-        The quasi-static estimate of the ``forces`` stage would read that torque as
-        contact force (docs/method.md, Robustness). Called on a state that
-        :meth:`_load_state` accepted."""
-        if s.dq_rad_s is None:
-            self._dq_prev = None
-            return
-        dq = np.asarray(s.dq_rad_s, dtype=float)
-        if (s.effort_nm is not None and s.contact_forces_n is None
-                and self.cfg.controller.effort_inertia):
-            sl = self._effort_slice
-            prev = dq if self._dq_prev is None else self._dq_prev
-            tau = self._arm.contact_torque_nm(q_rad=self._state_fields[0][1],
-                                              dq_rad_s=dq, dq_prev_rad_s=prev,
-                                              dt_s=self._measured_dt(s),
-                                              effort_nm=self._state[sl])
-            if math.isfinite(sum(tau.tolist())):  # cheaper than np.isfinite on 6 entries
-                self._state[sl] = tau
-        self._dq_prev = dq.copy()
 
     def _check_state(self, s: RobotState) -> str:
         """The message for an untrustworthy state ("" when it is fine)."""

@@ -197,6 +197,103 @@ def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
     return ca.horzcat(*cols)
 
 
+def inertial_torque(robot: RobotModel, chain: SymbolicChain, dq: ca.SX, ddq: ca.SX) -> ca.SX:
+    """``M(q) q̈ + c(q, q̇) + g(q)`` [N·m] (n×1): recursive Newton–Euler on the chain, in
+    the world frame, with the Pinocchio model's inertias, gravity and armature as
+    constants (what ``pin.rnea`` computes; tests/test_inertial_torque.py).
+
+    Forward, from the base (``ω₀ = α₀ = 0``, origin acceleration ``a₀ = −g``): joint
+    ``j`` with parent ``p``, world axis ``s``, origin ``o_j`` and ``r = o_j − o_p`` has
+    ``a_j = a_p + α_p × r + ω_p × (ω_p × r)``; revolute ``ω_j = ω_p + s q̇_j``,
+    ``α_j = α_p + s q̈_j + (ω_p × s) q̇_j``; prismatic ``ω_j = ω_p``, ``α_j = α_p``,
+    ``a_j += s q̈_j + 2 (ω_p × s) q̇_j``. Body ``j`` (mass ``m``, centre ``c = R_j l``
+    from ``o_j``, inertia ``I = R_j Ī R_jᵀ`` about it): ``f = m (a_j + α_j × c + ω_j ×
+    (ω_j × c))``, ``n = I α_j + ω_j × I ω_j``. Backward, from the tips: the force ``F_j``
+    and moment ``N_j`` about ``o_j`` of the subtree, ``F_p += F_j``, ``N_p += N_j +
+    (o_j − o_p) × F_j``; ``τ_j = sᵀ N_j`` (revolute) or ``sᵀ F_j`` (prismatic), plus the
+    armature's ``I_a q̈_j``.
+    """
+    model = robot.model
+    nj = model.njoints
+    zero = ca.SX.zeros(3, 1)
+    omega, alpha = [zero] * nj, [zero] * nj
+    acc = [ca.SX(-np.asarray(model.gravity.linear, dtype=float))] + [zero] * (nj - 1)
+    force, moment = [zero] * nj, [zero] * nj
+    for j in range(1, nj):
+        p, iv, s = int(model.parents[j]), chain.idx_q[j], chain.axis_world[j]
+        r = chain.translation[j] - chain.translation[p]
+        w_p, al_p = omega[p], alpha[p]
+        a = acc[p] + ca.cross(al_p, r) + ca.cross(w_p, ca.cross(w_p, r))
+        ws = ca.cross(w_p, s)
+        if chain.revolute[j]:
+            omega[j], alpha[j] = w_p + s * dq[iv], al_p + s * ddq[iv] + ws * dq[iv]
+        else:
+            omega[j], alpha[j] = w_p, al_p
+            a = a + s * ddq[iv] + 2.0 * ws * dq[iv]
+        acc[j] = a
+        body = model.inertias[j]
+        if body.mass == 0.0 and not np.any(body.inertia):
+            continue
+        R = chain.rotation[j]
+        c = R @ ca.SX(np.asarray(body.lever, dtype=float))
+        w, al = omega[j], alpha[j]
+        f = body.mass * (a + ca.cross(al, c) + ca.cross(w, ca.cross(w, c)))
+        inertia = ca.SX(np.asarray(body.inertia, dtype=float))
+        Iw = R @ (inertia @ (R.T @ w))
+        force[j] = f
+        moment[j] = R @ (inertia @ (R.T @ al)) + ca.cross(w, Iw) + ca.cross(c, f)
+    tau: list[ca.SX] = [ca.SX(0.0)] * robot.n_joints
+    armature = np.asarray(model.armature, dtype=float)
+    for j in range(nj - 1, 0, -1):
+        p, iv, s = int(model.parents[j]), chain.idx_q[j], chain.axis_world[j]
+        tau[iv] = (ca.dot(s, moment[j]) if chain.revolute[j] else ca.dot(s, force[j])) \
+            + float(armature[iv]) * ddq[iv]
+        if p > 0:
+            force[p] = force[p] + force[j]
+            r = chain.translation[j] - chain.translation[p]
+            moment[p] = moment[p] + moment[j] + ca.cross(r, force[j])
+    return ca.vertcat(*tau)
+
+
+def inertial_torque_function(robot: RobotModel) -> ca.Function:
+    """:func:`inertial_torque` as a ``ca.Function`` of one flat vector ``(q, q̇, q̈)``
+    (3n) → ``τ`` (n), for :func:`wamqp.model.symbolic.evaluate` (offline users:
+    :class:`wamqp.model.effort.ArmDynamics`)."""
+    n = robot.n_joints
+    x = ca.SX.sym("x", 3 * n)
+    tau = inertial_torque(robot, symbolic_chain(robot, x[:n]), x[n:2 * n], x[2 * n:])
+    return ca.Function("wamqp_inertial_torque", [x], [ca.densify(tau)], ["x"], ["tau"])
+
+
+def contact_torque_function(robot: RobotModel, chain: SymbolicChain, q: ca.SX, P: ca.SX,
+                            playout: Layout) -> ca.Function:
+    """The ``contact_torque`` stage: the efforts less the arms' inertial torque.
+
+    ``(q, dq, has_dq, dq_prev, has_dq_prev, dt, effort, params) → torque``: ``τ − M(q)
+    q̈ − c(q, q̇) − g(q)`` (:func:`inertial_torque`), ``q̈ = (q̇ − q̇_prev) / dt`` the
+    backward difference over the measured tick ``dt`` [s] (zero without a previous
+    ``q̇``); the efforts unchanged without a measured ``q̇``, with
+    ``params.effort_inertia = 0`` (``controller.effort_inertia``), or where the result is
+    not finite. A servo's effort is the whole torque it applies; the quasi-static
+    estimate of the ``forces`` stage would read the arms' own dynamics as contact force
+    (docs/method.md, Robustness).
+    """
+    n = robot.n_joints
+    sym = ca.SX.sym
+    dq, dq_prev, effort = sym("dq", n), sym("dq_prev", n), sym("effort", n)
+    has_dq, has_prev, dt = sym("has_dq"), sym("has_dq_prev"), sym("dt")
+    prev = ca.if_else(has_prev > 0.5, dq_prev, dq)
+    ddq = (dq - prev) / ca.fmax(dt, _TINY)
+    torque = effort - inertial_torque(robot, chain, dq, ddq)
+    on = (has_dq > 0.5) * (P[playout.slices["effort_inertia"]] > 0.5) \
+        * (ca.fabs(ca.sum1(torque)) < np.inf)
+    return ca.Function(
+        "wamqp_contact_torque", [q, dq, has_dq, dq_prev, has_prev, dt, effort, P],
+        [ca.if_else(on, torque, effort)],
+        ["q", "dq", "has_dq", "dq_prev", "has_dq_prev", "dt", "effort", "params"],
+        ["torque"])
+
+
 # -- small symbolic helpers -------------------------------------------------------------
 
 
@@ -681,6 +778,8 @@ class Stages:
     dimension: int = 2
     nv: int = 0
     ni: int = 0
+    #: The efforts less the arms' inertial torque (:func:`contact_torque_function`).
+    contact_torque: ca.Function | None = None
 
 
 def parameter_layout(n: int, dimension: int = 2) -> Layout:
@@ -698,7 +797,7 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("decay", ()), ("beta", ()), ("wf", ()), ("eps_v", ()), ("slack_f", ()),
         ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
-        ("q_max", (n,))])
+        ("q_max", (n,)), ("effort_inertia", ())])
 
 
 def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.ndarray,
@@ -730,7 +829,7 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "slack_V": params.lyapunov_slack_weight, "squeeze_w": ctl.squeeze_metric_weight,
         "gain": ctl.gain_per_s, "pinv_damping": ctl.pinv_damping, "rho_low": ctl.rho_low,
         "rho_high": ctl.rho_high, "v_max": velocity_max_rad_s, "q_min": q_min_rad,
-        "q_max": q_max_rad}
+        "q_max": q_max_rad, "effort_inertia": float(ctl.effort_inertia)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -977,7 +1076,8 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
         ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
-                  qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni)
+                  qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni,
+                  contact_torque=contact_torque_function(robot, chain, q, P, playout))
 
 
 # -- the composed tick -------------------------------------------------------------------
@@ -1039,23 +1139,31 @@ class TickFunctions:
 
 
 def forces_switch_function(stages: Stages) -> ca.Function:
-    """``(which, *forces inputs) → forces``: the ``forces`` stage as a switch of three.
+    """``(which, *forces inputs, q, dq, has_dq, dq_prev, has_dq_prev, dt) → forces``: the
+    ``forces`` stage as a switch of three.
 
     ``which`` 0: the measured forces (the stage's pass-through), 1: the estimate from
-    the efforts, 2: the blind one — each the stage with its flags fixed, so SX drops
-    the branches it does not take. The stage itself is branch-free; switched, a tick
-    neither runs nor loads into its instruction cache the code of the estimates it does
-    not use (docs/performance.md, issue 9).
+    the efforts less the arms' inertial torque (the ``contact_torque`` stage of the
+    ``effort`` input and the trailing ones), 2: the blind one — each the stage with its
+    flags fixed, so SX drops the branches it does not take. The stage itself is
+    branch-free; switched, a tick neither runs nor loads into its instruction cache the
+    code of the estimates (and the Newton–Euler) it does not use (docs/performance.md,
+    issue 9).
     """
     fi = stages.forces.sx_in()
+    ti = stages.contact_torque.sx_in()[:6]  # q, dq, has_dq, dq_prev, has_dq_prev, dt
+    inputs = [*fi, *ti]
+    torque = stages.contact_torque(*ti, fi[3], fi[8])
 
-    def fixed(name: str, has_effort: float) -> ca.Function:
-        return ca.Function(name, fi, [stages.forces(fi[0], 0.0, has_effort, *fi[3:])])
+    def fixed(name: str, has_effort: float, effort: ca.SX) -> ca.Function:
+        return ca.Function(name, inputs,
+                           [stages.forces(fi[0], 0.0, has_effort, effort, *fi[4:])])
 
     return ca.Function.conditional(
         "wamqp_forces_switch",
-        [ca.Function("wamqp_forces_measured", fi, [fi[0]]), fixed("wamqp_forces_effort", 1.0)],
-        fixed("wamqp_forces_blind", 0.0))
+        [ca.Function("wamqp_forces_measured", inputs, [fi[0]]),
+         fixed("wamqp_forces_effort", 1.0, torque)],
+        fixed("wamqp_forces_blind", 0.0, fi[3]))
 
 
 def build_tick(stages: Stages) -> TickFunctions:
@@ -1064,16 +1172,18 @@ def build_tick(stages: Stages) -> TickFunctions:
     nv, ni = stages.nv, stages.ni
     spatial = stages.dimension == 3
     d, w, ps = (3, 6, 7) if spatial else (2, 3, 3)  # frame axes, twist rows, pose entries
-    # dq is not used by the math; it rides along so one finiteness test covers the state
+    # dq and dt [s] (the measured tick) difference the velocities for the efforts' tick
     state = Layout.of([("q", (n,)), ("pose", (ps,)), ("forces", (k, d)), ("effort", (n,)),
-                       ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
+                       ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ()),
+                       ("has_dq", ()), ("dt", ())])
     goal = Layout.of([("q_goal", (n,)), ("pose_goal", (ps,)), ("wq", (n,)), ("p", (w,)),
                       ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
     # lam: the last in-graph solve's multipliers (box, then rows), its warm start; in 3-D
-    # the contacts' tangent axes (one-hot) carry their hysteresis
+    # the contacts' tangent axes (one-hot) carry their hysteresis; dq: the last q̇
     axes = [("axis", (k, 3))] if spatial else []
     memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
-                        ("has_M", ()), *axes, ("lam", (nv + ni,))])
+                        ("has_M", ()), *axes, ("dq", (n,)), ("has_dq", ()),
+                        ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
@@ -1117,7 +1227,8 @@ def build_tick(stages: Stages) -> TickFunctions:
     forces_switch = forces_switch_function(stages)
     which = ca.if_else(S["has_forces"] > 0.5, 0, ca.if_else(S["has_effort"] > 0.5, 1, 2))
     f = forces_switch(which, pf["forces"], S["has_forces"], S["has_effort"], S["effort"],
-                      c["active"], mp["G"], mp["J"], mp["full_rank"], p_in)
+                      c["active"], mp["G"], mp["J"], mp["full_rank"], p_in, q, S["dq"],
+                      S["has_dq"], Mm["dq"], Mm["has_dq"], S["dt"])
     fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
@@ -1127,7 +1238,7 @@ def build_tick(stages: Stages) -> TickFunctions:
                    params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
-                              *([c["axis"]] if spatial else []))
+                              *([c["axis"]] if spatial else []), S["dq"], S["has_dq"])
 
     def remember(lam: ca.MX) -> ca.MX:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
