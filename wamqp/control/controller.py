@@ -182,7 +182,8 @@ class _NativeEvaluator:
 
 #: Report entries read as Python floats every tick.
 _SCALARS = ("full_rank", "cond", "at_goal", "distance", "V", "rho", "chi", "lyapunov_rate",
-            "lyapunov_slack", "qp_violation", "x_sum")
+            "lyapunov_slack", "qp_violation", "x_sum", "memory_sum", "force_slack_max",
+            "report_sum")
 
 
 class Controller:
@@ -290,8 +291,12 @@ class Controller:
                            else _CasadiEvaluator(f, *bufs))
         self._loaded_goal: tuple[object, object] = (object(), object())
         rep = f.report.slices
-        self._ix = {name: rep[name].start for name in _SCALARS}
-        self._i_x_sum, self._i_violation = self._ix["x_sum"], self._ix["qp_violation"]
+        first = rep[_SCALARS[0]].start
+        if [rep[name].start for name in _SCALARS] != list(range(first, first + len(_SCALARS))) \
+                or first + len(_SCALARS) != f.report.size:
+            raise CompileError("the report's scalars must be its contiguous tail")
+        #: The report's scalars (a view: read with one tolist per tick).
+        self._report_tail = self._report[first:]
         #: Slices of the report's arrays (views of the copy a tick hands out).
         self._report_slices = SimpleNamespace(**{
             name: rep[name] for name in ("dq", "u", "forces", "predicted", "active",
@@ -416,9 +421,11 @@ class Controller:
         """One control tick. Never raises on bad numbers; never returns NaN.
 
         The Python around the native call is kept to a few fixed costs (it is a third
-        of a tick, docs/performance.md): one ``tolist`` of the report for the scalars,
-        one copy of it whose views the command and diagnostics carry, and the
-        diagnostics built once, at the return, from what the tick reached.
+        of a tick, docs/performance.md): one ``tolist`` of the report's scalar tail (the
+        graph sums the whole report into its last entry, so one scalar tells whether
+        all of it is finite), one copy of the report whose views the command and
+        diagnostics carry, and the diagnostics built once, at the return, from what the
+        tick reached.
         """
         pc = time.perf_counter
         t0 = pc()
@@ -432,15 +439,14 @@ class Controller:
         ev = self._evaluator
         in_graph = self.qp_backend is None and self.qp.primary_solver == "daqp"
         solved = in_graph and ev.run() == 0
-        rep = self._report
-        vals = rep.tolist()
-        i_x_sum, i_violation = self._i_x_sum, self._i_violation
+        rep, tail = self._report, self._report_tail
+        (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
+         lyapunov_slack, violation, x_sum, _, slack_max, total) = tail.tolist()
         solve_note = ""
-        if solved and not (math.isfinite(vals[i_x_sum])
-                           and vals[i_violation] <= QP_FEASIBILITY_TOL):
+        if solved and not (math.isfinite(x_sum) and violation <= QP_FEASIBILITY_TOL):
             solved = False
-            solve_note = (f"daqp (generated): violation {vals[i_violation]:.2e}, "
-                          f"sum(x) {vals[i_x_sum]:.3g}; ")
+            solve_note = (f"daqp (generated): violation {violation:.2e}, "
+                          f"sum(x) {x_sum:.3g}; ")
         elif not solved and in_graph:
             solve_note = "daqp (generated): failed; "
         if not solved:
@@ -448,27 +454,26 @@ class Controller:
             if ev.run_given() != 0:
                 return self._hold(TickStatus.SOLVER_FAILURE, "tick evaluation failed",
                                   state, t0)
-            vals = rep.tolist()
+            (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
+             lyapunov_slack, violation, x_sum, _, slack_max, total) = tail.tolist()
         t2 = pc()
-        if not math.isfinite(sum(vals)):  # the report carries sums of x and the memory
+        if not math.isfinite(total):  # the sum of the report, x and the memory included
             return self._hold(TickStatus.SOLVER_FAILURE,
                               "numerical failure: non-finite model output", state, t0)
         # remember what the next tick needs (active set, pose, q, M, q̇) and report it
         self._memory[:] = self._memory_next
         self._last_stamp = state.stamp_s
         r = self._report_slices
-        ix = self._ix
         out = rep.copy()  # the command and diagnostics hold views of this copy
         active = out[r.active] > 0.5
         pose = out[r.pose]
         forces = out[r.forces].reshape(self.k, -1)
-        if vals[ix["full_rank"]] > 0.5:
+        if full_rank > 0.5:
             self._rank_lost_s = 0.0
         else:
             self._rank_lost_s += dt_meas
             lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
             n_sliding = int((out[r.sliding] > 0.5).sum())
-            cond = vals[ix["cond"]]
             cond_text = f"{cond:.2e}" if cond < INF else "∞"
             return self._hold(
                 TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
@@ -479,13 +484,11 @@ class Controller:
         if self.goal is None or self._weights is None:
             return self._hold(TickStatus.NO_GOAL, "no goal", state, t0, active=active,
                               object_pose=pose, forces_n=forces)
-        lyapunov, distance = vals[ix["V"]], vals[ix["distance"]]
-        if vals[ix["at_goal"]] > 0.5:
+        if at_goal > 0.5:
             self._stalled_s = 0.0
             return self._hold(TickStatus.AT_GOAL, "goal reached", state, t0, active=active,
                               object_pose=pose, forces_n=forces, lyapunov=lyapunov,
                               distance_to_goal=distance)
-        rho = vals[ix["rho"]]
         self.last_field_u = out[r.u]
         status, iterations = "solved", 0
         if not solved:
@@ -500,7 +503,12 @@ class Controller:
             self._x[: self.n_joints] = sol.dq_rad_s
             self._x[self.n_joints : -1] = sol.force_slack_n
             self._x[-1] = sol.lyapunov_slack
-            if ev.run_given() != 0 or not math.isfinite(sum(vals := rep.tolist())):
+            if ev.run_given() != 0:
+                return self._hold(TickStatus.SOLVER_FAILURE,
+                                  "post-solve evaluation failed", state, t0, **seen)
+            (_, _, _, _, _, _, chi, lyapunov_rate, lyapunov_slack, _, _, _, slack_max,
+             total) = tail.tolist()
+            if not math.isfinite(total):
                 return self._hold(TickStatus.SOLVER_FAILURE,
                                   "post-solve evaluation failed", state, t0, **seen)
             out = rep.copy()  # with this solve's post-solve entries
@@ -508,8 +516,6 @@ class Controller:
             if solve_note:
                 status = solve_note + ("proxqp fallback" if status == "solved" else status)
             iterations = sol.iterations
-        lyapunov_slack = vals[ix["lyapunov_slack"]]
-        slack = vals[r.force_slack]
         c = self.cfg.controller
         if lyapunov_slack > c.stall_slack_rad_s:
             self._stalled_s += dt_meas
@@ -519,9 +525,9 @@ class Controller:
         diag = Diagnostics(
             status=TickStatus.STALLED if stalled else TickStatus.OK, active=active,
             forces_n=forces, predicted_forces_n=out[r.predicted].reshape(self.k, -1),
-            object_pose=pose, rho=rho, chi=vals[ix["chi"]], lyapunov=lyapunov,
-            lyapunov_rate=vals[ix["lyapunov_rate"]], lyapunov_slack=lyapunov_slack,
-            force_slack_max_n=max(slack) if slack else 0.0, stalled_for_s=self._stalled_s,
+            object_pose=pose, rho=rho, chi=chi, lyapunov=lyapunov,
+            lyapunov_rate=lyapunov_rate, lyapunov_slack=lyapunov_slack,
+            force_slack_max_n=slack_max, stalled_for_s=self._stalled_s,
             distance_to_goal=distance, solve_status=status, solve_iterations=iterations)
         if stalled:
             diag.reason = (f"no jamming-free progress for {self._stalled_s:.2f} s "

@@ -1189,7 +1189,8 @@ def build_tick(stages: Stages) -> TickFunctions:
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
         ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
-        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ())])
+        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ()), ("force_slack_max", ()),
+        ("report_sum", ())])
     qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
                            ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
 
@@ -1260,9 +1261,12 @@ def build_tick(stages: Stages) -> TickFunctions:
             "qp_violation": violation,
             # NaN if any entry of x is (C's fmin/fmax would hide it in the clipped q̇)
             "x_sum": ca.sum1(x),
-            # NaN/inf if the carried state is: one sum of the report checks everything
-            "memory_sum": ca.sum1(memory_next)}
-        return ca.densify(ca.vertcat(*(pieces[name] for name in report.slices)))
+            # NaN/inf if the carried state is
+            "memory_sum": ca.sum1(memory_next),
+            "force_slack_max": ca.mmax(po["force_slack"]) if k else ca.MX(0.0)}
+        body = ca.vertcat(*(pieces[name] for name in report.slices if name != "report_sum"))
+        # NaN/inf if any entry is: the one scalar a tick reads to trust the whole report
+        return ca.densify(ca.vertcat(body, ca.sum1(body)))
 
     Hs, As = ca.Sparsity.dense(nv, nv), ca.Sparsity.dense(ni, nv)
     solver = ca.conic("wamqp_daqp", "daqp", {"h": Hs, "a": As},
