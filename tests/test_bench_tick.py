@@ -129,3 +129,21 @@ def test_bench_tick_compare_pink(capsys: pytest.CaptureFixture[str]) -> None:
     assert r["pink_us"]["n"] == 40
     assert r["pink_speedup"] == pytest.approx(r["pink_us"]["median"] / r["tick_us"]["median"])
     assert "pink_speedup" in r["targets_met"]
+
+
+def test_bench_tick_on_the_spatial_baxter_scene(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--config`` a spatial scene: the 14-joint Baxter on the 3-D statics, every tick
+    kind, Pink on the same model (CasADi evaluation: no compile in a unit test)."""
+    from wamqp.config import data_dir
+
+    pytest.importorskip("pink", reason="the 'bench' extra (pin-pink) is not installed")
+    scene = data_dir() / "spatial" / "baxter_box.toml"
+    assert tick.main(["--config", str(scene), "--ticks", "40", "--backend", "interpreted",
+                      "--compare-pink", "--json", "--no-progress"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    _check_report(r, "interpreted", 40)
+    assert r["scene"]["dimension"] == 3 and r["scene"]["joints"] == 14
+    assert r["scene"]["candidates"] >= 8  # issue 11
+    _finite_stats(r["pink_us"])
+    for kind in tick.KINDS:
+        assert r["kind_statuses"][kind].get("ok", 0) > 20, (kind, r["kind_statuses"][kind])

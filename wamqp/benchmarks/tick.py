@@ -4,7 +4,10 @@ A moving closed loop on the quasi-static plant (default scene, default grasp): t
 controller chases object goals ±``distance`` along the grasp's squeeze-free direction,
 switching to the other one whenever a goal is reached (or the run stalls), and
 resetting plant and controller if the grasp is lost — so the arms keep moving for the
-whole run. The controller is the daemon's (``make_controller(cfg)``: the config's
+whole run. ``--config`` takes another scene; a spatial one (``dimension = 3``, e.g.
+``config/spatial/baxter_box.toml``) runs on the 3-D statics
+(:class:`SpatialBenchPlant`), its goals ±``distance`` (default 1 cm) along world z.
+The controller is the daemon's (``make_controller(cfg)``: the config's
 ``controller.backend`` and ``controller.qp_solver``) unless ``--backend``/``--solver``
 say otherwise. Per tick, only :meth:`Controller.step` is timed (``time.perf_counter``
 around the call); the plant step is not. In the same run, on the same states, it times:
@@ -61,9 +64,9 @@ from wamqp.control.controller import BACKENDS, Controller
 from wamqp.control.factory import make_controller
 from wamqp.control.qp import QP_SOLVERS, GraspQP
 from wamqp.control.types import Goal, RobotState, TickStatus
-from wamqp.exceptions import ConfigError, SolverError
+from wamqp.exceptions import SolverError, WamqpError
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
-from wamqp.model.robot import RobotModel
+from wamqp.model.robot import RobotModel, load_robot
 from wamqp.scenarios import free_direction
 from wamqp.sim.quasistatic import QuasiStaticSim
 
@@ -118,6 +121,61 @@ def shuttle_goals(cfg: SceneConfig, robot: RobotModel,
     d = free_direction(cfg, robot)
     return (Goal(object_pose=eq.object_pose + distance_m * d),
             Goal(object_pose=eq.object_pose - distance_m * d))
+
+
+class SpatialBenchPlant:
+    """The 3-D statics (:class:`~wamqp.model.spatial_statics.SpatialStaticSolver`) as the
+    benchmark's plant of a spatial scene, as the quasi-static simulator is in the plane:
+    the command integrates the servo references, each step solves the equilibrium
+    there; it measures ``q``, ``q̇`` (the step's difference), the servo torques
+    ``K_θ (q_ref − q)``, the object pose and the contact forces, without noise."""
+
+    def __init__(self, cfg: SceneConfig) -> None:
+        from wamqp.model.spatial_grasp import nominal_pose, object_geometry
+        from wamqp.model.spatial_statics import (
+            SpatialStaticSolver,
+            initial_equilibrium,
+            spatial_contact_law,
+        )
+
+        self.robot = load_robot(cfg, spatial=True)
+        law = spatial_contact_law(cfg)
+        self.solver = SpatialStaticSolver(self.robot, object_geometry(cfg, self.robot), law)
+        self._kth = np.broadcast_to(np.asarray(law.joint_stiffness_nm_per_rad, float),
+                                    (self.robot.n_joints,))
+        self._initial = initial_equilibrium(self.solver, np.asarray(cfg.grasp.q_init_rad),
+                                            *nominal_pose(cfg))
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial grasp's equilibrium, at rest."""
+        self.eq = self._initial
+        self._dq = np.zeros(self.robot.n_joints)
+
+    def pose(self) -> np.ndarray:
+        """``(x, y, z, qx, qy, qz, qw)`` of the object."""
+        return np.concatenate([self.eq.position_m, pin.Quaternion(self.eq.rotation).coeffs()])
+
+    def shuttle_goals(self, distance_m: float) -> tuple[Goal, Goal]:
+        """The initial pose ``±distance_m`` along world z, same orientation."""
+        pose = self.pose()
+        up = np.array([0.0, 0.0, distance_m, 0.0, 0.0, 0.0, 0.0])
+        return Goal(object_pose=pose + up), Goal(object_pose=pose - up)
+
+    def measure(self, stamp_s: float, seq: int = 0) -> RobotState:
+        eq = self.eq
+        return RobotState(stamp_s=stamp_s, q_rad=eq.q_rad.copy(), dq_rad_s=self._dq.copy(),
+                          effort_nm=self._kth * (eq.q_ref_rad - eq.q_rad),
+                          object_pose=self.pose(), contact_forces_n=eq.forces_n.copy(),
+                          seq=seq)
+
+    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> None:
+        prev, robot = self.eq, self.robot
+        q_ref = np.clip(prev.q_ref_rad + dt_s * dq_cmd_rad_s, robot.q_min_rad, robot.q_max_rad)
+        self.eq = self.solver.solve(q_ref, prev, q0=prev.q_rad + dt_s * dq_cmd_rad_s,
+                                    position0=prev.position_m, rotation0=prev.rotation,
+                                    check=False)
+        self._dq = (self.eq.q_rad - prev.q_rad) / dt_s
 
 
 def kind_state(state: RobotState, kind: str, friction_mu: float) -> RobotState:
@@ -201,24 +259,30 @@ class FloorSolver:
         return time.perf_counter() - t0, sol.iterations
 
 
-def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
+def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
         stages: bool = True, progress: bool = True,
         cfg: SceneConfig | None = None, qp_solver: str | None = None,
         compare: bool = False, kinds: bool = True, compare_pink: bool = False) -> dict:
     """Run the benchmark and return the report (see module docstring).
 
-    ``backend``/``qp_solver`` ``None``: the config's (the daemon's controller). With
+    ``backend``/``qp_solver`` ``None``: the config's (the daemon's controller);
+    ``distance_m`` ``None``: 2.5 cm in the plane, 1 cm in a spatial scene. With
     ``compare``, every (backend, solver) pair of :data:`CONFIGS` steps the same
     measured state in the same tick; with ``kinds``, a controller per tick kind does;
     with ``compare_pink``, a Pink step does. The order is shuffled tick by tick, so all
     are timed under the same load and cache conditions; only the first drives the plant.
     """
     cfg = cfg if cfg is not None else load_config(default_config_path())
-    plant = QuasiStaticSim(cfg)
+    plant: QuasiStaticSim | SpatialBenchPlant
+    if cfg.dimension == 3:
+        plant = SpatialBenchPlant(cfg)
+        goals = plant.shuttle_goals(0.01 if distance_m is None else distance_m)
+    else:
+        plant = QuasiStaticSim(cfg)
+        goals = shuttle_goals(cfg, plant.robot, 0.025 if distance_m is None else distance_m)
     robot = plant.robot
     ctrl = make_controller(cfg, robot, backend=backend, qp_solver=qp_solver)
     backend, qp_solver = ctrl.backend, ctrl.qp_solver
-    goals = shuttle_goals(cfg, robot, distance_m)
     which = 0
     label = f"{backend}/{qp_solver}"
     mu = cfg.contacts.friction_mu
@@ -345,6 +409,8 @@ def run(ticks: int, backend: str | None = None, distance_m: float = 0.025,
     pink_us = _stats_us(pink_times) if pink is not None else {}
     report: dict = {
         "benchmark": "tick",
+        "scene": {"robot": cfg.robot.name, "dimension": cfg.dimension,
+                  "joints": robot.n_joints, "candidates": robot.n_capsules},
         "backend": backend,
         "qp_solver": qp_solver,
         "compiled": bool(ctrl.compiled),
@@ -408,7 +474,10 @@ def format_report(r: dict) -> str:
                 f"mean {s['mean']:9.1f}  max {s['max']:9.1f} µs")
 
     how = "generated C" if r["compiled"] else "CasADi evaluation"
-    out = [f"tick benchmark — backend {r['backend']} ({how}), solver {r['qp_solver']}, "
+    sc = r["scene"]
+    out = [f"tick benchmark — {sc['robot']} ({sc['dimension']}-D, {sc['joints']} joints, "
+           f"{sc['candidates']} candidate contacts), backend {r['backend']} ({how}), "
+           f"solver {r['qp_solver']}, "
            f"{r['ticks']} ticks ({r['solved_ticks']} solved), {r['machine']['cpus']} CPUs, "
            f"load {r['machine']['loadavg_1min']:.1f}",
            line("tick", r["tick_us"]),
@@ -457,8 +526,12 @@ def main(argv: list[str] | None = None) -> int:
                          "daemon runs it)")
     ap.add_argument("--solver", choices=QP_SOLVERS, default=None,
                     help="QP solver tried first (default: the config's)")
-    ap.add_argument("--distance", type=float, default=0.025,
-                    help="object goal distance along the free direction [m]")
+    ap.add_argument("--config", default=None,
+                    help="scene config (default: the default scene); a spatial one runs "
+                         "on the 3-D statics")
+    ap.add_argument("--distance", type=float, default=None,
+                    help="object goal distance [m] along the free direction (default "
+                         "0.025), in a spatial scene along z (default 0.01)")
     ap.add_argument("--no-stages", action="store_true", help="skip the per-stage breakdown")
     ap.add_argument("--no-kinds", action="store_true",
                     help="skip the efforts / blind / sliding tick kinds")
@@ -479,11 +552,13 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 1
     try:
+        cfg = load_config(args.config) if args.config else None
         report = run(args.ticks, args.backend, args.distance, stages=not args.no_stages,
+                     cfg=cfg,
                      progress=not args.no_progress, qp_solver=args.solver,
                      compare=args.compare, kinds=not args.no_kinds,
                      compare_pink=args.compare_pink)
-    except (RuntimeError, ConfigError) as err:
+    except (RuntimeError, WamqpError) as err:
         print(f"wamqp bench tick: {err}", file=sys.stderr)
         return 1
     print(json.dumps(report) if args.json else format_report(report))
