@@ -684,22 +684,50 @@ def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function
     q, pose = sym("q", n), sym("pose", 7)
     prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
     chain = symbolic_chain(robot, q)
-    p, R = pose[0:3], _quaternion_rotation(pose[3:7])
-    outs: list[list[ca.SX]] = [[] for _ in range(6)]
-    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        c = capsule_primitive(a3, b3, float(robot.radius_m[i]), p, R,
-                              prev_axis[3 * i:3 * i + 3], shape=prim.shape,
-                              radius_m=prim.radius_m, half_extents_m=prim.half_extents_m,
-                              switch_cos=AXIS_SWITCH_COS)
-        delta = c.penetration
-        for slot, value in enumerate((
-                delta, ca.fmax(delta > 0.0, prev[i] * (delta > -P[playout.slices["hysteresis"]])),
-                c.frame, c.link_point, c.lever, c.axis)):
-            outs[slot].append(value)
+    segments = capsule_segments(robot, chain)
+    geometry = _capsule_geometry_loop(k, prim)
+    pen, frame, link, lever, axis = geometry(
+        ca.horzcat(*(a for a, _ in segments)), ca.horzcat(*(b for _, b in segments)),
+        ca.DM(np.asarray(robot.radius_m, dtype=float)).T, pose[0:3],
+        ca.vec(_quaternion_rotation(pose[3:7])), ca.reshape(prev_axis, 3, k))
+    delta = pen.T
+    active = ca.fmax(delta > 0.0, prev * (delta > -P[playout.slices["hysteresis"]]))
     names = ["penetration", "active", "frame", "link_point", "lever", "axis"]
     return ca.Function("wamqp_spatial_contacts", [q, pose, prev, prev_axis, P],
-                       [ca.vertcat(*o) for o in outs],
+                       [delta, active, ca.vec(frame), ca.vec(link), ca.vec(lever),
+                        ca.vec(axis)],
                        ["q", "pose", "prev_active", "prev_axis", "params"], names)
+
+
+_GEOMETRY_LOOP: dict[tuple, ca.Function] = {}
+
+
+def _capsule_geometry_loop(k: int, prim: Primitive) -> ca.Function:
+    """:func:`~wamqp.model.symbolic.capsule_primitive` of ``k`` capsules as one call
+    node: ``(a (3×k), b (3×k), r (1×k), p (3), vec R (9), previous axes (3×k)) →
+    (penetration (1×k), frame (9×k), link point, lever, axis (3×k each))``, column ``i``
+    capsule ``i``. A ``never_inline`` function mapping the one-capsule geometry over
+    the capsules, so its generated C is one loop over them: the closed-form box
+    distance unrolled once instead of ``k`` times (≈ 2 900 instructions each;
+    docs/performance.md, Baxter)."""
+    key = (k, prim.shape, float(prim.radius_m), tuple(np.ravel(prim.half_extents_m)))
+    cached = _GEOMETRY_LOOP.get(key)
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    a, b, r, p, Rv, e = sym("a", 3), sym("b", 3), sym("r"), sym("p", 3), sym("R", 9), sym("e", 3)
+    c = capsule_primitive(a, b, r, p, ca.reshape(Rv, 3, 3), e, shape=prim.shape,
+                          radius_m=prim.radius_m, half_extents_m=prim.half_extents_m,
+                          switch_cos=AXIS_SWITCH_COS)
+    one = ca.Function("wamqp_capsule_geometry", [a, b, r, p, Rv, e],
+                      [c.penetration, c.frame, c.link_point, c.lever, c.axis])
+    mapped = one.map("wamqp_capsule_geometry_map", "serial", k, [3, 4], [])
+    mx = [ca.MX.sym(name, rows, cols) for name, rows, cols in (
+        ("a", 3, k), ("b", 3, k), ("r", 1, k), ("p", 3, 1), ("R", 9, 1), ("e", 3, k))]
+    f = ca.Function("wamqp_capsule_geometry_loop", mx, mapped(*mx),
+                    {"never_inline": True})
+    _GEOMETRY_LOOP[key] = f
+    return f
 
 
 def _sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
