@@ -1,8 +1,9 @@
 """The controller: one :meth:`Controller.step` per tick, state in → command out.
 
 The tick's math is one CasADi graph (:mod:`wamqp.control.stages`): object pose →
-contacts (hysteresis) → forces (measured ▸ from efforts ▸ compliance model) → maps
-``G J K M F`` → Lyapunov function and the field → the fixed-shape QP → its solve
+contacts (hysteresis) → forces (measured ▸ from efforts less the arms' inertial torque ▸
+compliance model) → maps ``G J K M F`` → Lyapunov function and the field → the
+fixed-shape QP → its solve
 (CasADi's ``daqp`` conic, in-graph) → post-solve (clip, χ, predicted forces). It is
 evaluated as generated C (:mod:`wamqp.control.native`; one native call per tick on
 preallocated buffers) or, where no C compiler exists, by CasADi itself — the same
@@ -54,7 +55,6 @@ from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, Ti
 from wamqp.exceptions import ConfigError, InvalidGoalError, InvalidJointsError, SolverError
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
-from wamqp.model.effort import ArmDynamics
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.primitives import primitive_from_config
 from wamqp.model.robot import RobotModel, load_robot
@@ -107,6 +107,9 @@ def _robot_key(robot: RobotModel, field: str, native: bool, cache_dir: Path | No
               for j in range(model.njoints)]
     parts += [repr((c.joint_id, c.p0_local_m.tolist(), c.p1_local_m.tolist()))
               for c in robot.capsules]
+    # the inertial torque of the efforts' tick has the model's dynamics as constants
+    parts += [repr((Y.mass, Y.lever.tolist(), Y.inertia.tolist())) for Y in model.inertias]
+    parts += [repr((model.gravity.linear.tolist(), model.armature.tolist()))]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
@@ -179,7 +182,8 @@ class _NativeEvaluator:
 
 #: Report entries read as Python floats every tick.
 _SCALARS = ("full_rank", "cond", "at_goal", "distance", "V", "rho", "chi", "lyapunov_rate",
-            "lyapunov_slack", "qp_violation", "x_sum")
+            "lyapunov_slack", "qp_violation", "x_sum", "memory_sum", "force_slack_max",
+            "report_sum")
 
 
 class Controller:
@@ -270,7 +274,6 @@ class Controller:
         self.qp_backend: str | None = None
         #: The field's nominal velocity of the last tick (zeros on a hold).
         self.last_field_u = np.zeros(self.n_joints)
-        self._arm = ArmDynamics(self.robot)
         #: Stage durations [s] of the last tick that reached the QP (read and cleared
         #: by ``wamqp bench tick``); a few clock reads, so always on.
         self.last_stage_times: dict[str, float] = {}
@@ -288,15 +291,19 @@ class Controller:
                            else _CasadiEvaluator(f, *bufs))
         self._loaded_goal: tuple[object, object] = (object(), object())
         rep = f.report.slices
-        self._ix = {name: rep[name].start for name in _SCALARS}
-        self._i_x_sum, self._i_violation = self._ix["x_sum"], self._ix["qp_violation"]
+        first = rep[_SCALARS[0]].start
+        if [rep[name].start for name in _SCALARS] != list(range(first, first + len(_SCALARS))) \
+                or first + len(_SCALARS) != f.report.size:
+            raise CompileError("the report's scalars must be its contiguous tail")
+        #: The report's scalars (a view: read with one tolist per tick).
+        self._report_tail = self._report[first:]
         #: Slices of the report's arrays (views of the copy a tick hands out).
         self._report_slices = SimpleNamespace(**{
             name: rep[name] for name in ("dq", "u", "forces", "predicted", "active",
                                          "sliding", "pose", "force_slack")})
         lay = f.state
         pose_size, d = (7, 3) if self.dimension == 3 else (3, 2)
-        self._effort_slice = lay.slices["effort"]
+        self._i_dt = lay.slices["dt"].start
         # (attribute, view of the state buffer in the attribute's shape, flag index)
         self._state_fields = tuple(
             (attr, self._state[lay.slices[name]].reshape(shape), shape,
@@ -306,7 +313,7 @@ class Controller:
                 ("object_pose", "pose", (pose_size,), "has_pose"),
                 ("contact_forces_n", "forces", (self.k, d), "has_forces"),
                 ("effort_nm", "effort", (self.n_joints,), "has_effort"),
-                ("dq_rad_s", "dq", (self.n_joints,), None)))
+                ("dq_rad_s", "dq", (self.n_joints,), "has_dq")))
 
     def __deepcopy__(self, memo: dict[int, object]) -> Controller:
         """A copy with its own buffers and cold solvers (the planner copies controllers).
@@ -316,10 +323,9 @@ class Controller:
         """
         new = self.__class__.__new__(self.__class__)
         memo[id(self)] = new
-        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg", "_arm"}
+        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg"}
         for key, value in self.__dict__.items():
             setattr(new, key, value if key in shared else copy.deepcopy(value, memo))
-        new._arm = ArmDynamics(new.robot)  # its own Pinocchio data
         new._bind()
         return new
 
@@ -334,7 +340,6 @@ class Controller:
         self._stalled_s = 0.0
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
-        self._dq_prev: np.ndarray | None = None
         if state is not None and state.object_pose is not None:
             pose = np.array(state.object_pose, dtype=float)
         elif self.dimension == 3:
@@ -416,30 +421,32 @@ class Controller:
         """One control tick. Never raises on bad numbers; never returns NaN.
 
         The Python around the native call is kept to a few fixed costs (it is a third
-        of a tick, docs/performance.md): one ``tolist`` of the report for the scalars,
-        one copy of it whose views the command and diagnostics carry, and the
-        diagnostics built once, at the return, from what the tick reached.
+        of a tick, docs/performance.md): one ``tolist`` of the report's scalar tail (the
+        graph sums the whole report into its last entry, so one scalar tells whether
+        all of it is finite), one copy of the report whose views the command and
+        diagnostics carry, and the diagnostics built once, at the return, from what the
+        tick reached.
         """
         pc = time.perf_counter
         t0 = pc()
         problem = self._load_state(state)
         if problem:
             return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
-        self._correct_effort(state)
+        dt_meas = self._measured_dt(state)
+        self._state[self._i_dt] = dt_meas  # the efforts' tick differences q̇ over it
         self._load_goal()
         t1 = pc()
         ev = self._evaluator
         in_graph = self.qp_backend is None and self.qp.primary_solver == "daqp"
         solved = in_graph and ev.run() == 0
-        rep = self._report
-        vals = rep.tolist()
-        i_x_sum, i_violation = self._i_x_sum, self._i_violation
+        rep, tail = self._report, self._report_tail
+        (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
+         lyapunov_slack, violation, x_sum, _, slack_max, total) = tail.tolist()
         solve_note = ""
-        if solved and not (math.isfinite(vals[i_x_sum])
-                           and vals[i_violation] <= QP_FEASIBILITY_TOL):
+        if solved and not (math.isfinite(x_sum) and violation <= QP_FEASIBILITY_TOL):
             solved = False
-            solve_note = (f"daqp (generated): violation {vals[i_violation]:.2e}, "
-                          f"sum(x) {vals[i_x_sum]:.3g}; ")
+            solve_note = (f"daqp (generated): violation {violation:.2e}, "
+                          f"sum(x) {x_sum:.3g}; ")
         elif not solved and in_graph:
             solve_note = "daqp (generated): failed; "
         if not solved:
@@ -447,28 +454,26 @@ class Controller:
             if ev.run_given() != 0:
                 return self._hold(TickStatus.SOLVER_FAILURE, "tick evaluation failed",
                                   state, t0)
-            vals = rep.tolist()
+            (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
+             lyapunov_slack, violation, x_sum, _, slack_max, total) = tail.tolist()
         t2 = pc()
-        if not math.isfinite(sum(vals)):  # the report carries sums of x and the memory
+        if not math.isfinite(total):  # the sum of the report, x and the memory included
             return self._hold(TickStatus.SOLVER_FAILURE,
                               "numerical failure: non-finite model output", state, t0)
-        dt_meas = self._measured_dt(state)
-        # remember what the next tick needs (active set, pose, q, M) and report it
+        # remember what the next tick needs (active set, pose, q, M, q̇) and report it
         self._memory[:] = self._memory_next
         self._last_stamp = state.stamp_s
         r = self._report_slices
-        ix = self._ix
         out = rep.copy()  # the command and diagnostics hold views of this copy
         active = out[r.active] > 0.5
         pose = out[r.pose]
         forces = out[r.forces].reshape(self.k, -1)
-        if vals[ix["full_rank"]] > 0.5:
+        if full_rank > 0.5:
             self._rank_lost_s = 0.0
         else:
             self._rank_lost_s += dt_meas
             lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
             n_sliding = int((out[r.sliding] > 0.5).sum())
-            cond = vals[ix["cond"]]
             cond_text = f"{cond:.2e}" if cond < INF else "∞"
             return self._hold(
                 TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
@@ -479,13 +484,11 @@ class Controller:
         if self.goal is None or self._weights is None:
             return self._hold(TickStatus.NO_GOAL, "no goal", state, t0, active=active,
                               object_pose=pose, forces_n=forces)
-        lyapunov, distance = vals[ix["V"]], vals[ix["distance"]]
-        if vals[ix["at_goal"]] > 0.5:
+        if at_goal > 0.5:
             self._stalled_s = 0.0
             return self._hold(TickStatus.AT_GOAL, "goal reached", state, t0, active=active,
                               object_pose=pose, forces_n=forces, lyapunov=lyapunov,
                               distance_to_goal=distance)
-        rho = vals[ix["rho"]]
         self.last_field_u = out[r.u]
         status, iterations = "solved", 0
         if not solved:
@@ -500,7 +503,12 @@ class Controller:
             self._x[: self.n_joints] = sol.dq_rad_s
             self._x[self.n_joints : -1] = sol.force_slack_n
             self._x[-1] = sol.lyapunov_slack
-            if ev.run_given() != 0 or not math.isfinite(sum(vals := rep.tolist())):
+            if ev.run_given() != 0:
+                return self._hold(TickStatus.SOLVER_FAILURE,
+                                  "post-solve evaluation failed", state, t0, **seen)
+            (_, _, _, _, _, _, chi, lyapunov_rate, lyapunov_slack, _, _, _, slack_max,
+             total) = tail.tolist()
+            if not math.isfinite(total):
                 return self._hold(TickStatus.SOLVER_FAILURE,
                                   "post-solve evaluation failed", state, t0, **seen)
             out = rep.copy()  # with this solve's post-solve entries
@@ -508,8 +516,6 @@ class Controller:
             if solve_note:
                 status = solve_note + ("proxqp fallback" if status == "solved" else status)
             iterations = sol.iterations
-        lyapunov_slack = vals[ix["lyapunov_slack"]]
-        slack = vals[r.force_slack]
         c = self.cfg.controller
         if lyapunov_slack > c.stall_slack_rad_s:
             self._stalled_s += dt_meas
@@ -519,9 +525,9 @@ class Controller:
         diag = Diagnostics(
             status=TickStatus.STALLED if stalled else TickStatus.OK, active=active,
             forces_n=forces, predicted_forces_n=out[r.predicted].reshape(self.k, -1),
-            object_pose=pose, rho=rho, chi=vals[ix["chi"]], lyapunov=lyapunov,
-            lyapunov_rate=vals[ix["lyapunov_rate"]], lyapunov_slack=lyapunov_slack,
-            force_slack_max_n=max(slack) if slack else 0.0, stalled_for_s=self._stalled_s,
+            object_pose=pose, rho=rho, chi=chi, lyapunov=lyapunov,
+            lyapunov_rate=lyapunov_rate, lyapunov_slack=lyapunov_slack,
+            force_slack_max_n=slack_max, stalled_for_s=self._stalled_s,
             distance_to_goal=distance, solve_status=status, solve_iterations=iterations)
         if stalled:
             diag.reason = (f"no jamming-free progress for {self._stalled_s:.2f} s "
@@ -546,7 +552,7 @@ class Controller:
             return self._check_state(s)
         for attr, view, shape, flag in self._state_fields:
             value = getattr(s, attr)
-            if value is None:  # q is never None here; dq has no flag (the math ignores it)
+            if value is None:  # q is never None here
                 view.fill(0.0)
                 if flag is not None:
                     buf[flag] = 0.0
@@ -563,30 +569,6 @@ class Controller:
         if not math.isfinite(sum(buf.tolist())):
             return self._check_state(s)
         return ""
-
-    def _correct_effort(self, s: RobotState) -> None:
-        """When the forces are to be estimated from the efforts (none measured), load
-        the efforts less the arms' own inertial torque ``M(q) q̈ + c(q, q̇)``, ``q̈`` the
-        backward difference of the measured ``q̇`` (zero on the first tick):
-        :class:`wamqp.model.effort.ArmDynamics`; off with ``controller.effort_inertia``.
-        The quasi-static estimate of the ``forces`` stage would read that torque as
-        contact force (docs/method.md, Robustness). Called on a state that
-        :meth:`_load_state` accepted."""
-        if s.dq_rad_s is None:
-            self._dq_prev = None
-            return
-        dq = np.asarray(s.dq_rad_s, dtype=float)
-        if (s.effort_nm is not None and s.contact_forces_n is None
-                and self.cfg.controller.effort_inertia):
-            sl = self._effort_slice
-            prev = dq if self._dq_prev is None else self._dq_prev
-            tau = self._arm.contact_torque_nm(q_rad=self._state_fields[0][1],
-                                              dq_rad_s=dq, dq_prev_rad_s=prev,
-                                              dt_s=self._measured_dt(s),
-                                              effort_nm=self._state[sl])
-            if math.isfinite(sum(tau.tolist())):  # cheaper than np.isfinite on 6 entries
-                self._state[sl] = tau
-        self._dq_prev = dq.copy()
 
     def _check_state(self, s: RobotState) -> str:
         """The message for an untrustworthy state ("" when it is fine)."""

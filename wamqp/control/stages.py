@@ -202,6 +202,103 @@ def point_jacobian(robot: RobotModel, chain: SymbolicChain, capsule_index: int,
     return ca.horzcat(*cols)
 
 
+def inertial_torque(robot: RobotModel, chain: SymbolicChain, dq: ca.SX, ddq: ca.SX) -> ca.SX:
+    """``M(q) q̈ + c(q, q̇) + g(q)`` [N·m] (n×1): recursive Newton–Euler on the chain, in
+    the world frame, with the Pinocchio model's inertias, gravity and armature as
+    constants (what ``pin.rnea`` computes; tests/test_inertial_torque.py).
+
+    Forward, from the base (``ω₀ = α₀ = 0``, origin acceleration ``a₀ = −g``): joint
+    ``j`` with parent ``p``, world axis ``s``, origin ``o_j`` and ``r = o_j − o_p`` has
+    ``a_j = a_p + α_p × r + ω_p × (ω_p × r)``; revolute ``ω_j = ω_p + s q̇_j``,
+    ``α_j = α_p + s q̈_j + (ω_p × s) q̇_j``; prismatic ``ω_j = ω_p``, ``α_j = α_p``,
+    ``a_j += s q̈_j + 2 (ω_p × s) q̇_j``. Body ``j`` (mass ``m``, centre ``c = R_j l``
+    from ``o_j``, inertia ``I = R_j Ī R_jᵀ`` about it): ``f = m (a_j + α_j × c + ω_j ×
+    (ω_j × c))``, ``n = I α_j + ω_j × I ω_j``. Backward, from the tips: the force ``F_j``
+    and moment ``N_j`` about ``o_j`` of the subtree, ``F_p += F_j``, ``N_p += N_j +
+    (o_j − o_p) × F_j``; ``τ_j = sᵀ N_j`` (revolute) or ``sᵀ F_j`` (prismatic), plus the
+    armature's ``I_a q̈_j``.
+    """
+    model = robot.model
+    nj = model.njoints
+    zero = ca.SX.zeros(3, 1)
+    omega, alpha = [zero] * nj, [zero] * nj
+    acc = [ca.SX(-np.asarray(model.gravity.linear, dtype=float))] + [zero] * (nj - 1)
+    force, moment = [zero] * nj, [zero] * nj
+    for j in range(1, nj):
+        p, iv, s = int(model.parents[j]), chain.idx_q[j], chain.axis_world[j]
+        r = chain.translation[j] - chain.translation[p]
+        w_p, al_p = omega[p], alpha[p]
+        a = acc[p] + ca.cross(al_p, r) + ca.cross(w_p, ca.cross(w_p, r))
+        ws = ca.cross(w_p, s)
+        if chain.revolute[j]:
+            omega[j], alpha[j] = w_p + s * dq[iv], al_p + s * ddq[iv] + ws * dq[iv]
+        else:
+            omega[j], alpha[j] = w_p, al_p
+            a = a + s * ddq[iv] + 2.0 * ws * dq[iv]
+        acc[j] = a
+        body = model.inertias[j]
+        if body.mass == 0.0 and not np.any(body.inertia):
+            continue
+        R = chain.rotation[j]
+        c = R @ ca.SX(np.asarray(body.lever, dtype=float))
+        w, al = omega[j], alpha[j]
+        f = body.mass * (a + ca.cross(al, c) + ca.cross(w, ca.cross(w, c)))
+        inertia = ca.SX(np.asarray(body.inertia, dtype=float))
+        Iw = R @ (inertia @ (R.T @ w))
+        force[j] = f
+        moment[j] = R @ (inertia @ (R.T @ al)) + ca.cross(w, Iw) + ca.cross(c, f)
+    tau: list[ca.SX] = [ca.SX(0.0)] * robot.n_joints
+    armature = np.asarray(model.armature, dtype=float)
+    for j in range(nj - 1, 0, -1):
+        p, iv, s = int(model.parents[j]), chain.idx_q[j], chain.axis_world[j]
+        tau[iv] = (ca.dot(s, moment[j]) if chain.revolute[j] else ca.dot(s, force[j])) \
+            + float(armature[iv]) * ddq[iv]
+        if p > 0:
+            force[p] = force[p] + force[j]
+            r = chain.translation[j] - chain.translation[p]
+            moment[p] = moment[p] + moment[j] + ca.cross(r, force[j])
+    return ca.vertcat(*tau)
+
+
+def inertial_torque_function(robot: RobotModel) -> ca.Function:
+    """:func:`inertial_torque` as a ``ca.Function`` of one flat vector ``(q, q̇, q̈)``
+    (3n) → ``τ`` (n), for :func:`wamqp.model.symbolic.evaluate` (offline users:
+    :class:`wamqp.model.effort.ArmDynamics`)."""
+    n = robot.n_joints
+    x = ca.SX.sym("x", 3 * n)
+    tau = inertial_torque(robot, symbolic_chain(robot, x[:n]), x[n:2 * n], x[2 * n:])
+    return ca.Function("wamqp_inertial_torque", [x], [ca.densify(tau)], ["x"], ["tau"])
+
+
+def contact_torque_function(robot: RobotModel, chain: SymbolicChain, q: ca.SX, P: ca.SX,
+                            playout: Layout) -> ca.Function:
+    """The ``contact_torque`` stage: the efforts less the arms' inertial torque.
+
+    ``(q, dq, has_dq, dq_prev, has_dq_prev, dt, effort, params) → torque``: ``τ − M(q)
+    q̈ − c(q, q̇) − g(q)`` (:func:`inertial_torque`), ``q̈ = (q̇ − q̇_prev) / dt`` the
+    backward difference over the measured tick ``dt`` [s] (zero without a previous
+    ``q̇``); the efforts unchanged without a measured ``q̇``, with
+    ``params.effort_inertia = 0`` (``controller.effort_inertia``), or where the result is
+    not finite. A servo's effort is the whole torque it applies; the quasi-static
+    estimate of the ``forces`` stage would read the arms' own dynamics as contact force
+    (docs/method.md, Robustness).
+    """
+    n = robot.n_joints
+    sym = ca.SX.sym
+    dq, dq_prev, effort = sym("dq", n), sym("dq_prev", n), sym("effort", n)
+    has_dq, has_prev, dt = sym("has_dq"), sym("has_dq_prev"), sym("dt")
+    prev = ca.if_else(has_prev > 0.5, dq_prev, dq)
+    ddq = (dq - prev) / ca.fmax(dt, _TINY)
+    torque = effort - inertial_torque(robot, chain, dq, ddq)
+    on = (has_dq > 0.5) * (P[playout.slices["effort_inertia"]] > 0.5) \
+        * (ca.fabs(ca.sum1(torque)) < np.inf)
+    return ca.Function(
+        "wamqp_contact_torque", [q, dq, has_dq, dq_prev, has_prev, dt, effort, P],
+        [ca.if_else(on, torque, effort)],
+        ["q", "dq", "has_dq", "dq_prev", "has_dq_prev", "dt", "effort", "params"],
+        ["torque"])
+
+
 # -- small symbolic helpers -------------------------------------------------------------
 
 
@@ -595,22 +692,50 @@ def spatial_contacts_function(robot: RobotModel, prim: Primitive) -> ca.Function
     q, pose = sym("q", n), sym("pose", 7)
     prev, prev_axis = sym("prev_active", k), sym("prev_axis", 3 * k)
     chain = symbolic_chain(robot, q)
-    p, R = pose[0:3], _quaternion_rotation(pose[3:7])
-    outs: list[list[ca.SX]] = [[] for _ in range(6)]
-    for i, (a3, b3) in enumerate(capsule_segments(robot, chain)):
-        c = capsule_primitive(a3, b3, float(robot.radius_m[i]), p, R,
-                              prev_axis[3 * i:3 * i + 3], shape=prim.shape,
-                              radius_m=prim.radius_m, half_extents_m=prim.half_extents_m,
-                              switch_cos=AXIS_SWITCH_COS)
-        delta = c.penetration
-        for slot, value in enumerate((
-                delta, ca.fmax(delta > 0.0, prev[i] * (delta > -P[playout.slices["hysteresis"]])),
-                c.frame, c.link_point, c.lever, c.axis)):
-            outs[slot].append(value)
+    segments = capsule_segments(robot, chain)
+    geometry = _capsule_geometry_loop(k, prim)
+    pen, frame, link, lever, axis = geometry(
+        ca.horzcat(*(a for a, _ in segments)), ca.horzcat(*(b for _, b in segments)),
+        ca.DM(np.asarray(robot.radius_m, dtype=float)).T, pose[0:3],
+        ca.vec(_quaternion_rotation(pose[3:7])), ca.reshape(prev_axis, 3, k))
+    delta = pen.T
+    active = ca.fmax(delta > 0.0, prev * (delta > -P[playout.slices["hysteresis"]]))
     names = ["penetration", "active", "frame", "link_point", "lever", "axis"]
     return ca.Function("wamqp_spatial_contacts", [q, pose, prev, prev_axis, P],
-                       [ca.vertcat(*o) for o in outs],
+                       [delta, active, ca.vec(frame), ca.vec(link), ca.vec(lever),
+                        ca.vec(axis)],
                        ["q", "pose", "prev_active", "prev_axis", "params"], names)
+
+
+_GEOMETRY_LOOP: dict[tuple, ca.Function] = {}
+
+
+def _capsule_geometry_loop(k: int, prim: Primitive) -> ca.Function:
+    """:func:`~wamqp.model.symbolic.capsule_primitive` of ``k`` capsules as one call
+    node: ``(a (3×k), b (3×k), r (1×k), p (3), vec R (9), previous axes (3×k)) →
+    (penetration (1×k), frame (9×k), link point, lever, axis (3×k each))``, column ``i``
+    capsule ``i``. A ``never_inline`` function mapping the one-capsule geometry over
+    the capsules, so its generated C is one loop over them: the closed-form box
+    distance unrolled once instead of ``k`` times (≈ 2 900 instructions each;
+    docs/performance.md, Baxter)."""
+    key = (k, prim.shape, float(prim.radius_m), tuple(np.ravel(prim.half_extents_m)))
+    cached = _GEOMETRY_LOOP.get(key)
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    a, b, r, p, Rv, e = sym("a", 3), sym("b", 3), sym("r"), sym("p", 3), sym("R", 9), sym("e", 3)
+    c = capsule_primitive(a, b, r, p, ca.reshape(Rv, 3, 3), e, shape=prim.shape,
+                          radius_m=prim.radius_m, half_extents_m=prim.half_extents_m,
+                          switch_cos=AXIS_SWITCH_COS)
+    one = ca.Function("wamqp_capsule_geometry", [a, b, r, p, Rv, e],
+                      [c.penetration, c.frame, c.link_point, c.lever, c.axis])
+    mapped = one.map("wamqp_capsule_geometry_map", "serial", k, [3, 4], [])
+    mx = [ca.MX.sym(name, rows, cols) for name, rows, cols in (
+        ("a", 3, k), ("b", 3, k), ("r", 1, k), ("p", 3, 1), ("R", 9, 1), ("e", 3, k))]
+    f = ca.Function("wamqp_capsule_geometry_loop", mx, mapped(*mx),
+                    {"never_inline": True})
+    _GEOMETRY_LOOP[key] = f
+    return f
 
 
 def _sel(m: ca.SX, value: ca.SX | float, off: float) -> ca.SX:
@@ -689,6 +814,8 @@ class Stages:
     dimension: int = 2
     nv: int = 0
     ni: int = 0
+    #: The efforts less the arms' inertial torque (:func:`contact_torque_function`).
+    contact_torque: ca.Function | None = None
 
 
 def parameter_layout(n: int, dimension: int = 2) -> Layout:
@@ -706,7 +833,7 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("decay", ()), ("beta", ()), ("wf", ()), ("eps_v", ()), ("slack_f", ()),
         ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
-        ("q_max", (n,))])
+        ("q_max", (n,)), ("effort_inertia", ())])
 
 
 def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.ndarray,
@@ -738,7 +865,7 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "slack_V": params.lyapunov_slack_weight, "squeeze_w": ctl.squeeze_metric_weight,
         "gain": ctl.gain_per_s, "pinv_damping": ctl.pinv_damping, "rho_low": ctl.rho_low,
         "rho_high": ctl.rho_high, "v_max": velocity_max_rad_s, "q_min": q_min_rad,
-        "q_max": q_max_rad}
+        "q_max": q_max_rad, "effort_inertia": float(ctl.effort_inertia)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -985,7 +1112,8 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
         ["dq", "chi", "lyapunov_rate", "predicted", "force_slack", "lyapunov_slack"])
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
-                  qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni)
+                  qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni,
+                  contact_torque=contact_torque_function(robot, chain, q, P, playout))
 
 
 # -- the composed tick -------------------------------------------------------------------
@@ -1047,23 +1175,31 @@ class TickFunctions:
 
 
 def forces_switch_function(stages: Stages) -> ca.Function:
-    """``(which, *forces inputs) → forces``: the ``forces`` stage as a switch of three.
+    """``(which, *forces inputs, q, dq, has_dq, dq_prev, has_dq_prev, dt) → forces``: the
+    ``forces`` stage as a switch of three.
 
     ``which`` 0: the measured forces (the stage's pass-through), 1: the estimate from
-    the efforts, 2: the blind one — each the stage with its flags fixed, so SX drops
-    the branches it does not take. The stage itself is branch-free; switched, a tick
-    neither runs nor loads into its instruction cache the code of the estimates it does
-    not use (docs/performance.md, issue 9).
+    the efforts less the arms' inertial torque (the ``contact_torque`` stage of the
+    ``effort`` input and the trailing ones), 2: the blind one — each the stage with its
+    flags fixed, so SX drops the branches it does not take. The stage itself is
+    branch-free; switched, a tick neither runs nor loads into its instruction cache the
+    code of the estimates (and the Newton–Euler) it does not use (docs/performance.md,
+    issue 9).
     """
     fi = stages.forces.sx_in()
+    ti = stages.contact_torque.sx_in()[:6]  # q, dq, has_dq, dq_prev, has_dq_prev, dt
+    inputs = [*fi, *ti]
+    torque = stages.contact_torque(*ti, fi[3], fi[8])
 
-    def fixed(name: str, has_effort: float) -> ca.Function:
-        return ca.Function(name, fi, [stages.forces(fi[0], 0.0, has_effort, *fi[3:])])
+    def fixed(name: str, has_effort: float, effort: ca.SX) -> ca.Function:
+        return ca.Function(name, inputs,
+                           [stages.forces(fi[0], 0.0, has_effort, effort, *fi[4:])])
 
     return ca.Function.conditional(
         "wamqp_forces_switch",
-        [ca.Function("wamqp_forces_measured", fi, [fi[0]]), fixed("wamqp_forces_effort", 1.0)],
-        fixed("wamqp_forces_blind", 0.0))
+        [ca.Function("wamqp_forces_measured", inputs, [fi[0]]),
+         fixed("wamqp_forces_effort", 1.0, torque)],
+        fixed("wamqp_forces_blind", 0.0, fi[3]))
 
 
 def build_tick(stages: Stages) -> TickFunctions:
@@ -1072,22 +1208,25 @@ def build_tick(stages: Stages) -> TickFunctions:
     nv, ni = stages.nv, stages.ni
     spatial = stages.dimension == 3
     d, w, ps = (3, 6, 7) if spatial else (2, 3, 3)  # frame axes, twist rows, pose entries
-    # dq is not used by the math; it rides along so one finiteness test covers the state
+    # dq and dt [s] (the measured tick) difference the velocities for the efforts' tick
     state = Layout.of([("q", (n,)), ("pose", (ps,)), ("forces", (k, d)), ("effort", (n,)),
-                       ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ())])
+                       ("dq", (n,)), ("has_pose", ()), ("has_forces", ()), ("has_effort", ()),
+                       ("has_dq", ()), ("dt", ())])
     goal = Layout.of([("q_goal", (n,)), ("pose_goal", (ps,)), ("wq", (n,)), ("p", (w,)),
                       ("has_q", ()), ("has_o", ()), ("tolerances", (3,))])
     # lam: the last in-graph solve's multipliers (box, then rows), its warm start; in 3-D
-    # the contacts' tangent axes (one-hot) carry their hysteresis
+    # the contacts' tangent axes (one-hot) carry their hysteresis; dq: the last q̇
     axes = [("axis", (k, 3))] if spatial else []
     memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
-                        ("has_M", ()), *axes, ("lam", (nv + ni,))])
+                        ("has_M", ()), *axes, ("dq", (n,)), ("has_dq", ()),
+                        ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
         ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
-        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ())])
+        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ()), ("force_slack_max", ()),
+        ("report_sum", ())])
     qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
                            ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
 
@@ -1125,7 +1264,8 @@ def build_tick(stages: Stages) -> TickFunctions:
     forces_switch = forces_switch_function(stages)
     which = ca.if_else(S["has_forces"] > 0.5, 0, ca.if_else(S["has_effort"] > 0.5, 1, 2))
     f = forces_switch(which, pf["forces"], S["has_forces"], S["has_effort"], S["effort"],
-                      c["active"], mp["G"], mp["J"], mp["full_rank"], p_in)
+                      c["active"], mp["G"], mp["J"], mp["full_rank"], p_in, q, S["dq"],
+                      S["has_dq"], Mm["dq"], Mm["has_dq"], S["dt"])
     fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
@@ -1135,7 +1275,7 @@ def build_tick(stages: Stages) -> TickFunctions:
                    params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
-                              *([c["axis"]] if spatial else []))
+                              *([c["axis"]] if spatial else []), S["dq"], S["has_dq"])
 
     def remember(lam: ca.MX) -> ca.MX:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
@@ -1157,9 +1297,12 @@ def build_tick(stages: Stages) -> TickFunctions:
             "qp_violation": violation,
             # NaN if any entry of x is (C's fmin/fmax would hide it in the clipped q̇)
             "x_sum": ca.sum1(x),
-            # NaN/inf if the carried state is: one sum of the report checks everything
-            "memory_sum": ca.sum1(memory_next)}
-        return ca.densify(ca.vertcat(*(pieces[name] for name in report.slices)))
+            # NaN/inf if the carried state is
+            "memory_sum": ca.sum1(memory_next),
+            "force_slack_max": ca.mmax(po["force_slack"]) if k else ca.MX(0.0)}
+        body = ca.vertcat(*(pieces[name] for name in report.slices if name != "report_sum"))
+        # NaN/inf if any entry is: the one scalar a tick reads to trust the whole report
+        return ca.densify(ca.vertcat(body, ca.sum1(body)))
 
     Hs, As = ca.Sparsity.dense(nv, nv), ca.Sparsity.dense(ni, nv)
     solver = ca.conic("wamqp_daqp", "daqp", {"h": Hs, "a": As},
