@@ -20,13 +20,15 @@ from typing import TypeVar
 import zenoh
 
 from wamqp import scenarios
-from wamqp.config import default_config_path, load_config
+from wamqp.config import data_dir, default_config_path, load_config
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.launch import Child, free_loopback_port
 
 CFG = load_config(default_config_path())
 KEYS = wire.Keys(CFG.robot.name)
+#: The spatial default scene (protocol version 2) and its keys.
+SPATIAL_SCENE = data_dir() / "spatial" / "baxter_box.toml"
 PY = sys.executable
 #: Freshness limit of the rig's daemon [s]: long, so that a bridge starved of CPU for a
 #: moment on a loaded machine is not a spurious bridge loss (with 0.5 s, a loaded run of
@@ -65,10 +67,16 @@ def wait_for(predicate: Callable[[], T], *, timeout_s: float = WAIT_S, what: str
 
 
 class Rig:
-    """Daemon + bridge + a client session of one test."""
+    """Daemon + bridge + a client session of one test; ``config`` (default: the default
+    scene) is passed to both processes, and goals are sent in its protocol version."""
 
-    def __init__(self, log_dir: Path) -> None:
+    def __init__(self, log_dir: Path, config: Path | None = None) -> None:
         self.log_dir = log_dir
+        self.config = config
+        self.cfg = CFG if config is None else load_config(config)
+        self.keys = wire.Keys(self.cfg.robot.name)
+        self.msgs = wire.messages(self.cfg.dimension)
+        self._config_args = [] if config is None else ["--config", str(config)]
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.procs: list[Child] = []
@@ -79,12 +87,12 @@ class Rig:
     # processes
     def start_daemon(self, *extra: str) -> Child:
         self.daemon = self._start("daemon", [
-            "daemon", "--listen", self.endpoint, "--state-timeout", str(STATE_TIMEOUT_S),
-            *extra])
+            "daemon", *self._config_args, "--listen", self.endpoint,
+            "--state-timeout", str(STATE_TIMEOUT_S), *extra])
         return self.daemon
 
     def start_bridge(self, *extra: str, lockstep: bool = True) -> Child:
-        args = ["sim", "--connect", self.endpoint, *extra]
+        args = ["sim", *self._config_args, "--connect", self.endpoint, *extra]
         if lockstep:
             args.append("--lockstep")
         self.bridge = self._start("bridge", args)
@@ -118,13 +126,15 @@ class Rig:
         raise AssertionError(f"no reply on {key}")
 
     def goal(self, **fields: object) -> tuple[bool, dict]:
-        return self.query(KEYS.goal, json.dumps(fields).encode())
+        if self.msgs.version != wire.PROTOCOL_VERSION:
+            fields = {"version": self.msgs.version, **fields}
+        return self.query(self.keys.goal, json.dumps(fields).encode())
 
     def status(self, goal_id: str | None = None) -> wire.StatusMsg:
         payload = json.dumps({"id": goal_id}).encode() if goal_id else None
-        ok, data = self.query(KEYS.status, payload)
+        ok, data = self.query(self.keys.status, payload)
         assert ok, data
-        return wire.StatusMsg.model_validate(data)
+        return self.msgs.status.model_validate(data)
 
     def wait_status(self, pred: Callable[[wire.StatusMsg], bool], timeout_s: float = WAIT_S,
                     goal_id: str | None = None, what: str = "") -> wire.StatusMsg:
@@ -157,3 +167,10 @@ def reachable() -> list[float]:
 
 def squeeze() -> list[float]:
     return [float(v) for v in scenarios.squeeze_goal(CFG).q_rad]
+
+
+def lift(wire_pose: list[float] | None, dz_m: float = 0.01) -> list[float]:
+    """A spatial goal ``dz_m`` [m] above the measured wire pose ``[x, y, z, qw, qx, qy,
+    qz]`` (same orientation): the spatial counterpart of :func:`reachable`."""
+    assert wire_pose is not None and len(wire_pose) == 7, wire_pose
+    return [wire_pose[0], wire_pose[1], wire_pose[2] + dz_m, *wire_pose[3:]]

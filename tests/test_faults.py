@@ -31,13 +31,15 @@ import threading
 import time
 from collections import Counter
 from datetime import datetime
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 import pytest
 import zenoh
-from service_helpers import CFG, KEYS, Rig, reachable, wait_for
+from service_helpers import CFG, KEYS, SPATIAL_SCENE, Rig, lift, reachable, wait_for
 
+from wamqp.config import SceneConfig
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.launch import loopback_endpoint
@@ -51,11 +53,11 @@ log = logging.getLogger(__name__)
 class CmdRecorder:
     """Every command on ``…/cmd`` with its arrival time (monotonic [s])."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: wire.Keys = KEYS) -> None:
         self.cmds: list[tuple[float, wire.CmdMsg]] = []
         self.errors: list[str] = []
         self._lock = threading.Lock()
-        self.sub = session.declare_subscriber(KEYS.cmd, self._on)
+        self.sub = session.declare_subscriber(keys.cmd, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()
@@ -107,13 +109,16 @@ class FaultyBridge:
     P: ClassVar[dict[str, float]] = {
         "drop": 0.06, "duplicate": 0.06, "delay": 0.06, "reorder": 0.06, "stale": 0.04}
 
-    def __init__(self, session: zenoh.Session, rate_hz: float = 200.0, seed: int = 1) -> None:
-        self.plant = QuasiStaticSim(CFG)
+    def __init__(self, session: zenoh.Session, rate_hz: float = 200.0, seed: int = 1,
+                 cfg: SceneConfig = CFG) -> None:
+        self.plant = QuasiStaticSim(cfg)
+        self.msgs = wire.messages(cfg.dimension)  # the scene's protocol version
+        keys = wire.Keys(cfg.robot.name)
         self.dt_s = 1.0 / rate_hz
         self.rng = random.Random(seed)
-        self.pub = session.declare_publisher(KEYS.state, encoding=wire.ENCODING)
-        self.token = session.liveliness().declare_token(KEYS.alive_bridge)
-        self.cmd_sub = session.declare_subscriber(KEYS.cmd, self._on_cmd)
+        self.pub = session.declare_publisher(keys.state, encoding=wire.ENCODING)
+        self.token = session.liveliness().declare_token(keys.alive_bridge)
+        self.cmd_sub = session.declare_subscriber(keys.cmd, self._on_cmd)
         self.faults: dict[str, list[int]] = {k: [] for k in self.P}
         self.sent: dict[int, float] = {}
         self._dq = np.zeros(self.plant.n_joints)
@@ -131,9 +136,10 @@ class FaultyBridge:
 
     def _payload(self, seq: int, stamp_s: float) -> bytes:
         st = self.plant.measure(stamp_s, seq)
-        return wire.encode(wire.StateMsg(
-            seq=seq, stamp_s=stamp_s, q=st.q_rad.tolist(), dq=st.dq_rad_s.tolist(),
-            effort=st.effort_nm.tolist(), object=st.object_pose.tolist(),
+        return wire.encode(self.msgs.state(
+            version=self.msgs.version, seq=seq, stamp_s=stamp_s, q=st.q_rad.tolist(),
+            dq=st.dq_rad_s.tolist(), effort=st.effort_nm.tolist(),
+            object=self.msgs.pose_to_wire(st.object_pose),
             forces=st.contact_forces_n.tolist()))
 
     def _put(self, seq: int, stamp_s: float, payload: bytes) -> None:
@@ -196,22 +202,39 @@ class FaultyBridge:
         self.pub.undeclare()
 
 
-def test_faulty_state_stream(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_faulty_state_stream(scene: str, tmp_path: Path) -> None:
     """Drops, duplicates, delays, reorders, stale stamps: the daemon never acts on an
     older state than one it used, answers each state at most once, every command is
     finite, a stale stamp is only ever answered with a hold, and the goal ends. (State
     timeout 2 s: a stall of this process's bridge thread on a loaded machine is not the
-    fault under test.)"""
-    rig.start_daemon("--state-timeout", "2")
+    fault under test.) The spatial scene (protocol version 2) streams at 100 Hz (its
+    plant step takes ≈ 5 ms) toward a lift of 1 cm."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _faulty_state_stream(rig)
+    finally:
+        rig.close()
+
+
+def _faulty_state_stream(rig: Rig) -> None:
+    rig.start_daemon("--state-timeout", "2", "--no-planner")
     session = rig.connect()
-    cmds = CmdRecorder(session)
-    bridge = FaultyBridge(session)
+    cmds = CmdRecorder(session, rig.keys)
+    spatial = rig.cfg.dimension == 3
+    bridge = FaultyBridge(session, rate_hz=100.0 if spatial else 200.0, cfg=rig.cfg)
     bridge.start()
     try:
         rig.wait_ready()
-        ok, rep = rig.goal(id="through-faults", object=reachable(), timeout_s=40)
+        target = reachable() if not spatial else lift(rig.status().object)
+        # the lift is done to ≈ 1 mm, the box drifts ≈ 3 mm fore-aft (test_spatial_tick)
+        tol = {"tolerance_pos_m": 0.004} if spatial else {}
+        ok, rep = rig.goal(id="through-faults", object=target, timeout_s=40, **tol)
         assert ok, rep
         end = rig.wait_terminal("through-faults", 120)
+        # the stream goes on after a short goal (the spatial lift: ≈ 80 ticks), so that
+        # every kind of fault, and the daemon's answers to it, are in the record
+        wait_for(lambda: len(bridge.sent) >= 300, what="300 states through the faults")
         status = rig.status()
     finally:
         bridge.stop()

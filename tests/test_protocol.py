@@ -215,7 +215,8 @@ FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCh
 @FUZZ
 @given(st.binary(max_size=200))
 def test_arbitrary_bytes_never_escape_as_other_errors(data: bytes) -> None:
-    for model in (wire.GoalRequest, wire.StateMsg, wire.CmdMsg, wire.CancelRequest):
+    for model in (wire.GoalRequest, wire.StateMsg, wire.CmdMsg, wire.CancelRequest,
+                  wire.GoalRequestV2, wire.StateMsgV2):
         try:
             wire.decode(model, data)
         except InvalidMessageError as err:
@@ -230,18 +231,27 @@ json_values = st.recursive(
 )
 
 
+@pytest.mark.parametrize("model", [wire.GoalRequest, wire.GoalRequestV2])
 @FUZZ
-@given(st.dictionaries(st.sampled_from(["q", "object", "id", "obstacles", "timeout_s",
-                                        "tolerance_q_rad", "version", "junk"]),
-                       json_values, max_size=5))
-def test_arbitrary_goal_objects_are_accepted_or_name_a_field(data: dict) -> None:
+@given(data=st.dictionaries(st.sampled_from(["q", "object", "id", "obstacles", "timeout_s",
+                                             "tolerance_q_rad", "tolerance_angle_rad",
+                                             "version", "junk"]),
+                            json_values, max_size=5),
+       version=st.sampled_from([None, 1, 2]))
+def test_arbitrary_goal_objects_are_accepted_or_name_a_field(model: type, data: dict,
+                                                             version: int | None) -> None:
+    if version is not None:
+        data = {**data, "version": version}
     raw = json.dumps(data).encode()
     try:
-        req = wire.decode(wire.GoalRequest, raw)
+        req = wire.decode(model, raw)
     except InvalidMessageError as err:
         assert err.field and str(err).startswith(f"{err.field}: ")
         head = err.field.split(".")[0]
-        assert head in data or head in ("q", "<payload>")
+        # a version 2 goal must say its version: a missing one is named too
+        assert head in data or head in ("q", "<payload>", "version")
     else:
         assert req.q is not None or req.object is not None
+        if req.object is not None and model is wire.GoalRequestV2:
+            assert abs(math.hypot(*req.object[3:]) - 1.0) < 1e-12  # renormalised
         wire.encode(req)  # whatever is accepted can be re-encoded (finite)

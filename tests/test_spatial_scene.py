@@ -137,14 +137,17 @@ def test_planar_only_consumers_refuse_a_spatial_scene_by_name(cfg) -> None:
     assert err.value.field == "dimension"
 
 
-@pytest.mark.parametrize("command", ["daemon", "sim"])
-def test_service_entry_points_refuse_a_spatial_scene_naming_dimension(command, capsys) -> None:
-    # protocol v1 is planar: the daemon (which can build a spatial controller) and the
-    # sim bridge must refuse before any Zenoh session is opened, not run mismatched shapes
-    from wamqp.cli import main as cli_main
+def test_service_entry_points_serve_a_spatial_scene_on_protocol_v2(cfg) -> None:
+    # the daemon and the sim bridge take a spatial scene (protocol version 2); the
+    # served end to end runs are tests/test_service_spatial.py
+    from wamqp.service import protocol as wire
+    from wamqp.service.bridge import BridgeOptions
+    from wamqp.service.sim_bridge import _quasistatic
 
-    assert cli_main([command, "--config", str(SCENE)]) == 2
-    assert "dimension:" in capsys.readouterr().err
+    assert wire.messages(cfg.dimension) is wire.SPATIAL
+    assert BridgeOptions(dimension=cfg.dimension).dimension == 3
+    st = _quasistatic(cfg).measure(0.0)
+    assert st.object_pose.shape == (7,) and st.contact_forces_n.shape == (6, 3)
 
 
 def test_open_loop_lift_moves_the_box_as_m_predicts(cfg) -> None:

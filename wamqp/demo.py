@@ -9,6 +9,8 @@ run record) and plots the run:
   (jam); the controller must stop with ``jam_avoided_no_progress`` and the forces
   inside the window.
 * ``reachable`` — the object moved along its squeeze-free direction: succeeds.
+* ``lift`` — a spatial scene (``--scene baxter_box``, protocol version 2): the arms
+  lift the box 1 cm from where the bridge measures it; succeeds, forces in the window.
 
 Prints a summary (goal status, time, max normal force, final error), writes
 ``<out>/demo-<scenario>.png`` and stops every process it started — also on
@@ -29,12 +31,13 @@ from types import FrameType
 
 import zenoh
 
-from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.config import SceneConfig, data_dir, default_config_path, load_config
+from wamqp.exceptions import ConfigError
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.client import request, wait_bridge_alive, wait_for_goal
 from wamqp.service.launch import Child, free_loopback_port
-from wamqp.sim.runlog import load_runlog
+from wamqp.sim.runlog import RunLog, load_runlog
 
 log = logging.getLogger("wamqp.demo")
 
@@ -81,9 +84,25 @@ class Children:
             self.stop(name)
 
 
-def _goal_for(cfg: SceneConfig, scenario: str) -> wire.GoalRequest:
+#: The spatial demo's lift [m] and its position tolerance [m] (the lift itself is done
+#: to ≈ 1 mm; the box drifts ≈ 3 mm fore-aft, the grasp's weakest direction).
+LIFT_M = 0.01
+LIFT_TOLERANCE_M = 0.004
+
+
+def _goal_for(cfg: SceneConfig, scenario: str, start: wire.StatusMsg,
+              ) -> wire.GoalRequest | wire.GoalRequestV2:
     from wamqp import scenarios
 
+    if scenario == "lift":  # version 2: [x, y, z, qw, qx, qy, qz], 1 cm up
+        if start.object is None:
+            raise ConfigError("the bridge does not publish the object pose",
+                              field="sim.publish_object")
+        x, y, z, *quat = start.object
+        return wire.GoalRequestV2(version=wire.SPATIAL_PROTOCOL_VERSION,
+                                  id=f"demo-{scenario}-{int(time.time())}",
+                                  object=[x, y, z + LIFT_M, *quat],
+                                  tolerance_pos_m=LIFT_TOLERANCE_M, timeout_s=120.0)
     if scenario == "squeeze":
         g = scenarios.squeeze_goal(cfg)
         return wire.GoalRequest(id=f"demo-{scenario}-{int(time.time())}",
@@ -104,6 +123,63 @@ def _expected(scenario: str, st: wire.StatusMsg, fmin: float, fmax: float, cfg: 
     return ok_end and window
 
 
+def scenarios_for(cfg: SceneConfig, choice: str) -> list[str]:
+    """The scenarios ``--scenario choice`` runs on ``cfg`` (a spatial scene: ``lift``)."""
+    spatial = ["lift"]
+    planar = ["squeeze", "reachable"]
+    if choice == "both":
+        return spatial if cfg.dimension == 3 else planar
+    if (choice in spatial) != (cfg.dimension == 3):
+        kind = "spatial" if choice in spatial else "planar"
+        raise ConfigError(f"scenario {choice!r} is for {kind} scenes", field="--scenario")
+    return [choice]
+
+
+def scene_config_path(name: str) -> Path:
+    """``--scene NAME``: ``config/scenes/NAME.toml``, else ``config/spatial/NAME.toml``."""
+    for folder in ("scenes", "spatial"):
+        path = data_dir() / folder / f"{name}.toml"
+        if path.is_file():
+            return path
+    raise ConfigError(f"no scene {name!r} in config/scenes or config/spatial", field="--scene")
+
+
+def plot_force_trace(runlog: RunLog, path: Path, title: str) -> Path:
+    """A spatial run's plot: the normal force of each touching link against the force
+    window, and the object's height, over time (the 3-D scene drawing is not here)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    arr = runlog.arrays()
+    t, forces, pose = arr["t_s"], arr["forces_n"], arr["object_pose"]
+    fig, (ax_f, ax_z) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True,
+                                     gridspec_kw={"height_ratios": [2.0, 1.0]})
+    ax_f.axhspan(runlog.force_min_n, runlog.force_max_n, color="tab:green", alpha=0.08,
+                 label="force window")
+    for k, name in enumerate(runlog.link_names):
+        if forces.size and np.any(forces[:, k, 0] > 0):
+            ax_f.plot(t, forces[:, k, 0], label=name, linewidth=1.2)
+    ax_f.set_ylabel("normal force f_n [N]")
+    ax_f.set_ylim(bottom=0.0, top=max(runlog.force_max_n * 1.15,
+                                      runlog.max_normal_force_n * 1.1))
+    ax_f.legend(loc="upper right", fontsize=8)
+    ax_f.grid(alpha=0.3)
+    if pose.size:
+        ax_z.plot(t, 1e3 * (pose[:, 2] - pose[0, 2]), "r-", linewidth=1.5)
+    ax_z.set_ylabel("object rise z − z₀ [mm]")
+    ax_z.set_xlabel("t [s]")
+    ax_z.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def run_scenario(scenario: str, cfg: SceneConfig, args: argparse.Namespace, kids: Children,
                  session: zenoh.Session, keys: wire.Keys, endpoint: str) -> Outcome:
     record = args.out / f"run-{scenario}.npz"
@@ -113,8 +189,8 @@ def run_scenario(scenario: str, cfg: SceneConfig, args: argparse.Namespace, kids
     if not args.realtime:
         bridge_args.append("--lockstep")
     kids.start(f"bridge-{scenario}", bridge_args)
-    wait_bridge_alive(session, keys, 60.0)
-    goal = _goal_for(cfg, scenario)
+    start = wait_bridge_alive(session, keys, 60.0)
+    goal = _goal_for(cfg, scenario, start)
     print(f"\n[{scenario}] sending goal {goal.id}: "
           + (f"q = {[round(v, 3) for v in goal.q]}" if goal.q else
              f"object = {[round(v, 4) for v in goal.object]}"))
@@ -135,10 +211,13 @@ def run_scenario(scenario: str, cfg: SceneConfig, args: argparse.Namespace, kids
         sim_s = runlog.t_s[-1] - runlog.t_s[0]
         runlog.outcome = f"{scenario}: {st.state.value}" + (
             f" ({st.error_code.value})" if st.error_code.value else "")
-        from wamqp.plotting import plot_run
+        title = f"wamqp demo — {runlog.outcome}"
+        if cfg.dimension == 3:
+            plot = plot_force_trace(runlog, args.out / f"demo-{scenario}.png", title)
+        else:
+            from wamqp.plotting import plot_run
 
-        plot = plot_run(runlog, cfg, args.out / f"demo-{scenario}.png",
-                        title=f"wamqp demo — {runlog.outcome}")
+            plot = plot_run(runlog, cfg, args.out / f"demo-{scenario}.png", title=title)
     return Outcome(scenario, rep.goal_id, st.state.value, st.error_code.value, wall, sim_s,
                    fmax, fmin, st.distance_to_goal, plot,
                    _expected(scenario, st, fmin, fmax, cfg))
@@ -168,8 +247,12 @@ def _raise_interrupt(signum: int, _frame: FrameType | None) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="wamqp demo", description=__doc__.splitlines()[0])
     p.add_argument("--config", default=str(default_config_path()), help="scene TOML")
+    p.add_argument("--scene", default=None, metavar="NAME",
+                   help="a shipped scene instead of --config (config/scenes or "
+                        "config/spatial; baxter_box: the spatial demo)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
-    p.add_argument("--scenario", choices=["squeeze", "reachable", "both"], default="both")
+    p.add_argument("--scenario", choices=["squeeze", "reachable", "lift", "both"],
+                   default="both", help="both: squeeze and reachable (planar), lift (spatial)")
     p.add_argument("--realtime", action="store_true", help="real-time bridge, not lockstep")
     p.add_argument("--port", type=int, default=None, help="loopback TCP port (default: free)")
     p.add_argument("--goal-wait", type=float, default=300.0, metavar="S",
@@ -177,7 +260,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s demo: %(message)s")
-    cfg = load_config(args.config)
+    try:
+        if args.scene is not None:
+            args.config = str(scene_config_path(args.scene))
+        cfg = load_config(args.config)
+        scen = scenarios_for(cfg, args.scenario)
+    except ConfigError as err:
+        print(f"wamqp demo: {err}", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
     keys = wire.Keys(cfg.robot.name)
@@ -190,7 +280,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         kids.start("daemon", ["daemon", "--config", args.config, "--listen", endpoint])
         session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
                                                     connect_timeout_s=60.0))
-        scen = ["squeeze", "reachable"] if args.scenario == "both" else [args.scenario]
         for s in scen:
             outcomes.append(run_scenario(s, cfg, args, kids, session, keys, endpoint))
     except KeyboardInterrupt:

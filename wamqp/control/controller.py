@@ -632,6 +632,10 @@ class Controller:
         if g.object_pose is not None:
             lay.view(buf, "pose_goal")[:] = g.object_pose
             buf[lay.slices["has_o"]] = 1.0
+        elif self.dimension == 3:
+            # an unused goal pose is still read by the tick (times a zero weight): its
+            # quaternion must be unit, the zero one makes the orientation error 0/0
+            lay.view(buf, "pose_goal")[6] = 1.0
         lay.view(buf, "wq")[:] = np.diag(w.W_q)
         lay.view(buf, "p")[:] = np.diag(w.P)
 

@@ -145,8 +145,9 @@ class PolygonSpec(_Spec):
 
 #: One obstacle table, tagged by ``shape``.
 ObstacleSpec = Annotated[DiscSpec | PolygonSpec, Field(discriminator="shape")]
-#: pydantic's tags of the union members, which it puts into error locations.
-_TAGS = ("disc", "polygon")
+#: pydantic's tags of the union members (planar and spatial), which it puts into error
+#: locations.
+_TAGS = ("disc", "polygon", "sphere", "box", "capsule")
 _ONE: TypeAdapter[DiscSpec | PolygonSpec] = TypeAdapter(ObstacleSpec)
 _LIST: TypeAdapter[list[DiscSpec | PolygonSpec]] = TypeAdapter(list[ObstacleSpec])
 
@@ -338,3 +339,141 @@ def clearance(seg_a_m: np.ndarray, seg_b_m: np.ndarray, radius_m: np.ndarray,
         d = segment_segment_distance(seg_a_m[i], seg_b_m[i], seg_a_m[j], seg_b_m[j])
         selfd = float((d - radius_m[i] - radius_m[j]).min())
     return Clearance(min(links, obj, selfd), links, obj, selfd)
+
+
+# ===========================================================================
+# Spatial obstacles (protocol version 2, docs/protocol.md): the schema only. The
+# planner's 3-D distance queries are its own; this part defines what a message, a
+# scene file or the planner is handed, and the object-overlap check the daemon makes
+# when a goal arrives.
+#
+# A pose on the wire is ``[x_m, y_m, z_m, qw, qx, qy, qz]``: position, then the unit
+# quaternion scalar first. Inside wamqp (RobotState, Goal, config) a pose is
+# ``(x, y, z, qx, qy, qz, qw)``: :func:`pose_from_wire` / :func:`pose_to_wire` are the
+# one place the two orders meet.
+#
+#     {shape = "sphere",  center_m = [x, y, z], radius_m = r}
+#     {shape = "box",     pose = [x, y, z, qw, qx, qy, qz], size_m = [a, b, c]}
+#     {shape = "capsule", pose = [x, y, z, qw, qx, qy, qz], length_m = l, radius_m = r}
+#
+# A box's ``size_m`` are its full edges along its own x, y, z (as ``object.size_m``);
+# a capsule is the segment of ``length_m`` along its own z axis, centred at the pose,
+# swept by a ball of ``radius_m`` (coal's ``Capsule(radius, length)``).
+
+#: A quaternion on the wire whose norm is within this of 1 is renormalised (four
+#: decimals typed by hand are ≈ 1e-4 off; a float32 bridge ≈ 1e-7); beyond it, refused.
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+
+def check_unit_quaternion(value: list[float]) -> list[float]:
+    """pydantic after-validator of a wire pose ``[x, y, z, qw, qx, qy, qz]``: the
+    quaternion renormalised when ``|‖q‖ − 1| ≤`` :data:`QUATERNION_NORM_TOLERANCE`,
+    else refused (the error names the pose's field)."""
+    norm = math.sqrt(value[3] * value[3] + value[4] * value[4] + value[5] * value[5]
+                     + value[6] * value[6])
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
+        raise ValueError(f"the quaternion (entries 3-6, qw qx qy qz) has norm {norm:.6g}, "
+                         f"not 1 (tolerance {QUATERNION_NORM_TOLERANCE:g})")
+    if norm == 1.0:
+        return value
+    return [value[0], value[1], value[2], *(v / norm for v in value[3:])]
+
+
+#: A point in space ``[x_m, y_m, z_m]``.
+Point3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+#: A pose on the wire: ``[x_m, y_m, z_m, qw, qx, qy, qz]``, the quaternion unit (within
+#: :data:`QUATERNION_NORM_TOLERANCE`, then renormalised).
+WirePose = Annotated[list[Finite], Field(min_length=7, max_length=7),
+                     AfterValidator(check_unit_quaternion)]
+
+
+def pose_from_wire(pose: Sequence[float]) -> np.ndarray:
+    """A wire pose ``[x, y, z, qw, qx, qy, qz]`` as wamqp's ``(x, y, z, qx, qy, qz, qw)``."""
+    p = np.asarray(pose, dtype=float)
+    return np.concatenate([p[:3], p[4:7], p[3:4]])
+
+
+def pose_to_wire(pose: Sequence[float] | np.ndarray) -> list[float]:
+    """wamqp's ``(x, y, z, qx, qy, qz, qw)`` as a wire pose ``[x, y, z, qw, qx, qy, qz]``."""
+    p = [float(v) for v in pose]
+    return [p[0], p[1], p[2], p[6], p[3], p[4], p[5]]
+
+
+class SphereSpec(_Spec):
+    """A ball in space: centre [m], radius [m] (> 0)."""
+
+    shape: Literal["sphere"]
+    center_m: Point3
+    radius_m: PositiveFinite
+
+    def coal_shape(self) -> tuple[Any, np.ndarray, np.ndarray]:
+        """``(coal shape, rotation (3, 3), position [m] (3,))``."""
+        import coal
+
+        return coal.Sphere(self.radius_m), np.eye(3), np.asarray(self.center_m, dtype=float)
+
+
+class BoxSpec(_Spec):
+    """A box: pose (centre and orientation), full edges [m] along its own x, y, z."""
+
+    shape: Literal["box"]
+    pose: WirePose
+    size_m: Annotated[list[PositiveFinite], Field(min_length=3, max_length=3)]
+
+    def coal_shape(self) -> tuple[Any, np.ndarray, np.ndarray]:
+        import coal
+
+        rot, pos = _rotation_position(self.pose)
+        return coal.Box(*self.size_m), rot, pos
+
+
+class CapsuleSpec(_Spec):
+    """A capsule: the segment of ``length_m`` along its own z axis, centred at ``pose``,
+    swept by a ball of ``radius_m`` [m]."""
+
+    shape: Literal["capsule"]
+    pose: WirePose
+    length_m: PositiveFinite
+    radius_m: PositiveFinite
+
+    def coal_shape(self) -> tuple[Any, np.ndarray, np.ndarray]:
+        import coal
+
+        rot, pos = _rotation_position(self.pose)
+        return coal.Capsule(self.radius_m, self.length_m), rot, pos
+
+
+def _rotation_position(wire_pose: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    from wamqp.model.spatial_maps import quaternion_to_rotation
+
+    pose = pose_from_wire(wire_pose)
+    return quaternion_to_rotation(pose[3:]), pose[:3]
+
+
+SpatialSpec = SphereSpec | BoxSpec | CapsuleSpec
+#: One spatial obstacle table, tagged by ``shape``.
+SpatialObstacleSpec = Annotated[SpatialSpec, Field(discriminator="shape")]
+_LIST3: TypeAdapter[list[SpatialSpec]] = TypeAdapter(list[SpatialObstacleSpec])
+
+
+def parse_spatial_obstacles(data: Any, field: str = "obstacles") -> list[SpatialSpec]:
+    """Spatial obstacle tables (scene or wire dicts) → validated specs; a
+    :class:`ConfigError` names the key (``obstacles.0.pose``)."""
+    return list(_validate(_LIST3, data, field))
+
+
+def object_obstacle_distance(object_shape: Any, object_pose: np.ndarray,
+                             obstacle: SpatialSpec) -> float:
+    """Distance [m] between the object (a coal shape at the pose ``(x, y, z, qx, qy, qz,
+    qw)``) and one obstacle; ``≤ 0`` when they overlap (coal's signed distance)."""
+    import coal
+
+    from wamqp.model.spatial_maps import quaternion_to_rotation
+
+    pose = np.asarray(object_pose, dtype=float)
+    shape, rot, pos = obstacle.coal_shape()
+    result = coal.DistanceResult()
+    return float(coal.distance(object_shape, coal.Transform3s(quaternion_to_rotation(pose[3:]),
+                                                              pose[:3]),
+                               shape, coal.Transform3s(rot, pos), coal.DistanceRequest(),
+                               result))

@@ -5,7 +5,7 @@ to the daemon's endpoint and speaks the protocol of docs/protocol.md through the
 helpers of :mod:`wamqp.service.client`, so the command line and this class cannot
 drift apart::
 
-    with DaemonClient(endpoint="tcp/127.0.0.1:7447", robot="wam") as daemon:
+    with DaemonClient(endpoint="tcp/127.0.0.1:7447", robot="wam") as daemon:  # planar
         goal_id = daemon.send_goal(Goal(object_pose=np.array([0.02, 0.30, -0.14])))
         final = daemon.wait(goal_id, timeout_s=60.0)
         print(final.state, final.error_code, final.goal_max_normal_force_n)
@@ -48,11 +48,16 @@ class DaemonClient:
 
     def __init__(self, *, endpoint: str | None = None, robot: str | None = None,
                  config: SceneConfig | None = None, zenoh_config: str | None = None,
-                 query_timeout_s: float = 5.0, connect_timeout_s: float = 10.0) -> None:
+                 query_timeout_s: float = 5.0, connect_timeout_s: float = 10.0,
+                 dimension: int | None = None) -> None:
         if endpoint is None or robot is None:
             config = config or load_config(default_config_path())
             endpoint = endpoint or (config.service.listen[0] if config.service.listen else None)
             robot = robot or config.robot.name
+        #: the daemon's scene dimension (``dimension``, else ``config``'s, else 2): the
+        #: protocol version goals are sent in
+        self.msgs = wire.messages(dimension if dimension is not None else
+                                  config.dimension if config is not None else 2)
         self.endpoint = endpoint
         self.robot = robot
         self.keys = wire.Keys(robot)
@@ -72,38 +77,46 @@ class DaemonClient:
         """Send a goal; return the id the daemon gave it (it runs until it ends).
 
         Either a :class:`~wamqp.control.types.Goal` (its tolerances are sent) or
-        ``q_rad`` [rad] and/or ``object_pose`` ``(x_m, y_m, theta_rad)`` (the daemon's
-        default tolerances). ``obstacles`` (docs/protocol.md) make the daemon plan
-        first; ``timeout_s`` [s] ends the goal as ``aborted`` after that long.
+        ``q_rad`` [rad] and/or ``object_pose`` (the daemon's default tolerances), in
+        wamqp's order: ``(x_m, y_m, theta_rad)``, or on a spatial scene ``(x, y, z, qx,
+        qy, qz, qw)`` (sent as protocol version 2, quaternion scalar first).
+        ``obstacles`` (docs/protocol.md) make the daemon plan first; ``timeout_s`` [s]
+        ends the goal as ``aborted`` after that long.
         """
-        data: dict[str, Any] = {}
+        msgs = self.msgs
+        data: dict[str, Any] = {"version": msgs.version}
         if goal is not None:
             if q_rad is not None or object_pose is not None:
                 raise InvalidMessageError("give a Goal or q_rad/object_pose, not both",
                                           field="goal")
             q_rad, object_pose = goal.q_rad, goal.object_pose
-            data.update(tolerance_q_rad=goal.tolerance_q_rad,
-                        tolerance_pos_m=goal.tolerance_pos_m,
-                        tolerance_theta_rad=goal.tolerance_theta_rad)
-        for key, value in (("q", q_rad), ("object", object_pose)):
-            if value is not None:
-                data[key] = [float(v) for v in np.asarray(value, dtype=float).ravel()]
+            angle = "tolerance_theta_rad" if msgs is wire.PLANAR else "tolerance_angle_rad"
+            data.update({"tolerance_q_rad": goal.tolerance_q_rad,
+                         "tolerance_pos_m": goal.tolerance_pos_m,
+                         angle: goal.tolerance_theta_rad})
+        if q_rad is not None:
+            data["q"] = [float(v) for v in np.asarray(q_rad, dtype=float).ravel()]
+        if object_pose is not None:
+            pose = np.asarray(object_pose, dtype=float).ravel()
+            # a pose of the wrong size goes through as it is: the model names `object`
+            data["object"] = (msgs.pose_to_wire(pose) if pose.size == msgs.pose_size
+                              else [float(v) for v in pose])
         for key, value in (("id", goal_id), ("timeout_s", timeout_s)):
             if value is not None:
                 data[key] = value
         if obstacles is not None:
             data["obstacles"] = list(obstacles)
         try:
-            msg = wire.GoalRequest.model_validate(data)
+            msg = msgs.goal.model_validate(data)
         except ValidationError as err:
-            raise wire.validation_error(err, wire.GoalRequest) from None
+            raise wire.validation_error(err, msgs.goal) from None
         reply = wire.decode(wire.GoalReply, self._query(self.keys.goal, wire.encode(msg)))
         return reply.goal_id
 
     def status(self, goal_id: str | None = None) -> wire.StatusMsg:
         """The daemon's status now: of goal ``goal_id``, or of the current/last goal."""
         payload = wire.encode(wire.StatusRequest(id=goal_id)) if goal_id else None
-        return wire.decode(wire.StatusMsg, self._query(self.keys.status, payload))
+        return wire.decode_status(self._query(self.keys.status, payload))
 
     def cancel(self, goal_id: str | None = None) -> wire.CancelReply:
         """Cancel goal ``goal_id`` (default: the running one); the reply has its state."""

@@ -34,7 +34,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from wamqp.exceptions import ConfigError, InvalidMessageError, WamqpError
+from wamqp.exceptions import (
+    ConfigError,
+    InvalidMessageError,
+    UnsupportedVersionError,
+    WamqpError,
+)
 from wamqp.service import protocol as wire
 from wamqp.sim.plant import Plant
 from wamqp.sim.runlog import RunLog
@@ -60,6 +65,9 @@ class BridgeOptions:
     force_min_n: float = 0.0
     force_max_n: float = 0.0
     stats_window_s: float | None = None
+    #: The scene's dimension: 2 publishes protocol version 1 states, 3 version 2 (pose
+    #: with a quaternion, forces ``[f_n, f_t1, f_t2]``).
+    dimension: int = 2
 
 
 @dataclass
@@ -130,6 +138,7 @@ class BridgeRunner:
         self.n = int(plant.n_joints)
         self.dt_s = 1.0 / options.rate_hz
         self.stats = LatencyStats()
+        self.msgs = wire.messages(options.dimension)
         self.runlog: RunLog | None = (
             RunLog(list(plant.link_names), options.force_min_n, options.force_max_n)
             if options.record else None
@@ -182,12 +191,17 @@ class BridgeRunner:
             "%s: %s", code, message)
         with contextlib.suppress(Exception):
             self._pub_events.put(wire.encode(wire.EventMsg(
-                stamp_s=time.time(), source="bridge", level=level, code=code, message=message)))
+                version=self.msgs.version, stamp_s=time.time(), source="bridge", level=level,
+                code=code, message=message)))
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()
         try:
             cmd = wire.decode(wire.CmdMsg, sample.payload.to_bytes())
+            if cmd.version != self.msgs.version:  # a daemon serving the other dimension
+                raise UnsupportedVersionError(
+                    f"command of protocol version {cmd.version}, this bridge's scene speaks "
+                    f"version {self.msgs.version}", field="version")
             dq = np.asarray(cmd.dq, dtype=float)
             if dq.shape != (self.n,):
                 raise InvalidMessageError(f"has {dq.size} entries, expected {self.n}",
@@ -234,9 +248,12 @@ class BridgeRunner:
         def lst(a: np.ndarray | None) -> list[Any] | None:
             return None if a is None else np.asarray(a, dtype=float).tolist()
 
-        msg = wire.StateMsg(
-            seq=seq, stamp_s=stamp_s, q=lst(st.q_rad) or [], dq=lst(st.dq_rad_s),
-            effort=lst(st.effort_nm), object=lst(st.object_pose), forces=lst(st.contact_forces_n),
+        msgs = self.msgs
+        msg = msgs.state(
+            version=msgs.version, seq=seq, stamp_s=stamp_s, q=lst(st.q_rad) or [],
+            dq=lst(st.dq_rad_s), effort=lst(st.effort_nm),
+            object=None if st.object_pose is None else msgs.pose_to_wire(st.object_pose),
+            forces=lst(st.contact_forces_n),
         )
         payload = wire.encode(msg)
         with self._lock:
@@ -253,8 +270,10 @@ class BridgeRunner:
             k = len(self.plant.link_names)
             self.runlog.append(
                 stamp_s, st.q_rad,
-                st.object_pose if st.object_pose is not None else np.full(3, np.nan),
-                st.contact_forces_n if st.contact_forces_n is not None else np.zeros((k, 2)),
+                st.object_pose if st.object_pose is not None
+                else np.full(msgs.pose_size, np.nan),
+                st.contact_forces_n if st.contact_forces_n is not None
+                else np.zeros((k, msgs.force_size)),
                 self._cmd_dq,
             )
         return seq

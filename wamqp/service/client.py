@@ -1,9 +1,11 @@
 """``wamqp goal | cancel | status``: command-line clients of the daemon.
 
 * ``wamqp goal --object X Y THETA [--q Q1 … Qn] [--obstacles FILE] [--wait]`` sends a
-  goal; with ``--wait`` a progress bar shows the distance to the goal and the max
-  normal force until the goal ends. Exit status: 0 accepted (or, with ``--wait``,
-  succeeded), 1 rejected / canceled / aborted, 2 usage, 3 no daemon reachable.
+  goal (a spatial scene: ``--object X Y Z QW QX QY QZ``, protocol version 2, chosen by
+  the ``--config`` scene's ``dimension``); with ``--wait`` a progress bar shows the
+  distance to the goal and the max normal force until the goal ends. Exit status: 0
+  accepted (or, with ``--wait``, succeeded), 1 rejected / canceled / aborted, 2 usage,
+  3 no daemon reachable.
 * ``wamqp cancel [--id ID]`` cancels the running goal (or goal ``ID``).
 * ``wamqp status [--id ID] [--json]`` prints the daemon's status (or goal ``ID``'s).
 
@@ -91,7 +93,7 @@ def wait_bridge_alive(session: zenoh.Session, keys: wire.Keys, timeout_s: float,
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         with contextlib.suppress(Exception):
-            st = wire.decode(wire.StatusMsg, request(session, keys.status, None, 2.0))
+            st = wire.decode_status(request(session, keys.status, None, 2.0))
             if st.bridge is wire.BridgeHealth.ALIVE:
                 return st
         time.sleep(poll_s)
@@ -134,7 +136,7 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
                 if raw is None:
                     raise DaemonUnreachableError(
                         f"the daemon went away while goal {goal_id} ran")
-                st = wire.decode(wire.StatusMsg, raw)
+                st = wire.decode_status(raw)
             except queue.Empty:
                 st = None
             except InvalidMessageError as err:
@@ -144,7 +146,7 @@ def wait_for_goal(session: zenoh.Session, keys: wire.Keys, goal_id: str,
                 # preempted, or status samples not arriving: ask for our goal directly
                 if st is None and time.monotonic() - last_seen < 2.0:
                     continue
-                st = wire.decode(wire.StatusMsg, request(
+                st = wire.decode_status(request(
                     session, keys.status, wire.encode(wire.StatusRequest(id=goal_id))))
             last_seen = time.monotonic()
             if bar is not None:
@@ -181,8 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wamqp", description="wamqp daemon clients")
     sub = p.add_subparsers(dest="command", required=True)
     g = sub.add_parser("goal", help="send a goal")
-    g.add_argument("--object", nargs=3, type=float, metavar=("X", "Y", "THETA"),
-                   help="object goal pose [m, m, rad]")
+    g.add_argument("--object", nargs="+", type=float, metavar="V",
+                   help="object goal pose: X Y THETA [m, m, rad] on a planar scene, "
+                        "X Y Z QW QX QY QZ [m, m, m, unit quaternion] on a spatial one")
     g.add_argument("--q", nargs="+", type=float, metavar="Q", help="joint goal [rad]")
     g.add_argument("--reachable", type=float, metavar="M",
                    help="object goal M [m] along the grasp's squeeze-free direction "
@@ -191,7 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--id", help="goal id (default: chosen by the daemon)")
     g.add_argument("--tolerance-q", type=float, metavar="RAD")
     g.add_argument("--tolerance-pos", type=float, metavar="M")
-    g.add_argument("--tolerance-theta", type=float, metavar="RAD")
+    g.add_argument("--tolerance-theta", "--tolerance-angle", type=float, metavar="RAD",
+                   dest="tolerance_theta",
+                   help="object angle tolerance [rad] (spatial: of the rotation between "
+                        "the object's orientation and the goal's)")
     g.add_argument("--timeout", type=float, metavar="S", help="goal timeout [s]")
     g.add_argument("--wait", action="store_true", help="follow the goal until it ends")
     g.add_argument("--no-progress", action="store_true", help="no progress bar with --wait")
@@ -215,10 +221,33 @@ def _print_status(st: wire.StatusMsg, as_json: bool) -> None:
           f"rho {st.rho:.2f} chi {st.chi:.2f}; bridge {st.bridge.value}; "
           f"ticks {st.tick.count} (mean {st.tick.mean_s * 1e3:.2f} ms, "
           f"p99 {st.tick.p99_s * 1e3:.2f} ms, overruns {st.tick.overruns})")
+    for line in _pose_and_forces(st):
+        print(line)
 
 
-def _goal_request(args: argparse.Namespace) -> wire.GoalRequest:
-    data: dict[str, Any] = {}
+def _pose_and_forces(st: wire.StatusMsg) -> list[str]:
+    """The measured object pose and the per-link forces, labelled by the version's
+    components (spatial: position | quaternion, forces ``f_n f_t1 f_t2``)."""
+    spatial = st.version == wire.SPATIAL_PROTOCOL_VERSION
+    lines = []
+    if st.object is not None:
+        o = st.object
+        lines.append(f"  object [x y z | qw qx qy qz]: {o[0]:.4f} {o[1]:.4f} {o[2]:.4f} | "
+                     + " ".join(f"{v:.4f}" for v in o[3:]) if spatial else
+                     f"  object [x y theta]: {o[0]:.4f} {o[1]:.4f} {o[2]:.4f}")
+    head = "f_n f_t1 f_t2" if spatial else "f_n f_t"
+    for name, f in zip(st.links, st.forces, strict=False):
+        lines.append(f"  {name}: [{head}] = " + " ".join(f"{v:.2f}" for v in f) + " N")
+    return lines
+
+
+def _goal_request(args: argparse.Namespace, dimension: int = 2,
+                  ) -> wire.GoalRequest | wire.GoalRequestV2:
+    """The goal message of the ``wamqp goal`` arguments, in the protocol version of a
+    scene of ``dimension`` (``--tolerance-theta`` is ``tolerance_angle_rad`` in v2)."""
+    msgs = wire.messages(dimension)
+    data: dict[str, Any] = {"version": msgs.version}
+    angle = "tolerance_theta_rad" if msgs is wire.PLANAR else "tolerance_angle_rad"
     if args.object is not None:
         data["object"] = args.object
     if args.reachable is not None:
@@ -229,16 +258,16 @@ def _goal_request(args: argparse.Namespace) -> wire.GoalRequest:
         data["obstacles"] = load_obstacles(args.obstacles)
     for arg, key in (("id", "id"), ("tolerance_q", "tolerance_q_rad"),
                      ("tolerance_pos", "tolerance_pos_m"),
-                     ("tolerance_theta", "tolerance_theta_rad"), ("timeout", "timeout_s")):
+                     ("tolerance_theta", angle), ("timeout", "timeout_s")):
         if getattr(args, arg) is not None:
             data[key] = getattr(args, arg)
     try:
-        return wire.GoalRequest.model_validate(data)
+        return msgs.goal.model_validate(data)
     except Exception as err:
         from pydantic import ValidationError
 
         if isinstance(err, ValidationError):
-            raise wire.validation_error(err, wire.GoalRequest) from None
+            raise wire.validation_error(err, msgs.goal) from None
         raise
 
 
@@ -261,7 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         cfg = load_config(args.config)
-        goal = _goal_request(args) if args.command == "goal" else None
+        goal = _goal_request(args, cfg.dimension) if args.command == "goal" else None
     except (WamqpError, OSError) as err:
         print(f"wamqp {args.command}: {err}", file=sys.stderr)
         return EXIT_USAGE
@@ -294,8 +323,7 @@ def _run(args: argparse.Namespace, session: zenoh.Session, keys: wire.Keys,
     t = args.query_timeout
     if args.command == "status":
         payload = wire.encode(wire.StatusRequest(id=args.id)) if args.id else None
-        _print_status(wire.decode(wire.StatusMsg, request(session, keys.status, payload, t)),
-                      args.json)
+        _print_status(wire.decode_status(request(session, keys.status, payload, t)), args.json)
         return EXIT_OK
     if args.command == "cancel":
         rep = wire.decode(wire.CancelReply, request(

@@ -58,7 +58,13 @@ from wamqp.exceptions import (
     WamqpError,
 )
 from wamqp.service import protocol as wire
-from wamqp.service.goals import EndedGoal, GoalLifecycle, GoalRecord, goal_from_request
+from wamqp.service.goals import (
+    EndedGoal,
+    GoalLifecycle,
+    GoalRecord,
+    ObjectClearance,
+    goal_from_request,
+)
 from wamqp.service.goals import validate_goals as _validate_goals
 from wamqp.service.intake import LatestState, StateIntake, Verdict, parse_state
 from wamqp.service.planning import GoalPlanning, Planner, plan_reply, plan_waypoints
@@ -164,6 +170,11 @@ class Daemon:
         self.opts = options or DaemonOptions.from_config(cfg)
         self.planner = planner
         self.keys = wire.Keys(cfg.robot.name)
+        #: the scene's message set: version 1 (planar) or 2 (spatial); a message of the
+        #: other version is refused naming ``version``
+        self.msgs = wire.messages(cfg.dimension)
+        self.version = self.msgs.version
+        self._clearance = ObjectClearance(cfg) if self.version == 2 else None
         self.n_joints = int(controller.n_joints)
         self._zeros = [0.0] * self.n_joints  # the dq of every hold
         self.link_names = list(controller.link_names)
@@ -228,8 +239,9 @@ class Daemon:
             t.start()
             self._threads.append(t)
         log.info(
-            "daemon serving %s/{state,cmd,goal,cancel,status,events} (%d joints, %d links, "
-            "tick cap %.0f Hz, state timeout %.3f s)", k.prefix, self.n_joints,
+            "daemon serving %s/{state,cmd,goal,cancel,status,events} (protocol version %d, "
+            "%d joints, %d links, tick cap %.0f Hz, state timeout %.3f s)", k.prefix,
+            self.version, self.n_joints,
             len(self.link_names), self.opts.max_rate_hz, self.opts.state_timeout_s,
         )
         self._event(Level.INFO, "daemon_started", "controller daemon started")
@@ -331,7 +343,7 @@ class Daemon:
     def _reply_err(self, query: zenoh.Query, err: WamqpError) -> None:
         log.warning("reply error to %s: %s (%s) field=%s", query.key_expr, err.message,
                     err.code.value, err.field)
-        query.reply_err(wire.error_reply_for(err), encoding=wire.ENCODING)
+        query.reply_err(wire.error_reply_for(err, self.version), encoding=wire.ENCODING)
 
     def _on_goal(self, query: zenoh.Query) -> None:
         self._guard(query, self._handle_goal)
@@ -355,8 +367,14 @@ class Daemon:
         return wire.decode(model, query.payload.to_bytes() if query.payload is not None
                            else None)
 
-    def _goal_of(self, req: wire.GoalRequest) -> tuple[Goal, list[dict[str, Any]]]:
+    def _goal_of(self, req: wire.GoalRequest | wire.GoalRequestV2,
+                 ) -> tuple[Goal, list[dict[str, Any]]]:
         goal = goal_from_request(req, n_joints=self.n_joints, service=self.cfg.service)
+        if self._clearance is not None and req.obstacles:
+            start = self.intake.last_state
+            self._clearance.check(req.obstacles, [  # type: ignore[arg-type]
+                ("current", None if start is None else start.object_pose),
+                ("goal", goal.object_pose)])
         return goal, [o.model_dump(mode="json") for o in (req.obstacles or [])]
 
     def _validate(self, goals: list[Goal]) -> None:
@@ -364,7 +382,7 @@ class Daemon:
         _validate_goals(self.controller, goals)
 
     def _handle_goal(self, query: zenoh.Query) -> bytes:
-        req = self._decode(wire.GoalRequest, query)
+        req = self._decode(self.msgs.goal, query)
         goal, obstacles = self._goal_of(req)
         if obstacles and self._goal_planning is None:
             raise PlanningUnavailableError(
@@ -381,7 +399,8 @@ class Daemon:
                 assert self._goal_planning is not None
                 self._goal_planning.start(rec, rec.goal_id, self.intake.last_state, goal,
                                           obstacles)
-            return wire.encode(wire.GoalReply(goal_id=rec.goal_id, state=rec.state))
+            return wire.encode(wire.GoalReply(version=self.version, goal_id=rec.goal_id,
+                                              state=rec.state))
 
     def _planned(self, rec: GoalRecord, waypoints: list[Goal] | None,
                  error: Exception | None) -> None:
@@ -403,7 +422,7 @@ class Daemon:
 
     def _handle_plan(self, query: zenoh.Query) -> bytes:
         """``…/plan``: plan the requested goal from the current state, do not execute."""
-        req = self._decode(wire.GoalRequest, query)
+        req = self._decode(self.msgs.goal, query)
         goal, obstacles = self._goal_of(req)
         if self.planner is None:
             raise PlanningUnavailableError("this daemon has no planner")
@@ -414,13 +433,14 @@ class Daemon:
             self._validate([goal])
         t0 = self.clock()
         waypoints = plan_waypoints(self.planner, start, goal, obstacles)
-        return wire.encode(plan_reply(waypoints, self.clock() - t0))
+        return wire.encode(plan_reply(waypoints, self.clock() - t0, self.msgs))
 
     def _handle_cancel(self, query: zenoh.Query) -> bytes:
         req = self._decode(wire.CancelRequest, query)
         with self._locked():
             goal_id, state = self.goals.cancel(req.id, bridge_alive=self.intake.alive)
-            return wire.encode(wire.CancelReply(goal_id=goal_id, state=state))
+            return wire.encode(wire.CancelReply(version=self.version, goal_id=goal_id,
+                                                state=state))
 
     def _handle_status_query(self, query: zenoh.Query) -> bytes:
         req = self._decode(wire.StatusRequest, query)
@@ -491,7 +511,8 @@ class Daemon:
 
     def _process(self, raw: bytes, t_recv: float, superseded: int) -> None:
         try:
-            state = parse_state(raw, n_joints=self.n_joints, n_links=len(self.link_names))
+            state = parse_state(raw, n_joints=self.n_joints, n_links=len(self.link_names),
+                                model=self.msgs.state)
         except WamqpError as err:
             self._invalid_state(raw, err)
             return
@@ -554,14 +575,15 @@ class Daemon:
                             f"controller produced an invalid command {dq}; holding")
                 dq, mode = self._zeros, Mode.HOLD
         self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
-                                          state_seq=state_seq, dq=dq, mode=mode.value))
+                                          state_seq=state_seq, dq=dq, mode=mode.value,
+                                          version=self.version))
 
     def _publish_hold(self, why: str, state_seq: int | None = None) -> None:
         seq = state_seq if state_seq is not None else max(self.intake.last_seq or 0, 0)
         try:
             self._pub_cmd.put(wire.encode_cmd(seq=next(self._cmd_seq), stamp_s=time.time(),
                                               state_seq=seq, dq=self._zeros,
-                                              mode="hold"))
+                                              mode="hold", version=self.version))
         except Exception as err:
             log.warning("could not publish hold (%s): %s", why, err)
 
@@ -570,7 +592,8 @@ class Daemon:
         logfn("%s%s: %s", f"[{goal_id}] " if goal_id else "", code, message)
         try:
             self._pub_events.put(wire.encode(wire.EventMsg(
-                stamp_s=time.time(), level=level, code=code, message=message, goal_id=goal_id,
+                version=self.version, stamp_s=time.time(), level=level, code=code,
+                message=message, goal_id=goal_id,
             )))
         except Exception as err:
             log.debug("event not published: %s", err)
@@ -609,4 +632,4 @@ class Daemon:
                           intake=self.intake,
                           tick=self.ticks.snapshot() if tick is None else tick,
                           link_names=self.link_names, now_mono=self.clock(),
-                          stamp_s=time.time(), seq=next(self._status_seq))
+                          stamp_s=time.time(), seq=next(self._status_seq), msgs=self.msgs)

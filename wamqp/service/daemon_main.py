@@ -21,7 +21,6 @@ from typing import Any
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.types import Goal, RobotState
 from wamqp.exceptions import ConfigError, PlanningError, WamqpError
-from wamqp.model.robot import require_planar
 from wamqp.service import zenoh_session as zs
 from wamqp.service.daemon import Daemon, DaemonOptions
 from wamqp.service.planning import Planner
@@ -137,10 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s wamqp-daemon %(levelname)s %(name)s: %(message)s")
     try:
-        cfg = load_config(args.config)
-        # protocol v1 is planar (3-value poses, (f_n, f_t) forces): a spatial scene is
-        # refused here, naming `dimension`, until protocol v2 (issue 12)
-        require_planar(cfg)
+        cfg = load_config(args.config)  # a spatial scene is served on protocol v2
         if args.status_rate is not None and args.status_rate < 10.0:
             raise ConfigError("must be at least 10 Hz", field="--status-rate")
         controller = make_controller(cfg, args.controller_factory)

@@ -22,13 +22,13 @@ import logging
 import math
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from wamqp.config import ServiceConfig
+from wamqp.config import SceneConfig, ServiceConfig
 from wamqp.control.types import Diagnostics, Goal, RobotState, TickStatus
 from wamqp.exceptions import (
     ErrorCode,
@@ -37,6 +37,7 @@ from wamqp.exceptions import (
     UnknownGoalError,
     WamqpError,
 )
+from wamqp.planner.obstacles import SpatialSpec, object_obstacle_distance
 from wamqp.service import protocol as wire
 from wamqp.service.protocol import GoalState, Level
 
@@ -121,18 +122,51 @@ class EndedGoal:
         return self.elapsed
 
 
-def goal_from_request(req: wire.GoalRequest, *, n_joints: int, service: ServiceConfig) -> Goal:
-    """The controller :class:`Goal` of a request (tolerances default to ``service``'s)."""
+def goal_from_request(req: wire.GoalRequest | wire.GoalRequestV2, *, n_joints: int,
+                      service: ServiceConfig) -> Goal:
+    """The controller :class:`Goal` of a request (tolerances default to ``service``'s).
+
+    A version 2 pose is turned into wamqp's order here (``object_pose()``); its
+    ``tolerance_angle_rad`` is the goal's angle tolerance (``tolerance_theta_rad``)."""
     if req.q is not None and len(req.q) != n_joints:
         raise InvalidJointsError(
             f"has {len(req.q)} entries, the robot has {n_joints} joints", field="q")
+    pose = req.object_pose()
     return Goal(
         q_rad=None if req.q is None else np.asarray(req.q, dtype=float),
-        object_pose=None if req.object is None else np.asarray(req.object, dtype=float),
+        object_pose=None if pose is None else np.asarray(pose, dtype=float),
         tolerance_q_rad=req.tolerance_q_rad or service.goal_tolerance_q_rad,
         tolerance_pos_m=req.tolerance_pos_m or service.goal_tolerance_pos_m,
-        tolerance_theta_rad=req.tolerance_theta_rad or service.goal_tolerance_theta_rad,
+        tolerance_theta_rad=req.tolerance_angle or service.goal_tolerance_theta_rad,
     )
+
+
+class ObjectClearance:
+    """Refuses spatial obstacles that overlap the held object (the goal would have the
+    planner start, or end, inside one): coal's distance between the object's shape
+    (``object`` of the scene) and each obstacle, at the given poses."""
+
+    def __init__(self, cfg: SceneConfig) -> None:
+        from wamqp.model.primitives import CoalGeometry, primitive_from_config
+
+        # the object's coal shape, as the contact geometry builds it (no capsules)
+        self.shape = CoalGeometry(primitive_from_config(cfg.object), np.zeros(0),
+                                  np.zeros(0)).shape
+
+    def check(self, obstacles: Sequence[SpatialSpec],
+              poses: Sequence[tuple[str, np.ndarray | None]]) -> None:
+        """Raise :class:`InvalidGoalError` naming ``obstacles.<i>`` for the first
+        obstacle within 0 m of the object at a named pose ``(what, (x, y, z, qx, qy,
+        qz, qw))``; poses that are None are skipped."""
+        for i, ob in enumerate(obstacles):
+            for what, pose in poses:
+                if pose is None:
+                    continue
+                d = object_obstacle_distance(self.shape, pose, ob)
+                if d <= 0.0:
+                    raise InvalidGoalError(
+                        f"the {ob.shape} overlaps the object at its {what} pose "
+                        f"(distance {d * 1e3:.1f} mm)", field=f"obstacles.{i}")
 
 
 def _as_goal_error(err: WamqpError) -> InvalidGoalError:

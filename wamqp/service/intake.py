@@ -90,9 +90,13 @@ class LatestState:
         return None if latest is None else latest[1]
 
 
-def parse_state(raw: bytes, *, n_joints: int, n_links: int) -> RobotState:
-    """Decode a ``…/state`` payload; sizes are checked against the robot."""
-    msg = wire.decode(wire.StateMsg, raw)
+def parse_state(raw: bytes, *, n_joints: int, n_links: int,
+                model: type[wire.StateMsg] | type[wire.StateMsgV2] = wire.StateMsg,
+                ) -> RobotState:
+    """Decode a ``…/state`` payload of ``model`` (the scene's version: a state of the
+    other version is refused naming ``version``); sizes are checked against the robot,
+    a version 2 pose comes out in wamqp's order (:meth:`wire.StateMsgV2.object_pose`)."""
+    msg = wire.decode(model, raw)
     for name in ("q", "dq", "effort"):
         v = getattr(msg, name)
         if v is not None and len(v) != n_joints:
@@ -108,7 +112,7 @@ def parse_state(raw: bytes, *, n_joints: int, n_links: int) -> RobotState:
 
     return RobotState(
         stamp_s=msg.stamp_s, q_rad=np.asarray(msg.q, dtype=float), dq_rad_s=arr(msg.dq),
-        effort_nm=arr(msg.effort), object_pose=arr(msg.object),
+        effort_nm=arr(msg.effort), object_pose=arr(msg.object_pose()),
         contact_forces_n=arr(msg.forces), seq=msg.seq,
     )
 

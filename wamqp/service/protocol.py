@@ -1,7 +1,12 @@
 """The wamqp wire protocol: message models, key expressions, JSON encode/decode.
 
-Every message is a JSON object (Zenoh encoding ``application/json``) carrying
-``"version": PROTOCOL_VERSION``. SI units and radians throughout; the unit is in the
+Every message is a JSON object (Zenoh encoding ``application/json``) carrying its
+``"version"``: :data:`PROTOCOL_VERSION` (1) for planar scenes, :data:`SPATIAL_PROTOCOL_VERSION`
+(2) for spatial ones (``dimension = 3``). Version 2 changes the messages that carry a pose
+or forces (:class:`StateMsgV2`, :class:`GoalRequestV2`, :class:`PlanReplyV2`,
+:class:`StatusMsgV2`: pose = position + unit quaternion, forces ``[f_n, f_t1, f_t2]``);
+the others are the same in both and accept either version (:func:`messages` gives a
+scene's set). SI units and radians throughout; the unit is in the
 field name where it is not obvious (``stamp_s``, ``timeout_s``, ``tolerance_pos_m``).
 ``docs/protocol.md`` is the human-readable specification of the same thing; keep
 them in step.
@@ -29,14 +34,17 @@ import contextlib
 import json
 import math
 import re
+from dataclasses import dataclass
 from enum import StrEnum
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
@@ -47,18 +55,36 @@ from wamqp.exceptions import (
     WamqpError,
 )
 from wamqp.planner.obstacles import (
+    QUATERNION_NORM_TOLERANCE,
+    BoxSpec,
+    CapsuleSpec,
     DiscSpec,
     Finite,
     ObstacleSpec,
     PolygonSpec,
     PositiveFinite,
+    SpatialObstacleSpec,
+    SphereSpec,
+    WirePose,
     error_path,
+    pose_from_wire,
+    pose_to_wire,
 )
 
 # ``wire.ErrorCode``: the one list of wire codes lives with the exceptions that carry them.
 
-#: Bumped on any incompatible change of a message or a key expression.
+#: Bumped on any incompatible change of a message or a key expression. Version 1 is the
+#: planar protocol; :data:`SPATIAL_PROTOCOL_VERSION` the spatial one.
 PROTOCOL_VERSION = 1
+#: The protocol of spatial scenes (``dimension = 3``).
+SPATIAL_PROTOCOL_VERSION = 2
+#: Re-exported: a wire quaternion within this of unit norm is renormalised, else refused.
+QUATERNION_TOLERANCE = QUATERNION_NORM_TOLERANCE
+
+
+def version_for(dimension: int) -> int:
+    """The protocol version a scene of ``dimension`` (2 or 3) speaks."""
+    return SPATIAL_PROTOCOL_VERSION if int(dimension) == 3 else PROTOCOL_VERSION
 #: Zenoh encoding of every payload.
 ENCODING = "application/json"
 
@@ -124,20 +150,52 @@ Vector = list[Finite]
 Pose = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 GoalId = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.:\-]+$")]
 ContactForce = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+#: Version 2: ``[f_n, f_t1, f_t2]`` [N] in the contact frame ``(n, t1, t2)``.
+ContactForce3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+#: Version 2 status pose ``[x, y, z, qw, qx, qy, qz]``: reported as measured (no
+#: renormalisation, no refusal: a report, not a request).
+Pose7 = Annotated[list[Finite], Field(min_length=7, max_length=7)]
+
+_SCENES = {PROTOCOL_VERSION: "planar scenes", SPATIAL_PROTOCOL_VERSION: "spatial scenes"}
 
 
 class _Msg(BaseModel):
-    """Base of every message: strict keys, a version field."""
+    """Base of every message: strict keys, a version field.
+
+    ``VERSIONS`` are the versions a message class accepts (the first is the default);
+    the check is a *field* validator, so a message of the wrong version is refused
+    naming ``version`` even when its other fields do not fit either.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+    VERSIONS: ClassVar[tuple[int, ...]] = (PROTOCOL_VERSION, SPATIAL_PROTOCOL_VERSION)
 
     version: int = PROTOCOL_VERSION
 
-    @model_validator(mode="after")
-    def _check_version(self) -> _Msg:
-        if self.version != PROTOCOL_VERSION:
-            raise ValueError(f"version: unsupported protocol version {self.version}")
-        return self
+    @field_validator("version")
+    @classmethod
+    def _check_version(cls, value: int) -> int:
+        if value not in cls.VERSIONS:
+            want = " or ".join(map(str, cls.VERSIONS))
+            scenes = " and ".join(_SCENES[v] for v in cls.VERSIONS)
+            raise ValueError(f"unsupported protocol version {value}: expected {want} "
+                             f"(the version of {scenes})")
+        return value
+
+
+class _PlanarMsg(_Msg):
+    """A message of protocol version 1 only (it carries a planar pose or forces)."""
+
+    VERSIONS: ClassVar[tuple[int, ...]] = (PROTOCOL_VERSION,)
+
+
+class _SpatialMsg(_Msg):
+    """A message of protocol version 2 only; ``version`` is required (a planar sender
+    that leaves it out is refused naming ``version``, not some other field)."""
+
+    VERSIONS: ClassVar[tuple[int, ...]] = (SPATIAL_PROTOCOL_VERSION,)
+
+    version: int
 
 
 class _Part(BaseModel):
@@ -150,7 +208,7 @@ class _Part(BaseModel):
 # bridge <-> daemon
 
 
-class StateMsg(_Msg):
+class StateMsg(_PlanarMsg):
     """``…/state``, bridge → daemon: one measurement.
 
     ``q`` [rad] is required; ``dq`` [rad/s], ``effort`` [N·m], ``object``
@@ -167,6 +225,29 @@ class StateMsg(_Msg):
     effort: Vector | None = None
     object: Pose | None = None
     forces: list[ContactForce] | None = None
+
+    def object_pose(self) -> list[float] | None:
+        """``object`` in wamqp's order (version 1: the wire's)."""
+        return self.object
+
+
+class StateMsgV2(_SpatialMsg):
+    """``…/state`` of a spatial scene (version 2): as :class:`StateMsg` but ``object`` is
+    ``[x_m, y_m, z_m, qw, qx, qy, qz]`` (unit quaternion, renormalised within
+    :data:`QUATERNION_TOLERANCE`) and ``forces`` are ``[f_n, f_t1, f_t2]`` [N] per
+    candidate link in its contact frame ``(n, t1, t2)``."""
+
+    seq: Annotated[int, Field(ge=0)]
+    stamp_s: Finite
+    q: Vector
+    dq: Vector | None = None
+    effort: Vector | None = None
+    object: WirePose | None = None
+    forces: list[ContactForce3] | None = None
+
+    def object_pose(self) -> np.ndarray | None:
+        """``object`` in wamqp's order ``(x, y, z, qx, qy, qz, qw)``."""
+        return None if self.object is None else pose_from_wire(self.object)
 
 
 class CmdMsg(_Msg):
@@ -192,9 +273,14 @@ class CmdMsg(_Msg):
 DiscObstacle = DiscSpec
 PolygonObstacle = PolygonSpec
 Obstacle = ObstacleSpec
+#: Version 2 obstacles: spheres, boxes and capsules with poses.
+SphereObstacle = SphereSpec
+BoxObstacle = BoxSpec
+CapsuleObstacle = CapsuleSpec
+SpatialObstacle = SpatialObstacleSpec
 
 
-class GoalRequest(_Msg):
+class GoalRequest(_PlanarMsg):
     """``…/goal`` query payload. ``q`` [rad] and/or ``object`` ``[x_m, y_m, theta_rad]``.
 
     Omitted tolerances and ``timeout_s`` take the daemon's configured defaults. With
@@ -216,6 +302,45 @@ class GoalRequest(_Msg):
             raise ValueError("q: a goal needs q and/or object")
         return self
 
+    def object_pose(self) -> list[float] | None:
+        """``object`` in wamqp's order (version 1: the wire's)."""
+        return self.object
+
+    @property
+    def tolerance_angle(self) -> float | None:
+        """The angle tolerance [rad] (version 1: ``tolerance_theta_rad``)."""
+        return self.tolerance_theta_rad
+
+
+class GoalRequestV2(_SpatialMsg):
+    """``…/goal`` query payload of a spatial scene (version 2): ``q`` [rad] and/or
+    ``object`` ``[x_m, y_m, z_m, qw, qx, qy, qz]``; ``tolerance_pos_m`` [m] bounds the
+    position error, ``tolerance_angle_rad`` [rad] the angle of the rotation from the
+    object's orientation to the goal's; ``obstacles`` are spheres, boxes, capsules."""
+
+    id: GoalId | None = None
+    q: Vector | None = None
+    object: WirePose | None = None
+    obstacles: list[SpatialObstacle] | None = None
+    tolerance_q_rad: PositiveFinite | None = None
+    tolerance_pos_m: PositiveFinite | None = None
+    tolerance_angle_rad: PositiveFinite | None = None
+    timeout_s: PositiveFinite | None = None
+
+    @model_validator(mode="after")
+    def _target(self) -> GoalRequestV2:
+        if self.q is None and self.object is None:
+            raise ValueError("q: a goal needs q and/or object")
+        return self
+
+    def object_pose(self) -> np.ndarray | None:
+        """``object`` in wamqp's order ``(x, y, z, qx, qy, qz, qw)``."""
+        return None if self.object is None else pose_from_wire(self.object)
+
+    @property
+    def tolerance_angle(self) -> float | None:
+        return self.tolerance_angle_rad
+
 
 class GoalReply(_Msg):
     """Successful reply to a goal query."""
@@ -235,11 +360,28 @@ class PlanWaypoint(_Part):
     tolerance_theta_rad: PositiveFinite
 
 
-class PlanReply(_Msg):
+class PlanReply(_PlanarMsg):
     """Reply to a ``…/plan`` query (a :class:`GoalRequest` payload): the waypoints the
     daemon would track for that goal, planned from the current state, not executed."""
 
     waypoints: Annotated[list[PlanWaypoint], Field(min_length=1)]
+    planning_time_s: Finite
+
+
+class PlanWaypointV2(_Part):
+    """One waypoint of a version 2 plan (pose ``[x, y, z, qw, qx, qy, qz]``)."""
+
+    q: Vector | None = None
+    object: WirePose | None = None
+    tolerance_q_rad: PositiveFinite
+    tolerance_pos_m: PositiveFinite
+    tolerance_angle_rad: PositiveFinite
+
+
+class PlanReplyV2(_SpatialMsg):
+    """Version 2 reply to a ``…/plan`` query (a :class:`GoalRequestV2` payload)."""
+
+    waypoints: Annotated[list[PlanWaypointV2], Field(min_length=1)]
     planning_time_s: Finite
 
 
@@ -284,7 +426,7 @@ class TickStats(_Part):
     overruns: int = 0
 
 
-class StatusMsg(_Msg):
+class StatusMsg(_PlanarMsg):
     """``…/status``: published at ≥ 10 Hz and returned by the ``…/status`` queryable."""
 
     stamp_s: float
@@ -316,6 +458,17 @@ class StatusMsg(_Msg):
     object: Pose | None = None
 
 
+class StatusMsgV2(StatusMsg):
+    """``…/status`` of a spatial scene (version 2): ``forces`` are ``[f_n, f_t1, f_t2]``
+    [N] per link, ``object`` is ``[x_m, y_m, z_m, qw, qx, qy, qz]``."""
+
+    VERSIONS: ClassVar[tuple[int, ...]] = (SPATIAL_PROTOCOL_VERSION,)
+
+    version: int = SPATIAL_PROTOCOL_VERSION
+    forces: list[ContactForce3] = Field(default_factory=list)
+    object: Pose7 | None = None
+
+
 class EventMsg(_Msg):
     """``…/events``: something happened (goal transitions, holds, watchdogs, errors)."""
 
@@ -325,6 +478,53 @@ class EventMsg(_Msg):
     code: str
     message: str
     goal_id: str | None = None
+
+
+# ---------------------------------------------------------------------------
+# a scene's message set
+
+
+@dataclass(frozen=True)
+class Messages:
+    """The message classes of one protocol version (the others are shared).
+
+    ``pose_size`` / ``force_size``: entries of an object pose and of one contact force.
+    """
+
+    version: int
+    state: type[StateMsg] | type[StateMsgV2]
+    goal: type[GoalRequest] | type[GoalRequestV2]
+    plan: type[PlanReply] | type[PlanReplyV2]
+    waypoint: type[PlanWaypoint] | type[PlanWaypointV2]
+    status: type[StatusMsg]
+    pose_size: int
+    force_size: int
+
+    def pose_to_wire(self, pose: Any) -> list[float]:
+        """A wamqp pose (3 or 7 entries) in this version's wire order."""
+        return pose_to_wire(pose) if self.version == SPATIAL_PROTOCOL_VERSION else \
+            [float(v) for v in pose]
+
+
+PLANAR = Messages(PROTOCOL_VERSION, StateMsg, GoalRequest, PlanReply, PlanWaypoint,
+                  StatusMsg, pose_size=3, force_size=2)
+SPATIAL = Messages(SPATIAL_PROTOCOL_VERSION, StateMsgV2, GoalRequestV2, PlanReplyV2,
+                   PlanWaypointV2, StatusMsgV2, pose_size=7, force_size=3)
+_BY_VERSION = {m.version: m for m in (PLANAR, SPATIAL)}
+
+
+def messages(dimension: int) -> Messages:
+    """The message set of a scene of ``dimension`` (2: version 1, 3: version 2)."""
+    return _BY_VERSION[version_for(dimension)]
+
+
+def decode_status(payload: bytes | str) -> StatusMsg:
+    """Decode a ``…/status`` message of either version (clients follow any daemon; the
+    daemon itself is what refuses the wrong version)."""
+    version = PROTOCOL_VERSION
+    with contextlib.suppress(ValueError, UnicodeDecodeError, AttributeError):
+        version = json.loads(payload).get("version", PROTOCOL_VERSION)
+    return decode(_BY_VERSION.get(version, PLANAR).status, payload)
 
 
 # ---------------------------------------------------------------------------
@@ -367,7 +567,7 @@ def error_code(model: type[BaseModel], field: str) -> ErrorCode:
     :class:`~wamqp.exceptions.UnsupportedVersionError` in every message). Decided here,
     where the field path is made, so that the daemon only forwards ``err.code``.
     """
-    if model is GoalRequest:
+    if model is GoalRequest or model is GoalRequestV2:
         head = field.partition(".")[0]
         return ErrorCode.INVALID_JOINTS if head == "q" else ErrorCode.INVALID_GOAL
     return ErrorCode.INVALID_MESSAGE
@@ -405,7 +605,7 @@ def decode_loaded(model: type[M], payload: bytes | str) -> M:
 
 def encode(msg: BaseModel) -> bytes:
     """Serialise a message to compact JSON; non-finite numbers raise ``ValueError``."""
-    if type(msg) in (StateMsg, CmdMsg):  # plain values only: fields in order, no None
+    if type(msg) in (StateMsg, StateMsgV2, CmdMsg):  # plain values only: fields in order, no None
         return _dumps({k: v for k in type(msg).model_fields
                        if (v := getattr(msg, k)) is not None})
     return json.dumps(
@@ -418,7 +618,7 @@ def _dumps(obj: dict[str, Any]) -> bytes:
 
 
 def encode_cmd(*, seq: int, stamp_s: float, state_seq: int, dq: list[float],
-               mode: str) -> bytes:
+               mode: str, version: int = PROTOCOL_VERSION) -> bytes:
     """The bytes of ``encode(CmdMsg(...))`` without building the model: for the daemon's
     own commands, whose values it has checked (non-finite still raises ``ValueError``).
 
@@ -428,20 +628,22 @@ def encode_cmd(*, seq: int, stamp_s: float, state_seq: int, dq: list[float],
         raise ValueError("Out of range float values are not JSON compliant")
     if mode not in ("move", "hold"):
         raise ValueError(f"mode: {mode!r} is not move or hold")
-    return (f'{{"version":{PROTOCOL_VERSION},"seq":{int(seq)},"stamp_s":{float(stamp_s)!r},'
+    return (f'{{"version":{int(version)},"seq":{int(seq)},"stamp_s":{float(stamp_s)!r},'
             f'"state_seq":{int(state_seq)},"dq":[{",".join(map(repr, map(float, dq)))}],'
             f'"mode":"{mode}"}}').encode()
 
 
-def error_reply_for(err: WamqpError) -> bytes:
+def error_reply_for(err: WamqpError, version: int = PROTOCOL_VERSION) -> bytes:
     """Encode the :class:`ErrorReply` of ``err``: its ``code``, ``message`` and ``field``."""
-    return error_reply(err.code, err.message, err.field)
+    return error_reply(err.code, err.message, err.field, version=version)
 
 
-def error_reply(code: ErrorCode | str, message: str, field: str | None = None) -> bytes:
+def error_reply(code: ErrorCode | str, message: str, field: str | None = None, *,
+                version: int = PROTOCOL_VERSION) -> bytes:
     """Encode an :class:`ErrorReply`; the message is prefixed with the field it names."""
     text = f"{field}: {message}" if field and not message.startswith(f"{field}:") else message
-    return encode(ErrorReply(error_code=ErrorCode(code), message=text, field=field))
+    return encode(ErrorReply(version=version, error_code=ErrorCode(code), message=text,
+                             field=field))
 
 
 def decode_error(payload: bytes | str) -> ErrorReply:

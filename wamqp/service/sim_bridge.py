@@ -1,6 +1,7 @@
 """``wamqp sim``: the quasi-static simulated hardware bridge (a Zenoh client).
 
-Real time at ``sim.rate_hz`` (``--rate``, up to 1 kHz) or ``--lockstep``; options for
+Planar or spatial scenes (protocol version 1 or 2, by the scene's ``dimension``). Real
+time at ``sim.rate_hz`` (``--rate``, up to 1 kHz) or ``--lockstep``; options for
 actuator lag and measurement noise override the scene's ``[sim]`` table.
 """
 
@@ -105,6 +106,7 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
         duration_s=args.duration, record=args.record is not None,
         stats_window_s=args.stats_window,
         force_min_n=cfg.grasp.force_min_n, force_max_n=cfg.grasp.force_max_n,
+        dimension=cfg.dimension,
     )
     zopts = zs.options_from_args(args, "client", cfg.service.listen, args.connect_timeout)
     try:
@@ -141,11 +143,9 @@ def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
 
 
 def _quasistatic(cfg: SceneConfig) -> Plant:
-    from wamqp.model.robot import require_planar
     from wamqp.sim.quasistatic import QuasiStaticSim
 
-    require_planar(cfg)  # the plant is spatial too, protocol v1's messages are not
-    return QuasiStaticSim(cfg)
+    return QuasiStaticSim(cfg)  # planar or spatial: the bridge speaks the scene's version
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -24,18 +24,20 @@ def _fin(x: float) -> float:
 def status_msg(rec: GoalRecord | EndedGoal | None, *, current: GoalRecord | None,
                diag: Diagnostics | None, intake: StateIntake, tick: wire.TickStats,
                link_names: list[str], now_mono: float, stamp_s: float,
-               seq: int) -> wire.StatusMsg:
+               seq: int, msgs: wire.Messages = wire.PLANAR) -> wire.StatusMsg:
     """Status of ``rec`` (None: the ``current`` goal) with the last tick's ``diag`` and
     the intake's view of the bridge; ``stamp_s`` is wall time [s], ``now_mono`` the
-    monotonic time elapsed times are measured with."""
+    monotonic time elapsed times are measured with. ``msgs`` is the scene's message set:
+    forces of ``msgs.force_size`` entries, the pose in its wire order."""
+    nf = msgs.force_size
     explicit = rec is not None
     rec = rec if rec is not None else current
     st = intake.last_state
     forces: list[list[float]] = []
     if diag is not None and np.size(diag.forces_n):
-        forces = [[_fin(a), _fin(b)] for a, b in np.asarray(diag.forces_n).reshape(-1, 2)]
+        forces = [[_fin(v) for v in f] for f in np.asarray(diag.forces_n).reshape(-1, nf)]
     elif st is not None and st.contact_forces_n is not None:
-        forces = [[_fin(a), _fin(b)] for a, b in st.contact_forces_n]
+        forces = [[_fin(v) for v in f] for f in np.asarray(st.contact_forces_n)]
     # the live distance is the controller's, for the current goal while it runs
     live = (not explicit) or rec is current
     distance = 0.0
@@ -44,11 +46,11 @@ def status_msg(rec: GoalRecord | EndedGoal | None, *, current: GoalRecord | None
                     else rec.distance)
     obj = None
     if st is not None and st.object_pose is not None:
-        obj = [_fin(v) for v in st.object_pose]
-    elif diag is not None and np.size(diag.object_pose) == 3:
-        obj = [_fin(v) for v in diag.object_pose]
-    return wire.StatusMsg(
-        stamp_s=stamp_s, seq=seq,
+        obj = [_fin(v) for v in msgs.pose_to_wire(st.object_pose)]
+    elif diag is not None and np.size(diag.object_pose) == msgs.pose_size:
+        obj = [_fin(v) for v in msgs.pose_to_wire(diag.object_pose)]
+    return msgs.status(
+        version=msgs.version, stamp_s=stamp_s, seq=seq,
         state=rec.state if rec else GoalState.IDLE,
         goal_id=rec.goal_id if rec else "",
         error_code=rec.error_code if rec else ErrorCode.NONE,
