@@ -535,3 +535,40 @@ def test_ca_bundle_lets_old_and_new_certificates_meet_during_rotation(
     # without the bundle the new-CA client does not trust the old-CA daemon
     with pytest.raises(zenoh.ZError):
         sessions.open(_client_config(CLIENT_CFG, new_dir, endpoint))
+
+
+def test_the_acl_covers_a_spatial_scene_s_keys_and_v2_payloads(
+    hub: Hub, cert_dir: Path, sessions: Sessions
+) -> None:
+    """The shipped ACL is written for ``wamqp/*/…``: the Baxter scene's ``wamqp/baxter``
+    keys carry protocol version 2 messages under the same roles — the bridge's state
+    gets through and the operator's forged one does not; the operator's goal gets
+    through and the bridge's does not."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.service import protocol as wire
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    keys = wire.Keys(cfg.robot.name)
+    assert keys.prefix == "wamqp/baxter"
+    state = wire.encode(wire.StateMsgV2(version=2, seq=0, stamp_s=0.0,
+                                        q=list(cfg.grasp.q_init_rad),
+                                        object=[0.55, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0])).decode()
+    forged = state.replace('"seq":0', '"seq":1')
+    goal = wire.encode(wire.GoalRequestV2(version=2, object=[0.55, 0.0, 0.41, 1, 0, 0, 0])
+                       ).decode()
+    seen_goals: list[str] = []
+    states = hub.session.declare_subscriber(keys.state)
+    hub.session.declare_queryable(keys.goal, lambda q: (
+        seen_goals.append(q.payload.to_string() if q.payload is not None else ""),
+        q.reply(keys.goal, "accepted")))
+    operator = sessions.open(_client_config(CLIENT_CFG, cert_dir, hub.endpoint))
+    bridge = sessions.open(_client_config(BRIDGE_CFG, cert_dir, hub.endpoint))
+    assert _replies(bridge, keys.goal, goal, timeout_s=DENIED_WAIT_S) == []
+    operator.put(keys.state, forged)
+    got = _wait_for(states, state, resend=lambda: bridge.put(keys.state, state))
+    _barrier(operator)  # the hub has processed the operator's forged put
+    got += _drain(states)
+    assert set(got) == {state}
+    assert _replies(operator, keys.goal, goal) == ["accepted"]
+    assert seen_goals == [goal]  # the bridge's query never reached the daemon
+    assert json.loads(seen_goals[0])["version"] == 2

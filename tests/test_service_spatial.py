@@ -457,3 +457,69 @@ def _answers(rig: Rig) -> bool:
     except AssertionError:
         return False
     return True
+
+
+@pytest.mark.timeout(600)
+def test_planner_hook_and_plan_query_on_a_spatial_scene(tmp_path: Path) -> None:
+    """A spatial daemon in this process with a stand-in planner, a real ``wamqp sim``
+    bridge: ``…/plan`` answers version 2 waypoints (wire order), the planner gets the
+    spatial obstacles as wire dicts and the start state in wamqp's order, a planned goal
+    tracks its waypoints in turn, and an obstacle overlapping the object is refused
+    before the planner is asked."""
+    from dataclasses import replace
+
+    from wamqp.control.factory import make_controller
+    from wamqp.service import zenoh_session as zs
+    from wamqp.service.daemon import Daemon, DaemonOptions
+
+    calls: list[tuple[RobotState | None, Goal, list[dict]]] = []
+
+    def planner(start: RobotState | None, goal: Goal, obstacles: list[dict]) -> list[Goal]:
+        calls.append((start, goal, obstacles))
+        assert start is not None and start.object_pose is not None
+        mid = start.object_pose.copy()
+        mid[2] += 0.005  # halfway up
+        return [replace(goal, object_pose=mid), goal]
+
+    r = Rig(tmp_path, SPATIAL_SCENE)
+    session = zs.open_session(zs.SessionOptions(mode="peer", listen=[r.endpoint]))
+    daemon = Daemon(SCFG, make_controller(SCFG), session,
+                    DaemonOptions.from_config(SCFG, state_timeout_s=5.0), planner)
+    post = {"shape": "capsule", "pose": [0.9, 0.0, 0.4, 1, 0, 0, 0], "length_m": 0.6,
+            "radius_m": 0.03}
+    try:
+        daemon.start()
+        r.start_bridge()
+        r.connect()
+        st0 = r.wait_ready()
+        target = lift(st0.object)
+        ok, rep = r.query(SKEYS.plan, _goal(object=target, obstacles=[post],
+                                            tolerance_pos_m=0.004))
+        assert ok, rep
+        plan = wire.PlanReplyV2.model_validate(rep)
+        assert len(plan.waypoints) == 2 and plan.version == 2
+        np.testing.assert_allclose(plan.waypoints[-1].object, target, atol=1e-12)
+        assert plan.waypoints[0].object[2] == pytest.approx(st0.object[2] + 0.005, abs=1e-9)
+        start, goal, obstacles = calls[-1]
+        # wamqp's order inside: the measured pose, qw last (the box is nearly level)
+        np.testing.assert_allclose(start.object_pose, pose_from_wire(st0.object), atol=1e-3)
+        assert start.object_pose[6] > 0.99
+        assert obstacles == [{**post, "pose": [0.9, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0]}]
+        np.testing.assert_allclose(goal.object_pose, pose_from_wire(target), atol=1e-12)
+        assert r.status().state is wire.GoalState.IDLE  # nothing was executed
+        ok, rep = r.goal(id="planned", object=target, obstacles=[post], tolerance_pos_m=0.004,
+                         timeout_s=120)
+        assert ok and rep["state"] == "planning", rep
+        end = r.wait_terminal("planned", 240)
+        assert end.state is wire.GoalState.SUCCEEDED, end
+        assert end.waypoints == 2 and end.waypoint == 1
+        asked = len(calls)
+        inside = {"shape": "sphere", "center_m": end.object[:3], "radius_m": 0.02}
+        ok, rep = r.goal(id="inside", object=target, obstacles=[post, inside])
+        assert not ok and (rep["error_code"], rep["field"]) == ("invalid_goal",
+                                                                "obstacles.1"), rep
+        assert len(calls) == asked  # refused before planning
+    finally:
+        daemon.stop()
+        r.close()
+        zs.close_session(session)
