@@ -19,6 +19,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
 
@@ -29,9 +30,11 @@ from service_helpers import (
     CFG,
     KEYS,
     PY,
+    SPATIAL_SCENE,
     STATE_TIMEOUT_S,
     WAIT_S,
     Rig,
+    lift,
     reachable,
     squeeze,
     wait_for,
@@ -53,6 +56,31 @@ def running(rig: Rig) -> Rig:
     rig.connect()
     rig.wait_ready()
     return rig
+
+
+@pytest.fixture(params=["planar", "spatial"])
+def served(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
+    """Daemon + lockstep bridge, ready, on the planar default scene (protocol v1) or
+    the spatial Baxter scene (v2)."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if request.param == "spatial" else None)
+    try:
+        rig.start_daemon()
+        rig.start_bridge()
+        rig.connect()
+        rig.wait_ready()
+        yield rig
+    finally:
+        rig.close()
+
+
+def object_goal(rig: Rig, *, far: bool = False) -> dict:
+    """An object goal the scene reaches: planar, the reachable one; spatial, a lift from
+    the measured pose (4 cm when ``far``: a goal that runs a while; 4 mm tolerance, the
+    box drifting ≈ 3 mm fore-aft in the lift)."""
+    if rig.cfg.dimension == 2:
+        return {"object": reachable()}
+    return {"object": lift(rig.status().object, 0.04 if far else 0.01),
+            "tolerance_pos_m": 0.004}
 
 
 class StateRecorder:
@@ -111,13 +139,15 @@ def test_squeeze_goal_aborts_without_jamming(running: Rig) -> None:
     assert running.daemon is not None and running.daemon.alive()
 
 
-def test_cancel_and_preemption(running: Rig) -> None:
-    ok, rep = running.goal(id="first", object=reachable(), timeout_s=300)
+def test_cancel_and_preemption(served: Rig) -> None:
+    running = served
+    far = object_goal(running, far=True)
+    ok, rep = running.goal(id="first", timeout_s=300, **far)
     assert ok and rep["state"] == "accepted", rep
     running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="first",
                         what="first executing")
     # preemption: the running goal ends aborted/preempted, the new one runs
-    ok, rep = running.goal(id="second", object=reachable(), timeout_s=300)
+    ok, rep = running.goal(id="second", timeout_s=300, **far)
     assert ok, rep
     first = running.status("first")
     assert first.state is wire.GoalState.ABORTED
@@ -125,18 +155,18 @@ def test_cancel_and_preemption(running: Rig) -> None:
     running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="second",
                         what="second executing")
     # cancel the running goal
-    ok, rep = running.query(KEYS.cancel, b"{}")
+    ok, rep = running.query(running.keys.cancel, b"{}")
     assert ok and rep["goal_id"] == "second", rep
     assert rep["state"] in ("canceling", "canceled")
     st = running.wait_terminal("second")
     assert st.state is wire.GoalState.CANCELED
     # nothing left to cancel: an error reply naming the field
-    ok, rep = running.query(KEYS.cancel, b"{}")
+    ok, rep = running.query(running.keys.cancel, b"{}")
     assert not ok and rep["error_code"] == "unknown_goal" and rep["field"] == "id"
-    ok, rep = running.query(KEYS.cancel, b'{"id": "nope"}')
+    ok, rep = running.query(running.keys.cancel, b'{"id": "nope"}')
     assert not ok and rep["error_code"] == "unknown_goal"
     # a goal that cannot make it in time ends goal_tolerance_violated
-    ok, rep = running.goal(id="hurried", object=reachable(), timeout_s=0.2)
+    ok, rep = running.goal(id="hurried", timeout_s=0.2, **far)
     assert ok, rep
     st = running.wait_terminal("hurried")
     assert st.state is wire.GoalState.ABORTED
@@ -206,8 +236,9 @@ def test_bad_goals_get_error_replies_and_the_daemon_serves_the_next(rig: Rig) ->
 # ------------------------------------------------------------------------- failures
 
 
-def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
-    ok, rep = running.goal(id="doomed", object=reachable(), timeout_s=300)
+def test_bridge_killed_mid_goal_then_restarted(served: Rig) -> None:
+    running = served
+    ok, rep = running.goal(id="doomed", timeout_s=300, **object_goal(running, far=True))
     assert ok, rep
     running.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id="doomed",
                         what="executing")
@@ -219,12 +250,13 @@ def test_bridge_killed_mid_goal_then_restarted(running: Rig) -> None:
     assert running.status().bridge is wire.BridgeHealth.STALE
     assert running.daemon is not None and running.daemon.alive()
     # no bridge: a goal is refused, not queued
-    ok, rep = running.goal(object=reachable())
+    ok, rep = running.goal(object=reachable() if running.cfg.dimension == 2
+                           else lift(st.object))
     assert not ok and rep["error_code"] == "bridge_lost"
     # a new bridge (fresh plant at the initial grasp): the daemon recovers
     running.start_bridge()
     running.wait_ready()
-    ok, rep = running.goal(id="after-restart", object=reachable(), timeout_s=300)
+    ok, rep = running.goal(id="after-restart", timeout_s=300, **object_goal(running))
     assert ok, rep
     end = running.wait_terminal("after-restart", 240)
     assert end.state is wire.GoalState.SUCCEEDED, end
