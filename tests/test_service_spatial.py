@@ -360,6 +360,33 @@ def test_cli_lift_goal_and_joint_goal_succeed_and_status_shows_spatial_fields(
     assert status_json["version"] == 2 and len(status_json["object"]) == 7
 
 
+@pytest.mark.timeout(600)
+def test_daemon_client_sends_spatial_goals_in_wamqp_order(spatial: Rig) -> None:
+    """The Python client takes poses in wamqp's order ``(x, y, z, qx, qy, qz, qw)`` and
+    sends them as version 2 (scalar first); a Goal's angle tolerance goes as
+    ``tolerance_angle_rad``."""
+    from wamqp.service.api_client import DaemonClient
+
+    with DaemonClient(endpoint=spatial.endpoint, config=SCFG, query_timeout_s=30.0) as client:
+        st0 = client.status()
+        assert isinstance(st0, wire.StatusMsgV2)
+        pose = pose_from_wire(lift(st0.object))  # wamqp's order
+        gid = client.send_goal(Goal(object_pose=pose, tolerance_pos_m=0.004,
+                                    tolerance_theta_rad=0.05))
+        end = client.wait(gid, timeout_s=WAIT_S * 4)
+        assert end.state is wire.GoalState.SUCCEEDED, end
+        assert end.object[3] > 0.99  # the status pose is the wire's: qw first
+        with pytest.raises(InvalidMessageError) as err:  # a planar pose: named, not sent
+            client.send_goal(object_pose=[0.55, 0.0, 0.4])
+        assert err.value.field == "object"
+
+
+@pytest.mark.timeout(600)
+def test_cli_reachable_is_planar_only(spatial: Rig) -> None:
+    run = _cli(spatial, "goal", "--reachable", "0.01")
+    assert run.returncode == 2 and "--reachable" in run.stderr
+
+
 def _bad_goals() -> list[tuple[bytes, str, str]]:
     far = [1.55, 0.0, 0.4, 1, 0, 0, 0]
     inside = {"shape": "sphere", "center_m": HOME[:3], "radius_m": 0.05}
@@ -523,3 +550,23 @@ def test_planner_hook_and_plan_query_on_a_spatial_scene(tmp_path: Path) -> None:
         daemon.stop()
         r.close()
         zs.close_session(session)
+
+
+@pytest.mark.timeout(900)
+def test_demo_runs_the_spatial_scene_end_to_end(tmp_path: Path) -> None:
+    """``wamqp demo --scene baxter_box``: its own daemon and sim bridge on a free
+    loopback port, the lift goal, the plot; every process it started stopped."""
+    out = tmp_path / "demo"
+    run = subprocess.run([PY, "-m", "wamqp.cli", "demo", "--scene", "baxter_box", "--out",
+                          str(out), "--no-progress"], capture_output=True, text=True,
+                         timeout=WAIT_S * 10)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    line = next(s for s in run.stdout.splitlines() if s.startswith("lift "))
+    assert "succeeded" in line and line.rstrip().endswith("yes"), line
+    assert (out / "demo-lift.png").stat().st_size > 10_000
+    assert (out / "run-lift.npz").is_file()
+    assert "daemon stopped" in (out / "daemon.log").read_text()  # stopped cleanly
+    wrong = subprocess.run([PY, "-m", "wamqp.cli", "demo", "--scene", "baxter_box",
+                            "--scenario", "squeeze", "--out", str(out)],
+                           capture_output=True, text=True, timeout=WAIT_S)
+    assert wrong.returncode == 2 and "--scenario" in wrong.stderr

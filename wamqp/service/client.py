@@ -278,8 +278,12 @@ def _reachable_pose(args: argparse.Namespace) -> list[float]:
 
     if args.object is not None:
         raise InvalidGoalError("give either --object or --reachable", field="--reachable")
+    cfg = load_config(args.config)
+    if cfg.dimension == 3:
+        raise InvalidGoalError("the squeeze-free direction is a planar scene's; on a spatial "
+                               "scene give --object X Y Z QW QX QY QZ", field="--reachable")
     try:
-        goal = reachable_object_goal(load_config(args.config), args.reachable)
+        goal = reachable_object_goal(cfg, args.reachable)
     except InvalidGoalError as err:
         raise InvalidGoalError(str(err), field="--reachable") from None
     return [float(v) for v in goal.object_pose]
