@@ -47,6 +47,7 @@ import numpy as np
 from pydantic import (
     AfterValidator,
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     TypeAdapter,
@@ -381,9 +382,18 @@ def check_unit_quaternion(value: list[float]) -> list[float]:
 
 #: A point in space ``[x_m, y_m, z_m]``.
 Point3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+def check_pose_size(value: Any) -> Any:
+    """pydantic before-validator: a list of other than 7 entries is refused saying what
+    a wire pose is (a planar ``[x, y, theta]`` sent to a spatial scene, typically)."""
+    if isinstance(value, list) and len(value) != 7:
+        raise ValueError(f"has {len(value)} entries; a spatial pose is "
+                         "[x, y, z, qw, qx, qy, qz] (7)")
+    return value
+
+
 #: A pose on the wire: ``[x_m, y_m, z_m, qw, qx, qy, qz]``, the quaternion unit (within
 #: :data:`QUATERNION_NORM_TOLERANCE`, then renormalised).
-WirePose = Annotated[list[Finite], Field(min_length=7, max_length=7),
+WirePose = Annotated[list[Finite], BeforeValidator(check_pose_size),
                      AfterValidator(check_unit_quaternion)]
 
 

@@ -555,6 +555,10 @@ def validation_error(err: ValidationError, model: type[BaseModel]) -> InvalidMes
     if field == "<message>" and named:
         field, msg = named.group(1), named.group(2)
     if field == "version":
+        if first["type"] == "missing":
+            versions = getattr(model, "VERSIONS", (PROTOCOL_VERSION,))
+            msg += f' (this message must say "version": {versions[0]}, the version of ' \
+                   f"{_SCENES[versions[0]]})"
         return UnsupportedVersionError(msg, field=field)
     return InvalidMessageError(msg, field=field, code=error_code(model, field))
 
