@@ -392,23 +392,44 @@ FLOOD_BAD = [
     (b'{"object": [0.0, 0.3', "invalid_message"),
     (b'{"object": [0.0, 0.3, 0.0], "version": 2}', "unsupported_version"),
 ]
+#: The spatial scene's (protocol version 2): wrong size, out of the workspace, a
+#: quaternion that is not unit, malformed JSON, a version 1 goal.
+FLOOD_BAD_SPATIAL = [
+    (b'{"version": 2, "q": [0.5, 1.0]}', "invalid_joints"),
+    (b'{"version": 2, "object": [1.5, 0.0, 0.4, 1, 0, 0, 0]}', "invalid_goal"),
+    (b'{"version": 2, "object": [0.55, 0.0, 0.4, 2, 0, 0, 0]}', "invalid_goal"),
+    (b'{"version": 2, "object": [0.55', "invalid_message"),
+    (b'{"object": [0.0, 0.3, 0.0]}', "unsupported_version"),
+]
 
 
-def test_goal_flood(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_goal_flood(scene: str, tmp_path: Path) -> None:
     """600 goal requests paced at ≈ 300 a second, one in four malformed or impossible,
     sent without waiting for replies: every request gets exactly one reply (counted
     once each query has finished), bad ones the right error, status messages keep
     coming and the controller keeps ticking during the flood, the last goal is the one
     running, and every accepted goal is reported terminal by id. The achieved request
-    rate and the status rate are logged (they measure the machine)."""
+    rate and the status rate are logged (they measure the machine). The spatial scene's
+    bridge runs at 100 Hz (its plant step takes ≈ 5 ms); its goals are version 2 lifts."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _goal_flood(rig)
+    finally:
+        rig.close()
+
+
+def _goal_flood(rig: Rig) -> None:
+    spatial = rig.cfg.dimension == 3
+    keys = rig.keys
     rig.start_daemon()
-    rig.start_bridge("--rate", "200", lockstep=False)
+    rig.start_bridge("--rate", "100" if spatial else "200", lockstep=False)
     session = rig.connect()
-    rig.wait_ready()
+    start = rig.wait_ready()
     statuses: list[tuple[float, wire.StatusMsg]] = []
     status_sub = session.declare_subscriber(
-        KEYS.status, lambda s: statuses.append(
-            (time.monotonic(), wire.decode(wire.StatusMsg, s.payload.to_bytes()))))
+        keys.status, lambda s: statuses.append(
+            (time.monotonic(), wire.decode_status(s.payload.to_bytes()))))
     replies: dict[int, list[tuple[bool, dict]]] = {}
     finished: set[int] = set()
     lock = threading.Lock()
@@ -426,24 +447,27 @@ def test_goal_flood(rig: Rig) -> None:
             with lock:
                 finished.add(i)
 
-        session.get(KEYS.goal, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
+        session.get(keys.goal, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
                     encoding=wire.ENCODING, timeout=60)
 
-    goal_obj = reachable()
+    goal_obj = lift(start.object) if spatial else reachable()
+    bad_goals = FLOOD_BAD_SPATIAL if spatial else FLOOD_BAD
+    version = {"version": 2} if spatial else {}
     sent: dict[int, tuple[str, str]] = {}  # i → (kind, goal id or expected error)
     period_s = 1.0 / FLOOD_RATE_HZ
     t0 = time.monotonic()
     i = 0
     while i < FLOOD_REQUESTS:
         if i % 4 == 3:
-            raw, code = FLOOD_BAD[(i // 4) % len(FLOOD_BAD)]
+            raw, code = bad_goals[(i // 4) % len(bad_goals)]
             sent[i] = ("bad", code)
             send(i, raw)
         else:
             gid = f"flood-{i}"
             sent[i] = ("goal", gid)
-            obj = [goal_obj[0], goal_obj[1], goal_obj[2] + 1e-4 * (i % 7)]
-            send(i, json.dumps({"id": gid, "object": obj, "timeout_s": 60}).encode())
+            obj = [goal_obj[0], goal_obj[1], goal_obj[2] + 1e-4 * (i % 7), *goal_obj[3:]]
+            send(i, json.dumps({**version, "id": gid, "object": obj,
+                                "timeout_s": 60}).encode())
         i += 1
         time.sleep(max(0.0, t0 + i * period_s - time.monotonic()))
     t_flood_end = time.monotonic()
@@ -484,7 +508,7 @@ def test_goal_flood(rig: Rig) -> None:
         if gid != last_goal:  # preempted by the next, or reached before it came
             assert st.state.terminal, st
         outcomes[st.state.value + (f"/{st.error_code.value}" if st.error_code.value else "")] += 1
-    ok, rep = rig.query(KEYS.cancel, json.dumps({"id": last_goal}).encode())
+    ok, rep = rig.query(keys.cancel, json.dumps({"id": last_goal}).encode())
     assert ok, rep
     end = rig.wait_terminal(last_goal)
     assert end.state in (wire.GoalState.CANCELED, wire.GoalState.SUCCEEDED), end
