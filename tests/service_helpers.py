@@ -174,3 +174,13 @@ def lift(wire_pose: list[float] | None, dz_m: float = 0.01) -> list[float]:
     qz]`` (same orientation): the spatial counterpart of :func:`reachable`."""
     assert wire_pose is not None and len(wire_pose) == 7, wire_pose
     return [wire_pose[0], wire_pose[1], wire_pose[2] + dz_m, *wire_pose[3:]]
+
+
+def object_goal(rig: Rig, *, far: bool = False) -> dict:
+    """An object goal the rig's scene reaches (keys of a goal request): planar, the
+    reachable one; spatial, a lift from the measured pose (4 cm when ``far``: a goal
+    that runs a while; 4 mm tolerance, the box drifting ≈ 3 mm fore-aft in the lift)."""
+    if rig.cfg.dimension == 2:
+        return {"object": reachable()}
+    return {"object": lift(rig.status().object, 0.04 if far else 0.01),
+            "tolerance_pos_m": 0.004}

@@ -37,7 +37,16 @@ from typing import ClassVar
 import numpy as np
 import pytest
 import zenoh
-from service_helpers import CFG, KEYS, SPATIAL_SCENE, Rig, lift, reachable, wait_for
+from service_helpers import (
+    CFG,
+    KEYS,
+    SPATIAL_SCENE,
+    Rig,
+    lift,
+    object_goal,
+    reachable,
+    wait_for,
+)
 
 from wamqp.config import SceneConfig
 from wamqp.service import protocol as wire
@@ -81,10 +90,10 @@ class CmdRecorder:
 class EventRecorder:
     """Every ``…/events`` message with its arrival time (monotonic [s])."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: wire.Keys = KEYS) -> None:
         self.events: list[tuple[float, dict]] = []
         self.sub = session.declare_subscriber(
-            KEYS.events,
+            keys.events,
             lambda s: self.events.append((time.monotonic(), json.loads(s.payload.to_bytes()))))
 
     def first(self, code: str, after: float = 0.0) -> float | None:
@@ -275,24 +284,32 @@ def _faulty_state_stream(rig: Rig) -> None:
 # ------------------------------------------------------------------------- frozen bridge
 
 
-def test_frozen_bridge_detected_through_liveliness(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_frozen_bridge_detected_through_liveliness(scene: str, tmp_path: Path) -> None:
     """SIGSTOP the bridge while a goal runs; the daemon's state timeout is 30 s, so the
     liveliness lease (wamqp sets 0.5 s) notices: the goal is aborted ``bridge_lost``
     with the liveliness reason, status says ``stale``, a hold is published and nothing
     moves after the event. Three freezes; the detection delays are logged (≈ the
     lease on an idle machine), not asserted: they measure the machine's load."""
-    rig.daemon = rig._start("daemon", ["daemon", "--listen", rig.endpoint,
-                                       "--state-timeout", "30"])
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _frozen_bridge(rig)
+    finally:
+        rig.close()
+
+
+def _frozen_bridge(rig: Rig) -> None:
+    rig.start_daemon("--state-timeout", "30")
     rig.start_bridge()
     session = rig.connect()
     rig.wait_ready()
-    events = EventRecorder(session)
-    cmds = CmdRecorder(session)
+    events = EventRecorder(session, rig.keys)
+    cmds = CmdRecorder(session, rig.keys)
     detections: list[float] = []
     try:
         for k in range(3):
             gid = f"frozen-{k}"
-            ok, rep = rig.goal(id=gid, object=reachable(), timeout_s=300)
+            ok, rep = rig.goal(id=gid, timeout_s=300, **object_goal(rig, far=True))
             assert ok, rep
             rig.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id=gid,
                             what=f"{gid} executing")
@@ -335,15 +352,24 @@ def test_frozen_bridge_detected_through_liveliness(rig: Rig) -> None:
 _WATCHDOG_RE = re.compile(r"^(\S+ \S+) .*watchdog_stop: no fresh command", re.MULTILINE)
 
 
-def test_daemon_restarted_under_a_running_bridge(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_daemon_restarted_under_a_running_bridge(scene: str, tmp_path: Path) -> None:
     """Kill the daemon mid-goal: the real-time bridge's watchdog stops the joints and
     it keeps publishing; a new daemon on the same endpoint comes up idle (the old goal
     is unknown to it), sees the joints held, accepts a goal and completes it."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _daemon_restarted(rig)
+    finally:
+        rig.close()
+
+
+def _daemon_restarted(rig: Rig) -> None:
     rig.start_daemon()
     rig.start_bridge("--rate", "100", lockstep=False)
     rig.connect()
     rig.wait_ready()
-    ok, rep = rig.goal(id="before-restart", object=reachable(), timeout_s=300)
+    ok, rep = rig.goal(id="before-restart", timeout_s=300, **object_goal(rig, far=True))
     assert ok, rep
     rig.wait_status(lambda s: s.state is wire.GoalState.EXECUTING and s.elapsed_s > 0.5,
                     goal_id="before-restart", what="moving")
@@ -363,18 +389,19 @@ def test_daemon_restarted_under_a_running_bridge(rig: Rig) -> None:
     rig.start_daemon()
     st = rig.wait_ready()
     assert st.state is wire.GoalState.IDLE and st.goal_id == "", st
-    ok, rep = rig.query(KEYS.status, json.dumps({"id": "before-restart"}).encode())
+    ok, rep = rig.query(rig.keys.status, json.dumps({"id": "before-restart"}).encode())
     assert not ok and rep["error_code"] == "unknown_goal", rep
     # held: the states the new daemon sees do not move
-    states: list[wire.StateMsg] = []
+    states: list[wire.StateMsg | wire.StateMsgV2] = []
     assert rig.session is not None
     sub = rig.session.declare_subscriber(
-        KEYS.state, lambda s: states.append(wire.decode(wire.StateMsg, s.payload.to_bytes())))
+        rig.keys.state,
+        lambda s: states.append(wire.decode(rig.msgs.state, s.payload.to_bytes())))
     wait_for(lambda: len(states) > 10, what="a dozen states from the held bridge")
     sub.undeclare()
     q = np.asarray([s.q for s in states])
     assert np.abs(q - q[0]).max() < 1e-9 and all(not any(s.dq or []) for s in states)
-    ok, rep = rig.goal(id="after-restart", object=reachable(), timeout_s=300)
+    ok, rep = rig.goal(id="after-restart", timeout_s=300, **object_goal(rig))
     assert ok, rep
     end = rig.wait_terminal("after-restart", 240)
     assert end.state is wire.GoalState.SUCCEEDED, end

@@ -35,6 +35,7 @@ from service_helpers import (
     WAIT_S,
     Rig,
     lift,
+    object_goal,
     reachable,
     squeeze,
     wait_for,
@@ -71,16 +72,6 @@ def served(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
         yield rig
     finally:
         rig.close()
-
-
-def object_goal(rig: Rig, *, far: bool = False) -> dict:
-    """An object goal the scene reaches: planar, the reachable one; spatial, a lift from
-    the measured pose (4 cm when ``far``: a goal that runs a while; 4 mm tolerance, the
-    box drifting ≈ 3 mm fore-aft in the lift)."""
-    if rig.cfg.dimension == 2:
-        return {"object": reachable()}
-    return {"object": lift(rig.status().object, 0.04 if far else 0.01),
-            "tolerance_pos_m": 0.004}
 
 
 class StateRecorder:
