@@ -137,12 +137,14 @@ def test_holding_statuses_abort_with_their_code(status: TickStatus, code: ErrorC
     assert r.events[-1][:2] == (Level.WARNING, "goal_aborted")
 
 
-def test_force_above_the_limit_aborts_and_the_largest_is_kept() -> None:
+@pytest.mark.parametrize("tangential", [[0.0], [0.0, 0.0]], ids=["planar", "spatial"])
+def test_force_above_the_limit_aborts_and_the_largest_is_kept(tangential: list[float]) -> None:
+    # spatial forces are [f_n, f_t1, f_t2]: the limit is on f_n alone, as planar
     r = Rig()
     rec = r.goal("g1")
-    r.tick(TickStatus.OK, forces=[[10.0, 0.0], [20.0, 1.0]])
+    r.tick(TickStatus.OK, forces=[[10.0, *tangential], [20.0, *tangential[:-1], 25.0]])
     assert rec.max_force_n == 20.0 and rec.active
-    r.tick(TickStatus.OK, forces=[[FORCE_LIMIT_N + 0.5, 0.0]])
+    r.tick(TickStatus.OK, forces=[[FORCE_LIMIT_N + 0.5, *tangential]])
     assert rec.error_code is ErrorCode.PATH_TOLERANCE_VIOLATED
 
 

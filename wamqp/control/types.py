@@ -9,7 +9,11 @@ the network.
 Conventions: SI units, radians; object pose ``(x_m, y_m, theta_rad)``; contact forces
 are per *candidate* contact link, in the order of ``contacts.links`` in the config,
 as ``(f_n, f_t)`` [N] — force of the link on the object, compressive positive, zero
-for a link not touching.
+for a link not touching. A spatial scene (``dimension = 3``): object pose ``(x_m, y_m,
+z_m, qx, qy, qz, qw)`` (unit quaternion, scalar last; the wire's protocol version 2
+sends it scalar first, converted in :mod:`wamqp.planner.obstacles`), forces
+``(f_n, f_t1, f_t2)`` in the contact frame ``(n, t1, t2)`` of
+:mod:`wamqp.model.primitives`, and ``tolerance_theta_rad`` bounds the rotation angle.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ class RobotState:
     dq_rad_s: np.ndarray | None = None
     effort_nm: np.ndarray | None = None
     object_pose: np.ndarray | None = None
-    contact_forces_n: np.ndarray | None = None  # shape (n_candidates, 2)
+    contact_forces_n: np.ndarray | None = None  # shape (n_candidates, 2), spatial (…, 3)
     seq: int = 0
 
 
