@@ -90,10 +90,9 @@ class DaemonClient:
                 raise InvalidMessageError("give a Goal or q_rad/object_pose, not both",
                                           field="goal")
             q_rad, object_pose = goal.q_rad, goal.object_pose
-            angle = "tolerance_theta_rad" if msgs is wire.PLANAR else "tolerance_angle_rad"
             data.update({"tolerance_q_rad": goal.tolerance_q_rad,
                          "tolerance_pos_m": goal.tolerance_pos_m,
-                         angle: goal.tolerance_theta_rad})
+                         msgs.angle_tolerance: goal.tolerance_theta_rad})
         if q_rad is not None:
             data["q"] = [float(v) for v in np.asarray(q_rad, dtype=float).ravel()]
         if object_pose is not None:

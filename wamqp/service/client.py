@@ -247,7 +247,6 @@ def _goal_request(args: argparse.Namespace, dimension: int = 2,
     scene of ``dimension`` (``--tolerance-theta`` is ``tolerance_angle_rad`` in v2)."""
     msgs = wire.messages(dimension)
     data: dict[str, Any] = {"version": msgs.version}
-    angle = "tolerance_theta_rad" if msgs is wire.PLANAR else "tolerance_angle_rad"
     if args.object is not None:
         data["object"] = args.object
     if args.reachable is not None:
@@ -258,7 +257,7 @@ def _goal_request(args: argparse.Namespace, dimension: int = 2,
         data["obstacles"] = load_obstacles(args.obstacles)
     for arg, key in (("id", "id"), ("tolerance_q", "tolerance_q_rad"),
                      ("tolerance_pos", "tolerance_pos_m"),
-                     ("tolerance_theta", angle), ("timeout", "timeout_s")):
+                     ("tolerance_theta", msgs.angle_tolerance), ("timeout", "timeout_s")):
         if getattr(args, arg) is not None:
             data[key] = getattr(args, arg)
     try:

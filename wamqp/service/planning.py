@@ -46,14 +46,13 @@ def plan_reply(waypoints: list[Goal], planning_time_s: float,
                msgs: wire.Messages = wire.PLANAR) -> wire.PlanReply | wire.PlanReplyV2:
     """The ``…/plan`` reply listing ``waypoints``, in the message set ``msgs``'s version
     (poses in its wire order; the angle tolerance under its name)."""
-    angle = "tolerance_theta_rad" if msgs is wire.PLANAR else "tolerance_angle_rad"
     return msgs.plan(
         version=msgs.version,
         waypoints=[msgs.waypoint(**{
             "q": None if w.q_rad is None else [float(v) for v in w.q_rad],
             "object": None if w.object_pose is None else msgs.pose_to_wire(w.object_pose),
             "tolerance_q_rad": w.tolerance_q_rad, "tolerance_pos_m": w.tolerance_pos_m,
-            angle: w.tolerance_theta_rad}) for w in waypoints],
+            msgs.angle_tolerance: w.tolerance_theta_rad}) for w in waypoints],
         planning_time_s=planning_time_s)
 
 

@@ -488,7 +488,8 @@ class EventMsg(_Msg):
 class Messages:
     """The message classes of one protocol version (the others are shared).
 
-    ``pose_size`` / ``force_size``: entries of an object pose and of one contact force.
+    ``pose_size`` / ``force_size``: entries of an object pose and of one contact force;
+    ``angle_tolerance``: the goal's (and waypoint's) key of the angle tolerance [rad].
     """
 
     version: int
@@ -499,6 +500,7 @@ class Messages:
     status: type[StatusMsg]
     pose_size: int
     force_size: int
+    angle_tolerance: str
 
     def pose_to_wire(self, pose: Any) -> list[float]:
         """A wamqp pose (3 or 7 entries) in this version's wire order."""
@@ -507,9 +509,10 @@ class Messages:
 
 
 PLANAR = Messages(PROTOCOL_VERSION, StateMsg, GoalRequest, PlanReply, PlanWaypoint,
-                  StatusMsg, pose_size=3, force_size=2)
+                  StatusMsg, pose_size=3, force_size=2, angle_tolerance="tolerance_theta_rad")
 SPATIAL = Messages(SPATIAL_PROTOCOL_VERSION, StateMsgV2, GoalRequestV2, PlanReplyV2,
-                   PlanWaypointV2, StatusMsgV2, pose_size=7, force_size=3)
+                   PlanWaypointV2, StatusMsgV2, pose_size=7, force_size=3,
+                   angle_tolerance="tolerance_angle_rad")
 _BY_VERSION = {m.version: m for m in (PLANAR, SPATIAL)}
 
 
