@@ -21,7 +21,6 @@ from wamqp.config import SceneConfig, load_config
 from wamqp.control.controller import Controller
 from wamqp.control.stages import build_stages, inertial_torque_function, parameter_layout
 from wamqp.control.types import RobotState
-from wamqp.experiments.runner import told_about
 from wamqp.model.robot import RobotModel, load_robot
 from wamqp.model.symbolic import evaluate
 
@@ -107,6 +106,11 @@ def test_contact_torque_stage(robot: RobotModel) -> None:
         np.testing.assert_array_equal(torque(1.0, 1.0, 0 * params), effort)
 
 
+def _correction_off(cfg: SceneConfig) -> SceneConfig:
+    ctl = cfg.controller.model_copy(update={"effort_inertia": False})
+    return cfg.model_copy(update={"controller": ctl})
+
+
 def _blind_states(cfg: SceneConfig, n: int, dt: float, effort: np.ndarray):
     q0 = np.asarray(cfg.grasp.q_init_rad)
     rng = np.random.default_rng(2)
@@ -125,11 +129,9 @@ def test_efforts_tick_forces_are_those_of_the_corrected_efforts(
     difference over the measured tick (zero on the first)."""
     cache = tmp_path_factory.mktemp("wamqp_cache")
     on = Controller(cfg, robot=robot, backend=backend, cache_dir=cache)
-    off = Controller(told_about(cfg, "quasistatic"), robot=robot, backend=backend,
+    off = Controller(_correction_off(cfg), robot=robot, backend=backend,
                      cache_dir=cache)
-    # the quasi-static plant's efforts are static torques; every other plant has mass
     assert cfg.controller.effort_inertia and not off.cfg.controller.effort_inertia
-    assert told_about(cfg, "mujoco") is cfg
     assert on.compiled == (backend == "auto" and not on.compile_error)
     n, dt = on.n_joints, on.dt_s
     data = robot.model.createData()
@@ -154,7 +156,7 @@ def test_without_velocities_or_with_measured_forces_the_efforts_stand(
     """No ``q̇``: no correction, and the next tick has no previous ``q̇`` (``q̈ = 0``);
     measured forces are used as measured, whatever the efforts."""
     on = Controller(cfg, robot=robot, backend="interpreted")
-    off = Controller(told_about(cfg, "quasistatic"), robot=robot, backend="interpreted")
+    off = Controller(_correction_off(cfg), robot=robot, backend="interpreted")
     n, dt = on.n_joints, on.dt_s
     q = np.asarray(cfg.grasp.q_init_rad)
     tau = np.linspace(-0.3, 0.3, n)

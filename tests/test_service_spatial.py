@@ -336,7 +336,7 @@ def test_cli_lift_goal_and_joint_goal_succeed_and_status_shows_spatial_fields(
         spatial: Rig) -> None:
     st0 = spatial.wait_ready()
     assert st0.version == 2 and len(st0.object) == 7 and len(st0.q) == 14
-    assert all(len(f) == 3 for f in st0.forces) and len(st0.forces) == 6
+    assert all(len(f) == 3 for f in st0.forces) and len(st0.forces) == len(SCFG.contacts.links)
     target = lift(st0.object)
     run = _cli(spatial, "goal", "--object", *map(str, target), "--tolerance-pos", "0.004",
                "--wait", "--no-progress")
@@ -570,3 +570,37 @@ def test_demo_runs_the_spatial_scene_end_to_end(tmp_path: Path) -> None:
                             "--scenario", "squeeze", "--out", str(out)],
                            capture_output=True, text=True, timeout=WAIT_S)
     assert wrong.returncode == 2 and "--scenario" in wrong.stderr
+
+
+@pytest.mark.timeout(600)
+def test_a_blind_spatial_lift_is_served_on_efforts_alone(tmp_path: Path) -> None:
+    """The sim bridge publishes q, q̇ and efforts only (``sim.publish_object`` and
+    ``publish_forces`` off): the daemon's controller estimates the forces from the
+    efforts (less the arms' weight and inertia) and integrates the pose, and the lift
+    succeeds. It aborted after 10 ms at a 200–600 N estimate while the plant's efforts
+    left out the arms' weight."""
+    import tomlkit
+
+    from wamqp.sim.quasistatic import QuasiStaticSim
+
+    doc = tomlkit.parse(SPATIAL_SCENE.read_text())
+    sim_table = doc.setdefault("sim", tomlkit.table())
+    sim_table["publish_object"] = False
+    sim_table["publish_forces"] = False
+    scene = tmp_path / "blind.toml"
+    scene.write_text(tomlkit.dumps(doc))
+    start = pose_to_wire(QuasiStaticSim(load_config(scene)).state.object_pose)
+    r = Rig(tmp_path, scene)
+    try:
+        r.start_daemon("--no-planner")
+        r.start_bridge()
+        r.connect()
+        assert r.wait_ready().object is None  # nothing measured, no goal ticked yet
+        ok, rep = r.goal(object=lift(start, 0.01), tolerance_pos_m=0.004)
+        assert ok, rep
+        end = r.wait_terminal(rep["goal_id"], timeout_s=WAIT_S * 4)
+        assert end.state is wire.GoalState.SUCCEEDED, (end.state, end.error_code)
+        assert SCFG.grasp.force_min_n <= end.goal_max_normal_force_n \
+            <= SCFG.grasp.force_max_n
+    finally:
+        r.close()

@@ -76,22 +76,12 @@ def run_case(case: Case, config_path: str | None = None) -> Result:
     field_name, use_qp = METHODS[case.method]
     # the controller keeps the nominal model: it does not know of the variation, only
     # of its measurement flags (``[sim]`` is the bridge's table, not the model's)
-    ctrl = Controller(told_about(cfg, case.plant), robot=robot, field=field_name)
+    ctrl = Controller(cfg, robot=robot, field=field_name)
     ctrl.set_goal(goal)
     log = rollout(ctrl, plant, case.duration_s, use_qp=use_qp)
     return summarize(case, log, goal_q=goal.q_rad, goal_pose=goal.object_pose,
                      wall_s=time.perf_counter() - t0,
                      keep=case.group in KEEP_SERIES and case.variation == "nominal")
-
-
-def told_about(cfg: SceneConfig, plant: str) -> SceneConfig:
-    """The controller's config for a plant kind: the quasi-static plant's efforts are
-    static torques (massless arms), so the controller is told not to take the arms'
-    inertia off them (``controller.effort_inertia``); every other plant has mass."""
-    if plant != "quasistatic":
-        return cfg
-    ctl = cfg.controller.model_copy(update={"effort_inertia": False})
-    return cfg.model_copy(update={"controller": ctl})
 
 
 def summarize(case: Case, log: RunLog, goal_q: np.ndarray | None, goal_pose: np.ndarray | None,

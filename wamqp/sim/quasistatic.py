@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import pinocchio as pin
 
 from wamqp.config import SceneConfig
 from wamqp.control.types import RobotState
@@ -88,6 +89,7 @@ class QuasiStaticSim:
         self.unconverged_steps = 0
         self._dq_applied = np.zeros(self.n_joints)
         self._dq_measured = np.zeros(self.n_joints)
+        self._ddq_measured = np.zeros(self.n_joints)
 
     def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float) -> Equilibrium | SpatialEquilibrium:
         """Advance by ``dt_s`` with commanded joint velocities [rad/s]."""
@@ -103,7 +105,9 @@ class QuasiStaticSim:
         q_ref = np.clip(prev.q_ref_rad + dt_s * self._dq_applied,
                         self.robot.q_min_rad, self.robot.q_max_rad)
         self.state = self._solve_bisecting(prev, q_ref, depth=0)
-        self._dq_measured = (self.state.q_rad - prev.q_rad) / dt_s
+        dq = (self.state.q_rad - prev.q_rad) / dt_s
+        self._ddq_measured = (dq - self._dq_measured) / dt_s
+        self._dq_measured = dq
         self.time_s += dt_s
         return self.state
 
@@ -138,9 +142,17 @@ class QuasiStaticSim:
 
     @property
     def effort_nm(self) -> np.ndarray:
-        """Servo torques ``K_θ (q_ref − q)`` [N·m]."""
+        """Joint torques [N·m] as a torque sensor on a real arm reads them: the servo's
+        spring ``K_θ (q_ref − q)``, which balances the contacts (``Jᵀ f``), plus the
+        arms' own rigid-body torque ``M(q) q̈ + c(q, q̇) + g(q)`` at the measured
+        ``q̇, q̈`` (Pinocchio's RNEA; zero gravity torque for a planar rig in the
+        horizontal plane). The statics move nothing by it; a controller estimating
+        forces from efforts must take it back off (``controller.effort_inertia``)."""
         kth = self.solver.law.joint_stiffness_nm_per_rad
-        return kth * (self.state.q_ref_rad - self.state.q_rad)
+        q = self.state.q_rad
+        arm = pin.rnea(self.robot.model, self.robot.data, q, self._dq_measured,
+                       self._ddq_measured)
+        return kth * (self.state.q_ref_rad - q) + arm
 
     def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q, object_pose, forces)`` of the plant, without noise (for logs); a spatial
