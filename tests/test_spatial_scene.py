@@ -147,7 +147,7 @@ def test_service_entry_points_serve_a_spatial_scene_on_protocol_v2(cfg) -> None:
     assert wire.messages(cfg.dimension) is wire.SPATIAL
     assert BridgeOptions(dimension=cfg.dimension).dimension == 3
     st = _quasistatic(cfg).measure(0.0)
-    assert st.object_pose.shape == (7,) and st.contact_forces_n.shape == (6, 3)
+    assert st.object_pose.shape == (7,) and st.contact_forces_n.shape == (len(cfg.contacts.links), 3)
 
 
 def test_open_loop_lift_moves_the_box_as_m_predicts(cfg) -> None:
