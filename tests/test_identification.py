@@ -34,7 +34,7 @@ def test_synthetic_line_is_found_offset_and_all() -> None:
     ident = StiffnessIdentifier(prior_n_per_m=K0)
     est = ident.initial(3)
     k_true = np.array([3.0 * K0, 0.25 * K0, K0])
-    delta = _sine(600)
+    delta = _sine(600, amp_m=4e-4)
     for d in delta:
         pen = np.array([d, d, d])
         est = ident.update(est, penetration_m=pen, normal_force_n=k_true * pen + 1.5,
@@ -46,38 +46,43 @@ def test_synthetic_line_is_found_offset_and_all() -> None:
 def test_without_excitation_the_prior_holds_and_bounds_clip() -> None:
     ident = StiffnessIdentifier(prior_n_per_m=K0, bounds=(0.5, 2.0))
     est = ident.initial(2)
-    for _ in range(300):  # constant penetration: no information on the slope
+    for _ in range(300):  # constant force: no information on the slope
         est = ident.update(est, penetration_m=np.full(2, 4e-4),
                            normal_force_n=np.full(2, 30.0), active=np.ones(2, bool))
     np.testing.assert_allclose(est.stiffness_n_per_m, K0)
-    for d in _sine(600):  # a slope of 100 k₀: clipped at the bound
-        est = ident.update(est, penetration_m=np.full(2, d),
-                           normal_force_n=np.full(2, 100 * K0 * d), active=np.ones(2, bool))
-    np.testing.assert_allclose(est.stiffness_n_per_m, 2.0 * K0)
+    slopes = np.array([100.0, 0.01]) * K0  # clipped at the upper / lower bound
+    est = ident.initial(2)
+    for d in _sine(600, amp_m=4e-4):
+        est = ident.update(est, penetration_m=np.full(2, d), normal_force_n=slopes * d,
+                           active=np.ones(2, bool))
+    np.testing.assert_allclose(est.stiffness_n_per_m, [2.0 * K0, 0.5 * K0])
     est = ident.forget(est, np.array([True, False]))
     assert est.stiffness_n_per_m[0] == K0 and est.samples[0] == 0 and est.samples[1] > 0
     with pytest.raises(ConfigError):
         StiffnessIdentifier(prior_n_per_m=K0, forgetting=1.0)
 
 
-def test_penetration_noise_is_corrected_when_its_variance_is_known() -> None:
+def test_penetration_noise_leaves_the_slope_unbiased_and_nan_is_skipped() -> None:
+    """The penetration is the response of the regression: its noise (here 40 % of the
+    excitation's standard deviation) does not attenuate the slope, as it would as the
+    regressor (the errors-in-variables bias, −14 % here)."""
     rng = np.random.default_rng(1)
     sigma = 4e-5
     k_true = 2.0 * K0
     delta = _sine(4000, amp_m=1e-4)
     noisy = delta + rng.normal(0.0, sigma, delta.size)
-    plain = StiffnessIdentifier(prior_n_per_m=K0, forgetting=0.999)
-    fixed = StiffnessIdentifier(prior_n_per_m=K0, forgetting=0.999, noise_var_m2=sigma**2)
-    e1, e2 = plain.initial(1), fixed.initial(1)
+    ident = StiffnessIdentifier(prior_n_per_m=K0, forgetting=0.999)
+    est = ident.initial(1)
     for d_true, d_meas in zip(delta, noisy, strict=True):
-        f = np.array([k_true * d_true])
-        e1 = plain.update(e1, penetration_m=np.array([d_meas]), normal_force_n=f,
-                          active=np.ones(1, bool))
-        e2 = fixed.update(e2, penetration_m=np.array([d_meas]), normal_force_n=f,
-                          active=np.ones(1, bool))
-    # errors in the regressor attenuate the slope (var 5e-9 vs noise 1.6e-9: −24 %)
-    assert e1.stiffness_n_per_m[0] < 0.85 * k_true
-    assert e2.stiffness_n_per_m[0] == pytest.approx(k_true, rel=0.1)
+        est = ident.update(est, penetration_m=np.array([d_meas]),
+                           normal_force_n=np.array([k_true * d_true]), active=np.ones(1, bool))
+    assert est.stiffness_n_per_m[0] == pytest.approx(k_true, rel=0.05)
+    forward = np.polyfit(noisy, k_true * delta, 1)[0]  # regressed on the noisy δ
+    assert forward < 0.9 * k_true
+    before = est
+    est = ident.update(est, penetration_m=np.array([np.nan]), normal_force_n=np.array([1.0]),
+                       active=np.ones(1, bool))
+    np.testing.assert_array_equal(est.state, before.state)
 
 
 @pytest.mark.parametrize("scale", [3.0, 0.3])

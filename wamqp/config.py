@@ -136,6 +136,35 @@ class ContactConfig(_Strict):
     #: Spatial scenes: facets m of the pyramid inscribed in the friction cone,
     #: ``cⱼᵀ f_t ≤ μ_s cos(π/m) f_n`` (unused in the plane, where the cone is two rows).
     friction_pyramid_facets: int = Field(4, ge=4, le=64)
+    #: The model of a sticking contact tangentially: ``"spring"`` the compliant
+    #: ``tangential_stiffness_n_per_m``; ``"rigid"`` a tangential stiffness
+    #: ``RIGID_TANGENTIAL_FACTOR × k_n`` (the rigid limit: the servo compliance in series
+    #: then sets the tangential ``K``), as stock MuJoCo and most rigs stick.
+    sticking: Literal["spring", "rigid"] = "spring"
+    #: A contact counts as sliding only when its measured ``|f_t| ≥ μ f_n`` *and* its
+    #: filtered tangential slip speed exceeds this [m/s]; 0: the force ratio alone.
+    #: A contact that sticks above the configured ``μ`` (the rig's μ is higher) is not
+    #: called sliding, so the grasp keeps its rank.
+    slip_speed_min_m_s: NonNegative = 0.0
+    #: Identify each contact's normal stiffness online (``wamqp.model.identification``,
+    #: in the tick's graph) from the force against the geometric penetration, while the
+    #: object pose is measured and the forces are measured or estimated from efforts;
+    #: the identified ``k̂`` is the ``k_n`` of the maps and of the force prediction.
+    identify_stiffness: bool = False
+    #: The identifier's forgetting factor λ per tick (memory ≈ 1/(1 − λ) ticks).
+    stiffness_forgetting: float = Field(0.998, gt=0.0, lt=1.0)
+    #: The identifier's prior weight w₀ [N²]: the force variance at which the data
+    #: weigh as much as the configured stiffness.
+    stiffness_prior_weight_n2: Positive = 1e-3
+    #: ``k̂`` stays within these factors of ``normal_stiffness_n_per_m`` (lo ≤ 1 ≤ hi).
+    stiffness_bounds: FiniteList = Field(default_factory=lambda: [0.05, 50.0])
+
+    @model_validator(mode="after")
+    def _identifier(self) -> ContactConfig:
+        b = self.stiffness_bounds
+        if len(b) != 2 or not 0.0 < b[0] <= 1.0 <= b[1]:
+            raise ValueError("stiffness_bounds must be [lo, hi] with 0 < lo <= 1 <= hi")
+        return self
 
 
 class GraspConfig(_Strict):
@@ -217,6 +246,10 @@ class ControllerConfig(_Strict):
     #: (a robot, MuJoCo); false for a plant whose efforts are static torques by
     #: construction (the quasi-static simulator).
     effort_inertia: bool = True
+    #: The QP's forces include the motion already commanded but not yet made by the
+    #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
+    #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.
+    pending_leak_s: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

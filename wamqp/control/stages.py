@@ -20,10 +20,12 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     normal ``n`` (link → object), tangent ``t = rot90(n)``, link witness point
     ``c = s* + r n``, object lever ``−R n``; activation with hysteresis
     ``m = [δ > 0] ∨ (m_prev ∧ [δ > −h])``.
-``prior_forces(measured, has_measured, penetration, active)``
+``prior_forces(measured, has_measured, penetration, active, slip_speed)``
     the forces that decide sliding: measured, else the compliance model
-    ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n]``,
-    ``μ̃ = μ sign f_t``.
+    ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n] [s ≥ s_min]``,
+    ``μ̃ = μ sign f_t``, ``s`` the contact's filtered slip speed of the last ticks
+    (:func:`slip_speed_expression`, carried in the memory; ``s_min`` =
+    ``contacts.slip_speed_min_m_s``, 0: the force ratio alone).
 ``maps(q, geometry, active, sliding, mu_sign)``
     (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``;
     the blocks of :mod:`wamqp.model.symbolic`),
@@ -71,6 +73,7 @@ from wamqp.config import SceneConfig
 from wamqp.control.qp import INF, QPParams
 from wamqp.exceptions import CompileError, ConfigError
 from wamqp.field.fields import FIELDS
+from wamqp.model.identification import STATE_SIZE, stiffness_update_function
 from wamqp.model.primitives import AXIS_SWITCH_COS, Primitive
 from wamqp.model.robot import RobotModel
 from wamqp.model.symbolic import (
@@ -92,6 +95,14 @@ LSQ_EPS = 1e-8
 #: Largest constraint violation [N, rad/s, m/s] an in-graph solution may have and still
 #: be used (DAQP's own primal tolerance is 1e-6; above this the bindings re-solve).
 QP_FEASIBILITY_TOL = 1e-5
+#: ``contacts.sticking = "rigid"``: the sticking tangential stiffness is this times
+#: ``k_n`` (1e6 N/m at the default scene), past the servo chain's own stiffness
+#: (``k_θ / ℓ² ≈ 2e4`` N/m), so ``K``'s tangential rows are the servo's, the contact's
+#: compliance negligible — the rigid limit, with ``K`` finite and well scaled.
+RIGID_TANGENTIAL_FACTOR = 100.0
+#: Time constant [s] of the low-pass on each contact's tangential slip speed (the
+#: sliding test's ``slip`` memory).
+SLIP_FILTER_S = 0.01
 
 
 
@@ -542,6 +553,7 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
     q = sym("q", n)
     frame, link, lever = sym("frame", 9 * k), sym("link_point", 3 * k), sym("lever", 3 * k)
     act, slide, slip = sym("active", k), sym("sliding", k), sym("slip", 2 * k)
+    stiff_log = sym("stiffness_log", k)  # per-contact k_n = k₀ exp(ρ)
     chain = symbolic_chain(robot, q)
     frames, links, levers, blocks = [], [], [], []
     for i in range(k):
@@ -549,11 +561,14 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
         frames.append([frame[9 * i + 3 * j:9 * i + 3 * j + 3] for j in range(3)])
         links.append(link[3 * i:3 * i + 3])
         levers.append(lever[3 * i:3 * i + 3])
-        blocks.append(m_i * stiffness_block(kn, kt, sl, [slip[2 * i], slip[2 * i + 1]]))
+        blocks.append(m_i * stiffness_block(kn * ca.exp(stiff_log[i]), kt, sl,
+                                            [slip[2 * i], slip[2 * i + 1]]))
     out = contact_maps(robot, chain, frames, links, levers, act, blocks, kth)
     return ca.Function(
-        "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, P], list(out),
-        ["q", "frame", "link_point", "lever", "active", "sliding", "slip", "params"],
+        "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, stiff_log, P],
+        list(out),
+        ["q", "frame", "link_point", "lever", "active", "sliding", "slip", "stiffness_log",
+         "params"],
         ["G", "J", "K", "H", "M", "D", "F", "full_rank", "cond"])
 
 
@@ -698,7 +713,8 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("decay", ()), ("beta", ()), ("wf", ()), ("eps_v", ()), ("slack_f", ()),
         ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
-        ("q_max", (n,))])
+        ("q_max", (n,)), ("slip_min", ()), ("id_on", ()), ("id_forgetting", ()),
+        ("id_weight", ()), ("id_bounds", (2,)), ("pending_decay", ())])
 
 
 def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.ndarray,
@@ -717,7 +733,9 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         v, om = max(twist[0], twist[1]), twist[2]
         twist = (v, v, v, om, om, om)
     values = {
-        "kn": con.normal_stiffness_n_per_m, "kt": con.tangential_stiffness_n_per_m,
+        "kn": con.normal_stiffness_n_per_m,
+        "kt": (RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
+               if con.sticking == "rigid" else con.tangential_stiffness_n_per_m),
         "mu": con.friction_mu,
         "kth": np.broadcast_to(np.asarray(cfg.robot.joint_stiffness_nm_per_rad, float), (n,)),
         "R_obj": length, "w_ext": w_ext,
@@ -730,7 +748,11 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "slack_V": params.lyapunov_slack_weight, "squeeze_w": ctl.squeeze_metric_weight,
         "gain": ctl.gain_per_s, "pinv_damping": ctl.pinv_damping, "rho_low": ctl.rho_low,
         "rho_high": ctl.rho_high, "v_max": velocity_max_rad_s, "q_min": q_min_rad,
-        "q_max": q_max_rad}
+        "q_max": q_max_rad, "slip_min": con.slip_speed_min_m_s,
+        "id_on": float(con.identify_stiffness), "id_forgetting": con.stiffness_forgetting,
+        "id_weight": con.stiffness_prior_weight_n2, "id_bounds": con.stiffness_bounds,
+        "pending_decay": (float(np.exp(-params.dt_s / ctl.pending_leak_s))
+                          if ctl.pending_leak_s > 0.0 else 0.0)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -796,27 +818,33 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     measured = sym("measured", d * k)
     has_measured = sym("has_measured")
     pen_in, act_in = sym("penetration", k), sym("active", k)
-    model_fn = act_in * normal_force(kn, pen_in)
+    slip_speed = sym("slip_speed", k)  # filtered |v_t| of the last ticks [m/s]
+    moving = slip_speed >= par("slip_min")  # slip_min = 0: the force ratio alone
+    # per-contact k_n = k₀ exp(ρ), ρ the identified log ratio (0: the configured one)
+    stiff_log = sym("stiffness_log", k)
+    model_fn = act_in * normal_force(kn * ca.exp(stiff_log), pen_in)
     model_f = ca.vec(ca.horzcat(model_fn, ca.SX.zeros(k, d - 1)).T)
     prior = ca.if_else(has_measured > 0.5, measured, model_f)
     fn_p = prior[0::d]
     if spatial:
         ft1, ft2 = prior[1::3], prior[2::3]
         ft_norm = ca.sqrt(ft1 * ft1 + ft2 * ft2)
-        sliding = act_in * (fn_p > 0.0) * (ft_norm >= 0.999 * mu * fn_p)
+        sliding = act_in * moving * (fn_p > 0.0) * (ft_norm >= 0.999 * mu * fn_p)
         moving = ft_norm > 0.0
         safe = ca.if_else(moving, ft_norm, 1.0)
         slide_dir = mu * ca.vec(ca.horzcat(moving * ft1 / safe, moving * ft2 / safe).T)
         slide_name = "slip"
     else:
         ft_p = prior[1::2]
-        sliding = act_in * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
+        sliding = act_in * moving * (fn_p > 0.0) * (ca.fabs(ft_p) >= 0.999 * mu * fn_p)
         slide_dir = mu * ca.sign(ft_p)
         slide_name = "mu_sign"
     prior_forces = ca.Function(
-        "wamqp_prior_forces", [measured, has_measured, pen_in, act_in, P],
+        "wamqp_prior_forces", [measured, has_measured, pen_in, act_in, slip_speed, stiff_log,
+                               P],
         [prior, sliding, slide_dir],
-        ["measured", "has_measured", "penetration", "active", "params"],
+        ["measured", "has_measured", "penetration", "active", "slip_speed", "stiffness_log",
+         "params"],
         ["forces", "sliding", slide_name])
 
     # maps ----------------------------------------------------------------------
@@ -833,15 +861,16 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
             frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
             links.append(link_in[2 * i:2 * i + 2])
             levers.append(lev_in[2 * i:2 * i + 2])
-            blocks.append(m_i * stiffness_block(kn, kt, sl, [musign_in[i]]))
+            blocks.append(m_i * stiffness_block(kn * ca.exp(stiff_log[i]), kt, sl,
+                                                [musign_in[i]]))
         G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
                                                              levers, act_in, blocks, kth)
         maps = ca.Function(
             "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in,
-                           P],
+                           stiff_log, P],
             [G, J, K, H, M, F, D, full_rank, cond],
             ["q", "normal", "tangent", "link_point", "lever", "active", "sliding",
-             "mu_sign", "params"],
+             "mu_sign", "stiffness_log", "params"],
             ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
 
     # forces ---------------------------------------------------------------------
@@ -1038,6 +1067,30 @@ class TickFunctions:
     qp: Layout
 
 
+def slip_speed_expression(*, J: ca.MX, G: ca.MX, dq: ca.MX, pose: ca.MX, pose_prev: ca.MX,
+                          slip_prev: ca.MX, params: ca.MX, layout: Layout) -> ca.MX:
+    """Each contact's tangential slip speed [m/s], low-passed: the sliding test's memory.
+
+    The link point's velocity along the contact axes is ``J q̇`` (measured ``q̇``), the
+    object point's ``Gᵀ ẋ`` with the object twist ``ẋ = e(x, x_prev) / dt``
+    (:func:`pose_error_expression`: the wrapped angle, in 3-D the rotation vector);
+    their tangential difference ``v_t`` is the slip. ``s ← s + α (‖v_t‖ − s)``,
+    ``α = dt / (dt + SLIP_FILTER_S)``. Inactive contacts have zero rows, so their
+    ``s`` decays to 0. Without a measured pose the pose is the model's (integrated with
+    ``M``), and ``v_t = D q̇`` is the model's own deformation rate. A non-finite
+    speed (a memory without a previous pose) counts as 0.
+    """
+    d = J.shape[0] // slip_prev.numel()
+    dt = params[layout.slices["dt"]]
+    twist = pose_error_expression(pose, pose_prev) / dt
+    v = J @ dq - G.T @ twist
+    vt = ca.reshape(v, d, slip_prev.numel())[1:, :]
+    speed = ca.sqrt(ca.sum1(vt * vt)).T
+    speed = ca.if_else(speed < INF, speed, 0.0)  # no previous pose (zero quaternion)
+    alpha = dt / (dt + SLIP_FILTER_S)
+    return slip_prev + alpha * (speed - slip_prev)
+
+
 def forces_switch_function(stages: Stages) -> ca.Function:
     """``(which, *forces inputs) → forces``: the ``forces`` stage as a switch of three.
 
@@ -1072,8 +1125,12 @@ def build_tick(stages: Stages) -> TickFunctions:
     # lam: the last in-graph solve's multipliers (box, then rows), its warm start; in 3-D
     # the contacts' tangent axes (one-hot) carry their hysteresis
     axes = [("axis", (k, 3))] if spatial else []
+    # slip: each contact's filtered tangential slip speed, for the next sliding test;
+    # stiffness: the identifier's state per contact (wamqp.model.identification);
+    # pending, dq_cmd: the motion commanded but not yet measured, the last command
     memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
-                        ("has_M", ()), *axes, ("lam", (nv + ni,))])
+                        ("has_M", ()), *axes, ("slip", (k,)), ("stiffness", (k, STATE_SIZE)),
+                        ("pending", (n,)), ("dq_cmd", (n,)), ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
@@ -1096,6 +1153,7 @@ def build_tick(stages: Stages) -> TickFunctions:
     Gl = {name: piece(g_in, goal, name) for name in goal.slices}
     Mm = {name: piece(m_in, memory, name) for name in memory.slices}
     q = S["q"]
+    stiff_log = Mm["stiffness"][:, 0]  # the identified ln(k̂/k₀) of the last tick
     pose = stages.pose(q=q, pose_measured=S["pose"], has_pose=S["has_pose"],
                        pose_prev=Mm["pose"], q_prev=Mm["q"], M_prev=Mm["M"],
                        has_M=Mm["has_M"], params=p_in)["pose"]
@@ -1105,15 +1163,17 @@ def build_tick(stages: Stages) -> TickFunctions:
     else:
         c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
     pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
-                             penetration=c["penetration"], active=c["active"], params=p_in)
+                             penetration=c["penetration"], active=c["active"],
+                             slip_speed=Mm["slip"], stiffness_log=stiff_log, params=p_in)
     if spatial:
         mp = stages.maps(q=q, frame=c["frame"], link_point=c["link_point"], lever=c["lever"],
                          active=c["active"], sliding=pf["sliding"], slip=pf["slip"],
-                         params=p_in)
+                         stiffness_log=stiff_log, params=p_in)
     else:
         mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
                          link_point=c["link_point"], lever=c["lever"], active=c["active"],
-                         sliding=pf["sliding"], mu_sign=pf["mu_sign"], params=p_in)
+                         sliding=pf["sliding"], mu_sign=pf["mu_sign"], stiffness_log=stiff_log,
+                         params=p_in)
     forces_switch = forces_switch_function(stages)
     which = ca.if_else(S["has_forces"] > 0.5, 0, ca.if_else(S["has_effort"] > 0.5, 1, 2))
     f = forces_switch(which, pf["forces"], S["has_forces"], S["has_effort"], S["effort"],
@@ -1122,16 +1182,37 @@ def build_tick(stages: Stages) -> TickFunctions:
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
                       active=c["active"], params=p_in)
-    qd = stages.qp(q=q, forces=f, active=c["active"], sliding=pf["sliding"], F=mp["F"],
+    # e ← λ (e + dt (q̇_cmd,prev − q̇)): what the servo still owes of past commands; the
+    # QP's window and cone rows see the forces that motion will bring (λ = 0: off)
+    dt_tick = p_in[stages.params.slices["dt"]]
+    pending = p_in[stages.params.slices["pending_decay"]] * (
+        Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]))
+    qd = stages.qp(q=q, forces=f + mp["F"] @ pending, active=c["active"],
+                   sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
     qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
+    slip = slip_speed_expression(J=mp["J"], G=mp["G"], dq=S["dq"], pose=pose,
+                                 pose_prev=Mm["pose"], slip_prev=Mm["slip"], params=p_in,
+                                 layout=stages.params)
+    par = {name: p_in[stages.params.slices[name]] for name in
+           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds")}
+    # identified where the penetration is geometric (pose measured) and the force is
+    # not the model's own (measured, or from the efforts); used from the next tick on
+    identify = par["id_on"] * S["has_pose"] * ca.fmax(S["has_forces"], S["has_effort"])
+    ident = stiffness_update_function(k)(
+        state=_flat(Mm["stiffness"]), penetration=c["penetration"], force=f[0::d],
+        use=identify * c["active"], k0=par["kn"], forgetting=par["id_forgetting"],
+        prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1])
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
-                              *([c["axis"]] if spatial else []))
+                              *([c["axis"]] if spatial else []), slip, ident["state_next"])
 
-    def remember(lam: ca.MX) -> ca.MX:
+    def remember(lam: ca.MX, x: ca.MX) -> ca.MX:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
-        return ca.densify(ca.vertcat(memory_model, ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
+        dq_cmd = ca.fmin(ca.fmax(x[:n], qd["lb"][:n]), qd["ub"][:n])
+        dq_cmd = ca.if_else(ca.fabs(dq_cmd) < INF, dq_cmd, 0.0)
+        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd,
+                                     ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
@@ -1162,8 +1243,9 @@ def build_tick(stages: Stages) -> TickFunctions:
                  lam_a0=lam0[nv:])
     names_in = ["state", "goal", "memory", "params"]
     names_out = ["report", "memory_next", "qp"]
-    mem_solved = remember(ca.vertcat(sol["lam_x"], sol["lam_a"]))
-    mem_given = remember(ca.MX.zeros(nv + ni, 1))  # no multipliers: the next solve is cold
+    mem_solved = remember(ca.vertcat(sol["lam_x"], sol["lam_a"]), sol["x"])
+    # no multipliers: the next solve is cold
+    mem_given = remember(ca.MX.zeros(nv + ni, 1), x_given)
     tick = ca.Function("wamqp_tick", [s_in, g_in, m_in, p_in],
                        [finish(sol["x"], mem_solved), mem_solved, qp_out], names_in, names_out)
     tick_given = ca.Function("wamqp_tick_given", [s_in, g_in, m_in, p_in, x_given],

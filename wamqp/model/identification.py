@@ -1,29 +1,35 @@
 """What the contact model is not told: per-contact normal stiffness identified online,
 and the disc's centre from the contact geometry when no object pose is measured.
 
-Pure functions on numpy arrays, vectorised over the ``k`` candidate contacts (state in,
-state out), so that one tick can carry them as stages.
+Vectorised over the ``k`` candidate contacts (state in, state out). The stiffness
+update is one CasADi expression (:func:`stiffness_update_function`): the tick's graph
+carries it (``wamqp.control.stages``: its ``memory`` holds the state, the maps and the
+compliance-model forces use ``k̂``), and :class:`StiffnessIdentifier` evaluates the
+same function on numpy arrays.
 
 **Stiffness.** Per contact ``i`` each tick gives the penetration ``δ_i`` [m] (the
-capsule–disc geometry at the measured ``q`` and object pose,
-:func:`penetrations_m`) and the normal force ``f_i`` [N] (measured, or estimated). The
-contact law is taken as ``f = k δ + f₀``: the offset ``f₀`` absorbs what the geometry
+capsule–disc geometry at the measured ``q`` and object pose, :func:`penetrations_m`)
+and the normal force ``f_i`` [N] (measured, or estimated from the efforts). The
+contact law is taken as ``δ = f / k + δ₀``: the offset ``δ₀`` absorbs what the geometry
 does not model (a simulator's soft-contact margin, an error of a link radius), so only
-*changes* of ``δ`` inform ``k``. The estimate is exponentially weighted least squares
-with an intercept (weight ``α = 1 − λ`` per sample, memory ≈ ``1/α`` samples), West's
-recursion for the weighted moments,
+*changes* inform ``k``. The *compliance* ``1/k`` is the slope of ``δ`` regressed on
+``f`` — the penetration, whose joint noise (σ_q = 1 mrad is ≈ 0.3 mm at a contact)
+swamps a stiff contact's deformation, is the response, so its noise only adds
+variance, while regressed the other way it attenuates the slope (−76 % at ×17 on
+the matrix's plants). Exponentially weighted least squares with an intercept (weight
+``α = 1 − λ`` per sample, memory ≈ ``1/α`` samples), West's recursion,
 
     d_δ = δ − m_δ,  d_f = f − m_f,  m ← m + α d,
-    C_δδ ← (1 − α)(C_δδ + α d_δ²),  C_δf ← (1 − α)(C_δf + α d_δ d_f),
+    C_ff ← (1 − α)(C_ff + α d_f²),  C_δf ← (1 − α)(C_δf + α d_δ d_f),
 
-and a prior ``k₀`` (the configured stiffness) of weight ``w₀`` [m²] with the
-errors-in-variables correction for a known penetration noise variance ``σ²`` [m²]
-(joint noise seen at the contact):
+and a prior compliance ``1/k₀`` (the configured stiffness) of weight ``w₀`` [N²]:
 
-    k̂ = clip((C_δf + w₀ k₀) / (max(C_δδ − σ², 0) + w₀), k_min, k_max).
+    k̂ = clip((C_ff + w₀) / max(C_δf + w₀/k₀, (C_ff + w₀)/k_max), k_min, k_max).
 
-Without excitation (``C_δδ ≪ w₀``) ``k̂ → k₀``; with it, ``k̂ → cov(δ, f)/var(δ)``, the
-slope of the plant's force–penetration line. A contact only updates while active.
+Without excitation (``C_ff ≪ w₀``) ``k̂ → k₀``; with it ``k̂ → var(f)/cov(δ, f)``.
+A contact only updates while ``use`` (active, with a geometric penetration and a
+force); its first sample only seeds the means. ``k̂`` is stored as ``ρ = ln(k̂/k₀)``,
+so a zeroed state is the prior.
 
 **Disc centre.** With no measured pose, the centre ``c`` [m] is where the touching
 links' capsules sit at their expected distances ``R + r_i − δ_i`` (``δ_i = f_i/k_i``
@@ -35,24 +41,77 @@ closest point is inside the segment). Two touching links with non-parallel norma
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from wamqp.model.contacts import capsule_disc_geometry
 from wamqp.model.robot import RobotModel
 
+#: Entries of one contact's identifier state: ``ρ = ln(k̂/k₀)``, ``m_δ`` [m], ``m_f``
+#: [N], ``C_ff`` [N²], ``C_δf`` [N·m], samples taken.
+STATE_SIZE = 6
+
+_UPDATE: dict[int, ca.Function] = {}
+
+
+def stiffness_update_function(k: int) -> ca.Function:
+    """One identifier update of ``k`` contacts (module docstring) as a ``ca.Function``.
+
+    ``(state (k×6, numpy row-major), penetration (k), force (k), use (k), k0,
+    forgetting, prior_weight, k_lo, k_hi) → (state_next, stiffness (k) [N/m])`` with
+    ``k_lo``, ``k_hi`` the bounds as factors of ``k0``. Element-wise, no branch on data;
+    a non-finite sample (or ``use = 0``) leaves a contact's state as it was.
+    """
+    cached = _UPDATE.get(k)
+    if cached is not None:
+        return cached
+    sym = ca.SX.sym
+    state, delta, force, use_in = sym("state", STATE_SIZE * k), sym("penetration", k), \
+        sym("force", k), sym("use", k)
+    k0, lam, w0, lo, hi = (sym(n) for n in ("k0", "forgetting", "prior_weight", "k_lo",
+                                             "k_hi"))
+    st = ca.reshape(state, STATE_SIZE, k).T  # row i: contact i
+    rho, m_d, m_f, c_ff, c_df, samples = (st[:, j] for j in range(STATE_SIZE))
+    finite = ca.logic_and(ca.fabs(delta) < 1e10, ca.fabs(force) < 1e10)  # False for NaN
+    use = ca.logic_and(use_in > 0.5, finite)
+    first = ca.logic_and(use, samples < 0.5)
+    upd = ca.logic_and(use, samples > 0.5)
+    alpha = 1.0 - lam
+    d_safe, f_safe = ca.if_else(use, delta, m_d), ca.if_else(use, force, m_f)
+    dd, df = d_safe - m_d, f_safe - m_f
+    m_d1 = ca.if_else(first, d_safe, m_d + alpha * dd)
+    m_f1 = ca.if_else(first, f_safe, m_f + alpha * df)
+    c_ff1 = ca.if_else(upd, (1.0 - alpha) * (c_ff + alpha * df * df), c_ff)
+    c_df1 = ca.if_else(upd, (1.0 - alpha) * (c_df + alpha * dd * df), c_df)
+    k_max = hi * k0
+    num = c_ff1 + w0
+    k_hat = ca.fmin(ca.fmax(num / ca.fmax(c_df1 + w0 / k0, num / k_max), lo * k0), k_max)
+    rho1 = ca.if_else(use, ca.log(k_hat / k0), rho)
+    k_out = k0 * ca.exp(rho1)
+    nxt = ca.horzcat(rho1, m_d1, m_f1, c_ff1, c_df1, samples + use)
+    f = ca.Function("wamqp_stiffness_update",
+                    [state, delta, force, use_in, k0, lam, w0, lo, hi],
+                    [ca.vec(nxt.T), k_out],
+                    ["state", "penetration", "force", "use", "k0", "forgetting",
+                     "prior_weight", "k_lo", "k_hi"], ["state_next", "stiffness"])
+    _UPDATE[k] = f
+    return f
+
 
 @dataclass(frozen=True)
 class StiffnessEstimate:
-    """Per-contact state of the identifier (k contacts): weighted means and moments."""
+    """Per-contact state of the identifier (k contacts): ``state`` (k×6, as
+    :data:`STATE_SIZE`) and the current estimate."""
 
     stiffness_n_per_m: np.ndarray  #: (k,) current estimate k̂ [N/m]
-    mean_penetration_m: np.ndarray  #: (k,) m_δ [m]
-    mean_force_n: np.ndarray  #: (k,) m_f [N]
-    var_penetration_m2: np.ndarray  #: (k,) C_δδ [m²]
-    cov_n_m: np.ndarray  #: (k,) C_δf [N·m]
-    samples: np.ndarray  #: (k,) updates taken (int)
+    state: np.ndarray  #: (k, 6) the recursion's state
+
+    @property
+    def samples(self) -> np.ndarray:
+        """(k,) updates taken (int)."""
+        return self.state[:, 5].astype(int)
 
 
 @dataclass(frozen=True)
@@ -60,64 +119,53 @@ class StiffnessIdentifier:
     """The identifier's constants (module docstring); units in the names.
 
     ``prior_n_per_m``: ``k₀``, the configured normal stiffness; ``bounds``: ``k̂`` is
-    kept in ``[lo·k₀, hi·k₀]``; ``forgetting``: ``λ`` in (0, 1); ``prior_weight_m2``:
-    ``w₀`` (the penetration variance at which data and prior weigh equally; (1 µm)²
-    by default, a few ticks of motion); ``noise_var_m2``: ``σ²``.
+    kept in ``[lo·k₀, hi·k₀]``; ``forgetting``: ``λ`` in (0, 1); ``prior_weight_n2``:
+    ``w₀``, the force variance at which data and prior weigh equally.
     """
 
     prior_n_per_m: float
     bounds: tuple[float, float] = (0.02, 50.0)
     forgetting: float = 0.998
-    prior_weight_m2: float = 1e-12
-    noise_var_m2: float = 0.0
+    prior_weight_n2: float = 1e-3
 
     def __post_init__(self) -> None:
-        lo, hi = self.bounds
-        if not (self.prior_n_per_m > 0 and 0 < lo <= 1 <= hi and 0 < self.forgetting < 1
-                and self.prior_weight_m2 > 0 and self.noise_var_m2 >= 0):
-            from wamqp.exceptions import ConfigError
-
-            raise ConfigError("needs k₀ > 0, 0 < lo ≤ 1 ≤ hi, 0 < λ < 1, w₀ > 0, σ² ≥ 0",
-                              field="identification")
+        check_identifier(prior_n_per_m=self.prior_n_per_m, bounds=self.bounds,
+                         forgetting=self.forgetting, prior_weight_n2=self.prior_weight_n2)
 
     def initial(self, n_contacts: int) -> StiffnessEstimate:
         """No data yet: every contact at the prior."""
-        z = np.zeros(n_contacts)
-        return StiffnessEstimate(np.full(n_contacts, self.prior_n_per_m), z, z.copy(),
-                                 z.copy(), z.copy(), np.zeros(n_contacts, int))
+        return StiffnessEstimate(np.full(n_contacts, self.prior_n_per_m),
+                                 np.zeros((n_contacts, STATE_SIZE)))
 
     def update(self, est: StiffnessEstimate, *, penetration_m: np.ndarray,
                normal_force_n: np.ndarray, active: np.ndarray) -> StiffnessEstimate:
-        """One sample per contact; inactive contacts (and non-finite samples) keep their
-        state. A contact's first sample only seeds its means."""
-        d = np.asarray(penetration_m, float)
-        f = np.asarray(normal_force_n, float)
-        use = np.asarray(active, bool) & np.isfinite(d) & np.isfinite(f)
-        first = use & (est.samples == 0)
-        alpha = 1.0 - self.forgetting
-        dd = np.where(use, d - est.mean_penetration_m, 0.0)
-        df = np.where(use, f - est.mean_force_n, 0.0)
-        m_d = np.where(first, d, est.mean_penetration_m + alpha * dd)
-        m_f = np.where(first, f, est.mean_force_n + alpha * df)
-        upd = use & ~first
-        var = np.where(upd, (1 - alpha) * (est.var_penetration_m2 + alpha * dd * dd),
-                       est.var_penetration_m2)
-        cov = np.where(upd, (1 - alpha) * (est.cov_n_m + alpha * dd * df), est.cov_n_m)
-        k0, w0 = self.prior_n_per_m, self.prior_weight_m2
-        k = (cov + w0 * k0) / (np.maximum(var - self.noise_var_m2, 0.0) + w0)
-        lo, hi = self.bounds
-        k = np.clip(k, lo * k0, hi * k0)
-        return StiffnessEstimate(np.where(use, k, est.stiffness_n_per_m), m_d, m_f, var, cov,
-                                 est.samples + use.astype(int))
+        """One sample per contact (an evaluation of :func:`stiffness_update_function`);
+        inactive contacts (and non-finite samples) keep their state."""
+        k = est.state.shape[0]
+        out = stiffness_update_function(k)(
+            est.state.reshape(-1), np.asarray(penetration_m, float),
+            np.asarray(normal_force_n, float), np.asarray(active, float),
+            self.prior_n_per_m, self.forgetting, self.prior_weight_n2, *self.bounds)
+        return StiffnessEstimate(np.asarray(out[1]).reshape(k),
+                                 np.asarray(out[0]).reshape(k, STATE_SIZE))
 
     def forget(self, est: StiffnessEstimate, mask: np.ndarray) -> StiffnessEstimate:
         """Contacts in ``mask`` back to the prior (e.g. a link that left the object)."""
         m = np.asarray(mask, bool)
-        fresh = self.initial(m.shape[0])
-        return replace(est, **{
-            name: np.where(m, getattr(fresh, name), getattr(est, name))
-            for name in ("stiffness_n_per_m", "mean_penetration_m", "mean_force_n",
-                         "var_penetration_m2", "cov_n_m", "samples")})
+        return StiffnessEstimate(np.where(m, self.prior_n_per_m, est.stiffness_n_per_m),
+                                 np.where(m[:, None], 0.0, est.state))
+
+
+def check_identifier(*, prior_n_per_m: float, bounds: tuple[float, float], forgetting: float,
+                     prior_weight_n2: float, field: str = "identification") -> None:
+    """:class:`~wamqp.exceptions.ConfigError` unless ``k₀ > 0``, ``0 < lo ≤ 1 ≤ hi``,
+    ``0 < λ < 1`` and ``w₀ > 0``."""
+    lo, hi = bounds
+    if not (prior_n_per_m > 0 and 0 < lo <= 1 <= hi and 0 < forgetting < 1
+            and prior_weight_n2 > 0):
+        from wamqp.exceptions import ConfigError
+
+        raise ConfigError("needs k₀ > 0, 0 < lo ≤ 1 ≤ hi, 0 < λ < 1, w₀ > 0", field=field)
 
 
 def penetrations_m(robot: RobotModel, q_rad: np.ndarray, object_pose: np.ndarray,
