@@ -54,7 +54,8 @@ def _held_above_mu(cfg: SceneConfig, ticks: int = 3) -> tuple[np.ndarray, float,
 
 
 def test_the_force_ratio_alone_calls_every_contact_sliding_and_loses_the_rank() -> None:
-    sliding, full_rank, touching = _held_above_mu(_config())
+    sliding, full_rank, touching = _held_above_mu(_config(sticking="spring",
+                                                          slip_speed_min_m_s=0.0))
     assert touching.sum() >= 4
     np.testing.assert_array_equal(sliding > 0.5, touching)
     assert full_rank == 0.0

@@ -145,12 +145,12 @@ class ContactConfig(_Strict):
     #: filtered tangential slip speed exceeds this [m/s]; 0: the force ratio alone.
     #: A contact that sticks above the configured ``μ`` (the rig's μ is higher) is not
     #: called sliding, so the grasp keeps its rank.
-    slip_speed_min_m_s: NonNegative = 0.0
+    slip_speed_min_m_s: NonNegative = 0.002
     #: Identify each contact's normal stiffness online (``wamqp.model.identification``,
     #: in the tick's graph) from the force against the geometric penetration, while the
     #: object pose is measured and the forces are measured or estimated from efforts;
     #: the identified ``k̂`` is the ``k_n`` of the maps and of the force prediction.
-    identify_stiffness: bool = False
+    identify_stiffness: bool = True
     #: The identifier's forgetting factor λ per tick (memory ≈ 1/(1 − λ) ticks).
     stiffness_forgetting: float = Field(0.998, gt=0.0, lt=1.0)
     #: The identifier's prior weight w₀ [N²]: the force variance at which the data
@@ -158,6 +158,9 @@ class ContactConfig(_Strict):
     stiffness_prior_weight_n2: Positive = 1e-3
     #: ``k̂`` stays within these factors of ``normal_stiffness_n_per_m`` (lo ≤ 1 ≤ hi).
     stiffness_bounds: FiniteList = Field(default_factory=lambda: [0.05, 50.0])
+    #: One identified stiffness for every contact (the moments pooled over them: one
+    #: object, one cover material), instead of one per contact.
+    stiffness_pooled: bool = False
 
     @model_validator(mode="after")
     def _identifier(self) -> ContactConfig:
@@ -249,7 +252,7 @@ class ControllerConfig(_Strict):
     #: The QP's forces include the motion already commanded but not yet made by the
     #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
     #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.
-    pending_leak_s: NonNegative = 0.0
+    pending_leak_s: NonNegative = 2.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

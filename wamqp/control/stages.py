@@ -714,7 +714,7 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("slack_V", ()), ("squeeze_w", ()), ("gain", ()), ("pinv_damping", ()),
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
         ("q_max", (n,)), ("slip_min", ()), ("id_on", ()), ("id_forgetting", ()),
-        ("id_weight", ()), ("id_bounds", (2,)), ("pending_decay", ())])
+        ("id_weight", ()), ("id_bounds", (2,)), ("id_pooled", ()), ("pending_decay", ())])
 
 
 def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.ndarray,
@@ -751,6 +751,7 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "q_max": q_max_rad, "slip_min": con.slip_speed_min_m_s,
         "id_on": float(con.identify_stiffness), "id_forgetting": con.stiffness_forgetting,
         "id_weight": con.stiffness_prior_weight_n2, "id_bounds": con.stiffness_bounds,
+        "id_pooled": float(con.stiffness_pooled),
         "pending_decay": (float(np.exp(-params.dt_s / ctl.pending_leak_s))
                           if ctl.pending_leak_s > 0.0 else 0.0)}
     lay = parameter_layout(n, cfg.dimension)
@@ -1127,10 +1128,12 @@ def build_tick(stages: Stages) -> TickFunctions:
     axes = [("axis", (k, 3))] if spatial else []
     # slip: each contact's filtered tangential slip speed, for the next sliding test;
     # stiffness: the identifier's state per contact (wamqp.model.identification);
-    # pending, dq_cmd: the motion commanded but not yet measured, the last command
+    # pending, dq_cmd: the motion commanded but not yet made, the last command; tau_c:
+    # the contacts' joint torque Jᵀ f of the last tick (tau_set: 1 once there is one)
     memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
                         ("has_M", ()), *axes, ("slip", (k,)), ("stiffness", (k, STATE_SIZE)),
-                        ("pending", (n,)), ("dq_cmd", (n,)), ("lam", (nv + ni,))])
+                        ("pending", (n,)), ("dq_cmd", (n,)), ("tau_c", (n,)),
+                        ("tau_set", ()), ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
@@ -1182,11 +1185,15 @@ def build_tick(stages: Stages) -> TickFunctions:
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
                       tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
                       active=c["active"], params=p_in)
-    # e ← λ (e + dt (q̇_cmd,prev − q̇)): what the servo still owes of past commands; the
-    # QP's window and cone rows see the forces that motion will bring (λ = 0: off)
+    # e ← λ (e + dt (q̇_cmd,prev − q̇) − K_θ⁻¹ Δ(Jᵀ f)): what the servo still owes of past
+    # commands, less its deflection under the changing contact torque (static, and in K
+    # already); the QP's window and cone rows see the forces that motion will bring
+    # (λ = 0: off)
     dt_tick = p_in[stages.params.slices["dt"]]
+    tau_c = mp["J"].T @ f
+    deflection = Mm["tau_set"] * (tau_c - Mm["tau_c"]) / p_in[stages.params.slices["kth"]]
     pending = p_in[stages.params.slices["pending_decay"]] * (
-        Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]))
+        Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
     qd = stages.qp(q=q, forces=f + mp["F"] @ pending, active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
@@ -1196,14 +1203,15 @@ def build_tick(stages: Stages) -> TickFunctions:
                                  pose_prev=Mm["pose"], slip_prev=Mm["slip"], params=p_in,
                                  layout=stages.params)
     par = {name: p_in[stages.params.slices[name]] for name in
-           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds")}
+           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds", "id_pooled")}
     # identified where the penetration is geometric (pose measured) and the force is
     # not the model's own (measured, or from the efforts); used from the next tick on
     identify = par["id_on"] * S["has_pose"] * ca.fmax(S["has_forces"], S["has_effort"])
     ident = stiffness_update_function(k)(
         state=_flat(Mm["stiffness"]), penetration=c["penetration"], force=f[0::d],
         use=identify * c["active"], k0=par["kn"], forgetting=par["id_forgetting"],
-        prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1])
+        prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1],
+        pooled=par["id_pooled"])
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
                               *([c["axis"]] if spatial else []), slip, ident["state_next"])
 
@@ -1211,7 +1219,7 @@ def build_tick(stages: Stages) -> TickFunctions:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
         dq_cmd = ca.fmin(ca.fmax(x[:n], qd["lb"][:n]), qd["ub"][:n])
         dq_cmd = ca.if_else(ca.fabs(dq_cmd) < INF, dq_cmd, 0.0)
-        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd,
+        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0,
                                      ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:

@@ -60,9 +60,11 @@ def stiffness_update_function(k: int) -> ca.Function:
     """One identifier update of ``k`` contacts (module docstring) as a ``ca.Function``.
 
     ``(state (k×6, numpy row-major), penetration (k), force (k), use (k), k0,
-    forgetting, prior_weight, k_lo, k_hi) → (state_next, stiffness (k) [N/m])`` with
-    ``k_lo``, ``k_hi`` the bounds as factors of ``k0``. Element-wise, no branch on data;
-    a non-finite sample (or ``use = 0``) leaves a contact's state as it was.
+    forgetting, prior_weight, k_lo, k_hi, pooled) → (state_next, stiffness (k) [N/m])``
+    with ``k_lo``, ``k_hi`` the bounds as factors of ``k0``; ``pooled`` 1: one
+    stiffness for all contacts, from the moments summed over them (0: per contact).
+    Element-wise, no branch on data; a non-finite sample (or ``use = 0``) leaves a
+    contact's moments as they were.
     """
     cached = _UPDATE.get(k)
     if cached is not None:
@@ -70,8 +72,8 @@ def stiffness_update_function(k: int) -> ca.Function:
     sym = ca.SX.sym
     state, delta, force, use_in = sym("state", STATE_SIZE * k), sym("penetration", k), \
         sym("force", k), sym("use", k)
-    k0, lam, w0, lo, hi = (sym(n) for n in ("k0", "forgetting", "prior_weight", "k_lo",
-                                             "k_hi"))
+    k0, lam, w0, lo, hi, pooled = (sym(n) for n in ("k0", "forgetting", "prior_weight",
+                                                     "k_lo", "k_hi", "pooled"))
     st = ca.reshape(state, STATE_SIZE, k).T  # row i: contact i
     rho, m_d, m_f, c_ff, c_df, samples = (st[:, j] for j in range(STATE_SIZE))
     finite = ca.logic_and(ca.fabs(delta) < 1e10, ca.fabs(force) < 1e10)  # False for NaN
@@ -86,16 +88,21 @@ def stiffness_update_function(k: int) -> ca.Function:
     c_ff1 = ca.if_else(upd, (1.0 - alpha) * (c_ff + alpha * df * df), c_ff)
     c_df1 = ca.if_else(upd, (1.0 - alpha) * (c_df + alpha * dd * df), c_df)
     k_max = hi * k0
-    num = c_ff1 + w0
-    k_hat = ca.fmin(ca.fmax(num / ca.fmax(c_df1 + w0 / k0, num / k_max), lo * k0), k_max)
-    rho1 = ca.if_else(use, ca.log(k_hat / k0), rho)
+    # pooled: one scale of k₀ for every contact, from the moments summed over contacts
+    c_ff_p = (1.0 - pooled) * c_ff1 + pooled * ca.sum1(c_ff1)
+    c_df_p = (1.0 - pooled) * c_df1 + pooled * ca.sum1(c_df1)
+    num = c_ff_p + w0
+    k_hat = ca.fmin(ca.fmax(num / ca.fmax(c_df_p + w0 / k0, num / k_max), lo * k0), k_max)
+    # pooled, every contact takes the common value once any contact has data
+    take = ca.logic_or(use, pooled * (ca.sum1(samples + use) > 0.5) > 0.5)
+    rho1 = ca.if_else(take, ca.log(k_hat / k0), rho)
     k_out = k0 * ca.exp(rho1)
     nxt = ca.horzcat(rho1, m_d1, m_f1, c_ff1, c_df1, samples + use)
     f = ca.Function("wamqp_stiffness_update",
-                    [state, delta, force, use_in, k0, lam, w0, lo, hi],
+                    [state, delta, force, use_in, k0, lam, w0, lo, hi, pooled],
                     [ca.vec(nxt.T), k_out],
                     ["state", "penetration", "force", "use", "k0", "forgetting",
-                     "prior_weight", "k_lo", "k_hi"], ["state_next", "stiffness"])
+                     "prior_weight", "k_lo", "k_hi", "pooled"], ["state_next", "stiffness"])
     _UPDATE[k] = f
     return f
 
@@ -120,13 +127,15 @@ class StiffnessIdentifier:
 
     ``prior_n_per_m``: ``k₀``, the configured normal stiffness; ``bounds``: ``k̂`` is
     kept in ``[lo·k₀, hi·k₀]``; ``forgetting``: ``λ`` in (0, 1); ``prior_weight_n2``:
-    ``w₀``, the force variance at which data and prior weigh equally.
+    ``w₀``, the force variance at which data and prior weigh equally; ``pooled``:
+    one stiffness for all contacts (the moments summed over them).
     """
 
     prior_n_per_m: float
     bounds: tuple[float, float] = (0.02, 50.0)
     forgetting: float = 0.998
     prior_weight_n2: float = 1e-3
+    pooled: bool = False
 
     def __post_init__(self) -> None:
         check_identifier(prior_n_per_m=self.prior_n_per_m, bounds=self.bounds,
@@ -145,7 +154,8 @@ class StiffnessIdentifier:
         out = stiffness_update_function(k)(
             est.state.reshape(-1), np.asarray(penetration_m, float),
             np.asarray(normal_force_n, float), np.asarray(active, float),
-            self.prior_n_per_m, self.forgetting, self.prior_weight_n2, *self.bounds)
+            self.prior_n_per_m, self.forgetting, self.prior_weight_n2, *self.bounds,
+            float(self.pooled))
         return StiffnessEstimate(np.asarray(out[1]).reshape(k),
                                  np.asarray(out[0]).reshape(k, STATE_SIZE))
 
