@@ -73,7 +73,8 @@ def run_stages(ctrl: Controller, q: np.ndarray, pose: np.ndarray,
                                                params=P).items()}
     meas = np.zeros(2 * k) if forces is None else np.asarray(forces, float).ravel()
     pf = s.prior_forces(measured=meas, has_measured=float(forces is not None),
-                        penetration=c["penetration"], active=c["active"], params=P)
+                        penetration=c["penetration"], active=c["active"],
+                        slip_speed=np.ones(ctrl.k), params=P)  # slipping: μ decides
     out = dict(c)
     out["sliding"], out["mu_sign"] = _vec(pf["sliding"]), _vec(pf["mu_sign"])
     mp = s.maps(q=q, normal=c["normal"], tangent=c["tangent"], link_point=c["link_point"],
@@ -329,6 +330,7 @@ def test_in_graph_qp_solution_matches_qpsolvers(cfg: SceneConfig, robot: RobotMo
     if kind == "sliding":
         i = int(np.argmax(forces[:, 0]))
         forces[i, 1] = cfg.contacts.friction_mu * forces[i, 0]
+        ctrl.functions.memory.view(ctrl._memory, "slip")[:] = 1.0  # it slips [m/s]
     effort = cfg.robot.joint_stiffness_nm_per_rad * (grasp.q_ref_rad - grasp.q_rad)
     state = RobotState(0.0, grasp.q_rad, object_pose=grasp.object_pose,
                        contact_forces_n=forces if kind in ("measured", "sliding") else None,

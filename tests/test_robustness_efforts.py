@@ -4,7 +4,11 @@ plant of the robustness matrix the estimate follows the true forces.
 
 Measured on seed 1's plant (k×2.07, μ 0.46, k_p×0.71, k_d×0.53, 23 ms dead time), the
 +2 cm reach, 250 blind ticks: before the correction the largest normal-force error per
-tick had a median of 17.7 N (p95 34.8 N); with it 0.5 N (p95 2.1 N).
+tick had a median of 17.7 N (p95 34.8 N); with it 0.5 N (p95 2.1 N). The estimate is
+checked under the motion of the controller without the servo's pending motion
+(``controller.pending_leak_s = 0``, the default, pinned here): with it (2 s) the same
+reach moves faster and its errors are a median 3.4 N, p95 9.1 N (docs/method.md,
+Robustness).
 """
 
 from __future__ import annotations
@@ -28,9 +32,11 @@ CFG = load_config(default_config_path())
 
 def test_blind_force_estimate_follows_the_true_forces_on_a_random_plant() -> None:
     robot = load_robot(CFG)
-    plant = make_matrix_plant(CFG, draw_plant(1), blind=True)
-    ctrl = Controller(CFG, robot=robot)
-    ctrl.set_goal(make_goal(CFG, "reach:0.02", robot))
+    ctl = CFG.controller.model_validate({**CFG.controller.model_dump(), "pending_leak_s": 0.0})
+    cfg = CFG.model_copy(update={"controller": ctl})
+    plant = make_matrix_plant(cfg, draw_plant(1), blind=True)
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(make_goal(cfg, "reach:0.02", robot))
     errors = []
     for i in range(250):
         s = plant.measure(i * ctrl.dt_s, seq=i)

@@ -252,7 +252,7 @@ class ControllerConfig(_Strict):
     #: The QP's forces include the motion already commanded but not yet made by the
     #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
     #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.
-    pending_leak_s: NonNegative = 2.0
+    pending_leak_s: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

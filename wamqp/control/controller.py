@@ -255,6 +255,7 @@ class Controller:
         z = np.zeros
         self._state, self._goal, self._memory = z(f.state.size), z(f.goal.size), z(f.memory.size)
         self._memory_next, self._report = z(f.memory.size), z(f.report.size)
+        self._memory_in = z(f.memory.size)  # a tick's memory, kept for its post-solve pass
         self._x, self._qp_buf = z(self.n_joints + self.k + 1), z(f.qp.size)
         #: The scene's numbers, the graph's ``params`` input (stages.parameter_values).
         self._params = parameter_values(cfg, self.params, vmax, self.q_min_rad,
@@ -453,6 +454,8 @@ class Controller:
             return self._hold(TickStatus.SOLVER_FAILURE,
                               "numerical failure: non-finite model output", state, t0)
         dt_meas = self._measured_dt(state)
+        if not solved:  # the post-solve pass below reads this tick's memory again
+            self._memory_in[:] = self._memory
         # remember what the next tick needs (active set, pose, q, M) and report it
         self._memory[:] = self._memory_next
         self._last_stamp = state.stamp_s
@@ -500,9 +503,13 @@ class Controller:
             self._x[: self.n_joints] = sol.dq_rad_s
             self._x[self.n_joints : -1] = sol.force_slack_n
             self._x[-1] = sol.lyapunov_slack
+            # the post-solve pass from this tick's memory, so that the next one carries
+            # the command sent (and the identifier and filters update once per tick)
+            self._memory[:] = self._memory_in
             if ev.run_given() != 0 or not math.isfinite(sum(vals := rep.tolist())):
                 return self._hold(TickStatus.SOLVER_FAILURE,
                                   "post-solve evaluation failed", state, t0, **seen)
+            self._memory[:] = self._memory_next
             out = rep.copy()  # with this solve's post-solve entries
             status = sol.status
             if solve_note:
