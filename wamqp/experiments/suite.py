@@ -108,49 +108,57 @@ NOTES = """\
 #: What the robustness matrix's tables alone do not say (written from the run named in
 #: the section; rerun and re-read after a change of the controller or the plants).
 MATRIX_NOTES = """\
-Reading the matrix. *Before*: the baseline at commit 80af378 (2026-12-16, the numpy
-tick, efforts used as they are); *now*: this run (the tick as one graph, merged from
-main, and the blind estimate from the efforts less the arms' inertial torque
-`M(q) q̈ + c`, `controller.effort_inertia`). The sensed and naive rows changed only
-with the tick (the effort change does not touch them):
+Reading the matrix. *Before*: the same tick at commit a6c74ce (2026-12-16), where a
+contact was sliding on the force ratio alone and the maps used the configured `k_n`;
+*now*: the defaults of this run — the sliding test also wants the contact to slip
+(`contacts.slip_speed_min_m_s` = 2 mm/s) and each contact's normal stiffness is
+identified in the tick (`contacts.identify_stiffness`); sticking stays the configured
+spring and the pending-motion term is off (docs/method.md, Robustness, for the
+measures and the variants tried):
 
 | runs | max f_n ≤ 1.1 f_max | no contact opens | squeeze ok | reaches succeed | terminal |
 |---|---|---|---|---|---|
-| QP sensed, before | 82 % | 15 % | 0 % | 87 % | 79 % |
-| QP blind, before | 83 % | 28 % | 0 % | 0 % | 100 % |
-| naive, before | 32 % | 15 % | 17 % | 44 % | 98 % |
+| QP sensed, before | 81 % | 23 % | 3 % | 87 % | 81 % |
+| QP blind, before | 26 % | 8 % | 0 % | 20 % | 98 % |
+| naive, before | 29 % | 21 % | 0 % | 44 % | 98 % |
+| QP sensed, `sticking = "rigid"`, `pending_leak_s = 2` | 97 % | 29 % | 3 % | 92 % | 74 % |
+| QP blind, `sticking = "rigid"`, `pending_leak_s = 2` | 81 % | 3 % | 0 % | 83 % | 83 % |
+| QP sensed, `pending_leak_s = 2` (spring) | 72 % | 16 % | 0 % | 80 % | 80 % |
+| QP blind, `pending_leak_s = 2` (spring) | 39 % | 11 % | 0 % | 38 % | 93 % |
 
-- **Sensed, forces.** The QP keeps the largest force within 1.1 f_max in 80 % of the
-  runs (naive field: 29 %), but the overshoot grows with the plant's stiffness: 1 of 36
-  runs on plants softer than configured, 6 of 44 at ×1–3, 17 of 40 above ×3 (the
-  scatter row of the figure). The one-step prediction `f + dt F q̇` uses the
-  configured `K`; the reaches' first 0.1–0.2 s, when the command ramps up, carry the
-  peak (top row of the figure).
-- **Sensed, contacts.** A contact touching at t = 0 opens in 77 % of the runs,
-  whatever the stiffness (25 of 36 on the soft plants): the stock friction's rigid
-  sticking, not the stiffness, is what the model misses (as in finding 2 above).
-- **Sensed, friction.** 12 of the 14 `grasp_lost` runs are on plants with μ ≥ 0.6
-  against the configured 0.5: the measured `|f_t|` of a contact that still sticks
-  exceeds the model's `μ f_n`, the controller classifies it as sliding, and with all
-  contacts "sliding" `G K Gᵀ` loses rank.
-- **Sensed, squeeze.** 21 of 30 squeezes are still making slow progress at the 5 s
-  limit with the forces in the window (median 97 % of the ticks); one stalls
-  (`jam_avoided_no_progress`), 6 end `grasp_lost`, 2 are forced. (Two runs of this
-  commit differed in one squeeze, at the time limit in one and forced in the other:
-  the plants are seeded, but the closed loop is not bit-reproducible.)
-- **Blind, before**: every blind run was aborted by the force check on the
-  controller's *estimate* (38–61 N read, 10–38 N true, median run 0.11 s): the
-  quasi-static estimate `[Jᵀ; G] f = [τ; −w_ext]` read the arms' own inertial torque
-  `M(q) q̈ + c` (stiff contacts keep them vibrating; 0.5–0.65 N·m on a base joint) as
-  contact force.
-- **Blind, now**: with that torque taken off the efforts the check fires on real
-  forces — in no run is the true force above 37.5 N while the estimate is below — and
-  the runs last longer (median 0.51 s): 19 of 90 reaches succeed (before 0), but the
-  true forces now have time to overshoot (26 % of the runs ≤ 1.1 f_max, before 83 %
-  on runs cut at 0.1 s; peak 97.7 N on the ×17 plant, one tick before its abort).
-  Blind force regulation is the next target: the blind tick has no measured force for
-  the barrier to start from, and its pose is integrated from the model's equilibrium
-  (docs/method.md, Robustness).
+(The two `rigid` rows: 240 runs with those two keys changed, no naive runs; the
+`spring` rows: the full matrix with that key changed; both at commit 13d8353, before
+the fallback solves' memory fix of 335fc36, which touches only ticks the in-graph
+solve does not solve. The naive
+field's rows differ from before only by the closed loop's irreproducibility: its
+tick does not use the QP.)
+
+- **Sensed, forces.** 89 % of the runs keep the largest force within 1.1 f_max
+  (before 81 %; naive field 24 %). The overshoot left is on the stiff plants: 2 of 36
+  runs softer than configured, 1 of 44 at ×1–3, 10 of 40 above ×3 (before 1, 6, 16):
+  the identifier needs the force to change before it has a slope, and the peak of a
+  reach comes in its first 0.1–0.2 s.
+- **Sensed, friction.** 2 runs end `grasp_lost` (before 14, 12 of them on plants with
+  μ ≥ 0.6): a contact that holds above the configured μ is no longer called sliding.
+  Reaches: 87 of 90 succeed (target ≥ 90 %; before 78).
+- **Sensed, contacts.** A contact touching at t = 0 still opens in 85 % of the runs
+  (before 77 %). On seed 1's reach (traced) two of its four contacts open 30–50 ms
+  after the first motion: a ±3 N swing on contacts preloaded with 2.7–4 N, the
+  object's and the arms' dynamics on stiff sticking contacts, which no quasi-static
+  prediction has. Rigid sticking with the
+  pending motion keeps them closed in 29 % of the runs; not the default (its cost on
+  the quasi-static plant: docs/method.md).
+- **Sensed, squeeze.** 26 of 30 squeezes are still making slow progress at the 5 s
+  limit with the forces in the window (median 98 % of the ticks); 2 end `grasp_lost`,
+  2 are forced (both on plants ×3 or stiffer).
+- **Blind.** Unchanged: the slip test and the identification need a measured pose and
+  measured forces. The check fires on real forces (in no run is the true force above
+  37.5 N while the estimate is below); 98 of 120 runs are forced (median 0.43 s).
+  With rigid sticking and the pending motion (the servo's owed motion in the QP's
+  forces) 81 % stay within 1.1 f_max and 83 % of the reaches succeed (target ≥ 80 %);
+  with the pending motion and the spring model the blind rows improve less and the
+  sensed rows get worse (72 %) — the two belong together, and together they cost the
+  quasi-static plant its window.
 """
 
 
