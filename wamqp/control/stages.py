@@ -96,9 +96,10 @@ LSQ_EPS = 1e-8
 #: be used (DAQP's own primal tolerance is 1e-6; above this the bindings re-solve).
 QP_FEASIBILITY_TOL = 1e-5
 #: ``contacts.sticking = "rigid"``: the sticking tangential stiffness is this times
-#: ``k_n`` (1e6 N/m at the default scene), past the servo chain's own stiffness
-#: (``k_θ / ℓ² ≈ 2e4`` N/m), so ``K``'s tangential rows are the servo's, the contact's
-#: compliance negligible — the rigid limit, with ``K`` finite and well scaled.
+#: ``k_n`` (1e6 N/m at the default scene), past the servo chain's own stiffness at the
+#: contacts (5e4–7.5e4 N/m at the default grasp), so ``K``'s tangential rows are the
+#: servo's, the contact's compliance small (doubling the factor changes them < 4 %) —
+#: the rigid limit, with ``K`` finite and well scaled.
 RIGID_TANGENTIAL_FACTOR = 100.0
 #: Time constant [s] of the low-pass on each contact's tangential slip speed (the
 #: sliding test's ``slip`` memory).

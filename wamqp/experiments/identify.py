@@ -10,8 +10,8 @@ the identifier (prior: the configured ``k_n``; penetrations from the measured, n
 ``q`` and the measured pose). Reported: the plant's calibrated normal stiffness
 ``k_n × s``, the identified ``k̂`` of the links touching throughout (median over the
 links) and its relative error, on the drawn plant and on the same plant without joint
-noise. The identifier is only watching: the controller still uses the configured
-stiffness.
+noise. This identifier only watches (the numpy evaluation of the update the tick's
+graph embeds); the controller runs with its config's ``contacts.identify_stiffness``.
 
 ``--efforts``: on the same sensed runs, the torque the effort-based force estimate
 would have to explain wrongly, ``‖τ − Jᵀ f‖_∞`` [N·m] with ``f`` the true forces and
