@@ -22,6 +22,12 @@ Pipeline:
 :func:`execute` runs a waypoint list the way the daemon does (one controller, not
 reset between waypoints) and reports clearance and forces at every tick.
 
+**Spatial scenes** (``dimension = 3``) take the same pipeline: obstacles are spheres,
+boxes and capsules (:mod:`wamqp.planner.spatial_obstacles`, coal distances), poses
+``[x, y, z, qx, qy, qz, qw]``, the plant the 3-D quasi-static one; an obstacle within
+``d_safe`` of the object or the links at the start, or of the object at the goal, is
+refused with a :class:`ConfigError` naming ``obstacles.<i>``.
+
 **Budgets are counts, not seconds.** The search stops after ``budget_iterations``
 RRT iterations and the shortcut phase after ``shortcut_attempts`` runs, so the same
 seed gives the same plan (or the same failure) on a fast machine, a slow one, or a
@@ -60,6 +66,11 @@ from wamqp.planner.obstacles import (
 )
 from wamqp.planner.rollout import EdgeResult, EdgeRunner, planning_config
 from wamqp.planner.rrt import ClosedLoopRRT, Node, RRTOptions, Tree
+from wamqp.planner.spatial_obstacles import (
+    SpatialObstacle,
+    check_obstacles_clear,
+    parse_spatial_obstacles,
+)
 from wamqp.planner.validity import StateChecker
 from wamqp.sim.runlog import RunLog
 
@@ -81,6 +92,12 @@ class PlannerOptions:
     plan_margin_m: float = 0.0015
     #: Controller and plant rate of the planning rollouts [Hz].
     rate_hz: float = 12.5
+    #: Step-bisection depth of the planning plant (None: the plant's own,
+    #: ``QuasiStaticSim.max_depth``). A step that does not converge within it ends the
+    #: edge as invalid anyway ("plant equilibrium not converged"); a shallower limit
+    #: only stops the planner paying 2**depth static solves to learn that (measured on
+    #: Baxter: the first step of a sideways push costs 16 s at depth 6).
+    plant_bisection_depth: int | None = None
     #: Lyapunov slack above ``stall_slack_rad_s`` this long ends an edge [s].
     no_progress_s: float = 0.1
     #: Controller runs tried while shortcutting.
@@ -116,7 +133,7 @@ class Plan:
     segments: list[Segment]
     tree: Tree
     start: Equilibrium
-    obstacles: list[Obstacle]
+    obstacles: list[Obstacle] | list[SpatialObstacle]
     options: PlannerOptions
     planning_cfg: SceneConfig
     seed: int
@@ -133,7 +150,7 @@ class Plan:
         """Length of the object's path over the segments [m] (position only)."""
         total = 0.0
         for s in self.segments:
-            total += float(np.linalg.norm(np.diff(s.trace[:, :2], axis=0), axis=1).sum())
+            total += path_length_m(s.trace)
         return total
 
     def signature(self) -> list[tuple[list[float], int]]:
@@ -142,14 +159,24 @@ class Plan:
                 for s in self.segments]
 
 
+def path_length_m(poses: np.ndarray) -> float:
+    """Length of an object path [m]: the position part of a pose sequence (n, 3 or 7)."""
+    p = np.asarray(poses, dtype=float)
+    dims = 3 if p.shape[1] == 7 else 2
+    return float(np.linalg.norm(np.diff(p[:, :dims], axis=0), axis=1).sum())
+
+
 def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
                            state: RobotState | None) -> Equilibrium:
     """A plant state for planning from a bridge measurement (or the initial grasp).
 
     Servo references ``q_ref = q + τ / K_θ`` when efforts are measured, else ``q``;
     the object settles in static equilibrium from the measured pose (tangential
-    springs start relaxed — the measurement does not carry them).
+    springs start relaxed — the measurement does not carry them). A spatial scene
+    solves the 3-D statics (the quasi-static plant's solver) the same way.
     """
+    if int(cfg.dimension) == 3:
+        return _spatial_start(cfg, robot, state)
     solver = StaticSolver(robot, contact_law(cfg))
     if state is None:
         return initial_equilibrium(solver, np.asarray(cfg.grasp.q_init_rad),
@@ -160,6 +187,21 @@ def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
     pose = np.asarray(state.object_pose if state.object_pose is not None
                       else cfg.object.pose_init, dtype=float)
     return solver.solve(q_ref, None, q0=q, pose0=pose)
+
+
+def _spatial_start(cfg: SceneConfig, robot: RobotModel, state: RobotState | None):
+    from wamqp.planner.spatial_poses import rotation_of
+    from wamqp.sim.quasistatic import QuasiStaticSim
+
+    sim = QuasiStaticSim(cfg, robot=robot)  # reset: the configured grasp
+    if state is None:
+        return sim.state
+    q = np.asarray(state.q_rad, dtype=float)
+    q_ref = q if state.effort_nm is None else \
+        q + np.asarray(state.effort_nm, dtype=float) / cfg.robot.joint_stiffness_nm_per_rad
+    pose = np.asarray(state.object_pose if state.object_pose is not None
+                      else sim.state.object_pose, dtype=float)
+    return sim.solver.solve(q_ref, None, q0=q, position0=pose[:3], rotation0=rotation_of(pose))
 
 
 def squeeze_free_motion(cfg: SceneConfig, robot: RobotModel, state: Equilibrium
@@ -216,30 +258,38 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     check_wall_limit(wall_limit_s)
     t0 = time.perf_counter()
     opt = options or PlannerOptions()
-    obs_list: list[Obstacle] = [
-        o if isinstance(o, DiscObstacle | PolygonObstacle) else parse_obstacle(o, f"obstacles.{i}")
-        for i, o in enumerate(obstacles)]
+    spatial = int(cfg.dimension) == 3
+    obs_list = _parse_obstacles(obstacles, spatial)
     pcfg = planning_config(cfg, opt.rate_hz)
-    robot = load_robot(pcfg)
+    robot = load_robot(pcfg, spatial=True)
     Controller(pcfg, robot=robot).set_goal(goal)  # the controller's own goal checks
     if goal.object_pose is None:
         raise PlanningError("the planner needs an object goal (object pose)", field="object")
     goal_pose = np.asarray(goal.object_pose, dtype=float)
-    for i, ob in enumerate(obs_list):
-        d = disc_obstacle_distance(goal_pose[:2], cfg.object.radius_m, ob)
-        if d < opt.d_safe_m:
-            raise _failure(f"the goal object pose is {d * 1e3:.1f} mm from obstacle {i} "
+    if not spatial:
+        for i, ob in enumerate(obs_list):
+            d = disc_obstacle_distance(goal_pose[:2], cfg.object.radius_m, ob)
+            if d < opt.d_safe_m:
+                raise _failure(f"the goal object pose is {d * 1e3:.1f} mm from obstacle {i} "
                                f"(d_safe {opt.d_safe_m * 1e3:.1f} mm)")
     if start is None:
         start = start_from_robot_state(pcfg, robot, None)
     grasp = start.forces_n[:, 0] >= pcfg.grasp.force_min_n
     exec_checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m, grasp)
+    if exec_checker.spatial is not None:
+        kin = start.kinematics
+        check_obstacles_clear(exec_checker.spatial, kin.seg_a_m, kin.seg_b_m,
+                              start.object_pose, opt.d_safe_m, what="start")
+        none = np.zeros((0, 3))
+        check_obstacles_clear(exec_checker.spatial, none, none, goal_pose, opt.d_safe_m,
+                              what="goal pose")
     v = exec_checker.check(start)
     if not v.ok:
         raise _failure(f"the start state is invalid ({v.reason})")
     checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m + opt.plan_margin_m, grasp)
-    runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s)
-    dim, slope = squeeze_free_motion(pcfg, robot, start)
+    runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s,
+                        bisection_depth=opt.plant_bisection_depth)
+    dim, slope = (6, 0.0) if spatial else squeeze_free_motion(pcfg, robot, start)
     rrt_opt = opt.rrt
     if rrt_opt.theta_mode == "auto":
         rrt_opt = dataclasses.replace(rrt_opt, theta_mode="rolling" if dim <= 1 else "box")
@@ -256,6 +306,24 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
         iterations=tree.iterations, plan_time_s=time.perf_counter() - t0, search_time_s=t_search,
         rollouts=runner.rollouts, ticks=runner.ticks,
     )
+
+
+def _parse_obstacles(obstacles: Sequence[Any], spatial: bool
+                     ) -> list[Obstacle] | list[SpatialObstacle]:
+    """Obstacle geometry from tables or geometry objects (errors name ``obstacles.<i>``)."""
+    if spatial:
+        return [o if isinstance(o, SpatialObstacle) else _one_spatial(o, i)
+                for i, o in enumerate(obstacles)]
+    return [o if isinstance(o, DiscObstacle | PolygonObstacle)
+            else parse_obstacle(o, f"obstacles.{i}") for i, o in enumerate(obstacles)]
+
+
+def _one_spatial(table: Any, index: int) -> SpatialObstacle:
+    try:
+        return parse_spatial_obstacles([table])[0]
+    except ConfigError as err:  # name the obstacle's own index
+        field = f"obstacles.{index}" + (err.field or "").removeprefix("obstacles.0")
+        raise ConfigError(err.message, field=field) from None
 
 
 def _tree_segments(path: list[Node]) -> list[Segment]:
@@ -351,7 +419,7 @@ def execute(plan_or_cfg: Plan | SceneConfig, waypoints: Sequence[Goal],
     else:
         cfg = plan_or_cfg if rate_hz is None else planning_config(plan_or_cfg, rate_hz)
         assert obstacles is not None and d_safe_m is not None
-    robot = load_robot(cfg)
+    robot = load_robot(cfg, spatial=True)
     if start is None:
         start = start_from_robot_state(cfg, robot, None)
     grasp = start.forces_n[:, 0] >= cfg.grasp.force_min_n
@@ -413,7 +481,7 @@ def make_daemon_planner(cfg: SceneConfig, *,
                 obstacles: list[dict[str, Any]]) -> list[Goal]:
         opt = options or PlannerOptions()
         pcfg = planning_config(cfg, opt.rate_hz)
-        start = start_from_robot_state(pcfg, load_robot(pcfg), start_state)
+        start = start_from_robot_state(pcfg, load_robot(pcfg, spatial=True), start_state)
         return plan(cfg, goal, obstacles, budget_iterations=budget_iterations, seed=seed,
                     start=start, options=opt, wall_limit_s=wall_limit_s).waypoints
 

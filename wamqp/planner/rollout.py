@@ -44,6 +44,10 @@ def planning_config(cfg: SceneConfig, rate_hz: float) -> SceneConfig:
     """
     data = cfg.model_dump()
     base_dir = data.pop("base_dir")
+    if "wrench_ext" not in cfg.object.model_fields_set:
+        # the dump writes the planar default (3 entries); unset means "zero in the
+        # scene's dimension", which a spatial scene must keep
+        data["object"].pop("wrench_ext", None)
     data["controller"]["rate_hz"] = float(rate_hz)
     data["sim"]["rate_hz"] = float(rate_hz)
     data["sim"]["actuator_lag_s"] = 0.0
@@ -82,11 +86,13 @@ class EdgeRunner:
     """Runs closed-loop edges on one planning model (robot, plant, validity checker)."""
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel, checker: StateChecker,
-                 no_progress_s: float = 0.1) -> None:
+                 no_progress_s: float = 0.1, *, bisection_depth: int | None = None) -> None:
         self.cfg = cfg
         self.robot = robot
         self.checker = checker
         self.sim = QuasiStaticSim(cfg, robot=robot)
+        if bisection_depth is not None:  # PlannerOptions.plant_bisection_depth
+            self.sim.max_depth = int(bisection_depth)
         self.dt_s = cfg.dt_s
         self.no_progress_ticks = max(1, round(no_progress_s / self.dt_s))
         self.rollouts = 0

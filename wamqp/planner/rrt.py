@@ -25,6 +25,12 @@ its edges closed-loop controller runs (:mod:`wamqp.planner.rollout`). One iterat
    until ``AT_GOAL``"**, exactly what the daemon executes, and it re-simulates
    identically from its node.
 
+**Spatial scenes** (``dimension = 3``) run the same search on poses
+``[x, y, z, qx, qy, qz, qw]`` (:mod:`wamqp.planner.spatial_poses`): samples uniform in
+the start–goal box ± ``sample_margin_m`` with rotations within
+``sample_theta_margin_rad`` of the start–goal slerp, the SE(3) metric
+``√(Δp² + (w ℓ ∠)²)``, steering by linear/geodesic interpolation.
+
 The search ends when an edge whose waypoint is the final goal is reached, or fails
 with :class:`~wamqp.exceptions.PlanningError` when the iteration budget runs out. The
 random stream comes from ``numpy.random.default_rng(seed)``, every rollout is
@@ -43,7 +49,9 @@ import numpy as np
 from wamqp.control.types import Goal
 from wamqp.exceptions import PlanningError
 from wamqp.model.equilibrium import Equilibrium
+from wamqp.model.primitives import primitive_from_config
 from wamqp.planner.rollout import EdgeResult, EdgeRunner, pose_distance
+from wamqp.planner.spatial_poses import interpolate, sample_pose, spatial_pose_distance
 
 
 @dataclass(frozen=True)
@@ -119,7 +127,10 @@ class ClosedLoopRRT:
         self.runner = runner
         self.opt = options
         self.slope = float(rolling_slope)
-        self.radius_m = runner.cfg.object.radius_m
+        self.spatial = int(runner.cfg.dimension) == 3
+        # the metric's length: the disc's radius, or the 3-D primitive's ℓ
+        self.radius_m = (primitive_from_config(runner.cfg.object).characteristic_length_m
+                         if self.spatial else runner.cfg.object.radius_m)
         self.max_ticks = max(1, round(options.edge_horizon_s / runner.dt_s))
 
     def _waypoint(self, pose: np.ndarray) -> Goal:
@@ -129,11 +140,16 @@ class ClosedLoopRRT:
                     tolerance_theta_rad=o.waypoint_tolerance_theta_rad)
 
     def _dist(self, a: np.ndarray, b: np.ndarray) -> float:
+        if self.spatial:
+            return spatial_pose_distance(a, b, self.radius_m, self.opt.theta_weight)
         return pose_distance(a, b, self.radius_m, self.opt.theta_weight)
 
     def _sample(self, rng: np.random.Generator, x0: np.ndarray, goal_pose: np.ndarray
                 ) -> np.ndarray:
         o = self.opt
+        if self.spatial:
+            return sample_pose(rng, x0, goal_pose, margin_m=o.sample_margin_m,
+                               margin_rad=o.sample_theta_margin_rad)
         lo = np.minimum(x0[:2], goal_pose[:2]) - o.sample_margin_m
         hi = np.maximum(x0[:2], goal_pose[:2]) + o.sample_margin_m
         x, y = rng.uniform(lo, hi)
@@ -201,8 +217,9 @@ class ClosedLoopRRT:
                 target = goal
             else:
                 frac = min(1.0, o.step_m / max(d, 1e-12))
-                pose = near.pose + frac * (sample - near.pose)
-                if o.theta_mode == "rolling":
+                pose = (interpolate(near.pose, sample, frac) if self.spatial
+                        else near.pose + frac * (sample - near.pose))
+                if o.theta_mode == "rolling" and not self.spatial:
                     pose[2] = near.pose[2] + self.slope * (pose[0] - near.pose[0]) \
                         + (o.theta_noise_rad * rng.standard_normal() if not to_goal else 0.0)
                 target = self._waypoint(pose)

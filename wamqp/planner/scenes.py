@@ -19,12 +19,18 @@ planner settings live in ``config/scenes/<name>.goal.toml``::
     seed = 0
     [planner.rrt]                        # optional: RRTOptions fields
     step_m = 0.012
+
+A **spatial** scene (``dimension = 3``) has ``object = [x, y, z, qx, qy, qz, qw]`` and
+its obstacles in the goal file, ``[[obstacles]]`` tables of
+:mod:`wamqp.planner.spatial_obstacles` (spheres, boxes, capsules): the scene config's
+``[[obstacles]]`` is the planar schema until protocol v2 unifies the two.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +47,7 @@ from wamqp.planner.planning import (
     check_budget_iterations,
 )
 from wamqp.planner.rrt import RRTOptions
+from wamqp.planner.spatial_obstacles import SpatialObstacle, parse_spatial_obstacles
 
 
 @dataclass(frozen=True)
@@ -51,7 +58,7 @@ class Scene:
     path: Path
     cfg: SceneConfig
     goal: Goal
-    obstacles: list[Obstacle]
+    obstacles: Sequence[Obstacle | SpatialObstacle]
     options: PlannerOptions
     budget_iterations: int
     seed: int
@@ -62,10 +69,23 @@ def scenes_dir() -> Path:
     return data_dir() / "scenes"
 
 
-def scene_paths(directory: Path | None = None) -> list[Path]:
-    """Scene configs (``*.toml`` without ``.goal``), sorted by name."""
+def scene_dimension(path: Path) -> int:
+    """The ``dimension`` key of a scene file (2 when absent), without loading the robot."""
+    try:
+        return int(tomllib.loads(Path(path).read_text()).get("dimension", 2))
+    except (tomllib.TOMLDecodeError, TypeError, ValueError):
+        return 2
+
+
+def scene_paths(directory: Path | None = None, dimension: int | None = 2) -> list[Path]:
+    """Scene configs (``*.toml`` without ``.goal``), sorted by name.
+
+    ``dimension``: only the planar (2, the default: the callers that run scenes on the
+    planar plant) or the spatial (3) ones; ``None``: all.
+    """
     d = directory or scenes_dir()
-    return sorted(p for p in d.glob("*.toml") if not p.name.endswith(".goal.toml"))
+    return sorted(p for p in d.glob("*.toml") if not p.name.endswith(".goal.toml")
+                  and (dimension is None or scene_dimension(p) == dimension))
 
 
 def goal_path(scene_path: Path) -> Path:
@@ -100,12 +120,16 @@ def load_scene(path: str | Path) -> Scene:
         raise ConfigError(f"no goal file {gp.name} next to the scene", field=str(gp)) from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"not valid TOML: {err}", field=str(gp)) from None
+    spatial = int(cfg.dimension) == 3
     for k in data:
-        if k not in ("goal", "planner"):
+        if k not in ("goal", "planner") and not (spatial and k == "obstacles"):
             raise ConfigError("unknown key", field=k)
+    if spatial:
+        obstacles = parse_spatial_obstacles(data.get("obstacles", []), "obstacles")
     g = data.get("goal")
     if not isinstance(g, dict) or "object" not in g:
-        raise ConfigError("missing (needs object = [x_m, y_m, theta_rad])", field="goal.object")
+        raise ConfigError("missing (needs object = [x_m, y_m, theta_rad], or "
+                          "[x, y, z, qx, qy, qz, qw] in a spatial scene)", field="goal.object")
     allowed = {"object", "q", "tolerance_pos_m", "tolerance_theta_rad", "tolerance_q_rad"}
     for k in g:
         if k not in allowed:
@@ -120,7 +144,7 @@ def load_scene(path: str | Path) -> Scene:
             if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
                 raise ConfigError("must be a positive number", field=f"goal.{k}")
             tol[k] = float(v)
-    goal = Goal(object_pose=_vector(g["object"], 3, "goal.object"),
+    goal = Goal(object_pose=_vector(g["object"], 7 if spatial else 3, "goal.object"),
                 q_rad=_vector(g["q"], None, "goal.q") if "q" in g else None, **tol)
     pl = dict(data.get("planner", {}))
     if "budget_s" in pl:

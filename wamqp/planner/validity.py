@@ -13,6 +13,11 @@ object pose ``x_o``, contact forces) is **valid** when
    the rank it had (the controller additionally reports ``GRASP_RANK`` holds, which
    the rollout treats as invalid).
 
+A spatial scene (``dimension = 3``) takes the same tests with the clearance of
+:class:`~wamqp.planner.spatial_obstacles.SpatialDistance` (coal's distances between
+the link capsules, the held object at its pose and sphere/box/capsule obstacles, and
+between capsules on different arms).
+
 :class:`StateChecker` bundles what these tests need; :meth:`StateChecker.check` is a
 pure function of the state.
 """
@@ -26,8 +31,10 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.model.equilibrium import Equilibrium
+from wamqp.model.primitives import primitive_from_config
 from wamqp.model.robot import RobotModel
 from wamqp.planner.obstacles import Clearance, Obstacle, chain_ids, clearance, self_collision_pairs
+from wamqp.planner.spatial_obstacles import SpatialDistance, SpatialObstacle
 
 
 @dataclass(frozen=True)
@@ -43,7 +50,8 @@ class Verdict:
 class StateChecker:
     """Validity of plant states for one scene, obstacle set and safety margin."""
 
-    def __init__(self, cfg: SceneConfig, robot: RobotModel, obstacles: Sequence[Obstacle],
+    def __init__(self, cfg: SceneConfig, robot: RobotModel,
+                 obstacles: Sequence[Obstacle] | Sequence[SpatialObstacle],
                  d_safe_m: float, grasp_contacts: np.ndarray) -> None:
         self.cfg = cfg
         self.robot = robot
@@ -54,10 +62,19 @@ class StateChecker:
         self.pairs = self_collision_pairs(chain_ids(list(robot.model.parents), joint_ids))
         self.force_min_n = cfg.grasp.force_min_n
         self.force_max_n = cfg.grasp.force_max_n
+        self.spatial: SpatialDistance | None = None
+        if int(cfg.dimension) == 3:
+            lengths = np.array([np.linalg.norm(c.p1_local_m - c.p0_local_m)
+                                for c in robot.capsules])
+            self.spatial = SpatialDistance(self.obstacles, robot.radius_m, lengths,
+                                           primitive_from_config(cfg.object))
 
     def clearance_of(self, state: Equilibrium) -> Clearance:
         """Clearance [m] of a plant state."""
         kin = state.kinematics
+        if self.spatial is not None:
+            return self.spatial.clearance(kin.seg_a_m, kin.seg_b_m, state.object_pose,
+                                          self.pairs)
         return clearance(kin.seg_a_m, kin.seg_b_m, self.robot.radius_m,
                          state.object_pose[:2], self.cfg.object.radius_m,
                          self.obstacles, self.pairs)

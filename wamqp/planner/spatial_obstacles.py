@@ -1,0 +1,288 @@
+"""Spatial obstacles and the clearance of a spatial system state (``dimension = 3``).
+
+Shapes in the world frame, lengths in metres, poses ``[x, y, z, qx, qy, qz, qw]``
+(position, then the unit quaternion — the convention of ``object.pose_init`` and of
+the spatial ``RobotState.object_pose``; a quaternion whose norm is more than
+``QUAT_NORM_TOLERANCE`` from 1 is refused, one inside it is normalised):
+
+- ``{shape = "sphere", center_m = [x, y, z], radius_m = r}``;
+- ``{shape = "box", pose = [x, y, z, qx, qy, qz, qw], size_m = [lx, ly, lz]}`` (full
+  edges along the box's own axes);
+- ``{shape = "capsule", pose = […], length_m = l, radius_m = r}`` (its segment runs
+  along the pose's local z, ``±l/2`` about the position).
+
+They are validated by the pydantic models :class:`SphereSpec`, :class:`BoxSpec`,
+:class:`CapsuleSpec` (:data:`SpatialObstacleSpec`, tagged by ``shape``; unknown keys,
+NaN/inf, wrong lengths and non-positive sizes are refused with a
+:class:`~wamqp.exceptions.ConfigError` naming the dotted path, ``obstacles.0.radius_m``),
+the finite checks being :func:`wamqp.planner.obstacles.check_finite`. This module is
+the planner's; protocol v2 adds the same shapes to :mod:`wamqp.planner.obstacles`, and
+the two are to become one schema.
+
+**Distances are coal's** (GJK/EPA, ``coal.distance``; tolerance 1e-9 as in
+:class:`wamqp.model.primitives.CoalGeometry`): each link capsule (the robot's contact
+capsules, :class:`~wamqp.model.robot.Capsule`) and the held object (its primitive at
+the current pose) against every obstacle, and capsule pairs on *different* kinematic
+chains (self-collision of the arms). A value ``< 0`` means overlap (coal returns a
+negative penetration depth then). The object and the links touch by design, so those
+pairs are excluded. The closed forms the tests compare with: capsule–sphere
+``dist([a, b], c) − r − ρ``, capsule–capsule ``dist([a, b], [a', b']) − r − r'``,
+capsule–box the minimum over the segment of the box's signed distance, minus ``r``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import pinocchio as pin
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator
+
+from wamqp.exceptions import ConfigError
+from wamqp.model.primitives import GJK_TOLERANCE, Primitive
+from wamqp.planner.obstacles import (
+    Clearance,
+    Finite,
+    PositiveFinite,
+    _validate,
+)
+
+#: Largest ``| ‖q‖ − 1 |`` of a pose's quaternion that is accepted (and normalised).
+QUAT_NORM_TOLERANCE = 1e-6
+
+Point3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Size3 = Annotated[list[PositiveFinite], Field(min_length=3, max_length=3)]
+Pose7 = Annotated[list[Finite], Field(min_length=7, max_length=7)]
+
+
+def _unit_quaternion(pose: list[float]) -> list[float]:
+    norm = math.sqrt(sum(v * v for v in pose[3:]))
+    if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+        raise ValueError(f"the quaternion (qx, qy, qz, qw) must have norm 1 "
+                         f"(±{QUAT_NORM_TOLERANCE:g}), got {norm:.9g}")
+    return [*pose[:3], *(v / norm for v in pose[3:])]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SphereSpec(_Spec):
+    """A sphere: centre [m], radius [m] (> 0)."""
+
+    shape: Literal["sphere"]
+    center_m: Point3
+    radius_m: PositiveFinite
+
+    def geometry(self) -> SpatialObstacle:
+        return SpatialObstacle.sphere(np.asarray(self.center_m, dtype=float),
+                                      float(self.radius_m))
+
+
+class BoxSpec(_Spec):
+    """A box: pose ``[x, y, z, qx, qy, qz, qw]``, full edges [m] (> 0)."""
+
+    shape: Literal["box"]
+    pose: Pose7
+    size_m: Size3
+
+    _unit = field_validator("pose")(classmethod(lambda cls, v: _unit_quaternion(v)))
+
+    def geometry(self) -> SpatialObstacle:
+        return SpatialObstacle.box(np.asarray(self.pose, dtype=float),
+                                   np.asarray(self.size_m, dtype=float))
+
+
+class CapsuleSpec(_Spec):
+    """A capsule: pose (segment along local z, centred), length [m] (≥ 0), radius [m]."""
+
+    shape: Literal["capsule"]
+    pose: Pose7
+    length_m: Annotated[Finite, Field(ge=0.0)]
+    radius_m: PositiveFinite
+
+    _unit = field_validator("pose")(classmethod(lambda cls, v: _unit_quaternion(v)))
+
+    def geometry(self) -> SpatialObstacle:
+        return SpatialObstacle.capsule(np.asarray(self.pose, dtype=float),
+                                       float(self.length_m), float(self.radius_m))
+
+
+SpatialObstacleSpec = Annotated[SphereSpec | BoxSpec | CapsuleSpec, Field(discriminator="shape")]
+_ADAPTER: TypeAdapter[Any] = TypeAdapter(list[SpatialObstacleSpec])
+
+
+_TAGS = ("sphere", "box", "capsule")
+
+
+def parse_spatial_obstacles(data: Any, field: str = "obstacles") -> list[SpatialObstacle]:
+    """Validate a list of obstacle tables and build their geometry; a
+    :class:`ConfigError` names the key (``obstacles.0.radius_m``, the union tag dropped)."""
+    try:
+        specs = _validate(_ADAPTER, data, field)
+    except ConfigError as err:
+        path = ".".join(p for p in (err.field or field).split(".") if p not in _TAGS)
+        raise ConfigError(err.message, field=path) from None
+    return [s.geometry() for s in specs]
+
+
+# ---------------------------------------------------------------------------
+# geometry
+
+
+def pose_rotation(pose: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a pose ``[x, y, z, qx, qy, qz, qw]`` (quaternion normalised)."""
+    qx, qy, qz, qw = np.asarray(pose, dtype=float)[3:7]
+    return pin.Quaternion(qw, qx, qy, qz).normalized().toRotationMatrix()
+
+
+@dataclass(frozen=True)
+class SpatialObstacle:
+    """One obstacle: shape tag, pose ``[x, y, z, qx, qy, qz, qw]``, dimensions [m].
+
+    ``dims`` is ``(r,)`` for a sphere, the full edges ``(lx, ly, lz)`` for a box,
+    ``(length, r)`` for a capsule.
+    """
+
+    shape: str
+    pose: np.ndarray
+    dims: tuple[float, ...]
+
+    @classmethod
+    def sphere(cls, center_m: np.ndarray, radius_m: float) -> SpatialObstacle:
+        return cls("sphere", np.concatenate([center_m, [0.0, 0.0, 0.0, 1.0]]), (radius_m,))
+
+    @classmethod
+    def box(cls, pose: np.ndarray, size_m: np.ndarray) -> SpatialObstacle:
+        return cls("box", np.asarray(pose, dtype=float), tuple(float(v) for v in size_m))
+
+    @classmethod
+    def capsule(cls, pose: np.ndarray, length_m: float, radius_m: float) -> SpatialObstacle:
+        return cls("capsule", np.asarray(pose, dtype=float), (length_m, radius_m))
+
+    @property
+    def position_m(self) -> np.ndarray:
+        return self.pose[:3]
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return pose_rotation(self.pose)
+
+    def segment_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """A capsule's core segment ``(a, b)`` in the world [m]."""
+        half = 0.5 * self.dims[0] * self.rotation[:, 2]
+        return self.position_m - half, self.position_m + half
+
+    def to_dict(self) -> dict[str, Any]:
+        p = [float(v) for v in self.pose]
+        if self.shape == "sphere":
+            return {"shape": "sphere", "center_m": p[:3], "radius_m": self.dims[0]}
+        if self.shape == "box":
+            return {"shape": "box", "pose": p, "size_m": list(self.dims)}
+        return {"shape": "capsule", "pose": p, "length_m": self.dims[0],
+                "radius_m": self.dims[1]}
+
+
+def _rotation_from_z(axis: np.ndarray) -> np.ndarray:
+    """A rotation whose z-column is ``axis`` normalised (a capsule's own frame)."""
+    n = float(np.linalg.norm(axis))
+    z = axis / n if n > 1e-15 else np.array([0.0, 0.0, 1.0])
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+class SpatialDistance:
+    """coal distance queries between link capsules, the held object and obstacles."""
+
+    def __init__(self, obstacles: Sequence[SpatialObstacle], capsule_radius_m: np.ndarray,
+                 capsule_length_m: np.ndarray, object_primitive: Primitive | None) -> None:
+        import coal
+
+        self._coal = coal
+        self.obstacles = list(obstacles)
+        self.request = coal.DistanceRequest()
+        self.request.gjk_tolerance = GJK_TOLERANCE
+        self.request.epa_tolerance = GJK_TOLERANCE
+        self.result = coal.DistanceResult()
+        self._obs = [(self._shape(o), coal.Transform3s(o.rotation, o.position_m))
+                     for o in self.obstacles]
+        self._caps = [coal.Capsule(float(r), float(ln))
+                      for r, ln in zip(capsule_radius_m, capsule_length_m, strict=True)]
+        self._object = self._primitive_shape(object_primitive) if object_primitive else None
+
+    def _shape(self, o: SpatialObstacle) -> Any:
+        coal = self._coal
+        if o.shape == "sphere":
+            return coal.Sphere(o.dims[0])
+        if o.shape == "box":
+            return coal.Box(*o.dims)
+        return coal.Capsule(o.dims[1], o.dims[0])
+
+    def _primitive_shape(self, prim: Primitive) -> Any:
+        coal = self._coal
+        if prim.shape == "sphere":
+            return coal.Sphere(prim.radius_m)
+        if prim.shape == "box":
+            return coal.Box(*(2.0 * np.asarray(prim.half_extents_m)))
+        return coal.Cylinder(prim.radius_m, 2.0 * prim.half_length_m)
+
+    def _distance(self, s1: Any, t1: Any, s2: Any, t2: Any) -> float:
+        self.result.clear()
+        return float(self._coal.distance(s1, t1, s2, t2, self.request, self.result))
+
+    def _capsule_tf(self, a: np.ndarray, b: np.ndarray) -> Any:
+        return self._coal.Transform3s(_rotation_from_z(b - a), 0.5 * (a + b))
+
+    def capsules_to_obstacle(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, index: int
+                             ) -> np.ndarray:
+        """Distance of every link capsule to obstacle ``index`` (k,) [m]."""
+        shape, tf = self._obs[index]
+        return np.array([self._distance(c, self._capsule_tf(a, b), shape, tf)
+                         for c, a, b in zip(self._caps, seg_a_m, seg_b_m, strict=True)])
+
+    def object_to_obstacle(self, object_pose: np.ndarray, index: int) -> float:
+        """Distance of the held object at ``object_pose`` to obstacle ``index`` [m]."""
+        if self._object is None:
+            return math.inf
+        shape, tf = self._obs[index]
+        tf_o = self._coal.Transform3s(pose_rotation(object_pose), np.asarray(object_pose[:3]))
+        return self._distance(self._object, tf_o, shape, tf)
+
+    def capsule_pair(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, i: int, j: int) -> float:
+        """Distance between link capsules ``i`` and ``j`` [m]."""
+        return self._distance(self._caps[i], self._capsule_tf(seg_a_m[i], seg_b_m[i]),
+                              self._caps[j], self._capsule_tf(seg_a_m[j], seg_b_m[j]))
+
+    def clearance(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, object_pose: np.ndarray,
+                  pairs: np.ndarray) -> Clearance:
+        """Clearance of a spatial state (module docstring); ``pairs`` from
+        :func:`wamqp.planner.obstacles.self_collision_pairs`."""
+        links = obj = selfd = math.inf
+        for i in range(len(self._obs)):
+            links = min(links, float(self.capsules_to_obstacle(seg_a_m, seg_b_m, i).min()))
+            obj = min(obj, self.object_to_obstacle(object_pose, i))
+        for i, j in pairs:
+            selfd = min(selfd, self.capsule_pair(seg_a_m, seg_b_m, int(i), int(j)))
+        return Clearance(min(links, obj, selfd), links, obj, selfd)
+
+
+def check_obstacles_clear(dist: SpatialDistance, seg_a_m: np.ndarray, seg_b_m: np.ndarray,
+                          object_pose: np.ndarray, d_safe_m: float, *,
+                          what: str, field: str = "obstacles") -> None:
+    """Refuse an obstacle closer than ``d_safe`` to the object or a link in a state
+    (``what``: "start", "goal") with a :class:`ConfigError` naming ``obstacles.<i>``."""
+    for i, ob in enumerate(dist.obstacles):
+        d_obj = dist.object_to_obstacle(object_pose, i)
+        d_link = float(dist.capsules_to_obstacle(seg_a_m, seg_b_m, i).min()) \
+            if seg_a_m.size else math.inf
+        d = min(d_obj, d_link)
+        if d < d_safe_m:
+            part = "object" if d_obj <= d_link else "arm links"
+            raise ConfigError(
+                f"the {ob.shape} overlaps or comes within d_safe ({d_safe_m * 1e3:.1f} mm) "
+                f"of the {part} at the {what} ({d * 1e3:.1f} mm)", field=f"{field}.{i}")
