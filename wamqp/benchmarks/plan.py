@@ -1,6 +1,7 @@
 """``wamqp bench plan``: the closed-loop RRT over seeds, per scene.
 
-For every scene in ``config/scenes`` (or ``--scene``), for seeds ``0 … N−1``: plan
+For every scene in ``config/scenes`` (planar and spatial; ``--dimension 2|3`` picks
+one kind; or ``--scene``), for seeds ``0 … N−1``: plan
 with the iteration budget (default: the scene's ``budget_iterations``; wall time is
 only an outer guard, ``--wall-limit-s``), then execute the waypoints daemon-style (one
 controller, not reset between waypoints) on the planning model and record
@@ -11,7 +12,8 @@ controller, not reset between waypoints) on the planning model and record
 - object path length [m] of the executed run,
 - minimum clearance [mm] and maximum normal force [N] over the executed run;
 - with ``--check-rate-hz 500``: whether the same waypoints also execute with the
-  controller and plant at that rate (the daemon's), and the clearance there.
+  controller and plant at that rate (the daemon's) keeping ``d_safe`` and the force
+  window, the clearance and the largest normal force there.
 
 Success depends only on the seeds and the iteration budget; the wall times depend on
 the machine and its load (the output names the host).
@@ -33,7 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from wamqp.exceptions import PlanningError
-from wamqp.planner.planning import DEFAULT_WALL_LIMIT_S, execute, plan
+from wamqp.planner.planning import DEFAULT_WALL_LIMIT_S, execute, path_length_m, plan
 from wamqp.planner.scenes import load_scene, scene_paths
 
 
@@ -59,6 +61,7 @@ class Run:
     #: Executed again at ``--check-rate-hz`` (None when not asked).
     executed_at_check_rate: bool | None = None
     min_clearance_check_mm: float = float("nan")
+    max_force_check_n: float = float("nan")
 
 
 def run_one(path: Path, seed: int, budget_iterations: int | None = None,
@@ -77,8 +80,7 @@ def run_one(path: Path, seed: int, budget_iterations: int | None = None,
                    time.perf_counter() - t0, len(tree.nodes) if tree else 0, 0, 0,
                    float("nan"), float("nan"), float("nan"), str(err))
     ex = execute(p, p.waypoints)
-    pose = np.asarray(ex.log.object_pose)
-    length = float(np.linalg.norm(np.diff(pose[:, :2], axis=0), axis=1).sum())
+    length = path_length_m(np.asarray(ex.log.object_pose))
     run = Run(sc.name, seed, True, ex.succeeded, p.iterations, p.plan_time_s, len(p.tree.nodes),
               p.rollouts,
               len(p.waypoints), length, ex.min_clearance_m * 1e3, ex.log.max_normal_force_n,
@@ -87,6 +89,7 @@ def run_one(path: Path, seed: int, budget_iterations: int | None = None,
         ex2 = execute(p, p.waypoints, rate_hz=check_rate_hz)
         run.executed_at_check_rate = ex2.succeeded
         run.min_clearance_check_mm = ex2.min_clearance_m * 1e3
+        run.max_force_check_n = ex2.log.max_normal_force_n
         if not ex2.succeeded:
             run.reason = f"at {check_rate_hz:g} Hz: {ex2.reason}"
     return run
@@ -115,11 +118,13 @@ def summarize(runs: list[Run]) -> dict[str, float]:
                                / max(1, len(runs))),
         "check_rate_min_clearance_mm": float(np.nanmin(
             [r.min_clearance_check_mm for r in runs] + [np.inf])),
+        "check_rate_max_force_n": float(np.nanmax(
+            [r.max_force_check_n for r in runs] + [-np.inf])),
     }
 
 
 def _counts_and_times(name: str, s: dict[str, float]) -> str:
-    return (f"{name:<12} {100 * s['success_rate']:7.0f}% {s['iterations_median']:6.0f} "
+    return (f"{name:<20} {100 * s['success_rate']:7.0f}% {s['iterations_median']:6.0f} "
             f"{s['iterations_p95']:6.0f} {s['iterations_max']:6.0f} "
             f"{s['plan_time_median_s']:7.2f}s {s['plan_time_p95_s']:7.2f}s "
             f"{s['plan_time_max_s']:7.2f}s")
@@ -128,16 +133,22 @@ def _counts_and_times(name: str, s: dict[str, float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="wamqp bench plan", description=__doc__.split("\n")[0])
     ap.add_argument("--scene", action="append", help="scene file (repeatable; default: all)")
+    ap.add_argument("--dimension", type=int, choices=(2, 3), default=None,
+                    help="only the planar (2) or the spatial (3) scenes (default: all)")
     ap.add_argument("--seeds", type=int, default=30, help="seeds per scene (default 30)")
     ap.add_argument("--budget-iterations", type=int, default=None, metavar="N",
                     help="RRT iteration budget (default: each scene's budget_iterations)")
     ap.add_argument("--wall-limit-s", type=float, default=DEFAULT_WALL_LIMIT_S, metavar="T",
                     help=f"outer wall-time guard per plan [s] (default {DEFAULT_WALL_LIMIT_S:g})")
     ap.add_argument("--json", metavar="FILE", help="write every run and the summaries")
+    ap.add_argument("--jsonl", metavar="FILE",
+                    help="append every run to FILE as soon as it is done (one JSON per line)")
     ap.add_argument("--check-rate-hz", type=float, default=None, metavar="HZ",
                     help="also execute every plan at this controller rate (e.g. 500)")
     args = ap.parse_args(argv)
-    paths = [Path(p) for p in args.scene] if args.scene else scene_paths()
+    paths = [Path(p) for p in args.scene] if args.scene else \
+        scene_paths(dimension=args.dimension)
+    load_start = os.getloadavg()[0]
     runs: dict[str, list[Run]] = {}
     bar = tqdm(total=len(paths) * args.seeds, file=sys.stderr, desc="bench plan")
     for path in paths:
@@ -145,13 +156,17 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(args.seeds):
             runs[path.stem].append(run_one(path, seed, args.budget_iterations,
                                            args.check_rate_hz, args.wall_limit_s))
+            if args.jsonl:
+                with open(args.jsonl, "a") as fh:
+                    fh.write(json.dumps(asdict(runs[path.stem][-1])) + "\n")
             bar.update()
     bar.close()
     budget = "each scene's" if args.budget_iterations is None else str(args.budget_iterations)
     print(f"wamqp bench plan: {args.seeds} seeds per scene, budget {budget} iterations "
           f"(wall guard {args.wall_limit_s:g} s), {platform.node()} ({platform.machine()}, "
-          f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})")
-    print(f"{'scene':<12} {'success':>8} {'it_med':>6} {'it_p95':>6} {'it_max':>6} "
+          f"{os.cpu_count()} CPUs, load average {load_start:.1f} at the start, "
+          f"{os.getloadavg()[0]:.1f} at the end)")
+    print(f"{'scene':<20} {'success':>8} {'it_med':>6} {'it_p95':>6} {'it_max':>6} "
           f"{'wall_med':>8} {'wall_p95':>8} {'wall_max':>8} "
           f"{'wps':>4} {'length':>8} {'min_cl':>7} {'max_f':>6}")
     summaries = {}
@@ -162,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['waypoints_median']:4.0f} {100 * s['path_length_median_m']:6.2f}cm "
               f"{s['min_clearance_mm']:5.2f}mm {s['max_force_n']:5.2f}N")
         if args.check_rate_hz is not None:
-            print(f"{'':<12} at {args.check_rate_hz:g} Hz: {100 * s['check_rate_success']:.0f}% "
-                  f"executed, min clearance {s['check_rate_min_clearance_mm']:.2f} mm")
+            print(f"{'':<20} at {args.check_rate_hz:g} Hz: {100 * s['check_rate_success']:.0f}% "
+                  f"executed, min clearance {s['check_rate_min_clearance_mm']:.2f} mm, "
+                  f"max normal force {s['check_rate_max_force_n']:.2f} N")
         for r in rs:
             if not r.executed or r.executed_at_check_rate is False:
                 print(f"    seed {r.seed}: {r.reason}")

@@ -9,6 +9,7 @@ object centre with the tree's edges, the chosen path, the executed path, and the
 outside it; link clearances are checked too but have no such picture).
 The budget is in RRT iterations (the same seed plans the same on any machine); the
 wall time used is printed beside it, and ``--wall-limit-s`` is only an outer guard.
+A spatial scene (``dimension = 3``) gets a 3-D figure instead (:func:`plot_plan_3d`).
 Exit status: 0 planned (and executed), 1 planning failed, 2 bad input.
 """
 
@@ -26,6 +27,7 @@ from wamqp.planner.obstacles import Obstacle, disc_obstacle_distance
 from wamqp.planner.planning import DEFAULT_WALL_LIMIT_S, Execution, Plan, execute, plan
 from wamqp.planner.rrt import Tree
 from wamqp.planner.scenes import Scene, load_scene
+from wamqp.planner.spatial_obstacles import SpatialObstacle
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
 def plot_plan(scene: Scene, path: str | Path, result: Plan | None, tree: Tree | None,
               execution: Execution | None, title: str) -> Path:
     """Write the planner figure (module docstring)."""
+    if int(scene.cfg.dimension) == 3:
+        return plot_plan_3d(scene, path, result, tree, execution, title)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -123,6 +127,98 @@ def plot_plan(scene: Scene, path: str | Path, result: Plan | None, tree: Tree | 
     return path
 
 
+def _obstacle_surface(ob: SpatialObstacle, n: int = 18
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points (n, n) ×3 of an obstacle's surface, for a wireframe [m]."""
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, n))
+    sphere = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], axis=-1)
+    if ob.shape == "sphere":
+        local = ob.dims[0] * sphere
+    elif ob.shape == "box":  # a cube's surface by pushing the sphere out to the faces
+        half = 0.5 * np.asarray(ob.dims)
+        local = half * sphere / np.abs(sphere).max(axis=-1, keepdims=True)
+    else:
+        length, r = ob.dims
+        local = r * sphere
+        local[..., 2] += np.where(local[..., 2] >= 0, 0.5 * length, -0.5 * length)
+    pts = local @ ob.rotation.T + ob.position_m
+    return pts[..., 0], pts[..., 1], pts[..., 2]
+
+
+def _equal_limits(ax, pts: np.ndarray, pad_m: float) -> None:
+    """Equal-scale 3-D axis limits around ``pts`` (m, 3) [m]."""
+    lo, hi = pts.min(axis=0) - pad_m, pts.max(axis=0) + pad_m
+    half, mid = 0.5 * float((hi - lo).max()), 0.5 * (lo + hi)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
+def plot_plan_3d(scene: Scene, path: str | Path, result: Plan | None, tree: Tree | None,
+                 execution: Execution | None, title: str) -> Path:
+    """The spatial planner figure: left, the arms' link capsules (axes) at the start and
+    at each waypoint's end, the obstacles (wireframes) and the box's centre path; right,
+    a zoom on the box centre: the tree's edges (grey), the planned path (red), the
+    executed one (blue, dashed), start and goal. Axes in metres, equal scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(14, 6.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    az = fig.add_subplot(1, 2, 2, projection="3d")
+    nodes = tree.nodes if tree is not None else []
+    goal = np.asarray(scene.goal.object_pose, dtype=float)
+    states = [nodes[0].state] if nodes else []
+    if result is not None:
+        states += [s.end for s in result.segments]
+    cmap = plt.get_cmap("viridis")
+    for k, st in enumerate(states):
+        c = cmap(k / max(1, len(states) - 1))
+        kin = st.kinematics
+        for i in range(kin.seg_a_m.shape[0]):
+            seg = np.stack([kin.seg_a_m[i], kin.seg_b_m[i]])
+            ax.plot(*seg.T, color=c, lw=3, alpha=0.7,
+                    label=("start" if k == 0 else f"waypoint {k}") if i == 0 else None)
+    for ob in scene.obstacles:
+        if isinstance(ob, SpatialObstacle):
+            for a in (ax, az):
+                a.plot_wireframe(*_obstacle_surface(ob), color="0.35", lw=0.4)
+    for a in (ax, az):
+        for n in nodes[1:]:
+            a.plot(*n.trace[:, :3].T, color="0.6", lw=0.7)
+        if result is not None:
+            for i, s in enumerate(result.segments):
+                a.plot(*s.trace[:, :3].T, color="tab:red", lw=2,
+                       label="planned path" if i == 0 else None)
+        if execution is not None and execution.log.object_pose:
+            e = np.asarray(execution.log.object_pose)
+            a.plot(*e[:, :3].T, "--", color="tab:blue", lw=1.2, label="executed")
+        if nodes:
+            a.scatter(*nodes[0].pose[:3], color="k", label="start")
+        a.scatter(*goal[:3], color="tab:red", marker="*", s=80, label="goal")
+        a.set_xlabel("x [m]")
+        a.set_ylabel("y [m]")
+        a.set_zlabel("z [m]")
+    _equal_limits(az, np.array([goal[:3]] + [n.pose[:3] for n in nodes]), 0.01)
+    arm_pts = [goal[:3]] + [p for st in states for p in (*st.kinematics.seg_a_m,
+                                                           *st.kinematics.seg_b_m)]
+    _equal_limits(ax, np.array(arm_pts), 0.08)
+    az.set_title(f"box centre: tree ({len(nodes)} nodes), path")
+    ax.set_title("link capsules (axes), obstacles, box centre path")
+    ax.legend(loc="upper left", fontsize=7)
+    az.legend(loc="upper left", fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _object_distance_grid(gx: np.ndarray, gy: np.ndarray, radius_m: float,
                           ob: Obstacle) -> np.ndarray:
     out = np.empty_like(gx)
@@ -164,7 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"(search {result.search_time_s:.2f} s)")
     for i, wp in enumerate(result.waypoints):
         x = np.asarray(wp.object_pose)
-        print(f"  waypoint {i + 1}: object [{x[0]:+.4f}, {x[1]:+.4f}, {x[2]:+.4f}] "
+        print(f"  waypoint {i + 1}: object [{', '.join(f'{v:+.4f}' for v in x)}] "
               f"(tol {wp.tolerance_pos_m * 1e3:.1f} mm, {wp.tolerance_theta_rad:.3f} rad)")
     title = (f"{scene.name}: {len(result.waypoints)} waypoints, "
              f"{result.iterations} iterations ({result.plan_time_s:.2f} s)")
