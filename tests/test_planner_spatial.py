@@ -34,6 +34,8 @@ from wamqp.planner.spatial_poses import (
 from wamqp.planner.validity import StateChecker
 
 SPATIAL = scene_paths(dimension=3)
+#: The tests' verdicts are the iteration budget's: the wall guard must never decide.
+NO_WALL_GUARD_S = 1e6
 RNG = np.random.default_rng(12)
 
 
@@ -289,7 +291,7 @@ def test_the_iteration_budget_is_respected(scene) -> None:
 @pytest.fixture(scope="module")
 def planned(scene):
     return [plan(scene.cfg, scene.goal, scene.obstacles, budget_iterations=scene.budget_iterations,
-                 seed=0, options=scene.options) for _ in range(2)]
+                 seed=0, options=scene.options, wall_limit_s=NO_WALL_GUARD_S) for _ in range(2)]
 
 
 def test_same_seed_same_plan_and_it_executes(planned) -> None:
@@ -334,3 +336,60 @@ def test_the_runner_is_the_spatial_plant(scene) -> None:
     assert res.end.object_pose.shape == (7,)
     assert np.linalg.norm(res.end.object_pose[:3] - g[:3]) < np.linalg.norm(
         start.object_pose[:3] - g[:3])
+
+
+def test_table_edge_the_direct_run_collides_and_the_plan_avoids_it() -> None:
+    """baxter_table_edge: the controller alone (one run toward the goal, obstacle
+    checked) stops below d_safe at the table; without the table the same run reaches
+    the goal; the planned waypoints, executed daemon-style, keep d_safe and the force
+    window at every tick and reach the goal."""
+    from wamqp.model.robot import load_robot
+    from wamqp.planner.planning import execute
+
+    sc = load_scene(next(p for p in SPATIAL if p.stem == "baxter_table_edge"))
+    pcfg = planning_config(sc.cfg, sc.options.rate_hz)
+    robot = load_robot(pcfg, spatial=True)
+    start = start_from_robot_state(pcfg, robot, None)
+    grasp = start.forces_n[:, 0] >= pcfg.grasp.force_min_n
+    d_safe = sc.options.d_safe_m
+    horizon = round(sc.options.rrt.edge_horizon_s * pcfg.controller.rate_hz)
+    blocked = EdgeRunner(pcfg, robot, StateChecker(pcfg, robot, sc.obstacles, d_safe, grasp),
+                         bisection_depth=sc.options.plant_bisection_depth)
+    direct = blocked.run(start, sc.goal, horizon)
+    assert not direct.reached and direct.reason.startswith("clearance") and "links" in \
+        direct.reason
+    free = EdgeRunner(pcfg, robot, StateChecker(pcfg, robot, [], d_safe, grasp),
+                      bisection_depth=sc.options.plant_bisection_depth)
+    assert free.run(start, sc.goal, horizon).reached
+
+    p = plan(sc.cfg, sc.goal, sc.obstacles, budget_iterations=sc.budget_iterations,
+             seed=sc.seed, options=sc.options, wall_limit_s=NO_WALL_GUARD_S)
+    assert p.iterations <= sc.budget_iterations and len(p.waypoints) >= 2
+    ex = execute(p, p.waypoints)
+    assert ex.succeeded, ex.reason
+    chk = StateChecker(pcfg, robot, sc.obstacles, d_safe, grasp)
+    poses = np.asarray(ex.log.object_pose)
+    assert np.linalg.norm(poses[-1, :3] - np.asarray(sc.goal.object_pose)[:3]) \
+        <= sc.goal.tolerance_pos_m
+    assert ex.min_clearance_m >= d_safe
+    assert chk.clearance_of(ex.final_state).min_m >= d_safe
+    f = np.asarray(ex.log.forces_n)[:, :, 0]
+    assert f.max() <= pcfg.grasp.force_max_n
+
+
+def test_the_daemon_hook_plans_a_spatial_goal_from_a_measurement() -> None:
+    """``make_daemon_planner`` on a spatial scene: the start is rebuilt from a measured
+    state, the obstacles arrive as wire tables, the last waypoint is the goal."""
+    from wamqp.planner.planning import make_daemon_planner
+    from wamqp.sim.quasistatic import QuasiStaticSim
+
+    sc = load_scene(next(p for p in SPATIAL if p.stem == "baxter_post"))
+    hook = make_daemon_planner(sc.cfg, budget_iterations=sc.budget_iterations,
+                               options=sc.options, wall_limit_s=NO_WALL_GUARD_S)
+    measured = QuasiStaticSim(planning_config(sc.cfg, sc.options.rate_hz)).measure(0.0)
+    tables = [o.to_dict() for o in sc.obstacles]
+    wps = hook(measured, sc.goal, tables)
+    assert wps and np.array_equal(np.asarray(wps[-1].object_pose), sc.goal.object_pose)
+    with pytest.raises(ConfigError) as info:
+        hook(measured, sc.goal, [{**tables[0], "radius_m": float("nan")}])
+    assert info.value.field == "obstacles.0.radius_m"

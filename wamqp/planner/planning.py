@@ -190,6 +190,11 @@ def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
 
 
 def _spatial_start(cfg: SceneConfig, robot: RobotModel, state: RobotState | None):
+    """The spatial plant's state at a measurement: the grasp taken at the servo
+    references with the box held at the measured pose, then released
+    (:func:`wamqp.model.spatial_statics.initial_equilibrium`, the plant's own reset —
+    the box hangs on friction, so relaxed springs alone would drop it)."""
+    from wamqp.model.spatial_statics import initial_equilibrium as spatial_initial
     from wamqp.planner.spatial_poses import rotation_of
     from wamqp.sim.quasistatic import QuasiStaticSim
 
@@ -201,7 +206,7 @@ def _spatial_start(cfg: SceneConfig, robot: RobotModel, state: RobotState | None
         q + np.asarray(state.effort_nm, dtype=float) / cfg.robot.joint_stiffness_nm_per_rad
     pose = np.asarray(state.object_pose if state.object_pose is not None
                       else sim.state.object_pose, dtype=float)
-    return sim.solver.solve(q_ref, None, q0=q, position0=pose[:3], rotation0=rotation_of(pose))
+    return spatial_initial(sim.solver, q_ref, pose[:3], rotation_of(pose))
 
 
 def squeeze_free_motion(cfg: SceneConfig, robot: RobotModel, state: Equilibrium
