@@ -393,3 +393,13 @@ def test_the_daemon_hook_plans_a_spatial_goal_from_a_measurement() -> None:
     with pytest.raises(ConfigError) as info:
         hook(measured, sc.goal, [{**tables[0], "radius_m": float("nan")}])
     assert info.value.field == "obstacles.0.radius_m"
+
+
+def test_the_3d_plot_is_written_for_a_plan_and_for_a_failed_search(planned, scene,
+                                                                   tmp_path) -> None:
+    from wamqp.planner.cli import plot_plan
+
+    p = planned[0]
+    for name, result in (("plan.png", p), ("failed.png", None)):
+        out = plot_plan(scene, tmp_path / name, result, p.tree, None, name)
+        assert out.stat().st_size > 10_000  # a rendered figure, not an empty file
