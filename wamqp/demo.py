@@ -36,7 +36,7 @@ from wamqp.exceptions import ConfigError
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.client import request, wait_bridge_alive, wait_for_goal
-from wamqp.service.launch import Child, free_loopback_port
+from wamqp.service.launch import Child, connect_when_listening, free_loopback_port
 from wamqp.sim.runlog import RunLog, load_runlog
 
 log = logging.getLogger("wamqp.demo")
@@ -277,9 +277,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Explicit handlers: SIGINT may arrive ignored (background jobs of a script).
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        kids.start("daemon", ["daemon", "--config", args.config, "--listen", endpoint])
-        session = zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
-                                                    connect_timeout_s=60.0))
+        daemon = kids.start("daemon", ["daemon", "--config", args.config, "--listen",
+                                       endpoint])
+        session = connect_when_listening(endpoint, daemon)  # after its first compile
         for s in scen:
             outcomes.append(run_scenario(s, cfg, args, kids, session, keys, endpoint))
     except KeyboardInterrupt:

@@ -1,23 +1,19 @@
 """Spatial obstacles and the clearance of a spatial system state (``dimension = 3``).
 
-Shapes in the world frame, lengths in metres, poses ``[x, y, z, qx, qy, qz, qw]``
-(position, then the unit quaternion — the convention of ``object.pose_init`` and of
-the spatial ``RobotState.object_pose``; a quaternion whose norm is more than
-``QUAT_NORM_TOLERANCE`` from 1 is refused, one inside it is normalised):
+Shapes in the world frame, lengths in metres. An obstacle *table* (a scene's
+``.goal.toml`` or a goal message) has one schema, protocol v2's, in
+:mod:`wamqp.planner.obstacles` (``SphereSpec``, ``BoxSpec``, ``CapsuleSpec``; poses in
+the wire order ``[x, y, z, qw, qx, qy, qz]``, unknown keys, NaN/inf, wrong lengths and
+non-unit quaternions refused naming the dotted path):
 
 - ``{shape = "sphere", center_m = [x, y, z], radius_m = r}``;
-- ``{shape = "box", pose = [x, y, z, qx, qy, qz, qw], size_m = [lx, ly, lz]}`` (full
+- ``{shape = "box", pose = [x, y, z, qw, qx, qy, qz], size_m = [lx, ly, lz]}`` (full
   edges along the box's own axes);
 - ``{shape = "capsule", pose = […], length_m = l, radius_m = r}`` (its segment runs
   along the pose's local z, ``±l/2`` about the position).
 
-They are validated by the pydantic models :class:`SphereSpec`, :class:`BoxSpec`,
-:class:`CapsuleSpec` (:data:`SpatialObstacleSpec`, tagged by ``shape``; unknown keys,
-NaN/inf, wrong lengths and non-positive sizes are refused with a
-:class:`~wamqp.exceptions.ConfigError` naming the dotted path, ``obstacles.0.radius_m``),
-the finite checks being :func:`wamqp.planner.obstacles.check_finite`. This module is
-the planner's; protocol v2 adds the same shapes to :mod:`wamqp.planner.obstacles`, and
-the two are to become one schema.
+:class:`SpatialObstacle` is its geometry, with the pose in wamqp's internal order
+``(x, y, z, qx, qy, qz, qw)`` (converted once, :meth:`SpatialObstacle.from_spec`).
 
 **Distances are coal's** (GJK/EPA, ``coal.distance``; tolerance 1e-9 as in
 :class:`wamqp.model.primitives.CoalGeometry`): each link capsule (the robot's contact
@@ -35,102 +31,30 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator
 
 from wamqp.exceptions import ConfigError
 from wamqp.model.primitives import GJK_TOLERANCE, Primitive
 from wamqp.planner.obstacles import (
+    BoxSpec,
     Clearance,
-    Finite,
-    PositiveFinite,
-    _validate,
+    SpatialSpec,
+    SphereSpec,
+    pose_from_wire,
+    pose_to_wire,
 )
-
-#: Largest ``| ‖q‖ − 1 |`` of a pose's quaternion that is accepted (and normalised).
-QUAT_NORM_TOLERANCE = 1e-6
-
-Point3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-Size3 = Annotated[list[PositiveFinite], Field(min_length=3, max_length=3)]
-Pose7 = Annotated[list[Finite], Field(min_length=7, max_length=7)]
-
-
-def _unit_quaternion(pose: list[float]) -> list[float]:
-    norm = math.sqrt(sum(v * v for v in pose[3:]))
-    if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-        raise ValueError(f"the quaternion (qx, qy, qz, qw) must have norm 1 "
-                         f"(±{QUAT_NORM_TOLERANCE:g}), got {norm:.9g}")
-    return [*pose[:3], *(v / norm for v in pose[3:])]
-
-
-class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class SphereSpec(_Spec):
-    """A sphere: centre [m], radius [m] (> 0)."""
-
-    shape: Literal["sphere"]
-    center_m: Point3
-    radius_m: PositiveFinite
-
-    def geometry(self) -> SpatialObstacle:
-        return SpatialObstacle.sphere(np.asarray(self.center_m, dtype=float),
-                                      float(self.radius_m))
-
-
-class BoxSpec(_Spec):
-    """A box: pose ``[x, y, z, qx, qy, qz, qw]``, full edges [m] (> 0)."""
-
-    shape: Literal["box"]
-    pose: Pose7
-    size_m: Size3
-
-    _unit = field_validator("pose")(classmethod(lambda cls, v: _unit_quaternion(v)))
-
-    def geometry(self) -> SpatialObstacle:
-        return SpatialObstacle.box(np.asarray(self.pose, dtype=float),
-                                   np.asarray(self.size_m, dtype=float))
-
-
-class CapsuleSpec(_Spec):
-    """A capsule: pose (segment along local z, centred), length [m] (≥ 0), radius [m]."""
-
-    shape: Literal["capsule"]
-    pose: Pose7
-    length_m: Annotated[Finite, Field(ge=0.0)]
-    radius_m: PositiveFinite
-
-    _unit = field_validator("pose")(classmethod(lambda cls, v: _unit_quaternion(v)))
-
-    def geometry(self) -> SpatialObstacle:
-        return SpatialObstacle.capsule(np.asarray(self.pose, dtype=float),
-                                       float(self.length_m), float(self.radius_m))
-
-
-SpatialObstacleSpec = Annotated[SphereSpec | BoxSpec | CapsuleSpec, Field(discriminator="shape")]
-_ADAPTER: TypeAdapter[Any] = TypeAdapter(list[SpatialObstacleSpec])
-
-
-_TAGS = ("sphere", "box", "capsule")
+from wamqp.planner.obstacles import parse_spatial_obstacles as parse_wire_obstacles
 
 
 def parse_spatial_obstacles(data: Any, field: str = "obstacles") -> list[SpatialObstacle]:
-    """Validate a list of obstacle tables and build their geometry; a
-    :class:`ConfigError` names the key (``obstacles.0.radius_m``, the union tag dropped)."""
-    try:
-        specs = _validate(_ADAPTER, data, field)
-    except ConfigError as err:
-        path = ".".join(p for p in (err.field or field).split(".") if p not in _TAGS)
-        raise ConfigError(err.message, field=path) from None
-    return [s.geometry() for s in specs]
-
-
-# ---------------------------------------------------------------------------
-# geometry
+    """Validate a list of obstacle tables with the one spatial schema
+    (:func:`wamqp.planner.obstacles.parse_spatial_obstacles`, protocol v2's: wire poses
+    ``[x, y, z, qw, qx, qy, qz]``) and build their geometry; a :class:`ConfigError`
+    names the key (``obstacles.0.pose``)."""
+    return [SpatialObstacle.from_spec(spec) for spec in parse_wire_obstacles(data, field)]
 
 
 def pose_rotation(pose: np.ndarray) -> np.ndarray:
@@ -150,6 +74,16 @@ class SpatialObstacle:
     shape: str
     pose: np.ndarray
     dims: tuple[float, ...]
+
+    @classmethod
+    def from_spec(cls, spec: SpatialSpec) -> SpatialObstacle:
+        """The geometry of a validated obstacle table (wire pose converted once here)."""
+        if isinstance(spec, SphereSpec):
+            return cls.sphere(np.asarray(spec.center_m, dtype=float), float(spec.radius_m))
+        pose = pose_from_wire(spec.pose)
+        if isinstance(spec, BoxSpec):
+            return cls.box(pose, np.asarray(spec.size_m, dtype=float))
+        return cls.capsule(pose, float(spec.length_m), float(spec.radius_m))
 
     @classmethod
     def sphere(cls, center_m: np.ndarray, radius_m: float) -> SpatialObstacle:
@@ -177,7 +111,8 @@ class SpatialObstacle:
         return self.position_m - half, self.position_m + half
 
     def to_dict(self) -> dict[str, Any]:
-        p = [float(v) for v in self.pose]
+        """The obstacle's table in the schema's (wire) pose order."""
+        p = pose_to_wire(self.pose)
         if self.shape == "sphere":
             return {"shape": "sphere", "center_m": p[:3], "radius_m": self.dims[0]}
         if self.shape == "box":

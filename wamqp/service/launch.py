@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 #: Grace period for a child to exit on SIGINT before it is killed [s]. Generous: a
 #: loaded machine may need seconds to run a clean shutdown, and a clean exit is what
@@ -93,3 +94,38 @@ class Child:
                 self.popen.kill()
                 self.popen.wait(timeout=STOP_TIMEOUT_S)
         return int(self.popen.returncode)
+
+
+#: How long a client waits for a daemon it started to listen [s]: a daemon's first run
+#: of a scene compiles its tick before it opens its session (the Baxter tick: ≈ 40 s on
+#: a 2-vCPU VM, minutes on a slow machine). A guard only: a daemon that died is seen at
+#: once.
+DAEMON_LISTEN_WAIT_S = 900.0
+
+
+def connect_when_listening(endpoint: str, daemon: Child,
+                           timeout_s: float = DAEMON_LISTEN_WAIT_S) -> Any:
+    """A Zenoh client session to ``endpoint`` once ``daemon`` listens there.
+
+    Retries short connects while the daemon is alive; raises :class:`RuntimeError`
+    with the end of its log if it exits first, and the last ``zenoh.ZError`` after
+    ``timeout_s``.
+    """
+    import time
+
+    import zenoh
+
+    from wamqp.service import zenoh_session as zs
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zs.open_session(zs.SessionOptions(mode="client", connect=[endpoint],
+                                                     connect_timeout_s=5.0))
+        except zenoh.ZError:
+            if not daemon.alive():
+                raise RuntimeError(f"the daemon exited ({daemon.returncode}) before it "
+                                   f"listened on {endpoint}:\n{daemon.log()[-3000:]}"
+                                   ) from None
+            if time.monotonic() > deadline:
+                raise
