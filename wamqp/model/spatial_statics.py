@@ -24,6 +24,17 @@ object held at its nominal pose, tangential springs relaxed; then it is let go, 
 weight stretches the tangential springs as it sags, and friction carries the load (the
 grasp search arranges that the normal forces alone balance, so it barely moves).
 
+**Line contacts.** A link lying (nearly) flat on a face touches along a line; one
+deepest point per link then jumps between the segment's ends as the link tilts through
+flat, the residual is discontinuous there, and no equilibrium may exist between the two
+sides (the lift of the Baxter scene stalled on exactly this: its forearms turn flat on
+the box's side faces after ≈ 4 cm). :class:`LineContactGeometry` keeps the penetration
+``δ`` of the deepest point (a maximum of continuous functions: continuous) and puts the
+contact at the *centre of pressure* of the penetrating part of the segment, the points
+``s_j`` sampled along the link axis weighted by their own penetration
+``w_j = max(r − sd(s_j), 0)``: continuous in the configuration, equal to the deepest
+point when one point touches, the middle of the overlap when the link lies flat.
+
 Solved by damped Newton iterations with backtracking on ``‖R‖_∞``; the Newton matrix is
 the contact stiffness (no geometric stiffness), so convergence is linear. An unconverged
 solve raises :class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
@@ -37,9 +48,60 @@ import numpy as np
 import pinocchio as pin
 
 from wamqp.exceptions import EquilibriumError
-from wamqp.model.primitives import ObjectGeometry, SpatialContactGeometry
+from wamqp.model.primitives import (
+    ObjectGeometry,
+    SpatialContactGeometry,
+    signed_distance,
+    tangent_axis,
+    tangent_basis,
+)
 from wamqp.model.robot import Kinematics, RobotModel
 from wamqp.model.spatial_maps import contact_jacobian, contact_stiffness, grasp_matrix
+
+
+class LineContactGeometry:
+    """Contact geometry with each link's contact at its centre of pressure (module
+    docstring, "Line contacts"): the penetration and the fallback point of ``base``
+    (the closed-form or coal deepest point), the point and normal averaged over
+    ``samples`` points along each link axis, weighted by their penetration."""
+
+    def __init__(self, base: ObjectGeometry, samples: int = 25) -> None:
+        self.base = base
+        self.prim = base.prim
+        self.radius_m = base.radius_m
+        self._t = np.linspace(0.0, 1.0, samples)
+
+    def __call__(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, position_m: np.ndarray,
+                 rotation: np.ndarray,
+                 previous_axis: np.ndarray | None = None) -> SpatialContactGeometry:
+        geo = self.base(seg_a_m, seg_b_m, position_m, rotation, previous_axis)
+        idx = np.nonzero(geo.penetration_m > 0.0)[0]
+        if idx.size == 0:
+            return geo
+        p = np.asarray(position_m, dtype=float)
+        R = np.asarray(rotation, dtype=float)
+        a = np.asarray(seg_a_m, dtype=float)[idx]
+        x = a[:, None, :] + self._t[None, :, None] * (np.asarray(seg_b_m)[idx] - a)[:, None, :]
+        sd, grad = signed_distance(self.prim, (x - p) @ R)  # object frame, (t, m)
+        w = np.maximum(self.radius_m[idx, None] - sd, 0.0)
+        total = w.sum(axis=1)
+        # else only the exact deepest point touches, between two samples: keep it
+        idx, w, x, grad, total = (v[total > 0.0] for v in (idx, w, x, grad, total))
+        if idx.size == 0:
+            return geo
+        w /= total[:, None]
+        normal = -np.einsum("km,kmj->kj", w, grad) @ R.T
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        frame, axis = geo.frame.copy(), geo.axis.copy()
+        link_pt, obj_pt = geo.link_point_m.copy(), geo.object_point_m.copy()
+        link_pt[idx] = np.einsum("km,kmj->kj", w, x) + self.radius_m[idx, None] * normal
+        obj_pt[idx] = link_pt[idx] - geo.penetration_m[idx, None] * normal
+        prev = None if previous_axis is None else np.asarray(previous_axis)[idx]
+        axis[idx] = tangent_axis(normal, prev)
+        frame[idx] = tangent_basis(normal, axis[idx])
+        return SpatialContactGeometry(
+            penetration_m=geo.penetration_m, frame=frame, link_point_m=link_pt,
+            object_point_m=obj_pt, lever_m=obj_pt - p[None, :], axis=axis)
 
 
 @dataclass

@@ -55,10 +55,13 @@ class QuasiStaticSim:
         self.solver: StaticSolver | SpatialStaticSolver
         if self.spatial:
             from wamqp.model.spatial_grasp import object_geometry
-            from wamqp.model.spatial_statics import spatial_contact_law
+            from wamqp.model.spatial_statics import LineContactGeometry, spatial_contact_law
 
-            self.solver = SpatialStaticSolver(self.robot, object_geometry(cfg, self.robot),
-                                              spatial_contact_law(cfg, scale))
+            # line contacts at their centre of pressure: a forearm turning flat on a face
+            # keeps a continuous contact (spatial_statics, "Line contacts")
+            self.solver = SpatialStaticSolver(
+                self.robot, LineContactGeometry(object_geometry(cfg, self.robot)),
+                spatial_contact_law(cfg, scale))
         else:
             law = contact_law(cfg, scale)
             self.solver = (CompiledStaticSolver(self.robot, law) if compiled
