@@ -45,3 +45,21 @@ def test_empty_log_round_trips(tmp_path) -> None:
     log = RunLog(["a_link1"], 1.0, 25.0)
     back = load_runlog(save_runlog(log, tmp_path / "empty.npz"))
     assert back.t_s == [] and back.status == [] and back.link_names == ["a_link1"]
+
+
+def test_spatial_round_trip_keeps_shapes(tmp_path) -> None:
+    """A spatial run (7-entry poses, k×3 forces) round-trips and says it is spatial."""
+    log = RunLog(["l1", "l2", "l3"], 2.0, 60.0)
+    rng = np.random.default_rng(5)
+    for i in range(4):
+        quat = rng.normal(size=4)
+        log.append(0.002 * i, rng.normal(size=14),
+                   np.concatenate([rng.normal(size=3), quat / np.linalg.norm(quat)]),
+                   rng.normal(size=(3, 3)) + np.array([30.0, 0.0, 0.0]), rng.normal(size=14),
+                   status="ok")
+    back = load_runlog(save_runlog(log, tmp_path / "spatial.npz"))
+    assert back.dimension == 3 and _filled_log().dimension == 2
+    arr = back.arrays()
+    assert arr["object_pose"].shape == (4, 7) and arr["forces_n"].shape == (4, 3, 3)
+    np.testing.assert_array_equal(arr["forces_n"], log.arrays()["forces_n"])
+    assert back.max_normal_force_n == float(np.max(arr["forces_n"][:, :, 0]))

@@ -54,8 +54,15 @@ def squeeze_direction(cfg: SceneConfig, robot: RobotModel | None = None
     """
     robot = robot or load_robot(cfg)
     _, maps = _settled(cfg, robot)
-    N = kernel_basis(maps.M, tol=1e-9)
-    A = maps.F[0::2] @ N
+    return max_min_squeeze(maps.M, maps.F[0::2])
+
+
+def max_min_squeeze(M: np.ndarray, F_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The LP of :func:`squeeze_direction` on given maps (any dimension): ``M`` joint
+    velocity → object twist, ``F_n`` the normal-force rows of ``F`` [N/rad]; returns
+    ``(û, F_n û)``. Raises :class:`ModelError` when no object-fixed motion squeezes."""
+    N = kernel_basis(M, tol=1e-9)
+    A = F_n @ N
     if N.shape[1] == 0 or A.shape[0] == 0:
         raise ModelError("the grasp has no object-fixed joint motion to squeeze with",
                          field="grasp.q_init_rad")
@@ -64,10 +71,10 @@ def squeeze_direction(cfg: SceneConfig, robot: RobotModel | None = None
                   bounds=[(-1.0, 1.0)] * d + [(None, None)], method="highs")
     if not res.success or res.x[-1] <= 1e-9 * max(1.0, float(np.abs(A).max())):
         raise ModelError("no object-fixed joint motion raises every contact force: the "
-                         "contacts do not enclose the disc", field="grasp.q_init_rad")
+                         "contacts do not enclose the object", field="grasp.q_init_rad")
     u = N @ res.x[:d]
     u /= np.linalg.norm(u)
-    return u, maps.F[0::2] @ u
+    return u, F_n @ u
 
 
 def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None, *,
@@ -87,7 +94,17 @@ def squeeze_goal(cfg: SceneConfig, robot: RobotModel | None = None, *,
     robot = robot or load_robot(cfg)
     eq, _ = _settled(cfg, robot)
     u, rates = squeeze_direction(cfg, robot)
-    fn = eq.forces_n[eq.forces_n[:, 0] > 0.0, 0]
+    return squeeze_goal_along(cfg, robot, u, rates, eq.forces_n, overshoot=overshoot,
+                              min_tolerances=min_tolerances)
+
+
+def squeeze_goal_along(cfg: SceneConfig, robot: RobotModel, u: np.ndarray, rates: np.ndarray,
+                       forces_n: np.ndarray, *, overshoot: float = 2.5,
+                       min_tolerances: float = 3.0) -> Goal:
+    """The joint goal of :func:`squeeze_goal` along a given squeeze direction ``u`` with
+    normal-force rates ``rates`` [N/rad] of the touching contacts, from the settled
+    forces ``forces_n`` (k, 2 or 3) [N] (planar and spatial scenes alike)."""
+    fn = forces_n[forces_n[:, 0] > 0.0, 0]
     s = float(np.max((overshoot * cfg.grasp.force_max_n - fn) / rates))
     s = max(s, min_tolerances * cfg.service.goal_tolerance_q_rad / float(np.abs(u).max()))
     margin = cfg.robot.position_margin_rad

@@ -35,7 +35,8 @@ class Plant(Protocol):
 @runtime_checkable
 class TruthPlant(Plant, Protocol):
     """A :class:`Plant` that can also tell its *true* state (a simulator can, a real
-    robot cannot): joint angles [rad], object pose ``(x, y, θ)`` [m, m, rad] and the
-    contact forces ``(f_n, f_t)`` [N] per link, for logs that must not show estimates."""
+    robot cannot): joint angles [rad], object pose ``(x, y, θ)`` [m, m, rad] (spatial:
+    ``(x, y, z, qx, qy, qz, qw)``) and the contact forces ``(f_n, f_t)`` (spatial:
+    ``(f_n, f_t1, f_t2)``) [N] per link, for logs that must not show estimates."""
 
     def true_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...

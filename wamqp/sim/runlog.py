@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -17,9 +18,12 @@ import numpy as np
 class RunLog:
     """Per-tick arrays of one run (T ticks, n joints, k candidate contact links).
 
-    ``forces_n`` are the *true* (simulator) forces when the log comes from a
-    simulator, ``(f_n, f_t)`` per candidate link [N]; ``status`` holds the
-    controller's :class:`~wamqp.control.types.TickStatus` value per tick.
+    Planar and spatial runs share it: ``object_pose`` is ``(x, y, θ)`` [m, m, rad]
+    (planar) or ``(x, y, z, qx, qy, qz, qw)`` (spatial), ``forces_n`` per candidate
+    link ``(f_n, f_t)`` or ``(f_n, f_t1, f_t2)`` [N] — the *true* (simulator) forces
+    when the log comes from a simulator; the normal force is always column 0
+    (:attr:`dimension` tells which). ``status`` holds the controller's
+    :class:`~wamqp.control.types.TickStatus` value per tick.
     """
 
     link_names: list[str]
@@ -78,6 +82,20 @@ class RunLog:
             "lyapunov": np.asarray(self.lyapunov),
             "lyapunov_slack": np.asarray(self.lyapunov_slack),
         }
+
+    #: object pose length → task-space dimension
+    POSE_DIMENSION: ClassVar[dict[int, int]] = {3: 2, 7: 3}
+
+    @property
+    def dimension(self) -> int:
+        """2 (planar) or 3 (spatial), from the pose length; 2 for an empty log."""
+        if not self.object_pose:
+            return 2
+        size = int(np.asarray(self.object_pose[0]).size)
+        if size not in self.POSE_DIMENSION:
+            raise ValueError(f"object pose of {size} entries is neither planar (3) nor "
+                             "spatial (7)")
+        return self.POSE_DIMENSION[size]
 
     @property
     def max_normal_force_n(self) -> float:
