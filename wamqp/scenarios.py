@@ -57,11 +57,20 @@ def squeeze_direction(cfg: SceneConfig, robot: RobotModel | None = None
     return max_min_squeeze(maps.M, maps.F[0::2])
 
 
-def max_min_squeeze(M: np.ndarray, F_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def max_min_squeeze(M: np.ndarray, F_n: np.ndarray, *, object_fixed: bool = True
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """The LP of :func:`squeeze_direction` on given maps (any dimension): ``M`` joint
     velocity → object twist, ``F_n`` the normal-force rows of ``F`` [N/rad]; returns
-    ``(û, F_n û)``. Raises :class:`ModelError` when no object-fixed motion squeezes."""
-    N = kernel_basis(M, tol=1e-9)
+    ``(û, F_n û)``. ``object_fixed=False`` drops the restriction to ``ker M`` (``N`` the
+    joints that move a contact): the object may then move as it settles, ``F`` already
+    counts that. The Baxter box needs it: no object-fixed motion of its four links
+    raises any normal force without lowering another.
+    Raises :class:`ModelError` when no (object-fixed) motion squeezes."""
+    if object_fixed:
+        N = kernel_basis(M, tol=1e-9)
+    else:
+        moves = np.abs(F_n).max(axis=0) > 1e-9 * max(1.0, float(np.abs(F_n).max()))
+        N = np.eye(F_n.shape[1])[:, moves]
     A = F_n @ N
     if N.shape[1] == 0 or A.shape[0] == 0:
         raise ModelError("the grasp has no object-fixed joint motion to squeeze with",

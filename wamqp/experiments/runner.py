@@ -72,16 +72,23 @@ def run_case(case: Case, config_path: str | None = None) -> Result:
     robot = load_robot(nominal)
     goal = make_goal(nominal, case.goal, robot)
     cfg = scene_for(nominal, case.variation)
-    plant = make_plant(cfg, case.plant, robot if case.plant == "quasistatic" else None)
-    field_name, use_qp = METHODS[case.method]
-    # the controller keeps the nominal model: it does not know of the variation, only
-    # of its measurement flags (``[sim]`` is the bridge's table, not the model's)
-    ctrl = Controller(told_about(cfg, case.plant), robot=robot, field=field_name)
-    ctrl.set_goal(goal)
-    log = rollout(ctrl, plant, case.duration_s, use_qp=use_qp)
+    log = closed_loop(cfg, case.plant, robot, goal, case.method, case.duration_s)
     return summarize(case, log, goal_q=goal.q_rad, goal_pose=goal.object_pose,
                      wall_s=time.perf_counter() - t0,
                      keep=case.group in KEEP_SERIES and case.variation == "nominal")
+
+
+def closed_loop(cfg: SceneConfig, plant: str, robot, goal, method: str,
+                duration_s: float) -> RunLog:
+    """A fresh plant of kind ``plant`` on ``cfg`` and a fresh controller with ``method``
+    (:data:`~wamqp.experiments.cases.METHODS`) on ``goal``, run for ``duration_s``."""
+    sim = make_plant(cfg, plant, robot if plant == "quasistatic" else None)
+    field_name, use_qp = METHODS[method]
+    # the controller keeps the nominal model: it does not know of the variation, only
+    # of its measurement flags (``[sim]`` is the bridge's table, not the model's)
+    ctrl = Controller(told_about(cfg, plant), robot=robot, field=field_name)
+    ctrl.set_goal(goal)
+    return rollout(ctrl, sim, duration_s, use_qp=use_qp)
 
 
 def told_about(cfg: SceneConfig, plant: str) -> SceneConfig:
@@ -99,9 +106,7 @@ def summarize(case: Case, log: RunLog, goal_q: np.ndarray | None, goal_pose: np.
     """Reduce a run to a :class:`Result` (see its fields for units)."""
     a = log.arrays()
     fn = a["forces_n"][:, :, 0]
-    touching = fn[0] > 0.0
-    ft = fn[:, touching]
-    in_window = np.all((ft >= log.force_min_n) & (ft <= log.force_max_n), axis=1)
+    ft, in_window = log.initial_contact_forces()
     pose = a["object_pose"]
     disp = np.linalg.norm(pose[:, :2] - pose[0, :2], axis=1)
     q_err = (float(np.max(np.abs(a["q_rad"][-1] - goal_q))) if goal_q is not None

@@ -233,9 +233,12 @@ def run_robustness_matrix(cfg: SceneConfig, out: Path, *, seeds: int, duration_s
 def run_suite(out: Path, results_md: Path | None, quick: bool = False,
               workers: int | None = None, config_path: str | None = None,
               progress: bool = True, matrix_seeds: int | None = None,
-              matrix_json: Path | None = None) -> tuple[list[Result], float]:
-    """Run the (quick or full) set and the robustness matrix (``matrix_seeds`` seeds;
-    None: the set's default, 0: none), write figures to ``out`` and the markdown page.
+              matrix_json: Path | None = None, spatial: bool = False
+              ) -> tuple[list[Result], float]:
+    """Run the (quick or full) set, the robustness matrix (``matrix_seeds`` seeds;
+    None: the set's default, 0: none) and the spatial set (``spatial``,
+    :mod:`wamqp.experiments.spatial`, its section last), write figures to ``out`` and
+    the markdown page.
 
     Returns the results of the set (in case order) and the wall time [s].
     """
@@ -260,6 +263,16 @@ def run_suite(out: Path, results_md: Path | None, quick: bool = False,
             workers=workers, config_path=config_path, progress=progress, command=command,
             json_path=matrix_json)
         sections.append(section)
+    if spatial:
+        from wamqp.experiments.spatial import run_spatial_section
+
+        bar, tick = _progress_bar(len(spatial_cases_for(quick)), "spatial", progress)
+        try:
+            _, section = run_spatial_section(out, quick=quick, workers=workers,
+                                             command=command, progress=tick)
+        finally:
+            bar.close()
+        sections.append(section)
     runtime = time.perf_counter() - t0
     if results_md is not None:
         results_md.parent.mkdir(parents=True, exist_ok=True)
@@ -267,6 +280,13 @@ def run_suite(out: Path, results_md: Path | None, quick: bool = False,
             results, cfg, command=command, runtime_s=runtime, figures=figures, notes=NOTES,
             quick=quick, revision=_git_revision(), sections=sections))
     return results, runtime
+
+
+def spatial_cases_for(quick: bool) -> list[Any]:
+    """The spatial set :func:`run_suite` runs (for its progress bar)."""
+    from wamqp.experiments.spatial import spatial_cases
+
+    return spatial_cases(quick=quick)
 
 
 def result_record(r: Result) -> dict[str, object]:
@@ -305,6 +325,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="also write the robustness matrix's metrics as JSON here")
     p.add_argument("--matrix-seeds", type=int, default=None,
                    help="seeds of the robustness matrix (default 30, quick 2; 0: skip it)")
+    p.add_argument("--no-spatial", action="store_true",
+                   help="skip the spatial set (wamqp.experiments.spatial)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -312,7 +334,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     results, runtime = run_suite(out, md, quick=args.quick, workers=args.workers,
                                  config_path=args.config, progress=not args.no_progress,
                                  matrix_seeds=args.matrix_seeds,
-                                 matrix_json=Path(args.matrix_json) if args.matrix_json else None)
+                                 matrix_json=Path(args.matrix_json) if args.matrix_json else None,
+                                 spatial=not args.no_spatial)
     if args.json:
         Path(args.json).write_text(json.dumps([result_record(r) for r in results], indent=1))
     print(f"{len(results)} runs in {runtime:.0f} s; figures in {out}, tables in {md}")

@@ -101,6 +101,14 @@ class RunLog:
     def max_normal_force_n(self) -> float:
         return float(np.max(np.asarray(self.forces_n)[:, :, 0])) if self.forces_n else 0.0
 
+    def initial_contact_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_n (T, k), in_window (T,))``: the normal forces of the links touching at
+        the first tick, and whether every one of them is inside the force window."""
+        fn = np.asarray(self.forces_n)[:, :, 0]
+        touching = fn[:, fn[0] > 0.0]
+        inside = (touching >= self.force_min_n) & (touching <= self.force_max_n)
+        return touching, np.all(inside, axis=1)
+
     @property
     def min_active_normal_force_n(self) -> float:
         """Smallest normal force among links touching at the first tick."""
