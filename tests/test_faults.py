@@ -31,13 +31,24 @@ import threading
 import time
 from collections import Counter
 from datetime import datetime
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 import pytest
 import zenoh
-from service_helpers import CFG, KEYS, Rig, reachable, wait_for
+from service_helpers import (
+    CFG,
+    KEYS,
+    SPATIAL_SCENE,
+    Rig,
+    lift,
+    object_goal,
+    reachable,
+    wait_for,
+)
 
+from wamqp.config import SceneConfig
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.launch import loopback_endpoint
@@ -51,11 +62,11 @@ log = logging.getLogger(__name__)
 class CmdRecorder:
     """Every command on ``…/cmd`` with its arrival time (monotonic [s])."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: wire.Keys = KEYS) -> None:
         self.cmds: list[tuple[float, wire.CmdMsg]] = []
         self.errors: list[str] = []
         self._lock = threading.Lock()
-        self.sub = session.declare_subscriber(KEYS.cmd, self._on)
+        self.sub = session.declare_subscriber(keys.cmd, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()
@@ -79,10 +90,10 @@ class CmdRecorder:
 class EventRecorder:
     """Every ``…/events`` message with its arrival time (monotonic [s])."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: wire.Keys = KEYS) -> None:
         self.events: list[tuple[float, dict]] = []
         self.sub = session.declare_subscriber(
-            KEYS.events,
+            keys.events,
             lambda s: self.events.append((time.monotonic(), json.loads(s.payload.to_bytes()))))
 
     def first(self, code: str, after: float = 0.0) -> float | None:
@@ -107,13 +118,16 @@ class FaultyBridge:
     P: ClassVar[dict[str, float]] = {
         "drop": 0.06, "duplicate": 0.06, "delay": 0.06, "reorder": 0.06, "stale": 0.04}
 
-    def __init__(self, session: zenoh.Session, rate_hz: float = 200.0, seed: int = 1) -> None:
-        self.plant = QuasiStaticSim(CFG)
+    def __init__(self, session: zenoh.Session, rate_hz: float = 200.0, seed: int = 1,
+                 cfg: SceneConfig = CFG) -> None:
+        self.plant = QuasiStaticSim(cfg)
+        self.msgs = wire.messages(cfg.dimension)  # the scene's protocol version
+        keys = wire.Keys(cfg.robot.name)
         self.dt_s = 1.0 / rate_hz
         self.rng = random.Random(seed)
-        self.pub = session.declare_publisher(KEYS.state, encoding=wire.ENCODING)
-        self.token = session.liveliness().declare_token(KEYS.alive_bridge)
-        self.cmd_sub = session.declare_subscriber(KEYS.cmd, self._on_cmd)
+        self.pub = session.declare_publisher(keys.state, encoding=wire.ENCODING)
+        self.token = session.liveliness().declare_token(keys.alive_bridge)
+        self.cmd_sub = session.declare_subscriber(keys.cmd, self._on_cmd)
         self.faults: dict[str, list[int]] = {k: [] for k in self.P}
         self.sent: dict[int, float] = {}
         self._dq = np.zeros(self.plant.n_joints)
@@ -131,9 +145,10 @@ class FaultyBridge:
 
     def _payload(self, seq: int, stamp_s: float) -> bytes:
         st = self.plant.measure(stamp_s, seq)
-        return wire.encode(wire.StateMsg(
-            seq=seq, stamp_s=stamp_s, q=st.q_rad.tolist(), dq=st.dq_rad_s.tolist(),
-            effort=st.effort_nm.tolist(), object=st.object_pose.tolist(),
+        return wire.encode(self.msgs.state(
+            version=self.msgs.version, seq=seq, stamp_s=stamp_s, q=st.q_rad.tolist(),
+            dq=st.dq_rad_s.tolist(), effort=st.effort_nm.tolist(),
+            object=self.msgs.pose_to_wire(st.object_pose),
             forces=st.contact_forces_n.tolist()))
 
     def _put(self, seq: int, stamp_s: float, payload: bytes) -> None:
@@ -196,22 +211,39 @@ class FaultyBridge:
         self.pub.undeclare()
 
 
-def test_faulty_state_stream(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_faulty_state_stream(scene: str, tmp_path: Path) -> None:
     """Drops, duplicates, delays, reorders, stale stamps: the daemon never acts on an
     older state than one it used, answers each state at most once, every command is
     finite, a stale stamp is only ever answered with a hold, and the goal ends. (State
     timeout 2 s: a stall of this process's bridge thread on a loaded machine is not the
-    fault under test.)"""
-    rig.start_daemon("--state-timeout", "2")
+    fault under test.) The spatial scene (protocol version 2) streams at 100 Hz (its
+    plant step takes ≈ 5 ms) toward a lift of 1 cm."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _faulty_state_stream(rig)
+    finally:
+        rig.close()
+
+
+def _faulty_state_stream(rig: Rig) -> None:
+    rig.start_daemon("--state-timeout", "2", "--no-planner")
     session = rig.connect()
-    cmds = CmdRecorder(session)
-    bridge = FaultyBridge(session)
+    cmds = CmdRecorder(session, rig.keys)
+    spatial = rig.cfg.dimension == 3
+    bridge = FaultyBridge(session, rate_hz=100.0 if spatial else 200.0, cfg=rig.cfg)
     bridge.start()
     try:
         rig.wait_ready()
-        ok, rep = rig.goal(id="through-faults", object=reachable(), timeout_s=40)
+        target = reachable() if not spatial else lift(rig.status().object)
+        # the lift is done to ≈ 1 mm, the box drifts ≈ 3 mm fore-aft (test_spatial_tick)
+        tol = {"tolerance_pos_m": 0.004} if spatial else {}
+        ok, rep = rig.goal(id="through-faults", object=target, timeout_s=40, **tol)
         assert ok, rep
         end = rig.wait_terminal("through-faults", 120)
+        # the stream goes on after a short goal (the spatial lift: ≈ 80 ticks), so that
+        # every kind of fault, and the daemon's answers to it, are in the record
+        wait_for(lambda: len(bridge.sent) >= 300, what="300 states through the faults")
         status = rig.status()
     finally:
         bridge.stop()
@@ -252,24 +284,32 @@ def test_faulty_state_stream(rig: Rig) -> None:
 # ------------------------------------------------------------------------- frozen bridge
 
 
-def test_frozen_bridge_detected_through_liveliness(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_frozen_bridge_detected_through_liveliness(scene: str, tmp_path: Path) -> None:
     """SIGSTOP the bridge while a goal runs; the daemon's state timeout is 30 s, so the
     liveliness lease (wamqp sets 0.5 s) notices: the goal is aborted ``bridge_lost``
     with the liveliness reason, status says ``stale``, a hold is published and nothing
     moves after the event. Three freezes; the detection delays are logged (≈ the
     lease on an idle machine), not asserted: they measure the machine's load."""
-    rig.daemon = rig._start("daemon", ["daemon", "--listen", rig.endpoint,
-                                       "--state-timeout", "30"])
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _frozen_bridge(rig)
+    finally:
+        rig.close()
+
+
+def _frozen_bridge(rig: Rig) -> None:
+    rig.start_daemon("--state-timeout", "30")
     rig.start_bridge()
     session = rig.connect()
     rig.wait_ready()
-    events = EventRecorder(session)
-    cmds = CmdRecorder(session)
+    events = EventRecorder(session, rig.keys)
+    cmds = CmdRecorder(session, rig.keys)
     detections: list[float] = []
     try:
         for k in range(3):
             gid = f"frozen-{k}"
-            ok, rep = rig.goal(id=gid, object=reachable(), timeout_s=300)
+            ok, rep = rig.goal(id=gid, timeout_s=300, **object_goal(rig, far=True))
             assert ok, rep
             rig.wait_status(lambda s: s.state is wire.GoalState.EXECUTING, goal_id=gid,
                             what=f"{gid} executing")
@@ -312,15 +352,24 @@ def test_frozen_bridge_detected_through_liveliness(rig: Rig) -> None:
 _WATCHDOG_RE = re.compile(r"^(\S+ \S+) .*watchdog_stop: no fresh command", re.MULTILINE)
 
 
-def test_daemon_restarted_under_a_running_bridge(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_daemon_restarted_under_a_running_bridge(scene: str, tmp_path: Path) -> None:
     """Kill the daemon mid-goal: the real-time bridge's watchdog stops the joints and
     it keeps publishing; a new daemon on the same endpoint comes up idle (the old goal
     is unknown to it), sees the joints held, accepts a goal and completes it."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _daemon_restarted(rig)
+    finally:
+        rig.close()
+
+
+def _daemon_restarted(rig: Rig) -> None:
     rig.start_daemon()
     rig.start_bridge("--rate", "100", lockstep=False)
     rig.connect()
     rig.wait_ready()
-    ok, rep = rig.goal(id="before-restart", object=reachable(), timeout_s=300)
+    ok, rep = rig.goal(id="before-restart", timeout_s=300, **object_goal(rig, far=True))
     assert ok, rep
     rig.wait_status(lambda s: s.state is wire.GoalState.EXECUTING and s.elapsed_s > 0.5,
                     goal_id="before-restart", what="moving")
@@ -340,18 +389,19 @@ def test_daemon_restarted_under_a_running_bridge(rig: Rig) -> None:
     rig.start_daemon()
     st = rig.wait_ready()
     assert st.state is wire.GoalState.IDLE and st.goal_id == "", st
-    ok, rep = rig.query(KEYS.status, json.dumps({"id": "before-restart"}).encode())
+    ok, rep = rig.query(rig.keys.status, json.dumps({"id": "before-restart"}).encode())
     assert not ok and rep["error_code"] == "unknown_goal", rep
     # held: the states the new daemon sees do not move
-    states: list[wire.StateMsg] = []
+    states: list[wire.StateMsg | wire.StateMsgV2] = []
     assert rig.session is not None
     sub = rig.session.declare_subscriber(
-        KEYS.state, lambda s: states.append(wire.decode(wire.StateMsg, s.payload.to_bytes())))
+        rig.keys.state,
+        lambda s: states.append(wire.decode(rig.msgs.state, s.payload.to_bytes())))
     wait_for(lambda: len(states) > 10, what="a dozen states from the held bridge")
     sub.undeclare()
     q = np.asarray([s.q for s in states])
     assert np.abs(q - q[0]).max() < 1e-9 and all(not any(s.dq or []) for s in states)
-    ok, rep = rig.goal(id="after-restart", object=reachable(), timeout_s=300)
+    ok, rep = rig.goal(id="after-restart", timeout_s=300, **object_goal(rig))
     assert ok, rep
     end = rig.wait_terminal("after-restart", 240)
     assert end.state is wire.GoalState.SUCCEEDED, end
@@ -369,23 +419,44 @@ FLOOD_BAD = [
     (b'{"object": [0.0, 0.3', "invalid_message"),
     (b'{"object": [0.0, 0.3, 0.0], "version": 2}', "unsupported_version"),
 ]
+#: The spatial scene's (protocol version 2): wrong size, out of the workspace, a
+#: quaternion that is not unit, malformed JSON, a version 1 goal.
+FLOOD_BAD_SPATIAL = [
+    (b'{"version": 2, "q": [0.5, 1.0]}', "invalid_joints"),
+    (b'{"version": 2, "object": [1.5, 0.0, 0.4, 1, 0, 0, 0]}', "invalid_goal"),
+    (b'{"version": 2, "object": [0.55, 0.0, 0.4, 2, 0, 0, 0]}', "invalid_goal"),
+    (b'{"version": 2, "object": [0.55', "invalid_message"),
+    (b'{"object": [0.0, 0.3, 0.0]}', "unsupported_version"),
+]
 
 
-def test_goal_flood(rig: Rig) -> None:
+@pytest.mark.parametrize("scene", ["planar", "spatial"])
+def test_goal_flood(scene: str, tmp_path: Path) -> None:
     """600 goal requests paced at ≈ 300 a second, one in four malformed or impossible,
     sent without waiting for replies: every request gets exactly one reply (counted
     once each query has finished), bad ones the right error, status messages keep
     coming and the controller keeps ticking during the flood, the last goal is the one
     running, and every accepted goal is reported terminal by id. The achieved request
-    rate and the status rate are logged (they measure the machine)."""
+    rate and the status rate are logged (they measure the machine). The spatial scene's
+    bridge runs at 100 Hz (its plant step takes ≈ 5 ms); its goals are version 2 lifts."""
+    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
+    try:
+        _goal_flood(rig)
+    finally:
+        rig.close()
+
+
+def _goal_flood(rig: Rig) -> None:
+    spatial = rig.cfg.dimension == 3
+    keys = rig.keys
     rig.start_daemon()
-    rig.start_bridge("--rate", "200", lockstep=False)
+    rig.start_bridge("--rate", "100" if spatial else "200", lockstep=False)
     session = rig.connect()
-    rig.wait_ready()
+    start = rig.wait_ready()
     statuses: list[tuple[float, wire.StatusMsg]] = []
     status_sub = session.declare_subscriber(
-        KEYS.status, lambda s: statuses.append(
-            (time.monotonic(), wire.decode(wire.StatusMsg, s.payload.to_bytes()))))
+        keys.status, lambda s: statuses.append(
+            (time.monotonic(), wire.decode_status(s.payload.to_bytes()))))
     replies: dict[int, list[tuple[bool, dict]]] = {}
     finished: set[int] = set()
     lock = threading.Lock()
@@ -403,24 +474,27 @@ def test_goal_flood(rig: Rig) -> None:
             with lock:
                 finished.add(i)
 
-        session.get(KEYS.goal, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
+        session.get(keys.goal, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
                     encoding=wire.ENCODING, timeout=60)
 
-    goal_obj = reachable()
+    goal_obj = lift(start.object) if spatial else reachable()
+    bad_goals = FLOOD_BAD_SPATIAL if spatial else FLOOD_BAD
+    version = {"version": 2} if spatial else {}
     sent: dict[int, tuple[str, str]] = {}  # i → (kind, goal id or expected error)
     period_s = 1.0 / FLOOD_RATE_HZ
     t0 = time.monotonic()
     i = 0
     while i < FLOOD_REQUESTS:
         if i % 4 == 3:
-            raw, code = FLOOD_BAD[(i // 4) % len(FLOOD_BAD)]
+            raw, code = bad_goals[(i // 4) % len(bad_goals)]
             sent[i] = ("bad", code)
             send(i, raw)
         else:
             gid = f"flood-{i}"
             sent[i] = ("goal", gid)
-            obj = [goal_obj[0], goal_obj[1], goal_obj[2] + 1e-4 * (i % 7)]
-            send(i, json.dumps({"id": gid, "object": obj, "timeout_s": 60}).encode())
+            obj = [goal_obj[0], goal_obj[1], goal_obj[2] + 1e-4 * (i % 7), *goal_obj[3:]]
+            send(i, json.dumps({**version, "id": gid, "object": obj,
+                                "timeout_s": 60}).encode())
         i += 1
         time.sleep(max(0.0, t0 + i * period_s - time.monotonic()))
     t_flood_end = time.monotonic()
@@ -461,7 +535,7 @@ def test_goal_flood(rig: Rig) -> None:
         if gid != last_goal:  # preempted by the next, or reached before it came
             assert st.state.terminal, st
         outcomes[st.state.value + (f"/{st.error_code.value}" if st.error_code.value else "")] += 1
-    ok, rep = rig.query(KEYS.cancel, json.dumps({"id": last_goal}).encode())
+    ok, rep = rig.query(keys.cancel, json.dumps({"id": last_goal}).encode())
     assert ok, rep
     end = rig.wait_terminal(last_goal)
     assert end.state in (wire.GoalState.CANCELED, wire.GoalState.SUCCEEDED), end
