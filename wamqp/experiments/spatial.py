@@ -49,8 +49,10 @@ from wamqp.sim.runlog import RunLog
 
 #: The spatial scene of the experiments.
 SCENE = "spatial/baxter_box.toml"
-#: A box below its start by more than this [m] at any tick counts as dropped.
-DROP_M = 0.02
+#: A box touched by fewer links than this at any tick counts as dropped (held between
+#: two arms it needs one a side; the squeeze lowers the box on purpose, so a height
+#: criterion would not tell).
+HELD_LINKS = 2
 
 
 def scene_path() -> Path:
@@ -85,7 +87,7 @@ class SpatialResult:
     max_normal_force_n: float  #: largest f_n of any link over the run [N]
     min_normal_force_n: float  #: smallest f_n of the links touching at t = 0 [N]
     in_window_fraction: float  #: ticks with every initially touching f_n in the window
-    dropped: bool  #: the box fell more than DROP_M below its start, or no link touched
+    dropped: bool  #: at some tick fewer than HELD_LINKS links touched the box
     rise_m: float  #: final z − z_0 [m]
     wall_s: float  #: wall time of the run [s] (machine-dependent)
     log: RunLog | None = field(default=None, repr=False)
@@ -173,7 +175,7 @@ def summarize(case: SpatialCase, log: RunLog, goal: Goal, wall_s: float,
         pos_err = ang_err = float("nan")
     q_err = (float(np.max(np.abs(a["q_rad"][-1] - goal.q_rad))) if goal.q_rad is not None
              else float("nan"))
-    dropped = bool(z.min() < z[0] - DROP_M or not np.any(fn[-1] > 0.0))
+    dropped = bool(np.min(np.count_nonzero(fn > 0.0, axis=1)) < HELD_LINKS)
     return SpatialResult(
         case=case, outcome=log.outcome, end_time_s=float(a["t_s"][-1]),
         position_error_m=pos_err, angle_error_rad=ang_err, joint_error_rad=q_err,
@@ -237,8 +239,8 @@ def _num(v: float, scale: float = 1.0, fmt: str = ".1f") -> str:
 def spatial_table(results: Sequence[SpatialResult]) -> str:
     """The markdown table of the runs (errors in mm / mrad, forces in N)."""
     rows = ["| plant | goal | method | sensing | outcome | end [s] | final error | "
-            "max f_n [N] | min f_n [N] | in window | dropped |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "max f_n [N] | min f_n [N] | in window | dropped | Δz [mm] |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         c = r.case
         if np.isfinite(r.joint_error_rad):
@@ -250,7 +252,7 @@ def spatial_table(results: Sequence[SpatialResult]) -> str:
             f"| {c.plant} | {goal_label(c.goal)} | {c.method} | {c.mode} | `{r.outcome}` | "
             f"{r.end_time_s:.2f} | {err} | {r.max_normal_force_n:.1f} | "
             f"{r.min_normal_force_n:.1f} | {100 * r.in_window_fraction:.0f} % | "
-            f"{'yes' if r.dropped else 'no'} |")
+            f"{'yes' if r.dropped else 'no'} | {1e3 * r.rise_m:+.1f} |")
     return "\n".join(rows)
 
 
@@ -271,9 +273,9 @@ def spatial_markdown(results: Sequence[SpatialResult], cfg: SceneConfig, *, comm
         "`python -m wamqp.experiments.spatial`). Blind: `sim.publish_object = false`, "
         "`sim.publish_forces = false` (q, dq and efforts only). Errors in mm and mrad "
         "(the rotation vector of `R_goalᵀ R`); *min f_n* over the links touching at "
-        "t = 0; *in window*: ticks with all of them inside the window; *dropped*: the "
-        f"box more than {100 * DROP_M:g} cm below its start, or no link touching at the "
-        f"end. Wall time of the set: {wall:.0f} s of runs{machine}.",
+        "t = 0; *in window*: ticks with all of them inside the window; *dropped*: at "
+        f"some tick fewer than {HELD_LINKS} links touching the box; *Δz*: final height "
+        f"change. Wall time of the set: {wall:.0f} s of runs{machine}.",
         "",
         spatial_table(results),
         "",
@@ -313,13 +315,21 @@ def spatial_figures(results: Sequence[SpatialResult], cfg: SceneConfig, out: Pat
 NOTES = ""
 
 
+def default_plants() -> tuple[str, ...]:
+    """The quasi-static plant, and stock MuJoCo when the ``mujoco`` extra is installed."""
+    import importlib.util
+
+    return ("quasistatic",) + (("mujoco",) if importlib.util.find_spec("mujoco") else ())
+
+
 def run_spatial_section(out: Path, *, quick: bool = False, workers: int | None = None,
-                        plants: Sequence[str] = ("quasistatic",), command: str,
+                        plants: Sequence[str] | None = None, command: str,
                         progress: Callable[[SpatialResult], None] | None = None
                         ) -> tuple[list[SpatialResult], str]:
     """Run the set, write its figures into ``out``; return results and the section."""
     cfg = load_config(scene_path())
-    results = run_spatial(spatial_cases(plants, quick=quick), workers=workers,
+    results = run_spatial(spatial_cases(plants or default_plants(), quick=quick),
+                          workers=workers,
                           progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     figures = spatial_figures(results, cfg, out)
@@ -334,14 +344,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="time limits cut to a quarter")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--plant", action="append", default=None,
-                   help="plant kind (repeatable; default quasistatic)")
+                   help="plant kind (repeatable; default quasistatic and, when "
+                        "installed, mujoco)")
     args = p.parse_args(argv)
 
     def show(r: SpatialResult) -> None:
         print(f"{r.case.key}: {r.outcome} in {r.wall_s:.0f} s", flush=True)
 
     _, section = run_spatial_section(Path(args.out), quick=args.quick, workers=args.workers,
-                                     plants=args.plant or ("quasistatic",),
+                                     plants=args.plant,
                                      command="python -m wamqp.experiments.spatial",
                                      progress=show)
     print(section)

@@ -284,9 +284,9 @@ def run_suite(out: Path, results_md: Path | None, quick: bool = False,
 
 def spatial_cases_for(quick: bool) -> list[Any]:
     """The spatial set :func:`run_suite` runs (for its progress bar)."""
-    from wamqp.experiments.spatial import spatial_cases
+    from wamqp.experiments.spatial import default_plants, spatial_cases
 
-    return spatial_cases(quick=quick)
+    return spatial_cases(default_plants(), quick=quick)
 
 
 def result_record(r: Result) -> dict[str, object]:

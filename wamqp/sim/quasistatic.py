@@ -66,6 +66,11 @@ class QuasiStaticSim:
             law = contact_law(cfg, scale)
             self.solver = (CompiledStaticSolver(self.robot, law) if compiled
                            else StaticSolver(self.robot, law))
+        if self.spatial:
+            # a spatial step that does not converge in 4 substeps rarely does in 64, each
+            # a full Newton budget on 14 joints (≈ 1 s a tick): keep its residual
+            # (≈ 1e-4 N on Baxter, counted in unconverged_steps) and go on
+            self.max_depth = 2
         self.link_names = list(self.robot.link_names)
         self._rng = np.random.default_rng(cfg.sim.seed)
         self.reset()
