@@ -312,7 +312,46 @@ def spatial_figures(results: Sequence[SpatialResult], cfg: SceneConfig, out: Pat
 
 #: What the table alone does not say (written from the run named in the section;
 #: rerun and re-read after a change of the controller, the plants or the scene).
-NOTES = ""
+NOTES = """\
+Reading (run of 2026-12-16 on wt-spexp after merging main at 8cd5574 and later: the
+quasi-static and the stock MuJoCo sets run on their own, 1548 s and 929 s of runs on 2
+shared, loaded cores; in this run *dropped* still meant "the box more than 2 cm below
+its start, or no link touching at the end", the generator now counts links, see above):
+
+- **The quasi-static 5 cm lift stall** had two causes. (1) *Plant*: the forearms turn
+  flat on the box's side faces after ≈ 3.9 cm; the deepest point of a flat link jumps
+  between its ends, so the statics had no equilibrium between the two sides (residual
+  2.5 N, every step bisected 6 deep, ≈ 24 s a tick). The plant now puts each link's
+  contact at its centre of pressure (`spatial_statics.LineContactGeometry`), and the
+  statics converge all through the lift. (2) *Grasp*: with the four links sticking,
+  the squeeze-free motions of the box at this grasp are 2-D (14 joints, 6 of them
+  wrist joints that touch nothing, 12 contact constraints), and the nearest of them
+  to a pure lift pitches the box by −2.4 rad per metre of rise. The QP lifts on the
+  contact compliance to ≈ 4.2 cm (drifting 1.5 cm back, pitching 30–40 mrad) and then
+  stops with `jam_avoided_no_progress`, forces in the window, sensed and blind alike.
+  During the last ≈ 1 s before the stall its command alternates sign every tick at the
+  elbow's velocity limit (±0.5 rad/s) while the box does not move: a controller finding
+  (wamqp/control, not changed here).
+- **Squeeze**: no object-fixed motion of this grasp raises any normal force without
+  lowering another (the max–min LP of the planar squeeze has optimum 0), so the goal is
+  the max–min squeeze *without* holding the box still (`object_fixed=False`): the arms
+  close and the box sinks ≈ 2 cm. On the quasi-static plant the naive field passes
+  2·f_max (97 N in 0.3 s; its plant steps then stop converging, ≈ 1 s a tick, so its
+  run is cut at 0.3 s), the QP holds every force in the window and ends
+  `jam_avoided_no_progress` after 2.3–2.4 s, sensed and blind. The "dropped" marks of
+  the squeeze rows are the 2 cm sink (every link still touching, 100 % in window). On
+  MuJoCo the naive field reaches only 58.7 N in its 0.3 s and the QP squeezes are still
+  creeping at the 3 s limit.
+- **Object goals**: only the sensed 5 cm sideways move succeeds on the quasi-static
+  plant (59.8 N peak, just inside the window). The 0.2 rad turn stops 195 mrad short with the box
+  33 mm off (`jam_avoided_no_progress`), like the lift outside the squeeze-free set.
+  Blind runs overshoot the window (sideways 97.5 N; turn 92.7 N, then a contact opens
+  and `grasp_lost`). On stock MuJoCo no object goal succeeds within 3 s; sensed the
+  forces stay mostly in the window (86–100 %), blind they do not (21–44 %).
+- Not done: the issue's "lift, sideways and rotation succeed on both plants". The
+  next steps are a grasp with more squeeze-free mobility (forearms only, or the wrists
+  as candidates) or goals along the free directions, and the controller's chatter.
+"""
 
 
 def default_plants() -> tuple[str, ...]:
