@@ -56,14 +56,22 @@ class QuasiStaticSim:
         self.solver: StaticSolver | SpatialStaticSolver
         if self.spatial:
             from wamqp.model.spatial_grasp import object_geometry
-            from wamqp.model.spatial_statics import spatial_contact_law
+            from wamqp.model.spatial_statics import LineContactGeometry, spatial_contact_law
 
-            self.solver = SpatialStaticSolver(self.robot, object_geometry(cfg, self.robot),
-                                              spatial_contact_law(cfg, scale))
+            # line contacts at their centre of pressure: a forearm turning flat on a face
+            # keeps a continuous contact (spatial_statics, "Line contacts")
+            self.solver = SpatialStaticSolver(
+                self.robot, LineContactGeometry(object_geometry(cfg, self.robot)),
+                spatial_contact_law(cfg, scale))
         else:
             law = contact_law(cfg, scale)
             self.solver = (CompiledStaticSolver(self.robot, law) if compiled
                            else StaticSolver(self.robot, law))
+        if self.spatial:
+            # a spatial step that does not converge in 4 substeps rarely does in 64, each
+            # a full Newton budget on 14 joints (≈ 1 s a tick): keep its residual
+            # (≈ 1e-4 N on Baxter, counted in unconverged_steps) and go on
+            self.max_depth = 2
         self.link_names = list(self.robot.link_names)
         self._rng = np.random.default_rng(cfg.sim.seed)
         self.reset()

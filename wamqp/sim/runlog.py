@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -17,9 +18,12 @@ import numpy as np
 class RunLog:
     """Per-tick arrays of one run (T ticks, n joints, k candidate contact links).
 
-    ``forces_n`` are the *true* (simulator) forces when the log comes from a
-    simulator, ``(f_n, f_t)`` per candidate link [N]; ``status`` holds the
-    controller's :class:`~wamqp.control.types.TickStatus` value per tick.
+    Planar and spatial runs share it: ``object_pose`` is ``(x, y, θ)`` [m, m, rad]
+    (planar) or ``(x, y, z, qx, qy, qz, qw)`` (spatial), ``forces_n`` per candidate
+    link ``(f_n, f_t)`` or ``(f_n, f_t1, f_t2)`` [N] — the *true* (simulator) forces
+    when the log comes from a simulator; the normal force is always column 0
+    (:attr:`dimension` tells which). ``status`` holds the controller's
+    :class:`~wamqp.control.types.TickStatus` value per tick.
     """
 
     link_names: list[str]
@@ -79,9 +83,31 @@ class RunLog:
             "lyapunov_slack": np.asarray(self.lyapunov_slack),
         }
 
+    #: object pose length → task-space dimension
+    POSE_DIMENSION: ClassVar[dict[int, int]] = {3: 2, 7: 3}
+
+    @property
+    def dimension(self) -> int:
+        """2 (planar) or 3 (spatial), from the pose length; 2 for an empty log."""
+        if not self.object_pose:
+            return 2
+        size = int(np.asarray(self.object_pose[0]).size)
+        if size not in self.POSE_DIMENSION:
+            raise ValueError(f"object pose of {size} entries is neither planar (3) nor "
+                             "spatial (7)")
+        return self.POSE_DIMENSION[size]
+
     @property
     def max_normal_force_n(self) -> float:
         return float(np.max(np.asarray(self.forces_n)[:, :, 0])) if self.forces_n else 0.0
+
+    def initial_contact_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_n (T, k), in_window (T,))``: the normal forces of the links touching at
+        the first tick, and whether every one of them is inside the force window."""
+        fn = np.asarray(self.forces_n)[:, :, 0]
+        touching = fn[:, fn[0] > 0.0]
+        inside = (touching >= self.force_min_n) & (touching <= self.force_max_n)
+        return touching, np.all(inside, axis=1)
 
     @property
     def min_active_normal_force_n(self) -> float:
