@@ -15,7 +15,6 @@ import pytest
 
 from wamqp.config import load_config
 from wamqp.control.controller import Controller
-from wamqp.experiments.runner import told_about
 from wamqp.experiments.spatial import (
     SpatialCase,
     make_goal,
@@ -78,7 +77,7 @@ def test_short_lift_rises_in_window(cfg, robot) -> None:
     window, no equilibrium left unconverged."""
     goal = make_goal(cfg, "lift:0.05", robot)
     plant = QuasiStaticSim(cfg, robot=robot)
-    ctrl = Controller(told_about(cfg, "quasistatic"), robot=robot)
+    ctrl = Controller(cfg, robot=robot)
     ctrl.set_goal(goal)
     log = rollout(ctrl, plant, 150 * DT_S)
     a = log.arrays()
