@@ -23,7 +23,12 @@ from wamqp import scenarios
 from wamqp.config import data_dir, default_config_path, load_config
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
-from wamqp.service.launch import Child, connect_when_listening, free_loopback_port
+from wamqp.service.launch import (
+    DAEMON_LISTEN_WAIT_S,
+    Child,
+    connect_when_listening,
+    free_loopback_port,
+)
 
 CFG = load_config(default_config_path())
 KEYS = wire.Keys(CFG.robot.name)
@@ -106,8 +111,12 @@ class Rig:
     def connect(self) -> zenoh.Session:
         """A client session, once the daemon listens (after its first compile, which
         can take minutes); fails at once, with its log, if the daemon has died."""
-        assert self.daemon is not None, "start the daemon first"
-        self.session = connect_when_listening(self.endpoint, self.daemon)
+        if self.daemon is None:  # a daemon the test started itself
+            self.session = zs.open_session(zs.SessionOptions(
+                mode="client", connect=[self.endpoint],
+                connect_timeout_s=DAEMON_LISTEN_WAIT_S))
+        else:
+            self.session = connect_when_listening(self.endpoint, self.daemon)
         return self.session
 
     def close(self) -> None:
