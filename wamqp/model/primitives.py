@@ -46,6 +46,7 @@ poses; ``tools/bench_primitives.py`` times both (docs/scenes.md, "Spatial scenes
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -303,6 +304,19 @@ def _closed_form_geometry(seg_a_m: np.ndarray, seg_b_m: np.ndarray, radius_m: np
         lever_m=lever, axis=np.argmax(y[16 * k:].reshape(k, 3), axis=1))
 
 
+def coal_shape(prim: Primitive) -> Any:
+    """The primitive as a coal collision shape, centred at its own frame."""
+    import coal
+
+    if prim.shape == "sphere":
+        return coal.Sphere(prim.radius_m)
+    if prim.shape == "box":
+        return coal.Box(*(2.0 * np.asarray(prim.half_extents_m)))
+    if prim.shape == "cylinder":
+        return coal.Cylinder(prim.radius_m, 2.0 * prim.half_length_m)
+    raise ConfigError(f"no spatial geometry for a {prim.shape!r}", field="object.shape")
+
+
 class CoalGeometry:
     """The same geometry computed by coal (one GJK/EPA distance query per capsule)."""
 
@@ -311,14 +325,7 @@ class CoalGeometry:
         import coal
 
         self._coal = coal
-        if prim.shape == "sphere":
-            self.shape = coal.Sphere(prim.radius_m)
-        elif prim.shape == "box":
-            self.shape = coal.Box(*(2.0 * np.asarray(prim.half_extents_m)))
-        elif prim.shape == "cylinder":
-            self.shape = coal.Cylinder(prim.radius_m, 2.0 * prim.half_length_m)
-        else:
-            raise ConfigError(f"no spatial geometry for a {prim.shape!r}", field="object.shape")
+        self.shape = coal_shape(prim)
         self.capsules = [coal.Capsule(float(r), float(length))
                          for r, length in zip(capsule_radius_m, capsule_length_m, strict=True)]
         self.request = coal.DistanceRequest()

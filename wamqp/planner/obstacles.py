@@ -416,11 +416,6 @@ class SphereSpec(_Spec):
     center_m: Point3
     radius_m: PositiveFinite
 
-    def coal_shape(self) -> tuple[Any, np.ndarray, np.ndarray]:
-        """``(coal shape, rotation (3, 3), position [m] (3,))``."""
-        import coal
-
-        return coal.Sphere(self.radius_m), np.eye(3), np.asarray(self.center_m, dtype=float)
 
 
 class BoxSpec(_Spec):
@@ -430,11 +425,6 @@ class BoxSpec(_Spec):
     pose: WirePose
     size_m: Annotated[list[PositiveFinite], Field(min_length=3, max_length=3)]
 
-    def coal_shape(self) -> tuple[Any, np.ndarray, np.ndarray]:
-        import coal
-
-        rot, pos = _rotation_position(self.pose)
-        return coal.Box(*self.size_m), rot, pos
 
 
 class CapsuleSpec(_Spec):
@@ -445,19 +435,6 @@ class CapsuleSpec(_Spec):
     pose: WirePose
     length_m: PositiveFinite
     radius_m: PositiveFinite
-
-    def coal_shape(self) -> tuple[Any, np.ndarray, np.ndarray]:
-        import coal
-
-        rot, pos = _rotation_position(self.pose)
-        return coal.Capsule(self.radius_m, self.length_m), rot, pos
-
-
-def _rotation_position(wire_pose: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    from wamqp.model.spatial_maps import quaternion_to_rotation
-
-    pose = pose_from_wire(wire_pose)
-    return quaternion_to_rotation(pose[3:]), pose[:3]
 
 
 SpatialSpec = SphereSpec | BoxSpec | CapsuleSpec
@@ -470,20 +447,3 @@ def parse_spatial_obstacles(data: Any, field: str = "obstacles") -> list[Spatial
     """Spatial obstacle tables (scene or wire dicts) → validated specs; a
     :class:`ConfigError` names the key (``obstacles.0.pose``)."""
     return list(_validate(_LIST3, data, field))
-
-
-def object_obstacle_distance(object_shape: Any, object_pose: np.ndarray,
-                             obstacle: SpatialSpec) -> float:
-    """Distance [m] between the object (a coal shape at the pose ``(x, y, z, qx, qy, qz,
-    qw)``) and one obstacle; ``≤ 0`` when they overlap (coal's signed distance)."""
-    import coal
-
-    from wamqp.model.spatial_maps import quaternion_to_rotation
-
-    pose = np.asarray(object_pose, dtype=float)
-    shape, rot, pos = obstacle.coal_shape()
-    result = coal.DistanceResult()
-    return float(coal.distance(object_shape, coal.Transform3s(quaternion_to_rotation(pose[3:]),
-                                                              pose[:3]),
-                               shape, coal.Transform3s(rot, pos), coal.DistanceRequest(),
-                               result))

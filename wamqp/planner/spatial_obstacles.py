@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from wamqp.exceptions import ConfigError
-from wamqp.model.primitives import GJK_TOLERANCE, Primitive
+from wamqp.model.primitives import GJK_TOLERANCE, Primitive, coal_shape
 from wamqp.planner.obstacles import (
     BoxSpec,
     Clearance,
@@ -148,7 +148,7 @@ class SpatialDistance:
                      for o in self.obstacles]
         self._caps = [coal.Capsule(float(r), float(ln))
                       for r, ln in zip(capsule_radius_m, capsule_length_m, strict=True)]
-        self._object = self._primitive_shape(object_primitive) if object_primitive else None
+        self._object = coal_shape(object_primitive) if object_primitive else None
 
     def _shape(self, o: SpatialObstacle) -> Any:
         coal = self._coal
@@ -157,14 +157,6 @@ class SpatialDistance:
         if o.shape == "box":
             return coal.Box(*o.dims)
         return coal.Capsule(o.dims[1], o.dims[0])
-
-    def _primitive_shape(self, prim: Primitive) -> Any:
-        coal = self._coal
-        if prim.shape == "sphere":
-            return coal.Sphere(prim.radius_m)
-        if prim.shape == "box":
-            return coal.Box(*(2.0 * np.asarray(prim.half_extents_m)))
-        return coal.Cylinder(prim.radius_m, 2.0 * prim.half_length_m)
 
     def _distance(self, s1: Any, t1: Any, s2: Any, t2: Any) -> float:
         self.result.clear()

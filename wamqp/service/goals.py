@@ -37,7 +37,7 @@ from wamqp.exceptions import (
     UnknownGoalError,
     WamqpError,
 )
-from wamqp.planner.obstacles import SpatialSpec, object_obstacle_distance
+from wamqp.planner.obstacles import SpatialSpec
 from wamqp.service import protocol as wire
 from wamqp.service.protocol import GoalState, Level
 
@@ -147,22 +147,25 @@ class ObjectClearance:
     (``object`` of the scene) and each obstacle, at the given poses."""
 
     def __init__(self, cfg: SceneConfig) -> None:
-        from wamqp.model.primitives import CoalGeometry, primitive_from_config
+        from wamqp.model.primitives import primitive_from_config
 
-        # the object's coal shape, as the contact geometry builds it (no capsules)
-        self.shape = CoalGeometry(primitive_from_config(cfg.object), np.zeros(0),
-                                  np.zeros(0)).shape
+        self.primitive = primitive_from_config(cfg.object)
 
     def check(self, obstacles: Sequence[SpatialSpec],
               poses: Sequence[tuple[str, np.ndarray | None]]) -> None:
         """Raise :class:`InvalidGoalError` naming ``obstacles.<i>`` for the first
         obstacle within 0 m of the object at a named pose ``(what, (x, y, z, qx, qy,
         qz, qw))``; poses that are None are skipped."""
+        from wamqp.planner.spatial_obstacles import SpatialDistance, SpatialObstacle
+
+        # the planner's coal queries, the object only (no link capsules)
+        dist = SpatialDistance([SpatialObstacle.from_spec(ob) for ob in obstacles],
+                               np.zeros(0), np.zeros(0), self.primitive)
         for i, ob in enumerate(obstacles):
             for what, pose in poses:
                 if pose is None:
                     continue
-                d = object_obstacle_distance(self.shape, pose, ob)
+                d = dist.object_to_obstacle(np.asarray(pose, dtype=float), i)
                 if d <= 0.0:
                     raise InvalidGoalError(
                         f"the {ob.shape} overlaps the object at its {what} pose "
