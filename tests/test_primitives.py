@@ -180,3 +180,17 @@ def test_segment_distance_matches_coal() -> None:
         res.clear()
         ref = max(coal.distance(s1, t1, s2, t2, req, res), 0.0)
         assert abs(mine[i] - ref) < 1e-6, i
+
+
+def test_segment_distance_with_a_point_for_either_segment() -> None:
+    """A zero-length segment is a point: the distance is the point–segment one
+    (brute force over 10 001 samples of the other segment as the reference)."""
+    from wamqp.model.primitives import segment_distance
+
+    rng = np.random.default_rng(3)
+    a, b, p = rng.normal(size=(50, 3)), rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    u = np.linspace(0.0, 1.0, 10001)
+    ref = np.array([np.linalg.norm(a[i] + u[:, None] * (b[i] - a[i]) - p[i], axis=1).min()
+                    for i in range(50)])
+    np.testing.assert_allclose(segment_distance(a, b, p, p.copy()), ref, atol=1e-6)
+    np.testing.assert_allclose(segment_distance(p, p.copy(), a, b), ref, atol=1e-6)

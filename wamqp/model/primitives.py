@@ -398,7 +398,7 @@ def segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray)
 
     The closest pair of the two lines, each parameter clamped to its segment and the
     other recomputed from the clamped one (Ericson, *Real-Time Collision Detection*
-    §5.1.9); parallel segments take ``s = 0``.
+    §5.1.9); parallel segments take ``s = 0``; either segment may be a point.
     """
     d1, d2, r = b - a, d - c, a - c
     aa = np.einsum("ij,ij->i", d1, d1)
@@ -413,5 +413,8 @@ def segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray)
     t_clamped = np.clip(t, 0.0, 1.0)
     s = np.where(t != t_clamped,
                  np.clip((bb * t_clamped - cc) / np.maximum(aa, _TINY), 0.0, 1.0), s)
+    # [c, d] a point: the closest point of [a, b] to it (the line formulas above
+    # divide by its zero length and leave s = 0)
+    s = np.where(ee <= _TINY, np.clip(-cc / np.maximum(aa, _TINY), 0.0, 1.0), s)
     gap = (a + s[:, None] * d1) - (c + t_clamped[:, None] * d2)
     return np.linalg.norm(gap, axis=1)
