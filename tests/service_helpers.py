@@ -96,6 +96,14 @@ class Rig:
             "--state-timeout", str(STATE_TIMEOUT_S), *extra])
         return self.daemon
 
+    def serve(self, *daemon_args: str) -> wire.StatusMsg:
+        """Daemon (with ``daemon_args``) + lockstep bridge + session; the first ready
+        status."""
+        self.start_daemon(*daemon_args)
+        self.start_bridge()
+        self.connect()
+        return self.wait_ready()
+
     def start_bridge(self, *extra: str, lockstep: bool = True) -> Child:
         args = ["sim", *self._config_args, "--connect", self.endpoint, *extra]
         if lockstep:

@@ -52,10 +52,7 @@ pytestmark = pytest.mark.timeout(300)
 @pytest.fixture
 def running(rig: Rig) -> Rig:
     """Daemon + lockstep bridge, ready."""
-    rig.start_daemon()
-    rig.start_bridge()
-    rig.connect()
-    rig.wait_ready()
+    rig.serve()
     return rig
 
 
@@ -65,10 +62,7 @@ def served(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
     the spatial Baxter scene (v2)."""
     rig = Rig(tmp_path, SPATIAL_SCENE if request.param == "spatial" else None)
     try:
-        rig.start_daemon()
-        rig.start_bridge()
-        rig.connect()
-        rig.wait_ready()
+        rig.serve()
         yield rig
     finally:
         rig.close()

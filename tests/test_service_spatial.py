@@ -316,10 +316,7 @@ def spatial(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     """One spatial daemon (no planner) + lockstep quasi-static bridge for the module."""
     rig = Rig(tmp_path_factory.mktemp("spatial"), SPATIAL_SCENE)
     try:
-        rig.start_daemon("--no-planner")
-        rig.start_bridge()
-        rig.connect()
-        rig.wait_ready()
+        rig.serve("--no-planner")
         yield rig
     finally:
         rig.close()
