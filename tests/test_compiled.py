@@ -26,9 +26,9 @@ from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
 from wamqp.control.native import build_library
 from wamqp.control.qp import INF
-from wamqp.control.stages import CompileError, point_jacobian, symbolic_chain
 from wamqp.control.types import Goal, Mode, RobotState, TickStatus
-from wamqp.exceptions import ConfigError
+from wamqp.exceptions import CompileError, ConfigError
+from wamqp.model.chain import point_jacobian, symbolic_chain
 from wamqp.model.equilibrium import StaticSolver, contact_law
 from wamqp.model.robot import RobotModel
 from wamqp.scenarios import reachable_object_goal
@@ -269,7 +269,7 @@ def test_force_estimates(native: Controller, grasp) -> None:
     est = run_stages(native, q, pose, effort=tau)["forces"]
     A = np.vstack([base["J"].T, base["G"]])[:, cols]
     ref = np.linalg.lstsq(A, np.concatenate([tau, -native.wrench_ext]), rcond=None)[0]
-    # Tikhonov ε = 1e-8 (stages.LSQ_EPS): the least-norm solution to ~2e-6 relative
+    # Tikhonov ε = 1e-8 (linalg.LSQ_EPS): the least-norm solution to ~2e-6 relative
     np.testing.assert_allclose(est[cols], ref, atol=1e-5 * np.abs(ref).max())
     assert np.all(np.delete(est, cols) == 0.0)
     blind = run_stages(native, q, pose)["forces"].reshape(-1, 2)

@@ -11,15 +11,11 @@ import pytest
 
 from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.controller import Controller
-from wamqp.control.stages import (
-    RIGID_TANGENTIAL_FACTOR,
-    SLIP_FILTER_S,
-    build_stages,
-    parameter_layout,
-    slip_speed_expression,
-)
+from wamqp.control.stages import SLIP_FILTER_S, build_stages, slip_speed_expression
 from wamqp.control.types import RobotState
+from wamqp.model.contact_maps import RIGID_TANGENTIAL_FACTOR
 from wamqp.model.robot import load_robot
+from wamqp.parameters import parameter_layout
 from wamqp.scenarios import reachable_object_goal
 from wamqp.sim.quasistatic import QuasiStaticSim
 

@@ -183,10 +183,11 @@ def test_the_tick_graph_maps_stage_in_3d_matches_the_model() -> None:
     3-D frames) gives the numpy spatial maps on the Baxter grasp, inactive candidates
     masked out, and flags a rank-deficient grasp."""
     from wamqp.config import data_dir, load_config
-    from wamqp.control.stages import parameter_layout, spatial_maps_function
+    from wamqp.model.contact_maps import spatial_maps_function
     from wamqp.model.robot import load_robot
     from wamqp.model.spatial_grasp import nominal_pose, object_geometry
     from wamqp.model.spatial_statics import initial_equilibrium, spatial_contact_law
+    from wamqp.parameters import parameter_layout
 
     cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
     robot = load_robot(cfg, spatial=True)
@@ -242,9 +243,10 @@ def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> No
     closed forms, wamqp.model.symbolic), and its penetrations against coal's distances
     (an independent geometry)."""
     from wamqp.config import data_dir, load_config
-    from wamqp.control.stages import parameter_layout, spatial_contacts_function
+    from wamqp.model.contact_geometry import spatial_contacts_function
     from wamqp.model.primitives import CoalGeometry, capsule_primitive_geometry, tangent_axis
     from wamqp.model.robot import load_robot
+    from wamqp.parameters import parameter_layout
 
     cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
     robot = load_robot(cfg, spatial=True)
@@ -298,7 +300,7 @@ def test_the_tick_graph_qp_rows_in_3d_are_the_friction_pyramid() -> None:
     are the same function with the two-row cone and two deformation rows."""
     import casadi as ca
 
-    from wamqp.control.stages import contact_rows, friction_facets
+    from wamqp.control.qp_rows import contact_rows, friction_facets
 
     n, m, mu_s, dt, beta = 5, 8, 0.56, 0.002, 0.1
     facets = friction_facets(3, m)
@@ -329,11 +331,8 @@ def test_the_tick_graph_pose_error_lyapunov_and_integration_in_3d() -> None:
     import casadi as ca
     import pinocchio as pin
 
-    from wamqp.control.stages import (
-        field_velocity_function,
-        integrate_pose_expression,
-        lyapunov_function,
-    )
+    from wamqp.field.graph import field_velocity_function, lyapunov_function
+    from wamqp.model.pose import integrate_pose_expression
 
     rng = np.random.default_rng(12)
     n = 5

@@ -15,7 +15,7 @@ import ctypes
 import numpy as np
 
 from wamqp.control.native import CFunction, build_library
-from wamqp.control.stages import metric_functions
+from wamqp.field.graph import metric_functions
 
 K_N, K_T, K_THETA = 10000.0, 5000.0, 800.0
 

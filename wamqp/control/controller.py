@@ -45,14 +45,19 @@ from wamqp.config import SceneConfig
 from wamqp.control.qp import INF, QP_SOLVERS, GraspQP, QPParams
 from wamqp.control.stages import (
     QP_FEASIBILITY_TOL,
-    CompileError,
     TickFunctions,
     build_stages,
     build_tick,
     parameter_values,
 )
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
-from wamqp.exceptions import ConfigError, InvalidGoalError, InvalidJointsError, SolverError
+from wamqp.exceptions import (
+    CompileError,
+    ConfigError,
+    InvalidGoalError,
+    InvalidJointsError,
+    SolverError,
+)
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium

@@ -24,7 +24,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from wamqp.control.stages import CompileError
+from wamqp.exceptions import CompileError
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wamqp.field.graph import field_velocity_function
+
 #: The fields a controller can run (``controller.field``).
 FIELDS = ("naive", "perturbed")
 
@@ -75,7 +77,7 @@ def perturbed_field(
     """The jamming-aware field of the module docstring (κ = ``correction_cap``).
 
     An evaluation of the tick graph's own field
-    (:func:`wamqp.control.stages.field_velocity_function`): the formula exists once.
+    (:func:`wamqp.field.graph.field_velocity_function`): the formula exists once.
     """
     out = _evaluate(a, V, M, W, gain_per_s, decay_per_s, rho_low, rho_high, pinv_damping,
                     correction_cap)
@@ -86,8 +88,6 @@ def perturbed_field(
 def _evaluate(a: np.ndarray, V: float, M: np.ndarray, W: np.ndarray, gain_per_s: float,
               decay_per_s: float, rho_low: float, rho_high: float, pinv_damping: float,
               correction_cap: float) -> dict[str, np.ndarray]:
-    from wamqp.control.stages import field_velocity_function  # (stages imports FIELDS)
-
     a = np.asarray(a, dtype=float)
     f = field_velocity_function(a.size)
     res = f(a=a, V=V, M=np.asarray(M, dtype=float), W=np.asarray(W, dtype=float),

@@ -15,11 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wamqp.field.graph import lyapunov_function
+from wamqp.model.pose import wrap_angle_function
+
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to (−π, π] (elementwise; :func:`wamqp.control.stages.wrap_angle_function`)."""
-    from wamqp.control.stages import wrap_angle_function  # (the stages import this package)
-
+    """Wrap to (−π, π] (elementwise; :func:`wamqp.model.pose.wrap_angle_function`)."""
     x = np.asarray(angle_rad, dtype=float)
     flat = x.reshape(1, -1)
     out = np.asarray(wrap_angle_function().map(max(flat.shape[1], 1))(flat), dtype=float)
@@ -76,9 +77,7 @@ def _from_errors(e_q: np.ndarray, e_o: np.ndarray, M: np.ndarray,
 def _evaluate(q: np.ndarray, pose: np.ndarray, q_goal: np.ndarray | None,
               pose_goal: np.ndarray | None, wq: np.ndarray, p: np.ndarray,
               M: np.ndarray) -> dict[str, np.ndarray]:
-    """:func:`wamqp.control.stages.lyapunov_function` on numpy values."""
-    from wamqp.control.stages import lyapunov_function
-
+    """:func:`wamqp.field.graph.lyapunov_function` on numpy values."""
     f = lyapunov_function(q.size)
     res = f(q=q, pose=pose, q_goal=np.zeros(q.size) if q_goal is None else q_goal,
             pose_goal=np.zeros(3) if pose_goal is None else pose_goal,

@@ -14,7 +14,7 @@ joint, several newtons at a link (docs/method.md, Robustness). Without a measure
 ``q̈ ≈ (q̇_k − q̇_{k−1}) / dt`` (the mean over the tick, which an instantaneous
 effort does not exactly pair with).
 
-The formulas are the tick graph's (:func:`wamqp.control.stages.inertial_torque`, the
+The formulas are the tick graph's (:func:`wamqp.model.dynamics.inertial_torque`, the
 ``contact_torque`` stage), evaluated here by CasADi; the controller's tick runs them
 inside its one native call.
 """
@@ -24,21 +24,17 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from wamqp.model.chain import symbolic_chain
+from wamqp.model.dynamics import contact_torque_function, inertial_torque_function
 from wamqp.model.robot import RobotModel
 from wamqp.model.symbolic import evaluate
+from wamqp.parameters import parameter_layout
 
 
 class ArmDynamics:
     """The arms' rigid-body dynamics as the tick graph computes them."""
 
     def __init__(self, robot: RobotModel) -> None:
-        from wamqp.control.stages import (
-            contact_torque_function,
-            inertial_torque_function,
-            parameter_layout,
-            symbolic_chain,
-        )
-
         n = robot.n_joints
         self._inertial = inertial_torque_function(robot)
         layout = parameter_layout(n, robot.dimension)

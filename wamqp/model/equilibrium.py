@@ -34,6 +34,7 @@ import numpy as np
 
 from wamqp.config import SceneConfig
 from wamqp.exceptions import CompileError, EquilibriumError
+from wamqp.model.chain import capsule_segments, point_jacobian, symbolic_chain
 from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
 from wamqp.model.grasp import contact_jacobian, contact_stiffness, grasp_matrix
 from wamqp.model.robot import Kinematics, RobotModel
@@ -262,7 +263,6 @@ def build_residual_function(robot: RobotModel, law: ContactLaw):
     """
     import casadi as ca
 
-    from wamqp.control.stages import capsule_segments, point_jacobian, symbolic_chain
     from wamqp.model.symbolic import (
         capped_tangential_force,
         capsule_disc,

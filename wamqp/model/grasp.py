@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wamqp.field.graph import metric_functions
 from wamqp.model.contacts import ContactGeometry, capsule_disc_geometry
 from wamqp.model.robot import Kinematics, RobotModel
 from wamqp.model.symbolic import map_block
@@ -112,7 +113,7 @@ def squeeze_metric(F: np.ndarray, K: np.ndarray, weight: float) -> np.ndarray:
 
     ``K_s`` is the symmetric part of ``K`` (``K`` itself for sticking contacts). An
     evaluation of the tick graph's squeeze form
-    (:func:`wamqp.control.stages.metric_functions`).
+    (:func:`wamqp.field.graph.metric_functions`).
     """
     n = F.shape[1]
     if F.shape[0] == 0 or weight == 0.0:
@@ -121,8 +122,6 @@ def squeeze_metric(F: np.ndarray, K: np.ndarray, weight: float) -> np.ndarray:
 
 
 def _squeeze_form(F: np.ndarray, K: np.ndarray) -> np.ndarray:
-    from wamqp.control.stages import metric_functions  # (the stages import the model)
-
     form, _ = metric_functions(F.shape[0], F.shape[1])
     return np.asarray(form(F, K, np.ones(F.shape[0])), dtype=float)
 
@@ -148,10 +147,8 @@ def incompatibility(u: np.ndarray, J: np.ndarray, K: np.ndarray, F: np.ndarray) 
 
     Uses the symmetric part ``K_s`` of ``K`` (sticking contacts make ``K`` symmetric;
     the identity ``uᵀJᵀKJu = ‖GᵀMu‖²_K + ‖ḟ‖²_{K⁻¹}`` then bounds χ by 1). An
-    evaluation of the tick graph's own χ (:func:`wamqp.control.stages.metric_functions`).
+    evaluation of the tick graph's own χ (:func:`wamqp.field.graph.metric_functions`).
     """
-    from wamqp.control.stages import metric_functions
-
     if F.shape[0] == 0:
         return 0.0
     _, chi = metric_functions(F.shape[0], F.shape[1])

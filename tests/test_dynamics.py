@@ -19,10 +19,12 @@ import pytest
 
 from wamqp.config import SceneConfig, load_config
 from wamqp.control.controller import Controller
-from wamqp.control.stages import build_stages, inertial_torque_function, parameter_layout
+from wamqp.control.stages import build_stages
 from wamqp.control.types import RobotState
+from wamqp.model.dynamics import inertial_torque_function
 from wamqp.model.robot import RobotModel, load_robot
 from wamqp.model.symbolic import evaluate
+from wamqp.parameters import parameter_layout
 
 BAXTER = Path(__file__).resolve().parents[1] / "config" / "spatial" / "baxter_box.toml"
 
