@@ -66,3 +66,31 @@ def test_not_toml_and_missing_file(tmp_path) -> None:
         load_config(bad)
     with pytest.raises(ConfigError, match="no such file"):
         load_config(tmp_path / "nope.toml")
+
+
+def test_a_spatial_pose_init_is_written_scalar_first_and_held_scalar_last() -> None:
+    """One order for every pose a user types (the wire's ``[x, y, z, qw, qx, qy, qz]``),
+    Pinocchio's inside: the shipped box sits unrotated, a dump reads back the same."""
+    from wamqp.config import data_dir
+
+    path = data_dir() / "spatial" / "baxter_box.toml"
+    written = tomllib.loads(path.read_text())["object"]["pose_init"]
+    assert written[3] == pytest.approx(1.0)  # qw first in the file
+    cfg = load_config(path, check_grasp=False)
+    assert cfg.object.pose_init[3:] == pytest.approx([0.0, 0.0, 0.0, 1.0])  # qw last inside
+    dumped = cfg.model_dump()  # as the planner's rollout config does it
+    assert dumped["object"]["pose_init"] == pytest.approx(written)
+    dumped["object"].pop("wrench_ext")
+    again = parse_config(dumped, base_dir=dumped.pop("base_dir"), check_grasp=False)
+    assert again.object.pose_init == pytest.approx(cfg.object.pose_init)
+
+
+def test_a_spatial_pose_init_follows_the_wire_quaternion_rule() -> None:
+    from wamqp.config import ObjectConfig
+
+    half = 0.5 ** 0.5
+    near = ObjectConfig(shape="box", size_m=[0.3, 0.4, 0.3],
+                        pose_init=[0.5, 0.0, 0.4, half * 1.0005, 0.0, 0.0, half * 1.0005])
+    assert near.pose_init[3:] == pytest.approx([0.0, 0.0, half, half])  # 90° about z
+    with pytest.raises(ValueError, match="qw qx qy qz"):
+        ObjectConfig(shape="box", size_m=[0.3, 0.4, 0.3], pose_init=[0.5, 0, 0.4, 0.9, 0, 0, 0])

@@ -81,7 +81,7 @@ def test_too_little_friction_fails_the_pyramid_check() -> None:
 @pytest.mark.parametrize(("edit", "field"), [
     (lambda d: d["object"].update(shape="disc"), "object.shape"),
     (lambda d: d["object"].update(pose_init=[0.5, 0.0, 0.4]), "object.pose_init"),
-    (lambda d: d["object"].update(pose_init=[0.5, 0, 0.4, 0, 0, 0, 2.0]), "object"),
+    (lambda d: d["object"].update(pose_init=[0.5, 0, 0.4, 2.0, 0, 0, 0]), "object.pose_init"),
     (lambda d: d["object"].update(wrench_ext=[0.0, 0.0, 0.0]), "object.wrench_ext"),
     (lambda d: d["object"].pop("size_m"), "object"),
     (lambda d: d["contacts"].update(friction_pyramid_facets=3),

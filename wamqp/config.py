@@ -13,12 +13,20 @@ exactly what "an error naming the key" needs.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_serializer,
+    field_validator,
+    model_validator,
+)
 
 from wamqp.exceptions import ConfigError
 from wamqp.planner.obstacles import (
@@ -26,7 +34,10 @@ from wamqp.planner.obstacles import (
     ObstacleSpec,
     PositiveFinite,
     check_finite,
+    check_unit_quaternion,
     error_path,
+    pose_from_wire,
+    pose_to_wire,
 )
 
 
@@ -84,23 +95,34 @@ class ObjectConfig(_Strict):
     inertia_kgm2: FiniteList | None = None
     #: Gravitational acceleration in the world [m/s²]; zero for the horizontal plane.
     gravity_m_s2: FiniteList = Field(default_factory=lambda: [0.0, 0.0, 0.0])
-    #: Nominal pose: planar (x, y, θ) [m, m, rad]; spatial (x, y, z, qx, qy, qz, qw)
-    #: [m, unit quaternion, scalar last as in Pinocchio]. The true initial pose is the
-    #: static equilibrium found from here.
+    #: Nominal pose: planar (x, y, θ) [m, m, rad]; spatial, as written in the scene
+    #: file, ``[x, y, z, qw, qx, qy, qz]`` [m, unit quaternion, scalar FIRST] — the
+    #: order of protocol v2 and of ``wamqp goal --object``, so a pose is typed one way
+    #: everywhere. Held (and read by the code) as wamqp's internal ``(x, y, z, qx, qy,
+    #: qz, qw)``, Pinocchio's order; a dump writes the file's order back. The true
+    #: initial pose is the static equilibrium found from here.
     pose_init: FiniteList = Field(default_factory=lambda: [0.0, 0.30, 0.0])
     #: External wrench on the object besides gravity: planar (fx, fy, τz), spatial
     #: (fx, fy, fz, τx, τy, τz) about the centre of mass [N, N·m].
     wrench_ext: FiniteList = Field(default_factory=lambda: [0.0, 0.0, 0.0])
 
+    @field_validator("pose_init", mode="after")
+    @classmethod
+    def _pose_from_file(cls, pose: list[float]) -> list[float]:
+        if len(pose) not in (3, 7):
+            raise ValueError("pose_init must have 3 entries (x_m, y_m, theta_rad) or, in "
+                             "3-D, 7 (x_m, y_m, z_m, qw, qx, qy, qz)")
+        if len(pose) == 3:
+            return pose
+        # the wire's unit-quaternion rule (tolerance, renormalisation, message)
+        return [float(v) for v in pose_from_wire(check_unit_quaternion(pose))]
+
+    @field_serializer("pose_init")
+    def _pose_to_file(self, pose: list[float]) -> list[float]:
+        return pose_to_wire(pose) if len(pose) == 7 else list(pose)
+
     @model_validator(mode="after")
     def _sizes(self) -> ObjectConfig:
-        if len(self.pose_init) not in (3, 7):
-            raise ValueError("pose_init must have 3 entries (x_m, y_m, theta_rad) or, in "
-                             "3-D, 7 (x_m, y_m, z_m, qx, qy, qz, qw)")
-        if len(self.pose_init) == 7:
-            norm = math.sqrt(sum(v * v for v in self.pose_init[3:]))
-            if abs(norm - 1.0) > 1e-6:
-                raise ValueError(f"the quaternion of pose_init has norm {norm:.6g}, not 1")
         if len(self.wrench_ext) not in (3, 6):
             raise ValueError("wrench_ext must have 3 entries (fx_n, fy_n, tau_nm) or, in "
                              "3-D, 6 (force [N], torque [N·m])")

@@ -20,7 +20,8 @@ planner settings live in ``config/scenes/<name>.goal.toml``::
     [planner.rrt]                        # optional: RRTOptions fields
     step_m = 0.012
 
-A **spatial** scene (``dimension = 3``) has ``object = [x, y, z, qx, qy, qz, qw]`` and
+A **spatial** scene (``dimension = 3``) has ``object = [x, y, z, qw, qx, qy, qz]`` (the
+wire's order, as ``object.pose_init`` and ``wamqp goal --object``) and
 its obstacles in the goal file, ``[[obstacles]]`` tables of
 :mod:`wamqp.planner.spatial_obstacles` (spheres, boxes, capsules): the scene config's
 ``[[obstacles]]`` is the planar schema until protocol v2 unifies the two.
@@ -40,7 +41,7 @@ import numpy as np
 from wamqp.config import SceneConfig, data_dir, load_config
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
-from wamqp.planner.obstacles import Obstacle
+from wamqp.planner.obstacles import Obstacle, check_unit_quaternion, pose_from_wire
 from wamqp.planner.planning import (
     DEFAULT_BUDGET_ITERATIONS,
     PlannerOptions,
@@ -129,7 +130,7 @@ def load_scene(path: str | Path) -> Scene:
     g = data.get("goal")
     if not isinstance(g, dict) or "object" not in g:
         raise ConfigError("missing (needs object = [x_m, y_m, theta_rad], or "
-                          "[x, y, z, qx, qy, qz, qw] in a spatial scene)", field="goal.object")
+                          "[x, y, z, qw, qx, qy, qz] in a spatial scene)", field="goal.object")
     allowed = {"object", "q", "tolerance_pos_m", "tolerance_theta_rad", "tolerance_q_rad"}
     for k in g:
         if k not in allowed:
@@ -144,7 +145,13 @@ def load_scene(path: str | Path) -> Scene:
             if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
                 raise ConfigError("must be a positive number", field=f"goal.{k}")
             tol[k] = float(v)
-    goal = Goal(object_pose=_vector(g["object"], 7 if spatial else 3, "goal.object"),
+    object_pose = _vector(g["object"], 7 if spatial else 3, "goal.object")
+    if spatial:
+        try:
+            object_pose = pose_from_wire(check_unit_quaternion(list(object_pose)))
+        except ValueError as err:
+            raise ConfigError(str(err), field="goal.object") from None
+    goal = Goal(object_pose=object_pose,
                 q_rad=_vector(g["q"], None, "goal.q") if "q" in g else None, **tol)
     pl = dict(data.get("planner", {}))
     if "budget_s" in pl:
