@@ -27,8 +27,8 @@ from wamqp.sim.mujoco_plant import MujocoPlant  # noqa: E402  (imports mujoco)
 
 SCENE = data_dir() / "spatial" / "baxter_box.toml"
 DT = 0.002  # controller tick [s]
-HUG = ["left_upper_elbow_visual", "left_upper_forearm_visual", "right_upper_elbow_visual",
-       "right_upper_forearm_visual"]
+#: The shipped grasp's touching links (each arm's forearm and wrist, docs/scenes.md).
+HUG = ["left_upper_forearm_visual", "left_wrist", "right_upper_forearm_visual", "right_wrist"]
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +142,8 @@ def test_forces_are_per_link_in_the_controllers_frames_and_carry_the_weight(cfg,
     f = state.contact_forces_n
     assert f.shape == (len(cfg.contacts.links), 3)
     idx = [cfg.contacts.links.index(n) for n in HUG]
-    assert np.all(f[idx, 0] > 10.0)
+    fn = f[idx, 0]  # measured at this grasp: 15.4, 38.0, 9.7, 16.3 N
+    assert np.all((fn > cfg.grasp.force_min_n) & (fn < cfg.grasp.force_max_n))
     others = [i for i in range(len(cfg.contacts.links)) if i not in idx]
     np.testing.assert_array_equal(f[others], 0.0)
     # Independent frames: coal's GJK/EPA on Pinocchio's kinematics (the plant uses the
@@ -208,7 +209,7 @@ def test_contact_frames_are_spatial_only() -> None:
 
 
 def test_a_sensed_lift_rises_with_forces_in_the_window(cfg) -> None:
-    """make_controller(cfg) driving the plant (skin on) toward a 2 cm lift for 1 s, the
+    """make_controller(cfg) driving the plant (skin on) to a 2 cm lift within 1 s, the
     loop driven directly (controller.step / plant.step)."""
     from wamqp.control.factory import make_controller
     from wamqp.control.types import Goal, TickStatus
@@ -223,29 +224,35 @@ def test_a_sensed_lift_rises_with_forces_in_the_window(cfg) -> None:
     V = []
     for i in range(round(1.0 / ctl.dt_s)):
         cmd = ctl.step(plant.measure(i * ctl.dt_s, seq=i))
+        if cmd.diagnostics.status == TickStatus.AT_GOAL:
+            break
         assert cmd.diagnostics.status == TickStatus.OK, cmd.diagnostics.reason
         V.append(cmd.diagnostics.lyapunov)
         f = plant.contact_forces()
         assert [plant.link_names[j] for j in np.nonzero(f[:, 0] > 0)[0]] == HUG
         assert np.all((f[f[:, 0] > 0, 0] > lo) & (f[f[:, 0] > 0, 0] < hi))
         plant.step(cmd.dq_rad_s, ctl.dt_s)
+    else:
+        pytest.fail("the 2 cm lift did not reach its goal within 1 s")
     pose = plant.object_pose
-    assert pose[2] - start[2] > 0.01  # it rises toward the goal, never dropped
+    assert np.linalg.norm(pose[:3] - target[:3]) < 0.003  # risen, never dropped
     assert V[-1] < 0.5 * V[0]
 
 
-def test_a_stock_lift_through_a_sliding_contact_never_fails_the_solve(cfg) -> None:
-    """Stock MuJoCo friction (no skin): after ≈ 0.18 s a contact reaches the friction
-    limit and the controller classifies it sliding. That tick's squeeze form used to be
-    NaN in the generated C (a singular ``K_s``, tests/test_squeeze_form.py): the tick
-    held with ``solver_failure``. Every tick must solve."""
+def test_a_stock_move_through_a_sliding_contact_never_fails_the_solve(cfg) -> None:
+    """Stock MuJoCo friction (no skin): moving the box 5 cm sideways, a contact reaches
+    the friction limit within the first ticks and the controller classifies it sliding
+    (at the earlier upper-arm grasp a 3 cm lift did after ≈ 0.18 s; at the forearm +
+    wrist grasp the lift sticks throughout). That tick's squeeze form used to be NaN in
+    the generated C (a singular ``K_s``, tests/test_squeeze_form.py): the tick held with
+    ``solver_failure``. Every tick must solve."""
     from wamqp.control.factory import make_controller
     from wamqp.control.types import Goal, TickStatus
 
     plant = MujocoPlant(cfg)
     ctl = make_controller(cfg)
     target = plant.object_pose.copy()
-    target[2] += 0.03
+    target[1] += 0.05
     ctl.set_goal(Goal(object_pose=target, tolerance_pos_m=0.003))
     sliding_seen = 0
     for i in range(200):

@@ -133,9 +133,13 @@ def test_make_controller_steps_the_baxter_scene_in_the_quasi_static_loop() -> No
         fn = eq.forces_n[eq.touching, 0]
         assert np.count_nonzero(eq.touching) == 4
         assert np.all((fn > cfg.grasp.force_min_n) & (fn < cfg.grasp.force_max_n))
-    assert all(s == TickStatus.OK for s in statuses)
-    assert V[-1] < 0.15 * V[0]  # measured: 5.0e-3 → 5.5e-4
-    # the lift itself is done to about a millimetre; the box drifts ≈ 2.7 mm fore-aft,
-    # the grasp's nearly uncontrollable direction (smallest singular value of M)
-    assert abs(eq.position_m[2] - target[2]) < 0.0015
-    assert abs(eq.position_m[0] - target[0]) < 0.005
+    # moving (ok) until the goal is reached, then holding there (at_goal) to the end
+    assert TickStatus.AT_GOAL in statuses
+    first = statuses.index(TickStatus.AT_GOAL)
+    assert all(s == TickStatus.OK for s in statuses[:first])
+    assert all(s == TickStatus.AT_GOAL for s in statuses[first:])
+    assert V[-1] < 0.15 * V[0]
+    # the forearm + wrist grasp leaves every object direction squeeze-free: the box
+    # rises the centimetre to the tolerance without drifting
+    err = eq.position_m - target[:3]
+    assert abs(err[2]) < 0.002 and np.linalg.norm(err) < 0.0025

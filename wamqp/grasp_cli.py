@@ -109,6 +109,8 @@ def _print_spatial(found: SpatialGraspSearch, names: list[str]) -> None:
     print(f"equilibrium residual = {rep.residual_n:.3g} N, cond(S H S) = "
           f"{rep.h_condition:.3g} (limit {MAX_H_CONDITION:.0e}; SI {rep.h_condition_si:.3g}), "
           f"friction pyramid use {rep.friction_use:.2f} (≤ 1)")
+    print(f"squeeze-free object directions = {rep.free_directions} of 6 (every touching "
+          "link sticking)")
     print(f"preload {found.preload_n} N; {found.starts} start(s), {found.evaluations} "
           "residual evaluations")
 

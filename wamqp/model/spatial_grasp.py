@@ -48,7 +48,12 @@ from wamqp.model.primitives import (
     signed_distance,
 )
 from wamqp.model.robot import RobotModel
-from wamqp.model.spatial_maps import friction_pyramid, quaternion_to_rotation, sticking_maps_at
+from wamqp.model.spatial_maps import (
+    friction_pyramid,
+    quaternion_to_rotation,
+    squeeze_free_twists,
+    sticking_maps_at,
+)
 from wamqp.model.spatial_statics import (
     SpatialEquilibrium,
     SpatialStaticSolver,
@@ -93,6 +98,10 @@ class SpatialGraspReport:
     friction_use: float
     problems: list[str] = field(default_factory=list)
     h_condition_si: float = float("inf")
+    #: Squeeze-free object directions of the settled grasp, every touching link sticking
+    #: (:func:`~wamqp.model.spatial_maps.squeeze_free_twists`; 6: it can move the object
+    #: anywhere nearby without squeezing). Informative, not a check.
+    free_directions: int = 0
 
     @property
     def ok(self) -> bool:
@@ -156,8 +165,9 @@ def spatial_grasp_report(cfg: SceneConfig, robot: RobotModel,
     moved = float(np.linalg.norm(eq.position_m - p0))
     if problems and moved > 0.1 * ell:
         problems.append(f"the object settles {moved:.3g} m away from object.pose_init")
+    free = squeeze_free_twists(maps, ell).shape[1] if idx.size else 0
     return SpatialGraspReport(q_ref, eq, touching, eq.forces_n, eq.residual, cond, use,
-                              problems, maps.h_condition)
+                              problems, maps.h_condition, free)
 
 
 @dataclass

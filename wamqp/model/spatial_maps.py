@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from wamqp.model.grasp import GraspMaps, series_stiffness
+from wamqp.model.grasp import GraspMaps, kernel_basis, series_stiffness
 from wamqp.model.primitives import ObjectGeometry, SpatialContactGeometry
 from wamqp.model.robot import Kinematics, RobotModel
 from wamqp.model.symbolic import map_block
@@ -128,6 +128,27 @@ def quaternion_to_rotation(quat_xyzw: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion ``(qx, qy, qz, qw)`` (Pinocchio's order)."""
     x, y, z, w = (float(v) for v in quat_xyzw)
     return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+
+
+def squeeze_free_twists(maps: GraspMaps, length_m: float, *, tol: float = 1e-6
+                        ) -> np.ndarray:
+    """The object twists the grasp allows without changing any contact force: a basis
+    (6, d) of ``M ker F`` (every contact of ``maps`` sticking) [m/s, rad/s per unit].
+
+    The joint motions ``u ∈ ker F`` change no contact force; the object then moves with
+    ``v_o = M u``. Rotations are scaled by ``ℓ = length_m`` (``S = diag(1,1,1,ℓ,ℓ,ℓ)``)
+    so that the columns of ``S v_o`` are orthonormal and a direction counts when its
+    singular value of ``S M N`` exceeds ``tol ‖S M‖₂`` (``N`` the basis of ``ker F``).
+    ``d`` is the number of squeeze-free object directions: 6 when the grasp can move
+    the box anywhere nearby without squeezing, fewer when the contacts pin some.
+    """
+    S = np.diag([1.0, 1.0, 1.0] + [float(length_m)] * 3)
+    N = kernel_basis(maps.F, tol=1e-9)
+    scale = float(np.linalg.norm(S @ maps.M, 2))
+    if N.shape[1] == 0 or scale == 0.0:
+        return np.zeros((6, 0))
+    U, s, _ = np.linalg.svd(S @ maps.M @ N, full_matrices=False)
+    return np.linalg.solve(S, U[:, s > tol * scale])
 
 
 def active_maps(kin: Kinematics, geometry: SpatialContactGeometry, active: np.ndarray,
