@@ -3,8 +3,11 @@
 - the plant's line contacts: a link tilting through flat on a box face moves its contact
   point continuously (the deepest point jumps between the link's ends);
 - a short lift rises with every force in the window, the statics converging every step;
-- the QP's squeeze keeps every force in the window over its tick budget (the naive
-  field's does not crush at this grasp: docs/results.md, "Spatial: Baxter hugs a box");
+- lift 5 cm, sideways 5 cm and the 0.2 rad turn reach their goals within 1500 ticks,
+  every force in the window, the box held;
+- the QP's squeeze keeps every force in the window and ends ``jam_avoided_no_progress``
+  within 1500 ticks; the naive field's passes 2·f_max within 300 ticks
+  (docs/results.md, "Spatial: Baxter hugs a box");
 - the section and figures are written from the results.
 """
 
@@ -94,19 +97,35 @@ def test_short_lift_rises_in_window(cfg, robot) -> None:
 
 @pytest.fixture(scope="module")
 def squeezes():
-    """The QP squeeze over 250 ticks, the naive field's over 40 (its plant steps bisect)."""
+    """The QP squeeze to its end (at most 1500 ticks), the naive field's over 300."""
     return {"qp": run_spatial_case(SpatialCase("squeeze", "qp", "sensed",
-                                               duration_s=250 * DT_S)),
+                                               duration_s=1500 * DT_S)),
             "naive": run_spatial_case(SpatialCase("squeeze", "naive", "sensed",
-                                                  duration_s=40 * DT_S))}
+                                                  duration_s=300 * DT_S))}
 
 
-def test_qp_squeeze_stays_in_window(cfg, squeezes) -> None:
+def test_qp_squeeze_stays_in_window_and_ends_jam_avoided(cfg, squeezes) -> None:
     qp = squeezes["qp"]
+    assert qp.outcome == "jam_avoided_no_progress"
     assert qp.max_normal_force_n <= cfg.grasp.force_max_n
     assert qp.min_normal_force_n >= cfg.grasp.force_min_n
     assert qp.in_window_fraction == 1.0
     assert not qp.dropped
+
+
+def test_naive_squeeze_crushes_past_twice_the_window(cfg, squeezes) -> None:
+    naive = squeezes["naive"]
+    assert naive.max_normal_force_n > 2.0 * cfg.grasp.force_max_n
+    assert naive.in_window_fraction < 1.0 and not naive.dropped
+
+
+@pytest.mark.parametrize("goal", ["lift:0.05", "side:0.05", "yaw:0.2"])
+def test_object_goals_succeed_in_window(cfg, goal: str) -> None:
+    r = run_spatial_case(SpatialCase(goal, "qp", "sensed", duration_s=1500 * DT_S))
+    assert r.outcome == "succeeded"
+    assert r.position_error_m < 0.004 and r.angle_error_rad < 0.015  # truth, not estimate
+    assert r.max_normal_force_n <= cfg.grasp.force_max_n
+    assert r.in_window_fraction == 1.0 and not r.dropped
 
 
 def test_section_and_figures(cfg, squeezes, tmp_path) -> None:

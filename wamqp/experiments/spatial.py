@@ -1,14 +1,13 @@
 """Spatial experiments (issue 11): Baxter hugs a 2 kg box, sensed and blind.
 
-Scene ``config/spatial/baxter_box.toml`` (14 arm joints, 6 candidate links, 2 kg box
-under gravity). Goals, all from the settled initial grasp (the quasi-static plant's
-initial equilibrium):
+Scene ``config/spatial/baxter_box.toml`` (14 arm joints, 8 candidate links, the
+forearms and wrists touching, 2 kg box under gravity). Goals, all from the settled
+initial grasp (the quasi-static plant's initial equilibrium):
 
-- ``squeeze``: the joint goal along the grasp's squeeze direction
+- ``squeeze``: the joint goal along the grasp's object-fixed squeeze direction
   (:func:`wamqp.scenarios.max_min_squeeze` on the spatial sticking maps, every touching
-  contact sticking; no object-fixed motion raises any force without lowering another at
-  this grasp, so the box may move as it settles, ``object_fixed=False``), where the
-  linear prediction puts every contact at 2.5 f_max or beyond
+  contact sticking, restricted to ``ker M``: the box held still while every normal
+  force rises), where the linear prediction puts every contact at 2.5 f_max or beyond
   (:func:`wamqp.scenarios.squeeze_goal_along`);
 - ``lift:<d>``: the box raised ``d`` [m] (world z);
 - ``side:<d>``: the box moved ``d`` [m] sideways (world y, from one arm to the other);
@@ -106,16 +105,23 @@ def spatial_squeeze_goal(cfg: SceneConfig, robot: RobotModel) -> Goal:
                                eq.rotation, c.normal_stiffness_n_per_m,
                                c.tangential_stiffness_n_per_m,
                                cfg.robot.joint_stiffness_nm_per_rad)
-    u, rates = max_min_squeeze(maps.M, maps.F[0::3], object_fixed=False)
+    u, rates = max_min_squeeze(maps.M, maps.F[0::3], object_fixed=True)
     return squeeze_goal_along(cfg, robot, u, rates, eq.forces_n)
+
+
+#: Angle tolerance of the object goals [rad]: tighter than the 0.03 rad default of
+#: :class:`~wamqp.control.types.Goal`, which would pass a 0.2 rad turn 15 % short.
+ANGLE_TOLERANCE_RAD = 0.01
 
 
 def object_goal(pose: np.ndarray, *, offset_m: Sequence[float] = (0.0, 0.0, 0.0),
                 yaw_rad: float = 0.0) -> Goal:
-    """The box moved by ``offset_m`` (world) and turned ``yaw_rad`` about world z."""
+    """The box moved by ``offset_m`` (world) and turned ``yaw_rad`` about world z
+    (position tolerance the default 3 mm, angle :data:`ANGLE_TOLERANCE_RAD`)."""
     p = np.asarray(pose[:3], dtype=float) + np.asarray(offset_m, dtype=float)
     R = pin.exp3(np.array([0.0, 0.0, yaw_rad])) @ quaternion_to_rotation(pose[3:])
-    return Goal(object_pose=np.concatenate([p, pin.Quaternion(R).coeffs()]))
+    return Goal(object_pose=np.concatenate([p, pin.Quaternion(R).coeffs()]),
+                tolerance_theta_rad=ANGLE_TOLERANCE_RAD)
 
 
 def make_goal(cfg: SceneConfig, spec: str, robot: RobotModel) -> Goal:
@@ -202,8 +208,10 @@ def run_spatial_case(case: SpatialCase, config_path: str | None = None) -> Spati
 GOALS: tuple[tuple[str, float], ...] = (
     ("lift:0.05", 3.0), ("side:0.05", 3.0), ("yaw:0.2", 3.0))
 #: The squeeze's time limits [s]: the naive field's (it only ends at the goal or
-#: there) and the QP's (it stalls after ``controller.stall_time_s`` of no progress).
-SQUEEZE_NAIVE_S, SQUEEZE_QP_S = 0.3, 3.0
+#: there; on the quasi-static plant it passes 2·f_max at every link by 0.55 s, and
+#: at ≈ 1.05 s the box, squeezed at ≈ 200 N, squirts out of the grasp) and the QP's
+#: (it stalls after ``controller.stall_time_s`` of no progress).
+SQUEEZE_NAIVE_S, SQUEEZE_QP_S = 0.8, 3.0
 
 
 def spatial_cases(plants: Sequence[str] = ("quasistatic",), quick: bool = False
@@ -269,8 +277,10 @@ def spatial_markdown(results: Sequence[SpatialResult], cfg: SceneConfig, *, comm
         f"of {' × '.join(f'{v:g}' for v in cfg.object.size_m)} m under gravity, "
         f"{len(cfg.contacts.links)} candidate links; force window "
         f"[{g.force_min_n:g}, {g.force_max_n:g}] N (2·f_max = {2 * g.force_max_n:g} N). "
-        f"Command: `{command}` (the spatial set alone: "
-        "`python -m wamqp.experiments.spatial`). Blind: `sim.publish_object = false`, "
+        f"Command: `{command}`"
+        + ("" if command.startswith("python -m wamqp.experiments.spatial") else
+           " (the spatial set alone: `python -m wamqp.experiments.spatial`)")
+        + ". Blind: `sim.publish_object = false`, "
         "`sim.publish_forces = false` (q, dq and efforts only). Errors in mm and mrad "
         "(the rotation vector of `R_goalᵀ R`); *min f_n* over the links touching at "
         "t = 0; *in window*: ticks with all of them inside the window; *dropped*: at "
@@ -313,44 +323,43 @@ def spatial_figures(results: Sequence[SpatialResult], cfg: SceneConfig, out: Pat
 #: What the table alone does not say (written from the run named in the section;
 #: rerun and re-read after a change of the controller, the plants or the scene).
 NOTES = """\
-Reading (run of 2026-12-16 on wt-spexp after merging main at 8cd5574 and later: the
-quasi-static and the stock MuJoCo sets run on their own, 1548 s and 929 s of runs on 2
-shared, loaded cores; in this run *dropped* still meant "the box more than 2 cm below
-its start, or no link touching at the end", the generator now counts links, see above):
+Reading (run of 2026-12-16 on wt-spatial, the grasp of docs/scenes.md, "Finding the
+grasp": each arm's forearm and wrist touch; wall times above, on the 2 cores of the
+shared development container; the runs are deterministic, the times are not):
 
-- **The quasi-static 5 cm lift stall** had two causes. (1) *Plant*: the forearms turn
-  flat on the box's side faces after ≈ 3.9 cm; the deepest point of a flat link jumps
-  between its ends, so the statics had no equilibrium between the two sides (residual
-  2.5 N, every step bisected 6 deep, ≈ 24 s a tick). The plant now puts each link's
-  contact at its centre of pressure (`spatial_statics.LineContactGeometry`), and the
-  statics converge all through the lift. (2) *Grasp*: with the four links sticking,
-  the squeeze-free motions of the box at this grasp are 2-D (14 joints, 6 of them
-  wrist joints that touch nothing, 12 contact constraints), and the nearest of them
-  to a pure lift pitches the box by −2.4 rad per metre of rise. The QP lifts on the
-  contact compliance to ≈ 4.2 cm (drifting 1.5 cm back, pitching 30–40 mrad) and then
-  stops with `jam_avoided_no_progress`, forces in the window, sensed and blind alike.
-  During the last ≈ 1 s before the stall its command alternates sign every tick at the
-  elbow's velocity limit (±0.5 rad/s) while the box does not move: a controller finding
-  (wamqp/control, not changed here).
-- **Squeeze**: no object-fixed motion of this grasp raises any normal force without
-  lowering another (the max–min LP of the planar squeeze has optimum 0), so the goal is
-  the max–min squeeze *without* holding the box still (`object_fixed=False`): the arms
-  close and the box sinks ≈ 2 cm. On the quasi-static plant the naive field passes
-  2·f_max (97 N in 0.3 s; its plant steps then stop converging, ≈ 1 s a tick, so its
-  run is cut at 0.3 s), the QP holds every force in the window and ends
-  `jam_avoided_no_progress` after 2.3–2.4 s, sensed and blind. The "dropped" marks of
-  the squeeze rows are the 2 cm sink (every link still touching, 100 % in window). On
-  MuJoCo the naive field reaches only 58.7 N in its 0.3 s and the QP squeezes are still
-  creeping at the 3 s limit.
-- **Object goals**: only the sensed 5 cm sideways move succeeds on the quasi-static
-  plant (59.8 N peak, just inside the window). The 0.2 rad turn stops 195 mrad short with the box
-  33 mm off (`jam_avoided_no_progress`), like the lift outside the squeeze-free set.
-  Blind runs overshoot the window (sideways 97.5 N; turn 92.7 N, then a contact opens
-  and `grasp_lost`). On stock MuJoCo no object goal succeeds within 3 s; sensed the
-  forces stay mostly in the window (86–100 %), blind they do not (21–44 %).
-- Not done: the issue's "lift, sideways and rotation succeed on both plants". The
-  next steps are a grasp with more squeeze-free mobility (forearms only, or the wrists
-  as candidates) or goals along the free directions, and the controller's chatter.
+- **The grasp decides the object goals.** With four links sticking, the box's
+  squeeze-free motions are `M ker F` (`spatial_maps.squeeze_free_twists`, printed by
+  `wamqp grasp`). The earlier upper-arm + forearm grasp had 2 of them: its touching
+  links hung on 4 joints per arm (the 6 wrist joints touched nothing), so the 5 cm
+  lift stalled at 4.2 cm (`jam_avoided_no_progress`) and the 0.2 rad turn 195 mrad
+  short. With forearm + wrist every arm joint is upstream of a contact and all 6
+  directions are free: lift, sideways and turn succeed on both plants, sensed and
+  blind, every force in the window (≤ 40 N), the box never dropped. Object goals end
+  within 3 mm and 10 mrad (this set's tolerances; the `Goal` default of 30 mrad would
+  pass the turn 15 % short).
+- **Blind on MuJoCo** the final errors are 28–34 mrad although the controller reports
+  the goal reached: MuJoCo settles the box 2.5 mm and 28 mrad away from the model's
+  equilibrium, where the blind controller's pose estimate starts and which it cannot
+  see (q, dq and efforts only). Sensed runs correct it (≤ 10 mrad).
+- **Squeeze** (object-fixed now: this grasp has joint motions that raise every normal
+  force with the box held still, ≈ 400 N/rad each). Quasi-static: the naive field
+  passes 2·f_max at every link by 0.55 s (185.6 N at its 0.8 s limit; the statics
+  converge throughout); run on, the box squirts out of the grasp at ≈ 1.05 s at
+  ≈ 200 N. The QP keeps every force in the window (≤ 27 N) and ends
+  `jam_avoided_no_progress` at 2.0 s, sensed and blind. MuJoCo: the naive field stops
+  at 104.7 N, because Baxter's motors saturate (from 0.3 s left_s0 and right_e0 at
+  their 50 N·m, left_w1 at its 15 N·m: the URDF's effort limits, which the
+  quasi-static plant does not have); the box then slides. The sensed QP ends
+  `jam_avoided_no_progress` at 2.78 s, but from 0.5 s the forces oscillate (≈ 10 Hz)
+  and the right wrist's force drops below 2 N three times, 30 ticks in all (98 % in
+  window); blind,
+  every force stays in the window but the run times out: the Lyapunov slack stays
+  above `stall_slack_rad_s` from 1.2 s except on 13 isolated ticks, each of which
+  restarts the stall timer (wamqp/control, not changed here).
+- **Controller finding** (wamqp/control, reproduced on the earlier grasp, not changed
+  here): before the upper-arm grasp's lift stall the command alternates sign every
+  tick for 1 s (left_e1 up to ±0.48 rad/s, the box's height ±0.05 mm), a period-2
+  cycle; the blind MuJoCo QP squeeze above flips joints by > 0.4 rad/s from 1.3 s.
 """
 
 
@@ -363,17 +372,23 @@ def default_plants() -> tuple[str, ...]:
 
 def run_spatial_section(out: Path, *, quick: bool = False, workers: int | None = None,
                         plants: Sequence[str] | None = None, command: str,
+                        goals: Sequence[str] | None = None, machine: str = "",
                         progress: Callable[[SpatialResult], None] | None = None
                         ) -> tuple[list[SpatialResult], str]:
-    """Run the set, write its figures into ``out``; return results and the section."""
+    """Run the set (only the cases of ``goals`` when given, e.g. ``["lift:0.05"]``),
+    write its figures into ``out``; return results and the section."""
     cfg = load_config(scene_path())
-    results = run_spatial(spatial_cases(plants or default_plants(), quick=quick),
-                          workers=workers,
-                          progress=progress)
+    cases = spatial_cases(plants or default_plants(), quick=quick)
+    if goals:
+        cases = [c for c in cases if c.goal in goals]
+        if not cases:
+            raise ValueError(f"no case has a goal in {list(goals)}: the set's goals are "
+                             f"squeeze, {', '.join(g for g, _ in GOALS)}")
+    results = run_spatial(cases, workers=workers, progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     figures = spatial_figures(results, cfg, out)
     return results, spatial_markdown(results, cfg, command=command, figures=figures,
-                                     notes=NOTES)
+                                     notes=NOTES, machine=machine)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -385,15 +400,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--plant", action="append", default=None,
                    help="plant kind (repeatable; default quasistatic and, when "
                         "installed, mujoco)")
+    p.add_argument("--goal", action="append", default=None,
+                   help="only this goal's cases (repeatable): squeeze, "
+                        + ", ".join(g for g, _ in GOALS))
     args = p.parse_args(argv)
 
     def show(r: SpatialResult) -> None:
         print(f"{r.case.key}: {r.outcome} in {r.wall_s:.0f} s", flush=True)
 
+    import os
+
+    # wall times depend on the machine and its load: say which gave them
+    machine = (f" on {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} "
+               "when the set started")
     _, section = run_spatial_section(Path(args.out), quick=args.quick, workers=args.workers,
-                                     plants=args.plant,
+                                     plants=args.plant, goals=args.goal,
                                      command="python -m wamqp.experiments.spatial",
-                                     progress=show)
+                                     machine=machine, progress=show)
     print(section)
     return 0
 
