@@ -352,7 +352,11 @@ shared development container; the runs are deterministic, the times are not):
   quasi-static plant does not have); the box then slides. The sensed QP ends
   `jam_avoided_no_progress` at 2.78 s, but from 0.5 s the forces oscillate (≈ 10 Hz)
   and the right wrist's force drops below 2 N three times, 30 ticks in all (98 % in
-  window); blind,
+  window): the wrist slides on its edge at the friction limit (the controller has it
+  sliding), and at 1.42 s MuJoCo releases it in one step (20.8 → 0 N, every
+  tangential force dropping with it; back 12 ms later) — stick-slip the QP's
+  one-tick prediction does not model. On the skin variant (`mujoco_skin`, not in
+  the table) the same sensed squeeze loses the grasp (`grasp_lost` at 1.07 s); blind,
   every force stays in the window but the run times out: the Lyapunov slack stays
   above `stall_slack_rad_s` from 1.2 s except on 13 isolated ticks, each of which
   restarts the stall timer (wamqp/control, not changed here).
