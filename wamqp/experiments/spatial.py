@@ -208,7 +208,7 @@ def run_spatial_case(case: SpatialCase, config_path: str | None = None) -> Spati
 GOALS: tuple[tuple[str, float], ...] = (
     ("lift:0.05", 3.0), ("side:0.05", 3.0), ("yaw:0.2", 3.0))
 #: The squeeze's time limits [s]: the naive field's (it only ends at the goal or
-#: there; on the quasi-static plant it passes 2·f_max at every link by 0.55 s, and
+#: there; on the quasi-static plant it passes 2·f_max at every link by 0.6 s, and
 #: at ≈ 1.05 s the box, squeezed at ≈ 200 N, squirts out of the grasp) and the QP's
 #: (it stalls after ``controller.stall_time_s`` of no progress).
 SQUEEZE_NAIVE_S, SQUEEZE_QP_S = 0.8, 3.0
@@ -343,7 +343,7 @@ shared development container; the runs are deterministic, the times are not):
   see (q, dq and efforts only). Sensed runs correct it (≤ 10 mrad).
 - **Squeeze** (object-fixed now: this grasp has joint motions that raise every normal
   force with the box held still, ≈ 400 N/rad each). Quasi-static: the naive field
-  passes 2·f_max at every link by 0.55 s (185.6 N at its 0.8 s limit; the statics
+  passes 2·f_max at every link by 0.6 s (185.6 N at its 0.8 s limit; the statics
   converge throughout); run on, the box squirts out of the grasp at ≈ 1.05 s at
   ≈ 200 N. The QP keeps every force in the window (≤ 27 N) and ends
   `jam_avoided_no_progress` at 2.0 s, sensed and blind. MuJoCo: the naive field stops
@@ -356,8 +356,9 @@ shared development container; the runs are deterministic, the times are not):
   sliding), and at 1.42 s MuJoCo releases it in one step (20.8 → 0 N, every
   tangential force dropping with it; back 12 ms later) — stick-slip the QP's
   one-tick prediction does not model. On the skin variant (`mujoco_skin`, not in
-  the table) the same sensed squeeze loses the grasp (`grasp_lost` at 1.07 s); blind,
-  every force stays in the window but the run times out: the Lyapunov slack stays
+  the table) the same sensed squeeze loses the grasp (`grasp_lost` at 1.07 s). The
+  blind QP squeeze on stock MuJoCo keeps every force in the window but times out:
+  the Lyapunov slack stays
   above `stall_slack_rad_s` from 1.2 s except on 13 isolated ticks, each of which
   restarts the stall timer (wamqp/control, not changed here).
 - **Controller finding** (wamqp/control, reproduced on the earlier grasp, not changed
