@@ -259,6 +259,11 @@ class ControllerConfig(_Strict):
     stall_slack_rad_s: Positive = 0.01
     #: ... when it lasts this long, the goal is aborted.
     stall_time_s: Positive = 1.0
+    #: The stall clock restarts only after the slack has stayed at or below
+    #: ``stall_slack_rad_s`` this long [s]: an isolated tick of progress inside a stall
+    #: (seen on MuJoCo, 13 single ticks in 0.9 s of a blind squeeze) is not progress,
+    #: and restarting on it kept that goal from ever ending.
+    stall_recover_s: NonNegative = 0.05
     #: A rank-deficient grasp holds; it counts as lost (goal ``grasp_lost``) only when it
     #: lasts this long [s] — a tick or two of every contact at its friction limit (seen
     #: on MuJoCo, whose sticking friction is rigid) is a transient, not a lost grasp.

@@ -50,6 +50,7 @@ from wamqp.control.stages import (
     build_tick,
     parameter_values,
 )
+from wamqp.control.stall import StallClock
 from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import (
     CompileError,
@@ -343,7 +344,9 @@ class Controller:
     # -- life cycle -------------------------------------------------------------
     def reset(self, state: RobotState | None = None) -> None:
         """Forget estimates; the object pose restarts from ``state`` or the initial grasp."""
-        self._stalled_s = 0.0
+        c = self.cfg.controller
+        self._stall = StallClock(slack_threshold_rad_s=c.stall_slack_rad_s,
+                                 stall_time_s=c.stall_time_s, recover_s=c.stall_recover_s)
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
         if state is not None and state.object_pose is not None:
@@ -374,7 +377,7 @@ class Controller:
             self._weights = GoalWeights.for_goal(
                 self.n_joints, goal.q_rad is not None, goal.object_pose is not None,
                 self.cfg.controller.object_weight, self.cfg.object.radius_m)
-        self._stalled_s = 0.0
+        self._stall.reset()
 
     def validate_goal(self, goal: Goal) -> None:
         """Raise :class:`InvalidGoalError` naming the field; changes nothing."""
@@ -420,7 +423,7 @@ class Controller:
     def clear_goal(self) -> None:
         self.goal = None
         self._weights = None
-        self._stalled_s = 0.0
+        self._stall.reset()
 
     # -- the tick ----------------------------------------------------------------
     def step(self, state: RobotState) -> Command:
@@ -493,7 +496,7 @@ class Controller:
             return self._hold(TickStatus.NO_GOAL, "no goal", state, t0, active=active,
                               object_pose=pose, forces_n=forces)
         if at_goal > 0.5:
-            self._stalled_s = 0.0
+            self._stall.reset()
             return self._hold(TickStatus.AT_GOAL, "goal reached", state, t0, active=active,
                               object_pose=pose, forces_n=forces, lyapunov=lyapunov,
                               distance_to_goal=distance)
@@ -528,21 +531,16 @@ class Controller:
             if solve_note:
                 status = solve_note + ("proxqp fallback" if status == "solved" else status)
             iterations = sol.iterations
-        c = self.cfg.controller
-        if lyapunov_slack > c.stall_slack_rad_s:
-            self._stalled_s += dt_meas
-        else:
-            self._stalled_s = 0.0
-        stalled = self._stalled_s >= c.stall_time_s
+        stalled = self._stall.update(lyapunov_slack_rad_s=lyapunov_slack, dt_s=dt_meas)
         diag = Diagnostics(
             status=TickStatus.STALLED if stalled else TickStatus.OK, active=active,
             forces_n=forces, predicted_forces_n=out[r.predicted].reshape(self.k, -1),
             object_pose=pose, rho=rho, chi=chi, lyapunov=lyapunov,
             lyapunov_rate=lyapunov_rate, lyapunov_slack=lyapunov_slack,
-            force_slack_max_n=slack_max, stalled_for_s=self._stalled_s,
+            force_slack_max_n=slack_max, stalled_for_s=self._stall.stalled_s,
             distance_to_goal=distance, solve_status=status, solve_iterations=iterations)
         if stalled:
-            diag.reason = (f"no jamming-free progress for {self._stalled_s:.2f} s "
+            diag.reason = (f"no jamming-free progress for {self._stall.stalled_s:.2f} s "
                            f"(Lyapunov slack {lyapunov_slack:.3f} rad/s)")
             command = Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
         else:
