@@ -331,12 +331,16 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     wq, pdiag = sym("wq", n), sym("p", w)
     has_q, has_o = sym("has_q"), sym("has_o")
     tol = sym("tolerances", 3)  # joint [rad], position [m], angle [rad]
-    M_in, F_in, K_in = sym("M", w, n), sym("F", d * k, n), sym("K", d * k, d * k)
+    # the maps' structural patterns (another arm's joints are zeros of J, F's rows of
+    # their contacts, K is block-diagonal by arm): the field, QP and post-solve stages
+    # skip them (docs/performance.md, Baxter)
+    M_in, F_in, K_in = (sym(name, maps.sparsity_out(name)) for name in ("M", "F", "K"))
     lv = lyapunov_function(n, robot.dimension)(
         q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q, has_o=has_o, wq=wq,
         p=pdiag, M=M_in)
     e_q, e_o, V, a_grad = lv["e_q"], lv["e_o"], lv["V"], lv["a"]
-    squeeze_form, incompatibility = metric_functions(d * k, n)
+    squeeze_form, incompatibility = metric_functions(
+        d * k, n, (maps.sparsity_out("F"), maps.sparsity_out("K")))
     squeeze = squeeze_form(F_in, K_in, pair_mask)  # Fᵀ K_s⁻¹ F
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
     fv = field_velocity_function(n, w)(
@@ -371,7 +375,8 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     per_contact = 2 + len(friction) + d
     nv, ni = n + k + 1, per_contact * k + 1 + w
     f_in = sym("forces", d * k)
-    D_in, W_in, u_in, a_in = sym("D", d * k, n), sym("W", n, n), sym("u", n), sym("a", n)
+    D_in, W_in = sym("D", maps.sparsity_out("D")), sym("W", n, n)
+    u_in, a_in = sym("u", n), sym("a", n)
     V_in = sym("V")
     Fn = F_in[0::d, :]
     fn_all = f_in[0::d]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from wamqp.model.linalg import TINY, smoothstep, solve
+from wamqp.model.linalg import TINY, product, smoothstep, solve
 from wamqp.model.pose import pose_error_expression
 
 #: κ of the perturbed field: the correction is capped at κ times the naive field's speed.
@@ -59,10 +59,11 @@ def lyapunov_function(n: int, dimension: int = 2) -> ca.Function:
     return f
 
 
-_METRICS: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
+_METRICS: dict[tuple, tuple[ca.Function, ca.Function]] = {}
 
 
-def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
+def metric_functions(rows: int, n: int, patterns: tuple[ca.Sparsity, ca.Sparsity] | None = None
+                     ) -> tuple[ca.Function, ca.Function]:
     """``(squeeze_form, incompatibility)`` for ``rows`` stacked contact pairs, ``n`` joints.
 
     ``squeeze_form(F, K, mask) → Fᵀ (K_s + εI)⁻¹ F`` with ``K_s`` the symmetric part of
@@ -72,16 +73,21 @@ def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
     ``incompatibility(u, J, K, Q) → χ = √(uᵀQu / (Ju)ᵀ K_s (Ju))`` clipped to
     [0, 1], with ``Q`` the squeeze form. The tick's ``field`` and ``post`` stages inline
     them; :func:`wamqp.model.grasp.squeeze_metric` and
-    :func:`~wamqp.model.grasp.incompatibility` evaluate them.
+    :func:`~wamqp.model.grasp.incompatibility` evaluate them. ``patterns``: the
+    structural patterns of ``F`` and ``K`` (the maps stage's outputs; dense when
+    ``None``), so that a block-diagonal ``K`` (two arms) is solved by blocks.
     """
-    cached = _METRICS.get((rows, n))
+    key = (rows, n) if patterns is None else (
+        rows, n, *((sp.shape, tuple(sp.colind()), tuple(sp.row())) for sp in patterns))
+    cached = _METRICS.get(key)
     if cached is not None:
         return cached
     sym = ca.SX.sym
-    F, K, mask = sym("F", rows, n), sym("K", rows, rows), sym("mask", rows)
+    F_sp, K_sp = patterns or (ca.Sparsity.dense(rows, n), ca.Sparsity.dense(rows, rows))
+    F, K, mask = sym("F", F_sp), sym("K", K_sp), sym("mask", rows)
     Ks = 0.5 * (K + K.T)
     eps = SQUEEZE_EPS * ca.fmax(ca.sum1(ca.fabs(ca.diag(Ks))) / rows, TINY)
-    Q = F.T @ solve(Ks + ca.diag(1.0 - mask) + eps * ca.SX.eye(rows), F)
+    Q = product(F.T, solve(Ks + ca.diag(1.0 - mask) + eps * ca.SX.eye(rows), F))
     form = ca.Function("wamqp_squeeze_form", [F, K, mask], [0.5 * (Q + Q.T)],
                        ["F", "K", "mask"], ["Q"])
     u, J, Qin = sym("u", n), sym("J", rows, n), sym("Q", n, n)
@@ -92,7 +98,7 @@ def metric_functions(rows: int, n: int) -> tuple[ca.Function, ca.Function]:
                      ca.sqrt(ca.fmin(ca.fmax(num / ca.fmax(den, 1e-300), 0.0), 1.0)))
     incompat = ca.Function("wamqp_incompatibility", [u, J, K, Qin], [chi],
                            ["u", "J", "K", "Q"], ["chi"])
-    _METRICS[(rows, n)] = (form, incompat)
+    _METRICS[key] = (form, incompat)
     return form, incompat
 
 
@@ -118,7 +124,7 @@ def field_velocity_function(n: int, twist: int = 3) -> ca.Function:
     u0 = -gain * a
     Winv_Mt_a = solve(W, ca.horzcat(M.T, a))  # one factorisation of W for both
     WinvMt, Winv_a = Winv_Mt_a[:, :twist], Winv_Mt_a[:, twist]
-    P_m = solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T @ M  # M_W⁺ M
+    P_m = product(solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T, M)  # M_W⁺ M
     u0m = P_m @ u0
     u0r = u0 - u0m
     den = ca.dot(u0, W @ u0)

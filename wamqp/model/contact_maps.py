@@ -15,7 +15,7 @@ import casadi as ca
 
 from wamqp.control.qp import INF
 from wamqp.model.chain import SymbolicChain, point_jacobian, symbolic_chain
-from wamqp.model.linalg import TINY, adjugate3, norm1, solve
+from wamqp.model.linalg import TINY, adjugate3, norm1, product, solve
 from wamqp.model.robot import RobotModel
 from wamqp.model.symbolic import (
     jacobian_rows,
@@ -67,10 +67,10 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
     J = ca.vertcat(*J_rows)
     # K_c (I + J K_θ⁻¹ Jᵀ K_c)⁻¹ = K_c − K_c J (K_θ + Jᵀ K_c J)⁻¹ Jᵀ K_c (Woodbury): a
     # system of n joints instead of one of d·k contact rows
-    JtKc = J.T @ Kc
-    K = Kc - (Kc @ J) @ solve(ca.diag(kth) + JtKc @ J, JtKc)
-    GK = G @ K
-    H = GK @ G.T
+    JtKc = product(J.T, Kc)
+    K = Kc - product(product(Kc, J), solve(ca.diag(kth) + product(JtKc, J), JtKc))
+    GK = product(G, K)
+    H = product(GK, G.T)
     if w == 3:
         adj = adjugate3(H)
         det = H[0, 0] * adj[0, 0] + H[0, 1] * adj[1, 0] + H[0, 2] * adj[2, 0]
@@ -87,9 +87,12 @@ def contact_maps(robot: RobotModel, chain: SymbolicChain, frames: list[list[ca.S
         full_rank = estimate < MAX_CONDITION
         cond = ca.fmin(estimate, INF)
     H_safe = ca.if_else(full_rank, H, ca.SX.eye(w))
-    M = full_rank * solve(H_safe, GK @ J)
-    D = J - G.T @ M
-    F = K @ D
+    M = full_rank * solve(H_safe, product(GK, J))
+    D = J - product(G.T, M)
+    F = product(K, D)
+    # the structural zeros (another arm's joints, a block-diagonal K) carried to the
+    # stages that read these maps, whose inputs take the patterns (stages.build_stages)
+    G, J, K, D, F = (ca.sparsify(X) for X in (G, J, K, D, F))
     return G, J, K, H, M, D, F, full_rank, cond
 
 

@@ -9,7 +9,10 @@ entry once. Masks are 0/1 floats (no data-dependent branches in the graph).
 
 from __future__ import annotations
 
+import hashlib
+
 import casadi as ca
+import numpy as np
 
 TINY = 1e-12
 
@@ -39,15 +42,58 @@ _SOLVE: dict[tuple[int, int], ca.Function] = {}
 def solve(A: ca.SX, b: ca.SX) -> ca.SX:
     """``A⁻¹ b`` for a square ``A`` (n×n) and ``b`` (n×m).
 
-    From ``n = LOOP_SOLVE_SIZE`` on, one SX call node to an MX function solving with
-    CasADi's ``qr`` linear solver (Householder QR on the dense pattern), ``never_inline``
-    and cached per ``(n, m)``: its generated C is CasADi's loop code, shared by every
-    solve of that shape. ``ca.solve`` on SX unrolls the elimination into O(n³)
-    straight-line instructions per solve (a 12×12 system with 6 columns: ≈ 6 500), and
-    the generated tick's size is what a real tick pays for, reloading it into a cold
-    instruction cache (docs/performance.md, issue 9). Below that size the unrolled code
-    is small and faster than the loops (and the call's copies of its arguments).
+    ``A``'s structural pattern (its constant zeros dropped) is split into its
+    connected blocks — two arms on separate chains give a block-diagonal
+    ``K_θ + Jᵀ K_c J`` and ``K`` — and each block is solved on its own (exactly the same
+    solution: a block-diagonal system decouples), for the columns of ``b`` that are not
+    zero on it; what no block reaches stays a structural zero of the result, so the
+    products after it skip it too.
+
+    A block from ``n = LOOP_SOLVE_SIZE`` on is one SX call node to an MX function
+    solving with CasADi's ``qr`` linear solver (Householder QR on the dense pattern),
+    ``never_inline`` and cached per ``(n, m)``: its generated C is CasADi's loop code,
+    shared by every solve of that shape. ``ca.solve`` on SX unrolls the elimination
+    into O(n³) straight-line instructions per solve (a 12×12 system with 6 columns:
+    ≈ 6 500), and the generated tick's size is what a real tick pays for, reloading it
+    into a cold instruction cache (docs/performance.md, issue 9). Below that size the
+    unrolled code is small and faster than the loops (and the call's copies of its
+    arguments).
     """
+    n, m = A.shape[0], b.shape[1]
+    blocks = _blocks(ca.sparsify(A).sparsity())
+    if len(blocks) == 1:
+        return _solve_dense(A, b)
+    bs = ca.sparsify(b)
+    x = ca.SX(n, m)
+    for rows in blocks:
+        b_rows = bs[rows, :]
+        cols = [j for j in range(m) if b_rows[:, j].nnz() > 0]
+        if cols:
+            x[rows, cols] = _solve_dense(A[rows, rows], b_rows[:, cols])
+    return x
+
+
+def _blocks(sp: ca.Sparsity) -> list[list[int]]:
+    """The connected components of a square pattern (rows i, j joined by an entry
+    ``(i, j)`` or ``(j, i)``), each as its sorted indices, ordered by their first."""
+    parent = list(range(sp.size1()))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    rows, cols = sp.get_triplet()
+    for i, j in zip(rows, cols, strict=True):
+        parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(sp.size1()):
+        groups.setdefault(root(i), []).append(i)
+    return sorted(groups.values())
+
+
+def _solve_dense(A: ca.SX, b: ca.SX) -> ca.SX:
     n, m = A.shape[0], b.shape[1]
     if n < LOOP_SOLVE_SIZE:
         return ca.solve(A, b)
@@ -58,6 +104,45 @@ def solve(A: ca.SX, b: ca.SX) -> ca.SX:
                         ["A", "b"], ["x"], {"never_inline": True})
         _SOLVE[(n, m)] = f
     return f(ca.densify(A), ca.densify(b))
+
+
+#: Products with at least this many multiplications (of structural nonzeros) are one
+#: call node to a sparse loop (see :func:`product`).
+LOOP_PRODUCT_FLOPS = 1000
+
+
+_PRODUCT: dict[tuple, ca.Function] = {}
+
+
+def product(A: ca.SX, B: ca.SX) -> ca.SX:
+    """``A B``, as loop code when it is large.
+
+    Below ``LOOP_PRODUCT_FLOPS`` multiplications the SX product itself (straight-line
+    code, constant zeros simplified away). From there on, one SX call node to an MX
+    ``mtimes`` of the operands' structural patterns (constant zeros dropped),
+    ``never_inline`` and cached per pair of patterns: its generated C is CasADi's
+    sparse product loop over a few constant index arrays instead of one instruction
+    per multiply-add, so the tick's code stays small enough to stay in cache
+    (docs/performance.md, Baxter), and the structural zeros are still skipped.
+    """
+    As, Bs = ca.sparsify(A), ca.sparsify(B)
+    spa, spb = As.sparsity(), Bs.sparsity()
+    col_nnz = np.diff(np.asarray(spa.colind()))
+    row_nnz = np.bincount(np.asarray(spb.row(), dtype=int), minlength=spb.size1())
+    if int(col_nnz @ row_nnz) < LOOP_PRODUCT_FLOPS:
+        return A @ B
+    key = (spa.shape, tuple(spa.colind()), tuple(spa.row()), spb.shape,
+           tuple(spb.colind()), tuple(spb.row()))
+    f = _PRODUCT.get(key)
+    if f is None:
+        A_mx, B_mx = ca.MX.sym("A", spa), ca.MX.sym("B", spb)
+        # named by the patterns, so the generated source (the library's cache key) does
+        # not depend on what else this process built first
+        name = hashlib.sha256(repr(key).encode()).hexdigest()[:16]
+        f = ca.Function(f"wamqp_product_{name}", [A_mx, B_mx], [A_mx @ B_mx],
+                        ["A", "B"], ["AB"], {"never_inline": True})
+        _PRODUCT[key] = f
+    return f(As, Bs)
 
 
 def _gram(A: ca.SX) -> ca.SX:
