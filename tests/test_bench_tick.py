@@ -147,3 +147,14 @@ def test_bench_tick_on_the_spatial_baxter_scene(capsys: pytest.CaptureFixture[st
     _finite_stats(r["pink_us"])
     for kind in tick.KINDS:
         assert r["kind_statuses"][kind].get("ok", 0) > 20, (kind, r["kind_statuses"][kind])
+
+
+def test_the_pink_target_is_the_scenes() -> None:
+    """Issue 9's 10× in the plane, issue 11's 5× for the spatial (Baxter) scene; the
+    other targets are the same for both."""
+    from wamqp.benchmarks.tick import TARGETS, targets_for
+
+    assert targets_for(2)["pink_speedup"] == 10.0
+    assert targets_for(3)["pink_speedup"] == 5.0
+    assert {k: v for k, v in targets_for(3).items() if k != "pink_speedup"} == \
+        {k: v for k, v in TARGETS.items() if k != "pink_speedup"}

@@ -39,7 +39,8 @@ per-kind ratios; ``--json`` prints one JSON object on stdout; a tqdm bar goes to
 stderr. Timings include Python's garbage collector as it runs in the daemon.
 
 Targets (issue 9): median tick ≤ 1.0× floor, ≥ 10× faster than Pink, p99 ≤ 3× median,
-each kind within 1.3× of the sensed tick's median.
+each kind within 1.3× of the sensed tick's median; a spatial scene (issue 11, Baxter):
+≥ 5× faster than Pink (:func:`targets_for`).
 """
 
 from __future__ import annotations
@@ -73,6 +74,13 @@ from wamqp.sim.quasistatic import QuasiStaticSim
 #: Issue-9 targets: tick/floor (median), Pink/tick (median), tick p99/median, kind/sensed.
 TARGETS = {"ratio_median": 1.0, "pink_speedup": 10.0, "p99_over_median": 3.0,
            "kind_ratio": 1.3}
+#: Issue 11's Pink target for a spatial scene (Baxter, 14 joints): ≥ 5× (10× in the plane).
+SPATIAL_PINK_SPEEDUP = 5.0
+
+
+def targets_for(dimension: int) -> dict[str, float]:
+    """The targets of a scene: issue 9's, with issue 11's Pink speed-up in 3-D."""
+    return TARGETS if dimension == 2 else {**TARGETS, "pink_speedup": SPATIAL_PINK_SPEEDUP}
 #: (backend, solver) pairs that ``--compare`` times side by side.
 CONFIGS = (("interpreted", "daqp"), ("interpreted", "proxqp"), ("compiled", "daqp"),
            ("compiled", "proxqp"))
@@ -447,21 +455,22 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
         "resets": resets,
         "compare_us": ({name: _stats_us(v) for name, v in timed.items()
                         if not name.startswith("kind:")} if compare else {}),
-        "targets": TARGETS,
+        "targets": targets_for(cfg.dimension),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform(), "pinocchio": pin.__version__,
                     "loadavg_1min": os.getloadavg()[0],
                     "proxsuite": getattr(proxsuite, "__version__", "?")},
     }
+    targets = report["targets"]
     met = {
-        "ratio_median": report["ratio_median"] <= TARGETS["ratio_median"],
-        "p99_over_median": report["p99_over_median"] <= TARGETS["p99_over_median"],
+        "ratio_median": report["ratio_median"] <= targets["ratio_median"],
+        "p99_over_median": report["p99_over_median"] <= targets["p99_over_median"],
     }
     if kinds:
-        met["kind_ratio"] = all(v <= TARGETS["kind_ratio"]
+        met["kind_ratio"] = all(v <= targets["kind_ratio"]
                                 for v in report["kind_ratio"].values())
     if pink is not None:
-        met["pink_speedup"] = report["pink_speedup"] >= TARGETS["pink_speedup"]
+        met["pink_speedup"] = report["pink_speedup"] >= targets["pink_speedup"]
     report["targets_met"] = met
     report["meets_targets"] = bool(all(met.values()))
     return report

@@ -187,8 +187,8 @@ class _NativeEvaluator:
 
 #: Report entries read as Python floats every tick.
 _SCALARS = ("full_rank", "cond", "at_goal", "distance", "V", "rho", "chi", "lyapunov_rate",
-            "lyapunov_slack", "qp_violation", "x_sum", "memory_sum", "force_slack_max",
-            "report_sum")
+            "lyapunov_slack", "qp_violation", "x_sum", "memory_sum", "state_sum",
+            "force_slack_max", "report_sum")
 
 
 class Controller:
@@ -447,7 +447,7 @@ class Controller:
         solved = in_graph and ev.run() == 0
         rep, tail = self._report, self._report_tail
         (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
-         lyapunov_slack, violation, x_sum, _, slack_max, total) = tail.tolist()
+         lyapunov_slack, violation, x_sum, _, state_sum, slack_max, total) = tail.tolist()
         solve_note = ""
         if solved and not (math.isfinite(x_sum) and violation <= QP_FEASIBILITY_TOL):
             solved = False
@@ -458,10 +458,16 @@ class Controller:
         if not solved:
             self._x.fill(0.0)  # the model and QP data, whatever x; the solve comes later
             if ev.run_given() != 0:
-                return self._hold(TickStatus.SOLVER_FAILURE, "tick evaluation failed",
-                                  state, t0)
+                problem = self._check_state(state)
+                return self._hold(TickStatus.BAD_INPUT if problem else TickStatus.SOLVER_FAILURE,
+                                  problem or "tick evaluation failed", state, t0)
             (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
-             lyapunov_slack, violation, x_sum, _, slack_max, total) = tail.tolist()
+             lyapunov_slack, violation, x_sum, _, state_sum, slack_max, total) = tail.tolist()
+        # the state's finiteness, tested by the tick (a finite overflow: checked, fine)
+        if not math.isfinite(state_sum):
+            problem = self._check_state(state)
+            if problem:
+                return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
         t2 = pc()
         if not math.isfinite(total):  # the sum of the report, x and the memory included
             return self._hold(TickStatus.SOLVER_FAILURE,
@@ -517,7 +523,7 @@ class Controller:
             if ev.run_given() != 0:
                 return self._hold(TickStatus.SOLVER_FAILURE,
                                   "post-solve evaluation failed", state, t0, **seen)
-            (_, _, _, _, _, _, chi, lyapunov_rate, lyapunov_slack, _, _, _, slack_max,
+            (_, _, _, _, _, _, chi, lyapunov_rate, lyapunov_slack, _, _, _, _, slack_max,
              total) = tail.tolist()
             if not math.isfinite(total):
                 return self._hold(TickStatus.SOLVER_FAILURE,
@@ -554,10 +560,11 @@ class Controller:
         return command
 
     def _load_state(self, s: RobotState) -> str:
-        """Copy ``s`` into the state buffer; "" when it can be trusted, else why not.
+        """Copy ``s`` into the state buffer; "" when its shapes fit, else why not.
 
-        One finiteness test over everything copied; only when something is wrong does
-        :meth:`_check_state` run, for its message.
+        Finiteness is tested by the tick itself (its report's ``state_sum``, NaN or inf
+        if any entry of the state is): only when that fails does :meth:`_check_state`
+        run, for its message, before anything of the tick is used.
         """
         buf = self._state
         if s.q_rad is None or not math.isfinite(s.stamp_s):
@@ -576,10 +583,6 @@ class Controller:
             view[...] = value
             if flag is not None:
                 buf[flag] = 1.0
-        # a non-finite entry makes the sum non-finite (a finite overflow only costs the
-        # detailed check, which then finds nothing)
-        if not math.isfinite(sum(buf.tolist())):
-            return self._check_state(s)
         return ""
 
     def _check_state(self, s: RobotState) -> str:

@@ -550,8 +550,8 @@ def build_tick(stages: Stages) -> TickFunctions:
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
         ("full_rank", ()), ("cond", ()), ("at_goal", ()), ("distance", ()), ("V", ()),
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
-        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ()), ("force_slack_max", ()),
-        ("report_sum", ())])
+        ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ()), ("state_sum", ()),
+        ("force_slack_max", ()), ("report_sum", ())])
     qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
                            ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
 
@@ -654,6 +654,9 @@ def build_tick(stages: Stages) -> TickFunctions:
             "x_sum": ca.sum1(x),
             # NaN/inf if the carried state is
             "memory_sum": ca.sum1(memory_next),
+            # NaN/inf if any input is, used or not: the tick's test of the state it was
+            # given (the controller then names the field, Controller._check_state)
+            "state_sum": ca.sum1(s_in),
             "force_slack_max": ca.mmax(po["force_slack"]) if k else ca.MX(0.0)}
         body = ca.vertcat(*(pieces[name] for name in report.slices if name != "report_sum"))
         # NaN/inf if any entry is: the one scalar a tick reads to trust the whole report
