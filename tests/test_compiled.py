@@ -294,12 +294,16 @@ def test_field_gradient_is_the_lyapunov_rate(native: Controller, grasp, cfg) -> 
     q, pose = grasp.q_rad, grasp.object_pose
     out = run_stages(native, q, pose)
 
+    sliding = float(np.any(out["active"] * out["sliding"] > 0.5))
+    squeeze = native.stages.squeeze(sliding, out["F"], out["K"],
+                                    np.repeat(out["active"], 2), out["D"])
+
     def field(qq: np.ndarray, pp: np.ndarray) -> dict[str, np.ndarray]:
         res = native.stages.field(
             q=qq, pose=pp, q_goal=gl.view(gb, "q_goal"), pose_goal=gl.view(gb, "pose_goal"),
             wq=gl.view(gb, "wq"), p=gl.view(gb, "p"), has_q=1.0, has_o=1.0,
-            tolerances=gl.view(gb, "tolerances"), M=out["M"], F=out["F"], K=out["K"],
-            active=out["active"], params=native._params)
+            tolerances=gl.view(gb, "tolerances"), M=out["M"], squeeze=squeeze,
+            params=native._params)
         return {key: _np(v) for key, v in res.items()}
 
     f0 = field(q, pose)

@@ -15,19 +15,21 @@ import ctypes
 import numpy as np
 
 from wamqp.control.native import CFunction, build_library
-from wamqp.field.graph import metric_functions
+from wamqp.field.graph import metric_functions, squeeze_switch
 
 K_N, K_T, K_THETA = 10000.0, 5000.0, 800.0
 
 
-def _scenario(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Three 3-D contacts (9 rows: the solve's loop-code size), the second sliding."""
+def _scenario(seed: int, sliding: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Three 3-D contacts (9 rows: the solve's loop-code size), the second sliding;
+    ``(F, K, mask, D)``."""
     rng = np.random.default_rng(seed)
     k, n = 3, 7
     Kc = np.zeros((3 * k, 3 * k))
     for i in range(k):
         b = np.diag([K_N, K_T, K_T])
-        if i == 1:  # sliding: k_n in the normal column, friction μ̃ d along the tangents
+        if i == 1 and sliding:  # sliding: k_n in the normal column, friction μ̃ d along the tangents
             d = rng.normal(size=2)
             d /= np.linalg.norm(d)
             b = np.zeros((3, 3))
@@ -37,7 +39,7 @@ def _scenario(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     J = rng.normal(scale=0.3, size=(3 * k, n))
     K = Kc - Kc @ J @ np.linalg.solve(K_THETA * np.eye(n) + J.T @ Kc @ J, J.T @ Kc)
     D = rng.normal(scale=0.3, size=(3 * k, n))
-    return K @ D, K, np.ones(3 * k)
+    return K @ D, K, np.ones(3 * k), D
 
 
 def _reference(F: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -46,14 +48,14 @@ def _reference(F: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def test_the_symmetric_stiffness_of_a_sliding_spatial_contact_is_singular() -> None:
-    _, K, _ = _scenario(0)
+    _, K, _, _ = _scenario(0)
     Ks = 0.5 * (K + K.T)
     assert np.linalg.matrix_rank(Ks, tol=1e-9 * np.abs(Ks).max()) == Ks.shape[0] - 1
 
 
 def test_casadi_evaluation_is_the_pseudo_inverse_form() -> None:
     for seed in range(5):
-        F, K, mask = _scenario(seed)
+        F, K, mask, _ = _scenario(seed)
         form, _ = metric_functions(F.shape[0], F.shape[1])
         Q = np.asarray(form(F, K, mask), dtype=float)
         ref = _reference(F, K)
@@ -61,7 +63,7 @@ def test_casadi_evaluation_is_the_pseudo_inverse_form() -> None:
 
 
 def test_generated_c_is_finite_and_the_pseudo_inverse_form(tmp_path) -> None:
-    F, K, mask = _scenario(0)
+    F, K, mask, _ = _scenario(0)
     form, _ = metric_functions(F.shape[0], F.shape[1])
     lib = ctypes.PyDLL(str(build_library([form], cache_dir=tmp_path)))
     # CasADi's C takes column-major dense buffers
@@ -72,3 +74,22 @@ def test_generated_c_is_finite_and_the_pseudo_inverse_form(tmp_path) -> None:
     assert np.all(np.isfinite(Q))
     ref = _reference(F, K)
     np.testing.assert_allclose(Q, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+
+
+def test_the_switch_is_the_form_with_and_without_sliding() -> None:
+    """``squeeze_switch``: branch 0 (no contact slides) is ``Fᵀ D`` with no solve, the
+    form of a symmetric ``K``; branch 1 the general form — each the pseudo-inverse
+    reference of its scenario; and branch 0 is wrong (not symmetric ``K``) where a
+    contact slides, which is why the tick switches on ``sliding``."""
+    for seed in range(3):
+        F, K, mask, D = _scenario(seed, sliding=False)
+        switch = squeeze_switch(F.shape[0], F.shape[1])
+        ref = _reference(F, K)
+        for which in (0, 1):
+            Q = np.asarray(switch(which, F, K, mask, D), dtype=float)
+            np.testing.assert_allclose(Q, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+        F, K, mask, D = _scenario(seed)
+        ref = _reference(F, K)
+        Q = np.asarray(switch(1, F, K, mask, D), dtype=float)
+        np.testing.assert_allclose(Q, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+        assert np.abs(np.asarray(switch(0, F, K, mask, D)) - ref).max() > 1e-3 * np.abs(ref).max()

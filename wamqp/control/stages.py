@@ -41,15 +41,18 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     ``ε = 1e−8 · mean diag(AᵀA)``: the least-norm solution to ``O(ε/σ²_min)`` (≈ 2e−6
     relative at the default grasp) while CasADi's symbolic (unpivoted) solve stays
     accurate — at 1e−10 it lost 2e−5 N on forces of 1e−9 N.
-``field(q, pose, goal, M, F, K, active)``
+``squeeze(which, F, K, mask, D)``
+    ``Fᵀ K_s⁻¹ F`` (``K_s`` the symmetric part of ``K``): ``Fᵀ D`` when no active
+    contact slides (``which = 0``), else the solve (:func:`wamqp.field.graph.squeeze_switch`).
+``field(q, pose, goal, M, squeeze)``
     (:mod:`wamqp.field`) ``e_q``, ``e_o`` (angle wrapped), ``V``, ``a = W_q e_q + MᵀPe_o``,
-    ``W = I + λ_f Fᵀ K_s⁻¹ F`` (``K_s`` the symmetric part), the field's ``u`` and ``ρ``
+    ``W = I + λ_f Fᵀ K_s⁻¹ F``, the field's ``u`` and ``ρ``
     (naive or perturbed), the at-goal flag and the distance to the goal.
 ``qp(q, forces, active, sliding, F, D, M, W, u, a, V)``
     the QP of :mod:`wamqp.control.qp` as dense ``H, g, C, l, u, lb, ub``.
 ``post(x, lb, ub, J, K, F, a, forces, squeeze)``
     clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
-    from the field stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
+    from the squeeze stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
 
 Where each piece lives (one concept per module; this module composes them):
 the symbolic chain :mod:`wamqp.model.chain`, the arms' rigid-body torque
@@ -85,6 +88,7 @@ from wamqp.field.graph import (
     field_velocity_function,
     lyapunov_function,
     metric_functions,
+    squeeze_switch,
 )
 from wamqp.model.chain import capsule_segments, symbolic_chain
 from wamqp.model.contact_geometry import spatial_contacts_function
@@ -135,6 +139,9 @@ class Stages:
     ni: int = 0
     #: The efforts less the arms' inertial torque (:func:`contact_torque_function`).
     contact_torque: ca.Function | None = None
+    #: ``(which, F, K, mask, D) → Fᵀ K_s⁻¹ F`` (:func:`wamqp.field.graph.squeeze_switch`;
+    #: ``which``: 1 if an active contact slides).
+    squeeze: ca.Function | None = None
 
 
 def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.ndarray,
@@ -339,9 +346,11 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
         q=q, pose=pose, q_goal=q_goal, pose_goal=x_goal, has_q=has_q, has_o=has_o, wq=wq,
         p=pdiag, M=M_in)
     e_q, e_o, V, a_grad = lv["e_q"], lv["e_o"], lv["V"], lv["a"]
-    squeeze_form, incompatibility = metric_functions(
-        d * k, n, (maps.sparsity_out("F"), maps.sparsity_out("K")))
-    squeeze = squeeze_form(F_in, K_in, pair_mask)  # Fᵀ K_s⁻¹ F
+    patterns = (maps.sparsity_out("F"), maps.sparsity_out("K"))
+    _, incompatibility = metric_functions(d * k, n, patterns)
+    # Fᵀ K_s⁻¹ F, its own stage: a switch the composed tick calls (squeeze_switch)
+    squeeze_stage = squeeze_switch(d * k, n, patterns)
+    squeeze = sym("squeeze", n, n)
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
     fv = field_velocity_function(n, w)(
         a=a_grad, V=V, M=M_in, W=W, gain=par("gain"), decay=par("decay"),
@@ -358,15 +367,13 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
                 * (ca.fabs(e_o[2]) <= tol[2]))
         distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2])
                            + (R_obj * e_o[2]) ** 2)
-    field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, F_in, K_in, act_in,
-                P]
+    field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, squeeze, P]
     field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
-                      "tolerances", "M", "F", "K", "active", "params"]
-    field_out_names = ["e_q", "e_o", "V", "a", "W", "u", "rho", "at_goal", "distance",
-                       "squeeze"]
+                      "tolerances", "M", "squeeze", "params"]
+    field_out_names = ["e_q", "e_o", "V", "a", "W", "u", "rho", "at_goal", "distance"]
     fields = {
         name: ca.Function(f"wamqp_field_{name}", field_in,
-                          [e_q, e_o, V, a_grad, W, u, r, at_q * at_o, distance, squeeze],
+                          [e_q, e_o, V, a_grad, W, u, r, at_q * at_o, distance],
                           field_in_names, field_out_names)
         for name, u, r in (("naive", u_naive, ca.SX(0.0)), ("perturbed", u_pert, rho))}
 
@@ -423,7 +430,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     # after the solve --------------------------------------------------------------
     x_in, lb_in, ub_in = sym("x", nv), sym("lb", nv), sym("ub", nv)
     dq = ca.fmin(ca.fmax(x_in[:n], lb_in[:n]), ub_in[:n])
-    squeeze_in = sym("squeeze", n, n)  # Fᵀ K_s⁻¹ F from the field stage
+    squeeze_in = sym("squeeze", n, n)  # Fᵀ K_s⁻¹ F from the squeeze stage
     fdot = F_in @ dq
     chi = incompatibility(dq, J_in, K_in, squeeze_in)
     post = ca.Function(
@@ -434,7 +441,8 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
 
     return Stages(n, k, contacts, prior_forces, maps, forces, pose_est, fields[field_name],
                   qp, post, playout, fields, dimension=robot.dimension, nv=nv, ni=ni,
-                  contact_torque=contact_torque_function(robot, chain, q, P, playout))
+                  contact_torque=contact_torque_function(robot, chain, q, P, playout),
+                  squeeze=squeeze_stage)
 
 
 def _flat(x: ca.MX) -> ca.MX:
@@ -594,10 +602,13 @@ def build_tick(stages: Stages) -> TickFunctions:
     f = forces_switch(which, pf["forces"], S["has_forces"], S["has_effort"], S["effort"],
                       c["active"], mp["G"], mp["J"], mp["full_rank"], p_in, q, S["dq"],
                       S["has_dq"], Mm["dq"], Mm["has_dq"], S["dt"])
+    # Fᵀ K_s⁻¹ F: Fᵀ D when no active contact slides (K symmetric), else the solve; a
+    # switch called here, on MX, so that a tick runs only its branch
+    squeeze = stages.squeeze(ca.mmax(c["active"] * pf["sliding"]) > 0.5, mp["F"], mp["K"],
+                             pairs(c["active"], d), mp["D"])
     fd = stages.field(q=q, pose=pose, q_goal=Gl["q_goal"], pose_goal=Gl["pose_goal"],
                       wq=Gl["wq"], p=Gl["p"], has_q=Gl["has_q"], has_o=Gl["has_o"],
-                      tolerances=Gl["tolerances"], M=mp["M"], F=mp["F"], K=mp["K"],
-                      active=c["active"], params=p_in)
+                      tolerances=Gl["tolerances"], M=mp["M"], squeeze=squeeze, params=p_in)
     # e ← λ (e + dt (q̇_cmd,prev − q̇) − K_θ⁻¹ Δ(Jᵀ f)): what the servo still owes of past
     # commands, less its deflection under the changing contact torque (static, and in K
     # already); the QP's window and cone rows see the forces that motion will bring
@@ -638,7 +649,7 @@ def build_tick(stages: Stages) -> TickFunctions:
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
-                         a=fd["a"], forces=f, squeeze=fd["squeeze"], params=p_in)
+                         a=fd["a"], forces=f, squeeze=squeeze, params=p_in)
         cx = qd["C"] @ x
         violation = ca.mmax(ca.vertcat(qd["lo"] - cx, cx - qd["up"], qd["lb"] - x,
                                        x - qd["ub"], 0.0))

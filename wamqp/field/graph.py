@@ -102,6 +102,41 @@ def metric_functions(rows: int, n: int, patterns: tuple[ca.Sparsity, ca.Sparsity
     return form, incompat
 
 
+_SQUEEZE_SWITCH: dict[tuple, ca.Function] = {}
+
+
+def squeeze_switch(rows: int, n: int, patterns: tuple[ca.Sparsity, ca.Sparsity] | None = None
+                   ) -> ca.Function:
+    """``(which, F, K, mask, D) → Q``: the squeeze form as a switch of two.
+
+    ``which = 0`` (no active contact slides): every contact block of ``K_c`` is
+    symmetric, so ``K`` is (``K = K_c − K_c J (K_θ + Jᵀ K_c J)⁻¹ Jᵀ K_c``) and
+    ``K_s = K``; with ``F = K D`` (the maps stage's) ``Fᵀ K_s⁻¹ F = Dᵀ K D = Fᵀ D``, one
+    product and no solve. It differs from the form's regularised solve by
+    ``ε Dᵀ K (K + εI)⁻¹ D``, relative ``ε/λ_min(K)`` (≈ 1e-9 at the default grasps).
+    ``which = 1``: the general form of :func:`metric_functions` (a sliding contact's
+    block is not symmetric). A switch, so a tick runs — and loads into its
+    instruction cache — only the branch it takes (docs/performance.md).
+    """
+    key = (rows, n) if patterns is None else (
+        rows, n, *((sp.shape, tuple(sp.colind()), tuple(sp.row())) for sp in patterns))
+    cached = _SQUEEZE_SWITCH.get(key)
+    if cached is not None:
+        return cached
+    form, _ = metric_functions(rows, n, patterns)
+    sym = ca.SX.sym
+    F, K, mask = (sym(name, form.sparsity_in(i)) for i, name in enumerate(form.name_in()))
+    D = sym("D", rows, n)
+    Q = product(F.T, D)
+    sticking = ca.Function("wamqp_squeeze_sticking", [F, K, mask, D], [0.5 * (Q + Q.T)],
+                           ["F", "K", "mask", "D"], ["Q"])
+    general = ca.Function("wamqp_squeeze_general", [F, K, mask, D], [form(F, K, mask)],
+                          ["F", "K", "mask", "D"], ["Q"])
+    f = ca.Function.conditional("wamqp_squeeze_switch", [sticking], general)
+    _SQUEEZE_SWITCH[key] = f
+    return f
+
+
 _FIELD_VELOCITY: dict[tuple[int, int], ca.Function] = {}
 
 
