@@ -546,14 +546,19 @@ def test_input_check_messages(native: Controller, grasp) -> None:
         (RobotState(0.0, q, object_pose=pose, contact_forces_n=bad_f), "forces: non-finite"),
         (RobotState(0.0, q, contact_forces_n=f[:3]), "forces: expected shape"),
         (RobotState(0.0, q, effort_nm=np.full(n, -np.inf)), "effort: non-finite"),
+        # unused by a tick with measured forces, and still refused (the tick's state_sum)
+        (RobotState(0.0, q, object_pose=pose, contact_forces_n=f,
+                    effort_nm=np.full(n, np.nan)), "effort: non-finite"),
         (RobotState(0.0, q, dq_rad_s=np.full(n, np.nan)), "dq: non-finite"),
         (RobotState(float("nan"), q), "stamp_s: non-finite"),
         (RobotState(0.0, None), "q: missing"),  # type: ignore[arg-type]
     ]
     for state, message in cases:
+        memory = native._memory.copy()
         cmd = native.step(state)
         assert cmd.diagnostics.status == TickStatus.BAD_INPUT
         assert cmd.diagnostics.reason.startswith(message), cmd.diagnostics.reason
+        np.testing.assert_array_equal(native._memory, memory)  # nothing of it is kept
     ok = RobotState(0.0, q, dq_rad_s=np.zeros(n), effort_nm=np.ones(n), object_pose=pose,
                     contact_forces_n=f)
     assert native._load_state(ok) == ""
