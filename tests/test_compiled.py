@@ -461,12 +461,13 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     multipliers ride in the memory buffer; the answers are the cold solve's (the
     CasADi evaluation, which starts cold, agrees in
     test_generated_c_and_casadi_evaluation_agree)."""
-    from wamqp.control.native import warm_start_daqp
+    from wamqp.control.native import compact_daqp_rows, warm_start_daqp
 
     cg = ca.CodeGenerator("probe.c", {"with_header": False})
     cg.add(native.functions.tick)
     source = cg.dump()
     assert warm_start_daqp(source) != source  # the pattern the patch needs is there
+    assert compact_daqp_rows(source) != source  # and the free rows' patch's
     ctrl = copy.deepcopy(native)
     ctrl.reset()
     ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
@@ -476,6 +477,10 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     cmd = ctrl.step(plant.measure(0.0))
     assert cmd.diagnostics.status == TickStatus.OK
     assert np.any(lam != 0.0)  # the next solve starts from this active set
+    # the free rows (an inactive candidate's, both bounds ±INF) were left out of DAQP:
+    # each multiplier is where its row is, and a free row's is 0
+    free = (ctrl.qp.lo <= -1e19) & (ctrl.qp.up >= 1e19)
+    assert np.any(free) and np.all(lam[ctrl.n_joints + ctrl.k + 1:][free] == 0.0)
 
 
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,

@@ -2,7 +2,9 @@
 
 :func:`build_library` writes the C of the given functions (CasADi's code generator;
 the in-graph ``daqp`` conic becomes calls into the DAQP sources that ship with the
-casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package directory),
+casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package directory;
+patched to warm-start from the last multipliers, :func:`warm_start_daqp`, and to leave
+the free rows out, :func:`compact_daqp_rows`),
 compiles it once with ``gcc -O2`` into a shared library cached under
 ``~/.cache/wamqp`` (``$WAMQP_CACHE_DIR``, ``$XDG_CACHE_HOME``) and keyed by the SHA-256
 of the source, the compiler command and the CasADi version. :class:`CFunction` binds
@@ -57,6 +59,52 @@ def warm_start_daqp(source: str) -> str:
     return source.replace(_DAQP_SENSE, _DAQP_WARM_START)
 
 
+#: A row whose bounds are both at least this far out (wamqp's ``INF`` is 1e20: an
+#: inactive candidate's rows, the convergence row without a gradient) is free.
+FREE_ROW_BOUND = 1e19
+
+_DAQP_ROWS = ("  casadi_copy(d_qp->uba, p_qp->na, d->daqp.bupper+p_qp->nx);\n",
+              "  casadi_copy(d->res.lam+p_qp->nx, p_qp->na, d_qp->lam_a);\n")
+#: The free rows left out of DAQP's problem: the kept rows of ``A`` (row-major after
+#: CasADi's transposing densify), their bounds and senses moved up in place, ``m``
+#: shrunk; their multipliers scattered back afterwards (a free row's is 0).
+_FREE = f"d_qp->lba[i]<=-{FREE_ROW_BOUND:g} && d_qp->uba[i]>={FREE_ROW_BOUND:g}"
+_DAQP_COMPACT = (_DAQP_ROWS[0] + f"""  /* wamqp: free rows left out */
+  casadi_int wamqp_kept[p_qp->na > 0 ? p_qp->na : 1], wamqp_nk = 0, wamqp_k;
+  for (i=0;i<p_qp->na;++i) {{
+    if ({_FREE}) continue;
+    if (wamqp_nk!=i) {{
+      for (wamqp_k=0;wamqp_k<p_qp->nx;++wamqp_k)
+        d->daqp.A[wamqp_nk*p_qp->nx+wamqp_k] = d->daqp.A[i*p_qp->nx+wamqp_k];
+      d->daqp.blower[p_qp->nx+wamqp_nk] = d->daqp.blower[p_qp->nx+i];
+      d->daqp.bupper[p_qp->nx+wamqp_nk] = d->daqp.bupper[p_qp->nx+i];
+      d->daqp.sense[p_qp->nx+wamqp_nk] = d->daqp.sense[p_qp->nx+i];
+    }}
+    wamqp_kept[wamqp_nk++] = i;
+  }}
+  d->daqp.m = p_qp->nx + wamqp_nk;
+""", """  if (d_qp->lam_a) {
+    for (i=0;i<p_qp->na;++i) d_qp->lam_a[i] = 0;
+    for (i=0;i<wamqp_nk;++i) d_qp->lam_a[wamqp_kept[i]] = d->res.lam[p_qp->nx+i];
+  }
+""")
+
+
+def compact_daqp_rows(source: str) -> str:
+    """The generated source with DAQP solving only the rows that are not free.
+
+    DAQP's setup transforms every row of ``A`` whatever its sense (``update_M``) and
+    its search for a violated constraint visits each: an inactive candidate's rows
+    (both bounds ``±INF``) cost as much as an active one's. Unchanged (still correct,
+    every row solved) when the generated code is not the one this patch was written
+    against.
+    """
+    if any(source.count(piece) != 1 for piece in _DAQP_ROWS):
+        return source
+    return (source.replace(_DAQP_ROWS[0], _DAQP_COMPACT[0])
+            .replace(_DAQP_ROWS[1], _DAQP_COMPACT[1]))
+
+
 def casadi_dir() -> Path:
     """The casadi wheel's package directory (DAQP headers and static library)."""
     return Path(ca.__file__).resolve().parent
@@ -93,7 +141,7 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
                                            "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    source = warm_start_daqp(cg.dump())
+    source = compact_daqp_rows(warm_start_daqp(cg.dump()))
     pkg = casadi_dir()
     daqp_lib = pkg / "libdaqpstat.a"
     link = [f"-I{pkg / 'include'}"]
