@@ -294,12 +294,16 @@ def test_field_gradient_is_the_lyapunov_rate(native: Controller, grasp, cfg) -> 
     q, pose = grasp.q_rad, grasp.object_pose
     out = run_stages(native, q, pose)
 
+    sliding = float(np.any(out["active"] * out["sliding"] > 0.5))
+    squeeze = native.stages.squeeze(sliding, out["F"], out["K"],
+                                    np.repeat(out["active"], 2), out["D"])
+
     def field(qq: np.ndarray, pp: np.ndarray) -> dict[str, np.ndarray]:
         res = native.stages.field(
             q=qq, pose=pp, q_goal=gl.view(gb, "q_goal"), pose_goal=gl.view(gb, "pose_goal"),
             wq=gl.view(gb, "wq"), p=gl.view(gb, "p"), has_q=1.0, has_o=1.0,
-            tolerances=gl.view(gb, "tolerances"), M=out["M"], F=out["F"], K=out["K"],
-            active=out["active"], params=native._params)
+            tolerances=gl.view(gb, "tolerances"), M=out["M"], squeeze=squeeze,
+            params=native._params)
         return {key: _np(v) for key, v in res.items()}
 
     f0 = field(q, pose)
@@ -457,12 +461,13 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     multipliers ride in the memory buffer; the answers are the cold solve's (the
     CasADi evaluation, which starts cold, agrees in
     test_generated_c_and_casadi_evaluation_agree)."""
-    from wamqp.control.native import warm_start_daqp
+    from wamqp.control.native import compact_daqp_rows, warm_start_daqp
 
     cg = ca.CodeGenerator("probe.c", {"with_header": False})
     cg.add(native.functions.tick)
     source = cg.dump()
     assert warm_start_daqp(source) != source  # the pattern the patch needs is there
+    assert compact_daqp_rows(source) != source  # and the free rows' patch's
     ctrl = copy.deepcopy(native)
     ctrl.reset()
     ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
@@ -472,6 +477,10 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     cmd = ctrl.step(plant.measure(0.0))
     assert cmd.diagnostics.status == TickStatus.OK
     assert np.any(lam != 0.0)  # the next solve starts from this active set
+    # the free rows (an inactive candidate's, both bounds ±INF) were left out of DAQP:
+    # each multiplier is where its row is, and a free row's is 0
+    free = (ctrl.qp.lo <= -1e19) & (ctrl.qp.up >= 1e19)
+    assert np.any(free) and np.all(lam[ctrl.n_joints + ctrl.k + 1:][free] == 0.0)
 
 
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,
@@ -542,14 +551,19 @@ def test_input_check_messages(native: Controller, grasp) -> None:
         (RobotState(0.0, q, object_pose=pose, contact_forces_n=bad_f), "forces: non-finite"),
         (RobotState(0.0, q, contact_forces_n=f[:3]), "forces: expected shape"),
         (RobotState(0.0, q, effort_nm=np.full(n, -np.inf)), "effort: non-finite"),
+        # unused by a tick with measured forces, and still refused (the tick's state_sum)
+        (RobotState(0.0, q, object_pose=pose, contact_forces_n=f,
+                    effort_nm=np.full(n, np.nan)), "effort: non-finite"),
         (RobotState(0.0, q, dq_rad_s=np.full(n, np.nan)), "dq: non-finite"),
         (RobotState(float("nan"), q), "stamp_s: non-finite"),
         (RobotState(0.0, None), "q: missing"),  # type: ignore[arg-type]
     ]
     for state, message in cases:
+        memory = native._memory.copy()
         cmd = native.step(state)
         assert cmd.diagnostics.status == TickStatus.BAD_INPUT
         assert cmd.diagnostics.reason.startswith(message), cmd.diagnostics.reason
+        np.testing.assert_array_equal(native._memory, memory)  # nothing of it is kept
     ok = RobotState(0.0, q, dq_rad_s=np.zeros(n), effort_nm=np.ones(n), object_pose=pose,
                     contact_forces_n=f)
     assert native._load_state(ok) == ""
