@@ -288,6 +288,111 @@ def test_the_iteration_budget_is_respected(scene) -> None:
     assert runner.rollouts <= 3 * 8
 
 
+class _ReachesInPlace:
+    """A stand-in runner: every rollout "reaches" its target without moving (so only
+    goal extensions add nodes); records the targets."""
+
+    def __init__(self, cfg, checker) -> None:
+        self.cfg, self.checker, self.dt_s, self.rollouts = cfg, checker, cfg.dt_s, 0
+        self.targets: list[Goal] = []
+
+    def end(self, start, goal):
+        return start
+
+    def run(self, start, goal, max_ticks, controller=None) -> EdgeResult:
+        self.rollouts += 1
+        self.targets.append(goal)
+        return EdgeResult([start, self.end(start, goal)], True, "at goal", 0.01, 0.0)
+
+
+class _Teleports(_ReachesInPlace):
+    """A stand-in runner whose rollouts put the object exactly on their target."""
+
+    def end(self, start, goal):
+        import dataclasses
+
+        pose = np.asarray(goal.object_pose)
+        return dataclasses.replace(start, position_m=pose[:3].copy(), rotation=rotation_of(pose))
+
+
+def _stub_search(scene, runner_cls, **rrt):
+    from wamqp.model.robot import load_robot
+
+    pcfg = planning_config(scene.cfg, scene.options.rate_hz)
+    robot = load_robot(pcfg, spatial=True)
+    start = start_from_robot_state(pcfg, robot, None)
+    chk = StateChecker(pcfg, robot, [], 0.002, start.forces_n[:, 0] >= 2.0)
+    runner = runner_cls(pcfg, chk)
+    return runner, ClosedLoopRRT(runner, RRTOptions(theta_mode="box", **rrt), 0.0), start
+
+
+def test_goal_connect_tries_the_goal_itself_first(scene) -> None:
+    """With ``goal_connect`` the first iteration's target is the final goal itself (the
+    straight run), however far it is; without it the first target is steered."""
+    runner, rrt, start = _stub_search(scene, _ReachesInPlace, goal_connect=True)
+    tree = rrt.search(start, scene.goal, budget_iterations=5, seed=0, wall_limit_s=1e9)
+    assert runner.targets[0] is scene.goal and tree.iterations == 1
+    assert tree.goal_index == 1 and tree.nodes[1].goal is scene.goal
+    runner, rrt, start = _stub_search(scene, _ReachesInPlace, goal_connect=False)
+    with pytest.raises(PlanningError):  # nothing moves: only the goal could end it
+        rrt.search(start, scene.goal, budget_iterations=3, seed=0, wall_limit_s=1e9)
+    assert all(t is not scene.goal for t in runner.targets)  # goal 16 mm > step_m away
+
+
+def test_a_refused_goal_path_is_dropped_and_the_search_goes_on(scene) -> None:
+    """``accept`` refusing a goal node (the daemon-rate re-execution failed): the node
+    leaves the tree, the search continues within its budget, and a budget spent on
+    refusals says so."""
+    _runner, rrt, start = _stub_search(scene, _Teleports, goal_connect=True)
+    calls: list[tuple[int, int]] = []
+
+    def accept_third(tree, node) -> bool:
+        calls.append((node.index, len(tree.nodes)))
+        assert tree.nodes[-1] is node and node.goal is scene.goal
+        return len(calls) == 3
+
+    tree = rrt.search(start, scene.goal, budget_iterations=200, seed=0, wall_limit_s=1e9,
+                      accept=accept_third)
+    assert tree.rejected == 2 and len(calls) == 3
+    assert tree.goal_index == len(tree.nodes) - 1 == calls[-1][0]
+    # each refused node was dropped before the search went on: the next goal node takes
+    # the index the tree had grown to, not one after the refused node
+    assert all(n.goal is not scene.goal for n in tree.nodes[:-1])
+    assert len(tree.nodes) == calls[-1][1] and 1 < tree.iterations <= 200
+    _runner, rrt, start = _stub_search(scene, _Teleports, goal_connect=True)
+    with pytest.raises(PlanningError) as info:
+        rrt.search(start, scene.goal, budget_iterations=6, seed=0, wall_limit_s=1e9,
+                   accept=lambda tree, node: False)
+    assert info.value.tree.iterations == 6  # type: ignore[attr-defined]
+    assert "goal paths refused by re-execution" in str(info.value)
+
+
+def test_the_stall_stop_ends_a_creeping_run_at_its_best_state(scene) -> None:
+    """A forward push that creeps (the controller's slack stays 0): with the
+    object-progress stop the run ends "no progress" well before the horizon, at the
+    state of least goal error; without it the same run creeps on."""
+    from wamqp.model.robot import load_robot
+
+    pcfg = planning_config(scene.cfg, scene.options.rate_hz)
+    robot = load_robot(pcfg, spatial=True)
+    start = start_from_robot_state(pcfg, robot, None)
+    chk = StateChecker(pcfg, robot, [], 0.002, start.forces_n[:, 0] >= 2.0)
+    target = start.object_pose.copy()
+    target[:3] += [0.0072, 0.0027, -0.0008]
+    goal = Goal(object_pose=target, tolerance_pos_m=0.002, tolerance_theta_rad=0.05)
+    horizon = round(2.0 / pcfg.dt_s)
+    kw = {"bisection_depth": scene.options.plant_bisection_depth}
+    stall = EdgeRunner(pcfg, robot, chk, stall_window_s=0.3, stall_progress=0.1, **kw)
+    res = stall.run(start, goal, horizon)
+    assert res.reason == "no progress" and not res.reached and res.ticks < horizon
+    errors = [stall.goal_error(s, goal) for s in res.states]
+    assert errors[-1] == min(errors) and errors[-1] < errors[0]
+    assert len(res.clearances) == len(res.states)
+    assert res.min_clearance_m == min(res.clearances)
+    plain = EdgeRunner(pcfg, robot, chk, **kw).run(start, goal, horizon)
+    assert plain.ticks > res.ticks and plain.reason != "no progress"
+
+
 @pytest.fixture(scope="module")
 def planned(scene):
     return [plan(scene.cfg, scene.goal, scene.obstacles, budget_iterations=scene.budget_iterations,
@@ -309,6 +414,17 @@ def test_same_seed_same_plan_and_it_executes(planned) -> None:
     assert ex.min_clearance_m >= a.options.d_safe_m
     f = np.asarray(ex.log.forces_n)[:, :, 0]
     assert f.max() <= a.planning_cfg.grasp.force_max_n
+    # the plan was re-executed at the daemon's rate before it was returned, and that
+    # run is the one execute() makes at that rate
+    rate = load_scene(SPATIAL[0]).cfg.controller.rate_hz
+    assert a.verify_rate_hz == rate and a.verification is not None
+    assert a.verification.succeeded and a.verify_ticks >= len(a.verification.clearance_m) - 1
+    assert a.verification.min_clearance_m >= a.options.d_safe_m
+    again = execute(a, a.waypoints, rate_hz=rate)
+    assert again.succeeded, again.reason
+    assert len(again.clearance_m) == len(a.verification.clearance_m)
+    assert np.allclose(again.clearance_m, a.verification.clearance_m, atol=1e-6)
+    assert np.asarray(again.log.forces_n)[:, :, 0].max() <= a.planning_cfg.grasp.force_max_n
 
 
 def test_there_are_three_spatial_scenes_with_obstacles() -> None:

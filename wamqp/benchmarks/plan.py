@@ -9,6 +9,10 @@ controller, not reset between waypoints) on the planning model and record
 - success (planned *and* executed with clearance ≥ ``d_safe`` and forces in window),
 - RRT iterations used (median, p95, max) — machine-independent — and, separately,
   the wall time of the plan [s] (median, p95, max) on this machine; tree size, rollouts,
+  controller ticks of the search (planning rate) and of the planner's own
+  re-execution (``Plan.verify_ticks``: the planning rate plus the daemon's) — counts,
+  so the work of a plan can be compared across machines —, goal paths the
+  re-execution refused,
 - object path length [m] of the executed run,
 - minimum clearance [mm] and maximum normal force [N] over the executed run;
 - with ``--check-rate-hz 500``: whether the same waypoints also execute with the
@@ -58,6 +62,11 @@ class Run:
     min_clearance_mm: float
     max_force_n: float
     reason: str
+    #: Controller ticks of the search and shortcut, and of the plan's re-execution.
+    ticks: int = 0
+    verify_ticks: int = 0
+    #: Goal paths the planner's re-execution refused.
+    rejected: int = 0
     #: Executed again at ``--check-rate-hz`` (None when not asked).
     executed_at_check_rate: bool | None = None
     min_clearance_check_mm: float = float("nan")
@@ -78,13 +87,14 @@ def run_one(path: Path, seed: int, budget_iterations: int | None = None,
         tree = getattr(err, "tree", None)
         return Run(sc.name, seed, False, False, tree.iterations if tree else 0,
                    time.perf_counter() - t0, len(tree.nodes) if tree else 0, 0, 0,
-                   float("nan"), float("nan"), float("nan"), str(err))
+                   float("nan"), float("nan"), float("nan"), str(err),
+                   rejected=tree.rejected if tree else 0)
     ex = execute(p, p.waypoints)
     length = path_length_m(np.asarray(ex.log.object_pose))
     run = Run(sc.name, seed, True, ex.succeeded, p.iterations, p.plan_time_s, len(p.tree.nodes),
               p.rollouts,
               len(p.waypoints), length, ex.min_clearance_m * 1e3, ex.log.max_normal_force_n,
-              ex.reason)
+              ex.reason, ticks=p.ticks, verify_ticks=p.verify_ticks, rejected=p.tree.rejected)
     if check_rate_hz is not None:
         ex2 = execute(p, p.waypoints, rate_hz=check_rate_hz)
         run.executed_at_check_rate = ex2.succeeded
@@ -114,6 +124,11 @@ def summarize(runs: list[Run]) -> dict[str, float]:
         "min_clearance_mm": float(min(r.min_clearance_mm for r in ok)) if ok else float("nan"),
         "max_force_n": float(max(r.max_force_n for r in ok)) if ok else float("nan"),
         "waypoints_median": float(np.median([r.waypoints for r in ok])) if ok else float("nan"),
+        "ticks_median": float(np.median([r.ticks for r in runs if r.planned]))
+        if it.size else float("nan"),
+        "verify_ticks_median": float(np.median([r.verify_ticks for r in runs if r.planned]))
+        if it.size else float("nan"),
+        "rejected_total": float(sum(r.rejected for r in runs)),
         "check_rate_success": (sum(bool(r.executed_at_check_rate) for r in runs)
                                / max(1, len(runs))),
         "check_rate_min_clearance_mm": float(np.nanmin(
@@ -168,14 +183,17 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.getloadavg()[0]:.1f} at the end)")
     print(f"{'scene':<20} {'success':>8} {'it_med':>6} {'it_p95':>6} {'it_max':>6} "
           f"{'wall_med':>8} {'wall_p95':>8} {'wall_max':>8} "
-          f"{'wps':>4} {'length':>8} {'min_cl':>7} {'max_f':>6}")
+          f"{'wps':>4} {'length':>8} {'min_cl':>7} {'max_f':>6} {'ticks':>6} {'v_ticks':>7} "
+          f"{'refused':>7}")
     summaries = {}
     for name, rs in runs.items():
         s = summarize(rs)
         summaries[name] = s
         print(f"{_counts_and_times(name, s)} "
               f"{s['waypoints_median']:4.0f} {100 * s['path_length_median_m']:6.2f}cm "
-              f"{s['min_clearance_mm']:5.2f}mm {s['max_force_n']:5.2f}N")
+              f"{s['min_clearance_mm']:5.2f}mm {s['max_force_n']:5.2f}N "
+              f"{s['ticks_median']:6.0f} {s['verify_ticks_median']:7.0f} "
+              f"{s['rejected_total']:7.0f}")
         if args.check_rate_hz is not None:
             print(f"{'':<20} at {args.check_rate_hz:g} Hz: {100 * s['check_rate_success']:.0f}% "
                   f"executed, min clearance {s['check_rate_min_clearance_mm']:.2f} mm, "

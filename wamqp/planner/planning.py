@@ -17,7 +17,14 @@ Pipeline:
    does not depend on CPU speed);
 4. the waypoints are the tracked goals of the chain (the last one is the final goal
    with its own tolerances); the daemon tracks them in turn, switching on
-   ``AT_GOAL`` (``V_k ≤ ε_k`` in the tolerance sense).
+   ``AT_GOAL`` (``V_k ≤ ε_k`` in the tolerance sense);
+5. **re-execute at the daemon's rate** (``verify``, default on): the waypoints are
+   run by :func:`execute` at the planning rate and then with the controller and plant
+   at the scene's own ``controller.rate_hz`` (500 Hz), against ``d_safe`` itself —
+   the run the daemon will make. If either leaves ``d_safe`` or the force window,
+   the tree's own (unshortcut) waypoints are tried the same way; if those fail too,
+   the goal node is dropped and the search goes on within its budget. So a returned
+   plan is one that executed at the daemon's rate, not only at the planning rate.
 
 :func:`execute` runs a waypoint list the way the daemon does (one controller, not
 reset between waypoints) and reports clearance and forces at every tick.
@@ -41,6 +48,7 @@ wall time used is reported next to the counts, never instead of them.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 import time
@@ -98,12 +106,26 @@ class PlannerOptions:
     #: only stops the planner paying 2**depth static solves to learn that (measured on
     #: Baxter: the first step of a sideways push costs 16 s at depth 6).
     plant_bisection_depth: int | None = None
+    #: Newton iteration budget of one static solve of the planning plant (None: the
+    #: solver's own, 40). Same reasoning as ``plant_bisection_depth``: a step Newton
+    #: has not settled by then is split or ends the edge; a converging step needs
+    #: about 10 (measured on Baxter at 25 and 500 Hz, linear rate ≈ 0.12), a
+    #: non-converging one cost the full 40 × 10 line-search halvings per solve.
+    plant_newton_iterations: int | None = None
     #: Lyapunov slack above ``stall_slack_rad_s`` this long ends an edge [s].
     no_progress_s: float = 0.1
     #: Controller runs tried while shortcutting.
     shortcut_attempts: int = 4
     #: Horizon of one shortcut / execution segment [s].
     segment_horizon_s: float = 6.0
+    #: Object-progress stop of the planning rollouts (:mod:`wamqp.planner.rollout`,
+    #: step 4): a window [s] (None: off) and the fall of the tolerance-normalised
+    #: error it needs.
+    stall_window_s: float | None = None
+    stall_progress: float = 0.1
+    #: Re-execute the waypoints at the scene's controller rate before returning them
+    #: (module docstring, step 5).
+    verify: bool = True
     rrt: RRTOptions = field(default_factory=RRTOptions)
 
     @classmethod
@@ -144,6 +166,11 @@ class Plan:
     search_time_s: float
     rollouts: int
     ticks: int
+    #: The daemon-rate re-execution the plan passed (None when ``verify`` is off), its
+    #: rate [Hz] and its ticks (all candidate waypoint lists tried).
+    verification: Execution | None = None
+    verify_rate_hz: float | None = None
+    verify_ticks: int = 0
 
     @property
     def path_length_m(self) -> float:
@@ -267,7 +294,9 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     obs_list = _parse_obstacles(obstacles, spatial)
     pcfg = planning_config(cfg, opt.rate_hz)
     robot = load_robot(pcfg, spatial=True)
-    Controller(pcfg, robot=robot).set_goal(goal)  # the controller's own goal checks
+    prototype = Controller(pcfg, robot=robot)  # never stepped: the runners copy it
+    # the controller's own goal checks, on a copy (sharing the robot and the config)
+    copy.deepcopy(prototype, memo={id(robot): robot, id(pcfg): pcfg}).set_goal(goal)
     if goal.object_pose is None:
         raise PlanningError("the planner needs an object goal (object pose)", field="object")
     goal_pose = np.asarray(goal.object_pose, dtype=float)
@@ -293,24 +322,90 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
         raise _failure(f"the start state is invalid ({v.reason})")
     checker = StateChecker(pcfg, robot, obs_list, opt.d_safe_m + opt.plan_margin_m, grasp)
     runner = EdgeRunner(pcfg, robot, checker, opt.no_progress_s,
-                        bisection_depth=opt.plant_bisection_depth)
+                        bisection_depth=opt.plant_bisection_depth,
+                        stall_window_s=opt.stall_window_s, stall_progress=opt.stall_progress,
+                        prototype=prototype, newton_iterations=opt.plant_newton_iterations)
     dim, slope = (6, 0.0) if spatial else squeeze_free_motion(pcfg, robot, start)
     rrt_opt = opt.rrt
     if rrt_opt.theta_mode == "auto":
         rrt_opt = dataclasses.replace(rrt_opt, theta_mode="rolling" if dim <= 1 else "box")
     rrt = ClosedLoopRRT(runner, rrt_opt, slope)
+    chosen: list[tuple[list[Segment], Execution | None]] = []
+    verifier = _Verifier(cfg, runner, obs_list, opt.d_safe_m, start) if opt.verify else None
+
+    def accept(tree: Tree, node: Node) -> bool:
+        """Shortcut the path to ``node``; with ``verify``, keep the first waypoint list
+        (shortcut, then the tree's own) that executes at the daemon's rate."""
+        path = tree.path(node.index)
+        shortcut = _shortcut(runner, path, opt)
+        if verifier is None:
+            chosen.append((shortcut, None))
+            return True
+        candidates = [shortcut]
+        fallback = _tree_segments(path)
+        if [s.goal for s in fallback] != [s.goal for s in shortcut]:
+            candidates.append(fallback)
+        reasons = []
+        for segments in candidates:
+            ex = verifier.run([s.goal for s in segments], opt.segment_horizon_s)
+            if ex.succeeded:
+                chosen.append((segments, ex))
+                return True
+            reasons.append(ex.reason)
+        tree.rejected_reason = "; ".join(reasons)
+        return False
+
     tree = rrt.search(start, goal, budget_iterations=budget_iterations, seed=seed,
-                      wall_limit_s=wall_limit_s, t_start=t0)
+                      wall_limit_s=wall_limit_s, t_start=t0, accept=accept)
     t_search = time.perf_counter() - t0
-    assert tree.goal_index is not None
-    path = tree.path(tree.goal_index)
-    segments = _shortcut(runner, path, opt)
+    assert tree.goal_index is not None and chosen
+    segments, verification = chosen[-1]
     return Plan(
         waypoints=[s.goal for s in segments], segments=segments, tree=tree, start=start,
         obstacles=obs_list, options=opt, planning_cfg=pcfg, seed=seed,
         iterations=tree.iterations, plan_time_s=time.perf_counter() - t0, search_time_s=t_search,
-        rollouts=runner.rollouts, ticks=runner.ticks,
+        rollouts=runner.rollouts, ticks=runner.ticks, verification=verification,
+        verify_rate_hz=None if verifier is None else verifier.rate_hz,
+        verify_ticks=0 if verifier is None else verifier.ticks,
     )
+
+
+class _Verifier:
+    """The re-execution of :func:`plan` (step 5): :func:`execute` at the planning rate
+    (what ``execute(plan, plan.waypoints)`` judges) and then at the scene's own
+    ``controller.rate_hz`` (the daemon's; no lag or noise, the plant's own bisection
+    depth, ``d_safe`` without the planning margin). The models are built once and
+    reused for every candidate waypoint list."""
+
+    def __init__(self, cfg: SceneConfig, search: EdgeRunner,
+                 obstacles: Sequence[Obstacle] | Sequence[SpatialObstacle], d_safe_m: float,
+                 start: Equilibrium) -> None:
+        self.rate_hz = float(cfg.controller.rate_hz)
+        self.models: list[tuple[EdgeRunner, StateChecker]] = []
+        robot = search.robot
+        for c, proto in ((search.cfg, search.fresh_controller()),
+                         (planning_config(cfg, self.rate_hz), None)):
+            grasp = start.forces_n[:, 0] >= c.grasp.force_min_n
+            checker = StateChecker(c, robot, list(obstacles), d_safe_m, grasp)
+            self.models.append((EdgeRunner(c, robot, checker, no_progress_s=1e9,
+                                           prototype=proto), checker))
+        self.start = start
+
+    @property
+    def ticks(self) -> int:
+        return sum(r.ticks for r, _ in self.models)
+
+    def run(self, waypoints: Sequence[Goal], horizon_s: float) -> Execution:
+        """The daemon-rate execution when both pass, else the first failed one (its
+        reason prefixed with the rate)."""
+        ex = None
+        for runner, checker in self.models:
+            ex = _execute_on(runner, checker, self.start, waypoints, horizon_s)
+            if not ex.succeeded:
+                ex.reason = f"at {runner.cfg.controller.rate_hz:g} Hz, {ex.reason}"
+                return ex
+        assert ex is not None
+        return ex
 
 
 def _parse_obstacles(obstacles: Sequence[Any], spatial: bool
@@ -430,7 +525,15 @@ def execute(plan_or_cfg: Plan | SceneConfig, waypoints: Sequence[Goal],
     grasp = start.forces_n[:, 0] >= cfg.grasp.force_min_n
     checker = StateChecker(cfg, robot, list(obstacles), d_safe_m, grasp)
     runner = EdgeRunner(cfg, robot, checker, no_progress_s=1e9)
-    ctrl = Controller(cfg, robot=robot)
+    return _execute_on(runner, checker, start, waypoints, horizon_s, on_tick)
+
+
+def _execute_on(runner: EdgeRunner, checker: StateChecker, start: Equilibrium,
+                waypoints: Sequence[Goal], horizon_s: float,
+                on_tick: Callable[[Equilibrium], None] | None = None) -> Execution:
+    """:func:`execute` on a built model: one fresh controller, the waypoints in turn."""
+    cfg, robot = runner.cfg, runner.robot
+    ctrl = runner.fresh_controller()
     runner.sim.state = start
     ctrl.reset(runner.sim.measure(0.0))
     log = RunLog(list(robot.link_names), cfg.grasp.force_min_n, cfg.grasp.force_max_n)
@@ -440,24 +543,24 @@ def execute(plan_or_cfg: Plan | SceneConfig, waypoints: Sequence[Goal],
     cur = start
     zero = np.zeros(robot.n_joints)
 
-    def record(states: list[Equilibrium]) -> None:
+    def record(states: list[Equilibrium], clearances: list[float]) -> None:
         nonlocal t
-        for s in states:
+        for s, c in zip(states, clearances, strict=True):
             log.append(t, s.q_rad, s.object_pose, s.forces_n, zero)
-            clear.append(checker.clearance_of(s).min_m)
+            clear.append(c)
             if on_tick is not None:
                 on_tick(s)
             t += cfg.dt_s
 
-    record([start])
+    record([start], [checker.clearance_of(start).min_m])
     for k, wp in enumerate(waypoints):
         res = runner.run(cur, wp, horizon, controller=ctrl)
-        record(res.states[1:])
+        record(res.states[1:], res.clearances[1:])
         if not res.reached:
             if res.reason.startswith(("clearance", "normal force", "grasp contact", "joint")):
                 # log the offending state too: the run did collide / leave the window
                 bad = runner.sim.state
-                record([bad])
+                record([bad], [checker.clearance_of(bad).min_m])
             log.outcome = f"failed at waypoint {k}: {res.reason}"
             return Execution(False, f"waypoint {k}: {res.reason}", log, np.asarray(clear), k,
                              res.end)

@@ -10,7 +10,15 @@ controller for at most ``N`` ticks of ``dt`` seconds". Each tick:
    ``no_progress_s`` (planner-side "no jamming-free progress", much shorter than the
    controller's own abort delay);
 3. ``x ← plant.step(u, dt)``; stop (and discard that state) at the first invalid one
-   (:class:`~wamqp.planner.validity.StateChecker`).
+   (:class:`~wamqp.planner.validity.StateChecker`);
+4. optionally (``stall_window_s``, the planner's rollouts; never the daemon-style
+   execution) stop when the object has stopped closing on the goal: the
+   tolerance-normalised error ``ε = max(‖p − p_g‖ / tol_pos, ∠(R, R_g) / tol_θ)``
+   (``AT_GOAL`` needs ``ε ≤ 1``) has not fallen by ``stall_progress`` within
+   ``stall_window_s``; the run then ends at its best state ("no progress"). The
+   controller's own slack test misses this creep (measured on Baxter: a forward push
+   closing 0.3 mm per 0.4 s at zero slack ran out its whole 2 s horizon, 3.5 s of
+   plant time, while ``ε`` had stalled after 0.8 s).
 
 So the stored end state is the **last valid state**, and re-running the same edge
 (same start state, goal and tick count) reproduces it bit for bit: the controller is
@@ -72,6 +80,9 @@ class EdgeResult:
     max_force_n: float
     forces_ok: bool = True
     statuses: list[str] = field(default_factory=list)
+    #: Clearance of each kept state [m] (``clearances[i]`` of ``states[i]``), so that
+    #: a caller that logs them need not ask coal again.
+    clearances: list[float] = field(default_factory=list)
 
     @property
     def ticks(self) -> int:
@@ -86,20 +97,31 @@ class EdgeRunner:
     """Runs closed-loop edges on one planning model (robot, plant, validity checker)."""
 
     def __init__(self, cfg: SceneConfig, robot: RobotModel, checker: StateChecker,
-                 no_progress_s: float = 0.1, *, bisection_depth: int | None = None) -> None:
+                 no_progress_s: float = 0.1, *, bisection_depth: int | None = None,
+                 stall_window_s: float | None = None, stall_progress: float = 0.1,
+                 prototype: Controller | None = None,
+                 newton_iterations: int | None = None) -> None:
         self.cfg = cfg
         self.robot = robot
         self.checker = checker
         self.sim = QuasiStaticSim(cfg, robot=robot)
         if bisection_depth is not None:  # PlannerOptions.plant_bisection_depth
             self.sim.max_depth = int(bisection_depth)
+        if newton_iterations is not None:  # PlannerOptions.plant_newton_iterations
+            self.sim.solver.max_iterations = int(newton_iterations)
         self.dt_s = cfg.dt_s
         self.no_progress_ticks = max(1, round(no_progress_s / self.dt_s))
+        #: Object-progress stop (module docstring, step 4): window [ticks], None = off.
+        self.stall_ticks = None if stall_window_s is None \
+            else max(1, round(stall_window_s / self.dt_s))
+        self.stall_progress = float(stall_progress)
+        self.spatial = int(cfg.dimension) == 3
         self.rollouts = 0
         self.ticks = 0
         # A pristine controller, never stepped; edges start from deep copies of it
         # (30× cheaper than constructing one, and just as fresh: no QP warm start).
-        self._prototype = Controller(cfg, robot=robot)
+        # ``prototype``: another runner's, for the same ``cfg`` (never stepped either).
+        self._prototype = Controller(cfg, robot=robot) if prototype is None else prototype
 
     def fresh_controller(self) -> Controller:
         """A never-stepped controller sharing the robot model."""
@@ -126,10 +148,11 @@ class EdgeRunner:
         states = [start]
         statuses: list[str] = []
         streak = 0
-        min_cl = self.checker.clearance_of(start).min_m
+        clearances = [self.checker.clearance_of(start).min_m]
         max_f = float(start.forces_n[:, 0].max())
         reason = "horizon"
         reached = False
+        best_err, best_i = self.goal_error(start, goal), 0
         for i in range(max_ticks):
             cmd = ctrl.step(sim.measure(i * self.dt_s, i))
             d = cmd.diagnostics
@@ -147,6 +170,7 @@ class EdgeRunner:
                 reason = "no progress"
                 # the stalled ticks are valid but useless: end where progress stopped
                 del states[len(states) - (streak - 1):]
+                del clearances[len(states):]
                 break
             new = sim.step(cmd.dq_rad_s, self.dt_s)
             verdict = self.checker.check(new)
@@ -154,9 +178,33 @@ class EdgeRunner:
                 reason = verdict.reason
                 break
             states.append(new)
-            min_cl = min(min_cl, verdict.clearance.min_m)
+            clearances.append(verdict.clearance.min_m)
             max_f = max(max_f, verdict.max_force_n)
-        return EdgeResult(states, reached, reason, min_cl, max_f, statuses=statuses)
+            if self.stall_ticks is not None:
+                err = self.goal_error(new, goal)
+                if err <= best_err - self.stall_progress:
+                    best_err, best_i = err, len(states) - 1
+                elif len(states) - 1 - best_i >= self.stall_ticks:
+                    reason = "no progress"
+                    del states[best_i + 1:], clearances[best_i + 1:]
+                    break
+        return EdgeResult(states, reached, reason, min(clearances), max_f, statuses=statuses,
+                          clearances=clearances)
+
+    def goal_error(self, state: Equilibrium, goal: Goal) -> float:
+        """Tolerance-normalised object error ``max(‖Δp‖ / tol_pos, |Δθ| / tol_θ)`` of
+        ``state`` to ``goal`` (module docstring, step 4); 0 without an object goal."""
+        if goal.object_pose is None:
+            return 0.0
+        pose, g = state.object_pose, np.asarray(goal.object_pose, dtype=float)
+        if self.spatial:
+            from wamqp.planner.spatial_poses import rotation_angle
+
+            dp, dth = float(np.linalg.norm(pose[:3] - g[:3])), rotation_angle(pose, g)
+        else:
+            dp = float(np.linalg.norm(pose[:2] - g[:2]))
+            dth = abs((pose[2] - g[2] + np.pi) % (2 * np.pi) - np.pi)
+        return max(dp / goal.tolerance_pos_m, dth / goal.tolerance_theta_rad)
 
     def replay(self, start: Equilibrium, goal: Goal, ticks: int) -> Equilibrium:
         """Re-simulate a stored edge: ``ticks`` ticks toward ``goal``, no checks."""

@@ -16,7 +16,10 @@ its edges closed-loop controller runs (:mod:`wamqp.planner.rollout`). One iterat
    deterministic rollout, so repeating one from the same node would only repeat its
    outcome);
 3. **steer**: the target is moved to at most ``step_m`` from the nearest node's pose
-   (unless it is the goal within reach);
+   (unless it is the goal within reach; with ``goal_connect`` a goal sample always
+   targets the goal itself, however far — the rollout stops at the first invalid
+   state anyway, and its truncated prefix is kept as below —, and the first
+   iteration is a goal sample: the straight run is tried first);
 4. **extend**: track the target from the node with a reset controller for at most
    ``edge_horizon_s``. Reached → new node. Otherwise the run was truncated at the
    last valid state (collision, joint limit, force window, grasp lost, no progress);
@@ -31,7 +34,9 @@ the start–goal box ± ``sample_margin_m`` with rotations within
 ``sample_theta_margin_rad`` of the start–goal slerp, the SE(3) metric
 ``√(Δp² + (w ℓ ∠)²)``, steering by linear/geodesic interpolation.
 
-The search ends when an edge whose waypoint is the final goal is reached, or fails
+The search ends when an edge whose waypoint is the final goal is reached and the
+caller's ``accept`` test passes on its path (the planner's shortcut and re-execution
+at the daemon's rate; a rejected goal node is dropped and the search goes on), or fails
 with :class:`~wamqp.exceptions.PlanningError` when the iteration budget runs out. The
 random stream comes from ``numpy.random.default_rng(seed)``, every rollout is
 deterministic and the budget counts iterations, not seconds, so the same seed returns
@@ -42,6 +47,7 @@ guard against a runaway search.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,6 +80,9 @@ class RRTOptions:
     #: ``"auto"``: rolling when ``dim ker F ≤ 1`` at the start, else box.
     theta_mode: str = "auto"
     sample_theta_margin_rad: float = 0.15
+    #: Goal samples target the goal itself (not steered to ``step_m``) and the first
+    #: iteration is one (module docstring, step 3): an RRT-Connect-style extension.
+    goal_connect: bool = False
 
 
 @dataclass
@@ -105,6 +114,10 @@ class Tree:
     attempts: int = 0
     iterations: int = 0
     goal_index: int | None = None
+    #: Goal-reaching paths the caller's ``accept`` test refused (re-execution failed).
+    rejected: int = 0
+    #: Why the last one was refused (set by the ``accept`` test; "" when none was).
+    rejected_reason: str = ""
 
     def path(self, index: int) -> list[Node]:
         """Nodes from the root to ``index``."""
@@ -179,13 +192,16 @@ class ClosedLoopRRT:
         return None, target
 
     def search(self, start: Equilibrium, goal: Goal, *, budget_iterations: int, seed: int,
-               wall_limit_s: float, t_start: float | None = None) -> Tree:
+               wall_limit_s: float, t_start: float | None = None,
+               accept: Callable[[Tree, Node], bool] | None = None) -> Tree:
         """Grow the tree from ``start`` until ``goal`` is reached (module docstring).
 
         The budget is ``budget_iterations`` iterations (one sample, one extension of at
-        most three rollouts of ``edge_horizon_s`` each): the same seed gives the same
-        tree on a fast or a slow machine. ``wall_limit_s`` is only an outer guard
-        against a runaway search; hitting it is reported as such.
+        most three rollouts of ``edge_horizon_s`` each, plus the ``accept`` test when
+        the extension reaches the goal): the same seed gives the same tree on a fast or
+        a slow machine. ``wall_limit_s`` is only an outer guard against a runaway
+        search; hitting it is reported as such. ``accept(tree, node)``: whether the
+        path to a new goal node will do (None: any); refused nodes are dropped.
         """
         t0 = time.perf_counter() if t_start is None else t_start
         rng = np.random.default_rng(seed)
@@ -202,7 +218,7 @@ class ClosedLoopRRT:
                 stopped_by = f"wall-time guard {wall_limit_s:g} s reached"
                 break
             tree.iterations = it + 1
-            to_goal = rng.random() < o.goal_bias
+            to_goal = rng.random() < o.goal_bias or (o.goal_connect and it == 0)
             free_sample = self._sample(rng, x0, goal_pose)  # drawn always: same stream
             candidates = [n for n in tree.nodes if not (to_goal and n.goal_tried)]
             if not candidates:
@@ -213,7 +229,7 @@ class ClosedLoopRRT:
             d = min(dists)
             if to_goal:
                 near.goal_tried = True
-            if to_goal and d <= o.step_m:
+            if to_goal and (d <= o.step_m or o.goal_connect):
                 target = goal
             else:
                 frac = min(1.0, o.step_m / max(d, 1e-12))
@@ -234,11 +250,17 @@ class ClosedLoopRRT:
                         res.min_clearance_m, res.max_force_n)
             tree.nodes.append(node)
             if wp is goal:
-                tree.goal_index = node.index
-                return tree
+                if accept is None or accept(tree, node):
+                    tree.goal_index = node.index
+                    return tree
+                tree.nodes.pop()
+                tree.rejected += 1
         err = PlanningError(
             f"no jamming-free collision-free path found in {tree.iterations} iterations: "
-            f"{stopped_by} ({len(tree.nodes)} nodes, {self.runner.rollouts} rollouts, "
+            f"{stopped_by} ({len(tree.nodes)} nodes, {self.runner.rollouts} rollouts"
+            + (f", {tree.rejected} goal paths refused by re-execution, the last: "
+               f"{tree.rejected_reason}" if tree.rejected else "")
+            + ", "
             f"wall {time.perf_counter() - t0:.1f} s)")
         err.tree = tree  # type: ignore[attr-defined]  # for plots of failed searches
         raise err

@@ -165,12 +165,17 @@ class SpatialDistance:
     def _capsule_tf(self, a: np.ndarray, b: np.ndarray) -> Any:
         return self._coal.Transform3s(_rotation_from_z(b - a), 0.5 * (a + b))
 
-    def capsules_to_obstacle(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, index: int
-                             ) -> np.ndarray:
-        """Distance of every link capsule to obstacle ``index`` (k,) [m]."""
+    def _capsule_tfs(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray) -> list[Any]:
+        return [self._capsule_tf(a, b) for a, b in zip(seg_a_m, seg_b_m, strict=True)]
+
+    def capsules_to_obstacle(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, index: int,
+                             tfs: list[Any] | None = None) -> np.ndarray:
+        """Distance of every link capsule to obstacle ``index`` (k,) [m]; ``tfs``: the
+        capsules' transforms when the caller already has them."""
         shape, tf = self._obs[index]
-        return np.array([self._distance(c, self._capsule_tf(a, b), shape, tf)
-                         for c, a, b in zip(self._caps, seg_a_m, seg_b_m, strict=True)])
+        tfs = self._capsule_tfs(seg_a_m, seg_b_m) if tfs is None else tfs
+        return np.array([self._distance(c, t, shape, tf)
+                         for c, t in zip(self._caps, tfs, strict=True)])
 
     def object_to_obstacle(self, object_pose: np.ndarray, index: int) -> float:
         """Distance of the held object at ``object_pose`` to obstacle ``index`` [m]."""
@@ -190,11 +195,15 @@ class SpatialDistance:
         """Clearance of a spatial state (module docstring); ``pairs`` from
         :func:`wamqp.planner.obstacles.self_collision_pairs`."""
         links = obj = selfd = math.inf
+        # one transform per capsule and state (building them was 40 % of the query
+        # time when every obstacle and pair rebuilt its own)
+        tfs = self._capsule_tfs(seg_a_m, seg_b_m)
         for i in range(len(self._obs)):
-            links = min(links, float(self.capsules_to_obstacle(seg_a_m, seg_b_m, i).min()))
+            links = min(links, float(self.capsules_to_obstacle(seg_a_m, seg_b_m, i, tfs).min()))
             obj = min(obj, self.object_to_obstacle(object_pose, i))
+        caps = self._caps
         for i, j in pairs:
-            selfd = min(selfd, self.capsule_pair(seg_a_m, seg_b_m, int(i), int(j)))
+            selfd = min(selfd, self._distance(caps[i], tfs[i], caps[j], tfs[j]))
         return Clearance(min(links, obj, selfd), links, obj, selfd)
 
 
