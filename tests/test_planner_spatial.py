@@ -436,6 +436,25 @@ def test_there_are_three_spatial_scenes_with_obstacles() -> None:
         assert np.asarray(sc.goal.object_pose).shape == (7,)
 
 
+def test_spatial_scenes_and_the_daemon_start_from_the_spatial_defaults() -> None:
+    """A spatial scene's options are :data:`SPATIAL_DEFAULTS` overridden key by key by
+    its ``[planner]`` table; a planar scene's are the dataclass defaults."""
+    from wamqp.planner.planning import SPATIAL_DEFAULTS, PlannerOptions
+
+    sc = load_scene(next(p for p in SPATIAL if p.stem == "baxter_table_edge"))
+    o = sc.options
+    assert o.rrt.goal_connect and o.stall_window_s == SPATIAL_DEFAULTS["stall_window_s"]
+    assert o.plant_newton_iterations == SPATIAL_DEFAULTS["plant_newton_iterations"]
+    assert o.rrt.waypoint_tolerance_pos_m == 0.007  # the scene's own override
+    assert o.plan_margin_m == 0.0005
+    mixed = PlannerOptions.for_scene(sc.cfg, {"rate_hz": 50.0, "rrt": {"step_m": 0.01}})
+    assert mixed.rate_hz == 50.0 and mixed.rrt.step_m == 0.01
+    assert mixed.rrt.goal_connect and mixed.plant_bisection_depth == 2
+    assert mixed.rrt.sample_margin_m == SPATIAL_DEFAULTS["rrt"]["sample_margin_m"]
+    planar = load_scene(scene_paths(dimension=2)[0])
+    assert PlannerOptions.for_scene(planar.cfg) == PlannerOptions()
+
+
 def test_the_runner_is_the_spatial_plant(scene) -> None:
     """An edge is the controller on the 3-D quasi-static plant: the pose has 7 entries
     and the box moves toward the goal."""

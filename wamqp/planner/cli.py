@@ -258,6 +258,12 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{len(tree.nodes)} nodes, {result.rollouts} rollouts, {result.ticks} ticks at "
           f"{result.options.rate_hz:g} Hz; wall {result.plan_time_s:.2f} s "
           f"(search {result.search_time_s:.2f} s)")
+    v = result.verification
+    if v is not None:
+        print(f"re-executed at {result.verify_rate_hz:g} Hz before returning: "
+              f"{len(v.clearance_m) - 1} ticks, min clearance {v.min_clearance_m * 1e3:.2f} mm, "
+              f"max normal force {v.log.max_normal_force_n:.2f} N ({result.tree.rejected} goal "
+              f"paths refused, {result.verify_ticks} re-execution ticks in all)")
     for i, wp in enumerate(result.waypoints):
         x = np.asarray(wp.object_pose)
         print(f"  waypoint {i + 1}: object [{', '.join(f'{v:+.4f}' for v in x)}] "

@@ -135,6 +135,34 @@ class PlannerOptions:
         rrt = data.pop("rrt", {})
         return cls(**data, rrt=RRTOptions(**rrt))
 
+    @classmethod
+    def for_scene(cls, cfg: SceneConfig, data: dict[str, Any] | None = None
+                  ) -> PlannerOptions:
+        """The options of a scene: the dataclass defaults, for a spatial scene
+        (``dimension = 3``) overridden by :data:`SPATIAL_DEFAULTS`, then by ``data`` (a
+        ``[planner]`` table: top-level keys plus an optional ``rrt`` sub-table)."""
+        base: dict[str, Any] = {"rrt": {}}
+        if int(cfg.dimension) == 3:
+            base = {**SPATIAL_DEFAULTS, "rrt": dict(SPATIAL_DEFAULTS["rrt"])}
+        data = dict(data or {})
+        base["rrt"].update(data.pop("rrt", {}))
+        base.update(data)
+        return cls.from_dict(base)
+
+
+#: The planner settings of spatial scenes (docs/planner.md, "Spatial planning"): the
+#: daemon's hook and every ``config/scenes/baxter_*`` scene start from these; a scene's
+#: ``[planner]`` table overrides them key by key.
+SPATIAL_DEFAULTS: dict[str, Any] = {
+    "rate_hz": 25.0,
+    "plant_bisection_depth": 2,
+    "plant_newton_iterations": 15,
+    "stall_window_s": 0.3,
+    "rrt": {"goal_connect": True, "step_m": 0.008, "edge_horizon_s": 2.0,
+            "waypoint_tolerance_pos_m": 0.004, "waypoint_tolerance_theta_rad": 0.05,
+            "sample_margin_m": 0.01, "sample_theta_margin_rad": 0.05},
+}
+
 
 @dataclass
 class Segment:
@@ -289,7 +317,7 @@ def plan(cfg: SceneConfig, goal: Goal, obstacles: Sequence[dict[str, Any] | Obst
     check_budget_iterations(budget_iterations)
     check_wall_limit(wall_limit_s)
     t0 = time.perf_counter()
-    opt = options or PlannerOptions()
+    opt = options or PlannerOptions.for_scene(cfg)
     spatial = int(cfg.dimension) == 3
     obs_list = _parse_obstacles(obstacles, spatial)
     pcfg = planning_config(cfg, opt.rate_hz)
@@ -587,7 +615,7 @@ def make_daemon_planner(cfg: SceneConfig, *,
 
     def planner(start_state: RobotState | None, goal: Goal,
                 obstacles: list[dict[str, Any]]) -> list[Goal]:
-        opt = options or PlannerOptions()
+        opt = options or PlannerOptions.for_scene(cfg)
         pcfg = planning_config(cfg, opt.rate_hz)
         start = start_from_robot_state(pcfg, load_robot(pcfg, spatial=True), start_state)
         return plan(cfg, goal, obstacles, budget_iterations=budget_iterations, seed=seed,

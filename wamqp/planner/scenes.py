@@ -13,7 +13,8 @@ planner settings live in ``config/scenes/<name>.goal.toml``::
     tolerance_theta_rad = 0.03
     tolerance_q_rad = 0.02
 
-    [planner]                            # optional: PlannerOptions fields
+    [planner]                            # optional: PlannerOptions fields (over
+                                         # planning.SPATIAL_DEFAULTS in a spatial scene)
     d_safe_m = 0.002
     budget_iterations = 200              # RRT iterations of `wamqp plan` (not seconds)
     seed = 0
@@ -163,6 +164,6 @@ def load_scene(path: str | Path) -> Scene:
     for k in rrt:
         if k not in _fields(RRTOptions):
             raise ConfigError("unknown key", field=f"planner.rrt.{k}")
-    options = PlannerOptions(**pl, rrt=RRTOptions(**rrt))
+    options = PlannerOptions.for_scene(cfg, {**pl, "rrt": rrt})
     name = path.stem
     return Scene(name, path, cfg, goal, obstacles, options, budget_iterations, seed)
