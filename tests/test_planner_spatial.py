@@ -519,8 +519,12 @@ def test_the_daemon_hook_plans_a_spatial_goal_from_a_measurement() -> None:
     from wamqp.sim.quasistatic import QuasiStaticSim
 
     sc = load_scene(next(p for p in SPATIAL if p.stem == "baxter_post"))
+    from wamqp.planner.planning import PlannerOptions
+
+    # no options: the daemon's way; baxter_post overrides none of the spatial defaults
+    assert sc.options == PlannerOptions.for_scene(sc.cfg)
     hook = make_daemon_planner(sc.cfg, budget_iterations=sc.budget_iterations,
-                               options=sc.options, wall_limit_s=NO_WALL_GUARD_S)
+                               wall_limit_s=NO_WALL_GUARD_S)
     measured = QuasiStaticSim(planning_config(sc.cfg, sc.options.rate_hz)).measure(0.0)
     tables = [o.to_dict() for o in sc.obstacles]
     wps = hook(measured, sc.goal, tables)
