@@ -248,6 +248,11 @@ class ControllerConfig(_Strict):
     #: (a robot, MuJoCo); false for a plant whose efforts are static torques by
     #: construction (the quasi-static simulator).
     effort_inertia: bool = True
+    #: Forces estimated from efforts (none measured): the sliding test reads the last
+    #: tick's estimate (one tick late), not the compliance model's forces, whose zero
+    #: tangential part never slides — while the QP's friction cone rows hold the
+    #: estimate's tangential force (docs/method.md, Robustness).
+    effort_sliding: bool = True
     #: The QP's forces include the motion already commanded but not yet made by the
     #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
     #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.

@@ -174,7 +174,8 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "id_weight": con.stiffness_prior_weight_n2, "id_bounds": con.stiffness_bounds,
         "id_pooled": float(con.stiffness_pooled),
         "pending_decay": (float(np.exp(-params.dt_s / ctl.pending_leak_s))
-                          if ctl.pending_leak_s > 0.0 else 0.0)}
+                          if ctl.pending_leak_s > 0.0 else 0.0),
+        "effort_sliding": float(ctl.effort_sliding)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -539,7 +540,8 @@ def build_tick(stages: Stages) -> TickFunctions:
                         ("has_M", ()), *axes, ("dq", (n,)), ("has_dq", ()),
                         ("slip", (k,)), ("stiffness", (k, STATE_SIZE)),
                         ("pending", (n,)), ("dq_cmd", (n,)), ("tau_c", (n,)),
-                        ("tau_set", ()), ("lam", (nv + ni,))])
+                        ("tau_set", ()), ("f_est", (k, d)), ("f_est_set", ()),
+                        ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
@@ -572,7 +574,13 @@ def build_tick(stages: Stages) -> TickFunctions:
                             prev_axis=_flat(Mm["axis"]), params=p_in)
     else:
         c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
-    pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
+    # the forces that decide sliding: measured, else (efforts) the last tick's estimate
+    # (f_est: one tick late), else the compliance model's
+    from_estimate = (1.0 - S["has_forces"]) * S["has_effort"] * Mm["f_est_set"] \
+        * p_in[stages.params.slices["effort_sliding"]]
+    pf = stages.prior_forces(measured=ca.if_else(S["has_forces"] > 0.5, _flat(S["forces"]),
+                                                 _flat(Mm["f_est"])),
+                             has_measured=ca.fmax(S["has_forces"], from_estimate),
                              penetration=c["penetration"], active=c["active"],
                              slip_speed=Mm["slip"], stiffness_log=stiff_log, params=p_in)
     if spatial:
@@ -620,6 +628,7 @@ def build_tick(stages: Stages) -> TickFunctions:
         use=identify * c["active"], k0=par["kn"], forgetting=par["id_forgetting"],
         prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1],
         pooled=par["id_pooled"])
+    f_est = ca.if_else(ca.fabs(f) < INF, f, 0.0)  # the next tick's sliding test (above)
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
                               *([c["axis"]] if spatial else []), S["dq"], S["has_dq"],
                               slip, ident["state_next"])
@@ -628,7 +637,7 @@ def build_tick(stages: Stages) -> TickFunctions:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
         dq_cmd = ca.fmin(ca.fmax(x[:n], qd["lb"][:n]), qd["ub"][:n])
         dq_cmd = ca.if_else(ca.fabs(dq_cmd) < INF, dq_cmd, 0.0)
-        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0,
+        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0, f_est, 1.0,
                                      ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
