@@ -93,3 +93,18 @@ def test_blind_sliding_test_reads_the_last_estimate() -> None:
     assert not inside.any()
     off, _ = _blind_sliding(False, 0.8)
     assert not off.any()
+
+
+def test_a_blind_reach_that_the_model_forces_aborted_now_succeeds() -> None:
+    """Seed 2's plant (k×2.68, μ 0.33, k_p and k_d ×1.69, 39 ms dead time), the +2 cm
+    reach, blind: with the sliding test on the model's forces the estimate reaches the
+    force abort (38.3 N, 1.5 f_max = 37.5 N) at 0.81 s; on the estimate it succeeds
+    (its true peak, 31.2 N, is still above 1.1 f_max: docs/results.md)."""
+    from wamqp.experiments.robustness import MatrixCase, run_matrix_case
+
+    case = MatrixCase(draw_plant(2), "reach:0.02", "qp", "blind")
+    ctl = CFG.controller.model_validate({**CFG.controller.model_dump(), "effort_sliding": False})
+    off = run_matrix_case(case, nominal=CFG.model_copy(update={"controller": ctl}))
+    on = run_matrix_case(case, nominal=CFG)
+    assert off.outcome == "path_tolerance_violated", off.outcome
+    assert on.outcome == "succeeded", on.outcome

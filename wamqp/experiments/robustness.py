@@ -256,14 +256,17 @@ class MatrixResult:
         return self.force_ok and self.contact_kept and self.goal_ok and self.terminal
 
 
-def run_matrix_case(case: MatrixCase, config_path: str | None = None) -> MatrixResult:
-    """Run one matrix case (module docstring) on the scene at ``config_path``."""
+def run_matrix_case(case: MatrixCase, config_path: str | None = None, *,
+                    nominal: SceneConfig | None = None) -> MatrixResult:
+    """Run one matrix case (module docstring) on the scene at ``config_path`` (or the
+    already loaded ``nominal`` config, e.g. a variant of a key)."""
     from wamqp.control.controller import Controller
     from wamqp.model.robot import load_robot
     from wamqp.sim.rollout import rollout
 
     t0 = time.perf_counter()
-    nominal = load_config(config_path or default_config_path())
+    if nominal is None:
+        nominal = load_config(config_path or default_config_path())
     robot = load_robot(nominal)
     goal = make_goal(nominal, case.goal, robot)
     plant = make_matrix_plant(nominal, case.draw, blind=case.mode == "blind")
