@@ -25,7 +25,8 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n] [s ≥ s_min]``,
     ``μ̃ = μ sign f_t``, ``s`` the contact's filtered slip speed of the last ticks
     (:func:`slip_speed_expression`, carried in the memory; ``s_min`` =
-    ``contacts.slip_speed_min_m_s``, 0: the force ratio alone).
+    ``contacts.slip_speed_min_m_s``, 0: the force ratio alone). The tick hands a blind
+    tick with efforts its last estimate as ``measured`` (``controller.effort_sliding``).
 ``maps(q, geometry, active, sliding, mu_sign)``
     (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``;
     the blocks of :mod:`wamqp.model.symbolic`),

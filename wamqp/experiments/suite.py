@@ -110,55 +110,56 @@ NOTES = """\
 MATRIX_NOTES = """\
 Reading the matrix. *Before*: the same tick at commit a6c74ce (2026-12-16), where a
 contact was sliding on the force ratio alone and the maps used the configured `k_n`;
-*now*: the defaults of this run — the sliding test also wants the contact to slip
-(`contacts.slip_speed_min_m_s` = 2 mm/s) and each contact's normal stiffness is
-identified in the tick (`contacts.identify_stiffness`); sticking stays the configured
-spring and the pending-motion term is off (docs/method.md, Robustness, for the
-measures and the variants tried):
+*then*: commit 335fc36, with the slip test (`contacts.slip_speed_min_m_s` = 2 mm/s)
+and the per-contact stiffness identification (`contacts.identify_stiffness`); *now*:
+the defaults of this run — the same, and a blind tick with efforts decides sliding on
+its last force estimate (`controller.effort_sliding`; before, on the compliance
+model's forces, which have no tangential part). Sticking stays the configured spring
+and the pending-motion term is off (docs/method.md, Robustness, for the measures,
+the diagnosis of the blind runs and the variants tried):
 
 | runs | max f_n ≤ 1.1 f_max | no contact opens | squeeze ok | reaches succeed | terminal |
 |---|---|---|---|---|---|
 | QP sensed, before | 81 % | 23 % | 3 % | 87 % | 81 % |
 | QP blind, before | 26 % | 8 % | 0 % | 20 % | 98 % |
 | naive, before | 29 % | 21 % | 0 % | 44 % | 98 % |
+| QP sensed, then (335fc36) | 89 % | 15 % | 0 % | 97 % | 78 % |
+| QP blind, then (335fc36) | 26 % | 8 % | 0 % | 20 % | 98 % |
 | QP sensed, `sticking = "rigid"`, `pending_leak_s = 2` | 97 % | 29 % | 3 % | 92 % | 74 % |
 | QP blind, `sticking = "rigid"`, `pending_leak_s = 2` | 81 % | 3 % | 0 % | 83 % | 83 % |
-| QP sensed, `pending_leak_s = 2` (spring) | 72 % | 16 % | 0 % | 80 % | 80 % |
-| QP blind, `pending_leak_s = 2` (spring) | 39 % | 11 % | 0 % | 38 % | 93 % |
 
-(The two `rigid` rows: 240 runs with those two keys changed, no naive runs; the
-`spring` rows: the full matrix with that key changed; both at commit 13d8353, before
-the fallback solves' memory fix of 335fc36, which touches only ticks the in-graph
-solve does not solve. The naive
-field's rows differ from before only by the closed loop's irreproducibility: its
-tick does not use the QP.)
+(The `rigid` rows: 240 runs with those two keys changed, no naive runs, at commit
+13d8353, before `controller.effort_sliding`. The sensed rows of this run differ from
+335fc36's by one run each, and the naive field's not at all: the sensed tick is the
+same math, rebuilt, and the closed loop on stock MuJoCo does not reproduce a run to
+the last bit across builds.)
 
-- **Sensed, forces.** 89 % of the runs keep the largest force within 1.1 f_max
-  (before 81 %; naive field 24 %). The overshoot left is on the stiff plants: 2 of 36
-  runs softer than configured, 1 of 44 at ×1–3, 10 of 40 above ×3 (before 1, 6, 16):
-  the identifier needs the force to change before it has a slope, and the peak of a
-  reach comes in its first 0.1–0.2 s.
-- **Sensed, friction.** 2 runs end `grasp_lost` (before 14, 12 of them on plants with
-  μ ≥ 0.6): a contact that holds above the configured μ is no longer called sliding.
-  Reaches: 87 of 90 succeed (target ≥ 90 %; before 78).
-- **Sensed, contacts.** A contact touching at t = 0 still opens in 85 % of the runs
-  (before 77 %). On seed 1's reach (traced) two of its four contacts open 30–50 ms
-  after the first motion: a ±3 N swing on contacts preloaded with 2.7–4 N, the
-  object's and the arms' dynamics on stiff sticking contacts, which no quasi-static
-  prediction has. Rigid sticking with the
-  pending motion keeps them closed in 29 % of the runs; not the default (its cost on
-  the quasi-static plant: docs/method.md).
-- **Sensed, squeeze.** 26 of 30 squeezes are still making slow progress at the 5 s
-  limit with the forces in the window (median 98 % of the ticks); 2 end `grasp_lost`,
-  2 are forced (both on plants ×3 or stiffer).
-- **Blind.** Unchanged: the slip test and the identification need a measured pose and
-  measured forces. The check fires on real forces (in no run is the true force above
-  37.5 N while the estimate is below); 98 of 120 runs are forced (median 0.43 s).
-  With rigid sticking and the pending motion (the servo's owed motion in the QP's
-  forces) 81 % stay within 1.1 f_max and 83 % of the reaches succeed (target ≥ 80 %);
-  with the pending motion and the spring model the blind rows improve less and the
-  sensed rows get worse (72 %) — the two belong together, and together they cost the
-  quasi-static plant its window.
+- **Blind, reaches.** 77 of 90 succeed (target ≥ 80 %: met; 335fc36: 18): the
+  blind tick now calls a contact sliding when its estimate from the efforts is at the
+  cone's edge and it slips, as a sensed tick does with measured forces, and its cone
+  rows no longer hold a tangential force the contact does not have. 12 of the 13 that
+  fail are forced, 10 of them on the estimate with the true peak below 37.5 N (one
+  estimate, seed 22, read 1266 N).
+- **Blind, forces.** 65 % of the runs keep the largest true force within 1.1 f_max
+  (335fc36: 26 %). The overshoot grows with the plant's stiffness: 3 of 36 runs on
+  plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3 (sensed: 2, 2,
+  10) — the stiffness identification needs a measured pose, so a blind tick's
+  one-step prediction keeps the configured `k_n`.
+- **Blind, squeeze.** 18 of 30 are forced, 16 of them on the estimate with the true
+  peak below the abort's 37.5 N (7 within 1.1 f_max): the model's contact set, from
+  the pose integrated with `M Δq`, has drifted onto the wrong link of an arm and the
+  least squares puts the missing contact's torque on its neighbour. 9 are still
+  running at 5 s with the forces in the window (median 99 % of the ticks), 3 end
+  `grasp_lost`. In one run (seed 10, +2 cm) the true force passed 37.5 N (38.2 N)
+  while the estimate stayed below.
+- **Sensed.** As at 335fc36: 88 % within 1.1 f_max (the overshoot left is on the
+  plants above ×3, where the identifier needs the force to change before it has a
+  slope), 86 of 90 reaches succeed, 2 `grasp_lost`; 26 of 30 squeezes are still
+  making slow progress at 5 s with the forces in the window.
+- **Contacts.** A contact touching at t = 0 still opens in 85 % of the sensed runs
+  and 93 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
+  traced: two of four open 30–50 ms after the first motion), the object's and the arms'
+  dynamics on stiff sticking contacts, which no quasi-static prediction has.
 """
 
 
