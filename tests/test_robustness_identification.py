@@ -82,3 +82,48 @@ def test_off_the_memory_stays_at_the_prior_and_the_numpy_identifier_is_the_graph
                            normal_force_n=np.array([5 * K0 * d, 0.2 * K0 * d]),
                            active=np.ones(2, bool))
     np.testing.assert_allclose(est.stiffness_n_per_m, [5 * K0, 0.2 * K0], rtol=0.05)
+
+
+def _blind_reach(scale: float, *, identify_blind: bool):
+    """The reach on the quasi-static plant at ``scale`` × the configured ``k_n``, blind
+    (q, q̇ and efforts only)."""
+    sim = CFG.sim.model_validate({**CFG.sim.model_dump(), "stiffness_scale": scale,
+                                  "publish_object": False, "publish_forces": False})
+    plant = QuasiStaticSim(CFG.model_copy(update={"sim": sim}), robot=ROBOT)
+    cfg = _with(CFG, "contacts", identify_blind=identify_blind)
+    ctrl = Controller(cfg, robot=ROBOT)
+    ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
+    log = rollout(ctrl, plant, 2.0, use_qp=True)
+    state = ctrl.functions.memory.view(ctrl._memory, "stiffness")
+    return log, K0 * np.exp(state[:, 0]), state[:, 5]
+
+
+@pytest.mark.parametrize("scale", [5.0, 0.2])
+def test_blind_identification_converges_to_the_pooled_stiffness(scale: float) -> None:
+    """Blind (``contacts.identify_blind``): the efforts' estimate against the model's
+    penetration gives one pooled ``k̂`` within 10 % of the plant's (measured 5.35 and
+    0.192 × k₀); off, the memory stays at the prior."""
+    log, k_hat, samples = _blind_reach(scale, identify_blind=True)
+    touching = np.asarray(log.forces_n)[0, :, 0] > 0.0
+    assert touching.sum() >= 4 and np.all(samples[touching] > 100)
+    np.testing.assert_allclose(k_hat, scale * K0, rtol=0.10)
+    _, k_off, samples_off = _blind_reach(scale, identify_blind=False)
+    np.testing.assert_allclose(k_off, K0)
+    assert not samples_off.any()
+
+
+def test_blind_identification_keeps_the_stiff_plants_reach_in_the_window() -> None:
+    """At ×5, blind: with the configured ``k_n`` a contact dips to 0.42 N (below f_min =
+    1 N) in the reach's first 0.1 s and the peak comes to 24.8 N (f_max 25 N); with the
+    blind identification the forces stay within 1.41–13.4 N throughout and the reach
+    succeeds sooner (1.18 against 1.36 s)."""
+    f_lo, f_hi = CFG.grasp.force_min_n, CFG.grasp.force_max_n
+    peaks = {}
+    for on in (False, True):
+        log, _, _ = _blind_reach(5.0, identify_blind=on)
+        fn = np.asarray(log.forces_n)[:, :, 0]
+        touching = fn[0] > 0.0
+        assert log.outcome == "succeeded"
+        low, peaks[on] = fn[:, touching].min(), fn.max()
+        assert (low >= f_lo) if on else (low < f_lo)
+    assert peaks[True] < 0.6 * f_hi < peaks[False] <= f_hi

@@ -160,6 +160,9 @@ class ContactConfig(_Strict):
     #: One identified stiffness for every contact (the moments pooled over them: one
     #: object, one cover material), instead of one per contact.
     stiffness_pooled: bool = False
+    #: Blind ticks (efforts, no pose, no forces) identify one pooled stiffness too: the
+    #: efforts' estimate against the model's penetration.
+    identify_blind: bool = False
 
     @model_validator(mode="after")
     def _identifier(self) -> ContactConfig:

@@ -56,4 +56,5 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("rho_low", ()), ("rho_high", ()), ("v_max", (n,)), ("q_min", (n,)),
         ("q_max", (n,)), ("effort_inertia", ()), ("slip_min", ()), ("id_on", ()),
         ("id_forgetting", ()), ("id_weight", ()), ("id_bounds", (2,)), ("id_pooled", ()),
-        ("pending_decay", ()), ("effort_sliding", ())])
+        ("pending_decay", ()), ("effort_sliding", ()),
+        ("id_blind", ())])

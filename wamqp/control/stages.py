@@ -176,7 +176,8 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "id_pooled": float(con.stiffness_pooled),
         "pending_decay": (float(np.exp(-params.dt_s / ctl.pending_leak_s))
                           if ctl.pending_leak_s > 0.0 else 0.0),
-        "effort_sliding": float(ctl.effort_sliding)}
+        "effort_sliding": float(ctl.effort_sliding),
+        "id_blind": float(con.identify_blind)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -620,15 +621,21 @@ def build_tick(stages: Stages) -> TickFunctions:
                                  pose_prev=Mm["pose"], slip_prev=Mm["slip"], params=p_in,
                                  layout=stages.params)
     par = {name: p_in[stages.params.slices[name]] for name in
-           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds", "id_pooled")}
+           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds", "id_pooled",
+            "id_blind")}
     # identified where the penetration is geometric (pose measured) and the force is
-    # not the model's own (measured, or from the efforts); used from the next tick on
-    identify = par["id_on"] * S["has_pose"] * ca.fmax(S["has_forces"], S["has_effort"])
+    # not the model's own (measured, or from the efforts); used from the next tick on.
+    # Blind (id_blind): the efforts' estimate against the model's penetration, whose
+    # changes are the deformation D Δq the maps predict — one pooled stiffness
+    blind_id = par["id_blind"] * (1.0 - S["has_pose"]) * (1.0 - S["has_forces"]) \
+        * S["has_effort"]
+    identify = par["id_on"] * ca.fmax(S["has_pose"] * ca.fmax(S["has_forces"],
+                                                              S["has_effort"]), blind_id)
     ident = stiffness_update_function(k)(
         state=_flat(Mm["stiffness"]), penetration=c["penetration"], force=f[0::d],
         use=identify * c["active"], k0=par["kn"], forgetting=par["id_forgetting"],
         prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1],
-        pooled=par["id_pooled"])
+        pooled=ca.fmax(par["id_pooled"], blind_id))
     f_est = ca.if_else(ca.fabs(f) < INF, f, 0.0)  # the next tick's sliding test (above)
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
                               *([c["axis"]] if spatial else []), S["dq"], S["has_dq"],

@@ -143,8 +143,11 @@ the last bit across builds.)
 - **Blind, forces.** 65 % of the runs keep the largest true force within 1.1 f_max
   (335fc36: 26 %). The overshoot grows with the plant's stiffness: 3 of 36 runs on
   plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3 (sensed: 2, 2,
-  10) — the stiffness identification needs a measured pose, so a blind tick's
-  one-step prediction keeps the configured `k_n`.
+  10) — by default the stiffness identification needs a measured pose, so a blind
+  tick's one-step prediction keeps the configured `k_n`. With the blind, pooled
+  identification (`contacts.identify_blind = true`, measured on the 120 blind runs
+  after this run): 78 % within 1.1 f_max (above ×3: 11 of 40 over), but reaches 78 %
+  (70 of 90) — off by default (docs/method.md).
 - **Blind, squeeze.** 18 of 30 are forced, 16 of them on the estimate with the true
   peak below the abort's 37.5 N (7 within 1.1 f_max): the model's contact set, from
   the pose integrated with `M Δq`, has drifted onto the wrong link of an arm and the
