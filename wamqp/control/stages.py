@@ -25,7 +25,8 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n] [s ≥ s_min]``,
     ``μ̃ = μ sign f_t``, ``s`` the contact's filtered slip speed of the last ticks
     (:func:`slip_speed_expression`, carried in the memory; ``s_min`` =
-    ``contacts.slip_speed_min_m_s``, 0: the force ratio alone).
+    ``contacts.slip_speed_min_m_s``, 0: the force ratio alone). The tick hands a blind
+    tick with efforts its last estimate as ``measured`` (``controller.effort_sliding``).
 ``maps(q, geometry, active, sliding, mu_sign)``
     (:mod:`wamqp.model.grasp`) ``G``, ``J``; ``K_c`` (sliding: ``[[k_n,0],[μ̃k_n,0]]``;
     the blocks of :mod:`wamqp.model.symbolic`),
@@ -181,7 +182,9 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "id_weight": con.stiffness_prior_weight_n2, "id_bounds": con.stiffness_bounds,
         "id_pooled": float(con.stiffness_pooled),
         "pending_decay": (float(np.exp(-params.dt_s / ctl.pending_leak_s))
-                          if ctl.pending_leak_s > 0.0 else 0.0)}
+                          if ctl.pending_leak_s > 0.0 else 0.0),
+        "effort_sliding": float(ctl.effort_sliding),
+        "id_blind": float(con.identify_blind)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -552,7 +555,8 @@ def build_tick(stages: Stages) -> TickFunctions:
                         ("has_M", ()), *axes, ("dq", (n,)), ("has_dq", ()),
                         ("slip", (k,)), ("stiffness", (k, STATE_SIZE)),
                         ("pending", (n,)), ("dq_cmd", (n,)), ("tau_c", (n,)),
-                        ("tau_set", ()), ("lam", (nv + ni,))])
+                        ("tau_set", ()), ("f_est", (k, d)), ("f_est_set", ()),
+                        ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
         ("active", (k,)), ("sliding", (k,)), ("pose", (ps,)), ("force_slack", (k,)),
@@ -585,7 +589,13 @@ def build_tick(stages: Stages) -> TickFunctions:
                             prev_axis=_flat(Mm["axis"]), params=p_in)
     else:
         c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
-    pf = stages.prior_forces(measured=_flat(S["forces"]), has_measured=S["has_forces"],
+    # the forces that decide sliding: measured, else (efforts) the last tick's estimate
+    # (f_est: one tick late), else the compliance model's
+    from_estimate = (1.0 - S["has_forces"]) * S["has_effort"] * Mm["f_est_set"] \
+        * p_in[stages.params.slices["effort_sliding"]]
+    pf = stages.prior_forces(measured=ca.if_else(S["has_forces"] > 0.5, _flat(S["forces"]),
+                                                 _flat(Mm["f_est"])),
+                             has_measured=ca.fmax(S["has_forces"], from_estimate),
                              penetration=c["penetration"], active=c["active"],
                              slip_speed=Mm["slip"], stiffness_log=stiff_log, params=p_in)
     if spatial:
@@ -627,15 +637,22 @@ def build_tick(stages: Stages) -> TickFunctions:
                                  pose_prev=Mm["pose"], slip_prev=Mm["slip"], params=p_in,
                                  layout=stages.params)
     par = {name: p_in[stages.params.slices[name]] for name in
-           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds", "id_pooled")}
+           ("kn", "id_on", "id_forgetting", "id_weight", "id_bounds", "id_pooled",
+            "id_blind")}
     # identified where the penetration is geometric (pose measured) and the force is
-    # not the model's own (measured, or from the efforts); used from the next tick on
-    identify = par["id_on"] * S["has_pose"] * ca.fmax(S["has_forces"], S["has_effort"])
+    # not the model's own (measured, or from the efforts); used from the next tick on.
+    # Blind (id_blind): the efforts' estimate against the model's penetration, whose
+    # changes are the deformation D Δq the maps predict — one pooled stiffness
+    blind_id = par["id_blind"] * (1.0 - S["has_pose"]) * (1.0 - S["has_forces"]) \
+        * S["has_effort"]
+    identify = par["id_on"] * ca.fmax(S["has_pose"] * ca.fmax(S["has_forces"],
+                                                              S["has_effort"]), blind_id)
     ident = stiffness_update_function(k)(
         state=_flat(Mm["stiffness"]), penetration=c["penetration"], force=f[0::d],
         use=identify * c["active"], k0=par["kn"], forgetting=par["id_forgetting"],
         prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1],
-        pooled=par["id_pooled"])
+        pooled=ca.fmax(par["id_pooled"], blind_id))
+    f_est = ca.if_else(ca.fabs(f) < INF, f, 0.0)  # the next tick's sliding test (above)
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
                               *([c["axis"]] if spatial else []), S["dq"], S["has_dq"],
                               slip, ident["state_next"])
@@ -644,7 +661,7 @@ def build_tick(stages: Stages) -> TickFunctions:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
         dq_cmd = ca.fmin(ca.fmax(x[:n], qd["lb"][:n]), qd["ub"][:n])
         dq_cmd = ca.if_else(ca.fabs(dq_cmd) < INF, dq_cmd, 0.0)
-        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0,
+        return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0, f_est, 1.0,
                                      ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
