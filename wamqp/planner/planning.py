@@ -225,10 +225,10 @@ def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
                            state: RobotState | None) -> Equilibrium:
     """A plant state for planning from a bridge measurement (or the initial grasp).
 
-    Servo references ``q_ref = q + τ / K_θ`` when efforts are measured, else ``q``;
-    the object settles in static equilibrium from the measured pose (tangential
-    springs start relaxed — the measurement does not carry them). A spatial scene
-    solves the 3-D statics (the quasi-static plant's solver) the same way.
+    Servo references from :func:`servo_reference`; the object settles in static
+    equilibrium from the measured pose (tangential springs start relaxed — the
+    measurement does not carry them). A spatial scene solves the 3-D statics (the
+    quasi-static plant's solver) the same way.
     """
     if int(cfg.dimension) == 3:
         return _spatial_start(cfg, robot, state)
@@ -237,18 +237,52 @@ def start_from_robot_state(cfg: SceneConfig, robot: RobotModel,
         return initial_equilibrium(solver, np.asarray(cfg.grasp.q_init_rad),
                                    np.asarray(cfg.object.pose_init))
     q = np.asarray(state.q_rad, dtype=float)
-    q_ref = q if state.effort_nm is None else \
-        q + np.asarray(state.effort_nm, dtype=float) / cfg.robot.joint_stiffness_nm_per_rad
+    q_ref = servo_reference(cfg, robot, state)
     pose = np.asarray(state.object_pose if state.object_pose is not None
                       else cfg.object.pose_init, dtype=float)
     return solver.solve(q_ref, None, q0=q, pose0=pose)
 
 
+def servo_reference(cfg: SceneConfig, robot: RobotModel, state: RobotState) -> np.ndarray:
+    """The servo references [rad] behind a measurement: ``q_ref = q + (τ − τ_arm) / K_θ``.
+
+    A measured effort ``τ`` [N·m] is the whole servo torque (docs/protocol.md; the
+    quasi-static plant's ``effort_nm``): the spring ``K_θ (q_ref − q)`` plus the arms'
+    own rigid-body torque ``τ_arm = c(q, q̇) + g(q)`` (Pinocchio's RNEA at ``q̈ = 0``:
+    one measurement carries no acceleration). Only the spring part says where the
+    references are: read with the arms' weight in it, a Baxter shoulder's 56 N·m put
+    its reference 70 mrad low and the planning start 3.5 mm below the measured box
+    (``g`` is zero on a planar scene, whose joints move in the horizontal plane).
+    Without efforts, ``q_ref = q``.
+    """
+    import pinocchio as pin
+
+    q = np.asarray(state.q_rad, dtype=float)
+    if state.effort_nm is None:
+        return q
+    dq = np.zeros_like(q) if state.dq_rad_s is None else np.asarray(state.dq_rad_s, float)
+    arm = pin.rnea(robot.model, robot.data, q, dq, np.zeros_like(q))
+    return q + (np.asarray(state.effort_nm, dtype=float) - arm) \
+        / cfg.robot.joint_stiffness_nm_per_rad
+
+
+#: Fixed-point corrections of the pose a spatial planning start closes its grasp at
+#: (:func:`_spatial_start`): two put the rebuilt baxter_table_edge start on the measured
+#: pose to < 1e-5 m (tests/test_service_planned_e2e.py).
+START_POSE_CORRECTIONS = 2
+
+
 def _spatial_start(cfg: SceneConfig, robot: RobotModel, state: RobotState | None):
     """The spatial plant's state at a measurement: the grasp taken at the servo
-    references with the box held at the measured pose, then released
+    references, then released with the box at the measured pose
     (:func:`wamqp.model.spatial_statics.initial_equilibrium`, the plant's own reset —
-    the box hangs on friction, so relaxed springs alone would drop it)."""
+    the box hangs on friction, so relaxed springs alone would drop it).
+
+    Released, the box sags from where the grasp closed on it until the tangential
+    springs carry its weight (3.2 mm on baxter_table_edge). The measured box has sagged
+    already, so closing at its pose would sag it twice: the grasp closes instead at the
+    pose the release brings to the measured one, found by :data:`START_POSE_CORRECTIONS`
+    fixed-point steps (close higher by the sag, turned back by its rotation)."""
     from wamqp.model.spatial_statics import initial_equilibrium as spatial_initial
     from wamqp.planner.spatial_poses import rotation_of
     from wamqp.sim.quasistatic import QuasiStaticSim
@@ -256,12 +290,17 @@ def _spatial_start(cfg: SceneConfig, robot: RobotModel, state: RobotState | None
     sim = QuasiStaticSim(cfg, robot=robot)  # reset: the configured grasp
     if state is None:
         return sim.state
-    q = np.asarray(state.q_rad, dtype=float)
-    q_ref = q if state.effort_nm is None else \
-        q + np.asarray(state.effort_nm, dtype=float) / cfg.robot.joint_stiffness_nm_per_rad
+    q_ref = servo_reference(cfg, robot, state)
     pose = np.asarray(state.object_pose if state.object_pose is not None
                       else sim.state.object_pose, dtype=float)
-    return spatial_initial(sim.solver, q_ref, pose[:3], rotation_of(pose))
+    want_p, want_r = pose[:3], rotation_of(pose)
+    close_p, close_r = want_p, want_r
+    eq = spatial_initial(sim.solver, q_ref, close_p, close_r)
+    for _ in range(START_POSE_CORRECTIONS):
+        close_p = close_p + (want_p - eq.position_m)
+        close_r = want_r @ eq.rotation.T @ close_r
+        eq = spatial_initial(sim.solver, q_ref, close_p, close_r)
+    return eq
 
 
 def squeeze_free_motion(cfg: SceneConfig, robot: RobotModel, state: Equilibrium

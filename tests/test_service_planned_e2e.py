@@ -1,0 +1,153 @@
+"""Issue 12 end to end: ``wamqp daemon`` with its real planner, a bridge, and a goal
+planned around the table edge of ``config/scenes/baxter_table_edge``.
+
+Both services run as processes on a fresh loopback port (scouting off) and are
+stopped by their handles (:class:`service_helpers.Rig`). The goal and its obstacles
+are the scene's goal file, read as a user's ``wamqp goal --obstacles FILE`` reads it
+(:func:`wamqp.service.client.load_obstacles`). The daemon plans it in its planner
+worker (``make_daemon_planner``: the spatial defaults, an RRT budget counted in
+iterations, so the route is the same on a loaded machine); the test waits for events
+only, with generous timeouts.
+
+The bridge is ``wamqp sim --lockstep``, the quasi-static plant the planner models, not
+``wamqp mujoco``: MuJoCo settles the scene's grasp elsewhere (shoulder joints ≈ 0.03 rad
+from ``grasp.q_init_rad``), and from that state the straight run keeps the planning
+margin above the edge, so the daemon plans one waypoint there — no detour to test.
+
+What is checked: the goal goes ``planning`` → ``executing`` through every waypoint
+→ ``succeeded``; the ``…/plan`` answer for the same goal is a detour (an
+intermediate waypoint, every waypoint's box ``d_safe`` clear of the obstacle); and
+the run the bridge recorded (its true plant states, every tick) kept ``d_safe`` from
+the obstacle and the grasp's normal forces in the force window.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+from service_helpers import Rig, wait_for
+
+from wamqp.config import load_config
+from wamqp.model.robot import load_robot
+from wamqp.planner.obstacles import pose_from_wire
+from wamqp.planner.planning import PlannerOptions, start_from_robot_state
+from wamqp.planner.scenes import goal_path, scenes_dir
+from wamqp.planner.spatial_obstacles import parse_spatial_obstacles
+from wamqp.planner.validity import StateChecker
+from wamqp.service import protocol as wire
+from wamqp.service.client import load_obstacles
+from wamqp.sim.quasistatic import QuasiStaticSim
+from wamqp.sim.runlog import load_runlog
+
+SCENE = scenes_dir() / "baxter_table_edge.toml"
+#: Bound of one planning wait [s]: the daemon's plan takes ≈ 20 s on an idle 2-core
+#: machine (24 RRT iterations); this only bounds a failure.
+PLAN_WAIT_S = 600.0
+
+
+def test_a_measured_spatial_state_is_the_planning_start_it_came_from() -> None:
+    """The daemon plans from the bridge's last measurement: rebuilt from it, the start
+    is the plant's state. Before the fix it read the arms' weight in the efforts as
+    servo spring (a Baxter shoulder reference 70 mrad low) and sagged the measured box
+    once more on release: the start sat 3.2 mm lower, its straight run 7 mm from the
+    table edge instead of 1.4 mm, and the daemon planned no detour around it."""
+    cfg = load_config(SCENE)
+    sim = QuasiStaticSim(cfg)
+    state = sim.measure(0.0)
+    assert state.effort_nm is not None and state.object_pose is not None
+    start = start_from_robot_state(cfg, sim.robot, state)
+    truth = sim.state
+    np.testing.assert_allclose(start.q_rad, truth.q_rad, atol=1e-6)
+    np.testing.assert_allclose(start.object_pose[:3], truth.object_pose[:3], atol=1e-5)
+    np.testing.assert_allclose(start.object_pose[3:], truth.object_pose[3:], atol=1e-5)
+    np.testing.assert_allclose(start.forces_n[:, 0], truth.forces_n[:, 0], atol=0.05)
+
+
+def _scene_goal() -> dict:
+    """The scene's goal as a v2 goal request's keys (wire order, scalar first)."""
+    g = tomllib.loads(goal_path(SCENE).read_text())["goal"]
+    return {"object": g["object"], "tolerance_pos_m": g["tolerance_pos_m"],
+            "tolerance_angle_rad": g["tolerance_theta_rad"]}
+
+
+def test_daemon_plans_and_executes_a_spatial_goal_around_the_table_edge(tmp_path: Path) -> None:
+    obstacles = load_obstacles(goal_path(SCENE))
+    goal = {**_scene_goal(), "obstacles": obstacles}
+    record = tmp_path / "bridge-run.npz"
+    r = Rig(tmp_path, SCENE)
+    events: list[dict] = []
+    try:
+        r.start_daemon()
+        r.start_bridge("--record", str(record))
+        session = r.connect()
+        sub = session.declare_subscriber(
+            r.keys.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
+        r.wait_ready()
+        cfg = r.cfg
+        d_safe_m = PlannerOptions.for_scene(cfg).d_safe_m  # the daemon hook's
+        specs = parse_spatial_obstacles(obstacles)
+        robot = load_robot(cfg, spatial=True)
+        # only its clearance is used (the force window is checked on the run below)
+        checker = StateChecker(cfg, robot, specs, d_safe_m,
+                               np.ones(len(cfg.contacts.links), dtype=bool))
+        assert checker.spatial is not None
+
+        # …/plan: the route, not executed — a detour whose every box pose is clear
+        ok, rep = r.query(r.keys.plan, json.dumps({"version": 2, **goal}).encode(),
+                          timeout_s=PLAN_WAIT_S)
+        assert ok, rep
+        plan = wire.PlanReplyV2.model_validate(rep)
+        assert len(plan.waypoints) >= 2, f"no detour: {plan.waypoints}"
+        # the last waypoint is the goal (its quaternion renormalised on the wire)
+        np.testing.assert_allclose(plan.waypoints[-1].object, goal["object"], atol=1e-5)
+        first = np.asarray(plan.waypoints[0].object[:3])
+        assert np.linalg.norm(first - goal["object"][:3]) > goal["tolerance_pos_m"], \
+            "the first waypoint is the goal itself: not a detour"
+        for k, wp in enumerate(plan.waypoints):
+            assert wp.object is not None
+            d = checker.spatial.object_to_obstacle(pose_from_wire(wp.object), 0)
+            assert d >= d_safe_m, f"waypoint {k}'s box is {d * 1e3:.2f} mm from the edge"
+        assert r.status().state is wire.GoalState.IDLE  # nothing was executed
+
+        # the goal itself: planned in the daemon, then executed waypoint by waypoint
+        ok, rep = r.goal(id="around-edge", timeout_s=300, **goal)
+        assert ok and rep["state"] == "planning", rep
+        end = r.wait_terminal("around-edge", PLAN_WAIT_S)
+        assert end.state is wire.GoalState.SUCCEEDED, end
+        n = end.waypoints
+        assert n >= 2 and end.waypoint == n - 1, end
+        wait_for(lambda: any(e["code"] == "goal_succeeded" for e in events),
+                 what="the goal_succeeded event")
+        mine = [e["code"] for e in events if e.get("goal_id") == "around-edge"
+                and e["code"].startswith(("goal_", "waypoint_"))]  # the life cycle
+        assert mine == ["goal_accepted", "goal_executing",
+                        *["waypoint_reached"] * (n - 1), "goal_succeeded"], mine
+        executing = next(e for e in events if e["code"] == "goal_executing")
+        assert f"({n} waypoint(s))" in executing["message"], executing
+        assert end.goal_max_normal_force_n <= cfg.grasp.force_max_n, end
+        sub.undeclare()
+        # the bridge writes its run when stopped
+        assert r.bridge is not None and r.bridge.stop() == 0
+    finally:
+        r.close()
+
+    run = load_runlog(record)
+    forces = np.asarray(run.forces_n)[:, :, 0]  # (ticks, links) true normal forces [N]
+    assert len(forces) > 100  # the whole lockstep run, idle hold and goal
+    held = forces[0] >= cfg.grasp.force_min_n  # the links holding the box at the start
+    assert held.sum() >= 2, forces[0]
+    assert forces[:, held].min() >= cfg.grasp.force_min_n, "grasp force below the window"
+    assert forces.max() <= cfg.grasp.force_max_n, "normal force above the window"
+    clear = [checker.spatial.clearance(*_segments(robot, q), pose, checker.pairs).min_m
+             for q, pose in zip(run.q_rad, run.object_pose, strict=True)]
+    assert min(clear) >= d_safe_m, f"clearance {min(clear) * 1e3:.2f} mm < d_safe"
+    # the run did go near the edge: the obstacle mattered (the idle start is far clearer)
+    assert min(clear) < clear[0]
+
+
+def _segments(robot, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    kin = robot.kinematics(np.asarray(q_rad))
+    return kin.seg_a_m, kin.seg_b_m
