@@ -10,9 +10,10 @@ iterations, so the route is the same on a loaded machine); the test waits for ev
 only, with generous timeouts.
 
 The bridge is ``wamqp sim --lockstep``, the quasi-static plant the planner models, not
-``wamqp mujoco``: MuJoCo settles the scene's grasp elsewhere (shoulder joints ≈ 0.03 rad
-from ``grasp.q_init_rad``), and from that state the straight run keeps the planning
-margin above the edge, so the daemon plans one waypoint there — no detour to test.
+``wamqp mujoco``: from MuJoCo's measured state the daemon plans the detour too (3
+waypoints, ≈ 21 s), but the controller does not track its first, sideways waypoint
+on MuJoCo's contacts (the goal ends ``aborted``, ``jam_avoided_no_progress``, at
+waypoint 0) — a planner-model / MuJoCo gap, not a service one.
 
 What is checked: the goal goes ``planning`` → ``executing`` through every waypoint
 → ``succeeded``; the ``…/plan`` answer for the same goal is a detour (an
@@ -146,6 +147,9 @@ def test_daemon_plans_and_executes_a_spatial_goal_around_the_table_edge(tmp_path
     assert min(clear) >= d_safe_m, f"clearance {min(clear) * 1e3:.2f} mm < d_safe"
     # the run did go near the edge: the obstacle mattered (the idle start is far clearer)
     assert min(clear) < clear[0]
+    print(f"{n} waypoints; run of {len(clear)} ticks: clearance >= {min(clear) * 1e3:.2f} mm"
+          f" (start {clear[0] * 1e3:.2f}), grasp forces {forces[:, held].min():.1f}"
+          f"..{forces.max():.1f} N")
 
 
 def _segments(robot, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
