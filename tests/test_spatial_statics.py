@@ -90,3 +90,68 @@ def test_a_tilted_cylinder_is_held_under_gravity(rig: RobotModel) -> None:
     world = np.einsum("kab,ka->b", eq.geometry.frame, eq.forces_n)
     np.testing.assert_allclose(world, -WEIGHT[:3], atol=1e-6)
     assert np.all(np.linalg.norm(eq.forces_n[:, 1:], axis=1) <= 0.8 * eq.forces_n[:, 0] + 1e-9)
+
+
+def _lift_both(sim_new, sim_old, steps: int, dq: np.ndarray) -> tuple[int, int]:
+    """Step both plants alike; every solve's iterations counted, the states compared."""
+    counts = []
+    for sim in (sim_new, sim_old):
+        solve, log = sim.solver.solve, []
+
+        def counting(*a, _solve=solve, _log=log, **kw):
+            eq = _solve(*a, **kw)
+            _log.append(eq.iterations)
+            return eq
+
+        sim.solver.solve = counting
+        counts.append(log)
+    for _ in range(steps):
+        new, old = sim_new.step(dq, 0.002), sim_old.step(dq, 0.002)
+        assert new.residual < 1e-8 and old.residual < 1e-8
+        np.testing.assert_allclose(new.q_rad, old.q_rad, atol=1e-10)
+        np.testing.assert_allclose(new.position_m, old.position_m, atol=1e-10)
+        np.testing.assert_allclose(new.rotation, old.rotation, atol=1e-10)
+        np.testing.assert_allclose(new.forces_n, old.forces_n, atol=1e-6)
+        assert np.array_equal(new.slipping, old.slipping)
+    return sum(counts[0]), sum(counts[1])
+
+
+def test_the_secant_correction_reaches_the_same_equilibria_in_fewer_iterations() -> None:
+    """Baxter lifting the box: the Newton matrix with its secant correction of the
+    geometric stiffness (carried from step to step) and the contact stiffness alone
+    find the same equilibria, the corrected one in far fewer iterations (measured:
+    8 → ≈ 4.5 a step, docs/performance.md "3-D plant")."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.sim.quasistatic import QuasiStaticSim
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    new = QuasiStaticSim(cfg)
+    old = QuasiStaticSim(cfg, robot=new.robot)
+    old.solver.quasi_newton = False
+    old.reset()
+    np.testing.assert_allclose(new.state.q_rad, old.state.q_rad, atol=1e-10)
+    lift = np.zeros(14)
+    lift[[1, 8]] = -0.2  # both shoulders' pitch joints raise the arms together
+    it_new, it_old = _lift_both(new, old, 25, lift)
+    assert new.state.secant is not None and old.state.secant is None
+    assert it_new < 0.75 * it_old, (it_new, it_old)
+
+
+def test_the_secant_correction_on_the_finger_rig(rig: RobotModel) -> None:
+    """The sphere pushed sideways by steps: the same equilibria, fewer iterations."""
+    q_ref = closing_q(0.116)
+    solvers = [_solver(rig, 0.8), _solver(rig, 0.8)]
+    solvers[1].quasi_newton = False
+    eqs = [initial_equilibrium(s, q_ref, np.zeros(3), np.eye(3)) for s in solvers]
+    dq = np.zeros(rig.n_joints)
+    dq[[1, 3]] = [0.0005, -0.0005]
+    total = [0, 0]
+    for i in range(1, 9):
+        eqs = [s.step(q_ref + i * dq, eq) for s, eq in zip(solvers, eqs, strict=True)]
+        total = [t + eq.iterations for t, eq in zip(total, eqs, strict=True)]
+        np.testing.assert_allclose(eqs[0].q_rad, eqs[1].q_rad, atol=1e-10)
+        np.testing.assert_allclose(eqs[0].position_m, eqs[1].position_m, atol=1e-10)
+        np.testing.assert_allclose(eqs[0].forces_n, eqs[1].forces_n, atol=1e-6)
+    assert eqs[0].position_m[0] < -1e-3  # it did move
+    assert total[0] < 0.75 * total[1], total
+

@@ -35,14 +35,33 @@ contact at the *centre of pressure* of the penetrating part of the segment, the 
 ``w_j = max(r − sd(s_j), 0)``: continuous in the configuration, equal to the deepest
 point when one point touches, the middle of the overlap when the link lies flat.
 
-Solved by damped Newton iterations with backtracking on ``‖R‖_∞``; the Newton matrix is
-the contact stiffness (no geometric stiffness), so convergence is linear. An unconverged
-solve raises :class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
+**Convergence.** Solved by damped Newton iterations with backtracking on ``‖R‖_∞``
+in the unknowns ``x = (Δp, Δθ, q)`` (``Δθ`` the world rotation vector, ``R ← exp(Δθ)
+R``). The model matrix :meth:`SpatialStaticSolver.newton_matrix` is the contact
+stiffness through frozen ``G`` and ``J``; it leaves out the geometric stiffness (the
+derivatives of ``G``, ``J`` and the contact frames by the pose and ``q``), alone it
+converges linearly (≈ 8 iterations a 500 Hz step on Baxter). A structured secant
+(Broyden) correction ``E`` supplies the missing part: the Newton matrix is
+``B_k = A(x_k) + E_k`` with, after each step ``s = x_{k+1} − x_k``,
+``y = R(x_{k+1}) − R(x_k)``,
+
+    E ← E + (y − (A(x_{k+1}) + E) s) vᵀ / (vᵀ s),    v = −A(x_{k+1}) s,
+
+so that ``B_{k+1} s = y`` (the secant condition) with the least change of ``E`` in the
+stiffness norm ``−A`` (no units to weigh between metres and radians; the Euclidean norm
+where slip makes ``−A`` indefinite). The equilibrium keeps ``E`` and the next plant step
+starts from it while the same contacts touch (the geometric stiffness changes little
+from one step to the next); it is dropped when the touching set changes and when a
+corrected step finds no descent. ``E`` only steers the iterations: the residual and its
+tolerance, hence the equilibria, are those of the model-matrix solve
+(``quasi_newton=False``). Measured on Baxter lifting the box: ≈ 4.5 iterations a step
+instead of 8 (docs/performance.md, "3-D plant"). An unconverged solve raises
+:class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -134,6 +153,11 @@ class SpatialEquilibrium:
     residual: float
     iterations: int
     converged: bool = True
+    #: ``‖R‖`` of each Newton iterate (the solve's convergence history).
+    history: tuple[float, ...] | None = None
+    #: The secant correction ``E`` of the Newton matrix at the solution and the
+    #: touching contacts it was learnt with (the next step's start, module docstring).
+    secant: tuple[np.ndarray, tuple[int, ...]] | None = field(default=None, repr=False)
 
     @property
     def touching(self) -> np.ndarray:
@@ -151,13 +175,16 @@ class SpatialStaticSolver:
 
     def __init__(self, robot: RobotModel, geometry: ObjectGeometry, law: SpatialContactLaw,
                  tol: float = 1e-8, max_iterations: int = 40,
-                 cold_start_iterations: int = 300) -> None:
+                 cold_start_iterations: int = 300, quasi_newton: bool = True) -> None:
         self.robot = robot
         self.geometry = geometry
         self.law = law
         self.tol = tol
         self.max_iterations = max_iterations
         self.cold_start_iterations = max(cold_start_iterations, max_iterations)
+        #: Correct the Newton matrix by secant updates (module docstring, "Convergence");
+        #: ``False`` is the contact-stiffness matrix alone (linear convergence).
+        self.quasi_newton = quasi_newton
 
     def _forces(self, kin: Kinematics, p: np.ndarray, R: np.ndarray,
                 ref: SpatialEquilibrium | None, friction: bool):
@@ -201,6 +228,26 @@ class SpatialStaticSolver:
         r_q = self.law.joint_stiffness_nm_per_rad * (q_ref - q) - J.T @ f
         return kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q
 
+    def newton_matrix(self, out: tuple, *, friction: bool = True) -> np.ndarray:
+        """The model part of ``∂(R_o, R_q)/∂(Δp, Δθ, q)`` at :meth:`residual`'s ``out``
+        (``Δθ`` the world rotation vector, ``R ← exp(Δθ) R``): the contact stiffness
+        ``K_c`` through the frozen ``G`` and ``J``, without the geometric stiffness."""
+        law, n = self.law, self.robot.n_joints
+        forces, slipping, idx, G, J = out[2], out[4], out[5], out[6], out[7]
+        slip = slipping[idx] | (not friction)
+        ft = forces[idx, 1:]
+        direction = ft / np.maximum(np.linalg.norm(ft, axis=1, keepdims=True), 1e-300)
+        Kc = contact_stiffness(law.normal_stiffness_n_per_m,
+                               law.tangential_stiffness_n_per_m, slip,
+                               direction, law.friction_mu if friction else 0.0)
+        GK, JK = G @ Kc, J.T @ Kc
+        A = np.zeros((6 + n, 6 + n))
+        A[:6, :6] = -GK @ G.T - 1e-6 * max(law.normal_stiffness_n_per_m, 1.0) * np.eye(6)
+        A[:6, 6:] = GK @ J
+        A[6:, :6] = JK @ G.T
+        A[6:, 6:] = -law.joint_stiffness_nm_per_rad * np.eye(n) - JK @ J
+        return A
+
     def solve(self, q_ref: np.ndarray, ref: SpatialEquilibrium | None, *,
               q0: np.ndarray, position0: np.ndarray, rotation0: np.ndarray,
               wrench: np.ndarray | None = None, friction: bool = True,
@@ -220,7 +267,6 @@ class SpatialStaticSolver:
         q = np.array(q0, dtype=float)
         p = np.array(position0, dtype=float)
         R = np.array(rotation0, dtype=float)
-        kth = law.joint_stiffness_nm_per_rad
         if budget is None:
             budget = self.max_iterations if ref is not None else self.cold_start_iterations
         res, it = np.inf, 0
@@ -230,27 +276,42 @@ class SpatialStaticSolver:
             return float(max(free * np.abs(r_o).max(), np.abs(r_q).max()))
 
         out = self.residual(q_ref, q, p, R, ref, w, friction)
+        # the secant correction of the Newton matrix (module docstring, "Convergence"):
+        # started from the previous step's when the same contacts touch
+        secant = self.quasi_newton and not hold_object
+        E, learnt = np.zeros((6 + n, 6 + n)), ()
+        if secant and ref is not None and ref.secant is not None:
+            E, learnt = ref.secant[0].copy(), ref.secant[1]
+        last = None  # (s, y): the last Newton step and the change of the residual
+        history: list[float] = []
         for it in range(1, budget + 1):  # noqa: B007
-            kin, geo, forces, stretch, slipping, idx, G, J, r_o, r_q = out
+            idx, r_o, r_q = out[5], out[-2], out[-1]
             res = norm(r_o, r_q)
+            history.append(res)
             if res < self.tol:
                 break
-            slip = slipping[idx] | (not friction)
-            ft = forces[idx, 1:]
-            direction = ft / np.maximum(np.linalg.norm(ft, axis=1, keepdims=True), 1e-300)
-            Kc = contact_stiffness(law.normal_stiffness_n_per_m,
-                                   law.tangential_stiffness_n_per_m, slip,
-                                   direction, law.friction_mu if friction else 0.0)
-            GK, JK = G @ Kc, J.T @ Kc
-            A = np.zeros((6 + n, 6 + n))
-            A[:6, :6] = -GK @ G.T - 1e-6 * max(law.normal_stiffness_n_per_m, 1.0) * np.eye(6)
-            A[:6, 6:] = GK @ J
-            A[6:, :6] = JK @ G.T
-            A[6:, 6:] = -kth * np.eye(n) - JK @ J
+            A = self.newton_matrix(out, friction=friction)
+            r = np.concatenate([r_o, r_q])
+            if secant:
+                touching = tuple(idx.tolist())
+                if touching != learnt:
+                    E[:] = 0.0  # learnt on other contacts: the model matrix alone
+                    learnt = touching
+                elif last is not None:
+                    s_, y_ = last
+                    v = -(A @ s_)  # the stiffness norm: no units to weigh
+                    if not v @ s_ > 1e-12 * np.linalg.norm(v) * np.linalg.norm(s_):
+                        v = s_  # slip can make it indefinite: the plain norm then
+                    E += np.outer(y_ - (A + E) @ s_, v) / (v @ s_)
+                A = A + E
             if hold_object:
                 step = np.concatenate([np.zeros(6), np.linalg.solve(A[6:, 6:], -r_q)])
             else:
-                step = np.linalg.solve(A, -np.concatenate([r_o, r_q]))
+                try:
+                    step = np.linalg.solve(A, -r)
+                except np.linalg.LinAlgError:
+                    step = np.linalg.solve(A - E, -r)
+                    E[:] = 0.0
             step /= max(1.0, np.abs(step[:3]).max() / law.step_m,
                         np.abs(step[3:]).max() / 0.05)
             alpha = 1.0
@@ -261,22 +322,26 @@ class SpatialStaticSolver:
                 if norm(trial[-2], trial[-1]) < res:
                     break
                 alpha *= 0.5
+            else:
+                E[:] = 0.0  # no descent along the corrected step: relearn from the model
+            last = (alpha * step, np.concatenate(trial[-2:]) - r)
             p, R, q, out = p_try, R_try, q + alpha * step[6:], trial
         else:
             res = norm(out[-2], out[-1])
+            history.append(res)
         kin, geo, forces, stretch, slipping = out[:5]
         eq = SpatialEquilibrium(
             q_ref_rad=np.array(q_ref, dtype=float), q_rad=q, position_m=p, rotation=R,
             stretch_m=stretch, forces_n=forces, slipping=slipping & (forces[:, 0] > 0),
             geometry=geo, kinematics=kin, residual=res, iterations=it,
-            converged=bool(res < self.tol))
+            converged=bool(res < self.tol), history=tuple(history),
+            secant=(E, learnt) if secant else None)
         if check and not eq.converged:
             raise EquilibriumError(
                 f"spatial static equilibrium not converged: residual {res:.3g} N after "
                 f"{it} Newton iterations, {int(np.count_nonzero(eq.touching))} touching "
                 "contact(s)", result=eq)
         return eq
-
 
     def step(self, q_ref: np.ndarray, prev: SpatialEquilibrium, *,
              check: bool = True) -> SpatialEquilibrium:

@@ -1,0 +1,102 @@
+"""The 3-D quasi-static plant's Newton solve: iterations and time per step, old and new.
+
+Records the joint-velocity commands of one closed loop (the controller driving the
+quasi-static plant on ``config/spatial/baxter_box.toml`` toward ``--goal``), then replays
+them through two plants side by side, step by step alternating: the contact-stiffness
+Newton matrix alone (``quasi_newton=False``, the solver before) and with its secant
+correction of the geometric stiffness (the default). Prints iterations and wall time per
+plant step (every Newton solve of a step, bisections included), the residual contraction
+per iteration, and the largest difference of the two plants' states.
+
+    PYTHONPATH=$PWD python tools/bench_statics.py [--goal lift:0.05] [--duration 1.0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    from wamqp.config import load_config
+    from wamqp.control.controller import Controller
+    from wamqp.experiments.spatial import make_goal, scene_path
+    from wamqp.model.robot import load_robot
+    from wamqp.sim.quasistatic import QuasiStaticSim
+    from wamqp.sim.rollout import rollout
+
+    ap = argparse.ArgumentParser(prog="tools/bench_statics.py")
+    ap.add_argument("--goal", default="lift:0.05")
+    ap.add_argument("--duration", type=float, default=1.0, help="simulated time [s]")
+    args = ap.parse_args(argv)
+    cfg = load_config(scene_path())
+    robot = load_robot(cfg, spatial=True)
+    goal = make_goal(cfg, args.goal, robot)
+
+    # one closed loop, its commands recorded
+    sim = QuasiStaticSim(cfg, robot)
+    commands: list[tuple[np.ndarray, float]] = []
+    step = sim.step
+
+    def recording(dq, dt_s):
+        commands.append((np.array(dq, dtype=float), dt_s))
+        return step(dq, dt_s)
+
+    sim.step = recording  # type: ignore[method-assign]
+    ctrl = Controller(cfg, robot=robot)
+    ctrl.set_goal(goal)
+    rollout(ctrl, sim, args.duration)
+
+    # the replay: two plants, the same commands, alternating step by step
+    plants = {"before": QuasiStaticSim(cfg, robot), "after": QuasiStaticSim(cfg, robot)}
+    plants["before"].solver.quasi_newton = False
+    stats = {k: {"it": [], "t": [], "rates": []} for k in plants}
+    for name, plant in plants.items():
+        solve = plant.solver.solve
+        log = stats[name]
+
+        def counting(*a, _solve=solve, _log=log, **kw):
+            eq = _solve(*a, **kw)
+            _log["count"] = _log.get("count", 0) + eq.iterations
+            if eq.history is not None and len(eq.history) > 2:
+                h = np.asarray(eq.history)
+                h = h[h > 0.0]
+                if h.size > 2:
+                    _log["rates"].append(float(np.exp(np.mean(np.diff(np.log(h))))))
+            return eq
+
+        plant.solver.solve = counting  # type: ignore[method-assign]
+        plant.reset()
+    dev = 0.0
+    for dq, dt_s in commands:
+        for name, plant in plants.items():
+            log = stats[name]
+            log["count"] = 0
+            t0 = time.perf_counter()
+            plant.step(dq, dt_s)
+            log["t"].append(time.perf_counter() - t0)
+            log["it"].append(log["count"])
+        a, b = plants["before"].state, plants["after"].state
+        dev = max(dev, float(np.abs(a.q_rad - b.q_rad).max()),
+                  float(np.abs(a.position_m - b.position_m).max()))
+    print(f"goal {args.goal}, {len(commands)} plant steps of "
+          f"{commands[0][1] * 1e3:.0f} ms, load {os.getloadavg()[0]:.2f} "
+          f"(1 min), {os.cpu_count()} cores")
+    print("plant   iterations/step (mean, median, max)   time/step ms (mean, median, p99)"
+          "   contraction/iteration (median)   unconverged")
+    for name, log in stats.items():
+        it, t = np.asarray(log["it"]), 1e3 * np.asarray(log["t"])
+        print(f"{name:7s} {it.mean():6.2f} {np.median(it):5.0f} {it.max():5d}"
+              f"            {t.mean():6.2f} {np.median(t):6.2f} {np.percentile(t, 99):7.2f}"
+              f"          {np.median(log['rates']):.3f}"
+              f"                      {plants[name].unconverged_steps}")
+    print(f"largest state difference (q [rad], p [m]) over the run: {dev:.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
