@@ -96,13 +96,14 @@ def _lift_both(sim_new, sim_old, steps: int, dq: np.ndarray) -> tuple[int, int]:
     """Step both plants alike; every solve's iterations counted, the states compared."""
     counts = []
     for sim in (sim_new, sim_old):
-        solve, log = sim.solver.solve, []
+        solve, log = getattr(sim.solver.solve, "unwrapped", sim.solver.solve), []
 
         def counting(*a, _solve=solve, _log=log, **kw):
             eq = _solve(*a, **kw)
             _log.append(eq.iterations)
             return eq
 
+        counting.unwrapped = solve
         sim.solver.solve = counting
         counts.append(log)
     for _ in range(steps):
@@ -118,30 +119,35 @@ def _lift_both(sim_new, sim_old, steps: int, dq: np.ndarray) -> tuple[int, int]:
 
 def test_the_secant_correction_reaches_the_same_equilibria_in_fewer_iterations() -> None:
     """Baxter lifting the box: the Newton matrix with its secant correction of the
-    geometric stiffness (carried from step to step) and the contact stiffness alone
-    find the same equilibria, the corrected one in far fewer iterations (measured:
-    8 → ≈ 4.5 a step, docs/performance.md "3-D plant")."""
+    geometric stiffness (carried from step to step), then also started from the
+    extrapolated path, and the contact stiffness alone from the plain start find the
+    same equilibria; each addition in fewer iterations (measured: 8 → ≈ 4.6 → ≈ 3.4 a
+    step, docs/performance.md "3-D plant")."""
     from wamqp.config import data_dir, load_config
     from wamqp.sim.quasistatic import QuasiStaticSim
 
     cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
     new = QuasiStaticSim(cfg)
-    old = QuasiStaticSim(cfg, robot=new.robot)
-    old.solver.quasi_newton = False
+    secant, old = QuasiStaticSim(cfg, robot=new.robot), QuasiStaticSim(cfg, robot=new.robot)
+    secant.solver.predict = False
+    old.solver.quasi_newton = old.solver.predict = False
     old.reset()
     np.testing.assert_allclose(new.state.q_rad, old.state.q_rad, atol=1e-10)
     lift = np.zeros(14)
     lift[[1, 8]] = -0.2  # both shoulders' pitch joints raise the arms together
     it_new, it_old = _lift_both(new, old, 25, lift)
     assert new.state.secant is not None and old.state.secant is None
-    assert it_new < 0.75 * it_old, (it_new, it_old)
+    assert it_new < 0.6 * it_old, (it_new, it_old)
+    old.reset()
+    it_secant, it_old = _lift_both(secant, old, 25, lift)
+    assert it_new < it_secant < 0.8 * it_old, (it_new, it_secant, it_old)
 
 
 def test_the_secant_correction_on_the_finger_rig(rig: RobotModel) -> None:
     """The sphere pushed sideways by steps: the same equilibria, fewer iterations."""
     q_ref = closing_q(0.116)
     solvers = [_solver(rig, 0.8), _solver(rig, 0.8)]
-    solvers[1].quasi_newton = False
+    solvers[1].quasi_newton = solvers[1].predict = False
     eqs = [initial_equilibrium(s, q_ref, np.zeros(3), np.eye(3)) for s in solvers]
     dq = np.zeros(rig.n_joints)
     dq[[1, 3]] = [0.0005, -0.0005]

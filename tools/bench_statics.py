@@ -2,11 +2,13 @@
 
 Records the joint-velocity commands of one closed loop (the controller driving the
 quasi-static plant on ``config/spatial/baxter_box.toml`` toward ``--goal``), then replays
-them through two plants side by side, step by step alternating: the contact-stiffness
-Newton matrix alone (``quasi_newton=False``, the solver before) and with its secant
-correction of the geometric stiffness (the default). Prints iterations and wall time per
-plant step (every Newton solve of a step, bisections included), the residual contraction
-per iteration, and the largest difference of the two plants' states.
+them through three plants side by side, step by step in turn: ``before``, the
+contact-stiffness Newton matrix alone from the plain start (``quasi_newton=False,
+predict=False``, the solver before); ``secant``, with the secant correction of the
+geometric stiffness; ``after``, with the extrapolated start too (the defaults). Prints
+iterations and wall time per plant step (every Newton solve of a step, bisections
+included), the residual contraction per iteration, and the largest difference of the
+plants' states from ``before``.
 
     PYTHONPATH=$PWD python tools/bench_statics.py [--goal lift:0.05] [--duration 1.0]
 """
@@ -52,8 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     rollout(ctrl, sim, args.duration)
 
     # the replay: two plants, the same commands, alternating step by step
-    plants = {"before": QuasiStaticSim(cfg, robot), "after": QuasiStaticSim(cfg, robot)}
-    plants["before"].solver.quasi_newton = False
+    plants = {k: QuasiStaticSim(cfg, robot) for k in ("before", "secant", "after")}
+    for name, qn, predict in (("before", False, False), ("secant", True, False)):
+        plants[name].solver.quasi_newton = qn
+        plants[name].solver.predict = predict
     stats = {k: {"it": [], "t": [], "rates": []} for k in plants}
     for name, plant in plants.items():
         solve = plant.solver.solve
@@ -80,9 +84,10 @@ def main(argv: list[str] | None = None) -> int:
             plant.step(dq, dt_s)
             log["t"].append(time.perf_counter() - t0)
             log["it"].append(log["count"])
-        a, b = plants["before"].state, plants["after"].state
-        dev = max(dev, float(np.abs(a.q_rad - b.q_rad).max()),
-                  float(np.abs(a.position_m - b.position_m).max()))
+        a = plants["before"].state
+        for b in (plants["secant"].state, plants["after"].state):
+            dev = max(dev, float(np.abs(a.q_rad - b.q_rad).max()),
+                      float(np.abs(a.position_m - b.position_m).max()))
     print(f"goal {args.goal}, {len(commands)} plant steps of "
           f"{commands[0][1] * 1e3:.0f} ms, load {os.getloadavg()[0]:.2f} "
           f"(1 min), {os.cpu_count()} cores")
@@ -94,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
               f"            {t.mean():6.2f} {np.median(t):6.2f} {np.percentile(t, 99):7.2f}"
               f"          {np.median(log['rates']):.3f}"
               f"                      {plants[name].unconverged_steps}")
-    print(f"largest state difference (q [rad], p [m]) over the run: {dev:.2e}")
+    print(f"largest state difference from before (q [rad], p [m]): {dev:.2e}")
     return 0
 
 

@@ -54,8 +54,10 @@ starts from it while the same contacts touch (the geometric stiffness changes li
 from one step to the next); it is dropped when the touching set changes and when a
 corrected step finds no descent. ``E`` only steers the iterations: the residual and its
 tolerance, hence the equilibria, are those of the model-matrix solve
-(``quasi_newton=False``). Measured on Baxter lifting the box: ≈ 4.5 iterations a step
-instead of 8 (docs/performance.md, "3-D plant"). An unconverged solve raises
+(``quasi_newton=False``). A plant step also starts nearer: its previous increment
+extrapolated along the new reference increment (:meth:`SpatialStaticSolver.step`,
+``predict``). Measured on Baxter lifting the box: ≈ 3.3 iterations a step instead of
+8, 4.5 with the correction alone (docs/performance.md, "3-D plant"). An unconverged solve raises
 :class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
 """
 
@@ -158,6 +160,8 @@ class SpatialEquilibrium:
     #: The secant correction ``E`` of the Newton matrix at the solution and the
     #: touching contacts it was learnt with (the next step's start, module docstring).
     secant: tuple[np.ndarray, tuple[int, ...]] | None = field(default=None, repr=False)
+    #: ``(Δp, Δθ, Δq, Δq_ref)`` from the reference state (the next step's predictor).
+    increment: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def touching(self) -> np.ndarray:
@@ -175,7 +179,8 @@ class SpatialStaticSolver:
 
     def __init__(self, robot: RobotModel, geometry: ObjectGeometry, law: SpatialContactLaw,
                  tol: float = 1e-8, max_iterations: int = 40,
-                 cold_start_iterations: int = 300, quasi_newton: bool = True) -> None:
+                 cold_start_iterations: int = 300, quasi_newton: bool = True,
+                 predict: bool = True) -> None:
         self.robot = robot
         self.geometry = geometry
         self.law = law
@@ -185,6 +190,10 @@ class SpatialStaticSolver:
         #: Correct the Newton matrix by secant updates (module docstring, "Convergence");
         #: ``False`` is the contact-stiffness matrix alone (linear convergence).
         self.quasi_newton = quasi_newton
+        #: Start :meth:`step` from the previous step's increment extrapolated along the
+        #: reference increment (module docstring, "Convergence"); ``False``: the joints
+        #: moved by the reference increment, the object where it was.
+        self.predict = predict
 
     def _forces(self, kin: Kinematics, p: np.ndarray, R: np.ndarray,
                 ref: SpatialEquilibrium | None, friction: bool):
@@ -330,12 +339,16 @@ class SpatialStaticSolver:
             res = norm(out[-2], out[-1])
             history.append(res)
         kin, geo, forces, stretch, slipping = out[:5]
+        eq_q_ref = np.array(q_ref, dtype=float)
         eq = SpatialEquilibrium(
-            q_ref_rad=np.array(q_ref, dtype=float), q_rad=q, position_m=p, rotation=R,
+            q_ref_rad=eq_q_ref, q_rad=q, position_m=p, rotation=R,
             stretch_m=stretch, forces_n=forces, slipping=slipping & (forces[:, 0] > 0),
             geometry=geo, kinematics=kin, residual=res, iterations=it,
             converged=bool(res < self.tol), history=tuple(history),
-            secant=(E, learnt) if secant else None)
+            secant=(E, learnt) if secant else None,
+            increment=None if ref is None else np.concatenate([
+                p - ref.position_m, pin.log3(R @ ref.rotation.T), q - ref.q_rad,
+                eq_q_ref - ref.q_ref_rad]))
         if check and not eq.converged:
             raise EquilibriumError(
                 f"spatial static equilibrium not converged: residual {res:.3g} N after "
@@ -345,12 +358,27 @@ class SpatialStaticSolver:
 
     def step(self, q_ref: np.ndarray, prev: SpatialEquilibrium, *,
              check: bool = True) -> SpatialEquilibrium:
-        """Equilibrium at new servo references ``q_ref``, started from ``prev``: the
-        joints warm-started by the reference increment, the object where it was, the
-        tangential stretch measured from ``prev`` (the plant's step)."""
+        """Equilibrium at new servo references ``q_ref``, started from ``prev``, the
+        tangential stretch measured from ``prev`` (the plant's step).
+
+        The start: the joints moved by the reference increment ``Δq_ref``, the object
+        where it was; with ``predict``, plus the share ``c = Δq_refᵀ Δq_ref' / ‖Δq_ref'‖²``
+        of ``prev``'s own increment ``(Δp', Δθ', Δq' − Δq_ref')`` (a linear
+        extrapolation of the path along the references' last direction, taken for
+        ``0 < c < 2``: a reversal or a jump starts from ``prev`` alone)."""
         q_ref = np.asarray(q_ref, dtype=float)
-        return self.solve(q_ref, prev, q0=prev.q_rad + (q_ref - prev.q_ref_rad),
-                          position0=prev.position_m, rotation0=prev.rotation, check=check)
+        dref = q_ref - prev.q_ref_rad
+        q0, p0, R0 = prev.q_rad + dref, prev.position_m, prev.rotation
+        inc = prev.increment
+        if self.predict and inc is not None:
+            n = self.robot.n_joints
+            last = inc[6 + n:]
+            c = float(dref @ last) / max(float(last @ last), 1e-300)
+            if 0.0 < c < 2.0:
+                q0 = q0 + c * (inc[6:6 + n] - last)
+                p0 = p0 + c * inc[:3]
+                R0 = pin.exp3(c * inc[3:6]) @ R0
+        return self.solve(q_ref, prev, q0=q0, position0=p0, rotation0=R0, check=check)
 
 
 def initial_equilibrium(solver: SpatialStaticSolver, q_ref: np.ndarray,
