@@ -11,6 +11,9 @@ included), the residual contraction per iteration, and the largest difference of
 plants' states from ``before``.
 
     PYTHONPATH=$PWD python tools/bench_statics.py [--goal lift:0.05] [--duration 1.0]
+
+``--plan SCENE --seeds N`` instead runs ``wamqp bench plan`` on ``SCENE`` twice, every
+spatial solver as before (``quasi_newton = predict = False``), then as now.
 """
 
 from __future__ import annotations
@@ -34,7 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="tools/bench_statics.py")
     ap.add_argument("--goal", default="lift:0.05")
     ap.add_argument("--duration", type=float, default=1.0, help="simulated time [s]")
+    ap.add_argument("--plan", metavar="SCENE", help="plan bench on SCENE, before and after")
+    ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args(argv)
+    if args.plan:
+        return plan_before_after(args.plan, args.seeds)
     cfg = load_config(scene_path())
     robot = load_robot(cfg, spatial=True)
     goal = make_goal(cfg, args.goal, robot)
@@ -100,6 +107,28 @@ def main(argv: list[str] | None = None) -> int:
               f"          {np.median(log['rates']):.3f}"
               f"                      {plants[name].unconverged_steps}")
     print(f"largest state difference from before (q [rad], p [m]): {dev:.2e}")
+    return 0
+
+
+def plan_before_after(scene: str, seeds: int) -> int:
+    """``wamqp bench plan`` on ``scene``: the solver before, then the current one."""
+    from wamqp.benchmarks.plan import main as bench_plan
+    from wamqp.model.spatial_statics import SpatialStaticSolver
+
+    init = SpatialStaticSolver.__init__
+
+    def before(self, *a, **kw):
+        init(self, *a, **kw)
+        self.quasi_newton = self.predict = False
+
+    for name in ("before", "after"):
+        SpatialStaticSolver.__init__ = before if name == "before" else init
+        print(f"--- {name}")
+        t0 = time.perf_counter()
+        bench_plan(["--scene", scene, "--seeds", str(seeds)])
+        print(f"{name}: {time.perf_counter() - t0:.1f} s wall, load "
+              f"{os.getloadavg()[0]:.2f}")
+    SpatialStaticSolver.__init__ = init
     return 0
 
 
