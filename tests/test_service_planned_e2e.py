@@ -78,10 +78,16 @@ def test_daemon_plans_and_executes_a_spatial_goal_around_the_table_edge(tmp_path
     obstacles = load_obstacles(goal_path(SCENE))
     goal = {**_scene_goal(), "obstacles": obstacles}
     record = tmp_path / "bridge-run.npz"
-    r = Rig(tmp_path, SCENE)
+    # the plan's budget is iterations; its outer wall guard (service.plan_wall_limit_s,
+    # 60 s by default, ≈ 2-3 plans' time here) raised so a slow host cannot fail it
+    config = tmp_path / SCENE.name
+    config.write_text(SCENE.read_text() + f"\n[service]\nplan_wall_limit_s = {PLAN_WAIT_S}\n")
+    r = Rig(tmp_path, config)
     events: list[dict] = []
     try:
-        r.start_daemon()
+        # the lockstep bridge steps the 3-D statics between states; on a loaded host one
+        # step can outlast the service tests' 5 s stale-bridge watchdog (seen at load 10)
+        r.start_daemon("--state-timeout", str(PLAN_WAIT_S))
         r.start_bridge("--record", str(record))
         session = r.connect()
         sub = session.declare_subscriber(

@@ -374,6 +374,11 @@ class ServiceConfig(_Strict):
     state_timeout_s: Positive = 0.25
     status_rate_hz: Positive = 20.0
     goal_timeout_s: Positive = 60.0
+    #: Outer wall-time guard of the daemon's planner [s]. The planner's budget is RRT
+    #: iterations (the same route on a fast or a loaded host); this only stops a
+    #: runaway search, and its worker process is abandoned 60 s after it. A 3-D plan
+    #: on a slow host may need more than the default: raise it rather than the budget.
+    plan_wall_limit_s: Positive = 60.0
     #: Default goal tolerances: joint [rad], object position [m] and angle [rad].
     goal_tolerance_q_rad: Positive = 0.02
     goal_tolerance_pos_m: Positive = 0.003

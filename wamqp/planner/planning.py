@@ -639,17 +639,20 @@ def _execute_on(runner: EdgeRunner, checker: StateChecker, start: Equilibrium,
 def make_daemon_planner(cfg: SceneConfig, *,
                         budget_iterations: int = DEFAULT_BUDGET_ITERATIONS, seed: int = 0,
                         options: PlannerOptions | None = None,
-                        wall_limit_s: float = DEFAULT_WALL_LIMIT_S
+                        wall_limit_s: float | None = None
                         ) -> Callable[[RobotState | None, Goal, list[dict[str, Any]]], list[Goal]]:
     """The daemon's planner hook (:data:`wamqp.service.daemon.Planner`).
 
     ``planner(start_state, final_goal, obstacles) -> waypoints``: plans from the last
     measured state (or the initial grasp) and returns the waypoint goals. The budget
     is in RRT iterations, so a goal gets the same answer on a loaded daemon host as on
-    an idle one; ``wall_limit_s`` only guards against a runaway search (keep it below
+    an idle one; ``wall_limit_s`` (default ``service.plan_wall_limit_s``) only guards
+    against a runaway search (keep it below
     the daemon's worker timeout).
     """
     check_budget_iterations(budget_iterations)
+    if wall_limit_s is None:
+        wall_limit_s = cfg.service.plan_wall_limit_s
     check_wall_limit(wall_limit_s)
 
     def planner(start_state: RobotState | None, goal: Goal,

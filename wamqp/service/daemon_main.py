@@ -98,7 +98,13 @@ class ProcessPlanner:
         self._pool.join()
 
 
-def load_planner(config_path: str, in_process: bool = False) -> Planner | ProcessPlanner | None:
+#: How long the daemon waits for its planner worker beyond ``service.plan_wall_limit_s``
+#: (the planner stops itself at the guard; past this the worker is abandoned) [s].
+PLANNER_WORKER_GRACE_S = 60.0
+
+
+def load_planner(config_path: str, in_process: bool = False, *,
+                 wall_limit_s: float) -> Planner | ProcessPlanner | None:
     """The planner hook, if :mod:`wamqp.planner` provides one.
 
     The planner package plugs in by defining ``make_daemon_planner(cfg) -> Planner``
@@ -118,7 +124,7 @@ def load_planner(config_path: str, in_process: bool = False) -> Planner | Proces
         return None
     if in_process:
         return factory(load_config(config_path))
-    return ProcessPlanner(config_path)
+    return ProcessPlanner(config_path, timeout_s=wall_limit_s + PLANNER_WORKER_GRACE_S)
 
 
 def make_controller(cfg: SceneConfig, factory: str = "") -> object:
@@ -140,8 +146,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.status_rate is not None and args.status_rate < 10.0:
             raise ConfigError("must be at least 10 Hz", field="--status-rate")
         controller = make_controller(cfg, args.controller_factory)
-        planner = None if args.no_planner else load_planner(args.config,
-                                                            args.planner_in_process)
+        planner = None if args.no_planner else load_planner(
+            args.config, args.planner_in_process,
+            wall_limit_s=cfg.service.plan_wall_limit_s)
     except WamqpError as err:
         print(f"wamqp daemon: {err}", file=sys.stderr)
         return 2
