@@ -15,6 +15,7 @@ BENCHMARKS: dict[str, str] = {
     "plan": "wamqp.benchmarks.plan",
     "soak": "wamqp.benchmarks.soak",
     "plant": "wamqp.benchmarks.plant",
+    "statics": "wamqp.benchmarks.statics",
     "echo": "wamqp.benchmarks.echo",
 }
 

@@ -10,7 +10,7 @@ iterations and wall time per plant step (every Newton solve of a step, bisection
 included), the residual contraction per iteration, and the largest difference of the
 plants' states from ``before``.
 
-    PYTHONPATH=$PWD python tools/bench_statics.py [--goal lift:0.05] [--duration 1.0]
+    wamqp bench statics [--goal lift:0.05] [--duration 1.0]
 
 ``--plan SCENE --seeds N`` instead runs ``wamqp bench plan`` on ``SCENE`` twice, every
 spatial solver as before (``quasi_newton = predict = False``), then as now.
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     from wamqp.sim.quasistatic import QuasiStaticSim
     from wamqp.sim.rollout import rollout
 
-    ap = argparse.ArgumentParser(prog="tools/bench_statics.py")
+    ap = argparse.ArgumentParser(prog="wamqp bench statics")
     ap.add_argument("--goal", default="lift:0.05")
     ap.add_argument("--duration", type=float, default=1.0, help="simulated time [s]")
     ap.add_argument("--plan", metavar="SCENE", help="plan bench on SCENE, before and after")
