@@ -350,17 +350,23 @@ shared development container; the runs are deterministic, the times are not):
   at 104.7 N, because Baxter's motors saturate (from 0.3 s left_s0 and right_e0 at
   their 50 N·m, left_w1 at its 15 N·m: the URDF's effort limits, which the
   quasi-static plant does not have); the box then slides. The sensed QP ends
-  `jam_avoided_no_progress` at 2.78 s, but from 0.5 s the forces oscillate (≈ 10 Hz)
-  and the right wrist's force drops below 2 N three times, 30 ticks in all (98 % in
-  window): the wrist slides on its edge at the friction limit (the controller has it
-  sliding), and at 1.42 s MuJoCo releases it in one step (20.8 → 0 N, every
-  tangential force dropping with it; back 12 ms later) — stick-slip the QP's
-  one-tick prediction does not model. On the skin variant (`mujoco_skin`, not in
-  the table) the same sensed squeeze loses the grasp (`grasp_lost` at 1.07 s). The
-  blind QP squeeze on stock MuJoCo keeps every force in the window but times out:
-  the Lyapunov slack stays
-  above `stall_slack_rad_s` from 1.2 s except on 13 isolated ticks, each of which
-  restarts the stall timer (wamqp/control, not changed here).
+  `jam_avoided_no_progress` at 2.23 s, but from 0.5 s the forces oscillate (≈ 10 Hz)
+  and the right wrist's force drops below 2 N (99 % of the ticks in the window): the
+  wrist slides on its edge at the friction limit (the controller has it sliding),
+  and MuJoCo releases it in one step (≈ 20 → 0 N, every tangential force dropping
+  with it; back ≈ 12 ms later) — stick-slip the QP's one-tick prediction does not
+  model. On the skin variant (`mujoco_skin`, not in the table) the same sensed
+  squeeze loses the grasp (`grasp_lost` at 1.07 s, measured before the stall clock's
+  change). The blind QP squeeze on stock MuJoCo keeps every force in the window and
+  ends `jam_avoided_no_progress` at 2.18 s. Two controller changes decide that row:
+  (1) the stall clock restarts only after `controller.stall_recover_s` (50 ms) of
+  uninterrupted progress — the slack stays above `stall_slack_rad_s` from 1.2 s
+  except on 13 isolated ticks, and each of them restarted it, so the run timed out
+  at 3 s; (2) this scene sets `controller.effort_sliding = false`: with the planar
+  default's blind sliding test (sliding decided on the efforts' estimate) the same
+  run let the box drop (timeout at 3 s, 61 % of the ticks in the window, the box
+  2.6 m down) — the estimate of a Baxter wrist at its cone's edge is not reliable
+  enough to release a contact on.
 - **Controller finding** (wamqp/control, reproduced on the earlier grasp, not changed
   here): before the upper-arm grasp's lift stall the command alternates sign every
   tick for 1 s (left_e1 up to ±0.48 rad/s, the box's height ±0.05 mm), a period-2

@@ -134,33 +134,36 @@ the diagnosis of the blind runs and the variants tried):
 same math, rebuilt, and the closed loop on stock MuJoCo does not reproduce a run to
 the last bit across builds.)
 
-- **Blind, reaches.** 77 of 90 succeed (target ≥ 80 %: met; 335fc36: 18): the
+The counts below are this run's (the tables above); the traced causes are from the
+matrix run at b4ebbaa (the first with `controller.effort_sliding`), whose counts
+differed by one or two runs per row (a stock-MuJoCo closed loop does not reproduce a
+run to the last bit across builds; the stall clock's `stall_recover_s` came after it).
+
+- **Blind, reaches.** 76 of 90 succeed (target ≥ 80 %: met; 335fc36: 18): the
   blind tick now calls a contact sliding when its estimate from the efforts is at the
   cone's edge and it slips, as a sensed tick does with measured forces, and its cone
-  rows no longer hold a tangential force the contact does not have. 12 of the 13 that
-  fail are forced, 10 of them on the estimate with the true peak below 37.5 N (one
-  estimate, seed 22, read 1266 N).
+  rows no longer hold a tangential force the contact does not have. Most that fail
+  are forced (`path_tolerance_violated`, 13 of 14), at b4ebbaa mostly on the estimate
+  with the true peak below 37.5 N (one estimate, seed 22, read 1266 N).
 - **Blind, forces.** 65 % of the runs keep the largest true force within 1.1 f_max
-  (335fc36: 26 %). The overshoot grows with the plant's stiffness: 3 of 36 runs on
-  plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3 (sensed: 2, 2,
-  10) — by default the stiffness identification needs a measured pose, so a blind
-  tick's one-step prediction keeps the configured `k_n`. With the blind, pooled
-  identification (`contacts.identify_blind = true`, measured on the 120 blind runs
-  after this run): 78 % within 1.1 f_max (above ×3: 11 of 40 over), but reaches 78 %
+  (335fc36: 26 %). The overshoot grows with the plant's stiffness (at b4ebbaa: 3 of
+  36 runs on plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3;
+  sensed: 2, 2, 10) — by default the stiffness identification needs a measured pose,
+  so a blind tick's one-step prediction keeps the configured `k_n`. With the blind,
+  pooled identification (`contacts.identify_blind = true`, measured on the 120 blind
+  runs at b4ebbaa): 78 % within 1.1 f_max (above ×3: 11 of 40 over), but reaches 78 %
   (70 of 90) — off by default (docs/method.md).
-- **Blind, squeeze.** 18 of 30 are forced, 16 of them on the estimate with the true
-  peak below the abort's 37.5 N (7 within 1.1 f_max): the model's contact set, from
-  the pose integrated with `M Δq`, has drifted onto the wrong link of an arm and the
-  least squares puts the missing contact's torque on its neighbour. 9 are still
-  running at 5 s with the forces in the window (median 99 % of the ticks), 3 end
-  `grasp_lost`. In one run (seed 10, +2 cm) the true force passed 37.5 N (38.2 N)
-  while the estimate stayed below.
-- **Sensed.** As at 335fc36: 88 % within 1.1 f_max (the overshoot left is on the
-  plants above ×3, where the identifier needs the force to change before it has a
-  slope), 86 of 90 reaches succeed, 2 `grasp_lost`; 26 of 30 squeezes are still
-  making slow progress at 5 s with the forces in the window.
-- **Contacts.** A contact touching at t = 0 still opens in 85 % of the sensed runs
-  and 93 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
+- **Blind, squeeze.** 15 of 30 are forced, 9 still running at 5 s, 4 end
+  `grasp_lost`, 2 `jam_avoided_no_progress`. Traced at b4ebbaa: most forced ones are
+  forced on the estimate with the true peak below the abort's 37.5 N — the model's
+  contact set, from the pose integrated with `M Δq`, has drifted onto the wrong link
+  of an arm and the least squares puts the missing contact's torque on its neighbour.
+- **Sensed.** 87 % within 1.1 f_max (the overshoot left is on the plants above ×3,
+  where the identifier needs the force to change before it has a slope), 85 of 90
+  reaches succeed; of the 30 squeezes 20 are still making slow progress at 5 s with
+  the forces in the window, 6 end `jam_avoided_no_progress`, 2 `grasp_lost`.
+- **Contacts.** A contact touching at t = 0 still opens in 86 % of the sensed runs
+  and 91 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
   traced: two of four open 30–50 ms after the first motion), the object's and the arms'
   dynamics on stiff sticking contacts, which no quasi-static prediction has.
 """
