@@ -206,8 +206,14 @@ def test_an_obstacle_overlapping_the_object_or_the_start_is_refused(scene) -> No
 
 def test_an_obstacle_on_the_goal_pose_is_refused(scene) -> None:
     g = np.asarray(scene.goal.object_pose)
-    on_goal = {"shape": "sphere", "center_m": [float(g[0]), float(g[1]), float(g[2]) - 0.14],
-               "radius_m": 0.003}  # just inside the box's bottom face at the goal, not at start
+    s = np.asarray(scene.cfg.object.pose_init)
+    # just inside the box's bottom face at the goal, and 14 cm along x toward where the
+    # box moved (the half depth is 15 cm), so outside the box and clear of the arms at
+    # the start
+    assert abs(g[0] - s[0]) > 0.01
+    x = float(g[0] + np.sign(g[0] - s[0]) * 0.14)
+    on_goal = {"shape": "sphere", "center_m": [x, float(g[1]), float(g[2]) - 0.14],
+               "radius_m": 0.003}
     with pytest.raises(ConfigError) as info:
         plan(scene.cfg, scene.goal, [on_goal], budget_iterations=1, options=scene.options)
     assert info.value.field == "obstacles.0" and "goal" in info.value.message
@@ -368,9 +374,10 @@ def test_a_refused_goal_path_is_dropped_and_the_search_goes_on(scene) -> None:
 
 
 def test_the_stall_stop_ends_a_creeping_run_at_its_best_state(scene) -> None:
-    """A forward push that creeps (the controller's slack stays 0): with the
-    object-progress stop the run ends "no progress" well before the horizon, at the
-    state of least goal error; without it the same run creeps on."""
+    """A push 5 cm forward and 5 cm down to 2 mm, which creeps (measured: 6.6 mm short
+    after 4 s, the controller's slack stays 0): with the object-progress stop the run
+    ends "no progress" well before the horizon, at the state of least goal error;
+    without it the same run creeps on."""
     from wamqp.model.robot import load_robot
 
     pcfg = planning_config(scene.cfg, scene.options.rate_hz)
@@ -378,7 +385,7 @@ def test_the_stall_stop_ends_a_creeping_run_at_its_best_state(scene) -> None:
     start = start_from_robot_state(pcfg, robot, None)
     chk = StateChecker(pcfg, robot, [], 0.002, start.forces_n[:, 0] >= 2.0)
     target = start.object_pose.copy()
-    target[:3] += [0.0072, 0.0027, -0.0008]
+    target[:3] += [0.05, 0.0, -0.05]
     goal = Goal(object_pose=target, tolerance_pos_m=0.002, tolerance_theta_rad=0.05)
     horizon = round(2.0 / pcfg.dt_s)
     kw = {"bisection_depth": scene.options.plant_bisection_depth}
@@ -445,8 +452,9 @@ def test_spatial_scenes_and_the_daemon_start_from_the_spatial_defaults() -> None
     o = sc.options
     assert o.rrt.goal_connect and o.stall_window_s == SPATIAL_DEFAULTS["stall_window_s"]
     assert o.plant_newton_iterations == SPATIAL_DEFAULTS["plant_newton_iterations"]
-    assert o.rrt.waypoint_tolerance_pos_m == 0.007  # the scene's own override
-    assert o.plan_margin_m == 0.0005
+    assert o.rrt.waypoint_tolerance_pos_m == 0.007  # the scene's own overrides
+    assert o.rrt.step_m == 0.02 != SPATIAL_DEFAULTS["rrt"]["step_m"]
+    assert o.rrt.sample_margin_m == SPATIAL_DEFAULTS["rrt"]["sample_margin_m"]
     mixed = PlannerOptions.for_scene(sc.cfg, {"rate_hz": 50.0, "rrt": {"step_m": 0.01}})
     assert mixed.rate_hz == 50.0 and mixed.rrt.step_m == 0.01
     assert mixed.rrt.goal_connect and mixed.plant_bisection_depth == 2
@@ -473,11 +481,41 @@ def test_the_runner_is_the_spatial_plant(scene) -> None:
         start.object_pose[:3] - g[:3])
 
 
-def test_table_edge_the_direct_run_collides_and_the_plan_avoids_it() -> None:
-    """baxter_table_edge: the controller alone (one run toward the goal, obstacle
-    checked) stops below d_safe at the table; without the table the same run reaches
-    the goal; the planned waypoints, executed daemon-style, keep d_safe and the force
-    window at every tick and reach the goal."""
+def _direct_runs(sc):
+    """The controller alone toward the scene's goal (one planning-rate edge, as the
+    planner's first iteration), once against the obstacles, once without them."""
+    from wamqp.model.robot import load_robot
+
+    pcfg = planning_config(sc.cfg, sc.options.rate_hz)
+    robot = load_robot(pcfg, spatial=True)
+    start = start_from_robot_state(pcfg, robot, None)
+    grasp = start.forces_n[:, 0] >= pcfg.grasp.force_min_n
+    d_safe = sc.options.d_safe_m
+    horizon = round(sc.options.rrt.edge_horizon_s * pcfg.controller.rate_hz)
+    runs = []
+    for obstacles in (sc.obstacles, []):
+        runner = EdgeRunner(pcfg, robot, StateChecker(pcfg, robot, obstacles, d_safe, grasp),
+                            bisection_depth=sc.options.plant_bisection_depth)
+        runs.append(runner.run(start, sc.goal, horizon))
+    return runs
+
+
+@pytest.mark.parametrize("name", ["baxter_post", "baxter_overhead_bar", "baxter_table_edge"])
+def test_every_scene_is_a_detour_the_direct_run_collides(name) -> None:
+    """Issue 12: in each spatial scene the controller alone (obstacles checked) stops
+    at the obstacle — the box's edge would cut through it (the object part of the
+    clearance) — while the same run without the obstacle reaches the goal."""
+    sc = load_scene(next(p for p in SPATIAL if p.stem == name))
+    blocked, free = _direct_runs(sc)
+    assert not blocked.reached and blocked.reason.startswith("clearance")
+    assert "(object)" in blocked.reason
+    assert free.reached
+
+
+def test_table_edge_the_plan_avoids_what_the_direct_run_hits() -> None:
+    """baxter_table_edge: the planned waypoints, executed daemon-style, keep d_safe and
+    the force window at every tick and reach the goal (the direct run does not:
+    :func:`test_every_scene_is_a_detour_the_direct_run_collides`)."""
     from wamqp.model.robot import load_robot
     from wamqp.planner.planning import execute
 
@@ -487,16 +525,6 @@ def test_table_edge_the_direct_run_collides_and_the_plan_avoids_it() -> None:
     start = start_from_robot_state(pcfg, robot, None)
     grasp = start.forces_n[:, 0] >= pcfg.grasp.force_min_n
     d_safe = sc.options.d_safe_m
-    horizon = round(sc.options.rrt.edge_horizon_s * pcfg.controller.rate_hz)
-    blocked = EdgeRunner(pcfg, robot, StateChecker(pcfg, robot, sc.obstacles, d_safe, grasp),
-                         bisection_depth=sc.options.plant_bisection_depth)
-    direct = blocked.run(start, sc.goal, horizon)
-    assert not direct.reached and direct.reason.startswith("clearance") and "links" in \
-        direct.reason
-    free = EdgeRunner(pcfg, robot, StateChecker(pcfg, robot, [], d_safe, grasp),
-                      bisection_depth=sc.options.plant_bisection_depth)
-    assert free.run(start, sc.goal, horizon).reached
-
     p = plan(sc.cfg, sc.goal, sc.obstacles, budget_iterations=sc.budget_iterations,
              seed=sc.seed, options=sc.options, wall_limit_s=NO_WALL_GUARD_S)
     assert p.iterations <= sc.budget_iterations and len(p.waypoints) >= 2
@@ -519,12 +547,10 @@ def test_the_daemon_hook_plans_a_spatial_goal_from_a_measurement() -> None:
     from wamqp.sim.quasistatic import QuasiStaticSim
 
     sc = load_scene(next(p for p in SPATIAL if p.stem == "baxter_post"))
-    from wamqp.planner.planning import PlannerOptions
-
-    # no options: the daemon's way; baxter_post overrides none of the spatial defaults
-    assert sc.options == PlannerOptions.for_scene(sc.cfg)
+    # the scene's [planner] table (2 cm steps for its 7 cm detour) passed as the hook's
+    # options; without them the hook plans with SPATIAL_DEFAULTS
     hook = make_daemon_planner(sc.cfg, budget_iterations=sc.budget_iterations,
-                               wall_limit_s=NO_WALL_GUARD_S)
+                               options=sc.options, wall_limit_s=NO_WALL_GUARD_S)
     measured = QuasiStaticSim(planning_config(sc.cfg, sc.options.rate_hz)).measure(0.0)
     tables = [o.to_dict() for o in sc.obstacles]
     wps = hook(measured, sc.goal, tables)
