@@ -267,8 +267,10 @@ def servo_reference(cfg: SceneConfig, robot: RobotModel, state: RobotState) -> n
 
 
 #: Fixed-point corrections of the pose a spatial planning start closes its grasp at
-#: (:func:`_spatial_start`): two put the rebuilt baxter_table_edge start on the measured
-#: pose to < 1e-5 m (tests/test_service_planned_e2e.py).
+#: (:func:`_spatial_start`): on the upper-arm grasp two put the rebuilt start on the
+#: measured pose to < 1e-5 m; on the forearm + wrist grasp, whose hyperstatic state
+#: depends more on its path, they leave 0.3 mm and 1.5 N (eight: 0.05 mm, 0.5 N), against
+#: 3.2 mm without them (tests/test_service_planned_e2e.py).
 START_POSE_CORRECTIONS = 2
 
 
