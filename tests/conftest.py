@@ -29,6 +29,19 @@ def rig(tmp_path: Path) -> Iterator[Rig]:
         r.close()
 
 
+@pytest.fixture(params=["planar", "spatial"])
+def scene_rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
+    """:func:`rig` on the planar default scene (protocol version 1) and on the spatial
+    Baxter scene (version 2): one test, both protocols."""
+    from service_helpers import SPATIAL_SCENE, Rig
+
+    r = Rig(tmp_path, SPATIAL_SCENE if request.param == "spatial" else None)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
 @pytest.fixture(scope="session")
 def cfg() -> SceneConfig:
     return load_config(default_config_path())

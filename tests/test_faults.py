@@ -31,7 +31,6 @@ import threading
 import time
 from collections import Counter
 from datetime import datetime
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -40,7 +39,6 @@ import zenoh
 from service_helpers import (
     CFG,
     KEYS,
-    SPATIAL_SCENE,
     Rig,
     lift,
     object_goal,
@@ -211,19 +209,14 @@ class FaultyBridge:
         self.pub.undeclare()
 
 
-@pytest.mark.parametrize("scene", ["planar", "spatial"])
-def test_faulty_state_stream(scene: str, tmp_path: Path) -> None:
+def test_faulty_state_stream(scene_rig: Rig) -> None:
     """Drops, duplicates, delays, reorders, stale stamps: the daemon never acts on an
     older state than one it used, answers each state at most once, every command is
     finite, a stale stamp is only ever answered with a hold, and the goal ends. (State
     timeout 2 s: a stall of this process's bridge thread on a loaded machine is not the
     fault under test.) The spatial scene (protocol version 2) streams at 100 Hz (its
     plant step takes ≈ 5 ms) toward a lift of 1 cm."""
-    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
-    try:
-        _faulty_state_stream(rig)
-    finally:
-        rig.close()
+    _faulty_state_stream(scene_rig)
 
 
 def _faulty_state_stream(rig: Rig) -> None:
@@ -284,18 +277,13 @@ def _faulty_state_stream(rig: Rig) -> None:
 # ------------------------------------------------------------------------- frozen bridge
 
 
-@pytest.mark.parametrize("scene", ["planar", "spatial"])
-def test_frozen_bridge_detected_through_liveliness(scene: str, tmp_path: Path) -> None:
+def test_frozen_bridge_detected_through_liveliness(scene_rig: Rig) -> None:
     """SIGSTOP the bridge while a goal runs; the daemon's state timeout is 30 s, so the
     liveliness lease (wamqp sets 0.5 s) notices: the goal is aborted ``bridge_lost``
     with the liveliness reason, status says ``stale``, a hold is published and nothing
     moves after the event. Three freezes; the detection delays are logged (≈ the
     lease on an idle machine), not asserted: they measure the machine's load."""
-    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
-    try:
-        _frozen_bridge(rig)
-    finally:
-        rig.close()
+    _frozen_bridge(scene_rig)
 
 
 def _frozen_bridge(rig: Rig) -> None:
@@ -352,16 +340,11 @@ def _frozen_bridge(rig: Rig) -> None:
 _WATCHDOG_RE = re.compile(r"^(\S+ \S+) .*watchdog_stop: no fresh command", re.MULTILINE)
 
 
-@pytest.mark.parametrize("scene", ["planar", "spatial"])
-def test_daemon_restarted_under_a_running_bridge(scene: str, tmp_path: Path) -> None:
+def test_daemon_restarted_under_a_running_bridge(scene_rig: Rig) -> None:
     """Kill the daemon mid-goal: the real-time bridge's watchdog stops the joints and
     it keeps publishing; a new daemon on the same endpoint comes up idle (the old goal
     is unknown to it), sees the joints held, accepts a goal and completes it."""
-    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
-    try:
-        _daemon_restarted(rig)
-    finally:
-        rig.close()
+    _daemon_restarted(scene_rig)
 
 
 def _daemon_restarted(rig: Rig) -> None:
@@ -430,8 +413,7 @@ FLOOD_BAD_SPATIAL = [
 ]
 
 
-@pytest.mark.parametrize("scene", ["planar", "spatial"])
-def test_goal_flood(scene: str, tmp_path: Path) -> None:
+def test_goal_flood(scene_rig: Rig) -> None:
     """600 goal requests paced at ≈ 300 a second, one in four malformed or impossible,
     sent without waiting for replies: every request gets exactly one reply (counted
     once each query has finished), bad ones the right error, status messages keep
@@ -439,11 +421,7 @@ def test_goal_flood(scene: str, tmp_path: Path) -> None:
     running, and every accepted goal is reported terminal by id. The achieved request
     rate and the status rate are logged (they measure the machine). The spatial scene's
     bridge runs at 100 Hz (its plant step takes ≈ 5 ms); its goals are version 2 lifts."""
-    rig = Rig(tmp_path, SPATIAL_SCENE if scene == "spatial" else None)
-    try:
-        _goal_flood(rig)
-    finally:
-        rig.close()
+    _goal_flood(scene_rig)
 
 
 def _goal_flood(rig: Rig) -> None:

@@ -19,7 +19,6 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
 
@@ -30,7 +29,6 @@ from service_helpers import (
     CFG,
     KEYS,
     PY,
-    SPATIAL_SCENE,
     STATE_TIMEOUT_S,
     WAIT_S,
     Rig,
@@ -56,16 +54,12 @@ def running(rig: Rig) -> Rig:
     return rig
 
 
-@pytest.fixture(params=["planar", "spatial"])
-def served(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
+@pytest.fixture
+def served(scene_rig: Rig) -> Rig:
     """Daemon + lockstep bridge, ready, on the planar default scene (protocol v1) or
     the spatial Baxter scene (v2)."""
-    rig = Rig(tmp_path, SPATIAL_SCENE if request.param == "spatial" else None)
-    try:
-        rig.serve()
-        yield rig
-    finally:
-        rig.close()
+    scene_rig.serve()
+    return scene_rig
 
 
 class StateRecorder:
