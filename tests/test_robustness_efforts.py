@@ -1,6 +1,6 @@
 """Blind ticks estimate the contact forces from the efforts less the arms' own inertial
 torque (the tick graph's ``contact_torque`` stage; its own tests are in
-tests/test_inertial_torque.py): on a randomised stock-MuJoCo plant of the robustness
+tests/test_dynamics.py): on a randomised stock-MuJoCo plant of the robustness
 matrix the estimate follows the true forces.
 
 Measured on seed 1's plant (k×2.07, μ 0.46, k_p×0.71, k_d×0.53, 23 ms dead time), the

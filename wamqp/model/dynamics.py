@@ -4,7 +4,7 @@
 (:mod:`wamqp.model.chain`), link inertias from the URDF [kg, kg·m²], torques [N·m];
 :func:`contact_torque_function` is the graph stage that removes it from the measured
 efforts, so that ``τ_contact = τ_measured − τ_rigid`` feeds the force estimate from
-efforts. Tested against ``pin.rnea``/``pin.crba`` (``tests/test_inertial_torque.py``).
+efforts. Tested against ``pin.rnea``/``pin.crba`` (``tests/test_dynamics.py``).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from wamqp.parameters import Layout
 def inertial_torque(robot: RobotModel, chain: SymbolicChain, dq: ca.SX, ddq: ca.SX) -> ca.SX:
     """``M(q) q̈ + c(q, q̇) + g(q)`` [N·m] (n×1): recursive Newton–Euler on the chain, in
     the world frame, with the Pinocchio model's inertias, gravity and armature as
-    constants (what ``pin.rnea`` computes; tests/test_inertial_torque.py).
+    constants (what ``pin.rnea`` computes; tests/test_dynamics.py).
 
     Forward, from the base (``ω₀ = α₀ = 0``, origin acceleration ``a₀ = −g``): joint
     ``j`` with parent ``p``, world axis ``s``, origin ``o_j`` and ``r = o_j − o_p`` has
