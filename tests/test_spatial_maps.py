@@ -201,7 +201,7 @@ def test_planar_maps_are_the_three_row_case(cfg, robot, grasp) -> None:
 
 
 def test_the_tick_graph_maps_stage_in_3d_matches_the_model() -> None:
-    """stages.spatial_maps_function (the planar maps stage's contact_maps configured with
+    """contact_maps.spatial_maps_function (the planar maps stage's contact_maps configured with
     3-D frames) gives the numpy spatial maps on the Baxter grasp, inactive candidates
     masked out, and flags a rank-deficient grasp."""
     from wamqp.config import data_dir, load_config
@@ -259,7 +259,7 @@ def _vec(value) -> np.ndarray:
 
 @pytest.mark.parametrize("shape", ["box", "sphere"])
 def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> None:
-    """stages.spatial_contacts_function on the Baxter arms around the box / a sphere in
+    """contact_geometry.spatial_contacts_function on the Baxter arms around the box / a sphere in
     random configurations near the grasp: its symbolic chain and quaternion against
     Pinocchio's kinematics and rotation feeding primitives.py (which evaluates the same
     closed forms, wamqp.model.symbolic), and its penetrations against coal's distances
@@ -317,7 +317,7 @@ def test_the_tick_graph_contacts_stage_in_3d_matches_the_model(shape: str) -> No
 
 
 def test_the_tick_graph_qp_rows_in_3d_are_the_friction_pyramid() -> None:
-    """stages.contact_rows configured in 3-D: the window, one barrier row per pyramid
+    """qp_rows.contact_rows configured in 3-D: the window, one barrier row per pyramid
     facet (friction_pyramid's rows), three deformation rows — the planar stage's rows
     are the same function with the two-row cone and two deformation rows."""
     import casadi as ca
@@ -348,7 +348,7 @@ def test_the_tick_graph_qp_rows_in_3d_are_the_friction_pyramid() -> None:
 
 
 def test_the_tick_graph_pose_error_lyapunov_and_integration_in_3d() -> None:
-    """stages.lyapunov_function(n, 3) and integrate_pose_expression against the numpy
+    """field.graph.lyapunov_function(n, 3) and integrate_pose_expression against the numpy
     spatial pose error and pose integration; the field's velocity with 6 twist rows."""
     import casadi as ca
     import pinocchio as pin
