@@ -269,9 +269,21 @@ def test_frozen_bridge_is_stale_then_recovers(rig: Rig) -> None:
         assert running.status().bridge is wire.BridgeHealth.STALE
     finally:
         running.bridge.popen.send_signal(signal.SIGCONT)
-    st = running.wait_ready()
-    ok, rep = running.goal(id="thawed", q=st.q)
-    assert ok, rep
+    # On SIGCONT the bridge may publish before its zenoh runtime notices that the
+    # daemon's 0.5 s lease ran out while it was stopped: it then drops the link and
+    # reconnects, so the daemon can see ``alive``, ``stale`` (token gone), ``alive``.
+    # Each refusal on the way must be ``bridge_lost``; the goal must be served after.
+    refusals: list[dict] = []
+
+    def served() -> bool:
+        st = running.wait_ready()
+        ok, rep = running.goal(id="thawed", q=st.q)
+        if not ok:
+            assert rep["error_code"] == "bridge_lost", rep
+            refusals.append(rep)
+        return ok
+
+    wait_for(served, what="a goal served after SIGCONT", poll_s=0.2)
     assert running.wait_terminal("thawed").state is wire.GoalState.SUCCEEDED
 
 
