@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from wamqp.control.stall import StallClock
@@ -9,14 +11,18 @@ from wamqp.control.stall import StallClock
 DT_S = 0.002  # 500 Hz
 
 
-def _clock() -> StallClock:
-    return StallClock(slack_threshold_rad_s=0.01, stall_time_s=1.0, recover_s=0.05)
+def _clock(**progress: float) -> StallClock:
+    return StallClock(slack_threshold_rad_s=0.01, stall_time_s=1.0, recover_s=0.05,
+                      **progress)
 
 
-def _run(clock: StallClock, slacks: list[float]) -> int | None:
-    """The tick at which the clock reports a stall, None if it never does."""
-    for i, s in enumerate(slacks):
-        if clock.update(lyapunov_slack_rad_s=s, dt_s=DT_S):
+def _run(clock: StallClock, slacks: list[float],
+         lyapunovs: list[float] | None = None) -> int | None:
+    """The tick at which the clock reports a stall, None if it never does (``V``
+    falling 1 % a tick unless ``lyapunovs`` is given)."""
+    vs = lyapunovs if lyapunovs is not None else [0.99 ** i for i in range(len(slacks))]
+    for i, (s, v) in enumerate(zip(slacks, vs, strict=True)):
+        if clock.update(lyapunov_slack_rad_s=s, lyapunov=v, dt_s=DT_S):
             return i
     return None
 
@@ -40,3 +46,41 @@ def test_sustained_progress_restarts_the_clock() -> None:
     assert clock.stalled_s == 0.0
     clock.reset()
     assert (clock.stalled_s, clock.progress_s) == (0.0, 0.0)
+
+
+def _measured(**kw: float) -> StallClock:
+    return _clock(progress_fraction=0.05, progress_window_s=3.0, **kw)
+
+
+def test_a_flat_measured_lyapunov_stalls_with_zero_slack() -> None:
+    # stock MuJoCo squeeze: the QP promises a decrease (slack 0), the plant absorbs it
+    clock = _measured()
+    n = 2000
+    vs = [0.0055 * (1 + 0.01 * math.sin(0.3 * i)) for i in range(n)]
+    tick = _run(clock, [0.0] * n, vs)
+    assert tick == pytest.approx(1500, abs=2)  # 3 s at 500 Hz from the first tick
+    assert clock.progress_stalled and not clock.slack_stalled
+    assert "no measured progress" in clock.reason(lyapunov_slack_rad_s=0.0, lyapunov=vs[-1])
+
+
+def test_a_transient_rise_shorter_than_the_window_is_not_a_stall() -> None:
+    # MuJoCo's 50 mrad turn: V rises for 1.4 s, then falls and the goal succeeds
+    rise = [1e-3 * (1 + 0.3 * i / 700) for i in range(700)]
+    fall = [rise[-1] * 0.999 ** i for i in range(1500)]
+    assert _run(_measured(), [0.0] * 2200, rise + fall) is None
+
+
+def test_slow_but_steady_progress_is_not_a_stall() -> None:
+    # 2 %/s, far below the promise but a real decrease: 5 % falls within 3 s
+    vs = [math.exp(-0.02 * DT_S * i) for i in range(5000)]
+    assert _run(_measured(), [0.0] * 5000, vs) is None
+
+
+def test_the_measured_clock_is_off_with_a_zero_fraction_and_reset_forgets_the_best() -> None:
+    assert _run(_clock(), [0.0] * 2000, [1.0] * 2000) is None
+    clock = _measured()
+    _run(clock, [0.0] * 1000, [1.0] * 1000)
+    assert clock.since_best_s > 1.9 and clock.best_lyapunov == 1.0
+    clock.reset()
+    assert (clock.best_lyapunov, clock.since_best_s) == (math.inf, 0.0)
+    assert _run(clock, [0.0] * 1000, [5.0] * 1000) is None  # a new goal's V, higher

@@ -267,6 +267,12 @@ class ControllerConfig(_Strict):
     #: (seen on MuJoCo, 13 single ticks in 0.9 s of a blind squeeze) is not progress,
     #: and restarting on it kept that goal from ever ending.
     stall_recover_s: NonNegative = 0.05
+    #: Measured progress (:mod:`wamqp.control.stall`): the goal has stalled too when the
+    #: measured Lyapunov value ``V`` has not fallen this fraction below its best for
+    #: ``stall_progress_window_s`` [s] — a plant that absorbs the motion the QP's model
+    #: promises (the slack then stays zero). 0 turns it off.
+    stall_progress_fraction: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.05
+    stall_progress_window_s: Positive = 3.0
     #: A rank-deficient grasp holds; it counts as lost (goal ``grasp_lost``) only when it
     #: lasts this long [s] — a tick or two of every contact at its friction limit (seen
     #: on MuJoCo, whose sticking friction is rigid) is a transient, not a lost grasp.

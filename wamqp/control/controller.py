@@ -346,7 +346,9 @@ class Controller:
         """Forget estimates; the object pose restarts from ``state`` or the initial grasp."""
         c = self.cfg.controller
         self._stall = StallClock(slack_threshold_rad_s=c.stall_slack_rad_s,
-                                 stall_time_s=c.stall_time_s, recover_s=c.stall_recover_s)
+                                 stall_time_s=c.stall_time_s, recover_s=c.stall_recover_s,
+                                 progress_fraction=c.stall_progress_fraction,
+                                 progress_window_s=c.stall_progress_window_s)
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
         if state is not None and state.object_pose is not None:
@@ -537,7 +539,8 @@ class Controller:
             if solve_note:
                 status = solve_note + ("proxqp fallback" if status == "solved" else status)
             iterations = sol.iterations
-        stalled = self._stall.update(lyapunov_slack_rad_s=lyapunov_slack, dt_s=dt_meas)
+        stalled = self._stall.update(lyapunov_slack_rad_s=lyapunov_slack,
+                                     lyapunov=lyapunov, dt_s=dt_meas)
         diag = Diagnostics(
             status=TickStatus.STALLED if stalled else TickStatus.OK, active=active,
             forces_n=forces, predicted_forces_n=out[r.predicted].reshape(self.k, -1),
@@ -546,8 +549,8 @@ class Controller:
             force_slack_max_n=slack_max, stalled_for_s=self._stall.stalled_s,
             distance_to_goal=distance, solve_status=status, solve_iterations=iterations)
         if stalled:
-            diag.reason = (f"no jamming-free progress for {self._stall.stalled_s:.2f} s "
-                           f"(Lyapunov slack {lyapunov_slack:.3f} rad/s)")
+            diag.reason = self._stall.reason(lyapunov_slack_rad_s=lyapunov_slack,
+                                             lyapunov=lyapunov)
             command = Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
         else:
             command = Command(out[r.dq], Mode.MOVE, diag, state.seq)

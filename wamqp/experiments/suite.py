@@ -208,7 +208,9 @@ def _figures(results: Sequence[Result], cfg: SceneConfig, out: Path) -> list[str
 
 #: Robustness matrix (``wamqp.experiments.robustness``): seeds and simulated time limit
 #: [s] of the full and the ``--quick`` suite.
-MATRIX_SEEDS, MATRIX_DURATION_S = 30, 5.0
+# 8 s: a squeeze the plant absorbs stalls on measured progress (3 s window) only after
+# its V has levelled off, 1–2 s in.
+MATRIX_SEEDS, MATRIX_DURATION_S = 30, 8.0
 QUICK_MATRIX_SEEDS, QUICK_MATRIX_DURATION_S = 2, 2.0
 
 
