@@ -62,3 +62,27 @@ def test_reachable_goal_is_reached_with_forces_in_window(cfg, robot, distance_m)
     assert fn.max() <= cfg.grasp.force_max_n
     assert fn[:, touching].min() >= cfg.grasp.force_min_n
     assert _reversal_fraction(log) < 0.05
+
+
+class _AbsorbingPlant(QuasiStaticSim):
+    """A plant whose servos never move (they absorb every command): the QP's model
+    promises a decrease of V that the measurements never show."""
+
+    def step(self, dq_cmd_rad_s: np.ndarray, dt_s: float):  # type: ignore[override]
+        return super().step(np.zeros_like(np.asarray(dq_cmd_rad_s, float)), dt_s)
+
+
+@pytest.mark.parametrize("fraction", [0.05, 0.0])
+def test_a_goal_the_plant_absorbs_stalls_on_measured_progress(cfg, robot, fraction) -> None:
+    controller = cfg.controller.model_copy(update={"stall_progress_fraction": fraction})
+    cfg = cfg.model_copy(update={"controller": controller})
+    goal = reachable_object_goal(cfg, distance_m=0.02, robot=robot)
+    log = run_goal(cfg, goal, duration_s=4.0, plant=_AbsorbingPlant(cfg, robot=robot))
+    slack = np.asarray(log.lyapunov_slack)
+    assert np.mean(slack > cfg.controller.stall_slack_rad_s) < 0.5  # the promise held on
+    if fraction > 0.0:
+        assert log.outcome == "jam_avoided_no_progress"
+        window_s = cfg.controller.stall_progress_window_s
+        assert log.t_s[-1] == pytest.approx(window_s, abs=0.05)
+    else:  # the slack alone never ends it
+        assert log.outcome != "jam_avoided_no_progress"
