@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import tomllib
 
 import pytest
@@ -94,3 +95,49 @@ def test_a_spatial_pose_init_follows_the_wire_quaternion_rule() -> None:
     assert near.pose_init[3:] == pytest.approx([0.0, 0.0, half, half])  # 90° about z
     with pytest.raises(ValueError, match="qw qx qy qz"):
         ObjectConfig(shape="box", size_m=[0.3, 0.4, 0.3], pose_init=[0.5, 0, 0.4, 0.9, 0, 0, 0])
+
+
+def _write(path, text: str):
+    path.write_text(text)
+    return path
+
+
+def test_a_scene_can_extend_another_and_override_keys(tmp_path) -> None:
+    base = default_config_path()
+    rel = os.path.relpath(base, tmp_path)
+    child = _write(tmp_path / "mine.toml", f'extends = "{rel}"\n'
+                   "[controller]\ngain_per_s = 2.5\n"
+                   "[[obstacles]]\nshape = \"disc\"\ncenter_m = [0.0, 0.9]\nradius_m = 0.05\n")
+    cfg, ref = load_config(child), load_config(base)
+    assert cfg.controller.gain_per_s == 2.5 and ref.controller.gain_per_s != 2.5
+    # the rest of the table and the other tables are the base's
+    assert cfg.controller.decay_per_s == ref.controller.decay_per_s
+    assert cfg.grasp == ref.grasp and cfg.contacts == ref.contacts
+    # the base's relative URDF still names the file next to the base
+    assert cfg.urdf_path.resolve() == ref.urdf_path.resolve() and cfg.urdf_path.is_file()
+    assert len(cfg.obstacles) == 1 and not ref.obstacles
+    # extends chains: a delta over the delta
+    grand = _write(tmp_path / "grand.toml",
+                   'extends = "mine.toml"\n[controller]\nrate_hz = 250.0\n')
+    g = load_config(grand)
+    assert (g.controller.gain_per_s, g.controller.rate_hz) == (2.5, 250.0)
+
+
+@pytest.mark.parametrize(("text", "what"), [
+    ('extends = "missing.toml"\n', "no such file"),
+    ('extends = 3\n', "path of a scene file"),
+    ('extends = "loop.toml"\n', "extends itself"),
+])
+def test_a_bad_extends_is_an_error_naming_it(tmp_path, text: str, what: str) -> None:
+    path = _write(tmp_path / "loop.toml", text)
+    with pytest.raises(ConfigError, match=what) as err:
+        load_config(path)
+    assert err.value.field == "extends"
+
+
+def test_an_unknown_key_in_a_delta_is_still_named(tmp_path) -> None:
+    rel = os.path.relpath(default_config_path(), tmp_path)
+    path = _write(tmp_path / "bad.toml", f'extends = "{rel}"\n[controller]\ngain = 1.0\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert err.value.field == "controller.gain"

@@ -490,19 +490,62 @@ def parse_config(data: dict, base_dir: str | Path = ".", *, check_grasp: bool = 
     return cfg
 
 
-def load_config(path: str | Path, *, check_grasp: bool = True) -> SceneConfig:
-    """Load and validate a TOML scene file; relative paths resolve next to it.
+def _merged(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``: tables merge key by key, anything else (numbers,
+    arrays, arrays of tables such as ``[[obstacles]]``) is replaced whole."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
-    ``check_grasp``: see :func:`parse_config` (``wamqp grasp`` loads a scene whose
-    ``q_init_rad`` is still to be found with False).
+
+def read_scene_toml(path: str | Path, *, _chain: tuple[Path, ...] = ()) -> dict:
+    """The TOML mapping of a scene file, with its ``extends`` resolved.
+
+    ``extends = "other.toml"`` (relative to the file) makes the file a delta over that
+    scene: its tables merge key by key over the other's (:func:`_merged`), which may
+    extend another in turn. A relative ``robot.urdf`` of the extended scene is made
+    absolute, so it still names the file next to that scene.
     """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
+        if _chain:
+            raise ConfigError(f"no such file: {path}", field="extends") from None
         raise ConfigError(f"no such file: {path}") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"not valid TOML: {err}", field=str(path)) from None
+    if "extends" not in data:
+        return data
+    base_name = data.pop("extends")
+    if not isinstance(base_name, str) or not base_name:
+        raise ConfigError("must be the path of a scene file (relative to this one)",
+                          field="extends")
+    base_path = (path.parent / base_name).resolve()
+    chain = (*_chain, path.resolve())
+    if base_path in chain:
+        raise ConfigError(f"{base_path} extends itself through "
+                          f"{' -> '.join(p.name for p in chain)}", field="extends")
+    base = read_scene_toml(base_path, _chain=chain)
+    urdf = base.get("robot", {}).get("urdf") if isinstance(base.get("robot"), dict) else None
+    if isinstance(urdf, str) and not urdf.startswith("package://") and not Path(urdf).is_absolute():
+        base["robot"] = {**base["robot"], "urdf": str(base_path.parent / urdf)}
+    return _merged(base, data)
+
+
+def load_config(path: str | Path, *, check_grasp: bool = True) -> SceneConfig:
+    """Load and validate a TOML scene file; relative paths resolve next to it, and an
+    ``extends`` key makes it a delta over another scene (:func:`read_scene_toml`).
+
+    ``check_grasp``: see :func:`parse_config` (``wamqp grasp`` loads a scene whose
+    ``q_init_rad`` is still to be found with False).
+    """
+    path = Path(path)
+    data = read_scene_toml(path)
     return parse_config(data, base_dir=path.parent, check_grasp=check_grasp, source=path)
 
 
