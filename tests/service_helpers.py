@@ -104,8 +104,9 @@ class Rig:
         self.connect()
         return self.wait_ready()
 
-    def start_bridge(self, *extra: str, lockstep: bool = True) -> Child:
-        args = ["sim", *self._config_args, "--connect", self.endpoint, *extra]
+    def start_bridge(self, *extra: str, lockstep: bool = True, program: str = "sim") -> Child:
+        """``wamqp <program>`` (``sim`` or ``mujoco``) on the rig's scene and endpoint."""
+        args = [program, *self._config_args, "--connect", self.endpoint, *extra]
         if lockstep:
             args.append("--lockstep")
         self.bridge = self._start("bridge", args)

@@ -9,14 +9,19 @@ worker (``make_daemon_planner``: the spatial defaults, an RRT budget counted in
 iterations, so the route is the same on a loaded machine); the test waits for events
 only, with generous timeouts.
 
-The bridge is ``wamqp sim --lockstep``, the quasi-static plant the planner models, not
-``wamqp mujoco``: from MuJoCo's measured state the daemon plans the detour too (3
-waypoints, ≈ 21 s), but the controller does not track its first, sideways waypoint
-on MuJoCo's contacts (the goal ends ``aborted``, ``jam_avoided_no_progress``, at
-waypoint 0) — a planner-model / MuJoCo gap, not a service one.
+Two bridges, both ``--lockstep`` (the plant advances one tick per command, so the run
+does not depend on the machine's speed):
 
-What is checked: the goal goes ``planning`` → ``executing`` through every waypoint
-→ ``succeeded``; the ``…/plan`` answer for the same goal is a detour (an
+- ``wamqp sim``, the quasi-static plant the planner models;
+- ``wamqp mujoco``, MuJoCo's contacts. The daemon plans from MuJoCo's measured state
+  with ``service.plan_margin_m = 5 mm``: MuJoCo tracks a waypoint up to 4.5 mm closer
+  to the edge than the planning model predicts (its box rolls ≈ 13 mrad more and sags
+  ≈ 1.5 mm more on the way down), so with the planner's default 1.5 mm margin the
+  daemon's detour ran 0.4 mm *into* the table edge (``succeeded``, but not clear);
+  with 5 mm its run keeps ≥ 4.7 mm (docs/protocol.md, "Obstacles (version 2)").
+
+What is checked, on both: the goal goes ``planning`` → ``executing`` through every
+waypoint → ``succeeded``; the ``…/plan`` answer for the same goal is a detour (an
 intermediate waypoint, every waypoint's box ``d_safe`` clear of the obstacle); and
 the run the bridge recorded (its true plant states, every tick) kept ``d_safe`` from
 the obstacle and the grasp's normal forces in the force window.
@@ -24,15 +29,19 @@ the obstacle and the grasp's normal forces in the force window.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from pathlib import Path
 
 import numpy as np
+import pytest
 from service_helpers import Rig, wait_for
 
 from wamqp.config import load_config
+from wamqp.control.types import Goal
 from wamqp.model.robot import load_robot
+from wamqp.planner import planning
 from wamqp.planner.obstacles import pose_from_wire
 from wamqp.planner.planning import PlannerOptions, start_from_robot_state
 from wamqp.planner.scenes import goal_path, scenes_dir
@@ -70,6 +79,27 @@ def test_a_measured_spatial_state_is_the_planning_start_it_came_from() -> None:
     np.testing.assert_allclose(start.forces_n[:, 0], truth.forces_n[:, 0], atol=2.5)
 
 
+def test_the_daemon_planner_plans_with_the_scenes_service_margin(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``service.plan_margin_m`` is the margin the daemon's planner hook plans with; unset,
+    the planner's own (the scene's options, :meth:`PlannerOptions.for_scene`)."""
+    seen: list[PlannerOptions] = []
+
+    def fake_plan(cfg, goal, obstacles, **kw):  # records the options, plans nothing
+        seen.append(kw["options"])
+        return type("P", (), {"waypoints": [goal]})()
+
+    monkeypatch.setattr(planning, "plan", fake_plan)
+    goal = Goal(object_pose=np.array([0.59, 0.0, 0.356, 0.0, 0.0, 0.0, 1.0]))
+    config = tmp_path / SCENE.name
+    for text in ("", "\n[service]\nplan_margin_m = 0.005\n"):
+        config.write_text(SCENE.read_text() + text)
+        assert planning.make_daemon_planner(load_config(config))(None, goal, []) == [goal]
+    default = PlannerOptions.for_scene(load_config(SCENE))
+    assert seen[0] == default and default.plan_margin_m != 0.005
+    assert seen[1] == dataclasses.replace(default, plan_margin_m=0.005)
+
+
 def _scene_goal() -> dict:
     """The scene's goal as a v2 goal request's keys (wire order, scalar first)."""
     g = tomllib.loads(goal_path(SCENE).read_text())["goal"]
@@ -78,20 +108,43 @@ def _scene_goal() -> dict:
 
 
 def test_daemon_plans_and_executes_a_spatial_goal_around_the_table_edge(tmp_path: Path) -> None:
+    _plan_and_execute_around_the_edge(tmp_path, "sim")
+
+
+#: The daemon's planning margin on MuJoCo [m] (module docstring): MuJoCo's run came
+#: 4.5 mm closer to the edge than the planner's model predicted.
+MUJOCO_PLAN_MARGIN_M = 0.005
+
+
+def test_daemon_plans_and_executes_a_spatial_goal_around_the_table_edge_on_mujoco(
+        tmp_path: Path) -> None:
+    pytest.importorskip("mujoco")
+    _plan_and_execute_around_the_edge(tmp_path, "mujoco",
+                                      plan_margin_m=MUJOCO_PLAN_MARGIN_M)
+
+
+def _plan_and_execute_around_the_edge(tmp_path: Path, program: str, *,
+                                      plan_margin_m: float | None = None) -> None:
+    """Daemon + ``wamqp <program> --lockstep`` on the scene: the ``…/plan`` detour, the
+    planned goal executed to ``succeeded``, and the recorded run clear and in the
+    force window (module docstring)."""
     obstacles = load_obstacles(goal_path(SCENE))
     goal = {**_scene_goal(), "obstacles": obstacles}
     record = tmp_path / "bridge-run.npz"
     # the plan's budget is iterations; its outer wall guard (service.plan_wall_limit_s,
     # 60 s by default, ≈ 2-3 plans' time here) raised so a slow host cannot fail it
+    service = f"\n[service]\nplan_wall_limit_s = {PLAN_WAIT_S}\n"
+    if plan_margin_m is not None:
+        service += f"plan_margin_m = {plan_margin_m}\n"
     config = tmp_path / SCENE.name
-    config.write_text(SCENE.read_text() + f"\n[service]\nplan_wall_limit_s = {PLAN_WAIT_S}\n")
+    config.write_text(SCENE.read_text() + service)
     r = Rig(tmp_path, config)
     events: list[dict] = []
     try:
         # the lockstep bridge steps the 3-D statics between states; on a loaded host one
         # step can outlast the service tests' 5 s stale-bridge watchdog (seen at load 10)
         r.start_daemon("--state-timeout", str(PLAN_WAIT_S))
-        r.start_bridge("--record", str(record))
+        r.start_bridge("--record", str(record), program=program)
         session = r.connect()
         sub = session.declare_subscriber(
             r.keys.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
@@ -156,9 +209,9 @@ def test_daemon_plans_and_executes_a_spatial_goal_around_the_table_edge(tmp_path
     assert min(clear) >= d_safe_m, f"clearance {min(clear) * 1e3:.2f} mm < d_safe"
     # the run did go near the edge: the obstacle mattered (the idle start is far clearer)
     assert min(clear) < clear[0]
-    print(f"{n} waypoints; run of {len(clear)} ticks: clearance >= {min(clear) * 1e3:.2f} mm"
-          f" (start {clear[0] * 1e3:.2f}), grasp forces {forces[:, held].min():.1f}"
-          f"..{forces.max():.1f} N")
+    print(f"{program}: {n} waypoints; run of {len(clear)} ticks: clearance >= "
+          f"{min(clear) * 1e3:.2f} mm (start {clear[0] * 1e3:.2f}), grasp forces "
+          f"{forces[:, held].min():.1f}..{forces.max():.1f} N")
 
 
 def _segments(robot, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

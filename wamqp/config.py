@@ -379,6 +379,13 @@ class ServiceConfig(_Strict):
     #: runaway search, and its worker process is abandoned 60 s after it. A 3-D plan
     #: on a slow host may need more than the default: raise it rather than the budget.
     plan_wall_limit_s: Positive = 60.0
+    #: Extra clearance [m] the daemon's planner requires while planning, on top of its
+    #: ``d_safe``; None: the planner's own (``PlannerOptions.plan_margin_m``, 1.5 mm).
+    #: The planner predicts the run on its quasi-static model; a plant that tracks the
+    #: waypoints otherwise needs the difference covered here (``wamqp mujoco`` on
+    #: config/scenes/baxter_table_edge: 4.5 mm closer to the edge than predicted,
+    #: docs/protocol.md, "Obstacles (version 2)").
+    plan_margin_m: NonNegative | None = None
     #: Default goal tolerances: joint [rad], object position [m] and angle [rad].
     goal_tolerance_q_rad: Positive = 0.02
     goal_tolerance_pos_m: Positive = 0.003

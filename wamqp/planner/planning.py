@@ -650,7 +650,8 @@ def make_daemon_planner(cfg: SceneConfig, *,
     is in RRT iterations, so a goal gets the same answer on a loaded daemon host as on
     an idle one; ``wall_limit_s`` (default ``service.plan_wall_limit_s``) only guards
     against a runaway search (keep it below
-    the daemon's worker timeout).
+    the daemon's worker timeout). Without ``options`` the scene's options are used
+    (:meth:`PlannerOptions.for_scene`), with ``service.plan_margin_m`` when set.
     """
     check_budget_iterations(budget_iterations)
     if wall_limit_s is None:
@@ -659,7 +660,9 @@ def make_daemon_planner(cfg: SceneConfig, *,
 
     def planner(start_state: RobotState | None, goal: Goal,
                 obstacles: list[dict[str, Any]]) -> list[Goal]:
-        opt = options or PlannerOptions.for_scene(cfg)
+        margin = cfg.service.plan_margin_m
+        opt = options or PlannerOptions.for_scene(
+            cfg, None if margin is None else {"plan_margin_m": margin})
         pcfg = planning_config(cfg, opt.rate_hz)
         start = start_from_robot_state(pcfg, load_robot(pcfg, spatial=True), start_state)
         return plan(cfg, goal, obstacles, budget_iterations=budget_iterations, seed=seed,
