@@ -18,7 +18,8 @@ does not depend on the machine's speed):
   to the edge than the planning model predicts (its box rolls ≈ 13 mrad more and sags
   ≈ 1.5 mm more on the way down), so with the planner's default 1.5 mm margin the
   daemon's detour ran 0.4 mm *into* the table edge (``succeeded``, but not clear);
-  with 5 mm its run keeps ≥ 4.7 mm (docs/protocol.md, "Obstacles (version 2)").
+  with 5 mm its runs kept 4.3–6.1 mm, wherever MuJoCo's idle creep had put the
+  planning start (docs/protocol.md, "Obstacles (version 2)").
 
 What is checked, on both: the goal goes ``planning`` → ``executing`` through every
 waypoint → ``succeeded``; the ``…/plan`` answer for the same goal is a detour (an
