@@ -36,6 +36,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from service_helpers import Rig, wait_for
 
@@ -47,6 +48,7 @@ from wamqp.planner.obstacles import pose_from_wire
 from wamqp.planner.planning import PlannerOptions, start_from_robot_state
 from wamqp.planner.scenes import goal_path, scenes_dir
 from wamqp.planner.spatial_obstacles import parse_spatial_obstacles
+from wamqp.planner.spatial_poses import rotation_of
 from wamqp.planner.validity import StateChecker
 from wamqp.service import protocol as wire
 from wamqp.service.client import load_obstacles
@@ -205,14 +207,48 @@ def _plan_and_execute_around_the_edge(tmp_path: Path, program: str, *,
     assert held.sum() >= 2, forces[0]
     assert forces[:, held].min() >= cfg.grasp.force_min_n, "grasp force below the window"
     assert forces.max() <= cfg.grasp.force_max_n, "normal force above the window"
-    clear = [checker.spatial.clearance(*_segments(robot, q), pose, checker.pairs).min_m
-             for q, pose in zip(run.q_rad, run.object_pose, strict=True)]
-    assert min(clear) >= d_safe_m, f"clearance {min(clear) * 1e3:.2f} mm < d_safe"
+    low, clear, exact = _run_clearance_m(cfg, robot, checker, run)
+    assert low >= d_safe_m, f"clearance {low * 1e3:.2f} mm < d_safe"
     # the run did go near the edge: the obstacle mattered (the idle start is far clearer)
     assert min(clear) < clear[0]
-    print(f"{program}: {n} waypoints; run of {len(clear)} ticks: clearance >= "
-          f"{min(clear) * 1e3:.2f} mm (start {clear[0] * 1e3:.2f}), grasp forces "
+    print(f"{program}: {n} waypoints; run of {len(run.q_rad)} ticks ({exact} computed): "
+          f"clearance >= {low * 1e3:.2f} mm (start {clear[0] * 1e3:.2f}), grasp forces "
           f"{forces[:, held].min():.1f}..{forces.max():.1f} N")
+
+
+#: Motion bound of :func:`_run_clearance_m` [m]: a tick whose every point moved less
+#: than this since the last computed tick is bounded, not computed.
+CLEARANCE_STEP_M = 5e-5
+
+
+def _run_clearance_m(cfg, robot, checker, run) -> tuple[float, list[float], int]:
+    """A lower bound of the smallest clearance over *every* tick of ``run`` [m], the
+    clearances computed and how many.
+
+    A clearance (capsule–obstacle, box–obstacle and capsule–capsule distances) moves
+    by at most twice the largest displacement of a point of a body: a capsule's points
+    move no more than its segment's ends, the box's no more than ``|Δp| + ρ θ`` (ρ its
+    half-diagonal, θ the angle of ``R' Rᵀ``). So a tick whose bodies moved less than
+    :data:`CLEARANCE_STEP_M` since the last computed tick has a clearance of at least
+    that tick's less ``2 ×`` the step; the others are computed (0.7 ms each: the idle
+    ticks while the daemon plans, ≈ 20 000 on MuJoCo, would cost ≈ 15 s)."""
+    rho = 0.5 * float(np.linalg.norm(cfg.object.size_m))
+    clear: list[float] = []
+    ref = None
+    for q, pose in zip(run.q_rad, run.object_pose, strict=True):
+        a, b = _segments(robot, q)
+        rot = rotation_of(np.asarray(pose))
+        if ref is not None:
+            a0, b0, p0, rot0 = ref
+            moved = max(float(np.linalg.norm(a - a0, axis=1).max()),
+                        float(np.linalg.norm(b - b0, axis=1).max()),
+                        float(np.linalg.norm(np.asarray(pose[:3]) - p0))
+                        + rho * float(np.linalg.norm(pin.log3(rot @ rot0.T))))
+            if moved < CLEARANCE_STEP_M:
+                continue
+        clear.append(checker.spatial.clearance(a, b, pose, checker.pairs).min_m)
+        ref = (a, b, np.asarray(pose[:3]), rot)
+    return min(clear) - 2.0 * CLEARANCE_STEP_M, clear, len(clear)
 
 
 def _segments(robot, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
