@@ -17,6 +17,7 @@ from wamqp.exceptions import (
 )
 from wamqp.service import protocol as wire
 from wamqp.service.goals import (
+    PLANNING_HOLD_TOLERANCE_M,
     EndedGoal,
     GoalLifecycle,
     GoalRecord,
@@ -110,6 +111,34 @@ def test_waypoints_are_switched_then_the_last_succeeds() -> None:
     r.tick(TickStatus.AT_GOAL)
     assert rec.state is GoalState.SUCCEEDED
     assert r.codes().count("waypoint_reached") == 2
+
+
+def test_while_planning_the_controller_holds_the_object_at_the_planning_start() -> None:
+    r = Rig()
+    start = np.array([0.01, 0.31, 0.02])
+    rec = r.life.new_record("g1", GOAL, timeout_s=5.0, obstacles=[{"shape": "disc"}])
+    r.life.accept(rec, planning_start_pose=start)
+    assert rec.state is GoalState.PLANNING
+    hold = r.ctrl.goal
+    assert hold is not None and hold.q_rad is None and hold is not GOAL
+    np.testing.assert_array_equal(hold.object_pose, start)
+    assert hold.tolerance_pos_m == PLANNING_HOLD_TOLERANCE_M
+    r.tick(TickStatus.STALLED)  # a stalled hold does not end a goal that plans
+    assert rec.state is GoalState.PLANNING
+    wps = [Goal(q_rad=np.full(6, 0.1))]
+    assert r.life.planned(rec, wps) and r.ctrl.goal is wps[0]
+
+
+def test_a_hold_the_controller_refuses_is_an_idle_hold() -> None:
+    r = Rig()
+
+    def refuse(goal: Goal) -> None:
+        raise InvalidGoalError("beyond the object goal radius", field="object")
+
+    r.ctrl.set_goal = refuse  # type: ignore[method-assign]
+    rec = r.life.new_record("g1", GOAL, timeout_s=5.0, obstacles=[{"shape": "disc"}])
+    r.life.accept(rec, planning_start_pose=np.array([0.5, 0.5, 0.0]))
+    assert rec.state is GoalState.PLANNING and r.ctrl.goal is None
 
 
 def test_timeout_counts_bridge_time_from_the_first_tick() -> None:

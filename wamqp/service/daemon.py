@@ -394,7 +394,9 @@ class Daemon:
                                         timeout_s=req.timeout_s or self.opts.goal_timeout_s,
                                         obstacles=obstacles)
             self._validate([goal])
-            self.goals.accept(rec)
+            start = self.intake.last_state
+            self.goals.accept(rec, planning_start_pose=None if start is None
+                              else start.object_pose)
             if rec.state is GoalState.PLANNING:
                 assert self._goal_planning is not None
                 self._goal_planning.start(rec, rec.goal_id, self.intake.last_state, goal,

@@ -48,6 +48,12 @@ Clock = Callable[[], float]
 Emit = Callable[[Level, str, str, "str | None"], None]
 
 _ACTIVE = (GoalState.ACCEPTED, GoalState.PLANNING, GoalState.EXECUTING, GoalState.CANCELING)
+#: While a goal plans, the controller holds the object at its planning start within
+#: these tolerances [m], [rad] (inside them it commands zero, as an idle hold does): a
+#: grasp that creeps under gravity (MuJoCo's box, ≈ 0.5 mm per 10 s) would otherwise
+#: leave the start the route was planned from by as much as the planning took.
+PLANNING_HOLD_TOLERANCE_M = 0.001
+PLANNING_HOLD_TOLERANCE_RAD = 0.01
 #: Controller-side goal field names → wire names, for error replies.
 _GOAL_FIELDS = {"q_rad": "q", "object_pose": "object"}
 
@@ -269,9 +275,13 @@ class GoalLifecycle:
 
     # ---------------------------------------------------------------- transitions
 
-    def accept(self, rec: GoalRecord) -> None:
+    def accept(self, rec: GoalRecord, *, planning_start_pose: np.ndarray | None = None) -> None:
         """Make ``rec`` the current goal (preempting the running one): ``planning`` when
-        it has obstacles (the caller starts the planner), else tracked at once."""
+        it has obstacles (the caller starts the planner), else tracked at once.
+
+        While it plans, the controller holds the object at ``planning_start_pose`` (the
+        measured pose the planner starts from; None: an idle hold) within
+        :data:`PLANNING_HOLD_TOLERANCE_M` / ``_RAD``."""
         prev = self.current
         if prev is not None and prev.active:
             self.finish(prev, GoalState.ABORTED, ErrorCode.PREEMPTED,
@@ -279,6 +289,14 @@ class GoalLifecycle:
         self._remember(rec)
         if rec.obstacles:
             self.controller.clear_goal()
+            if planning_start_pose is not None:
+                hold = Goal(object_pose=np.array(planning_start_pose, dtype=float),
+                            tolerance_pos_m=PLANNING_HOLD_TOLERANCE_M,
+                            tolerance_theta_rad=PLANNING_HOLD_TOLERANCE_RAD)
+                try:
+                    self.controller.set_goal(hold)
+                except WamqpError as err:  # e.g. beyond the object goal radius: idle hold
+                    log.info("goal %s: holding still while planning (%s)", rec.goal_id, err)
             rec.state = GoalState.PLANNING
         else:
             rec.waypoints = [rec.final]
