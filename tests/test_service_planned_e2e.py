@@ -96,7 +96,7 @@ def test_the_daemon_planner_plans_with_the_scenes_service_margin(
     goal = Goal(object_pose=np.array([0.59, 0.0, 0.356, 0.0, 0.0, 0.0, 1.0]))
     config = tmp_path / SCENE.name
     for text in ("", "\n[service]\nplan_margin_m = 0.005\n"):
-        config.write_text(SCENE.read_text() + text)
+        config.write_text(f'extends = "{SCENE.resolve()}"\n' + text)
         assert planning.make_daemon_planner(load_config(config))(None, goal, []) == [goal]
     default = PlannerOptions.for_scene(load_config(SCENE))
     assert seen[0] == default and default.plan_margin_m != 0.005
@@ -140,7 +140,7 @@ def _plan_and_execute_around_the_edge(tmp_path: Path, program: str, *,
     if plan_margin_m is not None:
         service += f"plan_margin_m = {plan_margin_m}\n"
     config = tmp_path / SCENE.name
-    config.write_text(SCENE.read_text() + service)
+    config.write_text(f'extends = "{SCENE.resolve()}"\n' + service)
     r = Rig(tmp_path, config)
     events: list[dict] = []
     try:

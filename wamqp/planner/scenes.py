@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from wamqp.config import SceneConfig, data_dir, load_config
+from wamqp.config import SceneConfig, data_dir, load_config, read_scene_toml
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
 from wamqp.planner.obstacles import Obstacle, check_unit_quaternion, pose_from_wire
@@ -72,10 +72,11 @@ def scenes_dir() -> Path:
 
 
 def scene_dimension(path: Path) -> int:
-    """The ``dimension`` key of a scene file (2 when absent), without loading the robot."""
+    """The ``dimension`` key of a scene file (2 when absent; its ``extends`` resolved),
+    without loading the robot."""
     try:
-        return int(tomllib.loads(Path(path).read_text()).get("dimension", 2))
-    except (tomllib.TOMLDecodeError, TypeError, ValueError):
+        return int(read_scene_toml(path).get("dimension", 2))
+    except (ConfigError, TypeError, ValueError):
         return 2
 
 
