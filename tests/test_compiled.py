@@ -14,6 +14,8 @@ perturbations of it.
 from __future__ import annotations
 
 import copy
+import ctypes
+import itertools
 from pathlib import Path
 
 import casadi as ca
@@ -24,7 +26,7 @@ import qpsolvers
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.native import build_library
+from wamqp.control.native import CFunction, build_library, inline_min_max
 from wamqp.control.qp import INF
 from wamqp.control.types import Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import CompileError, ConfigError
@@ -481,6 +483,27 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     # each multiplier is where its row is, and a free row's is 0
     free = (ctrl.qp.lo <= -1e19) & (ctrl.qp.up >= 1e19)
     assert np.any(free) and np.all(lam[ctrl.n_joints + ctrl.k + 1:][free] == 0.0)
+
+
+def test_inlined_min_max_keep_the_nan_rule(tmp_path: Path) -> None:
+    """The generated C's ``fmin``/``fmax``, inlined (native.inline_min_max), give what
+    CasADi's own evaluation (C's ``fmin``/``fmax``) does: NaN, infinities and signed
+    zeros included (a NaN argument yields the other one)."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    f = ca.Function("wamqp_probe_min_max", [x, y], [ca.fmax(x, y), ca.fmin(x, y)])
+    cg = ca.CodeGenerator("probe.c", {"with_header": False})
+    cg.add(f)
+    source = cg.dump()
+    assert inline_min_max(source) != source  # the pattern the patch needs is there
+    lib = ctypes.PyDLL(str(build_library([f], cache_dir=tmp_path)))
+    a, b, hi, lo = np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)
+    call = CFunction(lib, f, [a, b], [hi, lo])
+    values = (np.nan, -np.inf, -2.5, -0.0, 0.0, 1e-300, 2.5, np.inf)
+    for u, v in itertools.product(values, values):
+        a[0], b[0] = u, v
+        assert call() == 0
+        want = [float(w) for w in f(u, v)]
+        np.testing.assert_array_equal([hi[0], lo[0]], want, err_msg=f"fmax/fmin({u}, {v})")
 
 
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,

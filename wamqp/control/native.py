@@ -4,7 +4,8 @@
 the in-graph ``daqp`` conic becomes calls into the DAQP sources that ship with the
 casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package directory;
 patched to warm-start from the last multipliers, :func:`warm_start_daqp`, and to leave
-the free rows out, :func:`compact_daqp_rows`),
+the free rows out, :func:`compact_daqp_rows`; its ``fmin``/``fmax`` inline,
+:func:`inline_min_max`),
 compiles it once with ``gcc -O2`` into a shared library cached under
 ``~/.cache/wamqp`` (``$WAMQP_CACHE_DIR``, ``$XDG_CACHE_HOME``) and keyed by the SHA-256
 of the source, the compiler command and the CasADi version. :class:`CFunction` binds
@@ -28,7 +29,17 @@ import numpy as np
 
 from wamqp.exceptions import CompileError
 
-CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+#: ``-fno-semantic-interposition``: the generated helpers (``casadi_sq``, ``casadi_fmax``,
+#: ``casadi_copy`` ...) are global functions of a shared library, which gcc otherwise
+#: calls through the PLT and never inlines (every call spills the caller's registers).
+CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno", "-fno-semantic-interposition")
+
+#: CasADi's ``casadi_fmax``/``casadi_fmin`` return libm's ``fmax``/``fmin``, which gcc
+#: keeps as calls (inline ``maxsd`` would not return the other argument when one is
+#: NaN); the same rule written out, which it inlines: C99's ``fmax(x, y)`` is ``x`` when
+#: ``x > y`` or ``y`` is NaN, else ``y`` (``y`` when ``x`` is NaN, NaN when both are).
+_MIN_MAX = (("  return fmax(x, y);\n", "  return x > y || y != y ? x : y;\n"),
+            ("  return fmin(x, y);\n", "  return x < y || y != y ? x : y;\n"))
 
 #: CasADi 3.8's generated DAQP call rebuilds DAQP's working set empty every call and
 #: ignores ``lam_x0``/``lam_a0``. DAQP's ``setup_daqp`` activates every constraint whose
@@ -105,6 +116,19 @@ def compact_daqp_rows(source: str) -> str:
             .replace(_DAQP_ROWS[1], _DAQP_COMPACT[1]))
 
 
+def inline_min_max(source: str) -> str:
+    """The generated source with ``casadi_fmax``/``casadi_fmin`` as inline comparisons.
+
+    The same values as libm's, NaN rule included (tests/test_compiled.py); the box
+    distance of a spatial scene takes hundreds of them per capsule. Unchanged where the
+    generated code is not the one this patch was written against.
+    """
+    for old, new in _MIN_MAX:
+        if source.count(old) == 1:
+            source = source.replace(old, new)
+    return source
+
+
 def casadi_dir() -> Path:
     """The casadi wheel's package directory (DAQP headers and static library)."""
     return Path(ca.__file__).resolve().parent
@@ -141,7 +165,7 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
                                            "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    source = compact_daqp_rows(warm_start_daqp(cg.dump()))
+    source = inline_min_max(compact_daqp_rows(warm_start_daqp(cg.dump())))
     pkg = casadi_dir()
     daqp_lib = pkg / "libdaqpstat.a"
     link = [f"-I{pkg / 'include'}"]
