@@ -459,7 +459,8 @@ def test_rank_loss_then_unsettled_then_lost(cfg: SceneConfig, robot: RobotModel,
 
 def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
                                         robot: RobotModel) -> None:
-    """The generated DAQP call marks the last multipliers' active set (native.py); the
+    """The generated DAQP call marks the last multipliers' active set (native.py), and
+    leaves out the free rows and the variables then decoupled; the
     multipliers ride in the memory buffer; the answers are the cold solve's (the
     CasADi evaluation, which starts cold, agrees in
     test_generated_c_and_casadi_evaluation_agree)."""
@@ -483,6 +484,16 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     # each multiplier is where its row is, and a free row's is 0
     free = (ctrl.qp.lo <= -1e19) & (ctrl.qp.up >= 1e19)
     assert np.any(free) and np.all(lam[ctrl.n_joints + ctrl.k + 1:][free] == 0.0)
+    # an inactive candidate's force slack is in none of the kept rows: solved alone, at
+    # its lower bound 0 with the multiplier DAQP gives a bound there, −(H_jj·0 + g_j)
+    n = ctrl.n_joints
+    inactive = n + np.flatnonzero(cmd.diagnostics.active == 0)
+    assert inactive.size
+    np.testing.assert_array_equal(cmd.diagnostics.active == 0,
+                                  np.all(ctrl.qp.C[~free][:, n:n + ctrl.k] == 0.0, axis=0))
+    np.testing.assert_array_equal(lam[inactive], -ctrl.qp.g[inactive])
+    np.testing.assert_array_equal(ctrl.functions.report.view(ctrl._report, "force_slack")
+                                  [inactive - n], 0.0)
 
 
 def test_inlined_min_max_keep_the_nan_rule(tmp_path: Path) -> None:

@@ -74,11 +74,22 @@ def warm_start_daqp(source: str) -> str:
 #: inactive candidate's rows, the convergence row without a gradient) is free.
 FREE_ROW_BOUND = 1e19
 
+#: Lines of CasADi 3.8's generated DAQP call the compaction below hooks into: after the
+#: bounds are copied, where ``f`` is set, the multipliers copied back, the cost stored.
 _DAQP_ROWS = ("  casadi_copy(d_qp->uba, p_qp->na, d->daqp.bupper+p_qp->nx);\n",
-              "  casadi_copy(d->res.lam+p_qp->nx, p_qp->na, d_qp->lam_a);\n")
+              "  d->daqp.f = (casadi_real*) (d_qp->g);\n",
+              "  casadi_copy(d->res.lam, p_qp->nx, d_qp->lam_x);\n",
+              "  casadi_copy(d->res.lam+p_qp->nx, p_qp->na, d_qp->lam_a);\n",
+              "  if (d_qp->f) *d_qp->f = d->res.fval;\n")
 #: The free rows left out of DAQP's problem: the kept rows of ``A`` (row-major after
 #: CasADi's transposing densify), their bounds and senses moved up in place, ``m``
-#: shrunk; their multipliers scattered back afterwards (a free row's is 0).
+#: shrunk; their multipliers scattered back afterwards (a free row's is 0). Then the
+#: decoupled variables: ``j`` with ``H_jj > 0``, no other entry in row or column ``j``
+#: of ``H`` and a zero in every kept row, solved alone, ``x_j = clamp(−g_j / H_jj, lb_j,
+#: ub_j)``, multiplier ``−(H_jj x_j + g_j)`` when clamped (DAQP's sign: < 0 at a lower
+#: bound), else 0; the others' columns of ``H`` and ``A``, bounds and senses moved up,
+#: ``n`` shrunk (at least one variable stays, DAQP needs one); ``x`` and the bound
+#: multipliers scattered back after the solve.
 _FREE = f"d_qp->lba[i]<=-{FREE_ROW_BOUND:g} && d_qp->uba[i]>={FREE_ROW_BOUND:g}"
 _DAQP_COMPACT = (_DAQP_ROWS[0] + f"""  /* wamqp: free rows left out */
   casadi_int wamqp_kept[p_qp->na > 0 ? p_qp->na : 1], wamqp_nk = 0, wamqp_k;
@@ -94,26 +105,89 @@ _DAQP_COMPACT = (_DAQP_ROWS[0] + f"""  /* wamqp: free rows left out */
     wamqp_kept[wamqp_nk++] = i;
   }}
   d->daqp.m = p_qp->nx + wamqp_nk;
+""", """  /* wamqp: decoupled variables solved alone */
+  casadi_int wamqp_var[p_qp->nx], wamqp_nv = 0, wamqp_nx = p_qp->nx, wamqp_j;
+  casadi_real wamqp_f[p_qp->nx], wamqp_xs[p_qp->nx], wamqp_ls[p_qp->nx], wamqp_fx = 0;
+  for (i=0;i<wamqp_nx;++i) wamqp_f[i] = d_qp->g ? d_qp->g[i] : 0;  /* NULL: zeros */
+  for (i=0;i<wamqp_nx;++i) {
+    casadi_real h = d->daqp.H[i*wamqp_nx+i];
+    int coupled = !(h > 0);
+    for (wamqp_k=0;wamqp_k<wamqp_nx && !coupled;++wamqp_k)
+      coupled = wamqp_k!=i
+        && (d->daqp.H[i*wamqp_nx+wamqp_k]!=0 || d->daqp.H[wamqp_k*wamqp_nx+i]!=0);
+    for (wamqp_k=0;wamqp_k<wamqp_nk && !coupled;++wamqp_k)
+      coupled = d->daqp.A[wamqp_k*wamqp_nx+i]!=0;
+    wamqp_xs[i] = 0;
+    wamqp_ls[i] = 0;
+    if (coupled || (wamqp_nv==0 && i==wamqp_nx-1)) {
+      wamqp_var[wamqp_nv++] = i;
+      continue;
+    }
+    casadi_real x = -wamqp_f[i]/h;
+    int clamped = 0;
+    if (x < d_qp->lbx[i]) { x = d_qp->lbx[i]; clamped = 1; }
+    if (x > d_qp->ubx[i]) { x = d_qp->ubx[i]; clamped = 1; }
+    wamqp_xs[i] = x;
+    if (clamped) wamqp_ls[i] = -(h*x + wamqp_f[i]);
+    wamqp_fx += (0.5*h*x + wamqp_f[i])*x;
+  }
+  if (wamqp_nv<wamqp_nx) {
+    for (i=0;i<wamqp_nv;++i)
+      for (wamqp_k=0;wamqp_k<wamqp_nv;++wamqp_k)
+        d->daqp.H[i*wamqp_nv+wamqp_k] = d->daqp.H[wamqp_var[i]*wamqp_nx+wamqp_var[wamqp_k]];
+    for (i=0;i<wamqp_nk;++i)
+      for (wamqp_k=0;wamqp_k<wamqp_nv;++wamqp_k)
+        d->daqp.A[i*wamqp_nv+wamqp_k] = d->daqp.A[i*wamqp_nx+wamqp_var[wamqp_k]];
+    for (i=0;i<wamqp_nv;++i) {
+      d->daqp.blower[i] = d->daqp.blower[wamqp_var[i]];
+      d->daqp.bupper[i] = d->daqp.bupper[wamqp_var[i]];
+      d->daqp.sense[i] = d->daqp.sense[wamqp_var[i]];
+    }
+    for (i=0;i<wamqp_nk;++i) {
+      d->daqp.blower[wamqp_nv+i] = d->daqp.blower[wamqp_nx+i];
+      d->daqp.bupper[wamqp_nv+i] = d->daqp.bupper[wamqp_nx+i];
+      d->daqp.sense[wamqp_nv+i] = d->daqp.sense[wamqp_nx+i];
+    }
+  }
+  for (i=0;i<wamqp_nv;++i) wamqp_f[i] = wamqp_f[wamqp_var[i]];
+  d->daqp.n = wamqp_nv;
+  d->daqp.ms = wamqp_nv;
+  d->daqp.m = wamqp_nv + wamqp_nk;
+  d->daqp.f = wamqp_f;
+""", """  /* wamqp: x and the bound multipliers back in their places */
+  for (i=wamqp_nv;i-->0;) d_qp->x[wamqp_var[i]] = d_qp->x[i];
+  for (i=0,wamqp_j=0;i<wamqp_nx;++i) {
+    if (wamqp_j<wamqp_nv && wamqp_var[wamqp_j]==i) { ++wamqp_j; continue; }
+    d_qp->x[i] = wamqp_xs[i];
+  }
+  if (d_qp->lam_x) {
+    for (i=0;i<wamqp_nx;++i) d_qp->lam_x[i] = wamqp_ls[i];
+    for (i=0;i<wamqp_nv;++i) d_qp->lam_x[wamqp_var[i]] = d->res.lam[i];
+  }
 """, """  if (d_qp->lam_a) {
     for (i=0;i<p_qp->na;++i) d_qp->lam_a[i] = 0;
-    for (i=0;i<wamqp_nk;++i) d_qp->lam_a[wamqp_kept[i]] = d->res.lam[p_qp->nx+i];
+    for (i=0;i<wamqp_nk;++i) d_qp->lam_a[wamqp_kept[i]] = d->res.lam[wamqp_nv+i];
   }
-""")
+""", "  if (d_qp->f) *d_qp->f = d->res.fval + wamqp_fx;\n")
 
 
 def compact_daqp_rows(source: str) -> str:
-    """The generated source with DAQP solving only the rows that are not free.
+    """The generated source with DAQP solving only the rows that are not free and the
+    variables that are not decoupled.
 
-    DAQP's setup transforms every row of ``A`` whatever its sense (``update_M``) and
-    its search for a violated constraint visits each: an inactive candidate's rows
-    (both bounds ``±INF``) cost as much as an active one's. Unchanged (still correct,
-    every row solved) when the generated code is not the one this patch was written
-    against.
+    DAQP's setup transforms every row of ``A`` whatever its sense (``update_M``, cost
+    ``m n²``) and factors ``H`` (``n³``); its search for a violated constraint visits
+    each row: an inactive candidate's rows (both bounds ``±INF``) cost as much as an
+    active one's, and its force slack, then in no kept row, is one more variable. The
+    solution is the same: a decoupled variable's problem is separate from the rest's.
+    Unchanged (still correct, the whole QP solved) when the generated code is not the
+    one this patch was written against.
     """
     if any(source.count(piece) != 1 for piece in _DAQP_ROWS):
         return source
-    return (source.replace(_DAQP_ROWS[0], _DAQP_COMPACT[0])
-            .replace(_DAQP_ROWS[1], _DAQP_COMPACT[1]))
+    for old, new in zip(_DAQP_ROWS, _DAQP_COMPACT, strict=True):
+        source = source.replace(old, new)
+    return source
 
 
 def inline_min_max(source: str) -> str:
