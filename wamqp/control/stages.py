@@ -690,11 +690,12 @@ def build_tick(stages: Stages) -> TickFunctions:
         # NaN/inf if any entry is: the one scalar a tick reads to trust the whole report
         return ca.densify(ca.vertcat(body, ca.sum1(body)))
 
-    Hs, As = ca.Sparsity.dense(nv, nv), ca.Sparsity.dense(ni, nv)
-    solver = ca.conic("wamqp_daqp", "daqp", {"h": Hs, "a": As},
+    # the conic takes H and C in their structural patterns (C's slack columns are almost
+    # all zeros): its call densifies them once, into DAQP's arrays, not twice
+    solver = ca.conic("wamqp_daqp", "daqp", {"h": qd["H"].sparsity(), "a": qd["C"].sparsity()},
                       {"error_on_fail": False, "print_problem": False})
     lam0 = Mm["lam"]
-    sol = solver(h=ca.densify(qd["H"]), g=qd["g"], a=ca.densify(qd["C"]), lba=qd["lo"],
+    sol = solver(h=qd["H"], g=qd["g"], a=qd["C"], lba=qd["lo"],
                  uba=qd["up"], lbx=qd["lb"], ubx=qd["ub"], lam_x0=lam0[:nv],
                  lam_a0=lam0[nv:])
     names_in = ["state", "goal", "memory", "params"]
