@@ -482,7 +482,7 @@ class Controller:
         self._last_stamp = state.stamp_s
         r = self._report_slices
         out = rep.copy()  # the command and diagnostics hold views of this copy
-        active = out[r.active] > 0.5
+        active = out[r.active].astype(bool)  # the graph's 0/1 (half the cost of > 0.5)
         pose = out[r.pose]
         forces = out[r.forces].reshape(self.k, -1)
         if full_rank > 0.5:
