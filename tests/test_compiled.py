@@ -26,7 +26,13 @@ import qpsolvers
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.native import CFunction, build_library, inline_min_max
+from wamqp.control.native import (
+    OPTIONAL_CFLAGS,
+    CFunction,
+    build_library,
+    find_compiler,
+    inline_min_max,
+)
 from wamqp.control.qp import INF
 from wamqp.control.types import Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import CompileError, ConfigError
@@ -515,6 +521,36 @@ def test_inlined_min_max_keep_the_nan_rule(tmp_path: Path) -> None:
         assert call() == 0
         want = [float(w) for w in f(u, v)]
         np.testing.assert_array_equal([hi[0], lo[0]], want, err_msg=f"fmax/fmin({u}, {v})")
+
+
+def test_a_compiler_rejecting_an_optional_flag_builds_without(tmp_path: Path) -> None:
+    """native.OPTIONAL_CFLAGS: a compiler that names one as unknown gets the build again
+    without it, and the library works; any other failure is still an error."""
+    real = find_compiler()
+    if real is None:
+        pytest.skip("no C compiler here")
+    picky = tmp_path / "picky-cc"
+    rejects = " ".join(OPTIONAL_CFLAGS)
+    picky.write_text(f"""#!/bin/sh
+for a in "$@"; do
+  for r in {rejects}; do
+    if [ "$a" = "$r" ]; then echo "picky-cc: unknown argument: '$a'" >&2; exit 1; fi
+  done
+done
+exec {real} "$@"
+""")
+    picky.chmod(0o755)
+    x = ca.SX.sym("x")
+    f = ca.Function("wamqp_probe_twice", [x], [2 * x])
+    lib = ctypes.PyDLL(str(build_library([f], cache_dir=tmp_path / "cache",
+                                         compiler=str(picky))))
+    a, y = np.array([1.5]), np.zeros(1)
+    assert CFunction(lib, f, [a], [y])() == 0 and y[0] == 3.0
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'broken-cc: no' >&2\nexit 3\n")
+    broken.chmod(0o755)
+    with pytest.raises(CompileError, match="broken-cc: no"):
+        build_library([f], cache_dir=tmp_path / "cache2", compiler=str(broken))
 
 
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,

@@ -29,10 +29,13 @@ import numpy as np
 
 from wamqp.exceptions import CompileError
 
-#: ``-fno-semantic-interposition``: the generated helpers (``casadi_sq``, ``casadi_fmax``,
-#: ``casadi_copy`` ...) are global functions of a shared library, which gcc otherwise
-#: calls through the PLT and never inlines (every call spills the caller's registers).
-CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno", "-fno-semantic-interposition")
+CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+#: Given when the compiler takes them (a build that fails naming one is redone without):
+#: ``-fno-semantic-interposition`` (gcc ≥ 5, clang ≥ 11) — the generated helpers
+#: (``casadi_sq``, ``casadi_fmax``, ``casadi_copy`` ...) are global functions of a shared
+#: library, which gcc otherwise calls through the PLT and never inlines (every call
+#: spills the caller's registers).
+OPTIONAL_CFLAGS = ("-fno-semantic-interposition",)
 
 #: CasADi's ``casadi_fmax``/``casadi_fmin`` return libm's ``fmax``/``fmin``, which gcc
 #: keeps as calls (inline ``maxsd`` would not return the other argument when one is
@@ -231,6 +234,7 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
 
     The file name is the SHA-256 of the source and the compiler command, written via a
     temporary file and an atomic rename so concurrent builds never see a partial file.
+    A compiler that rejects one of :data:`OPTIONAL_CFLAGS` builds without it.
     """
     cc = compiler or find_compiler()
     if cc is None:
@@ -242,13 +246,28 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
     source = inline_min_max(compact_daqp_rows(warm_start_daqp(cg.dump())))
     pkg = casadi_dir()
     daqp_lib = pkg / "libdaqpstat.a"
-    link = [f"-I{pkg / 'include'}"]
-    extra = [str(daqp_lib)] if "daqp/api.h" in source else []
-    if extra and not daqp_lib.exists():
+    includes = [f"-I{pkg / 'include'}"]
+    archives = [str(daqp_lib)] if "daqp/api.h" in source else []
+    if archives and not daqp_lib.exists():
         raise CompileError(f"the generated tick needs DAQP, but {daqp_lib} is missing")
-    key = hashlib.sha256("\n".join([source, cc, *CFLAGS, *link, *extra,
-                                    ca.__version__]).encode())
     cache = cache_dir if cache_dir is not None else default_cache_dir()
+    flags = (*CFLAGS, *OPTIONAL_CFLAGS)
+    try:
+        return _compile(source, cc, flags, includes, archives, cache)
+    except CompileError as err:
+        rejected = [flag for flag in OPTIONAL_CFLAGS if flag in str(err)]
+        if not rejected:
+            raise
+    return _compile(source, cc, tuple(f for f in flags if f not in rejected), includes,
+                    archives, cache)
+
+
+def _compile(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
+             archives: list[str], cache: Path) -> Path:
+    """``source`` compiled with ``flags`` into ``cache``, once: the file is named by the
+    SHA-256 of all of it."""
+    key = hashlib.sha256("\n".join([source, cc, *flags, *includes, *archives,
+                                    ca.__version__]).encode())
     lib = cache / f"wamqp_tick_{key.hexdigest()[:24]}.so"
     if lib.exists():
         return lib
@@ -258,8 +277,9 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
         src.write_text(source)
         out = Path(tmp) / lib.name
         try:
-            proc = subprocess.run([cc, *CFLAGS, *link, "-o", str(out), str(src), *extra, "-lm"],
-                                  capture_output=True, text=True, timeout=300, check=False)
+            proc = subprocess.run([cc, *flags, *includes, "-o", str(out), str(src), *archives,
+                                   "-lm"], capture_output=True, text=True, timeout=300,
+                                  check=False)
         except (OSError, subprocess.TimeoutExpired) as err:
             raise CompileError(f"{cc} failed to run: {err}") from err
         if proc.returncode != 0:
