@@ -14,6 +14,8 @@ perturbations of it.
 from __future__ import annotations
 
 import copy
+import ctypes
+import itertools
 from pathlib import Path
 
 import casadi as ca
@@ -24,7 +26,13 @@ import qpsolvers
 
 from wamqp.config import SceneConfig
 from wamqp.control.controller import Controller
-from wamqp.control.native import build_library
+from wamqp.control.native import (
+    OPTIONAL_CFLAGS,
+    CFunction,
+    build_library,
+    find_compiler,
+    inline_min_max,
+)
 from wamqp.control.qp import INF
 from wamqp.control.types import Goal, Mode, RobotState, TickStatus
 from wamqp.exceptions import CompileError, ConfigError
@@ -457,7 +465,8 @@ def test_rank_loss_then_unsettled_then_lost(cfg: SceneConfig, robot: RobotModel,
 
 def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
                                         robot: RobotModel) -> None:
-    """The generated DAQP call marks the last multipliers' active set (native.py); the
+    """The generated DAQP call marks the last multipliers' active set (native.py), and
+    leaves out the free rows and the variables then decoupled; the
     multipliers ride in the memory buffer; the answers are the cold solve's (the
     CasADi evaluation, which starts cold, agrees in
     test_generated_c_and_casadi_evaluation_agree)."""
@@ -481,6 +490,67 @@ def test_generated_daqp_is_warm_started(native: Controller, cfg: SceneConfig,
     # each multiplier is where its row is, and a free row's is 0
     free = (ctrl.qp.lo <= -1e19) & (ctrl.qp.up >= 1e19)
     assert np.any(free) and np.all(lam[ctrl.n_joints + ctrl.k + 1:][free] == 0.0)
+    # an inactive candidate's force slack is in none of the kept rows: solved alone, at
+    # its lower bound 0 with the multiplier DAQP gives a bound there, −(H_jj·0 + g_j)
+    n = ctrl.n_joints
+    inactive = n + np.flatnonzero(cmd.diagnostics.active == 0)
+    assert inactive.size
+    np.testing.assert_array_equal(cmd.diagnostics.active == 0,
+                                  np.all(ctrl.qp.C[~free][:, n:n + ctrl.k] == 0.0, axis=0))
+    np.testing.assert_array_equal(lam[inactive], -ctrl.qp.g[inactive])
+    np.testing.assert_array_equal(ctrl.functions.report.view(ctrl._report, "force_slack")
+                                  [inactive - n], 0.0)
+
+
+def test_inlined_min_max_keep_the_nan_rule(tmp_path: Path) -> None:
+    """The generated C's ``fmin``/``fmax``, inlined (native.inline_min_max), give what
+    CasADi's own evaluation (C's ``fmin``/``fmax``) does: NaN, infinities and signed
+    zeros included (a NaN argument yields the other one)."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    f = ca.Function("wamqp_probe_min_max", [x, y], [ca.fmax(x, y), ca.fmin(x, y)])
+    cg = ca.CodeGenerator("probe.c", {"with_header": False})
+    cg.add(f)
+    source = cg.dump()
+    assert inline_min_max(source) != source  # the pattern the patch needs is there
+    lib = ctypes.PyDLL(str(build_library([f], cache_dir=tmp_path)))
+    a, b, hi, lo = np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)
+    call = CFunction(lib, f, [a, b], [hi, lo])
+    values = (np.nan, -np.inf, -2.5, -0.0, 0.0, 1e-300, 2.5, np.inf)
+    for u, v in itertools.product(values, values):
+        a[0], b[0] = u, v
+        assert call() == 0
+        want = [float(w) for w in f(u, v)]
+        np.testing.assert_array_equal([hi[0], lo[0]], want, err_msg=f"fmax/fmin({u}, {v})")
+
+
+def test_a_compiler_rejecting_an_optional_flag_builds_without(tmp_path: Path) -> None:
+    """native.OPTIONAL_CFLAGS: a compiler that names one as unknown gets the build again
+    without it, and the library works; any other failure is still an error."""
+    real = find_compiler()
+    if real is None:
+        pytest.skip("no C compiler here")
+    picky = tmp_path / "picky-cc"
+    rejects = " ".join(OPTIONAL_CFLAGS)
+    picky.write_text(f"""#!/bin/sh
+for a in "$@"; do
+  for r in {rejects}; do
+    if [ "$a" = "$r" ]; then echo "picky-cc: unknown argument: '$a'" >&2; exit 1; fi
+  done
+done
+exec {real} "$@"
+""")
+    picky.chmod(0o755)
+    x = ca.SX.sym("x")
+    f = ca.Function("wamqp_probe_twice", [x], [2 * x])
+    lib = ctypes.PyDLL(str(build_library([f], cache_dir=tmp_path / "cache",
+                                         compiler=str(picky))))
+    a, y = np.array([1.5]), np.zeros(1)
+    assert CFunction(lib, f, [a], [y])() == 0 and y[0] == 3.0
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'broken-cc: no' >&2\nexit 3\n")
+    broken.chmod(0o755)
+    with pytest.raises(CompileError, match="broken-cc: no"):
+        build_library([f], cache_dir=tmp_path / "cache2", compiler=str(broken))
 
 
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,

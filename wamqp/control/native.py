@@ -4,7 +4,8 @@
 the in-graph ``daqp`` conic becomes calls into the DAQP sources that ship with the
 casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package directory;
 patched to warm-start from the last multipliers, :func:`warm_start_daqp`, and to leave
-the free rows out, :func:`compact_daqp_rows`),
+the free rows out, :func:`compact_daqp_rows`; its ``fmin``/``fmax`` inline,
+:func:`inline_min_max`),
 compiles it once with ``gcc -O2`` into a shared library cached under
 ``~/.cache/wamqp`` (``$WAMQP_CACHE_DIR``, ``$XDG_CACHE_HOME``) and keyed by the SHA-256
 of the source, the compiler command and the CasADi version. :class:`CFunction` binds
@@ -29,6 +30,19 @@ import numpy as np
 from wamqp.exceptions import CompileError
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+#: Given when the compiler takes them (a build that fails naming one is redone without):
+#: ``-fno-semantic-interposition`` (gcc ≥ 5, clang ≥ 11) — the generated helpers
+#: (``casadi_sq``, ``casadi_fmax``, ``casadi_copy`` ...) are global functions of a shared
+#: library, which gcc otherwise calls through the PLT and never inlines (every call
+#: spills the caller's registers).
+OPTIONAL_CFLAGS = ("-fno-semantic-interposition",)
+
+#: CasADi's ``casadi_fmax``/``casadi_fmin`` return libm's ``fmax``/``fmin``, which gcc
+#: keeps as calls (inline ``maxsd`` would not return the other argument when one is
+#: NaN); the same rule written out, which it inlines: C99's ``fmax(x, y)`` is ``x`` when
+#: ``x > y`` or ``y`` is NaN, else ``y`` (``y`` when ``x`` is NaN, NaN when both are).
+_MIN_MAX = (("  return fmax(x, y);\n", "  return x > y || y != y ? x : y;\n"),
+            ("  return fmin(x, y);\n", "  return x < y || y != y ? x : y;\n"))
 
 #: CasADi 3.8's generated DAQP call rebuilds DAQP's working set empty every call and
 #: ignores ``lam_x0``/``lam_a0``. DAQP's ``setup_daqp`` activates every constraint whose
@@ -63,11 +77,22 @@ def warm_start_daqp(source: str) -> str:
 #: inactive candidate's rows, the convergence row without a gradient) is free.
 FREE_ROW_BOUND = 1e19
 
+#: Lines of CasADi 3.8's generated DAQP call the compaction below hooks into: after the
+#: bounds are copied, where ``f`` is set, the multipliers copied back, the cost stored.
 _DAQP_ROWS = ("  casadi_copy(d_qp->uba, p_qp->na, d->daqp.bupper+p_qp->nx);\n",
-              "  casadi_copy(d->res.lam+p_qp->nx, p_qp->na, d_qp->lam_a);\n")
+              "  d->daqp.f = (casadi_real*) (d_qp->g);\n",
+              "  casadi_copy(d->res.lam, p_qp->nx, d_qp->lam_x);\n",
+              "  casadi_copy(d->res.lam+p_qp->nx, p_qp->na, d_qp->lam_a);\n",
+              "  if (d_qp->f) *d_qp->f = d->res.fval;\n")
 #: The free rows left out of DAQP's problem: the kept rows of ``A`` (row-major after
 #: CasADi's transposing densify), their bounds and senses moved up in place, ``m``
-#: shrunk; their multipliers scattered back afterwards (a free row's is 0).
+#: shrunk; their multipliers scattered back afterwards (a free row's is 0). Then the
+#: decoupled variables: ``j`` with ``H_jj > 0``, no other entry in row or column ``j``
+#: of ``H`` and a zero in every kept row, solved alone, ``x_j = clamp(−g_j / H_jj, lb_j,
+#: ub_j)``, multiplier ``−(H_jj x_j + g_j)`` when clamped (DAQP's sign: < 0 at a lower
+#: bound), else 0; the others' columns of ``H`` and ``A``, bounds and senses moved up,
+#: ``n`` shrunk (at least one variable stays, DAQP needs one); ``x`` and the bound
+#: multipliers scattered back after the solve.
 _FREE = f"d_qp->lba[i]<=-{FREE_ROW_BOUND:g} && d_qp->uba[i]>={FREE_ROW_BOUND:g}"
 _DAQP_COMPACT = (_DAQP_ROWS[0] + f"""  /* wamqp: free rows left out */
   casadi_int wamqp_kept[p_qp->na > 0 ? p_qp->na : 1], wamqp_nk = 0, wamqp_k;
@@ -83,26 +108,102 @@ _DAQP_COMPACT = (_DAQP_ROWS[0] + f"""  /* wamqp: free rows left out */
     wamqp_kept[wamqp_nk++] = i;
   }}
   d->daqp.m = p_qp->nx + wamqp_nk;
+""", """  /* wamqp: decoupled variables solved alone */
+  casadi_int wamqp_var[p_qp->nx], wamqp_nv = 0, wamqp_nx = p_qp->nx, wamqp_j;
+  casadi_real wamqp_f[p_qp->nx], wamqp_xs[p_qp->nx], wamqp_ls[p_qp->nx], wamqp_fx = 0;
+  for (i=0;i<wamqp_nx;++i) wamqp_f[i] = d_qp->g ? d_qp->g[i] : 0;  /* NULL: zeros */
+  for (i=0;i<wamqp_nx;++i) {
+    casadi_real h = d->daqp.H[i*wamqp_nx+i];
+    int coupled = !(h > 0);
+    for (wamqp_k=0;wamqp_k<wamqp_nx && !coupled;++wamqp_k)
+      coupled = wamqp_k!=i
+        && (d->daqp.H[i*wamqp_nx+wamqp_k]!=0 || d->daqp.H[wamqp_k*wamqp_nx+i]!=0);
+    for (wamqp_k=0;wamqp_k<wamqp_nk && !coupled;++wamqp_k)
+      coupled = d->daqp.A[wamqp_k*wamqp_nx+i]!=0;
+    wamqp_xs[i] = 0;
+    wamqp_ls[i] = 0;
+    if (coupled || (wamqp_nv==0 && i==wamqp_nx-1)) {
+      wamqp_var[wamqp_nv++] = i;
+      continue;
+    }
+    casadi_real x = -wamqp_f[i]/h;
+    int clamped = 0;
+    if (x < d_qp->lbx[i]) { x = d_qp->lbx[i]; clamped = 1; }
+    if (x > d_qp->ubx[i]) { x = d_qp->ubx[i]; clamped = 1; }
+    wamqp_xs[i] = x;
+    if (clamped) wamqp_ls[i] = -(h*x + wamqp_f[i]);
+    wamqp_fx += (0.5*h*x + wamqp_f[i])*x;
+  }
+  if (wamqp_nv<wamqp_nx) {
+    for (i=0;i<wamqp_nv;++i)
+      for (wamqp_k=0;wamqp_k<wamqp_nv;++wamqp_k)
+        d->daqp.H[i*wamqp_nv+wamqp_k] = d->daqp.H[wamqp_var[i]*wamqp_nx+wamqp_var[wamqp_k]];
+    for (i=0;i<wamqp_nk;++i)
+      for (wamqp_k=0;wamqp_k<wamqp_nv;++wamqp_k)
+        d->daqp.A[i*wamqp_nv+wamqp_k] = d->daqp.A[i*wamqp_nx+wamqp_var[wamqp_k]];
+    for (i=0;i<wamqp_nv;++i) {
+      d->daqp.blower[i] = d->daqp.blower[wamqp_var[i]];
+      d->daqp.bupper[i] = d->daqp.bupper[wamqp_var[i]];
+      d->daqp.sense[i] = d->daqp.sense[wamqp_var[i]];
+    }
+    for (i=0;i<wamqp_nk;++i) {
+      d->daqp.blower[wamqp_nv+i] = d->daqp.blower[wamqp_nx+i];
+      d->daqp.bupper[wamqp_nv+i] = d->daqp.bupper[wamqp_nx+i];
+      d->daqp.sense[wamqp_nv+i] = d->daqp.sense[wamqp_nx+i];
+    }
+  }
+  for (i=0;i<wamqp_nv;++i) wamqp_f[i] = wamqp_f[wamqp_var[i]];
+  d->daqp.n = wamqp_nv;
+  d->daqp.ms = wamqp_nv;
+  d->daqp.m = wamqp_nv + wamqp_nk;
+  d->daqp.f = wamqp_f;
+""", """  /* wamqp: x and the bound multipliers back in their places */
+  for (i=wamqp_nv;i-->0;) d_qp->x[wamqp_var[i]] = d_qp->x[i];
+  for (i=0,wamqp_j=0;i<wamqp_nx;++i) {
+    if (wamqp_j<wamqp_nv && wamqp_var[wamqp_j]==i) { ++wamqp_j; continue; }
+    d_qp->x[i] = wamqp_xs[i];
+  }
+  if (d_qp->lam_x) {
+    for (i=0;i<wamqp_nx;++i) d_qp->lam_x[i] = wamqp_ls[i];
+    for (i=0;i<wamqp_nv;++i) d_qp->lam_x[wamqp_var[i]] = d->res.lam[i];
+  }
 """, """  if (d_qp->lam_a) {
     for (i=0;i<p_qp->na;++i) d_qp->lam_a[i] = 0;
-    for (i=0;i<wamqp_nk;++i) d_qp->lam_a[wamqp_kept[i]] = d->res.lam[p_qp->nx+i];
+    for (i=0;i<wamqp_nk;++i) d_qp->lam_a[wamqp_kept[i]] = d->res.lam[wamqp_nv+i];
   }
-""")
+""", "  if (d_qp->f) *d_qp->f = d->res.fval + wamqp_fx;\n")
 
 
 def compact_daqp_rows(source: str) -> str:
-    """The generated source with DAQP solving only the rows that are not free.
+    """The generated source with DAQP solving only the rows that are not free and the
+    variables that are not decoupled.
 
-    DAQP's setup transforms every row of ``A`` whatever its sense (``update_M``) and
-    its search for a violated constraint visits each: an inactive candidate's rows
-    (both bounds ``±INF``) cost as much as an active one's. Unchanged (still correct,
-    every row solved) when the generated code is not the one this patch was written
-    against.
+    DAQP's setup transforms every row of ``A`` whatever its sense (``update_M``, cost
+    ``m n²``) and factors ``H`` (``n³``); its search for a violated constraint visits
+    each row: an inactive candidate's rows (both bounds ``±INF``) cost as much as an
+    active one's, and its force slack, then in no kept row, is one more variable. The
+    solution is the same: a decoupled variable's problem is separate from the rest's.
+    Unchanged (still correct, the whole QP solved) when the generated code is not the
+    one this patch was written against.
     """
     if any(source.count(piece) != 1 for piece in _DAQP_ROWS):
         return source
-    return (source.replace(_DAQP_ROWS[0], _DAQP_COMPACT[0])
-            .replace(_DAQP_ROWS[1], _DAQP_COMPACT[1]))
+    for old, new in zip(_DAQP_ROWS, _DAQP_COMPACT, strict=True):
+        source = source.replace(old, new)
+    return source
+
+
+def inline_min_max(source: str) -> str:
+    """The generated source with ``casadi_fmax``/``casadi_fmin`` as inline comparisons.
+
+    The same values as libm's, NaN rule included (tests/test_compiled.py); the box
+    distance of a spatial scene takes hundreds of them per capsule. Unchanged where the
+    generated code is not the one this patch was written against.
+    """
+    for old, new in _MIN_MAX:
+        if source.count(old) == 1:
+            source = source.replace(old, new)
+    return source
 
 
 def casadi_dir() -> Path:
@@ -133,6 +234,7 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
 
     The file name is the SHA-256 of the source and the compiler command, written via a
     temporary file and an atomic rename so concurrent builds never see a partial file.
+    A compiler that rejects one of :data:`OPTIONAL_CFLAGS` builds without it.
     """
     cc = compiler or find_compiler()
     if cc is None:
@@ -141,16 +243,31 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
                                            "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    source = compact_daqp_rows(warm_start_daqp(cg.dump()))
+    source = inline_min_max(compact_daqp_rows(warm_start_daqp(cg.dump())))
     pkg = casadi_dir()
     daqp_lib = pkg / "libdaqpstat.a"
-    link = [f"-I{pkg / 'include'}"]
-    extra = [str(daqp_lib)] if "daqp/api.h" in source else []
-    if extra and not daqp_lib.exists():
+    includes = [f"-I{pkg / 'include'}"]
+    archives = [str(daqp_lib)] if "daqp/api.h" in source else []
+    if archives and not daqp_lib.exists():
         raise CompileError(f"the generated tick needs DAQP, but {daqp_lib} is missing")
-    key = hashlib.sha256("\n".join([source, cc, *CFLAGS, *link, *extra,
-                                    ca.__version__]).encode())
     cache = cache_dir if cache_dir is not None else default_cache_dir()
+    flags = (*CFLAGS, *OPTIONAL_CFLAGS)
+    try:
+        return _compile(source, cc, flags, includes, archives, cache)
+    except CompileError as err:
+        rejected = [flag for flag in OPTIONAL_CFLAGS if flag in str(err)]
+        if not rejected:
+            raise
+    return _compile(source, cc, tuple(f for f in flags if f not in rejected), includes,
+                    archives, cache)
+
+
+def _compile(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
+             archives: list[str], cache: Path) -> Path:
+    """``source`` compiled with ``flags`` into ``cache``, once: the file is named by the
+    SHA-256 of all of it."""
+    key = hashlib.sha256("\n".join([source, cc, *flags, *includes, *archives,
+                                    ca.__version__]).encode())
     lib = cache / f"wamqp_tick_{key.hexdigest()[:24]}.so"
     if lib.exists():
         return lib
@@ -160,8 +277,9 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
         src.write_text(source)
         out = Path(tmp) / lib.name
         try:
-            proc = subprocess.run([cc, *CFLAGS, *link, "-o", str(out), str(src), *extra, "-lm"],
-                                  capture_output=True, text=True, timeout=300, check=False)
+            proc = subprocess.run([cc, *flags, *includes, "-o", str(out), str(src), *archives,
+                                   "-lm"], capture_output=True, text=True, timeout=300,
+                                  check=False)
         except (OSError, subprocess.TimeoutExpired) as err:
             raise CompileError(f"{cc} failed to run: {err}") from err
         if proc.returncode != 0:
