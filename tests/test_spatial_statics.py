@@ -161,3 +161,28 @@ def test_the_secant_correction_on_the_finger_rig(rig: RobotModel) -> None:
     assert eqs[0].position_m[0] < -1e-3  # it did move
     assert total[0] < 0.75 * total[1], total
 
+
+
+def test_a_stalled_step_gives_up_early_and_a_converging_one_is_unchanged(rig: RobotModel
+                                                                        ) -> None:
+    """The stall exit (``stall_iterations``): a step with no equilibrium (friction cut
+    to 0.05 under a held sphere: it falls) stops once its residual has not halved in
+    5 iterations instead of running the whole budget; a converging step reaches the
+    same equilibrium in the same iterations with the exit on and off."""
+    q_ref = closing_q(0.116)
+    q_ref[[9, 11]] = 0.0  # friction alone holds it
+    on, off = _solver(rig, 0.8), _solver(rig, 0.8)
+    off.stall_iterations = None
+    eq0 = initial_equilibrium(on, q_ref, np.zeros(3), np.eye(3))
+    dq = np.zeros(rig.n_joints)
+    dq[[1, 3]] = [0.001, -0.001]
+    a, b = on.step(q_ref + dq, eq0), off.step(q_ref + dq, eq0)
+    assert a.converged and b.converged and a.iterations == b.iterations
+    np.testing.assert_array_equal(a.position_m, b.position_m)
+    for s in (on, off):
+        s.law.friction_mu = 0.05
+    a = on.step(q_ref + dq, eq0, check=False)
+    b = off.step(q_ref + dq, eq0, check=False)
+    assert not a.converged and not b.converged
+    assert b.iterations == off.max_iterations
+    assert a.iterations < 0.5 * off.max_iterations, a.history

@@ -53,6 +53,22 @@ import numpy as np
 from wamqp.exceptions import ConfigError
 
 _TINY = 1e-12
+
+
+def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``u × v`` over the last axis (length 3, broadcasting like ``np.cross``): the
+    components written out, 2–3× cheaper than ``np.cross`` on the few vectors of a
+    contact set (its axis handling dominates there, and the plant's residual and the
+    planner's clearance call it thousands of times a plan)."""
+    u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    u0, u1, u2, v0, v1, v2 = u[..., 0], u[..., 1], u[..., 2], v[..., 0], v[..., 1], v[..., 2]
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    out[..., 0] = u1 * v2 - u2 * v1
+    out[..., 1] = u2 * v0 - u0 * v2
+    out[..., 2] = u0 * v1 - u1 * v0
+    return out
+
+
 #: Golden-section steps of the capsule–cylinder search.
 CYLINDER_ITERATIONS = 40
 #: |n·e| above which the tangent axis e switches (:func:`tangent_axis`).
@@ -227,7 +243,7 @@ def tangent_basis(normal: np.ndarray, axis: np.ndarray) -> np.ndarray:
     e[np.arange(k), axis] = 1.0
     t1 = e - np.einsum("ij,ij->i", e, normal)[:, None] * normal
     t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), _TINY)
-    t2 = np.cross(normal, t1)
+    t2 = cross3(normal, t1)
     return np.stack([normal, t1, t2], axis=1)
 
 
@@ -359,9 +375,9 @@ def _rotation_from_z(axis: np.ndarray) -> np.ndarray:
     """A rotation whose z-column is ``axis`` normalised (the capsule's own frame)."""
     z = axis / max(float(np.linalg.norm(axis)), _TINY)
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
+    x = cross3(helper, z)
     x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
+    return np.column_stack([x, cross3(z, x), z])
 
 
 #: The implementation :class:`ObjectGeometry` uses per shape: the faster one, measured

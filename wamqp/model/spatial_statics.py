@@ -57,7 +57,14 @@ tolerance, hence the equilibria, are those of the model-matrix solve
 (``quasi_newton=False``). A plant step also starts nearer: its previous increment
 extrapolated along the new reference increment (:meth:`SpatialStaticSolver.step`,
 ``predict``). Measured on Baxter lifting the box: ≈ 3.3 iterations a step instead of
-8, 4.5 with the correction alone (docs/performance.md, "3-D plant"). An unconverged solve raises
+8, 4.5 with the correction alone (docs/performance.md, "3-D plant").
+
+A step whose residual has not halved within ``stall_iterations`` (5) Newton iterations
+gives up early, and the plant bisects it (measured on baxter_post at 25 Hz: every solve
+that stalled that long ran its whole budget of 40 without converging, ≈ 390 residuals
+each with the line search, while the converged ones never stalled: 3–13 iterations;
+the 25 Hz re-execution of a plan went from 4.8 s to 0.7 s). Cold starts
+(:func:`initial_equilibrium`) take their whole budget. An unconverged solve raises
 :class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
 """
 
@@ -72,6 +79,7 @@ from wamqp.exceptions import EquilibriumError
 from wamqp.model.primitives import (
     ObjectGeometry,
     SpatialContactGeometry,
+    cross3,
     signed_distance,
     tangent_axis,
     tangent_basis,
@@ -180,7 +188,7 @@ class SpatialStaticSolver:
     def __init__(self, robot: RobotModel, geometry: ObjectGeometry, law: SpatialContactLaw,
                  tol: float = 1e-8, max_iterations: int = 40,
                  cold_start_iterations: int = 300, quasi_newton: bool = True,
-                 predict: bool = True) -> None:
+                 predict: bool = True, stall_iterations: int | None = 5) -> None:
         self.robot = robot
         self.geometry = geometry
         self.law = law
@@ -194,6 +202,9 @@ class SpatialStaticSolver:
         #: reference increment (module docstring, "Convergence"); ``False``: the joints
         #: moved by the reference increment, the object where it was.
         self.predict = predict
+        #: Give a solve up once its residual has not halved within this many
+        #: iterations (module docstring, "Convergence"); None: run the whole budget.
+        self.stall_iterations = stall_iterations
 
     def _forces(self, kin: Kinematics, p: np.ndarray, R: np.ndarray,
                 ref: SpatialEquilibrium | None, friction: bool):
@@ -210,7 +221,7 @@ class SpatialStaticSolver:
             Jp = ref.kinematics.point_jacobian(np.arange(k), ref.geometry.link_point_m)
             d_link = Jp @ (kin.q_rad - ref.q_rad)
             dtheta = pin.log3(R @ ref.rotation.T)
-            d_obj = (p - ref.position_m)[None, :] + np.cross(dtheta, ref.geometry.lever_m)
+            d_obj = (p - ref.position_m)[None, :] + cross3(dtheta, ref.geometry.lever_m)
             stretch = np.where(ref.touching[:, None], ref.stretch_m, 0.0) + d_link - d_obj
             stretch -= np.einsum("ij,ij->i", stretch, normal)[:, None] * normal
         ft = law.tangential_stiffness_n_per_m * stretch
@@ -276,6 +287,8 @@ class SpatialStaticSolver:
         q = np.array(q0, dtype=float)
         p = np.array(position0, dtype=float)
         R = np.array(rotation0, dtype=float)
+        # the stall exit is for steps (a caller that bisects); cold starts take their budget
+        stall = self.stall_iterations if ref is not None and budget is None else None
         if budget is None:
             budget = self.max_iterations if ref is not None else self.cold_start_iterations
         res, it = np.inf, 0
@@ -293,12 +306,14 @@ class SpatialStaticSolver:
             E, learnt = ref.secant[0].copy(), ref.secant[1]
         last = None  # (s, y): the last Newton step and the change of the residual
         history: list[float] = []
-        for it in range(1, budget + 1):  # noqa: B007
+        for it in range(1, budget + 1):
             idx, r_o, r_q = out[5], out[-2], out[-1]
             res = norm(r_o, r_q)
             history.append(res)
             if res < self.tol:
                 break
+            if stall is not None and it > stall and res > 0.5 * min(history[:-stall]):
+                break  # stalled: the caller bisects the step or gives it up
             A = self.newton_matrix(out, friction=friction)
             r = np.concatenate([r_o, r_q])
             if secant:

@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from wamqp.exceptions import ConfigError
-from wamqp.model.primitives import GJK_TOLERANCE, Primitive, coal_shape
+from wamqp.model.primitives import GJK_TOLERANCE, Primitive, coal_shape, cross3
 from wamqp.planner.obstacles import (
     BoxSpec,
     Clearance,
@@ -121,14 +121,18 @@ class SpatialObstacle:
                 "radius_m": self.dims[1]}
 
 
-def _rotation_from_z(axis: np.ndarray) -> np.ndarray:
-    """A rotation whose z-column is ``axis`` normalised (a capsule's own frame)."""
-    n = float(np.linalg.norm(axis))
-    z = axis / n if n > 1e-15 else np.array([0.0, 0.0, 1.0])
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
+def _rotations_from_z(axes: np.ndarray) -> np.ndarray:
+    """Rotations (k, 3, 3) whose z-columns are ``axes`` (k, 3) normalised (capsules'
+    own frames; a zero axis gets the world z), all at once: one set of array
+    operations per state instead of one per capsule."""
+    axes = np.asarray(axes, dtype=float).reshape(-1, 3)
+    n = np.linalg.norm(axes, axis=1, keepdims=True)
+    z = np.where(n > 1e-15, axes / np.maximum(n, 1e-300), np.array([0.0, 0.0, 1.0]))
+    helper = np.where((np.abs(z[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]),
+                      np.array([0.0, 1.0, 0.0]))
+    x = cross3(helper, z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, cross3(z, x), z], axis=2)
 
 
 class SpatialDistance:
@@ -162,11 +166,10 @@ class SpatialDistance:
         self.result.clear()
         return float(self._coal.distance(s1, t1, s2, t2, self.request, self.result))
 
-    def _capsule_tf(self, a: np.ndarray, b: np.ndarray) -> Any:
-        return self._coal.Transform3s(_rotation_from_z(b - a), 0.5 * (a + b))
-
     def _capsule_tfs(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray) -> list[Any]:
-        return [self._capsule_tf(a, b) for a, b in zip(seg_a_m, seg_b_m, strict=True)]
+        a, b = np.asarray(seg_a_m, dtype=float), np.asarray(seg_b_m, dtype=float)
+        tf = self._coal.Transform3s
+        return [tf(R, c) for R, c in zip(_rotations_from_z(b - a), 0.5 * (a + b), strict=True)]
 
     def capsules_to_obstacle(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, index: int,
                              tfs: list[Any] | None = None) -> np.ndarray:
@@ -187,8 +190,8 @@ class SpatialDistance:
 
     def capsule_pair(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, i: int, j: int) -> float:
         """Distance between link capsules ``i`` and ``j`` [m]."""
-        return self._distance(self._caps[i], self._capsule_tf(seg_a_m[i], seg_b_m[i]),
-                              self._caps[j], self._capsule_tf(seg_a_m[j], seg_b_m[j]))
+        ti, tj = self._capsule_tfs(seg_a_m[[i, j]], seg_b_m[[i, j]])
+        return self._distance(self._caps[i], ti, self._caps[j], tj)
 
     def clearance(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, object_pose: np.ndarray,
                   pairs: np.ndarray) -> Clearance:
