@@ -251,6 +251,9 @@ def test_state_checker(cfg: SceneConfig, robot: RobotModel, grasp: Equilibrium) 
     loose.forces_n[np.nonzero(grasp_contacts)[0][0], 0] = 0.5 * cfg.grasp.force_min_n
     v = free.check(loose)
     assert not v.ok and "grasp lost" in v.reason
+    loose.residual = 5.0  # unconverged: the lost contact is its symptom, not the reason
+    v = free.check(loose)
+    assert not v.ok and v.reason.startswith("plant equilibrium not converged"), v.reason
     bent = copy.deepcopy(grasp)
     bent.q_rad[0] = robot.q_max_rad[0] + 0.01
     v = free.check(bent)

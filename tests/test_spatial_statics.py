@@ -186,3 +186,35 @@ def test_a_stalled_step_gives_up_early_and_a_converging_one_is_unchanged(rig: Ro
     assert not a.converged and not b.converged
     assert b.iterations == off.max_iterations
     assert a.iterations < 0.5 * off.max_iterations, a.history
+
+
+def test_the_tangent_predictor_takes_a_planning_rate_step_whole() -> None:
+    """Baxter lifting the box in 25 Hz steps (the planner's rate, 0.008 rad a joint a
+    step): started from the tangent predictor most steps converge whole, while from
+    the plain start they stall and are bisected — fewer solves and residuals for the
+    same motion, every state converged either way."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.sim.quasistatic import QuasiStaticSim
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    new = QuasiStaticSim(cfg)
+    old = QuasiStaticSim(cfg, robot=new.robot)
+    old.solver.predict = False
+    lift = np.zeros(14)
+    lift[[1, 8]] = -0.2
+    counts = []
+    for sim in (new, old):
+        solve, log = sim.solver.solve, []
+
+        def counting(*a, _solve=solve, _log=log, **kw):
+            eq = _solve(*a, **kw)
+            _log.append(len(eq.history))
+            return eq
+
+        sim.solver.solve = counting
+        for _ in range(10):
+            assert sim.step(lift, 0.04).residual < 1e-7
+        counts.append(log)
+    start_z = QuasiStaticSim(cfg, robot=new.robot).state.position_m[2]
+    assert new.state.position_m[2] > start_z + 0.005  # it did lift
+    assert len(counts[0]) < len(counts[1]) and sum(counts[0]) < 0.8 * sum(counts[1]), counts

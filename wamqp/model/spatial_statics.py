@@ -54,10 +54,17 @@ starts from it while the same contacts touch (the geometric stiffness changes li
 from one step to the next); it is dropped when the touching set changes and when a
 corrected step finds no descent. ``E`` only steers the iterations: the residual and its
 tolerance, hence the equilibria, are those of the model-matrix solve
-(``quasi_newton=False``). A plant step also starts nearer: its previous increment
-extrapolated along the new reference increment (:meth:`SpatialStaticSolver.step`,
-``predict``). Measured on Baxter lifting the box: ≈ 3.3 iterations a step instead of
-8, 4.5 with the correction alone (docs/performance.md, "3-D plant").
+(``quasi_newton=False``). A plant step also starts nearer, at the **tangent
+predictor**: the equilibrium's first-order move along the new reference increment
+through the previous solve's last (corrected) Newton matrix ``B``,
+``B Δx = −(0, K_θ Δq_ref)`` (:meth:`SpatialStaticSolver.step`, ``predict``; the
+joint rows of the residual are the only ones ``q_ref`` enters). Measured on Baxter
+lifting the box: ≈ 3.3 iterations a step instead of 8, 4.5 with the correction alone
+(docs/performance.md, "3-D plant"; with the earlier predictor, a linear extrapolation
+of the previous increment, which the tangent one matches at 500 Hz). At the planner's
+25 Hz the tangent predictor starts close enough that most steps converge without the
+bisection: a plan's 25 Hz re-execution on baxter_post took 37 solves (224 residuals)
+instead of 77 (521), its RRT rollouts a third of the time.
 
 A step whose residual has not halved within ``stall_iterations`` (5) Newton iterations
 gives up early, and the plant bisects it (measured on baxter_post at 25 Hz: every solve
@@ -168,8 +175,9 @@ class SpatialEquilibrium:
     #: The secant correction ``E`` of the Newton matrix at the solution and the
     #: touching contacts it was learnt with (the next step's start, module docstring).
     secant: tuple[np.ndarray, tuple[int, ...]] | None = field(default=None, repr=False)
-    #: ``(Δp, Δθ, Δq, Δq_ref)`` from the reference state (the next step's predictor).
-    increment: np.ndarray | None = field(default=None, repr=False)
+    #: The (corrected) Newton matrix of the solve's last iteration: the next step's
+    #: tangent predictor (:meth:`SpatialStaticSolver.step`).
+    tangent: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def touching(self) -> np.ndarray:
@@ -198,9 +206,9 @@ class SpatialStaticSolver:
         #: Correct the Newton matrix by secant updates (module docstring, "Convergence");
         #: ``False`` is the contact-stiffness matrix alone (linear convergence).
         self.quasi_newton = quasi_newton
-        #: Start :meth:`step` from the previous step's increment extrapolated along the
-        #: reference increment (module docstring, "Convergence"); ``False``: the joints
-        #: moved by the reference increment, the object where it was.
+        #: Start :meth:`step` from the tangent predictor (module docstring,
+        #: "Convergence"); ``False``: the joints moved by the reference increment, the
+        #: object where it was.
         self.predict = predict
         #: Give a solve up once its residual has not halved within this many
         #: iterations (module docstring, "Convergence"); None: run the whole budget.
@@ -306,6 +314,7 @@ class SpatialStaticSolver:
             E, learnt = ref.secant[0].copy(), ref.secant[1]
         last = None  # (s, y): the last Newton step and the change of the residual
         history: list[float] = []
+        B = None  # the last Newton matrix used
         for it in range(1, budget + 1):
             idx, r_o, r_q = out[5], out[-2], out[-1]
             res = norm(r_o, r_q)
@@ -328,6 +337,7 @@ class SpatialStaticSolver:
                         v = s_  # slip can make it indefinite: the plain norm then
                     E += np.outer(y_ - (A + E) @ s_, v) / (v @ s_)
                 A = A + E
+            B = A
             if hold_object:
                 step = np.concatenate([np.zeros(6), np.linalg.solve(A[6:, 6:], -r_q)])
             else:
@@ -361,9 +371,9 @@ class SpatialStaticSolver:
             geometry=geo, kinematics=kin, residual=res, iterations=it,
             converged=bool(res < self.tol), history=tuple(history),
             secant=(E, learnt) if secant else None,
-            increment=None if ref is None else np.concatenate([
-                p - ref.position_m, pin.log3(R @ ref.rotation.T), q - ref.q_rad,
-                eq_q_ref - ref.q_ref_rad]))
+            # a solve that needed no step keeps its reference's matrix
+            tangent=None if hold_object else B if B is not None
+            else None if ref is None else ref.tangent)
         if check and not eq.converged:
             raise EquilibriumError(
                 f"spatial static equilibrium not converged: residual {res:.3g} N after "
@@ -376,23 +386,26 @@ class SpatialStaticSolver:
         """Equilibrium at new servo references ``q_ref``, started from ``prev``, the
         tangential stretch measured from ``prev`` (the plant's step).
 
-        The start: the joints moved by the reference increment ``Δq_ref``, the object
-        where it was; with ``predict``, plus the share ``c = Δq_refᵀ Δq_ref' / ‖Δq_ref'‖²``
-        of ``prev``'s own increment ``(Δp', Δθ', Δq' − Δq_ref')`` (a linear
-        extrapolation of the path along the references' last direction, taken for
-        ``0 < c < 2``: a reversal or a jump starts from ``prev`` alone)."""
+        The start: with ``predict`` and a Newton matrix ``B`` kept by ``prev`` (its
+        solve's last, secant-corrected), the **tangent predictor** — the equilibrium's
+        first-order move along the reference increment, ``B Δx = −∂R/∂q_ref Δq_ref =
+        −(0, K_θ Δq_ref)`` (module docstring, "Convergence"), capped like a Newton
+        step; else the joints moved by ``Δq_ref``, the object where it was."""
         q_ref = np.asarray(q_ref, dtype=float)
         dref = q_ref - prev.q_ref_rad
         q0, p0, R0 = prev.q_rad + dref, prev.position_m, prev.rotation
-        inc = prev.increment
-        if self.predict and inc is not None:
-            n = self.robot.n_joints
-            last = inc[6 + n:]
-            c = float(dref @ last) / max(float(last @ last), 1e-300)
-            if 0.0 < c < 2.0:
-                q0 = q0 + c * (inc[6:6 + n] - last)
-                p0 = p0 + c * inc[:3]
-                R0 = pin.exp3(c * inc[3:6]) @ R0
+        if self.predict and prev.tangent is not None:
+            rhs = np.zeros(prev.tangent.shape[0])
+            rhs[6:] = -self.law.joint_stiffness_nm_per_rad * dref
+            try:
+                dx = np.linalg.solve(prev.tangent, rhs)
+            except np.linalg.LinAlgError:
+                dx = np.full_like(rhs, np.nan)
+            if np.all(np.isfinite(dx)):
+                dx /= max(1.0, np.abs(dx[:3]).max() / self.law.step_m,
+                          np.abs(dx[3:6]).max() / 0.05)
+                q0, p0 = prev.q_rad + dx[6:], prev.position_m + dx[:3]
+                R0 = pin.exp3(dx[3:6]) @ prev.rotation
         return self.solve(q_ref, prev, q0=q0, position0=p0, rotation0=R0, check=check)
 
 

@@ -11,7 +11,10 @@ object pose ``x_o``, contact forces) is **valid** when
    contact of the grasp (touching in the start state) keeps ``f_n ≥ f_min`` [N];
 4. the grasp holds: at least the grasp's contacts are touching, so ``G K Gᵀ`` keeps
    the rank it had (the controller additionally reports ``GRASP_RANK`` holds, which
-   the rollout treats as invalid).
+   the rollout treats as invalid);
+5. the plant's static equilibrium converged (residual ≤ 1e-3 N, finite pose) — tested
+   first: the pose and forces of an unconverged state are not an equilibrium, so a
+   failed test 1–4 there would only name a symptom.
 
 A spatial scene (``dimension = 3``) takes the same tests with the clearance of
 :class:`~wamqp.planner.spatial_obstacles.SpatialDistance` (coal's distances between
@@ -80,10 +83,18 @@ class StateChecker:
                          self.obstacles, self.pairs)
 
     def check(self, state: Equilibrium) -> Verdict:
-        """Apply tests 1–4 of the module docstring to ``state``."""
+        """Apply tests 1–5 of the module docstring to ``state`` (5 first)."""
         cl = self.clearance_of(state)
         fn = state.forces_n[:, 0]
         fmax = float(fn.max()) if fn.size else 0.0
+        if not np.isfinite(state.object_pose).all() or not np.isfinite(state.residual) \
+                or state.residual > 1e-3:
+            # first: an unconverged state's pose and forces are no equilibrium, so the
+            # tests below would name a symptom (measured on baxter_post at 25 Hz: a
+            # 40-iteration solve left the box 3 cm off with two contacts at 0 N, and
+            # the verdict read "grasp lost")
+            return Verdict(False, f"plant equilibrium not converged (residual "
+                           f"{float(state.residual):.3g} N)", cl, fmax)
         if cl.min_m < self.d_safe_m:
             return Verdict(False, f"clearance {cl.min_m * 1e3:.1f} mm < d_safe "
                            f"{self.d_safe_m * 1e3:.1f} mm ({cl.what})", cl, fmax)
@@ -96,7 +107,4 @@ class StateChecker:
         if g.size and float(g.min()) < self.force_min_n:
             return Verdict(False, f"grasp contact force {float(g.min()):.2f} N < "
                            f"{self.force_min_n} N (grasp lost)", cl, fmax)
-        if not np.isfinite(state.object_pose).all() or not np.isfinite(state.residual) \
-                or state.residual > 1e-3:
-            return Verdict(False, "plant equilibrium not converged", cl, fmax)
         return Verdict(True, "", cl, fmax)
