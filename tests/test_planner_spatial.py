@@ -144,6 +144,40 @@ def test_self_collision_is_between_the_arms_only_and_matches_segment_distance() 
     assert np.isinf(cl.links_m) and np.isinf(cl.object_m)  # no obstacles
 
 
+def test_the_broad_phase_clearance_is_every_pairs_exact_minimum() -> None:
+    """``SpatialDistance.clearance`` asks coal only about the pairs whose bounding
+    spheres could beat the least distance so far; each part must still be the
+    minimum over all pairs (asked one by one), overlaps included."""
+    rng = np.random.default_rng(5)
+    prim = Primitive("box", half_extents_m=np.array([0.05, 0.07, 0.04]))
+    pairs = np.array([[0, 3], [0, 4], [1, 3], [1, 4], [2, 3], [2, 4], [2, 5]])
+    overlaps = 0
+    for _ in range(40):
+        obstacles = [
+            SpatialObstacle.sphere(rng.uniform(-0.2, 0.2, 3), float(rng.uniform(0.01, 0.05))),
+            SpatialObstacle.box(np.concatenate([rng.uniform(-0.2, 0.2, 3),
+                                                pin.Quaternion(_random_rotation(rng)).coeffs()]),
+                                rng.uniform(0.02, 0.1, 3)),
+            SpatialObstacle.capsule(np.concatenate([rng.uniform(-0.2, 0.2, 3),
+                                                    pin.Quaternion(_random_rotation(rng)).coeffs()]),
+                                    float(rng.uniform(0.05, 0.3)), float(rng.uniform(0.005, 0.03)))]
+        a, b = _capsule_tf_points(rng, 6)
+        r = rng.uniform(0.01, 0.05, 6)
+        sd = SpatialDistance(obstacles, r, np.linalg.norm(b - a, axis=1), prim)
+        pose = np.concatenate([rng.uniform(-0.1, 0.1, 3),
+                               pin.Quaternion(_random_rotation(rng)).coeffs()])
+        cl = sd.clearance(a, b, pose, pairs)
+        links = min(float(sd.capsules_to_obstacle(a, b, i).min()) for i in range(3))
+        obj = min(sd.object_to_obstacle(pose, i) for i in range(3))
+        selfd = min(sd.capsule_pair(a, b, i, j) for i, j in pairs)
+        assert cl.links_m == pytest.approx(links, abs=1e-12)
+        assert cl.object_m == pytest.approx(obj, abs=1e-12)
+        assert cl.self_m == pytest.approx(selfd, abs=1e-12)
+        assert cl.min_m == min(cl.links_m, cl.object_m, cl.self_m)
+        overlaps += links < 0 or selfd < 0
+    assert overlaps > 0  # some draws overlap: negative distances are covered
+
+
 # ---------------------------------------------------------------------------
 # the schema and its errors
 

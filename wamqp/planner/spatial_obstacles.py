@@ -135,6 +135,15 @@ def _rotations_from_z(axes: np.ndarray) -> np.ndarray:
     return np.stack([x, cross3(z, x), z], axis=2)
 
 
+def _bounding_radius(o: SpatialObstacle) -> float:
+    """Radius of the smallest sphere about the obstacle's position holding it [m]."""
+    if o.shape == "sphere":
+        return float(o.dims[0])
+    if o.shape == "box":
+        return 0.5 * float(np.linalg.norm(o.dims))
+    return 0.5 * float(o.dims[0]) + float(o.dims[1])
+
+
 class SpatialDistance:
     """coal distance queries between link capsules, the held object and obstacles."""
 
@@ -153,6 +162,12 @@ class SpatialDistance:
         self._caps = [coal.Capsule(float(r), float(ln))
                       for r, ln in zip(capsule_radius_m, capsule_length_m, strict=True)]
         self._object = coal_shape(object_primitive) if object_primitive else None
+        # bounding spheres (centre, radius) of the capsules and obstacles: the broad
+        # phase of :meth:`clearance`
+        self._cap_bound = 0.5 * np.asarray(capsule_length_m, dtype=float) \
+            + np.asarray(capsule_radius_m, dtype=float)
+        self._obs_centre = np.array([o.position_m for o in self.obstacles]).reshape(-1, 3)
+        self._obs_bound = np.array([_bounding_radius(o) for o in self.obstacles])
 
     def _shape(self, o: SpatialObstacle) -> Any:
         coal = self._coal
@@ -196,17 +211,61 @@ class SpatialDistance:
     def clearance(self, seg_a_m: np.ndarray, seg_b_m: np.ndarray, object_pose: np.ndarray,
                   pairs: np.ndarray) -> Clearance:
         """Clearance of a spatial state (module docstring); ``pairs`` from
-        :func:`wamqp.planner.obstacles.self_collision_pairs`."""
-        links = obj = selfd = math.inf
-        # one transform per capsule and state (building them was 40 % of the query
-        # time when every obstacle and pair rebuilt its own)
-        tfs = self._capsule_tfs(seg_a_m, seg_b_m)
-        for i in range(len(self._obs)):
-            links = min(links, float(self.capsules_to_obstacle(seg_a_m, seg_b_m, i, tfs).min()))
-            obj = min(obj, self.object_to_obstacle(object_pose, i))
+        :func:`wamqp.planner.obstacles.self_collision_pairs`.
+
+        **Broad phase, exact minima.** Two shapes inside spheres ``(c₁, ρ₁)``,
+        ``(c₂, ρ₂)`` are at least ``‖c₁ − c₂‖ − ρ₁ − ρ₂`` apart (their penetration, if
+        any, is at most the spheres'), so coal is asked about the capsule–obstacle
+        and capsule–capsule pairs in increasing order of that bound, and a part's
+        queries stop once the next bound is not below its least distance so far:
+        every part (links, object, self) is its exact minimum over all its pairs,
+        from about a third of the queries (the arms' far links and pairs are never
+        asked)."""
+        a, b = np.asarray(seg_a_m, dtype=float), np.asarray(seg_b_m, dtype=float)
+        centre = 0.5 * (a + b)
+        rotations = _rotations_from_z(b - a)
+        tfs: dict[int, Any] = {}
         caps = self._caps
-        for i, j in pairs:
-            selfd = min(selfd, self._distance(caps[i], tfs[i], caps[j], tfs[j]))
+
+        def tf(i: int) -> Any:
+            if i not in tfs:
+                tfs[i] = self._coal.Transform3s(rotations[i], centre[i])
+            return tfs[i]
+
+        def least(bounds: np.ndarray, exact: Any) -> float:
+            out = math.inf
+            order = np.argsort(bounds, kind="stable")
+            for flat in order:
+                if bounds[flat] >= out:
+                    break
+                out = min(out, exact(int(flat)))
+            return out
+
+        n_obs = len(self._obs)
+        links = obj = math.inf
+        if n_obs and len(caps):
+            lb = (np.linalg.norm(centre[:, None, :] - self._obs_centre[None], axis=2)
+                  - self._cap_bound[:, None] - self._obs_bound[None]).ravel()
+
+            def link_obstacle(flat: int) -> float:
+                i, j = divmod(flat, n_obs)
+                shape, tf_o = self._obs[j]
+                return self._distance(caps[i], tf(i), shape, tf_o)
+
+            links = least(lb, link_obstacle)
+        for i in range(n_obs):
+            obj = min(obj, self.object_to_obstacle(object_pose, i))
+        selfd = math.inf
+        pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
+        if len(pairs):
+            lb = (np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
+                  - self._cap_bound[pairs[:, 0]] - self._cap_bound[pairs[:, 1]])
+
+            def capsule_capsule(k: int) -> float:
+                i, j = pairs[k]
+                return self._distance(caps[i], tf(i), caps[j], tf(j))
+
+            selfd = least(lb, capsule_capsule)
         return Clearance(min(links, obj, selfd), links, obj, selfd)
 
 
