@@ -218,3 +218,18 @@ def test_the_tangent_predictor_takes_a_planning_rate_step_whole() -> None:
     start_z = QuasiStaticSim(cfg, robot=new.robot).state.position_m[2]
     assert new.state.position_m[2] > start_z + 0.005  # it did lift
     assert len(counts[0]) < len(counts[1]) and sum(counts[0]) < 0.8 * sum(counts[1]), counts
+
+
+def test_cross3_is_numpys_cross() -> None:
+    """The written-out cross product of the residual and the frames: ``np.cross`` on
+    stacks, on a single vector against a stack and on two vectors."""
+    from wamqp.model.primitives import cross3
+
+    rng = np.random.default_rng(3)
+    u, v, w = rng.normal(size=(8, 3)), rng.normal(size=(8, 3)), rng.normal(size=3)
+    np.testing.assert_allclose(cross3(u, v), np.cross(u, v), atol=1e-15)
+    np.testing.assert_allclose(cross3(w, v), np.cross(w, v), atol=1e-15)
+    np.testing.assert_allclose(cross3(u, w), np.cross(u, w), atol=1e-15)
+    np.testing.assert_allclose(cross3(w, 2 * w + 1), np.cross(w, 2 * w + 1), atol=1e-15)
+    stack = rng.normal(size=(4, 5, 3))
+    np.testing.assert_allclose(cross3(stack, w), np.cross(stack, w), atol=1e-15)
