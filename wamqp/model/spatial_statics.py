@@ -60,8 +60,9 @@ through the previous solve's last (corrected) Newton matrix ``B``,
 ``B Δx = −(0, K_θ Δq_ref)`` (:meth:`SpatialStaticSolver.step`, ``predict``; the
 joint rows of the residual are the only ones ``q_ref`` enters). Measured on Baxter
 lifting the box: ≈ 3.3 iterations a step instead of 8, 4.5 with the correction alone
-(docs/performance.md, "3-D plant"; with the earlier predictor, a linear extrapolation
-of the previous increment, which the tangent one matches at 500 Hz). At the planner's
+(docs/performance.md, "3-D plant", with the earlier predictor, a linear extrapolation
+of the previous increment; the tangent one needs about as many at 500 Hz: 3.44 against
+3.28 iterations a step on ``wamqp bench statics --goal lift:0.05``). At the planner's
 25 Hz the tangent predictor starts close enough that most steps converge without the
 bisection: a plan's 25 Hz re-execution on baxter_post took 37 solves (224 residuals)
 instead of 77 (521), its RRT rollouts a third of the time.
