@@ -71,7 +71,9 @@ A step whose residual has not halved within ``stall_iterations`` (5) Newton iter
 gives up early, and the plant bisects it (measured on baxter_post at 25 Hz: every solve
 that stalled that long ran its whole budget of 40 without converging, ≈ 390 residuals
 each with the line search, while the converged ones never stalled: 3–13 iterations;
-the 25 Hz re-execution of a plan went from 4.8 s to 0.7 s). Cold starts
+the 25 Hz re-execution of a plan went from 4.8 s to 0.7 s). Since the tangent
+predictor it is a safety net: it never fired in 9 Baxter plans (3 seeds per scene,
+≈ 7 600 solves, the seed-0 ones all converged). Cold starts
 (:func:`initial_equilibrium`) take their whole budget. An unconverged solve raises
 :class:`~wamqp.exceptions.EquilibriumError` carrying the best iterate.
 """
