@@ -161,3 +161,75 @@ def test_the_secant_correction_on_the_finger_rig(rig: RobotModel) -> None:
     assert eqs[0].position_m[0] < -1e-3  # it did move
     assert total[0] < 0.75 * total[1], total
 
+
+
+def test_a_stalled_step_gives_up_early_and_a_converging_one_is_unchanged(rig: RobotModel
+                                                                        ) -> None:
+    """The stall exit (``stall_iterations``): a step with no equilibrium (friction cut
+    to 0.05 under a held sphere: it falls) stops once its residual has not halved in
+    5 iterations instead of running the whole budget; a converging step reaches the
+    same equilibrium in the same iterations with the exit on and off."""
+    q_ref = closing_q(0.116)
+    q_ref[[9, 11]] = 0.0  # friction alone holds it
+    on, off = _solver(rig, 0.8), _solver(rig, 0.8)
+    off.stall_iterations = None
+    eq0 = initial_equilibrium(on, q_ref, np.zeros(3), np.eye(3))
+    dq = np.zeros(rig.n_joints)
+    dq[[1, 3]] = [0.001, -0.001]
+    a, b = on.step(q_ref + dq, eq0), off.step(q_ref + dq, eq0)
+    assert a.converged and b.converged and a.iterations == b.iterations
+    np.testing.assert_array_equal(a.position_m, b.position_m)
+    for s in (on, off):
+        s.law.friction_mu = 0.05
+    a = on.step(q_ref + dq, eq0, check=False)
+    b = off.step(q_ref + dq, eq0, check=False)
+    assert not a.converged and not b.converged
+    assert b.iterations == off.max_iterations
+    assert a.iterations < 0.5 * off.max_iterations, a.history
+
+
+def test_the_tangent_predictor_takes_a_planning_rate_step_whole() -> None:
+    """Baxter lifting the box in 25 Hz steps (the planner's rate, 0.008 rad a joint a
+    step): started from the tangent predictor most steps converge whole, while from
+    the plain start they stall and are bisected — fewer solves and residuals for the
+    same motion, every state converged either way."""
+    from wamqp.config import data_dir, load_config
+    from wamqp.sim.quasistatic import QuasiStaticSim
+
+    cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    new = QuasiStaticSim(cfg)
+    old = QuasiStaticSim(cfg, robot=new.robot)
+    old.solver.predict = False
+    lift = np.zeros(14)
+    lift[[1, 8]] = -0.2
+    counts = []
+    for sim in (new, old):
+        solve, log = sim.solver.solve, []
+
+        def counting(*a, _solve=solve, _log=log, **kw):
+            eq = _solve(*a, **kw)
+            _log.append(len(eq.history))
+            return eq
+
+        sim.solver.solve = counting
+        for _ in range(10):
+            assert sim.step(lift, 0.04).residual < 1e-7
+        counts.append(log)
+    start_z = QuasiStaticSim(cfg, robot=new.robot).state.position_m[2]
+    assert new.state.position_m[2] > start_z + 0.005  # it did lift
+    assert len(counts[0]) < len(counts[1]) and sum(counts[0]) < 0.8 * sum(counts[1]), counts
+
+
+def test_cross3_is_numpys_cross() -> None:
+    """The written-out cross product of the residual and the frames: ``np.cross`` on
+    stacks, on a single vector against a stack and on two vectors."""
+    from wamqp.model.primitives import cross3
+
+    rng = np.random.default_rng(3)
+    u, v, w = rng.normal(size=(8, 3)), rng.normal(size=(8, 3)), rng.normal(size=3)
+    np.testing.assert_allclose(cross3(u, v), np.cross(u, v), atol=1e-15)
+    np.testing.assert_allclose(cross3(w, v), np.cross(w, v), atol=1e-15)
+    np.testing.assert_allclose(cross3(u, w), np.cross(u, w), atol=1e-15)
+    np.testing.assert_allclose(cross3(w, 2 * w + 1), np.cross(w, 2 * w + 1), atol=1e-15)
+    stack = rng.normal(size=(4, 5, 3))
+    np.testing.assert_allclose(cross3(stack, w), np.cross(stack, w), atol=1e-15)
