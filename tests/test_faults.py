@@ -236,7 +236,10 @@ def _faulty_state_stream(rig: Rig) -> None:
         end = rig.wait_terminal("through-faults", 120)
         # the stream goes on after a short goal (the spatial lift: ≈ 80 ticks), so that
         # every kind of fault, and the daemon's answers to it, are in the record
-        wait_for(lambda: len(bridge.sent) >= 300, what="300 states through the faults")
+        # (and 200 answers: a loaded daemon answers the latest state and skips the
+        # superseded ones, so how many states that takes depends on the machine)
+        wait_for(lambda: len(bridge.sent) >= 300 and len(cmds.snapshot()) > 200,
+                 what="300 states through the faults and 200 commands back")
         status = rig.status()
     finally:
         bridge.stop()
@@ -360,12 +363,20 @@ def _daemon_restarted(rig: Rig) -> None:
     t_kill = time.time()
     rig.daemon.kill()
     bridge = rig.bridge
-    m = wait_for(lambda: _WATCHDOG_RE.search(bridge.log()),
-                 what=f"the bridge's watchdog_stop line (log: {bridge.log_path})")
-    t_watchdog = datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
-    # this stop, after the kill (its delay is the bridge's watchdog plus this machine's
-    # scheduling: logged, not asserted)
-    assert t_watchdog > t_kill
+
+    def stop_after_kill() -> float | None:
+        # a loaded daemon can have missed the watchdog before the kill too (a stop the
+        # bridge recovers from): the stop wanted is the first one after the kill
+        for m in _WATCHDOG_RE.finditer(bridge.log()):
+            t = datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
+            if t > t_kill:
+                return t
+        return None
+
+    # its delay is the bridge's watchdog plus this machine's scheduling: logged, not
+    # asserted
+    t_watchdog = wait_for(stop_after_kill, what="the bridge's watchdog_stop line after "
+                          f"the kill (log: {bridge.log_path})")
     log.info("daemon killed → bridge watchdog_stop after %.3f s (watchdog %g s)",
              t_watchdog - t_kill, CFG.sim.watchdog_s)
     assert rig.bridge.alive()
