@@ -602,3 +602,21 @@ def test_the_3d_plot_is_written_for_a_plan_and_for_a_failed_search(planned, scen
     for name, result in (("plan.png", p), ("failed.png", None)):
         out = plot_plan(scene, tmp_path / name, result, p.tree, None, name)
         assert out.stat().st_size > 10_000  # a rendered figure, not an empty file
+
+
+def test_wamqp_plan_prints_spatial_waypoints_in_the_goal_files_order(capsys) -> None:
+    """``wamqp plan`` prints poses as a user writes them ([x, y, z, qw, qx, qy, qz]):
+    its last waypoint is the scene's goal as the goal file has it."""
+    import tomllib
+
+    from wamqp.planner.cli import main
+    from wamqp.planner.scenes import goal_path
+
+    scene = next(p for p in SPATIAL if p.stem == "baxter_post")
+    assert main(["--scene", str(scene), "--no-execute"]) == 0
+    out = capsys.readouterr().out
+    assert "waypoints (object [x, y, z, qw, qx, qy, qz]):" in out
+    last = [line for line in out.splitlines() if line.strip().startswith("waypoint ")][-1]
+    printed = [float(v) for v in last.split("[")[1].split("]")[0].split(",")]
+    goal = tomllib.loads(goal_path(scene).read_text())["goal"]["object"]
+    np.testing.assert_allclose(printed, goal, atol=1e-4)

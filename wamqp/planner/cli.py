@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from wamqp.exceptions import PlanningError, WamqpError
-from wamqp.planner.obstacles import Obstacle, disc_obstacle_distance
+from wamqp.planner.obstacles import Obstacle, disc_obstacle_distance, pose_to_wire
 from wamqp.planner.planning import DEFAULT_WALL_LIMIT_S, Execution, Plan, execute, plan
 from wamqp.planner.rrt import Tree
 from wamqp.planner.scenes import Scene, load_scene
@@ -264,8 +264,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{len(v.clearance_m) - 1} ticks, min clearance {v.min_clearance_m * 1e3:.2f} mm, "
               f"max normal force {v.log.max_normal_force_n:.2f} N ({result.tree.rejected} goal "
               f"paths refused, {result.verify_ticks} re-execution ticks in all)")
+    # printed as a user writes them (the goal file's and the wire's order: a spatial
+    # pose is [x, y, z, qw, qx, qy, qz], not wamqp's scalar-last internal order)
+    spatial = result.waypoints and np.asarray(result.waypoints[0].object_pose).size == 7
+    print(f"waypoints (object {'[x, y, z, qw, qx, qy, qz]' if spatial else '[x, y, θ]'}):")
     for i, wp in enumerate(result.waypoints):
         x = np.asarray(wp.object_pose)
+        if x.size == 7:
+            x = np.asarray(pose_to_wire(x))
         print(f"  waypoint {i + 1}: object [{', '.join(f'{v:+.4f}' for v in x)}] "
               f"(tol {wp.tolerance_pos_m * 1e3:.1f} mm, {wp.tolerance_theta_rad:.3f} rad)")
     title = (f"{scene.name}: {len(result.waypoints)} waypoints, "
