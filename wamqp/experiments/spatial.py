@@ -323,9 +323,10 @@ def spatial_figures(results: Sequence[SpatialResult], cfg: SceneConfig, out: Pat
 #: What the table alone does not say (written from the run named in the section;
 #: rerun and re-read after a change of the controller, the plants or the scene).
 NOTES = """\
-Reading (run of 2026-12-16 on wt-spatial, the grasp of docs/scenes.md, "Finding the
-grasp": each arm's forearm and wrist touch; wall times above, on the 2 cores of the
-shared development container; the runs are deterministic, the times are not):
+Reading (runs of 2026-12-16, the MuJoCo squeeze re-read after the scene's `impratio`
+change; the grasp of docs/scenes.md, "Finding the grasp": each arm's forearm and wrist
+touch; wall times above, on the 2 cores of the shared development container; the runs
+are deterministic, the times are not):
 
 - **The grasp decides the object goals.** With four links sticking, the box's
   squeeze-free motions are `M ker F` (`spatial_maps.squeeze_free_twists`, printed by
@@ -344,29 +345,34 @@ shared development container; the runs are deterministic, the times are not):
 - **Squeeze** (object-fixed now: this grasp has joint motions that raise every normal
   force with the box held still, ≈ 400 N/rad each). Quasi-static: the naive field
   passes 2·f_max at every link by 0.6 s (185.6 N at its 0.8 s limit; the statics
-  converge throughout); run on, the box squirts out of the grasp at ≈ 1.05 s at
-  ≈ 200 N. The QP keeps every force in the window (≤ 27 N) and ends
+  converge throughout); run on, the box squirts out of the grasp at ≈ 1.05 s at ≈ 200
+  N. The QP keeps every force in the window (≤ 27 N) and ends
   `jam_avoided_no_progress` at 2.0 s, sensed and blind. MuJoCo: the naive field stops
   at 104.7 N, because Baxter's motors saturate (from 0.3 s left_s0 and right_e0 at
   their 50 N·m, left_w1 at its 15 N·m: the URDF's effort limits, which the
-  quasi-static plant does not have); the box then slides. The sensed QP ends
-  `jam_avoided_no_progress` at 2.23 s, but from 0.5 s the forces oscillate (≈ 10 Hz)
-  and the right wrist's force drops below 2 N (99 % of the ticks in the window): the
-  wrist slides on its edge at the friction limit (the controller has it sliding),
-  and MuJoCo releases it in one step (≈ 20 → 0 N, every tangential force dropping
-  with it; back ≈ 12 ms later) — stick-slip the QP's one-tick prediction does not
-  model. On the skin variant (`mujoco_skin`, not in the table) the same sensed
-  squeeze loses the grasp (`grasp_lost` at 1.07 s, measured before the stall clock's
-  change). The blind QP squeeze on stock MuJoCo keeps every force in the window and
-  ends `jam_avoided_no_progress` at 2.18 s. Two controller changes decide that row:
-  (1) the stall clock restarts only after `controller.stall_recover_s` (50 ms) of
-  uninterrupted progress — the slack stays above `stall_slack_rad_s` from 1.2 s
-  except on 13 isolated ticks, and each of them restarted it, so the run timed out
-  at 3 s; (2) this scene sets `controller.effort_sliding = false`: with the planar
-  default's blind sliding test (sliding decided on the efforts' estimate) the same
-  run let the box drop (timeout at 3 s, 61 % of the ticks in the window, the box
-  2.6 m down) — the estimate of a Baxter wrist at its cone's edge is not reliable
-  enough to release a contact on.
+  quasi-static plant does not have); the box then slides. The sensed QP keeps every
+  force in the window (10.7–37.3 N) and ends `jam_avoided_no_progress` at 2.2 s. At
+  MuJoCo's default `impratio` of 200 it did so on only 99 % of the ticks: the right
+  wrist, sliding on the box's edge at the friction limit (the controller had it
+  sliding, correctly), lost depth (1.28 → 0.01 mm in 16 ticks) while MuJoCo kept its
+  force at 21 N (force/depth while sliding: 75 kN/m median against the configured 10
+  kN/m; sticking contacts measure ≈ 10 kN/m), then dropped it in one step when the
+  depth reached 0 (21 → 0 N, back ≈ 4 ticks later). The scene sets `[mujoco] impratio
+  = 50`: every MuJoCo case here keeps every force in the window; at 100 the drop
+  remained (98.4 %); the cost is a held box creeping 1.5 mm per 10 s instead of 0.5 mm
+  (a gradual solimp onset or pyramidal cones did not help). On the skin variant
+  (`mujoco_skin`, not in the table) the same sensed squeeze loses the grasp
+  (`grasp_lost` at 1.07 s, measured before the stall clock's change). The blind QP
+  squeeze on stock MuJoCo keeps every force in the window and ends
+  `jam_avoided_no_progress` at 2.18 s. Two controller changes decide that row: (1) the
+  stall clock restarts only after `controller.stall_recover_s` (50 ms) of
+  uninterrupted progress — the slack stays above `stall_slack_rad_s` from 1.2 s except
+  on 13 isolated ticks, and each of them restarted it, so the run timed out at 3 s;
+  (2) this scene sets `controller.effort_sliding = false`: with the planar default's
+  blind sliding test (sliding decided on the efforts' estimate) the same run let the
+  box drop (timeout at 3 s, 61 % of the ticks in the window, the box 2.6 m down) — the
+  estimate of a Baxter wrist at its cone's edge is not reliable enough to release a
+  contact on.
 - **Controller finding** (wamqp/control, reproduced on the earlier grasp, not changed
   here): before the upper-arm grasp's lift stall the command alternates sign every
   tick for 1 s (left_e1 up to ±0.48 rad/s, the box's height ±0.05 mm), a period-2

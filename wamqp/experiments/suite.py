@@ -37,8 +37,8 @@ COMMAND = "make experiments"
 #: Observations that the tables alone do not say (kept with the generator so that the
 #: page is rewritten as a whole). Written from the run of 2026-12-14; findings 1, 2 and
 #: 4 re-read on the runs of 2026-12-16 (commits 80af378 and, after the tick became one
-#: graph, wt-robust's merge of it); rerun and re-read them after a change of the
-#: controller or the plants.
+#: graph, wt-robust's merge of it), finding 2 again after the measured-progress stall;
+#: rerun and re-read them after a change of the controller or the plants.
 NOTES = """\
 ## Reading the tables
 
@@ -66,10 +66,12 @@ NOTES = """\
    friction has no tangential spring: a sticking contact is tangentially as stiff as
    the servo chain behind it, far stiffer than the model's
    `contacts.tangential_stiffness_n_per_m`. The QP squeeze on stock MuJoCo keeps the
-   forces in the window (11.2 N peak, 1.02 N least) but is still creeping at the 8 s
-   limit; the ±1 and ±2 cm reaches succeed but
-   a contact opens on the way, the ±3 cm reaches open one and run into the 8 s
-   limit. (On the run of 2026-12-14 the squeeze and the ±3 cm reaches ended
+   forces in the window (11.6 N peak, 1.01 N least) and ends
+   `jam_avoided_no_progress` at 2.1 s (on the run of 8fd724e it was still creeping at
+   the 8 s limit: the measured-progress stall, docs/method.md); the ±1 and ±2 cm
+   reaches succeed in the window, the ±3 cm ones succeed at 3.0 s with the least
+   force at 0.72 N, under f_min, and the 1 cm x translation gets there by sliding with
+   a contact opening. (On the run of 2026-12-14 the squeeze and the ±3 cm reaches ended
    `grasp_lost` on the first tick: the QP's command saturated the friction of all four
    contacts, the controller classified all four as sliding, for which the disc's
    rotation is indeterminate, and `G K Gᵀ` lost rank.) With the link skins (the
@@ -112,11 +114,14 @@ Reading the matrix. *Before*: the same tick at commit a6c74ce (2026-12-16), wher
 contact was sliding on the force ratio alone and the maps used the configured `k_n`;
 *then*: commit 335fc36, with the slip test (`contacts.slip_speed_min_m_s` = 2 mm/s)
 and the per-contact stiffness identification (`contacts.identify_stiffness`); *now*:
-the defaults of this run — the same, and a blind tick with efforts decides sliding on
+the defaults of this run — the same, a blind tick with efforts decides sliding on
 its last force estimate (`controller.effort_sliding`; before, on the compliance
-model's forces, which have no tangential part). Sticking stays the configured spring
-and the pending-motion term is off (docs/method.md, Robustness, for the measures,
-the diagnosis of the blind runs and the variants tried):
+model's forces, which have no tangential part), and a goal also stalls when its
+measured `V` stops falling (`controller.stall_progress_fraction` 5 % in
+`stall_progress_window_s` 3 s; the runs' limit went from 5 s to 8 s with it; *last*:
+commit 8fd724e, before that stall). Sticking stays the configured spring and the
+pending-motion term is off (docs/method.md, Robustness, for the measures, the
+diagnosis of the blind runs and the variants tried):
 
 | runs | max f_n ≤ 1.1 f_max | no contact opens | squeeze ok | reaches succeed | terminal |
 |---|---|---|---|---|---|
@@ -125,6 +130,8 @@ the diagnosis of the blind runs and the variants tried):
 | naive, before | 29 % | 21 % | 0 % | 44 % | 98 % |
 | QP sensed, then (335fc36) | 89 % | 15 % | 0 % | 97 % | 78 % |
 | QP blind, then (335fc36) | 26 % | 8 % | 0 % | 20 % | 98 % |
+| QP sensed, last (8fd724e, 5 s) | 87 % | 14 % | 20 % | 94 % | 82 % |
+| QP blind, last (8fd724e, 5 s) | 65 % | 9 % | 7 % | 84 % | 92 % |
 | QP sensed, `sticking = "rigid"`, `pending_leak_s = 2` | 97 % | 29 % | 3 % | 92 % | 74 % |
 | QP blind, `sticking = "rigid"`, `pending_leak_s = 2` | 81 % | 3 % | 0 % | 83 % | 83 % |
 
@@ -135,17 +142,23 @@ same math, rebuilt, and the closed loop on stock MuJoCo does not reproduce a run
 the last bit across builds.)
 
 The counts below are this run's (the tables above); the traced causes are from the
-matrix run at b4ebbaa (the first with `controller.effort_sliding`), whose counts
-differed by one or two runs per row (a stock-MuJoCo closed loop does not reproduce a
-run to the last bit across builds; the stall clock's `stall_recover_s` came after it).
+matrix run at b4ebbaa (the first with `controller.effort_sliding`) unless said, whose
+counts differed by one or two runs per row (a stock-MuJoCo closed loop does not
+reproduce a run to the last bit across builds).
 
+- **Squeezes end.** Every run is terminal now (sensed 82 → 100 %, blind 92 → 100 %):
+  on stock MuJoCo the QP kept promising a decrease of `V` that the plant absorbed
+  (slack under the threshold, joints churning), so 20 sensed squeezes were still
+  running at 5 s; 26 of 30 now end `jam_avoided_no_progress` (at 1.9–6.4 s), with
+  the forces in the window. The same stall ends 3 sensed reaches (seeds 13 and 25 ran
+  into the limit before; seed 18 succeeded before, at 2.8 s): 84 of 90 succeed.
 - **Blind, reaches.** 76 of 90 succeed (target ≥ 80 %: met; 335fc36: 18): the
-  blind tick now calls a contact sliding when its estimate from the efforts is at the
+  blind tick calls a contact sliding when its estimate from the efforts is at the
   cone's edge and it slips, as a sensed tick does with measured forces, and its cone
   rows no longer hold a tangential force the contact does not have. Most that fail
   are forced (`path_tolerance_violated`, 13 of 14), at b4ebbaa mostly on the estimate
   with the true peak below 37.5 N (one estimate, seed 22, read 1266 N).
-- **Blind, forces.** 65 % of the runs keep the largest true force within 1.1 f_max
+- **Blind, forces.** 67 % of the runs keep the largest true force within 1.1 f_max
   (335fc36: 26 %). The overshoot grows with the plant's stiffness (at b4ebbaa: 3 of
   36 runs on plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3;
   sensed: 2, 2, 10) — by default the stiffness identification needs a measured pose,
@@ -153,19 +166,24 @@ run to the last bit across builds; the stall clock's `stall_recover_s` came afte
   pooled identification (`contacts.identify_blind = true`, measured on the 120 blind
   runs at b4ebbaa): 78 % within 1.1 f_max (above ×3: 11 of 40 over), but reaches 78 %
   (70 of 90) — off by default (docs/method.md).
-- **Blind, squeeze.** 15 of 30 are forced, 9 still running at 5 s, 4 end
-  `grasp_lost`, 2 `jam_avoided_no_progress`. Traced at b4ebbaa: most forced ones are
-  forced on the estimate with the true peak below the abort's 37.5 N — the model's
-  contact set, from the pose integrated with `M Δq`, has drifted onto the wrong link
-  of an arm and the least squares puts the missing contact's torque on its neighbour.
-- **Sensed.** 87 % within 1.1 f_max (the overshoot left is on the plants above ×3,
-  where the identifier needs the force to change before it has a slope), 85 of 90
-  reaches succeed; of the 30 squeezes 20 are still making slow progress at 5 s with
-  the forces in the window, 6 end `jam_avoided_no_progress`, 2 `grasp_lost`.
+- **Blind, squeeze.** 17 of 30 are forced, 10 end `jam_avoided_no_progress`, 3
+  `grasp_lost` (none left running). Traced at b4ebbaa: most forced ones are forced on
+  the estimate with the true peak below the abort's 37.5 N — the model's contact set,
+  from the pose integrated with `M Δq`, has drifted onto the wrong link of an arm and
+  the least squares puts the missing contact's torque on its neighbour.
+- **Sensed.** 88 % within 1.1 f_max (the overshoot left is on the plants above ×3,
+  where the identifier needs the force to change before it has a slope).
 - **Contacts.** A contact touching at t = 0 still opens in 86 % of the sensed runs
-  and 91 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
+  and 92 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
   traced: two of four open 30–50 ms after the first motion), the object's and the arms'
-  dynamics on stiff sticking contacts, which no quasi-static prediction has.
+  dynamics on stiff sticking contacts, which no quasi-static prediction has. Traced
+  on the nominal draw with the stiffness ×5 (one parameter at a time; this run's
+  tree): from the first 10 ms the grasp's contacts sit at the cone's edge (|f_t| =
+  μ f_n) and their normal forces swing 5–10 N within 6 ms (stick-slip); ×2, 25 ms of
+  lag or k_p ×0.7 bring the least force to 0–0.5 N, the nominal plant keeps 1.09 N. A
+  wider QP force margin (1 or 3 N instead of 0.25) and a command-rate cost in the QP
+  (`½ w ‖q̇ − q̇_prev‖²`, w = 1–10, tried on a branch, not kept) each left the contact
+  opening.
 """
 
 
