@@ -35,10 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     from wamqp.sim.rollout import rollout
 
     ap = argparse.ArgumentParser(prog="wamqp bench statics")
-    ap.add_argument("--goal", default="lift:0.05")
+    ap.add_argument("--goal", default="lift:0.05",
+                    help="spatial goal of the closed loop the plant runs (default lift:0.05, "
+                         "a 5 cm lift)")
     ap.add_argument("--duration", type=float, default=1.0, help="simulated time [s]")
     ap.add_argument("--plan", metavar="SCENE", help="plan bench on SCENE, before and after")
-    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--seeds", type=int, default=5,
+                    help="planner seeds of --plan (default 5)")
     args = ap.parse_args(argv)
     if args.plan:
         return plan_before_after(args.plan, args.seeds)
