@@ -25,12 +25,23 @@ def _check_report(r: dict, backend: str, ticks: int) -> None:
         _finite_stats(r[key])
     assert r["tick_us"]["n"] == ticks
     assert 0 < r["solved_ticks"] <= ticks
-    # the floor is a shuffled job solving the previous tick's QP: every solved tick's
-    # QP but the last is timed; the fixed-order placement is timed on every one
-    _finite_stats(r["floor_fixed_order_us"])
-    assert r["floor_fixed_order_us"]["n"] == r["solved_ticks"]
-    assert r["solved_ticks"] - 1 <= r["floor_us"]["n"] <= r["solved_ticks"]
-    assert math.isfinite(r["ratio_median_fixed_order"])
+    assert r["timing"] in tick.TIMINGS
+    if r["timing"] == "interleaved":
+        # the floor is a shuffled job solving the previous tick's QP: every solved
+        # tick's QP but the last is timed; the fixed-order placement on every one
+        _finite_stats(r["floor_fixed_order_us"])
+        assert r["floor_fixed_order_us"]["n"] == r["solved_ticks"]
+        assert r["solved_ticks"] - 1 <= r["floor_us"]["n"] <= r["solved_ticks"]
+        assert math.isfinite(r["ratio_median_fixed_order"])
+        assert r["block_states"] is None and r["blocks"] == 0
+    else:
+        # the floor re-solves every recorded QP in its own blocks; no "run last" order
+        assert r["floor_us"]["n"] == r["solved_ticks"]
+        assert r["floor_fixed_order_us"]["n"] == 0
+        assert r["other_solver_solve_us"]["n"] == r["solved_ticks"]
+        assert r["blocks"] == math.ceil(ticks / r["block_states"])
+        # the timed tick computed what the closed loop's did
+        assert r["replay_max_diff_rad_s"] <= tick.REPLAY_TOL_RAD_S
     assert math.isfinite(r["ratio_median"]) and r["ratio_median"] > 0.0
     assert math.isfinite(r["ratio_p99"]) and r["ratio_p99"] > 0.0
     assert r["stages_us"], "no per-stage breakdown"
@@ -50,11 +61,12 @@ def test_bench_tick_defaults_to_the_daemon_controller(
     from wamqp.config import default_config_path, load_config
 
     cfg = load_config(default_config_path())
-    assert tick.main(["--ticks", "120", "--json", "--no-progress"]) == 0
+    assert tick.main(["--ticks", "120", "--block", "50", "--json", "--no-progress"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1, "--json prints exactly one JSON object"
     r = json.loads(out[0])
     _check_report(r, cfg.controller.backend, 120)
+    assert r["timing"] == "blocked" and r["blocks"] == 3  # the default: steady state
     assert r["qp_solver"] == cfg.controller.qp_solver
     # every tick kind ran on the same states, each mostly moving
     assert set(r["kinds_us"]) == set(tick.KINDS)
@@ -69,26 +81,67 @@ def test_bench_tick_defaults_to_the_daemon_controller(
 
 def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
     assert tick.main(["--ticks", "300", "--backend", "interpreted", "--no-kinds", "--json",
-                      "--no-progress"]) == 0
+                      "--timing", "interleaved", "--no-progress"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1, "--json prints exactly one JSON object"
     r = json.loads(out[0])
     _check_report(r, "interpreted", 300)
+    assert r["timing"] == "interleaved"
     assert set(r["kinds_us"]) == {"sensed"}
     assert "kind_ratio" not in r["targets_met"]  # not measured, so not judged
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
     assert r["compiled"] is False  # backend interpreted: CasADi evaluates the graph
 
 
-def test_bench_tick_text(capsys: pytest.CaptureFixture[str]) -> None:
-    assert tick.main(["--ticks", "20", "--no-stages", "--no-progress"]) == 0
+@pytest.mark.parametrize("timing", tick.TIMINGS)
+def test_bench_tick_text(capsys: pytest.CaptureFixture[str], timing: str) -> None:
+    assert tick.main(["--ticks", "20", "--no-stages", "--no-progress",
+                      "--timing", timing]) == 0
     out = capsys.readouterr().out
     assert "median" in out and "p99" in out and "tick/floor median" in out
+    assert f"timing: {timing}" in out  # the report says which mode gave the figures
+    assert ("floor, run last" in out) == (timing == "interleaved")
 
 
 def test_bench_tick_rejects_bad_ticks() -> None:
     with pytest.raises(SystemExit):
         tick.main(["--ticks", "0"])
+    with pytest.raises(SystemExit):
+        tick.main(["--ticks", "10", "--block", "0"])
+    with pytest.raises(SystemExit):
+        tick.main(["--ticks", "10", "--timing", "round-robin"])
+
+
+def test_replaying_the_recorded_loop_gives_its_commands() -> None:
+    """The blocked timing's premise: a fresh controller fed the recorded states, with the
+    recording's goal switches, in blocks, computes the recorded commands (here bitwise);
+    fed them from the other goal it does not, so the check can fail."""
+    from wamqp.config import default_config_path, load_config
+    from wamqp.control.factory import make_controller
+
+    cfg = load_config(default_config_path())
+    plant, goals = tick._new_plant(cfg, 0.005)  # near goals: the loop switches often
+    ctrl = make_controller(cfg, plant.robot)
+    rec = tick.record_closed_loop(plant, ctrl, goals, 200)
+    assert rec.events.count(tick.SWITCH) >= 2, rec.statuses
+    assert len(rec.qps) > 100 and max(float(abs(c).max()) for c in rec.commands) > 0.0
+
+    def replayed(first_goal: int) -> tuple[list, list[str]]:
+        fresh = make_controller(cfg, plant.robot)
+        fresh.set_goal(goals[first_goal])
+        commands, statuses = [], []
+
+        def keep(i: int, seconds: float, out) -> None:
+            assert seconds > 0.0
+            commands.append(out.dq_rad_s.copy())
+            statuses.append(out.diagnostics.status.value)
+
+        for a in (0, 70, 140):  # blocks, as the benchmark replays them
+            tick.replay(fresh, rec, a, min(a + 70, 200), on_tick=keep)
+        return commands, statuses
+
+    assert tick.replay_mismatch(rec, *replayed(0)) <= tick.REPLAY_TOL_RAD_S
+    assert tick.replay_mismatch(rec, *replayed(1)) > 1e-6
 
 
 def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,22 +10,42 @@ whole run. ``--config`` takes another scene; a spatial one (``dimension = 3``, e
 The controller is the daemon's (``make_controller(cfg)``: the config's
 ``controller.backend`` and ``controller.qp_solver``) unless ``--backend``/``--solver``
 say otherwise. Per tick, only :meth:`Controller.step` is timed (``time.perf_counter``
-around the call); the plant step is not. In the same run, on the same states, it times:
+around the call); the plant step is not.
+
+Two timings (``--timing``, :data:`TIMINGS`; the report's ``timing`` says which):
+
+- **blocked** (the default): the closed loop, driven by the daemon's controller, is
+  recorded once, untimed (:func:`record_closed_loop`: states, commands, statuses,
+  goal switches and resets, the QPs solved); then every contender is timed over that
+  state sequence in blocks of ``--block`` consecutive states (default 500), block after
+  block in the recording's order, the contenders' order shuffled per block (so drift
+  and the other sessions' load hit all), each carrying its own memory and warm starts
+  from block to block. The tick is a fresh controller replayed from a reset
+  (:func:`replay`), with the recording's goal switches and resets at the same ticks;
+  its commands and statuses must equal the recording's to
+  :data:`REPLAY_TOL_RAD_S` (it raises otherwise), so it computes exactly what it
+  computed in the loop. Each contender runs at its own steady state, state after
+  state, as the daemon runs its one controller.
+- **interleaved**: all contenders on each state before the plant steps, their order
+  shuffled tick by tick; each one's code and data come back from L3 every tick,
+  evicted by the others' (the figures before 2026-12-16 23:30).
+
+On the same states:
 
 - **floor**: ``pin.computeJointJacobians`` on a tick's ``q`` plus one warm-started
   solve of the QP the controller formed from it, through DAQP's Python binding
-  (:meth:`GraspQP.solve_daqp` on a copy of its arrays, warm-started from the QP before).
-  It is one more job of the shuffled tick: it solves the previous tick's QP (copied
-  untimed when that tick ended), so it can run anywhere in the order. Run last, as it
-  used to be, it always followed Pink's Pinocchio and DAQP calls and the copy of its
-  arrays, i.e. it ran warm; that placement is still timed, as ``floor_fixed_order``,
-  with ProxSuite the same way for scale.
+  (:meth:`GraspQP.solve_daqp` on a copy of its arrays, warm-started from the QP before),
+  the arrays loaded untimed. Blocked: each solved tick's recorded QP, in order.
+  Interleaved: one more job of the shuffled tick, solving the previous tick's QP
+  (copied untimed when that tick ended), so it can run anywhere in the order; run
+  last, as it used to be, it always followed Pink's Pinocchio and DAQP calls and the
+  copy of its arrays, i.e. it ran warm; that placement is still timed, as
+  ``floor_fixed_order``. ProxSuite on the same QPs, for scale, in either mode.
 - **kinds** (``--kinds``, on by default): the same controller fed the same state as
   *sensed* (measured forces), *efforts* (joint efforts, no forces), *blind* (neither:
   the compliance model) and *sliding* (measured forces with one contact on its
-  friction-cone edge), each with its own controller so each keeps its own memory;
-  the order of everything timed in a tick is shuffled tick by tick. Reported as
-  medians and the ratio to *sensed*.
+  friction-cone edge), each with its own controller so each keeps its own memory.
+  Reported as medians and the ratio to *sensed*.
 - **Pink** (``--compare-pink``, needs the ``bench`` extra): one ``pink.solve_ik`` step
   on the same URDF and the same ``q`` — a ``FrameTask`` per contact link (targets: the
   links' placements at the initial grasp), a ``PostureTask`` (the initial grasp), the
@@ -47,12 +67,14 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import json
 import os
 import platform
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -64,7 +86,7 @@ from wamqp.config import SceneConfig, default_config_path, load_config
 from wamqp.control.controller import BACKENDS, Controller
 from wamqp.control.factory import make_controller
 from wamqp.control.qp import QP_SOLVERS, GraspQP
-from wamqp.control.types import Goal, RobotState, TickStatus
+from wamqp.control.types import Command, Diagnostics, Goal, RobotState, TickStatus
 from wamqp.exceptions import SolverError, WamqpError
 from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
 from wamqp.model.robot import RobotModel, load_robot
@@ -245,16 +267,22 @@ class FloorSolver:
     same warm start the controller's solver gets.
     """
 
-    def __init__(self, qp: GraspQP, solver: str) -> None:
+    #: The arrays that define the QP (what :meth:`load` copies).
+    ARRAYS = ("H", "g", "C", "lo", "up", "lb", "ub")
+
+    def __init__(self, qp: GraspQP, solver: str, model: pin.Model | None = None) -> None:
         self.qp = qp
         self.solver = solver
         self.copy = copy.deepcopy(qp)  # own arrays, cold solver workspaces
+        #: The robot's Pinocchio model and its own data (:meth:`time` needs them).
+        self.kinematics = (model, model.createData()) if model is not None else None
 
-    def load(self) -> None:
-        """Copy the controller's current QP arrays (untimed)."""
-        src, dst = self.qp, self.copy
-        for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
-            getattr(dst, name)[...] = getattr(src, name)
+    def load(self, arrays: dict[str, np.ndarray] | None = None) -> None:
+        """Copy the controller's current QP arrays, or recorded ones (untimed)."""
+        dst = self.copy
+        for name in self.ARRAYS:
+            getattr(dst, name)[...] = (getattr(self.qp, name) if arrays is None
+                                       else arrays[name])
 
     def solve(self) -> tuple[float, int]:
         """Update + solve on the loaded arrays; (seconds, iterations)."""
@@ -266,36 +294,197 @@ class FloorSolver:
             return time.perf_counter() - t0, -1
         return time.perf_counter() - t0, sol.iterations
 
+    def time(self, q_rad: np.ndarray, samples: Samples) -> None:
+        """The floor at ``q_rad`` on the loaded QP: ``pin.computeJointJacobians``, then
+        :meth:`solve`, each timed into ``samples`` (``floor_kin``, ``floor_solve``)."""
+        assert self.kinematics is not None, "FloorSolver(model=...) times the kinematics"
+        model, data = self.kinematics
+        t0 = time.perf_counter()
+        pin.computeJointJacobians(model, data, q_rad)
+        samples.floor_kin.append(time.perf_counter() - t0)
+        seconds, iterations = self.solve()
+        samples.floor_solve.append(seconds)
+        samples.floor_iters.append(iterations)
 
-def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
-        stages: bool = True, progress: bool = True,
-        cfg: SceneConfig | None = None, qp_solver: str | None = None,
-        compare: bool = False, kinds: bool = True, compare_pink: bool = False) -> dict:
-    """Run the benchmark and return the report (see module docstring).
 
-    ``backend``/``qp_solver`` ``None``: the config's (the daemon's controller);
-    ``distance_m`` ``None``: 2.5 cm in the plane, 1 cm in a spatial scene. With
-    ``compare``, every (backend, solver) pair of :data:`CONFIGS` steps the same
-    measured state in the same tick; with ``kinds``, a controller per tick kind does;
-    with ``compare_pink``, a Pink step does. The order is shuffled tick by tick, so all
-    are timed under the same load and cache conditions; only the first drives the plant.
-    """
-    cfg = cfg if cfg is not None else load_config(default_config_path())
-    plant: QuasiStaticSim | SpatialBenchPlant
+#: How contenders are timed (``--timing``): ``blocked`` (default) replays the recorded
+#: closed loop to each contender in blocks of consecutive states, so each runs at its
+#: own steady state, as a daemon runs one controller; ``interleaved`` times all of them
+#: on each state before the plant steps, in a shuffled order (each one's code and data
+#: evicted by the others' every tick).
+TIMINGS = ("blocked", "interleaved")
+#: Default states per block of the blocked timing.
+BLOCK_STATES = 500
+
+#: What the closed loop does after a tick: move to the other goal, or start over.
+SWITCH, RESET = "switch", "reset"
+
+
+def loop_event(status: TickStatus) -> str | None:
+    """The bench loop's reaction to a tick's status: the next goal on arrival or stall
+    (:data:`SWITCH`), plant and controllers back to the initial grasp when the grasp is
+    lost (:data:`RESET`), else ``None`` — so the arms keep moving for the whole run."""
+    if status in (TickStatus.AT_GOAL, TickStatus.STALLED, TickStatus.NO_GOAL):
+        return SWITCH
+    if status in (TickStatus.GRASP_RANK, TickStatus.SOLVER_FAILURE, TickStatus.BAD_INPUT):
+        return RESET
+    return None
+
+
+def _solved(d: Diagnostics) -> bool:
+    """Whether a tick formed and solved a QP (what the floor re-solves)."""
+    return d.status in (TickStatus.OK, TickStatus.STALLED) and bool(d.solve_status)
+
+
+@dataclass
+class Recording:
+    """The closed loop driven by one controller, tick by tick: the state it got, the
+    command and status it returned, what the loop did after it (:func:`loop_event`, and
+    the goal index then), and the QP it solved (arrays and ``q``, solved ticks only)."""
+
+    goals: tuple[Goal, Goal]
+    states: list[RobotState] = field(default_factory=list)
+    commands: list[np.ndarray] = field(default_factory=list)
+    statuses: list[str] = field(default_factory=list)
+    events: list[str | None] = field(default_factory=list)
+    goal_after: list[int] = field(default_factory=list)
+    qps: dict[int, tuple[np.ndarray, dict[str, np.ndarray]]] = field(default_factory=dict)
+
+
+@dataclass
+class _Tally:
+    """What the driving controller's ticks did (counted once per tick)."""
+
+    statuses: Counter[str] = field(default_factory=Counter)
+    solve_statuses: Counter[str] = field(default_factory=Counter)
+    iterations: list[int] = field(default_factory=list)
+    fallback: int = 0
+    goals_reached: int = 0
+    switches: int = 0
+    resets: int = 0
+
+    def add(self, d: Diagnostics) -> str | None:
+        """Count one tick; return its :func:`loop_event`."""
+        self.statuses[d.status.value] += 1
+        if d.solve_status:
+            self.solve_statuses[d.solve_status] += 1
+        self.fallback += "fallback" in d.solve_status
+        if _solved(d):
+            self.iterations.append(d.solve_iterations)
+        event = loop_event(d.status)
+        self.goals_reached += d.status == TickStatus.AT_GOAL
+        self.switches += event == SWITCH
+        self.resets += event == RESET
+        return event
+
+
+def _new_plant(cfg: SceneConfig, distance_m: float | None
+               ) -> tuple[QuasiStaticSim | SpatialBenchPlant, tuple[Goal, Goal]]:
+    """The scene's bench plant and its two shuttle goals (see the module docstring)."""
     if cfg.dimension == 3:
         plant = SpatialBenchPlant(cfg)
-        goals = plant.shuttle_goals(0.01 if distance_m is None else distance_m)
-    else:
-        plant = QuasiStaticSim(cfg)
-        goals = shuttle_goals(cfg, plant.robot, 0.025 if distance_m is None else distance_m)
-    robot = plant.robot
-    ctrl = make_controller(cfg, robot, backend=backend, qp_solver=qp_solver)
-    backend, qp_solver = ctrl.backend, ctrl.qp_solver
-    which = 0
+        return plant, plant.shuttle_goals(0.01 if distance_m is None else distance_m)
+    sim = QuasiStaticSim(cfg)
+    return sim, shuttle_goals(cfg, sim.robot, 0.025 if distance_m is None else distance_m)
+
+
+def record_closed_loop(plant: QuasiStaticSim | SpatialBenchPlant, ctrl: Controller,
+                       goals: tuple[Goal, Goal], ticks: int, *, progress: bool = False,
+                       tally: _Tally | None = None) -> Recording:
+    """Drive ``plant`` with ``ctrl`` for ``ticks`` ticks from the initial grasp (untimed)
+    and record what happened (:class:`Recording`); ``ctrl`` starts at goal 0."""
+    rec = Recording(goals=goals)
+    tally = tally if tally is not None else _Tally()
+    which, t, dt = 0, 0.0, ctrl.dt_s
+    ctrl.set_goal(goals[which])
+    for i in tqdm(range(ticks), desc="bench tick: recording", unit="tick", file=sys.stderr,
+                  disable=not progress, mininterval=0.5):
+        state = plant.measure(t, seq=i)
+        out = ctrl.step(state)
+        d = out.diagnostics
+        rec.states.append(state)
+        rec.commands.append(np.array(out.dq_rad_s, dtype=float))
+        rec.statuses.append(d.status.value)
+        if _solved(d):
+            rec.qps[i] = (np.array(state.q_rad, dtype=float),
+                          {name: getattr(ctrl.qp, name).copy() for name in FloorSolver.ARRAYS})
+        event = tally.add(d)
+        which ^= event == SWITCH
+        rec.events.append(event)
+        rec.goal_after.append(which)
+        if event is not None:
+            if event == RESET:
+                plant.reset()
+                ctrl.reset()
+                t = 0.0
+            ctrl.set_goal(goals[which])
+            if event == RESET:
+                continue
+        plant.step(out.dq_rad_s, dt)
+        t += dt
+    return rec
+
+
+def replay(ctrl: Controller, rec: Recording, start: int, stop: int, *, kind: str = "sensed",
+           friction_mu: float = 0.0,
+           on_tick: Callable[[int, float, Command], None] | None = None) -> None:
+    """Feed ``ctrl`` the recorded states ``start … stop − 1`` (as ``kind`` sees them) with
+    the recording's goal switches and resets, timing each ``step``;
+    ``on_tick(i, seconds, command)`` gets each (untimed). A fresh controller replayed
+    from 0 with goal 0 computes what the recording's did (:func:`replay_mismatch`)."""
+    pc = time.perf_counter
+    for i in range(start, stop):
+        st = kind_state(rec.states[i], kind, friction_mu)
+        ta = pc()
+        out = ctrl.step(st)
+        tb = pc()
+        if on_tick is not None:
+            on_tick(i, tb - ta, out)
+        event = rec.events[i]
+        if event is not None:
+            if event == RESET:
+                ctrl.reset()
+            ctrl.set_goal(rec.goals[rec.goal_after[i]])
+
+
+def replay_mismatch(rec: Recording, commands: list[np.ndarray],
+                    statuses: list[str]) -> float:
+    """Largest |Δ q̇| [rad/s] between replayed commands and the recording's; ``inf`` when
+    a length or a status differs."""
+    if len(commands) != len(rec.commands) or statuses != rec.statuses:
+        return float("inf")
+    return max((float(np.max(np.abs(a - b), initial=0.0))
+                for a, b in zip(commands, rec.commands, strict=True)), default=0.0)
+
+
+#: Largest |Δ q̇| [rad/s] the blocked timing accepts between replay and recording.
+REPLAY_TOL_RAD_S = 1e-12
+
+
+@dataclass
+class _Timed:
+    """Everything a timing mode measured, in the shape :func:`_report` reads."""
+
+    samples: Samples = field(default_factory=Samples)
+    timed: dict[str, list[float]] = field(default_factory=dict)
+    kind_status: dict[str, Counter[str]] = field(
+        default_factory=lambda: {k: Counter() for k in KINDS})
+    pink_times: list[float] = field(default_factory=list)
+    fixed_kin: list[float] = field(default_factory=list)
+    fixed_solve: list[float] = field(default_factory=list)
+    tally: _Tally = field(default_factory=_Tally)
+    solved_ticks: int = 0
+    replay_max_diff_rad_s: float = float("nan")
+    blocks: int = 0
+
+
+def _runners(cfg: SceneConfig, robot: RobotModel, first: Controller, *, kinds: bool,
+             compare: bool) -> list[tuple[str, Controller, str]]:
+    """(name, controller, kind) of every controller timed: ``first`` (the daemon's),
+    one per other tick kind, one per other (backend, solver) pair of :data:`CONFIGS`."""
+    backend, qp_solver = first.backend, first.qp_solver
     label = f"{backend}/{qp_solver}"
-    mu = cfg.contacts.friction_mu
-    # (name, controller, kind): the first drives the plant
-    runners: list[tuple[str, Controller, str]] = [(label, ctrl, "sensed")]
+    runners: list[tuple[str, Controller, str]] = [(label, first, "sensed")]
     if kinds:
         runners += [(f"kind:{k}", make_controller(cfg, robot, backend=backend,
                                                   qp_solver=qp_solver), k)
@@ -303,28 +492,30 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
     if compare:
         runners += [(f"{b}/{sv}", make_controller(cfg, robot, backend=b, qp_solver=sv),
                      "sensed") for b, sv in CONFIGS if f"{b}/{sv}" != label]
+    return runners
+
+
+def _interleaved(cfg: SceneConfig, plant: QuasiStaticSim | SpatialBenchPlant,
+                 goals: tuple[Goal, Goal], ctrl: Controller, pink: PinkStep | None,
+                 ticks: int, *, kinds: bool, compare: bool, stages: bool,
+                 progress: bool) -> _Timed:
+    """Every contender on each state before the plant steps, in an order shuffled tick
+    by tick (the floor solves the previous tick's QP, so it can run anywhere in it)."""
+    robot = plant.robot
+    runners = _runners(cfg, robot, ctrl, kinds=kinds, compare=compare)
+    label = runners[0][0]
+    which = 0
+    mu = cfg.contacts.friction_mu
     for _, c, _ in runners:
         c.set_goal(goals[which])
-    pink = PinkStep(robot, np.asarray(cfg.grasp.q_init_rad, dtype=float), ctrl.dt_s) \
-        if compare_pink else None
-    timed: dict[str, list[float]] = {name: [] for name, _, _ in runners}
-    kind_status: dict[str, Counter[str]] = {k: Counter() for k in KINDS}
-    pink_times: list[float] = []
-    floor = FloorSolver(ctrl.qp, "daqp")
+    res = _Timed(timed={name: [] for name, _, _ in runners})
+    samples, timed, kind_status = res.samples, res.timed, res.kind_status
+    floor = FloorSolver(ctrl.qp, "daqp", robot.model)
     fixed_floor = FloorSolver(ctrl.qp, "daqp")
     other_solver = FloorSolver(ctrl.qp, "proxqp")
     floor_q: np.ndarray | None = None  # q of the QP loaded into ``floor``, not yet timed
-    fixed_kin: list[float] = []
-    fixed_solve: list[float] = []
     fdata = robot.model.createData()
     fmodel = robot.model
-    samples = Samples()
-    statuses: Counter[str] = Counter()
-    solve_statuses: Counter[str] = Counter()
-    fallback = 0
-    goals_reached = 0
-    switches = 0
-    resets = 0
     dt = ctrl.dt_s
     t = 0.0
     pc = time.perf_counter
@@ -332,8 +523,8 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
     floor_job = len(runners) + (pink is not None)
     n_jobs = floor_job + 1
     order_rng = np.random.default_rng(0)
-    for i in tqdm(range(ticks), desc=f"bench tick ({label})", unit="tick", file=sys.stderr,
-                  disable=not progress, mininterval=0.5):
+    for i in tqdm(range(ticks), desc=f"bench tick ({label}, interleaved)", unit="tick",
+                  file=sys.stderr, disable=not progress, mininterval=0.5):
         state = plant.measure(t, seq=i)
         ctrl.last_stage_times = {}
         # a fresh random order each tick: no job always follows the same one (a cyclic
@@ -341,18 +532,12 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
         for j in order_rng.permutation(n_jobs).tolist():
             if j == floor_job:
                 if floor_q is not None:
-                    t2 = pc()
-                    pin.computeJointJacobians(fmodel, fdata, floor_q)
-                    t3 = pc()
-                    samples.floor_kin.append(t3 - t2)
-                    dt_solve, iters = floor.solve()
-                    samples.floor_solve.append(dt_solve)
-                    samples.floor_iters.append(iters)
+                    floor.time(floor_q, samples)
                     floor_q = None
                 continue
             if j == pink_job:
                 assert pink is not None
-                pink_times.append(pink.step(np.asarray(state.q_rad, dtype=float)))
+                res.pink_times.append(pink.step(np.asarray(state.q_rad, dtype=float)))
                 continue
             name, c, kind = runners[j]
             st = kind_state(state, kind, mu)
@@ -367,74 +552,221 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
         d = cmd.diagnostics
         samples.tick.append(t1 - t0)
         samples.tick_internal.append(d.tick_time_s)
-        statuses[d.status.value] += 1
-        if d.solve_status:
-            solve_statuses[d.solve_status] += 1
-        if "fallback" in d.solve_status:
-            fallback += 1
-        solved = d.status in (TickStatus.OK, TickStatus.STALLED) and bool(d.solve_status)
-        if solved:
-            samples.tick_iters.append(d.solve_iterations)
+        event = res.tally.add(d)
+        if _solved(d):
             q = np.asarray(state.q_rad, dtype=float)
             floor.load()  # timed in the next tick's shuffled order
             floor_q = q.copy()
             t2 = pc()
             pin.computeJointJacobians(fmodel, fdata, q)
             t3 = pc()
-            fixed_kin.append(t3 - t2)
+            res.fixed_kin.append(t3 - t2)
             fixed_floor.load()
-            fixed_solve.append(fixed_floor.solve()[0])
+            res.fixed_solve.append(fixed_floor.solve()[0])
             other_solver.load()
             samples.other_solve.append(other_solver.solve()[0])
             if stages:
                 for name, v in ctrl.last_stage_times.items():
                     samples.stages.setdefault(name, []).append(v)
-        # keep moving: next goal on arrival or stall; start over if the grasp is lost
-        if d.status in (TickStatus.AT_GOAL, TickStatus.STALLED, TickStatus.NO_GOAL):
-            goals_reached += d.status == TickStatus.AT_GOAL
-            switches += 1
-            which ^= 1
+        if event is not None:
+            which ^= event == SWITCH
+            if event == RESET:
+                plant.reset()
+                for _, c, _ in runners:
+                    c.reset()
             for _, c, _ in runners:
                 c.set_goal(goals[which])
-        elif d.status in (TickStatus.GRASP_RANK, TickStatus.SOLVER_FAILURE,
-                          TickStatus.BAD_INPUT):
-            resets += 1
-            plant.reset()
-            for _, c, _ in runners:
-                c.reset()
-                c.set_goal(goals[which])
-            t = 0.0
-            continue
+            if event == RESET:
+                t = 0.0
+                continue
         plant.step(cmd.dq_rad_s, dt)
         t += dt
+    res.solved_ticks = len(res.fixed_solve)
+    return res
 
+
+def _run_blocks(jobs: list[Callable[[int, int], None]], starts: list[int], ticks: int,
+                block_states: int, order_rng: np.random.Generator, *, desc: str,
+                progress: bool) -> None:
+    """Each block ``[a, a + block_states)`` in order, its jobs in a shuffled order."""
+    with tqdm(total=len(starts) * len(jobs), desc=desc, unit="block", file=sys.stderr,
+              disable=not progress, mininterval=0.5) as bar:
+        for a in starts:
+            b = min(a + block_states, ticks)
+            for j in order_rng.permutation(len(jobs)).tolist():
+                jobs[j](a, b)
+                bar.update()
+
+
+def _blocked(cfg: SceneConfig, plant: QuasiStaticSim | SpatialBenchPlant,
+             goals: tuple[Goal, Goal], ctrl: Controller, pink: PinkStep | None,
+             ticks: int, *, kinds: bool, compare: bool, stages: bool, progress: bool,
+             block_states: int) -> _Timed:
+    """Record the closed loop driven by ``ctrl`` once (untimed), then time every
+    contender over the recorded states in blocks of ``block_states`` consecutive ones:
+    block after block in the recording's order, the contenders' order shuffled per
+    block, each contender carrying its own memory and warm starts from block to block.
+
+    The tick and the other controllers are fresh ones replayed from a reset (the
+    recording's goal switches and resets at the same ticks); the tick's commands and
+    statuses must equal the recording's (:data:`REPLAY_TOL_RAD_S`) or it raises
+    ``RuntimeError``. The floor loads each solved tick's recorded QP (untimed) and
+    times kinematics + the warm DAQP solve; ProxSuite the same way; Pink steps each
+    recorded ``q``.
+    """
+    robot = plant.robot
+    mu = cfg.contacts.friction_mu
+    res = _Timed()
+    rec = record_closed_loop(plant, ctrl, goals, ticks, progress=progress, tally=res.tally)
+    res.solved_ticks = len(rec.qps)
+    fresh = make_controller(cfg, robot, backend=ctrl.backend, qp_solver=ctrl.qp_solver)
+    runners = _runners(cfg, robot, fresh, kinds=kinds, compare=compare)
+    label = runners[0][0]
+    res.timed = {name: [] for name, _, _ in runners}
+    samples = res.samples
+    commands: list[np.ndarray] = []
+    statuses: list[str] = []
+
+    def on_main(i: int, seconds: float, out: Command) -> None:
+        d = out.diagnostics
+        samples.tick.append(seconds)
+        samples.tick_internal.append(d.tick_time_s)
+        res.timed[label].append(seconds)
+        commands.append(np.array(out.dq_rad_s, dtype=float))
+        statuses.append(d.status.value)
+        res.kind_status["sensed"][d.status.value] += 1
+        if stages and _solved(d):
+            for name, v in fresh.last_stage_times.items():
+                samples.stages.setdefault(name, []).append(v)
+
+    def on_other(name: str, kind: str) -> Callable[[int, float, Command], None]:
+        def on_tick(i: int, seconds: float, out: Command) -> None:
+            res.timed[name].append(seconds)
+            if name.startswith("kind:"):
+                res.kind_status[kind][out.diagnostics.status.value] += 1
+        return on_tick
+
+    jobs: list[Callable[[int, int], None]] = []
+    for name, c, kind in runners:
+        c.set_goal(goals[0])
+        hook = on_main if c is fresh else on_other(name, kind)
+        jobs.append(lambda a, b, c=c, kind=kind, hook=hook: replay(
+            c, rec, a, b, kind=kind, friction_mu=mu, on_tick=hook))
+    floor = FloorSolver(ctrl.qp, "daqp", robot.model)
+    other_solver = FloorSolver(ctrl.qp, "proxqp")
+
+    def floor_job(a: int, b: int) -> None:
+        for i in range(a, b):
+            if i not in rec.qps:
+                continue
+            q, arrays = rec.qps[i]
+            floor.load(arrays)
+            floor.time(q, samples)
+
+    def other_job(a: int, b: int) -> None:
+        for i in range(a, b):
+            if i in rec.qps:
+                other_solver.load(rec.qps[i][1])
+                samples.other_solve.append(other_solver.solve()[0])
+
+    def pink_job(a: int, b: int) -> None:
+        assert pink is not None
+        for i in range(a, b):
+            res.pink_times.append(pink.step(np.asarray(rec.states[i].q_rad, dtype=float)))
+
+    jobs += [floor_job, other_job] + ([pink_job] if pink is not None else [])
+    starts = list(range(0, ticks, block_states))
+    order_rng = np.random.default_rng(0)
+    # the recording (thousands of states and QPs) is not the daemon's heap: out of the
+    # collector's sight, so its full collections cost what they would in the daemon
+    gc.collect()
+    gc.freeze()
+    try:
+        _run_blocks(jobs, starts, ticks, block_states, order_rng,
+                    desc=f"bench tick ({label}, blocked)", progress=progress)
+    finally:
+        gc.unfreeze()
+    res.blocks = len(starts)
+    res.replay_max_diff_rad_s = replay_mismatch(rec, commands, statuses)
+    if not res.replay_max_diff_rad_s <= REPLAY_TOL_RAD_S:
+        raise RuntimeError(f"the replayed tick differs from the recorded closed loop "
+                           f"(|Δq̇| {res.replay_max_diff_rad_s:.3g} rad/s, statuses "
+                           f"{'equal' if statuses == rec.statuses else 'differ'})")
+    return res
+
+
+def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
+        stages: bool = True, progress: bool = True,
+        cfg: SceneConfig | None = None, qp_solver: str | None = None,
+        compare: bool = False, kinds: bool = True, compare_pink: bool = False,
+        timing: str = "blocked", block_states: int = BLOCK_STATES) -> dict:
+    """Run the benchmark and return the report (see module docstring).
+
+    ``backend``/``qp_solver`` ``None``: the config's (the daemon's controller);
+    ``distance_m`` ``None``: 2.5 cm in the plane, 1 cm in a spatial scene. With
+    ``compare``, every (backend, solver) pair of :data:`CONFIGS` steps the same
+    measured states; with ``kinds``, a controller per tick kind does; with
+    ``compare_pink``, a Pink step does. ``timing`` (:data:`TIMINGS`): ``blocked``
+    (:func:`_blocked`, blocks of ``block_states`` states) or ``interleaved``
+    (:func:`_interleaved`); only the daemon's controller drives the plant.
+    """
+    if timing not in TIMINGS:
+        raise ValueError(f"timing must be one of {TIMINGS}, got {timing!r}")
+    if block_states < 1:
+        raise ValueError(f"block_states must be ≥ 1, got {block_states}")
+    cfg = cfg if cfg is not None else load_config(default_config_path())
+    plant, goals = _new_plant(cfg, distance_m)
+    robot = plant.robot
+    ctrl = make_controller(cfg, robot, backend=backend, qp_solver=qp_solver)
+    pink = PinkStep(robot, np.asarray(cfg.grasp.q_init_rad, dtype=float), ctrl.dt_s) \
+        if compare_pink else None
+    if timing == "blocked":
+        res = _blocked(cfg, plant, goals, ctrl, pink, ticks, kinds=kinds, compare=compare,
+                       stages=stages, progress=progress, block_states=block_states)
+    else:
+        res = _interleaved(cfg, plant, goals, ctrl, pink, ticks, kinds=kinds,
+                           compare=compare, stages=stages, progress=progress)
+    return _report(cfg, robot, ctrl, res, ticks, timing=timing, kinds=kinds,
+                   compare=compare, pink=pink is not None,
+                   block_states=block_states if timing == "blocked" else None)
+
+
+def _report(cfg: SceneConfig, robot: RobotModel, ctrl: Controller, res: _Timed,
+            ticks: int, *, timing: str, kinds: bool, compare: bool, pink: bool,
+            block_states: int | None) -> dict:
+    """The report of :func:`run` from what a timing mode measured."""
+    samples, timed, tally = res.samples, res.timed, res.tally
     tick = _stats_us(samples.tick)
     fk = np.asarray(samples.floor_kin)
     fs = np.asarray(samples.floor_solve)
     floor_stats = _stats_us(fk + fs)
+    fixed = np.asarray(res.fixed_kin) + np.asarray(res.fixed_solve)
     kind_us = {"sensed": tick} | {k: _stats_us(timed[f"kind:{k}"]) for k in KINDS
                                   if kinds and k != "sensed"}
-    pink_us = _stats_us(pink_times) if pink is not None else {}
+    pink_us = _stats_us(res.pink_times) if pink else {}
     report: dict = {
         "benchmark": "tick",
+        "timing": timing,
+        "block_states": block_states,
+        "blocks": res.blocks,
+        "replay_max_diff_rad_s": res.replay_max_diff_rad_s,
         "scene": {"robot": cfg.robot.name, "dimension": cfg.dimension,
                   "joints": robot.n_joints, "candidates": robot.n_capsules},
-        "backend": backend,
-        "qp_solver": qp_solver,
+        "backend": ctrl.backend,
+        "qp_solver": ctrl.qp_solver,
         "compiled": bool(ctrl.compiled),
         "ticks": ticks,
-        "solved_ticks": len(fixed_solve),
+        "solved_ticks": res.solved_ticks,
         "tick_us": tick,
         "tick_internal_us": _stats_us(samples.tick_internal),
         "p99_over_median": tick["p99"] / tick["median"],
         "floor_us": floor_stats,
         "floor_kinematics_us": _stats_us(fk),
         "floor_solve_us": _stats_us(fs),
-        "floor_fixed_order_us": _stats_us(np.asarray(fixed_kin) + np.asarray(fixed_solve)),
-        "ratio_median_fixed_order": (tick["median"] / float(np.median(
-            np.asarray(fixed_kin) + np.asarray(fixed_solve)) * 1e6) if fixed_kin
-                                     else float("nan")),
-        "other_solver": other_solver.solver,
+        "floor_fixed_order_us": _stats_us(fixed),
+        "ratio_median_fixed_order": (tick["median"] / float(np.median(fixed) * 1e6)
+                                     if fixed.size else float("nan")),
+        "other_solver": "proxqp",
         "other_solver_solve_us": _stats_us(samples.other_solve),
         "ratio_median": tick["median"] / floor_stats["median"] if fs.size else float("nan"),
         "ratio_p99": tick["p99"] / floor_stats["p99"] if fs.size else float("nan"),
@@ -442,17 +774,17 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
         "pink_speedup": (pink_us["median"] / tick["median"]) if pink_us else float("nan"),
         "kinds_us": kind_us,
         "kind_ratio": {k: v["median"] / tick["median"] for k, v in kind_us.items()},
-        "kind_statuses": {k: dict(v) for k, v in kind_status.items() if v},
+        "kind_statuses": {k: dict(v) for k, v in res.kind_status.items() if v},
         "stages_us": {name: _stats_us(v) for name, v in samples.stages.items() if v},
         "stages_note": "the tick's own stage timings",
-        "solver_iterations": _count_stats(samples.tick_iters),
+        "solver_iterations": _count_stats(tally.iterations),
         "floor_iterations": _count_stats(samples.floor_iters),
-        "fallback_ticks": fallback,
-        "statuses": dict(statuses),
-        "solve_statuses": dict(solve_statuses),
-        "goals_reached": goals_reached,
-        "goal_switches": switches,
-        "resets": resets,
+        "fallback_ticks": tally.fallback,
+        "statuses": dict(tally.statuses),
+        "solve_statuses": dict(tally.solve_statuses),
+        "goals_reached": tally.goals_reached,
+        "goal_switches": tally.switches,
+        "resets": tally.resets,
         "compare_us": ({name: _stats_us(v) for name, v in timed.items()
                         if not name.startswith("kind:")} if compare else {}),
         "targets": targets_for(cfg.dimension),
@@ -469,7 +801,7 @@ def run(ticks: int, backend: str | None = None, distance_m: float | None = None,
     if kinds:
         met["kind_ratio"] = all(v <= targets["kind_ratio"]
                                 for v in report["kind_ratio"].values())
-    if pink is not None:
+    if pink:
         met["pink_speedup"] = report["pink_speedup"] >= targets["pink_speedup"]
     report["targets_met"] = met
     report["meets_targets"] = bool(all(met.values()))
@@ -489,17 +821,24 @@ def format_report(r: dict) -> str:
            f"solver {r['qp_solver']}, "
            f"{r['ticks']} ticks ({r['solved_ticks']} solved), {r['machine']['cpus']} CPUs, "
            f"load {r['machine']['loadavg_1min']:.1f}",
+           (f"  timing: blocked — the recorded closed loop replayed to each contender in "
+            f"{r['blocks']} blocks of ≤ {r['block_states']} states (replay |Δq̇| "
+            f"{r['replay_max_diff_rad_s']:.1g} rad/s)" if r["timing"] == "blocked" else
+            "  timing: interleaved — every contender on each state, shuffled order"),
            line("tick", r["tick_us"]),
            line("floor", r["floor_us"]),
            line("  pin kinematics", r["floor_kinematics_us"]),
-           line("  daqp binding", r["floor_solve_us"]),
-           line("floor, run last", r["floor_fixed_order_us"]),
-           line(f"({r['other_solver']}, same QP)", r["other_solver_solve_us"])]
+           line("  daqp binding", r["floor_solve_us"])]
+    interleaved = r["timing"] == "interleaved"
+    if interleaved:
+        out.append(line("floor, run last", r["floor_fixed_order_us"]))
+    out.append(line(f"({r['other_solver']}, same QP)", r["other_solver_solve_us"]))
     if r["pink_us"]:
         out.append(line("pink solve_ik", r["pink_us"]))
     out.append(f"  tick/floor median {r['ratio_median']:.2f}  p99 {r['ratio_p99']:.2f} "
-               f"(floor run last: {r['ratio_median_fixed_order']:.2f});  "
-               f"tick p99/median {r['p99_over_median']:.2f}"
+               + (f"(floor run last: {r['ratio_median_fixed_order']:.2f})" if interleaved
+                  else "")
+               + f";  tick p99/median {r['p99_over_median']:.2f}"
                + (f";  Pink/tick {r['pink_speedup']:.1f}×" if r["pink_us"] else ""))
     if len(r["kinds_us"]) > 1:
         out.append("  tick kinds (same states; ratio to sensed median):")
@@ -510,7 +849,8 @@ def format_report(r: dict) -> str:
     out.append(f"  fallback solver on {r['fallback_ticks']} ticks;  statuses {r['statuses']};"
                f"  goals reached {r['goals_reached']}, resets {r['resets']}")
     if r.get("compare_us"):
-        out.append("  same states, same ticks, shuffled order:")
+        out.append("  same states, " + ("same ticks, shuffled order:" if interleaved
+                                         else "each in its own blocks:"))
         out += ["  " + line(n, s) for n, s in r["compare_us"].items()]
     tg, met = r["targets"], r["targets_met"]
     def verdict(key: str) -> str:
@@ -548,11 +888,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="also time every backend/solver pair on the same states")
     ap.add_argument("--compare-pink", action="store_true",
                     help="also time a Pink solve_ik step on the same states (extra 'bench')")
+    ap.add_argument("--timing", choices=TIMINGS, default="blocked",
+                    help="blocked (default): record the closed loop once, then time each "
+                         "contender over it in blocks of consecutive states, each at its "
+                         "own steady state; interleaved: all of them on each state in a "
+                         "shuffled order, each evicting the others' caches")
+    ap.add_argument("--block", type=int, default=BLOCK_STATES,
+                    help=f"states per block of the blocked timing (default {BLOCK_STATES})")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.ticks < 1:
         ap.error("--ticks must be ≥ 1")
+    if args.block < 1:
+        ap.error("--block must be ≥ 1")
     if args.compare_pink:
         try:
             import pink  # noqa: F401
@@ -566,7 +915,8 @@ def main(argv: list[str] | None = None) -> int:
                      cfg=cfg,
                      progress=not args.no_progress, qp_solver=args.solver,
                      compare=args.compare, kinds=not args.no_kinds,
-                     compare_pink=args.compare_pink)
+                     compare_pink=args.compare_pink, timing=args.timing,
+                     block_states=args.block)
     except (RuntimeError, WamqpError) as err:
         print(f"wamqp bench tick: {err}", file=sys.stderr)
         return 1
