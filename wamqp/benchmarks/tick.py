@@ -40,7 +40,9 @@ On the same states:
   (copied untimed when that tick ended), so it can run anywhere in the order; run
   last, as it used to be, it always followed Pink's Pinocchio and DAQP calls and the
   copy of its arrays, i.e. it ran warm; that placement is still timed, as
-  ``floor_fixed_order``. ProxSuite on the same QPs, for scale, in either mode.
+  ``floor_fixed_order``. ProxSuite on the same QPs, for scale, in either mode
+  (blocked: after all the blocks, since a controller's block right after ProxSuite's
+  ran ~25 % slower throughout).
 - **kinds** (``--kinds``, on by default): the same controller fed the same state as
   *sensed* (measured forces), *efforts* (joint efforts, no forces), *blind* (neither:
   the compliance model) and *sliding* (measured forces with one contact on its
@@ -614,8 +616,9 @@ def _blocked(cfg: SceneConfig, plant: QuasiStaticSim | SpatialBenchPlant,
     recording's goal switches and resets at the same ticks); the tick's commands and
     statuses must equal the recording's (:data:`REPLAY_TOL_RAD_S`) or it raises
     ``RuntimeError``. The floor loads each solved tick's recorded QP (untimed) and
-    times kinematics + the warm DAQP solve; ProxSuite the same way; Pink steps each
-    recorded ``q``.
+    times kinematics + the warm DAQP solve; Pink steps each recorded ``q``. ProxSuite
+    re-solves the recorded QPs the same way, after all the blocks (it slows whatever
+    runs next).
     """
     robot = plant.robot
     mu = cfg.contacts.friction_mu
@@ -677,7 +680,7 @@ def _blocked(cfg: SceneConfig, plant: QuasiStaticSim | SpatialBenchPlant,
         for i in range(a, b):
             res.pink_times.append(pink.step(np.asarray(rec.states[i].q_rad, dtype=float)))
 
-    jobs += [floor_job, other_job] + ([pink_job] if pink is not None else [])
+    jobs += [floor_job] + ([pink_job] if pink is not None else [])
     starts = list(range(0, ticks, block_states))
     order_rng = np.random.default_rng(0)
     # the recording (thousands of states and QPs) is not the daemon's heap: out of the
@@ -687,6 +690,10 @@ def _blocked(cfg: SceneConfig, plant: QuasiStaticSim | SpatialBenchPlant,
     try:
         _run_blocks(jobs, starts, ticks, block_states, order_rng,
                     desc=f"bench tick ({label}, blocked)", progress=progress)
+        # ProxSuite (its AVX-512 build here) only gives scale, and a controller's block
+        # right after one of its blocks ran ~25 % slower throughout (planar, 2026-12-16):
+        # it runs once the others are done
+        other_job(0, ticks)
     finally:
         gc.unfreeze()
     res.blocks = len(starts)
