@@ -211,3 +211,41 @@ def test_the_pink_target_is_the_scenes() -> None:
     assert targets_for(3)["pink_speedup"] == 5.0
     assert {k: v for k, v in targets_for(3).items() if k != "pink_speedup"} == \
         {k: v for k, v in TARGETS.items() if k != "pink_speedup"}
+
+
+def test_replay_applies_the_recordings_resets() -> None:
+    """A reset the loop made (grasp lost) is replayed at the same tick, with the goal
+    the loop set then: with one marked in a recording, the replay matches a controller
+    reset by hand there, and differs from the recording it no longer follows."""
+    from wamqp.config import default_config_path, load_config
+    from wamqp.control.factory import make_controller
+
+    cfg = load_config(default_config_path())
+    plant, goals = tick._new_plant(cfg, None)
+    rec = tick.record_closed_loop(plant, make_controller(cfg, plant.robot), goals, 80)
+    assert tick.RESET not in rec.events
+    k = 40
+    rec.events[k] = tick.RESET  # the loop restarted the grasp after tick k, …
+    rec.goal_after[k:] = [1] * (80 - k)  # … toward the other goal
+    by_hand = make_controller(cfg, plant.robot)
+    by_hand.set_goal(goals[0])
+    expected = []
+    for i, state in enumerate(rec.states):
+        expected.append(by_hand.step(state).dq_rad_s.copy())
+        if i == k:
+            by_hand.reset()
+            by_hand.set_goal(goals[rec.goal_after[i]])
+    replayed = make_controller(cfg, plant.robot)
+    replayed.set_goal(goals[0])
+    got: list = []
+    statuses: list[str] = []
+
+    def keep(i: int, seconds: float, out) -> None:
+        got.append(out.dq_rad_s.copy())
+        statuses.append(out.diagnostics.status.value)
+
+    tick.replay(replayed, rec, 0, 80, on_tick=keep)
+    assert max(float(abs(a - b).max()) for a, b in zip(got, expected, strict=True)) == 0.0
+    # the reset and its goal changed what follows: the recording is not reproduced
+    assert tick.replay_mismatch(rec, got, statuses) > 1e-6
+
