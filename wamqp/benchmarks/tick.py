@@ -28,7 +28,7 @@ Two timings (``--timing``, :data:`TIMINGS`; the report's ``timing`` says which):
   state, as the daemon runs its one controller.
 - **interleaved**: all contenders on each state before the plant steps, their order
   shuffled tick by tick; each one's code and data come back from L3 every tick,
-  evicted by the others' (the figures before 2026-12-16 23:30).
+  evicted by the others' (the figures before 2026-12-16 23:39).
 
 On the same states:
 
@@ -832,7 +832,7 @@ def format_report(r: dict) -> str:
            f"{r['ticks']} ticks ({r['solved_ticks']} solved), {r['machine']['cpus']} CPUs, "
            f"load {r['machine']['loadavg_1min']:.1f}",
            (f"  timing: blocked — the recorded closed loop replayed to each contender in "
-            f"{r['blocks']} blocks of ≤ {r['block_states']} states (replay |Δq̇| "
+            f"{r['blocks']} block(s) of ≤ {r['block_states']} states (replay |Δq̇| "
             f"{r['replay_max_diff_rad_s']:.1g} rad/s)" if r["timing"] == "blocked" else
             "  timing: interleaved — every contender on each state, shuffled order"),
            line("tick", r["tick_us"]),
