@@ -241,10 +241,12 @@ def _faulty_state_stream(rig: Rig) -> None:
         wait_for(lambda: len(bridge.sent) >= 300 and len(cmds.snapshot()) > 200,
                  what="300 states through the faults and 200 commands back")
         status = rig.status()
+        # before the bridge stops: its token going away makes the daemon publish a
+        # safety hold naming the last state, which may be a duplicated one
+        got = cmds.snapshot()
     finally:
         bridge.stop()
         cmds.close()
-    got = cmds.snapshot()
     assert not cmds.errors, cmds.errors[:3]
     assert len(got) > 200
     assert all(f for f in bridge.faults.values()), {k: len(v) for k, v in bridge.faults.items()}
