@@ -185,6 +185,14 @@ class ContactConfig(_Strict):
     #: Blind ticks (efforts, no pose, no forces) identify one pooled stiffness too: the
     #: efforts' estimate against the model's penetration.
     identify_blind: bool = False
+    #: Identify each sticking contact's tangential stiffness online from the measured
+    #: tangential force against the contact's tangential deformation (the same
+    #: regression as ``identify_stiffness``, prior ``k_t`` of the ``sticking`` model,
+    #: bounded between it and the rigid limit ``RIGID_TANGENTIAL_FACTOR × k_n``): the
+    #: identified ``k̂_t`` is the sticking ``k_t`` of the maps. Needs the object pose
+    #: measured (a blind tick keeps the last estimate). Forgetting, prior weight and
+    #: pooling are the normal identifier's.
+    identify_tangential: bool = False
 
     @model_validator(mode="after")
     def _identifier(self) -> ContactConfig:
@@ -293,6 +301,11 @@ class ControllerConfig(_Strict):
     #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
     #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.
     pending_leak_s: NonNegative = 0.0
+    #: With ``pending_leak_s`` > 0 and ``contacts.identify_tangential``: the pending
+    #: motion's carry ``exp(−dt/leak)`` is scaled by the identified rigidity ``r`` ∈
+    #: [0, 1] (0 at the configured spring, 1 at the rigid limit, mean over the active
+    #: contacts): on only where the contacts stick rigidly.
+    pending_when_rigid: bool = False
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

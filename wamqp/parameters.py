@@ -57,4 +57,4 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("q_max", (n,)), ("effort_inertia", ()), ("slip_min", ()), ("id_on", ()),
         ("id_forgetting", ()), ("id_weight", ()), ("id_bounds", (2,)), ("id_pooled", ()),
         ("pending_decay", ()), ("effort_sliding", ()),
-        ("id_blind", ())])
+        ("id_blind", ()), ("idt_on", ()), ("idt_hi", ()), ("pending_rigid", ())])

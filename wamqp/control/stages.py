@@ -184,7 +184,13 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "pending_decay": (float(np.exp(-params.dt_s / ctl.pending_leak_s))
                           if ctl.pending_leak_s > 0.0 else 0.0),
         "effort_sliding": float(ctl.effort_sliding),
-        "id_blind": float(con.identify_blind)}
+        "id_blind": float(con.identify_blind),
+        # the tangential identifier: prior the sticking model's k_t, up to the rigid limit
+        "idt_on": float(con.identify_tangential),
+        "idt_hi": max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
+                      / (RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
+                         if con.sticking == "rigid" else con.tangential_stiffness_n_per_m)),
+        "pending_rigid": float(ctl.pending_when_rigid)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -281,6 +287,7 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
 
     # maps ----------------------------------------------------------------------
     slide_in = sym("sliding", k)
+    tang_log = sym("tangential_log", k)  # per-contact sticking k_t = k_t0 exp(ρ_t)
     if spatial:
         maps = spatial_maps_function(robot)
     else:
@@ -293,16 +300,17 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
             frames.append([nrm_in[2 * i:2 * i + 2], tan_in[2 * i:2 * i + 2]])
             links.append(link_in[2 * i:2 * i + 2])
             levers.append(lev_in[2 * i:2 * i + 2])
-            blocks.append(m_i * stiffness_block(kn * ca.exp(stiff_log[i]), kt, sl,
+            blocks.append(m_i * stiffness_block(kn * ca.exp(stiff_log[i]),
+                                                kt * ca.exp(tang_log[i]), sl,
                                                 [musign_in[i]]))
         G, J, K, H, M, D, F, full_rank, cond = contact_maps(robot, chain, frames, links,
                                                              levers, act_in, blocks, kth)
         maps = ca.Function(
             "wamqp_maps", [q, nrm_in, tan_in, link_in, lev_in, act_in, slide_in, musign_in,
-                           stiff_log, P],
+                           stiff_log, tang_log, P],
             [G, J, K, H, M, F, D, full_rank, cond],
             ["q", "normal", "tangent", "link_point", "lever", "active", "sliding",
-             "mu_sign", "stiffness_log", "params"],
+             "mu_sign", "stiffness_log", "tangential_log", "params"],
             ["G", "J", "K", "H", "M", "F", "D", "full_rank", "cond"])
 
     # forces ---------------------------------------------------------------------
@@ -480,6 +488,30 @@ class TickFunctions:
     qp: Layout
 
 
+def contact_motion_expression(*, J: ca.MX, G: ca.MX, dq: ca.MX, pose: ca.MX,
+                              pose_prev: ca.MX) -> ca.MX:
+    """The link points' motion relative to the object's along each contact's axes
+    (d·k, stacked ``(n, t, …)`` per contact) [m]: ``J Δq − Gᵀ e(x, x_prev)`` for the
+    joint step ``dq`` = ``Δq`` [rad], ``e`` the pose step (:func:`pose_error_expression`:
+    the wrapped angle, in 3-D the rotation vector). Its tangential part is the slip, or,
+    while a contact sticks, the change of its tangential deformation."""
+    return J @ dq - G.T @ pose_error_expression(pose, pose_prev)
+
+
+def rigidity_expression(*, tangential_log: ca.MX, active: ca.MX, params: ca.MX,
+                        layout: Layout) -> ca.MX:
+    """How rigidly the active contacts stick, by the tangential identifier, in [0, 1]:
+    the mean over the active contacts of ``ρ_t / ln(k_t,rigid / k_t0)`` (``ρ_t =
+    ln(k̂_t / k_t0)``) clipped to [0, 1]: 0 at the configured spring, 1 at the rigid
+    limit; 1 when the sticking model already is the rigid one (``contacts.sticking =
+    "rigid"``), 0 with no active contact."""
+    log_hi = ca.log(params[layout.slices["idt_hi"]])
+    share = ca.if_else(log_hi > 1e-9,
+                       ca.fmin(ca.fmax(tangential_log / ca.fmax(log_hi, 1e-9), 0.0), 1.0),
+                       1.0)
+    return ca.sum1(active * share) / ca.fmax(ca.sum1(active), 1.0)
+
+
 def slip_speed_expression(*, J: ca.MX, G: ca.MX, dq: ca.MX, pose: ca.MX, pose_prev: ca.MX,
                           slip_prev: ca.MX, params: ca.MX, layout: Layout) -> ca.MX:
     """Each contact's tangential slip speed [m/s], low-passed: the sliding test's memory.
@@ -495,8 +527,7 @@ def slip_speed_expression(*, J: ca.MX, G: ca.MX, dq: ca.MX, pose: ca.MX, pose_pr
     """
     d = J.shape[0] // slip_prev.numel()
     dt = params[layout.slices["dt"]]
-    twist = pose_error_expression(pose, pose_prev) / dt
-    v = J @ dq - G.T @ twist
+    v = contact_motion_expression(J=J, G=G, dq=dt * dq, pose=pose, pose_prev=pose_prev) / dt
     vt = ca.reshape(v, d, slip_prev.numel())[1:, :]
     speed = ca.sqrt(ca.sum1(vt * vt)).T
     speed = ca.if_else(speed < INF, speed, 0.0)  # no previous pose (zero quaternion)
@@ -550,10 +581,13 @@ def build_tick(stages: Stages) -> TickFunctions:
     # slip: each contact's filtered tangential slip speed, for the next sliding test;
     # stiffness: the identifier's state per contact (wamqp.model.identification);
     # pending, dq_cmd: the motion commanded but not yet made, the last command; tau_c:
-    # the contacts' joint torque Jᵀ f of the last tick (tau_set: 1 once there is one)
+    # the contacts' joint torque Jᵀ f of the last tick (tau_set: 1 once there is one);
+    # shear, tangential: each sticking contact's tangential deformation [m] (along t1)
+    # and the tangential identifier's state
     memory = Layout.of([("active", (k,)), ("pose", (ps,)), ("q", (n,)), ("M", (w, n)),
                         ("has_M", ()), *axes, ("dq", (n,)), ("has_dq", ()),
                         ("slip", (k,)), ("stiffness", (k, STATE_SIZE)),
+                        ("shear", (k,)), ("tangential", (k, STATE_SIZE)),
                         ("pending", (n,)), ("dq_cmd", (n,)), ("tau_c", (n,)),
                         ("tau_set", ()), ("f_est", (k, d)), ("f_est_set", ()),
                         ("lam", (nv + ni,))])
@@ -581,6 +615,7 @@ def build_tick(stages: Stages) -> TickFunctions:
     Mm = {name: piece(m_in, memory, name) for name in memory.slices}
     q = S["q"]
     stiff_log = Mm["stiffness"][:, 0]  # the identified ln(k̂/k₀) of the last tick
+    tang_log = Mm["tangential"][:, 0]  # the identified ln(k̂_t/k_t0) of the last tick
     pose = stages.pose(q=q, pose_measured=S["pose"], has_pose=S["has_pose"],
                        pose_prev=Mm["pose"], q_prev=Mm["q"], M_prev=Mm["M"],
                        has_M=Mm["has_M"], params=p_in)["pose"]
@@ -601,12 +636,12 @@ def build_tick(stages: Stages) -> TickFunctions:
     if spatial:
         mp = stages.maps(q=q, frame=c["frame"], link_point=c["link_point"], lever=c["lever"],
                          active=c["active"], sliding=pf["sliding"], slip=pf["slip"],
-                         stiffness_log=stiff_log, params=p_in)
+                         stiffness_log=stiff_log, tangential_log=tang_log, params=p_in)
     else:
         mp = stages.maps(q=q, normal=c["normal"], tangent=c["tangent"],
                          link_point=c["link_point"], lever=c["lever"], active=c["active"],
                          sliding=pf["sliding"], mu_sign=pf["mu_sign"], stiffness_log=stiff_log,
-                         params=p_in)
+                         tangential_log=tang_log, params=p_in)
     forces_switch = forces_switch_function(stages)
     which = ca.if_else(S["has_forces"] > 0.5, 0, ca.if_else(S["has_effort"] > 0.5, 1, 2))
     f = forces_switch(which, pf["forces"], S["has_forces"], S["has_effort"], S["effort"],
@@ -622,11 +657,16 @@ def build_tick(stages: Stages) -> TickFunctions:
     # e ← λ (e + dt (q̇_cmd,prev − q̇) − K_θ⁻¹ Δ(Jᵀ f)): what the servo still owes of past
     # commands, less its deflection under the changing contact torque (static, and in K
     # already); the QP's window and cone rows see the forces that motion will bring
-    # (λ = 0: off)
+    # (λ = 0: off); pending_rigid: λ scaled by how rigidly the contacts were identified
+    # to stick (the last tick's tangential identifier)
     dt_tick = p_in[stages.params.slices["dt"]]
     tau_c = mp["J"].T @ f
     deflection = Mm["tau_set"] * (tau_c - Mm["tau_c"]) / p_in[stages.params.slices["kth"]]
-    pending = p_in[stages.params.slices["pending_decay"]] * (
+    pending_rigid = p_in[stages.params.slices["pending_rigid"]]
+    rigidity = rigidity_expression(tangential_log=tang_log, active=c["active"], params=p_in,
+                                   layout=stages.params)
+    pending = p_in[stages.params.slices["pending_decay"]] \
+        * (1.0 - pending_rigid + pending_rigid * rigidity) * (
         Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
     qd = stages.qp(q=q, forces=f + mp["F"] @ pending, active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
@@ -652,10 +692,25 @@ def build_tick(stages: Stages) -> TickFunctions:
         use=identify * c["active"], k0=par["kn"], forgetting=par["id_forgetting"],
         prior_weight=par["id_weight"], k_lo=par["id_bounds"][0], k_hi=par["id_bounds"][1],
         pooled=ca.fmax(par["id_pooled"], blind_id))
+    # the tangential stiffness of sticking contacts: their deformation along t1 (the
+    # link points' motion relative to the object's since the last tick, summed while
+    # they stick) regressed on the measured (or effort-estimated) f_t, pose measured
+    idt = p_in[stages.params.slices["idt_on"]]
+    step = contact_motion_expression(J=mp["J"], G=mp["G"], dq=q - Mm["q"], pose=pose,
+                                     pose_prev=Mm["pose"])[1::d]
+    step_ok = ca.logic_and(ca.fabs(step) < INF, Mm["tau_set"] > 0.5)  # a last tick
+    stick = idt * S["has_pose"] * ca.fmax(S["has_forces"], S["has_effort"]) \
+        * c["active"] * (1.0 - pf["sliding"]) * step_ok
+    shear = Mm["shear"] + ca.if_else(stick > 0.5, step, 0.0)
+    ident_t = stiffness_update_function(k)(
+        state=_flat(Mm["tangential"]), penetration=shear, force=f[1::d], use=stick,
+        k0=p_in[stages.params.slices["kt"]], forgetting=par["id_forgetting"],
+        prior_weight=par["id_weight"], k_lo=1.0,
+        k_hi=p_in[stages.params.slices["idt_hi"]], pooled=par["id_pooled"])
     f_est = ca.if_else(ca.fabs(f) < INF, f, 0.0)  # the next tick's sliding test (above)
     memory_model = ca.vertcat(c["active"], pose, q, _flat(mp["M"]), mp["full_rank"],
                               *([c["axis"]] if spatial else []), S["dq"], S["has_dq"],
-                              slip, ident["state_next"])
+                              slip, ident["state_next"], shear, ident_t["state_next"])
 
     def remember(lam: ca.MX, x: ca.MX) -> ca.MX:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN

@@ -102,7 +102,8 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
     ``(q, frame, link_point, lever, active, sliding, slip, params) → (G, J, K, H, M, F,
     D, full_rank, cond)``: ``frame`` (k×9, rows ``n, t1, t2`` of each contact, numpy
     order), ``link_point`` and ``lever`` (k×3), ``slip`` (k×2) the sliding friction
-    ``μ̃ d`` in ``(t1, t2)``; sticking ``K_c,i = diag(k_n, k_t, k_t)``, sliding
+    ``μ̃ d`` in ``(t1, t2)``; ``stiffness_log``, ``tangential_log`` (k) the identified
+    ``ln(k̂_n/k_n)``, ``ln(k̂_t/k_t)``; sticking ``K_c,i = diag(k_n, k_t, k_t)``, sliding
     ``[[k_n,0,0], [μ̃ d₁ k_n,0,0], [μ̃ d₂ k_n,0,0]]``. The same :func:`contact_maps` as
     the planar maps stage, configured with 3-D frames (docs/method.md, "Spatial").
     """
@@ -116,6 +117,7 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
     frame, link, lever = sym("frame", 9 * k), sym("link_point", 3 * k), sym("lever", 3 * k)
     act, slide, slip = sym("active", k), sym("sliding", k), sym("slip", 2 * k)
     stiff_log = sym("stiffness_log", k)  # per-contact k_n = k₀ exp(ρ)
+    tang_log = sym("tangential_log", k)  # per-contact sticking k_t = k_t0 exp(ρ_t)
     chain = symbolic_chain(robot, q)
     frames, links, levers, blocks = [], [], [], []
     for i in range(k):
@@ -123,12 +125,14 @@ def spatial_maps_function(robot: RobotModel) -> ca.Function:
         frames.append([frame[9 * i + 3 * j:9 * i + 3 * j + 3] for j in range(3)])
         links.append(link[3 * i:3 * i + 3])
         levers.append(lever[3 * i:3 * i + 3])
-        blocks.append(m_i * stiffness_block(kn * ca.exp(stiff_log[i]), kt, sl,
+        blocks.append(m_i * stiffness_block(kn * ca.exp(stiff_log[i]),
+                                            kt * ca.exp(tang_log[i]), sl,
                                             [slip[2 * i], slip[2 * i + 1]]))
     out = contact_maps(robot, chain, frames, links, levers, act, blocks, kth)
     return ca.Function(
-        "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, stiff_log, P],
+        "wamqp_spatial_maps", [q, frame, link, lever, act, slide, slip, stiff_log, tang_log,
+                               P],
         list(out),
         ["q", "frame", "link_point", "lever", "active", "sliding", "slip", "stiffness_log",
-         "params"],
+         "tangential_log", "params"],
         ["G", "J", "K", "H", "M", "D", "F", "full_rank", "cond"])
