@@ -301,9 +301,9 @@ class ControllerConfig(_Strict):
     #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
     #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.
     pending_leak_s: NonNegative = 0.0
-    #: With ``pending_leak_s`` > 0 and ``contacts.identify_tangential``: the pending
-    #: motion's carry ``exp(−dt/leak)`` is scaled by the identified rigidity ``r`` ∈
-    #: [0, 1] (0 at the configured spring, 1 at the rigid limit, mean over the active
+    #: With ``pending_leak_s`` > 0 and ``contacts.identify_tangential``: the QP sees the
+    #: pending motion's forces ``r F e`` scaled by the identified rigidity ``r`` ∈ [0, 1]
+    #: (0 at the configured spring, 1 at the rigid limit, mean over the active
     #: contacts): on only where the contacts stick rigidly.
     pending_when_rigid: bool = False
 

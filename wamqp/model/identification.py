@@ -31,6 +31,16 @@ A contact only updates while ``use`` (active, with a geometric penetration and a
 force); its first sample only seeds the means. ``k̂`` is stored as ``ρ = ln(k̂/k₀)``,
 so a zeroed state is the prior.
 
+**Tangential stiffness.** The same update identifies a sticking contact's tangential
+stiffness (``contacts.identify_tangential``, ``wamqp.control.stages``): the
+"penetration" is then the contact's tangential deformation ``u`` [m] — the link point's
+motion relative to the object's along the tangent, ``(J Δq − Gᵀ e(x, x_prev))_t``,
+summed over the ticks the contact sticks — and the "force" its ``f_t`` [N]; the prior is
+the sticking model's ``k_t`` and the bounds run from it (factor 1) to the rigid limit.
+A spring plant gives ``u = f_t / k_t + u₀``; a rigid one (stock MuJoCo: a sticking
+contact creeps, with no restoring spring) a ``u`` that does not follow ``f_t``, so
+``C_uf → 0`` and ``k̂_t`` goes to the upper bound.
+
 **Disc centre.** With no measured pose, the centre ``c`` [m] is where the touching
 links' capsules sit at their expected distances ``R + r_i − δ_i`` (``δ_i = f_i/k_i``
 from the force estimate, or 0): Gauss–Newton on ``Σ (dist_i(c) − R − r_i + δ_i)²``,
