@@ -25,7 +25,8 @@ def _with(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
 
 def _reach(*, lag_s: float, leak_s: float, duration_s: float = 6.0):
     plant = QuasiStaticSim(_with(CFG, "sim", actuator_lag_s=lag_s), robot=ROBOT)
-    cfg = _with(CFG, "controller", pending_leak_s=leak_s)
+    # the pending motion itself, not gated by the tangential identification's rigidity
+    cfg = _with(CFG, "controller", pending_leak_s=leak_s, pending_when_rigid=False)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     pending: list[float] = []

@@ -118,28 +118,36 @@ def test_rigidity_is_the_share_of_the_log_range_over_the_active_contacts() -> No
     assert _rigidity(np.zeros(k), active, 1.0) == 1.0  # the model already rigid
 
 
-def _lagging_reach(*, sticking: str, leak_s: float, gated: bool,
-                   duration_s: float = 1.0) -> np.ndarray:
-    """Normal forces [N] (ticks × links) of the reach on the quasi-static plant with
-    100 ms of actuator lag (tests/test_robustness_pending.py)."""
+def _pending(*, sticking: str, gated: bool, ticks_s: float = 0.5) -> float:
+    """Largest pending motion [rad] over a lagging (100 ms) reach's first ticks."""
     plant = QuasiStaticSim(_with(CFG, "sim", actuator_lag_s=0.1), robot=ROBOT)
-    cfg = _with(_with(CFG, "controller", pending_leak_s=leak_s, pending_when_rigid=gated),
+    cfg = _with(_with(CFG, "controller", pending_leak_s=2.0, pending_when_rigid=gated),
                 "contacts", sticking=sticking, identify_tangential=True)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
-    return np.asarray(rollout(ctrl, plant, duration_s, use_qp=True).forces_n)[:, :, 0]
+    worst = [0.0]
+
+    class Watch:
+        def __getattr__(self, name: str):
+            return getattr(ctrl, name)
+
+        def step(self, state):
+            cmd = ctrl.step(state)
+            worst[0] = max(worst[0], float(np.abs(ctrl.functions.memory.view(
+                ctrl._memory, "pending")).max()))
+            return cmd
+
+    rollout(Watch(), plant, ticks_s, use_qp=True)  # type: ignore[arg-type]
+    return worst[0]
 
 
 def test_pending_when_rigid_follows_the_identified_rigidity() -> None:
-    """On the spring (identified at, or a hair above, it: rigidity ≈ 0) the gated
-    pending motion leaves the lagging reach as it is without one, where the ungated one
-    changes it (measured: by at most 0.19 N against 17.2 N in the first second); with
-    ``sticking = "rigid"`` (rigidity 1) gated is ungated."""
-    none = _lagging_reach(sticking="spring", leak_s=0.0, gated=False)
-    gated = _lagging_reach(sticking="spring", leak_s=2.0, gated=True)
-    ungated = _lagging_reach(sticking="spring", leak_s=2.0, gated=False)
-    n = min(len(none), len(gated), len(ungated))
-    assert np.abs(gated[:n] - none[:n]).max() < 0.05 * np.abs(ungated[:n] - none[:n]).max()
-    np.testing.assert_array_equal(
-        _lagging_reach(sticking="rigid", leak_s=2.0, gated=True),
-        _lagging_reach(sticking="rigid", leak_s=2.0, gated=False))
+    """The spring plant identified at (or a hair above) the spring: the gated pending
+    motion stays ≈ 0 (measured 1.8e−7 rad against ≥ 1e−3 rad ungated); the rigid
+    sticking model (rigidity 1) carries the same pending motion gated or not."""
+    ungated = _pending(sticking="spring", gated=False)
+    assert ungated > 1e-3  # it saw the lag
+    assert _pending(sticking="spring", gated=True) < 1e-3 * ungated
+    rigid = _pending(sticking="rigid", gated=True)
+    assert rigid > 1e-3
+    assert rigid == pytest.approx(_pending(sticking="rigid", gated=False), rel=1e-9)

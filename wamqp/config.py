@@ -192,7 +192,7 @@ class ContactConfig(_Strict):
     #: identified ``k̂_t`` is the sticking ``k_t`` of the maps. Needs the object pose
     #: measured (a blind tick keeps the last estimate). Forgetting, prior weight and
     #: pooling are the normal identifier's.
-    identify_tangential: bool = False
+    identify_tangential: bool = True
 
     @model_validator(mode="after")
     def _identifier(self) -> ContactConfig:
@@ -300,12 +300,13 @@ class ControllerConfig(_Strict):
     #: The QP's forces include the motion already commanded but not yet made by the
     #: servo (lag, ramp, dead time): ``f + F e`` with ``e`` the leaky integral of the
     #: commanded less the measured ``q̇`` over ``pending_leak_s`` [s]; 0: off.
-    pending_leak_s: NonNegative = 0.0
-    #: With ``pending_leak_s`` > 0 and ``contacts.identify_tangential``: the QP sees the
-    #: pending motion's forces ``r F e`` scaled by the identified rigidity ``r`` ∈ [0, 1]
-    #: (0 at the configured spring, 1 at the rigid limit, mean over the active
-    #: contacts): on only where the contacts stick rigidly.
-    pending_when_rigid: bool = False
+    pending_leak_s: NonNegative = 2.0
+    #: With ``pending_leak_s`` > 0 and ``contacts.identify_tangential``: the pending
+    #: motion's carry ``exp(−dt/leak)`` is scaled by the identified rigidity ``r`` ∈
+    #: [0, 1] (0 at the configured spring, 1 at the rigid limit, mean over the active
+    #: contacts): its memory falls from the leak (``r`` = 1) to none (``r`` = 0), so it
+    #: acts where the contacts stick rigidly (blind ticks: ``r`` = 0, off).
+    pending_when_rigid: bool = True
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

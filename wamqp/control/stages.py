@@ -657,19 +657,19 @@ def build_tick(stages: Stages) -> TickFunctions:
     # e ← λ (e + dt (q̇_cmd,prev − q̇) − K_θ⁻¹ Δ(Jᵀ f)): what the servo still owes of past
     # commands, less its deflection under the changing contact torque (static, and in K
     # already); the QP's window and cone rows see the forces that motion will bring
-    # (λ = 0: off); pending_rigid: the QP sees r F e, r how rigidly the contacts were
-    # identified to stick (the last tick's tangential identifier), e carried in full (a
-    # per-tick factor r < 1 on λ would shorten its memory to a few ticks)
+    # (λ = 0: off); pending_rigid: λ scaled by r, how rigidly the contacts were identified
+    # to stick (the last tick's tangential identifier): the memory 1/(1/leak − ln r / dt)
+    # falls from the leak (r = 1) to nothing (r = 0) as the contacts look less rigid
     dt_tick = p_in[stages.params.slices["dt"]]
     tau_c = mp["J"].T @ f
     deflection = Mm["tau_set"] * (tau_c - Mm["tau_c"]) / p_in[stages.params.slices["kth"]]
     pending_rigid = p_in[stages.params.slices["pending_rigid"]]
     rigidity = rigidity_expression(tangential_log=tang_log, active=c["active"], params=p_in,
                                    layout=stages.params)
-    pending_share = 1.0 - pending_rigid + pending_rigid * rigidity
-    pending = p_in[stages.params.slices["pending_decay"]] * (
+    pending = p_in[stages.params.slices["pending_decay"]] \
+        * (1.0 - pending_rigid + pending_rigid * rigidity) * (
         Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
-    qd = stages.qp(q=q, forces=f + pending_share * (mp["F"] @ pending), active=c["active"],
+    qd = stages.qp(q=q, forces=f + mp["F"] @ pending, active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
