@@ -11,8 +11,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.config import SceneConfig, data_dir, default_config_path, load_config
 from wamqp.control.controller import Controller
+from wamqp.control.factory import make_controller
 from wamqp.control.stages import rigidity_expression
 from wamqp.experiments.cases import make_goal
 from wamqp.experiments.robustness import draw_plant, make_matrix_plant
@@ -151,3 +152,15 @@ def test_pending_when_rigid_follows_the_identified_rigidity() -> None:
     rigid = _pending(sticking="rigid", gated=True)
     assert rigid > 1e-3
     assert rigid == pytest.approx(_pending(sticking="rigid", gated=False), rel=1e-9)
+
+
+def test_the_tangential_identification_is_planar_only() -> None:
+    """On by default in the plane; a spatial scene's ``params`` turn it off (3-D: not
+    validated, docs/method.md)."""
+    planar = Controller(CFG, robot=ROBOT)
+    assert CFG.contacts.identify_tangential
+    assert planar.functions.stages.params.view(planar._params, "idt_on")[0] == 1.0
+    spatial_cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    assert spatial_cfg.contacts.identify_tangential
+    spatial = make_controller(spatial_cfg)
+    assert spatial.functions.stages.params.view(spatial._params, "idt_on")[0] == 0.0

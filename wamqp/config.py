@@ -191,7 +191,8 @@ class ContactConfig(_Strict):
     #: bounded between it and the rigid limit ``RIGID_TANGENTIAL_FACTOR × k_n``): the
     #: identified ``k̂_t`` is the sticking ``k_t`` of the maps. Needs the object pose
     #: measured (a blind tick keeps the last estimate). Forgetting, prior weight and
-    #: pooling are the normal identifier's.
+    #: pooling are the normal identifier's. Planar scenes only (spatial: not validated,
+    #: the key has no effect).
     identify_tangential: bool = True
 
     @model_validator(mode="after")

@@ -185,8 +185,10 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
                           if ctl.pending_leak_s > 0.0 else 0.0),
         "effort_sliding": float(ctl.effort_sliding),
         "id_blind": float(con.identify_blind),
-        # the tangential identifier: prior the sticking model's k_t, up to the rigid limit
-        "idt_on": float(con.identify_tangential),
+        # the tangential identifier: prior the sticking model's k_t, up to the rigid limit;
+        # planar only (in 3-D it reads t1 alone, and the spatial quick set's stock-MuJoCo
+        # squeeze opened a contact with it: docs/method.md, Robustness)
+        "idt_on": float(con.identify_tangential and cfg.dimension == 2),
         "idt_hi": max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
                       / (RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
                          if con.sticking == "rigid" else con.tangential_stiffness_n_per_m)),
