@@ -155,12 +155,16 @@ def test_pending_when_rigid_follows_the_identified_rigidity() -> None:
 
 
 def test_the_tangential_identification_is_planar_only() -> None:
-    """On by default in the plane; a spatial scene's ``params`` turn it off (3-D: not
-    validated, docs/method.md)."""
-    planar = Controller(CFG, robot=ROBOT)
-    assert CFG.contacts.identify_tangential
+    """Switched on, it acts in the plane; a spatial scene's ``params`` keep it off (3-D:
+    not validated, docs/method.md). Off by default."""
+    assert not CFG.contacts.identify_tangential
+    on = _with(CFG, "contacts", identify_tangential=True)
+    planar = Controller(on, robot=ROBOT)
     assert planar.functions.stages.params.view(planar._params, "idt_on")[0] == 1.0
-    spatial_cfg = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    default = Controller(CFG, robot=ROBOT)
+    assert default.functions.stages.params.view(default._params, "idt_on")[0] == 0.0
+    base = load_config(data_dir() / "spatial" / "baxter_box.toml")
+    spatial_cfg = _with(base, "contacts", identify_tangential=True)
     assert spatial_cfg.contacts.identify_tangential
     spatial = make_controller(spatial_cfg)
     assert spatial.functions.stages.params.view(spatial._params, "idt_on")[0] == 0.0

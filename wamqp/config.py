@@ -192,8 +192,10 @@ class ContactConfig(_Strict):
     #: identified ``k̂_t`` is the sticking ``k_t`` of the maps. Needs the object pose
     #: measured (a blind tick keeps the last estimate). Forgetting, prior weight and
     #: pooling are the normal identifier's. Planar scenes only (spatial: not validated,
-    #: the key has no effect).
-    identify_tangential: bool = True
+    #: the key has no effect). Off by default: on, the stock-MuJoCo matrix's sensed runs
+    #: gain (forces within 1.1 f_max 88 → 92 %), but the nominal stock-MuJoCo ±1–2 cm
+    #: reaches dip below f_min (0.07–0.28 N; in the window with it off) — docs/method.md.
+    identify_tangential: bool = False
 
     @model_validator(mode="after")
     def _identifier(self) -> ContactConfig:

@@ -116,12 +116,15 @@ contact was sliding on the force ratio alone and the maps used the configured `k
 and the per-contact stiffness identification (`contacts.identify_stiffness`); *now*:
 the defaults of this run — the same, a blind tick with efforts decides sliding on
 its last force estimate (`controller.effort_sliding`; before, on the compliance
-model's forces, which have no tangential part), and a goal also stalls when its
-measured `V` stops falling (`controller.stall_progress_fraction` 5 % in
+model's forces, which have no tangential part), a goal also stalls when its measured
+`V` stops falling (`controller.stall_progress_fraction` 5 % in
 `stall_progress_window_s` 3 s; the runs' limit went from 5 s to 8 s with it; *last*:
-commit 8fd724e, before that stall). Sticking stays the configured spring and the
-pending-motion term is off (docs/method.md, Robustness, for the measures, the
-diagnosis of the blind runs and the variants tried):
+commit 8fd724e, before that stall). Sticking stays the configured spring: the
+tangential stiffness identified online (`contacts.identify_tangential`, with the
+pending motion gated by the rigidity it finds) lifts the sensed forces to 92 % here
+but takes the nominal stock-MuJoCo reaches below f_min, so it is off (*tangential*: a
+full `make experiments` run with it on, at 5c2b232). docs/method.md, Robustness, has
+the measures, the diagnosis of the blind runs and the variants tried:
 
 | runs | max f_n ≤ 1.1 f_max | no contact opens | squeeze ok | reaches succeed | terminal |
 |---|---|---|---|---|---|
@@ -132,6 +135,8 @@ diagnosis of the blind runs and the variants tried):
 | QP blind, then (335fc36) | 26 % | 8 % | 0 % | 20 % | 98 % |
 | QP sensed, last (8fd724e, 5 s) | 87 % | 14 % | 20 % | 94 % | 82 % |
 | QP blind, last (8fd724e, 5 s) | 65 % | 9 % | 7 % | 84 % | 92 % |
+| QP sensed, tangential (5c2b232) | 92 % | 18 % | 93 % | 92 % | 100 % |
+| QP blind, tangential (5c2b232) | 68 % | 8 % | 33 % | 84 % | 98 % |
 | QP sensed, `sticking = "rigid"`, `pending_leak_s = 2` | 97 % | 29 % | 3 % | 92 % | 74 % |
 | QP blind, `sticking = "rigid"`, `pending_leak_s = 2` | 81 % | 3 % | 0 % | 83 % | 83 % |
 
