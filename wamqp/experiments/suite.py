@@ -151,7 +151,7 @@ matrix run at b4ebbaa (the first with `controller.effort_sliding`) unless said, 
 counts differed by one or two runs per row (a stock-MuJoCo closed loop does not
 reproduce a run to the last bit across builds).
 
-- **Squeezes end.** Every run is terminal now (sensed 82 → 100 %, blind 92 → 100 %):
+- **Squeezes end.** Runs are terminal now (sensed 82 → 100 %, blind 92 → 99–100 %):
   on stock MuJoCo the QP kept promising a decrease of `V` that the plant absorbed
   (slack under the threshold, joints churning), so 20 sensed squeezes were still
   running at 5 s; 26 of 30 now end `jam_avoided_no_progress` (at 1.9–6.9 s), with
@@ -164,7 +164,7 @@ reproduce a run to the last bit across builds).
   rows no longer hold a tangential force the contact does not have. Most that fail
   are forced (`path_tolerance_violated`, 13 of 14), at b4ebbaa mostly on the estimate
   with the true peak below 37.5 N (one estimate, seed 22, read 1266 N).
-- **Blind, forces.** 64 % of the runs keep the largest true force within 1.1 f_max
+- **Blind, forces.** 67 % of the runs keep the largest true force within 1.1 f_max
   (335fc36: 26 %). The overshoot grows with the plant's stiffness (at b4ebbaa: 3 of
   36 runs on plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3;
   sensed: 2, 2, 10) — by default the stiffness identification needs a measured pose,
@@ -172,15 +172,16 @@ reproduce a run to the last bit across builds).
   pooled identification (`contacts.identify_blind = true`, measured on the 120 blind
   runs at b4ebbaa): 78 % within 1.1 f_max (above ×3: 11 of 40 over), but reaches 78 %
   (70 of 90) — off by default (docs/method.md).
-- **Blind, squeeze.** 17 of 30 are forced, 9 end `jam_avoided_no_progress`, 4
-  `grasp_lost` (none left running; two runs of this tree: 9–10, 3–4). Traced at
+- **Blind, squeeze.** 15 of 30 are forced, 10 end `jam_avoided_no_progress`, 4
+  `grasp_lost`, 1 runs to the 8 s limit (three runs of this round: 15–17 forced, 9–10,
+  3–4, 0–1). Traced at
   b4ebbaa: most forced ones are forced on the estimate with the true peak below the
   abort's 37.5 N — the model's contact set, from the pose integrated with `M Δq`, has
   drifted onto the wrong link of an arm and the least squares puts the missing
   contact's torque on its neighbour.
 - **Sensed.** 88 % within 1.1 f_max (the overshoot left is on the plants above ×3,
   where the identifier needs the force to change before it has a slope).
-- **Contacts.** A contact touching at t = 0 still opens in 86 % of the sensed runs
+- **Contacts.** A contact touching at t = 0 still opens in 85 % of the sensed runs
   and 91 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
   traced: two of four open 30–50 ms after the first motion), the object's and the arms'
   dynamics on stiff sticking contacts, which no quasi-static prediction has. Traced
