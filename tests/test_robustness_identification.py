@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from config_helpers import with_keys
 
-from wamqp.config import SceneConfig, default_config_path, load_config
+from wamqp.config import default_config_path, load_config
 from wamqp.control.controller import Controller
 from wamqp.model.identification import StiffnessIdentifier
 from wamqp.model.robot import load_robot
@@ -24,15 +25,9 @@ K0 = CFG.contacts.normal_stiffness_n_per_m
 SETTLE_S = 0.1
 
 
-def _with(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
-    part = getattr(cfg, section)
-    return cfg.model_copy(update={section: part.model_validate({**part.model_dump(),
-                                                                **values})})
-
-
 def _reach(scale: float, *, identify: bool, duration_s: float = 2.0):
-    plant = QuasiStaticSim(_with(CFG, "sim", stiffness_scale=scale), robot=ROBOT)
-    cfg = _with(CFG, "contacts", identify_stiffness=identify)
+    plant = QuasiStaticSim(with_keys(CFG, "sim", stiffness_scale=scale), robot=ROBOT)
+    cfg = with_keys(CFG, "contacts", identify_stiffness=identify)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     log = rollout(ctrl, plant, duration_s, use_qp=True)
@@ -90,7 +85,7 @@ def _blind_reach(scale: float, *, identify_blind: bool):
     sim = CFG.sim.model_validate({**CFG.sim.model_dump(), "stiffness_scale": scale,
                                   "publish_object": False, "publish_forces": False})
     plant = QuasiStaticSim(CFG.model_copy(update={"sim": sim}), robot=ROBOT)
-    cfg = _with(CFG, "contacts", identify_blind=identify_blind)
+    cfg = with_keys(CFG, "contacts", identify_blind=identify_blind)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     log = rollout(ctrl, plant, 2.0, use_qp=True)

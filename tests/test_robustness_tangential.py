@@ -10,8 +10,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from config_helpers import with_keys
 
-from wamqp.config import SceneConfig, data_dir, default_config_path, load_config
+from wamqp.config import data_dir, default_config_path, load_config
 from wamqp.control.controller import Controller
 from wamqp.control.factory import make_controller
 from wamqp.control.stages import rigidity_expression
@@ -32,12 +33,6 @@ RIGID = RIGID_TANGENTIAL_FACTOR * CFG.contacts.normal_stiffness_n_per_m / KT0
 SETTLE_S = 0.1  # as tests/test_robustness_identification.py
 
 
-def _with(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
-    part = getattr(cfg, section)
-    return cfg.model_copy(update={section: part.model_validate({**part.model_dump(),
-                                                                **values})})
-
-
 def _tangential(ctrl: Controller) -> tuple[np.ndarray, np.ndarray]:
     """``(k̂_t / k_t0, samples)`` per contact from the tick's memory."""
     state = ctrl.functions.memory.view(ctrl._memory, "tangential")
@@ -45,8 +40,8 @@ def _tangential(ctrl: Controller) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _reach(scale: float, *, identify: bool, duration_s: float = 2.0):
-    plant = QuasiStaticSim(_with(CFG, "sim", stiffness_scale=scale), robot=ROBOT)
-    cfg = _with(CFG, "contacts", identify_tangential=identify)
+    plant = QuasiStaticSim(with_keys(CFG, "sim", stiffness_scale=scale), robot=ROBOT)
+    cfg = with_keys(CFG, "contacts", identify_tangential=identify)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     log = rollout(ctrl, plant, duration_s, use_qp=True)
@@ -84,7 +79,7 @@ def test_on_stock_mujoco_it_goes_to_the_rigid_limit(seed: int) -> None:
     """The matrix's plants (no skins: a sticking contact creeps, it has no tangential
     spring): during the squeeze every touching contact's ``k̂_t`` is at the rigid limit
     (measured: all at it after 3 s on seeds 1 and 2)."""
-    cfg = _with(CFG, "contacts", identify_tangential=True)
+    cfg = with_keys(CFG, "contacts", identify_tangential=True)
     plant = make_matrix_plant(cfg, draw_plant(seed), blind=False)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(make_goal(cfg, "squeeze", ROBOT))
@@ -121,8 +116,8 @@ def test_rigidity_is_the_share_of_the_log_range_over_the_active_contacts() -> No
 
 def _pending(*, sticking: str, gated: bool, ticks_s: float = 0.5) -> float:
     """Largest pending motion [rad] over a lagging (100 ms) reach's first ticks."""
-    plant = QuasiStaticSim(_with(CFG, "sim", actuator_lag_s=0.1), robot=ROBOT)
-    cfg = _with(_with(CFG, "controller", pending_leak_s=2.0, pending_when_rigid=gated),
+    plant = QuasiStaticSim(with_keys(CFG, "sim", actuator_lag_s=0.1), robot=ROBOT)
+    cfg = with_keys(with_keys(CFG, "controller", pending_leak_s=2.0, pending_when_rigid=gated),
                 "contacts", sticking=sticking, identify_tangential=True)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
@@ -158,13 +153,13 @@ def test_the_tangential_identification_is_planar_only() -> None:
     """Switched on, it acts in the plane; a spatial scene's ``params`` keep it off (3-D:
     not validated, docs/method.md). Off by default."""
     assert not CFG.contacts.identify_tangential
-    on = _with(CFG, "contacts", identify_tangential=True)
+    on = with_keys(CFG, "contacts", identify_tangential=True)
     planar = Controller(on, robot=ROBOT)
     assert planar.functions.stages.params.view(planar._params, "idt_on")[0] == 1.0
     default = Controller(CFG, robot=ROBOT)
     assert default.functions.stages.params.view(default._params, "idt_on")[0] == 0.0
     base = load_config(data_dir() / "spatial" / "baxter_box.toml")
-    spatial_cfg = _with(base, "contacts", identify_tangential=True)
+    spatial_cfg = with_keys(base, "contacts", identify_tangential=True)
     assert spatial_cfg.contacts.identify_tangential
     spatial = make_controller(spatial_cfg)
     assert spatial.functions.stages.params.view(spatial._params, "idt_on")[0] == 0.0
