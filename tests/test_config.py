@@ -49,6 +49,18 @@ def test_default_config_loads_with_units_and_two_arms() -> None:
          "controller.grasp_lost_time_s"),
         (lambda d: d["mujoco"].update(timestep_s=0.0), "mujoco.timestep_s"),
         (lambda d: d["service"].update(state_timeout_s="fast"), "service.state_timeout_s"),
+        (lambda d: d["controller"].update(stall_progress_fraction=1.0),
+         "controller.stall_progress_fraction"),
+        (lambda d: d["controller"].update(stall_progress_window_s=0.0),
+         "controller.stall_progress_window_s"),
+        (lambda d: d["contacts"].update(identify_tangential="maybe"),
+         "contacts.identify_tangential"),
+        (lambda d: d["controller"].update(pending_when_rigid=[1]),
+         "controller.pending_when_rigid"),
+        (lambda d: d.setdefault("service", {}).update(plan_margin_m=-0.001),
+         "service.plan_margin_m"),
+        (lambda d: d.setdefault("service", {}).update(plan_margin_m=float("nan")),
+         "service.plan_margin_m"),
     ],
 )
 def test_bad_config_names_the_key(mutate, field: str) -> None:
