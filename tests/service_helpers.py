@@ -181,6 +181,35 @@ class Rig:
                                 what=f"goal {goal_id} to end")
 
 
+def serve_hold_after_thaw(rig: Rig, prefix: str) -> list[str]:
+    """After SIGCONT of a stopped bridge, send hold goals (the measured ``q``) until one
+    succeeds; return the goal ids tried.
+
+    A thawed bridge may still be running on a link whose lease the daemon already let
+    lapse: it then drops the link and reconnects, so the daemon can see ``alive``,
+    ``stale`` (token gone), ``alive`` — before a goal is accepted or while it runs.
+    Every goal refused or aborted on the way must say ``bridge_lost``.
+    """
+    attempts: list[str] = []
+
+    def served() -> bool:
+        st = rig.wait_ready()
+        goal_id = f"{prefix}-{len(attempts)}"
+        attempts.append(goal_id)
+        ok, rep = rig.goal(id=goal_id, q=st.q)
+        if not ok:
+            assert rep["error_code"] == "bridge_lost", rep
+            return False
+        end = rig.wait_terminal(goal_id)
+        if end.state is wire.GoalState.SUCCEEDED:
+            return True
+        assert end.error_code is wire.ErrorCode.BRIDGE_LOST, end
+        return False
+
+    wait_for(served, what=f"a goal ({prefix}) served after SIGCONT", poll_s=0.2)
+    return attempts
+
+
 def reachable() -> list[float]:
     return [float(v) for v in scenarios.reachable_object_goal(CFG).object_pose]
 

@@ -43,6 +43,7 @@ from service_helpers import (
     lift,
     object_goal,
     reachable,
+    serve_hold_after_thaw,
     wait_for,
 )
 
@@ -286,8 +287,9 @@ def test_frozen_bridge_detected_through_liveliness(scene_rig: Rig) -> None:
     """SIGSTOP the bridge while a goal runs; the daemon's state timeout is 30 s, so the
     liveliness lease (wamqp sets 0.5 s) notices: the goal is aborted ``bridge_lost``
     with the liveliness reason, status says ``stale``, a hold is published and nothing
-    moves after the event. Three freezes; the detection delays are logged (≈ the
-    lease on an idle machine), not asserted: they measure the machine's load."""
+    moves after the event; after each thaw a goal is served. Three freezes; the
+    detection delays are logged (≈ the lease on an idle machine), not asserted: they
+    measure the machine's load."""
     _frozen_bridge(scene_rig)
 
 
@@ -328,16 +330,11 @@ def _frozen_bridge(rig: Rig) -> None:
                 assert all(c.mode == "hold" for t, c in since if t >= t_lost), since
             finally:
                 rig.bridge.popen.send_signal(signal.SIGCONT)
-            rig.wait_ready()
+            serve_hold_after_thaw(rig, f"thawed-{k}")
     finally:
         events.close()
         cmds.close()
     log.info("SIGSTOP → bridge_lost: %s s", [round(d, 3) for d in detections])
-    # it recovered: a goal is served after the last thaw
-    st = rig.wait_ready()
-    ok, rep = rig.goal(id="thawed", q=st.q)
-    assert ok, rep
-    assert rig.wait_terminal("thawed").state is wire.GoalState.SUCCEEDED
 
 
 # ------------------------------------------------------------------------- daemon restart

@@ -35,6 +35,7 @@ from service_helpers import (
     lift,
     object_goal,
     reachable,
+    serve_hold_after_thaw,
     squeeze,
     wait_for,
 )
@@ -269,28 +270,7 @@ def test_frozen_bridge_is_stale_then_recovers(rig: Rig) -> None:
         assert running.status().bridge is wire.BridgeHealth.STALE
     finally:
         running.bridge.popen.send_signal(signal.SIGCONT)
-    # On SIGCONT the bridge may publish before its zenoh runtime notices that the
-    # daemon's 0.5 s lease ran out while it was stopped: it then drops the link and
-    # reconnects, so the daemon can see ``alive``, ``stale`` (token gone), ``alive`` —
-    # and the flap can come before the goal is accepted or while it runs. Every goal
-    # refused or aborted on the way must say ``bridge_lost``; one must then succeed.
-    attempts: list[str] = []
-
-    def served() -> bool:
-        st = running.wait_ready()
-        goal_id = f"thawed-{len(attempts)}"
-        attempts.append(goal_id)
-        ok, rep = running.goal(id=goal_id, q=st.q)
-        if not ok:
-            assert rep["error_code"] == "bridge_lost", rep
-            return False
-        end = running.wait_terminal(goal_id)
-        if end.state is wire.GoalState.SUCCEEDED:
-            return True
-        assert end.error_code is wire.ErrorCode.BRIDGE_LOST, end
-        return False
-
-    wait_for(served, what="a goal served after SIGCONT", poll_s=0.2)
+    serve_hold_after_thaw(running, "thawed")
 
 
 _WATCHDOG_RE = re.compile(
