@@ -32,6 +32,7 @@ from wamqp.control.native import (
     build_library,
     find_compiler,
     inline_min_max,
+    native_target,
 )
 from wamqp.control.qp import INF
 from wamqp.control.types import Goal, Mode, RobotState, TickStatus
@@ -551,6 +552,42 @@ exec {real} "$@"
     broken.chmod(0o755)
     with pytest.raises(CompileError, match="broken-cc: no"):
         build_library([f], cache_dir=tmp_path / "cache2", compiler=str(broken))
+
+
+def test_the_cpu_target_is_part_of_the_cache_key(tmp_path: Path) -> None:
+    """``-march=native`` builds for the CPU it runs on: a compiler that reports another
+    target (a cache shared by two machines) gets its own library, and the first
+    target's library is found again when it comes back."""
+    real = find_compiler()
+    if real is None:
+        pytest.skip("no C compiler here")
+    cc = tmp_path / "reporting-cc"
+
+    def reports(cpu: str) -> None:
+        cc.write_text(f"""#!/bin/sh
+for a in "$@"; do
+  if [ "$a" = "-###" ]; then echo "cc1 -march={cpu}" >&2; exit 0; fi
+done
+exec {real} "$@"
+""")
+        cc.chmod(0o755)
+        native_target.cache_clear()
+
+    x = ca.SX.sym("x")
+    f = ca.Function("wamqp_probe_target", [x], [3 * x])
+    cache = tmp_path / "cache"
+    try:
+        reports("skylake")
+        assert "-march=skylake" in native_target(str(cc))
+        first = build_library([f], cache_dir=cache, compiler=str(cc))
+        reports("znver4")
+        other = build_library([f], cache_dir=cache, compiler=str(cc))
+        reports("skylake")
+        again = build_library([f], cache_dir=cache, compiler=str(cc))
+    finally:
+        native_target.cache_clear()
+    assert other != first and again == first
+    assert sorted(cache.glob("*.so")) == sorted([first, other])
 
 
 def test_no_compiler_uses_casadi_evaluation(cfg: SceneConfig, robot: RobotModel,

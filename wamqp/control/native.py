@@ -6,9 +6,11 @@ casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package director
 patched to warm-start from the last multipliers, :func:`warm_start_daqp`, and to leave
 the free rows out, :func:`compact_daqp_rows`; its ``fmin``/``fmax`` inline,
 :func:`inline_min_max`),
-compiles it once with ``gcc -O2`` into a shared library cached under
+compiles it once with ``gcc -O3 -march=native`` into a shared library cached under
 ``~/.cache/wamqp`` (``$WAMQP_CACHE_DIR``, ``$XDG_CACHE_HOME``) and keyed by the SHA-256
-of the source, the compiler command and the CasADi version. :class:`CFunction` binds
+of the source, the compiler command, the CPU target ``-march=native`` resolves to and the
+CasADi version (a cache shared by machines of different CPUs never hands one the other's
+instructions). :class:`CFunction` binds
 one generated function to fixed numpy buffers so that a call is one ``ctypes`` call.
 The library is opened with :class:`ctypes.PyDLL` — the call keeps the GIL, so two
 threads never enter the generated code (whose solver memory is a static pool) at once.
@@ -17,6 +19,7 @@ threads never enter the generated code (whose solver memory is a static pool) at
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
@@ -29,13 +32,15 @@ import numpy as np
 
 from wamqp.exceptions import CompileError
 
-CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 #: Given when the compiler takes them (a build that fails naming one is redone without):
 #: ``-fno-semantic-interposition`` (gcc ≥ 5, clang ≥ 11) — the generated helpers
 #: (``casadi_sq``, ``casadi_fmax``, ``casadi_copy`` ...) are global functions of a shared
 #: library, which gcc otherwise calls through the PLT and never inlines (every call
-#: spills the caller's registers).
-OPTIONAL_CFLAGS = ("-fno-semantic-interposition",)
+#: spills the caller's registers); ``-march=native`` — this CPU's vector instructions
+#: (the library is built where it runs; docs/performance.md: the Baxter tick 12–14 %
+#: faster with ``-O3 -march=native`` than ``-O2``, the planar one 3 %).
+OPTIONAL_CFLAGS = ("-fno-semantic-interposition", "-march=native")
 
 #: CasADi's ``casadi_fmax``/``casadi_fmin`` return libm's ``fmax``/``fmin``, which gcc
 #: keeps as calls (inline ``maxsd`` would not return the other argument when one is
@@ -234,7 +239,7 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
 
     The file name is the SHA-256 of the source and the compiler command, written via a
     temporary file and an atomic rename so concurrent builds never see a partial file.
-    A compiler that rejects one of :data:`OPTIONAL_CFLAGS` builds without it.
+    A compiler that rejects some of :data:`OPTIONAL_CFLAGS` builds without them.
     """
     cc = compiler or find_compiler()
     if cc is None:
@@ -252,21 +257,35 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
         raise CompileError(f"the generated tick needs DAQP, but {daqp_lib} is missing")
     cache = cache_dir if cache_dir is not None else default_cache_dir()
     flags = (*CFLAGS, *OPTIONAL_CFLAGS)
+    while True:  # a compiler may name one rejected flag at a time
+        try:
+            return _compile(source, cc, flags, includes, archives, cache)
+        except CompileError as err:
+            rejected = [f for f in OPTIONAL_CFLAGS if f in flags and f in str(err)]
+            if not rejected:
+                raise
+        flags = tuple(f for f in flags if f not in rejected)
+
+
+@functools.cache
+def native_target(cc: str) -> str:
+    """What ``-march=native`` means to ``cc`` on this machine: the driver's ``-###``
+    listing of the compile it would run (gcc: ``-march=<cpu>`` and every ``-m<feature>``;
+    clang: ``-target-cpu``/``-target-feature``). "" when the compiler cannot say."""
     try:
-        return _compile(source, cc, flags, includes, archives, cache)
-    except CompileError as err:
-        rejected = [flag for flag in OPTIONAL_CFLAGS if flag in str(err)]
-        if not rejected:
-            raise
-    return _compile(source, cc, tuple(f for f in flags if f not in rejected), includes,
-                    archives, cache)
+        proc = subprocess.run([cc, "-march=native", "-###", "-E", "-x", "c", os.devnull],
+                              capture_output=True, text=True, timeout=60, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return proc.stderr if proc.returncode == 0 else ""
 
 
 def _compile(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
              archives: list[str], cache: Path) -> Path:
     """``source`` compiled with ``flags`` into ``cache``, once: the file is named by the
-    SHA-256 of all of it."""
-    key = hashlib.sha256("\n".join([source, cc, *flags, *includes, *archives,
+    SHA-256 of all of it (and of the CPU target ``-march=native`` stands for)."""
+    target = native_target(cc) if "-march=native" in flags else ""
+    key = hashlib.sha256("\n".join([source, cc, *flags, *includes, *archives, target,
                                     ca.__version__]).encode())
     lib = cache / f"wamqp_tick_{key.hexdigest()[:24]}.so"
     if lib.exists():
