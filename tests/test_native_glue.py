@@ -66,3 +66,27 @@ def test_writing_into_a_command_changes_nothing_else(cfg: SceneConfig,
     # the next tick is the twin's next tick: nothing the caller wrote reached the memory
     nxt = plant.measure(ctrl.dt_s, seq=1)
     np.testing.assert_array_equal(ctrl.step(nxt).dq_rad_s, twin.step(nxt).dq_rad_s)
+
+
+def test_diagnostics_read_late_are_still_their_ticks(cfg: SceneConfig,
+                                                      robot: RobotModel) -> None:
+    """A tick's diagnostic arrays are views taken from its own report copy when first
+    read: read only after later ticks, they are what a twin read at once."""
+    ctrl, plant = _moving(cfg, robot)
+    twin = ctrl.__deepcopy__({})
+    unread, at_once = [], []
+    for i in range(6):
+        state = plant.measure(i * ctrl.dt_s, seq=i)
+        cmd, ref = ctrl.step(state), twin.step(state)
+        d = ref.diagnostics
+        at_once.append((d.active.copy(), d.forces_n.copy(), d.predicted_forces_n.copy(),
+                        d.object_pose.copy()))
+        unread.append(cmd.diagnostics)
+        plant.step(cmd.dq_rad_s, ctrl.dt_s)
+    for d, (active, forces, predicted, pose) in zip(unread, at_once, strict=True):
+        assert d.status == TickStatus.OK and d.active.dtype == np.bool_
+        np.testing.assert_array_equal(d.active, active)
+        np.testing.assert_array_equal(d.forces_n, forces)
+        np.testing.assert_array_equal(d.predicted_forces_n, predicted)
+        np.testing.assert_array_equal(d.object_pose, pose)
+        assert d.forces_n.shape == (ctrl.k, 2) and d.active.any()

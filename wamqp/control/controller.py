@@ -51,7 +51,15 @@ from wamqp.control.stages import (
     parameter_values,
 )
 from wamqp.control.stall import StallClock
-from wamqp.control.types import Command, Diagnostics, Goal, Mode, RobotState, TickStatus
+from wamqp.control.types import (
+    Command,
+    Diagnostics,
+    Goal,
+    Mode,
+    ReportLayout,
+    RobotState,
+    TickStatus,
+)
 from wamqp.exceptions import (
     CompileError,
     ConfigError,
@@ -308,8 +316,12 @@ class Controller:
         self._report_slices = SimpleNamespace(**{
             name: rep[name] for name in ("dq", "u", "forces", "predicted", "active",
                                          "sliding", "pose", "force_slack")})
-        lay = f.state
         pose_size, d = (7, 3) if self.dimension == 3 else (3, 2)
+        #: Where the diagnostics' arrays lie in a report (read when first asked for).
+        self._diag_layout = ReportLayout(active=rep["active"], forces=rep["forces"],
+                                         predicted=rep["predicted"], pose=rep["pose"],
+                                         force_shape=(self.k, d))
+        lay = f.state
         self._i_dt = lay.slices["dt"].start
         # (attribute, view of the state buffer in the attribute's shape, flag index)
         self._state_fields = tuple(
@@ -436,7 +448,7 @@ class Controller:
         graph sums the whole report into its last entry, so one scalar tells whether
         all of it is finite), one copy of the report whose views the command and
         diagnostics carry, and the diagnostics built once, at the return, from what the
-        tick reached.
+        tick reached (their arrays are views of that copy, taken when first read).
         """
         pc = time.perf_counter
         t0 = pc()
@@ -484,34 +496,31 @@ class Controller:
         self._last_stamp = state.stamp_s
         r = self._report_slices
         out = rep.copy()  # the command and diagnostics hold views of this copy
-        active = out[r.active].astype(bool)  # the graph's 0/1 (half the cost of > 0.5)
-        pose = out[r.pose]
-        forces = out[r.forces].reshape(self.k, -1)
         if full_rank > 0.5:
             self._rank_lost_s = 0.0
         else:
             self._rank_lost_s += dt_meas
             lost = self._rank_lost_s >= self.cfg.controller.grasp_lost_time_s
+            n_active = int((out[r.active] > 0.5).sum())
             n_sliding = int((out[r.sliding] > 0.5).sum())
             cond_text = f"{cond:.2e}" if cond < INF else "∞"
-            return self._hold(
+            return self._hold_seen(
                 TickStatus.GRASP_RANK if lost else TickStatus.GRASP_UNSETTLED,
                 f"G K Gᵀ is rank-deficient for {self._rank_lost_s:.3f} s (1-norm cond "
-                f"{cond_text}, {int(active.sum())} active, {n_sliding} sliding): "
-                "object motion indeterminate", state, t0,
-                active=active, object_pose=pose, forces_n=forces)
+                f"{cond_text}, {n_active} active, {n_sliding} sliding): "
+                "object motion indeterminate", state, t0, out)
         if self.goal is None or self._weights is None:
-            return self._hold(TickStatus.NO_GOAL, "no goal", state, t0, active=active,
-                              object_pose=pose, forces_n=forces)
+            return self._hold_seen(TickStatus.NO_GOAL, "no goal", state, t0, out)
         if at_goal > 0.5:
             self._stall.reset()
-            return self._hold(TickStatus.AT_GOAL, "goal reached", state, t0, active=active,
-                              object_pose=pose, forces_n=forces, lyapunov=lyapunov,
-                              distance_to_goal=distance)
+            return self._hold_seen(TickStatus.AT_GOAL, "goal reached", state, t0, out,
+                                   lyapunov=lyapunov, distance_to_goal=distance)
         self.last_field_u = out[r.u]
         status, iterations = "solved", 0
         if not solved:
-            seen = {"active": active, "object_pose": pose, "forces_n": forces,
+            lay = self._diag_layout
+            seen = {"active": out[lay.active].astype(bool), "object_pose": out[lay.pose],
+                    "forces_n": out[lay.forces].reshape(lay.force_shape),
                     "lyapunov": lyapunov, "distance_to_goal": distance, "rho": rho}
             try:
                 sol = (self.qp.solve_qpsolvers(self.qp_backend) if self.qp_backend
@@ -541,13 +550,12 @@ class Controller:
             iterations = sol.iterations
         stalled = self._stall.update(lyapunov_slack_rad_s=lyapunov_slack,
                                      lyapunov=lyapunov, dt_s=dt_meas)
-        diag = Diagnostics(
-            status=TickStatus.STALLED if stalled else TickStatus.OK, active=active,
-            forces_n=forces, predicted_forces_n=out[r.predicted].reshape(self.k, -1),
-            object_pose=pose, rho=rho, chi=chi, lyapunov=lyapunov,
-            lyapunov_rate=lyapunov_rate, lyapunov_slack=lyapunov_slack,
-            force_slack_max_n=slack_max, stalled_for_s=self._stall.stalled_s,
-            distance_to_goal=distance, solve_status=status, solve_iterations=iterations)
+        diag = Diagnostics.of_report(
+            out, self._diag_layout, status=TickStatus.STALLED if stalled else TickStatus.OK,
+            rho=rho, chi=chi, lyapunov=lyapunov, lyapunov_rate=lyapunov_rate,
+            lyapunov_slack=lyapunov_slack, force_slack_max_n=slack_max,
+            stalled_for_s=self._stall.stalled_s, distance_to_goal=distance,
+            solve_status=status, solve_iterations=iterations)
         if stalled:
             diag.reason = self._stall.reason(lyapunov_slack_rad_s=lyapunov_slack,
                                              lyapunov=lyapunov)
@@ -650,5 +658,20 @@ class Controller:
         if status != TickStatus.STALLED:
             self.last_field_u = np.zeros(self.n_joints)
         diag = Diagnostics(status=status, reason=reason, **seen)  # type: ignore[arg-type]
+        diag.tick_time_s = time.perf_counter() - t0
+        return Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
+
+    def _hold_seen(self, status: TickStatus, reason: str, state: RobotState, t0: float,
+                   report: np.ndarray, *, lyapunov: float = 0.0,
+                   distance_to_goal: float = 0.0) -> Command:
+        """:meth:`_hold` after the graph ran: the diagnostics' arrays (active set, pose,
+        forces) read from this tick's ``report`` copy."""
+        self.last_field_u = np.zeros(self.n_joints)
+        diag = Diagnostics.of_report(
+            report, self._diag_layout, status=status, rho=0.0, chi=0.0, lyapunov=lyapunov,
+            lyapunov_rate=0.0, lyapunov_slack=0.0, force_slack_max_n=0.0, stalled_for_s=0.0,
+            distance_to_goal=distance_to_goal, solve_status="", solve_iterations=0)
+        diag.reason = reason
+        diag.predicted_forces_n = np.zeros((0, 2))  # nothing is predicted of a hold
         diag.tick_time_s = time.perf_counter() - t0
         return Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)

@@ -18,8 +18,9 @@ sends it scalar first, converted in :mod:`wamqp.planner.obstacles`), forces
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -66,31 +67,155 @@ class TickStatus(StrEnum):
     SOLVER_FAILURE = "solver_failure"  # QP failed or gave non-finite data: holding
 
 
-@dataclass(slots=True)  # built every tick: slots make that a third cheaper
-class Diagnostics:
-    """Everything a status message or a plot wants from one tick."""
+class ReportLayout(NamedTuple):
+    """Where a tick's diagnostic arrays lie in its report vector (the controller's)."""
 
-    status: TickStatus = TickStatus.NO_GOAL
-    reason: str = ""
-    active: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
-    forces_n: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    predicted_forces_n: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    object_pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    rho: float = 0.0
-    chi: float = 0.0
-    lyapunov: float = 0.0
-    lyapunov_rate: float = 0.0
-    lyapunov_slack: float = 0.0
-    force_slack_max_n: float = 0.0
-    stalled_for_s: float = 0.0
-    distance_to_goal: float = 0.0
-    solve_status: str = ""
-    solve_iterations: int = 0
-    tick_time_s: float = 0.0
+    active: slice
+    forces: slice
+    predicted: slice
+    pose: slice
+    #: the forces' shape ``(candidates, d)``
+    force_shape: tuple[int, int]
+
+
+class Diagnostics:
+    """Everything a status message or a plot wants from one tick.
+
+    Scalars in SI units (``rho`` [1], ``lyapunov`` [1], ``lyapunov_rate`` and
+    ``lyapunov_slack`` [1/s], forces [N], ``distance_to_goal`` [m or rad as the goal's
+    error], times [s]); arrays: ``active`` (bool per candidate), ``forces_n`` and
+    ``predicted_forces_n`` ``(candidates, d)``, ``object_pose`` (see the module's
+    conventions). The arrays of a tick that ran the graph are views of that tick's own
+    report copy, taken the first time they are read (:meth:`of_report`): a daemon that
+    reads a few scalars per tick does not pay for building them.
+    """
+
+    __slots__ = (
+        "_active",
+        "_forces_n",
+        "_layout",
+        "_object_pose",
+        "_predicted_forces_n",
+        "_report",
+        "chi",
+        "distance_to_goal",
+        "force_slack_max_n",
+        "lyapunov",
+        "lyapunov_rate",
+        "lyapunov_slack",
+        "reason",
+        "rho",
+        "solve_iterations",
+        "solve_status",
+        "stalled_for_s",
+        "status",
+        "tick_time_s",
+    )
+
+    def __init__(self, *, status: TickStatus = TickStatus.NO_GOAL, reason: str = "",
+                 active: np.ndarray | None = None, forces_n: np.ndarray | None = None,
+                 predicted_forces_n: np.ndarray | None = None,
+                 object_pose: np.ndarray | None = None, rho: float = 0.0, chi: float = 0.0,
+                 lyapunov: float = 0.0, lyapunov_rate: float = 0.0,
+                 lyapunov_slack: float = 0.0, force_slack_max_n: float = 0.0,
+                 stalled_for_s: float = 0.0, distance_to_goal: float = 0.0,
+                 solve_status: str = "", solve_iterations: int = 0,
+                 tick_time_s: float = 0.0) -> None:
+        self.status, self.reason = status, reason
+        self._active = np.zeros(0, bool) if active is None else active
+        self._forces_n = np.zeros((0, 2)) if forces_n is None else forces_n
+        self._predicted_forces_n = (np.zeros((0, 2)) if predicted_forces_n is None
+                                    else predicted_forces_n)
+        self._object_pose = np.zeros(3) if object_pose is None else object_pose
+        self.rho, self.chi, self.lyapunov = rho, chi, lyapunov
+        self.lyapunov_rate, self.lyapunov_slack = lyapunov_rate, lyapunov_slack
+        self.force_slack_max_n, self.stalled_for_s = force_slack_max_n, stalled_for_s
+        self.distance_to_goal = distance_to_goal
+        self.solve_status, self.solve_iterations = solve_status, solve_iterations
+        self.tick_time_s = tick_time_s
+        self._report, self._layout = None, None
+
+    @classmethod
+    def of_report(cls, report: np.ndarray, layout: ReportLayout, *, status: TickStatus,
+                  rho: float, chi: float, lyapunov: float, lyapunov_rate: float,
+                  lyapunov_slack: float, force_slack_max_n: float, stalled_for_s: float,
+                  distance_to_goal: float, solve_status: str,
+                  solve_iterations: int) -> Diagnostics:
+        """A tick's diagnostics whose arrays are read from ``report`` (which the caller
+        hands over: nothing may write it afterwards) where ``layout`` says."""
+        d = object.__new__(cls)
+        d.status, d.reason = status, ""
+        d.rho, d.chi, d.lyapunov = rho, chi, lyapunov
+        d.lyapunov_rate, d.lyapunov_slack = lyapunov_rate, lyapunov_slack
+        d.force_slack_max_n, d.stalled_for_s = force_slack_max_n, stalled_for_s
+        d.distance_to_goal = distance_to_goal
+        d.solve_status, d.solve_iterations, d.tick_time_s = solve_status, solve_iterations, 0.0
+        d._active = d._forces_n = d._predicted_forces_n = d._object_pose = None
+        d._report, d._layout = report, layout
+        return d
+
+    @property
+    def active(self) -> np.ndarray:
+        v = self._active
+        if v is None:  # the graph's 0/1 (astype: half the cost of > 0.5)
+            v = self._active = self._report[self._layout.active].astype(bool)
+        return v
+
+    @active.setter
+    def active(self, value: np.ndarray) -> None:
+        self._active = value
+
+    @property
+    def forces_n(self) -> np.ndarray:
+        v = self._forces_n
+        if v is None:
+            lay = self._layout
+            v = self._forces_n = self._report[lay.forces].reshape(lay.force_shape)
+        return v
+
+    @forces_n.setter
+    def forces_n(self, value: np.ndarray) -> None:
+        self._forces_n = value
+
+    @property
+    def predicted_forces_n(self) -> np.ndarray:
+        v = self._predicted_forces_n
+        if v is None:
+            lay = self._layout
+            v = self._predicted_forces_n = self._report[lay.predicted].reshape(
+                lay.force_shape)
+        return v
+
+    @predicted_forces_n.setter
+    def predicted_forces_n(self, value: np.ndarray) -> None:
+        self._predicted_forces_n = value
+
+    @property
+    def object_pose(self) -> np.ndarray:
+        v = self._object_pose
+        if v is None:
+            v = self._object_pose = self._report[self._layout.pose]
+        return v
+
+    @object_pose.setter
+    def object_pose(self, value: np.ndarray) -> None:
+        self._object_pose = value
 
     @property
     def max_normal_force_n(self) -> float:
-        return float(self.forces_n[:, 0].max()) if self.forces_n.size else 0.0
+        forces = self.forces_n
+        return float(forces[:, 0].max()) if forces.size else 0.0
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in _DIAGNOSTIC_FIELDS)
+        return f"Diagnostics({fields})"
+
+
+#: The public fields of :class:`Diagnostics`, in the order its repr lists them.
+_DIAGNOSTIC_FIELDS = ("status", "reason", "active", "forces_n", "predicted_forces_n",
+                      "object_pose", "rho", "chi", "lyapunov", "lyapunov_rate",
+                      "lyapunov_slack", "force_slack_max_n", "stalled_for_s",
+                      "distance_to_goal", "solve_status", "solve_iterations", "tick_time_s")
 
 
 @dataclass(slots=True)
