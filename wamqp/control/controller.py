@@ -190,8 +190,12 @@ class _NativeEvaluator:
         from wamqp.control.native import CFunction
 
         outs = [report, memory_next, qp]
-        self.run = CFunction(lib, f.tick, [state, goal, memory, params], outs)
-        self.run_given = CFunction(lib, f.tick_given, [state, goal, memory, params, x], outs)
+        # the bound functions keep the buffers' ctypes arrays alive; a tick calls their
+        # ``call`` (no Python frame of its own)
+        self._tick = CFunction(lib, f.tick, [state, goal, memory, params], outs)
+        self._tick_given = CFunction(lib, f.tick_given, [state, goal, memory, params, x],
+                                     outs)
+        self.run, self.run_given = self._tick.call, self._tick_given.call
 
 
 #: Report entries read as Python floats every tick.

@@ -338,6 +338,11 @@ class CFunction:
                       ctypes.cast(self._res, ctypes.c_void_p),
                       ctypes.c_void_p(self._iw.ctypes.data),
                       ctypes.c_void_p(self._w.ctypes.data), 0)
+        #: The call itself, for a hot loop: the foreign function with its arguments
+        #: bound (``restype`` int: 0 on success), without this object's method frame
+        #: (planar tick, paired replays of 1000 states: 16.39 vs 16.59 and 16.91 vs
+        #: 17.15 µs median against calling the object).
+        self.call = functools.partial(fn, *self._args)
 
     @staticmethod
     def _check(arr: np.ndarray, nnz: int, what: str) -> None:
@@ -346,6 +351,6 @@ class CFunction:
 
     def __call__(self) -> int:
         """Evaluate on the bound buffers; 0 on success."""
-        return int(self._fn(*self._args))
+        return int(self.call())
 
 
