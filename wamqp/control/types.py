@@ -18,6 +18,7 @@ sends it scalar first, converted in :mod:`wamqp.planner.obstacles`), forces
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import NamedTuple
@@ -76,6 +77,30 @@ class ReportLayout(NamedTuple):
     pose: slice
     #: the forces' shape ``(candidates, d)``
     force_shape: tuple[int, int]
+
+
+class _FromReport:
+    """A :class:`Diagnostics` array held in the slot ``_<name>``: the value given, or,
+    when that is ``None``, ``derive(report, layout)`` on first read (then kept)."""
+
+    def __init__(self, derive: Callable[[np.ndarray, ReportLayout], np.ndarray]) -> None:
+        self._derive = derive
+        self._slot = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._slot = "_" + name
+
+    def __get__(self, obj: Diagnostics | None, owner: type | None = None) -> np.ndarray:
+        if obj is None:
+            return self  # type: ignore[return-value]  # the class attribute itself
+        value = getattr(obj, self._slot)
+        if value is None:
+            value = self._derive(obj._report, obj._layout)
+            setattr(obj, self._slot, value)
+        return value
+
+    def __set__(self, obj: Diagnostics, value: np.ndarray) -> None:
+        setattr(obj, self._slot, value)
 
 
 class Diagnostics:
@@ -154,52 +179,12 @@ class Diagnostics:
         d._report, d._layout = report, layout
         return d
 
-    @property
-    def active(self) -> np.ndarray:
-        v = self._active
-        if v is None:  # the graph's 0/1 (astype: half the cost of > 0.5)
-            v = self._active = self._report[self._layout.active].astype(bool)
-        return v
-
-    @active.setter
-    def active(self, value: np.ndarray) -> None:
-        self._active = value
-
-    @property
-    def forces_n(self) -> np.ndarray:
-        v = self._forces_n
-        if v is None:
-            lay = self._layout
-            v = self._forces_n = self._report[lay.forces].reshape(lay.force_shape)
-        return v
-
-    @forces_n.setter
-    def forces_n(self, value: np.ndarray) -> None:
-        self._forces_n = value
-
-    @property
-    def predicted_forces_n(self) -> np.ndarray:
-        v = self._predicted_forces_n
-        if v is None:
-            lay = self._layout
-            v = self._predicted_forces_n = self._report[lay.predicted].reshape(
-                lay.force_shape)
-        return v
-
-    @predicted_forces_n.setter
-    def predicted_forces_n(self, value: np.ndarray) -> None:
-        self._predicted_forces_n = value
-
-    @property
-    def object_pose(self) -> np.ndarray:
-        v = self._object_pose
-        if v is None:
-            v = self._object_pose = self._report[self._layout.pose]
-        return v
-
-    @object_pose.setter
-    def object_pose(self, value: np.ndarray) -> None:
-        self._object_pose = value
+    #: The arrays: as set, else read from the tick's report when first asked for.
+    active = _FromReport(lambda rep, lay: rep[lay.active].astype(bool))  # the graph's 0/1
+    forces_n = _FromReport(lambda rep, lay: rep[lay.forces].reshape(lay.force_shape))
+    predicted_forces_n = _FromReport(
+        lambda rep, lay: rep[lay.predicted].reshape(lay.force_shape))
+    object_pose = _FromReport(lambda rep, lay: rep[lay.pose])
 
     @property
     def max_normal_force_n(self) -> float:
