@@ -106,10 +106,12 @@ class _FromReport:
 class Diagnostics:
     """Everything a status message or a plot wants from one tick.
 
-    Scalars in SI units (``rho`` [1], ``lyapunov`` [1], ``lyapunov_rate`` and
-    ``lyapunov_slack`` [1/s], forces [N], ``distance_to_goal`` [m or rad as the goal's
-    error], times [s]); arrays: ``active`` (bool per candidate), ``forces_n`` and
-    ``predicted_forces_n`` ``(candidates, d)``, ``object_pose`` (see the module's
+    Scalars: ``lyapunov`` the field's ``V`` and ``lyapunov_rate`` its predicted rate
+    ``aᵀ q̇`` (docs/method.md), ``lyapunov_slack`` the convergence row's slack [rad/s]
+    (the row is normalised by ``‖a‖``), ``rho`` the redundancy ratio and ``chi`` the
+    incompatibility [1], forces [N], times [s], ``distance_to_goal`` the goal error the
+    tolerance is tested on. Arrays: ``active`` (bool per candidate), ``forces_n`` and
+    ``predicted_forces_n`` ``(candidates, d)`` [N], ``object_pose`` (the module's
     conventions). The arrays of a tick that ran the graph are views of that tick's own
     report copy, taken the first time they are read (:meth:`of_report`): a daemon that
     reads a few scalars per tick does not pay for building them.
