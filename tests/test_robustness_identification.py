@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from config_helpers import with_keys
+from config_helpers import scaled_plant_reach, with_keys
 
 from wamqp.config import default_config_path, load_config
 from wamqp.control.controller import Controller
@@ -26,11 +26,8 @@ SETTLE_S = 0.1
 
 
 def _reach(scale: float, *, identify: bool, duration_s: float = 2.0):
-    plant = QuasiStaticSim(with_keys(CFG, "sim", stiffness_scale=scale), robot=ROBOT)
-    cfg = with_keys(CFG, "contacts", identify_stiffness=identify)
-    ctrl = Controller(cfg, robot=ROBOT)
-    ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
-    log = rollout(ctrl, plant, duration_s, use_qp=True)
+    log, ctrl = scaled_plant_reach(CFG, ROBOT, stiffness_scale=scale, duration_s=duration_s,
+                                   identify_stiffness=identify)
     state = ctrl.functions.memory.view(ctrl._memory, "stiffness")
     return log, K0 * np.exp(state[:, 0]), state[:, 5]
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from config_helpers import with_keys
+from config_helpers import scaled_plant_reach, with_keys
 
 from wamqp.config import data_dir, default_config_path, load_config
 from wamqp.control.controller import Controller
@@ -40,11 +40,8 @@ def _tangential(ctrl: Controller) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _reach(scale: float, *, identify: bool, duration_s: float = 2.0):
-    plant = QuasiStaticSim(with_keys(CFG, "sim", stiffness_scale=scale), robot=ROBOT)
-    cfg = with_keys(CFG, "contacts", identify_tangential=identify)
-    ctrl = Controller(cfg, robot=ROBOT)
-    ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
-    log = rollout(ctrl, plant, duration_s, use_qp=True)
+    log, ctrl = scaled_plant_reach(CFG, ROBOT, stiffness_scale=scale, duration_s=duration_s,
+                                   identify_tangential=identify)
     return log, *_tangential(ctrl)
 
 
