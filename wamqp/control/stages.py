@@ -189,9 +189,10 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         # planar only (in 3-D it reads t1 alone, and the spatial quick set's stock-MuJoCo
         # squeeze opened a contact with it: docs/method.md, Robustness)
         "idt_on": float(con.identify_tangential and cfg.dimension == 2),
-        "idt_hi": max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
-                      / (RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
-                         if con.sticking == "rigid" else con.tangential_stiffness_n_per_m)),
+        # (the bound's ratio to the prior: 1 when the sticking model already is rigid)
+        "idt_hi": (1.0 if con.sticking == "rigid" else
+                   max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
+                       / con.tangential_stiffness_n_per_m)),
         "pending_rigid": float(ctl.pending_when_rigid)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
