@@ -47,6 +47,12 @@ def test_wheel_ships_default_scene_urdf_and_scenes(wheel_names: set[str]) -> Non
     assert all(f"wamqp/data/zenoh/{z}" in wheel_names for z in zenoh)
 
 
+def test_wheel_ships_the_tick_entry_source(wheel_names: set[str]) -> None:
+    """entry.c is compiled where the controller runs: without it every tick loads its
+    state in Python."""
+    assert "wamqp/control/entry.c" in wheel_names
+
+
 def test_wheel_has_every_subpackage(wheel_names: set[str]) -> None:
     modules = {str(p.relative_to(ROOT)) for p in (ROOT / "wamqp").rglob("*.py")
                if "__pycache__" not in p.parts}

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from wamqp.control.controller import Controller
+from wamqp.control.native_entry import LOAD_SLOW
 from wamqp.control.types import Mode, RobotState, TickStatus
 from wamqp.scenarios import reachable_object_goal, squeeze_goal
 from wamqp.sim.quasistatic import QuasiStaticSim
@@ -168,16 +169,20 @@ class _Failing:
 
 def _fail_in_graph(ctrl, how: str) -> None:
     """Make the in-graph solve fail as the generated DAQP can: error code, or NaN in x."""
-    real = ctrl._evaluator.run
+    ev = ctrl._evaluator
+    real_run, real_load_run = ev.run, ev.load_run
 
-    def failing() -> int:
+    def failing(rc: int) -> int:
+        if rc == LOAD_SLOW:  # not run: the controller loads the state, then calls run
+            return rc
         if how == "code":
             return 1  # what the generated tick returns when its DAQP call fails
-        rc = real()
         ctrl._report[ctrl.functions.report.slices["x_sum"]] = np.nan
         return rc
 
-    ctrl._evaluator.run = failing
+    # both ways into the in-graph solve: the native state-in entry and the plain call
+    ev.run = lambda: failing(real_run())
+    ev.load_run = lambda state, dt_s: failing(real_load_run(state, dt_s))
 
 
 @pytest.mark.parametrize(("primary", "how"), [("daqp", "code"), ("daqp", "nan"),

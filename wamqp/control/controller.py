@@ -36,12 +36,14 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
+from types import ModuleType, SimpleNamespace
 
 import casadi as ca
 import numpy as np
 
 from wamqp.config import SceneConfig
+from wamqp.control.native_entry import LOAD_SLOW, LoadRun, load_entry
+from wamqp.control.native_entry import bind as bind_entry
 from wamqp.control.qp import INF, QP_SOLVERS, GraspQP, QPParams
 from wamqp.control.stages import (
     QP_FEASIBILITY_TOL,
@@ -104,6 +106,8 @@ class _Built:
     library: ctypes.PyDLL | None
     library_path: Path | None
     error: str
+    #: ``(cache_dir, compiler)`` the library was built with (the entry's build too).
+    compile_options: tuple[Path | None, str | None] = (None, None)
 
 
 #: Built tick graphs of this process, keyed by robot, field and compiler: a controller
@@ -144,7 +148,7 @@ def _build(robot: RobotModel, field: str, native: bool, cache_dir: Path | None,
             library = ctypes.PyDLL(str(path))
         except (CompileError, OSError) as err:
             library, path, error = None, None, str(err)
-    built = _Built(functions, library, path, error)
+    built = _Built(functions, library, path, error, (cache_dir, compiler))
     _BUILT[key] = built
     return built
 
@@ -180,13 +184,20 @@ class _CasadiEvaluator:
             return 1
         return 0
 
+    @staticmethod
+    def load_run(state: RobotState, dt_s: float) -> int:
+        """Never loads: the controller loads the state in Python, then calls :meth:`run`."""
+        return LOAD_SLOW
+
 
 class _NativeEvaluator:
     """The generated C of the tick functions, bound to the controller's buffers."""
 
     def __init__(self, lib: ctypes.PyDLL, f: TickFunctions, state: np.ndarray,
                  goal: np.ndarray, memory: np.ndarray, params: np.ndarray, x: np.ndarray,
-                 report: np.ndarray, memory_next: np.ndarray, qp: np.ndarray) -> None:
+                 report: np.ndarray, memory_next: np.ndarray, qp: np.ndarray, *,
+                 entry: ModuleType | None = None, dt: np.ndarray | None = None,
+                 fields: tuple[tuple[str, np.ndarray, np.ndarray | None], ...] = ()) -> None:
         from wamqp.control.native import CFunction
 
         outs = [report, memory_next, qp]
@@ -196,6 +207,12 @@ class _NativeEvaluator:
         self._tick_given = CFunction(lib, f.tick_given, [state, goal, memory, params, x],
                                      outs)
         self.run, self.run_given = self._tick.call, self._tick_given.call
+        #: ``load_run(state, dt_s)``: the state loaded and :attr:`run` called in one
+        #: native call (:mod:`wamqp.control.native_entry`), or :data:`LOAD_SLOW` (the
+        #: tick not run) when the state is not the plain case or there is no entry.
+        self.load_run: LoadRun = _CasadiEvaluator.load_run
+        if entry is not None and dt is not None:
+            self.load_run = bind_entry(entry, self._tick, dt=dt, fields=fields)
 
 
 #: Report entries read as Python floats every tick.
@@ -303,11 +320,6 @@ class Controller:
         f, qp = self.functions, self.qp
         for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
             setattr(qp, name, f.qp.view(self._qp_buf, name))
-        bufs = (self._state, self._goal, self._memory, self._params, self._x, self._report,
-                self._memory_next, self._qp_buf)
-        lib = self._built.library
-        self._evaluator = (_NativeEvaluator(lib, f, *bufs) if lib is not None
-                           else _CasadiEvaluator(f, *bufs))
         self._loaded_goal: tuple[object, object] = (object(), object())
         rep = f.report.slices
         first = rep[_SCALARS[0]].start
@@ -337,6 +349,18 @@ class Controller:
                 ("contact_forces_n", "forces", (self.k, d), "has_forces"),
                 ("effort_nm", "effort", (self.n_joints,), "has_effort"),
                 ("dq_rad_s", "dq", (self.n_joints,), "has_dq")))
+        bufs = (self._state, self._goal, self._memory, self._params, self._x, self._report,
+                self._memory_next, self._qp_buf)
+        lib = self._built.library
+        if lib is None:
+            self._evaluator: _NativeEvaluator | _CasadiEvaluator = _CasadiEvaluator(f, *bufs)
+        else:
+            st = self._state
+            self._evaluator = _NativeEvaluator(
+                lib, f, *bufs, entry=load_entry(*self._built.compile_options),
+                dt=st[self._i_dt : self._i_dt + 1],
+                fields=tuple((attr, view, None if flag is None else st[flag : flag + 1])
+                             for attr, view, _, flag in self._state_fields))
 
     def __deepcopy__(self, memo: dict[int, object]) -> Controller:
         """A copy with its own buffers and cold solvers (the planner copies controllers).
@@ -456,16 +480,20 @@ class Controller:
         """
         pc = time.perf_counter
         t0 = pc()
-        problem = self._load_state(state)
-        if problem:
-            return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
-        dt_meas = self._measured_dt(state)
-        self._state[self._i_dt] = dt_meas  # the efforts' tick differences q̇ over it
+        dt_meas = self._measured_dt(state)  # the efforts' tick differences q̇ over it
         self._load_goal()
-        t1 = pc()
         ev = self._evaluator
         in_graph = self.qp_backend is None and self.qp.primary_solver == "daqp"
-        solved = in_graph and ev.run() == 0
+        t1 = pc()
+        code = ev.load_run(state, dt_meas) if in_graph else LOAD_SLOW
+        if code == LOAD_SLOW:  # not loaded (not the plain case, or not in-graph)
+            problem = self._load_state(state)
+            if problem:
+                return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
+            self._state[self._i_dt] = dt_meas
+            t1 = pc()
+            code = ev.run() if in_graph else 1
+        solved = in_graph and code == 0
         rep, tail = self._report, self._report_tail
         (full_rank, cond, at_goal, distance, lyapunov, rho, chi, lyapunov_rate,
          lyapunov_slack, violation, x_sum, _, state_sum, slack_max, total) = tail.tolist()

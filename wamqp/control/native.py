@@ -281,18 +281,20 @@ def native_target(cc: str) -> str:
 
 
 def _compile(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
-             archives: list[str], cache: Path) -> Path:
-    """``source`` compiled with ``flags`` into ``cache``, once: the file is named by the
-    SHA-256 of all of it (and of the CPU target ``-march=native`` stands for)."""
+             archives: list[str], cache: Path, *, stem: str = "wamqp_tick",
+             suffix: str = ".so", key_extra: tuple[str, ...] = ()) -> Path:
+    """``source`` compiled with ``flags`` into ``cache``, once: the file
+    (``<stem>_<key><suffix>``) is named by the SHA-256 of all of it, of the CPU target
+    ``-march=native`` stands for and of ``key_extra``."""
     target = native_target(cc) if "-march=native" in flags else ""
     key = hashlib.sha256("\n".join([source, cc, *flags, *includes, *archives, target,
-                                    ca.__version__]).encode())
-    lib = cache / f"wamqp_tick_{key.hexdigest()[:24]}.so"
+                                    ca.__version__, *key_extra]).encode())
+    lib = cache / f"{stem}_{key.hexdigest()[:24]}{suffix}"
     if lib.exists():
         return lib
     cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cache) as tmp:
-        src = Path(tmp) / "wamqp_tick.c"
+        src = Path(tmp) / f"{stem}.c"
         src.write_text(source)
         out = Path(tmp) / lib.name
         try:
@@ -343,6 +345,15 @@ class CFunction:
         #: (planar tick, paired replays of 1000 states: 16.39 vs 16.59 and 16.91 vs
         #: 17.15 µs median against calling the object).
         self.call = functools.partial(fn, *self._args)
+
+    def addresses(self) -> tuple[int, int, int, int, int]:
+        """The function's address and those of its bound ``arg``, ``res``, ``iw`` and
+        ``w`` arrays (kept alive by this object), for a native caller."""
+        fn = ctypes.cast(self._fn, ctypes.c_void_p).value
+        arg = ctypes.addressof(self._arg)
+        res = ctypes.addressof(self._res)
+        assert fn is not None
+        return fn, arg, res, self._iw.ctypes.data, self._w.ctypes.data
 
     @staticmethod
     def _check(arr: np.ndarray, nnz: int, what: str) -> None:
