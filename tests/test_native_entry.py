@@ -181,3 +181,34 @@ def test_without_the_entry_the_tick_is_the_same(cfg: SceneConfig, robot: RobotMo
         a, b = with_entry.step(s), without.step(s)
         assert a.diagnostics.status == b.diagnostics.status == TickStatus.OK
         np.testing.assert_array_equal(a.dq_rad_s, b.dq_rad_s)
+
+
+def test_the_entry_commits_the_memory_of_an_accepted_tick_only(
+        native: Controller, cfg: SceneConfig, robot: RobotModel,
+        grasp: Equilibrium) -> None:
+    """Accepted (report sum finite, violation within tolerance): memory ← memory_next,
+    as ``step`` does on the Python path; not accepted: the memory is left as it was."""
+    from wamqp.control.native_entry import bind
+
+    state = _states(grasp)["full"]
+    ctrl = _fresh(native, cfg, robot)
+    before = ctrl._memory.copy()
+    assert ctrl._evaluator.load_run(state, 0.001) == 0
+    np.testing.assert_array_equal(ctrl._memory, ctrl._memory_next)
+    assert not np.array_equal(ctrl._memory, before)  # the tick moved the memory
+
+    strict = _fresh(native, cfg, robot)
+    ev = strict._evaluator
+    rep = strict.functions.report.slices
+    total, violation = rep["report_sum"].start, rep["qp_violation"].start
+    st = strict._state
+    refusing = bind(load_entry(None, None), ev._tick, dt=st[strict._i_dt : strict._i_dt + 1],
+                    fields=tuple((a, v, None if f is None else st[f : f + 1])
+                                 for a, v, _, f in strict._state_fields),
+                    total=strict._report[total : total + 1],
+                    violation=strict._report[violation : violation + 1], tol=-1.0,
+                    memory=strict._memory, memory_next=strict._memory_next)
+    before = strict._memory.copy()
+    assert refusing(state, 0.001) == 0  # ran, but a violation ≥ 0 is never ≤ −1
+    np.testing.assert_array_equal(strict._memory, before)
+    np.testing.assert_array_equal(strict._memory_next, ctrl._memory_next)

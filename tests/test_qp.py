@@ -180,9 +180,16 @@ def _fail_in_graph(ctrl, how: str) -> None:
         ctrl._report[ctrl.functions.report.slices["x_sum"]] = np.nan
         return rc
 
+    def load_run(state: RobotState, dt_s: float) -> int:
+        before = ctrl._memory.copy()
+        rc = real_load_run(state, dt_s)
+        if rc != LOAD_SLOW:
+            ctrl._memory[:] = before  # the entry commits only a tick it accepts
+        return failing(rc)
+
     # both ways into the in-graph solve: the native state-in entry and the plain call
     ev.run = lambda: failing(real_run())
-    ev.load_run = lambda state, dt_s: failing(real_load_run(state, dt_s))
+    ev.load_run = load_run
 
 
 @pytest.mark.parametrize(("primary", "how"), [("daqp", "code"), ("daqp", "nan"),

@@ -531,7 +531,7 @@ def _interleaved(cfg: SceneConfig, plant: QuasiStaticSim | SpatialBenchPlant,
     for i in tqdm(range(ticks), desc=f"bench tick ({label}, interleaved)", unit="tick",
                   file=sys.stderr, disable=not progress, mininterval=0.5):
         state = plant.measure(t, seq=i)
-        ctrl.last_stage_times = {}
+        ctrl.clear_stage_times()
         # a fresh random order each tick: no job always follows the same one (a cyclic
         # rotation put the sensed tick right after Pink's cache-flushing step 4 ticks in 5)
         for j in order_rng.permutation(n_jobs).tolist():

@@ -78,6 +78,11 @@ from wamqp.model.spatial_maps import pose_weight
 
 log = logging.getLogger("wamqp.controller")
 
+# the members the tick hands out, as module constants: an enum member read off its
+# class costs ≈ 80 ns (EnumType attribute lookup), a global ≈ 10
+_MOVE, _HOLD = Mode.MOVE, Mode.HOLD
+_OK, _STALLED = TickStatus.OK, TickStatus.STALLED
+
 
 def _spatial_initial_pose(cfg: SceneConfig, robot: RobotModel) -> np.ndarray:
     """The object's pose ``(x, y, z, qx, qy, qz, qw)`` in the initial grasp's 3-D statics."""
@@ -198,6 +203,9 @@ class _NativeEvaluator:
                  report: np.ndarray, memory_next: np.ndarray, qp: np.ndarray, *,
                  entry: ModuleType | None = None, dt: np.ndarray | None = None,
                  fields: tuple[tuple[str, np.ndarray, np.ndarray | None], ...] = ()) -> None:
+        """``entry``, ``dt``, ``fields``: the state-in entry and where the state goes
+        (:func:`wamqp.control.native_entry.bind`); without them :attr:`load_run`
+        never loads."""
         from wamqp.control.native import CFunction
 
         outs = [report, memory_next, qp]
@@ -208,11 +216,18 @@ class _NativeEvaluator:
                                      outs)
         self.run, self.run_given = self._tick.call, self._tick_given.call
         #: ``load_run(state, dt_s)``: the state loaded and :attr:`run` called in one
-        #: native call (:mod:`wamqp.control.native_entry`), or :data:`LOAD_SLOW` (the
-        #: tick not run) when the state is not the plain case or there is no entry.
+        #: native call (:mod:`wamqp.control.native_entry`), the memory committed when
+        #: the report is accepted (:meth:`Controller.step`'s test), or
+        #: :data:`LOAD_SLOW` (the tick not run) when the state is not the plain case or
+        #: there is no entry.
         self.load_run: LoadRun = _CasadiEvaluator.load_run
         if entry is not None and dt is not None:
-            self.load_run = bind_entry(entry, self._tick, dt=dt, fields=fields)
+            rep = f.report.slices
+            total, violation = rep["report_sum"].start, rep["qp_violation"].start
+            self.load_run = bind_entry(
+                entry, self._tick, dt=dt, fields=fields,
+                total=report[total : total + 1], violation=report[violation : violation + 1],
+                tol=QP_FEASIBILITY_TOL, memory=memory, memory_next=memory_next)
 
 
 #: Report entries read as Python floats every tick.
@@ -308,11 +323,11 @@ class Controller:
         #: (``proxqp``), each falling back to the bindings; a qpsolvers name sends every
         #: tick's QP to that backend instead (cross-checks).
         self.qp_backend: str | None = None
-        #: The field's nominal velocity of the last tick (zeros on a hold).
-        self.last_field_u = np.zeros(self.n_joints)
-        #: Stage durations [s] of the last tick that reached the QP (read and cleared
-        #: by ``wamqp bench tick``); a few clock reads, so always on.
-        self.last_stage_times: dict[str, float] = {}
+        self._daqp_in_graph = qp_solver == "daqp"  # the graph's own solve is tried first
+        # the report copy of the last tick that reached the field (None: a hold), and
+        # its four clock reads (property last_field_u, last_stage_times)
+        self._field_report: np.ndarray | None = None
+        self._stage_clock: tuple[float, ...] = ()
         self.reset()
 
     def _bind(self) -> None:
@@ -483,10 +498,11 @@ class Controller:
         dt_meas = self._measured_dt(state)  # the efforts' tick differences q̇ over it
         self._load_goal()
         ev = self._evaluator
-        in_graph = self.qp_backend is None and self.qp.primary_solver == "daqp"
+        in_graph = self.qp_backend is None and self._daqp_in_graph
         t1 = pc()
         code = ev.load_run(state, dt_meas) if in_graph else LOAD_SLOW
-        if code == LOAD_SLOW:  # not loaded (not the plain case, or not in-graph)
+        entered = code != LOAD_SLOW
+        if not entered:  # not loaded (not the plain case, or not in-graph)
             problem = self._load_state(state)
             if problem:
                 return self._hold(TickStatus.BAD_INPUT, problem, state, t0)
@@ -523,8 +539,11 @@ class Controller:
                               "numerical failure: non-finite model output", state, t0)
         if not solved:  # the post-solve pass below reads this tick's memory again
             self._memory_in[:] = self._memory
-        # remember what the next tick needs (active set, pose, q, M, q̇) and report it
-        self._memory[:] = self._memory_next
+        # remember what the next tick needs (active set, pose, q, M, q̇) and report it;
+        # a solved tick that came through the entry has: its test (report sum finite,
+        # violation within tolerance) is the one that made this tick solved and reach here
+        if not (solved and entered):
+            self._memory[:] = self._memory_next
         self._last_stamp = state.stamp_s
         r = self._report_slices
         out = rep.copy()  # the command and diagnostics hold views of this copy
@@ -547,7 +566,7 @@ class Controller:
             self._stall.reset()
             return self._hold_seen(TickStatus.AT_GOAL, "goal reached", state, t0, out,
                                    lyapunov=lyapunov, distance_to_goal=distance)
-        self.last_field_u = out[r.u]
+        self._field_report = out
         status, iterations = "solved", 0
         if not solved:
             lay = self._diag_layout
@@ -583,7 +602,7 @@ class Controller:
         stalled = self._stall.update(lyapunov_slack_rad_s=lyapunov_slack,
                                      lyapunov=lyapunov, dt_s=dt_meas)
         diag = Diagnostics.of_report(
-            out, self._diag_layout, status=TickStatus.STALLED if stalled else TickStatus.OK,
+            out, self._diag_layout, status=_STALLED if stalled else _OK,
             rho=rho, chi=chi, lyapunov=lyapunov, lyapunov_rate=lyapunov_rate,
             lyapunov_slack=lyapunov_slack, force_slack_max_n=slack_max,
             stalled_for_s=self._stall.stalled_s, distance_to_goal=distance,
@@ -591,14 +610,35 @@ class Controller:
         if stalled:
             diag.reason = self._stall.reason(lyapunov_slack_rad_s=lyapunov_slack,
                                              lyapunov=lyapunov)
-            command = Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
+            command = Command(np.zeros(self.n_joints), _HOLD, diag, state.seq)
         else:
-            command = Command(out[r.dq], Mode.MOVE, diag, state.seq)
+            command = Command(out[r.dq], _MOVE, diag, state.seq)
         t3 = pc()
         diag.tick_time_s = t3 - t0
-        self.last_stage_times = {"python_in": t1 - t0, "native_tick": t2 - t1,
-                                 "python_out": t3 - t2}
+        self._stage_clock = (t0, t1, t2, t3)
         return command
+
+    @property
+    def last_field_u(self) -> np.ndarray:
+        """The field's nominal joint velocity ``u`` [rad/s] of the last tick (zeros
+        after a hold; a stall's hold keeps the field's)."""
+        if self._field_report is None:
+            return np.zeros(self.n_joints)
+        return self._field_report[self._report_slices.u]
+
+    @property
+    def last_stage_times(self) -> dict[str, float]:
+        """Stage durations [s] of the last tick that reached the QP: ``python_in``,
+        ``native_tick`` (the native call: state loading and the tick), ``python_out``;
+        empty after :meth:`clear_stage_times`. Four clock reads a tick, so always on."""
+        if not self._stage_clock:
+            return {}
+        t0, t1, t2, t3 = self._stage_clock
+        return {"python_in": t1 - t0, "native_tick": t2 - t1, "python_out": t3 - t2}
+
+    def clear_stage_times(self) -> None:
+        """Forget the last stage times (a hold keeps the ones before it)."""
+        self._stage_clock = ()
 
     def _load_state(self, s: RobotState) -> str:
         """Copy ``s`` into the state buffer; "" when its shapes fit, else why not.
@@ -687,18 +727,18 @@ class Controller:
               **seen: object) -> Command:
         """A zero command with ``status`` and ``reason``; ``seen``: the diagnostics the
         tick got to (the others keep their defaults)."""
-        if status != TickStatus.STALLED:
-            self.last_field_u = np.zeros(self.n_joints)
+        if status != _STALLED:
+            self._field_report = None
         diag = Diagnostics(status=status, reason=reason, **seen)  # type: ignore[arg-type]
         diag.tick_time_s = time.perf_counter() - t0
-        return Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
+        return Command(np.zeros(self.n_joints), _HOLD, diag, state.seq)
 
     def _hold_seen(self, status: TickStatus, reason: str, state: RobotState, t0: float,
                    report: np.ndarray, *, lyapunov: float = 0.0,
                    distance_to_goal: float = 0.0) -> Command:
         """:meth:`_hold` after the graph ran: the diagnostics' arrays (active set, pose,
         forces) read from this tick's ``report`` copy."""
-        self.last_field_u = np.zeros(self.n_joints)
+        self._field_report = None
         diag = Diagnostics.of_report(
             report, self._diag_layout, status=status, rho=0.0, chi=0.0, lyapunov=lyapunov,
             lyapunov_rate=0.0, lyapunov_slack=0.0, force_slack_max_n=0.0, stalled_for_s=0.0,
@@ -706,4 +746,4 @@ class Controller:
         diag.reason = reason
         diag.predicted_forces_n = np.zeros((0, 2))  # nothing is predicted of a hold
         diag.tick_time_s = time.perf_counter() - t0
-        return Command(np.zeros(self.n_joints), Mode.HOLD, diag, state.seq)
+        return Command(np.zeros(self.n_joints), _HOLD, diag, state.seq)

@@ -12,6 +12,11 @@
  * and the caller loads the state in Python, which converts or explains. Finiteness of
  * the values is the tick's own test (its report's state_sum), as in Python.
  *
+ * After a tick that returned 0 and whose report passes the controller's acceptance test
+ * (its sum, report[total], finite: every entry finite; report[violation] <= tol), the
+ * memory the tick wrote is committed: memory_next copied into memory, as
+ * Controller.step does otherwise. A tick not accepted leaves memory as it was.
+ *
  * The generated code's solver memory is a static pool: the GIL is held throughout, so
  * two threads never run it at once.
  */
@@ -45,6 +50,12 @@ typedef struct {
   long long *iw;
   double *w;
   double *dt;           /* the state buffer's dt entry */
+  const double *total;  /* report entries of the acceptance test */
+  const double *violation;
+  double tol;
+  double *memory;       /* memory <- memory_next on acceptance */
+  const double *memory_next;
+  size_t memory_bytes;
   PyObject *stamp_name;
   int n_fields;
   Field fields[MAX_FIELDS];
@@ -60,14 +71,22 @@ static void entry_free(PyObject *capsule) {
 
 static void *as_pointer(PyObject *obj) { return PyLong_AsVoidPtr(obj); }
 
-/* bind(fn, arg, res, iw, w, dt, fields) -> capsule
- * fn, arg, res, iw, w, dt: addresses (int); fields: a tuple of
- * (attribute, address, flag address or 0, shape tuple). */
+/* bind(fn, arg, res, iw, w, dt, fields, total, violation, tol, memory, memory_next, n)
+ * fn, arg, res, iw, w, dt, total, violation, memory, memory_next: addresses (int);
+ * fields: a tuple of (attribute, address, flag address or 0, shape tuple); tol: the
+ * largest violation accepted; n: the memory's length. */
 static PyObject *bind(PyObject *self, PyObject *args) {
-  PyObject *fn, *arg, *res, *iw, *w, *dt, *fields;
-  if (!PyArg_ParseTuple(args, "OOOOOOO!", &fn, &arg, &res, &iw, &w, &dt, &PyTuple_Type,
-                        &fields))
+  PyObject *fn, *arg, *res, *iw, *w, *dt, *fields, *total, *violation, *memory, *memory_next;
+  double tol;
+  Py_ssize_t n_memory;
+  if (!PyArg_ParseTuple(args, "OOOOOOO!OOdOOn", &fn, &arg, &res, &iw, &w, &dt,
+                        &PyTuple_Type, &fields, &total, &violation, &tol, &memory,
+                        &memory_next, &n_memory))
     return NULL;
+  if (n_memory < 0) {
+    PyErr_SetString(PyExc_ValueError, "the memory's length is negative");
+    return NULL;
+  }
   Py_ssize_t n = PyTuple_GET_SIZE(fields);
   if (n > MAX_FIELDS) {
     PyErr_Format(PyExc_ValueError, "at most %d state fields, got %zd", MAX_FIELDS, n);
@@ -81,6 +100,12 @@ static PyObject *bind(PyObject *self, PyObject *args) {
   e->iw = (long long *)as_pointer(iw);
   e->w = (double *)as_pointer(w);
   e->dt = (double *)as_pointer(dt);
+  e->total = (const double *)as_pointer(total);
+  e->violation = (const double *)as_pointer(violation);
+  e->tol = tol;
+  e->memory = (double *)as_pointer(memory);
+  e->memory_next = (const double *)as_pointer(memory_next);
+  e->memory_bytes = (size_t)n_memory * sizeof(double);
   e->stamp_name = PyUnicode_InternFromString("stamp_s");
   if (PyErr_Occurred() || !e->stamp_name) goto fail;
   for (Py_ssize_t i = 0; i < n; ++i) {
@@ -139,8 +164,8 @@ static int load_field(const Field *f, PyObject *value) {
   return 1;
 }
 
-/* load_run(capsule, state, dt_s) -> the tick's return code (0: success), or LOAD_SLOW
- * with the tick not run. */
+/* load_run(capsule, state, dt_s) -> the tick's return code (0: success, the memory
+ * committed when the report is accepted), or LOAD_SLOW with the tick not run. */
 static PyObject *load_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
   if (nargs != 3) {
     PyErr_SetString(PyExc_TypeError, "load_run(capsule, state, dt_s)");
@@ -164,11 +189,16 @@ static PyObject *load_run(PyObject *self, PyObject *const *args, Py_ssize_t narg
     if (rc == LOAD_SLOW) return PyLong_FromLong(LOAD_SLOW);
   }
   *e->dt = dt;
-  return PyLong_FromLong(e->fn(e->arg, e->res, e->iw, e->w, 0));
+  int rc = e->fn(e->arg, e->res, e->iw, e->w, 0);
+  if (rc == 0 && isfinite(*e->total) && *e->violation <= e->tol)
+    memcpy(e->memory, e->memory_next, e->memory_bytes);
+  return PyLong_FromLong(rc);
 }
 
 static PyMethodDef methods[] = {
-    {"bind", bind, METH_VARARGS, "bind(fn, arg, res, iw, w, dt, fields) -> capsule"},
+    {"bind", bind, METH_VARARGS,
+     "bind(fn, arg, res, iw, w, dt, fields, total, violation, tol, memory, memory_next, "
+     "n) -> capsule"},
     {"load_run", (PyCFunction)(void (*)(void))load_run, METH_FASTCALL,
      "load_run(capsule, state, dt_s) -> tick return code, or LOAD_SLOW (-1)"},
     {NULL, NULL, 0, NULL}};

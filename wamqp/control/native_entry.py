@@ -7,7 +7,10 @@ per interpreter, numpy and compiler into the same cache as the tick library
 at :func:`bind` time, where the tick function, its argument/result/work arrays and the
 state buffer's fields lie. A call copies each state field with one ``memcpy`` and runs
 the tick through its function pointer; the Python loading and the ``ctypes`` call it
-replaces were a third of the planar tick (docs/performance.md).
+replaces were a third of the planar tick (docs/performance.md). When the tick returned
+0 and its report passes the controller's acceptance test — the report's sum finite
+(so is every entry) and the QP violation at most ``tol`` — it also commits the memory
+(``memory[:] = memory_next``); a report not accepted leaves the memory as it was.
 
 Only the plain case is taken — aligned, native-endian, C-contiguous float64 arrays of
 exactly the expected shapes (``None`` for optional fields) and a finite float stamp;
@@ -90,15 +93,22 @@ def load_entry(cache_dir: Path | None, compiler: str | None) -> ModuleType | Non
 
 
 def bind(entry: ModuleType, tick: CFunction, *, dt: np.ndarray,
-         fields: tuple[tuple[str, np.ndarray, np.ndarray | None], ...]) -> LoadRun:
+         fields: tuple[tuple[str, np.ndarray, np.ndarray | None], ...],
+         total: np.ndarray, violation: np.ndarray, tol: float, memory: np.ndarray,
+         memory_next: np.ndarray) -> LoadRun:
     """``tick`` (a bound generated function) entered with a state.
 
     ``dt``: the one-entry view of the state buffer that gets ``dt_s``; ``fields``:
     ``(attribute, view, flag)`` — the :class:`RobotState` attribute, the view of the
     state buffer it is copied into (in the attribute's shape) and the one-entry view set
-    to 1/0 when it is given/``None`` (``None``: the field is required). The views must
-    stay alive as long as the returned callable: the caller owns both.
+    to 1/0 when it is given/``None`` (``None``: the field is required). ``total`` and
+    ``violation``: one-entry views of the report (its sum, the QP's violation), accepted
+    when finite and at most ``tol``; ``memory_next`` is then copied into ``memory``
+    (the tick's memory input and output). The arrays must stay alive as long as the
+    returned callable: the caller owns both.
     """
+    if memory.shape != memory_next.shape:
+        raise CompileError("memory and memory_next differ in size")
     def address(view: np.ndarray) -> int:
         if view.dtype != np.float64 or not view.flags.c_contiguous:
             raise CompileError("entry views must be contiguous float64")
@@ -107,6 +117,8 @@ def bind(entry: ModuleType, tick: CFunction, *, dt: np.ndarray,
     spec = tuple((attr, address(view), 0 if flag is None else address(flag),
                   tuple(int(n) for n in view.shape)) for attr, view, flag in fields)
     fn, arg, res, iw, w = tick.addresses()
-    capsule = entry.bind(fn, arg, res, iw, w, address(dt), spec)
+    capsule = entry.bind(fn, arg, res, iw, w, address(dt), spec, address(total),
+                         address(violation), float(tol), address(memory),
+                         address(memory_next), memory.size)
     run: Callable[..., int] = functools.partial(entry.load_run, capsule)
     return run
