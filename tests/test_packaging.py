@@ -47,10 +47,11 @@ def test_wheel_ships_default_scene_urdf_and_scenes(wheel_names: set[str]) -> Non
     assert all(f"wamqp/data/zenoh/{z}" in wheel_names for z in zenoh)
 
 
-def test_wheel_ships_the_tick_entry_source(wheel_names: set[str]) -> None:
-    """entry.c is compiled where the controller runs: without it every tick loads its
-    state in Python."""
+def test_wheel_ships_the_c_compiled_where_it_runs(wheel_names: set[str]) -> None:
+    """entry.c and daqp_arena.c are compiled where the controller runs: without them
+    every tick loads its state in Python and DAQP allocates with malloc."""
     assert "wamqp/control/entry.c" in wheel_names
+    assert "wamqp/control/daqp_arena.c" in wheel_names
 
 
 def test_wheel_has_every_subpackage(wheel_names: set[str]) -> None:

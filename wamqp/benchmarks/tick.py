@@ -17,7 +17,7 @@ Two timings (``--timing``, :data:`TIMINGS`; the report's ``timing`` says which):
 - **blocked** (the default): the closed loop, driven by the daemon's controller, is
   recorded once, untimed (:func:`record_closed_loop`: states, commands, statuses,
   goal switches and resets, the QPs solved); then every contender is timed over that
-  state sequence in blocks of ``--block`` consecutive states (default 200), block after
+  state sequence in blocks of ``--block`` consecutive states (default 500), block after
   block in the recording's order, the contenders' order shuffled per block (so drift
   and the other sessions' load hit all), each carrying its own memory and warm starts
   from block to block. The tick is a fresh controller replayed from a reset
@@ -318,8 +318,11 @@ TIMINGS = ("blocked", "interleaved")
 #: Default states per block of the blocked timing: many blocks, so a burst of the other
 #: sessions' load lands on a few blocks of every contender, not on all of one's (a
 #: block of the whole run leaves it to chance); long enough that a block's first,
-#: cold ticks (after the other contenders) are < 1 % of its ticks, below the p99.
-BLOCK_STATES = 200
+#: cold ticks (after the other contenders, Pink's above all) are < 1 % of its ticks,
+#: below the p99. 200 was, until the planar tick fell to ≈ 13 µs: then the cold ticks
+#: after a Pink block set the p99 (planar, 5000 ticks with Pink, 2026-12-17: p99/median
+#: 3.04–3.61 at 200, 1.88–2.10 at 500, 2.03 at 1000; the medians the same).
+BLOCK_STATES = 500
 
 #: What the closed loop does after a tick: move to the other goal, or start over.
 SWITCH, RESET = "switch", "reset"

@@ -78,6 +78,7 @@ from wamqp.model.spatial_maps import pose_weight
 
 log = logging.getLogger("wamqp.controller")
 
+_clock = time.perf_counter
 # the members the tick hands out, as module constants: an enum member read off its
 # class costs ≈ 80 ns (EnumType attribute lookup), a global ≈ 10
 _MOVE, _HOLD = Mode.MOVE, Mode.HOLD
@@ -493,10 +494,14 @@ class Controller:
         diagnostics carry, and the diagnostics built once, at the return, from what the
         tick reached (their arrays are views of that copy, taken when first read).
         """
-        pc = time.perf_counter
+        pc = _clock
         t0 = pc()
-        dt_meas = self._measured_dt(state)  # the efforts' tick differences q̇ over it
-        self._load_goal()
+        # the time since the last state [s] (the efforts' tick differences q̇ over it):
+        # the nominal tick when unknown, at most 0.1 s
+        last, stamp = self._last_stamp, state.stamp_s
+        dt_meas = min(stamp - last, 0.1) if last is not None and stamp > last else self.dt_s
+        if self._loaded_goal[0] is not self.goal or self._loaded_goal[1] is not self._weights:
+            self._load_goal()
         ev = self._evaluator
         in_graph = self.qp_backend is None and self._daqp_in_graph
         t1 = pc()
@@ -689,13 +694,9 @@ class Controller:
         return ""
 
     def _load_goal(self) -> None:
-        """Goal inputs of the tick (only when the goal object changed).
-
-        Holds references to the goal and weights it loaded, so identity is a safe test.
-        """
-        loaded_goal, loaded_weights = self._loaded_goal
-        if loaded_goal is self.goal and loaded_weights is self._weights:
-            return
+        """Goal inputs of the tick (:meth:`step` calls it when the goal or its weights
+        are not the objects it loaded last: it holds references to them, so identity is
+        a safe test)."""
         self._loaded_goal = (self.goal, self._weights)
         lay, buf = self.functions.goal, self._goal
         buf.fill(0.0)
@@ -716,12 +717,6 @@ class Controller:
             lay.view(buf, "pose_goal")[6] = 1.0
         lay.view(buf, "wq")[:] = np.diag(w.W_q)
         lay.view(buf, "p")[:] = np.diag(w.P)
-
-    def _measured_dt(self, state: RobotState) -> float:
-        """Time since the last state [s], the nominal tick when unknown, at most 0.1 s."""
-        if self._last_stamp is not None and state.stamp_s > self._last_stamp:
-            return min(state.stamp_s - self._last_stamp, 0.1)
-        return self.dt_s
 
     def _hold(self, status: TickStatus, reason: str, state: RobotState, t0: float,
               **seen: object) -> Command:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -31,6 +32,8 @@ import casadi as ca
 import numpy as np
 
 from wamqp.exceptions import CompileError
+
+log = logging.getLogger("wamqp.native")
 
 CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 #: Given when the compiler takes them (a build that fails naming one is redone without):
@@ -65,6 +68,16 @@ _DAQP_WARM_START = _DAQP_SENSE + """  /* wamqp: warm start (lam < 0: lower bound
     if (d_qp->lam_a0[i]!=0 && !(d->daqp.sense[p_qp->nx+i]&1))
       d->daqp.sense[p_qp->nx+i] |= d_qp->lam_a0[i]<0 ? 3 : 1;
 """
+
+
+#: DAQP's per-solve allocations from a static arena (``daqp_arena.c``, package data):
+#: CasADi's generated call sets DAQP up and frees it on every solve, ≈ 20 malloc/free
+#: pairs a tick; the library is linked with :data:`ARENA_LDFLAGS` so that every
+#: ``malloc``/``free`` of the generated code and of the DAQP archive goes to the
+#: arena's, which hands out blocks from a static buffer and starts over when the last
+#: one is freed (a request that does not fit goes to the real ``malloc``).
+ARENA_SOURCE = Path(__file__).with_name("daqp_arena.c")
+ARENA_LDFLAGS = ("-Wl,--wrap=malloc,--wrap=free",)
 
 
 def warm_start_daqp(source: str) -> str:
@@ -239,7 +252,10 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
 
     The file name is the SHA-256 of the source and the compiler command, written via a
     temporary file and an atomic rename so concurrent builds never see a partial file.
-    A compiler that rejects some of :data:`OPTIONAL_CFLAGS` builds without them.
+    A compiler that rejects some of :data:`OPTIONAL_CFLAGS` builds without them. With
+    DAQP linked in, its per-solve allocations come from a static arena
+    (:data:`ARENA_SOURCE`, linked with :data:`ARENA_LDFLAGS`); a toolchain that cannot
+    wrap ``malloc`` builds without it.
     """
     cc = compiler or find_compiler()
     if cc is None:
@@ -256,8 +272,23 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
     if archives and not daqp_lib.exists():
         raise CompileError(f"the generated tick needs DAQP, but {daqp_lib} is missing")
     cache = cache_dir if cache_dir is not None else default_cache_dir()
-    flags = (*CFLAGS, *OPTIONAL_CFLAGS)
-    while True:  # a compiler may name one rejected flag at a time
+    if archives:
+        try:
+            return _compile_optional(source + ARENA_SOURCE.read_text(), cc,
+                                     (*CFLAGS, *OPTIONAL_CFLAGS, *ARENA_LDFLAGS), includes,
+                                     archives, cache)
+        except (CompileError, OSError) as err:
+            log.info("DAQP's allocations stay with malloc (the arena did not build: %s)",
+                     str(err)[-300:])
+    return _compile_optional(source, cc, (*CFLAGS, *OPTIONAL_CFLAGS), includes, archives,
+                             cache)
+
+
+def _compile_optional(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
+                      archives: list[str], cache: Path) -> Path:
+    """:func:`_compile`, again without each of :data:`OPTIONAL_CFLAGS` the compiler names
+    as rejected (it may name one at a time)."""
+    while True:
         try:
             return _compile(source, cc, flags, includes, archives, cache)
         except CompileError as err:
