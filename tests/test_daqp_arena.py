@@ -1,6 +1,6 @@
 """DAQP's allocations from the static arena (``daqp_arena.c``): every block handed out
-during a tick is back by its end, nothing spills to the real ``malloc``, and the ticks
-are the ones a build without the arena computes."""
+during a tick is back by its end (a failed DAQP setup included), nothing spills to the
+real ``malloc``, and the ticks are the ones a build without the arena computes."""
 
 from __future__ import annotations
 
@@ -61,3 +61,21 @@ def test_the_arena_changes_no_tick(cfg: SceneConfig, robot: RobotModel, tmp_path
     for x, y in zip(a, b, strict=True):
         assert x.diagnostics.status == y.diagnostics.status
         np.testing.assert_array_equal(x.dq_rad_s, y.dq_rad_s)
+
+
+def test_a_failed_setup_gives_everything_back(cfg: SceneConfig, robot: RobotModel) -> None:
+    """A warm start with every row active (more than there are variables) makes DAQP's
+    setup fail: the tick reports it and falls back to the bindings, and the LDP's
+    arrays are freed (``native.free_failed_daqp_setup``). CasADi's generated call
+    leaked them and read an unset ``success``: without the patch this tick counted as
+    ``solved``, with whatever ``x`` its output buffer held."""
+    ctrl = Controller(cfg, robot, backend="compiled")
+    plant = QuasiStaticSim(cfg, robot=robot)
+    ctrl.reset()
+    ctrl.set_goal(reachable_object_goal(cfg, robot=robot))
+    assert ctrl.step(plant.measure(0.0, seq=0)).diagnostics.solve_status == "solved"
+    ctrl.functions.memory.view(ctrl._memory, "lam")[:] = -1.0
+    cmd = ctrl.step(plant.measure(ctrl.dt_s, seq=1))
+    assert cmd.diagnostics.status == TickStatus.OK
+    assert cmd.diagnostics.solve_status.startswith("daqp (generated): failed")
+    assert _arena_stats(ctrl) == (0, 0, 0)

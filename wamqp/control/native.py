@@ -211,6 +211,33 @@ def compact_daqp_rows(source: str) -> str:
     return source
 
 
+#: CasADi 3.8's generated DAQP call returns at once when ``setup_daqp`` fails
+#: (``activate_constraints`` refusing a warm start whose active rows are dependent, for
+#: one), and two things went wrong then. The caller reads ``success`` of a struct on its
+#: stack that nothing had set, so the solve could count as a success with ``x`` whatever
+#: the output buffer held (the controller's violation test is what stood between that
+#: and a command). And DAQP frees only its iterates on that path: the LDP's arrays
+#: (``M``, ``Rinv``, the bounds' transforms) leaked, and :data:`ARENA_SOURCE` would never
+#: start over. The patch frees them and reports the failure.
+_DAQP_SETUP_FAILED = ("  flag = setup_daqp(&d->daqp,&d->work,&(d->res.setup_time));\n"
+                      "  if (flag<0) return 1;\n")
+
+
+def free_failed_daqp_setup(source: str) -> str:
+    """The generated source freeing DAQP's LDP arrays and reporting the solve failed
+    when DAQP's setup fails (``free_daqp_ldp`` is a no-op on arrays already freed).
+    Unchanged where the generated code is not the one this patch was written against."""
+    if source.count(_DAQP_SETUP_FAILED) != 1:
+        return source
+    return source.replace(_DAQP_SETUP_FAILED, _DAQP_SETUP_FAILED.replace(
+        "  if (flag<0) return 1;\n",
+        "  if (flag<0) {  /* wamqp: a failed setup, freed and reported */\n"
+        "    free_daqp_ldp(&d->work);\n"
+        "    d_qp->success = 0;\n"
+        "    return 1;\n"
+        "  }\n"))
+
+
 def inline_min_max(source: str) -> str:
     """The generated source with ``casadi_fmax``/``casadi_fmin`` as inline comparisons.
 
@@ -264,7 +291,8 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
                                            "casadi_int": "long long int"})
     for f in functions:
         cg.add(f)
-    source = inline_min_max(compact_daqp_rows(warm_start_daqp(cg.dump())))
+    source = inline_min_max(free_failed_daqp_setup(compact_daqp_rows(warm_start_daqp(
+        cg.dump()))))
     pkg = casadi_dir()
     daqp_lib = pkg / "libdaqpstat.a"
     includes = [f"-I{pkg / 'include'}"]
