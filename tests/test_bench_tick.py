@@ -91,6 +91,7 @@ def test_bench_tick_json_numpy(capsys: pytest.CaptureFixture[str]) -> None:
     assert "kind_ratio" not in r["targets_met"]  # not measured, so not judged
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
     assert r["compiled"] is False  # backend interpreted: CasADi evaluates the graph
+    assert r["state_entry"] is False
 
 
 @pytest.mark.parametrize("timing", tick.TIMINGS)
@@ -155,6 +156,8 @@ def test_bench_tick_json_casadi(capsys: pytest.CaptureFixture[str]) -> None:
     _check_report(r, "compiled", 150)
     assert r["qp_solver"] == "daqp"
     assert r["compiled"] is True
+    # where the Python headers exist the tick is entered in one native call
+    assert r["state_entry"] is _has_python_headers()
     assert set(r["stages_us"]) == {"python_in", "native_tick", "python_out"}
 
 
@@ -249,3 +252,9 @@ def test_replay_applies_the_recordings_resets() -> None:
     # the reset and its goal changed what follows: the recording is not reproduced
     assert tick.replay_mismatch(rec, got, statuses) > 1e-6
 
+
+def _has_python_headers() -> bool:
+    import sysconfig
+    from pathlib import Path
+
+    return (Path(sysconfig.get_paths()["include"]) / "Python.h").exists()

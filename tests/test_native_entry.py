@@ -176,6 +176,7 @@ def test_without_the_entry_the_tick_is_the_same(cfg: SceneConfig, robot: RobotMo
     without = _fresh(Controller(cfg, robot, backend="compiled"), cfg, robot)
     state = _states(grasp)["full"]
     assert without._evaluator.load_run(state, 0.001) == LOAD_SLOW
+    assert with_entry.state_entry and not without.state_entry
     for i in range(3):
         s = replace(state, stamp_s=state.stamp_s + i * 1e-3, seq=i)
         a, b = with_entry.step(s), without.step(s)

@@ -768,6 +768,7 @@ def _report(cfg: SceneConfig, robot: RobotModel, ctrl: Controller, res: _Timed,
         "backend": ctrl.backend,
         "qp_solver": ctrl.qp_solver,
         "compiled": bool(ctrl.compiled),
+        "state_entry": ctrl.state_entry,
         "ticks": ticks,
         "solved_ticks": res.solved_ticks,
         "tick_us": tick,
@@ -827,7 +828,9 @@ def format_report(r: dict) -> str:
         return (f"  {name:<16} median {s['median']:9.1f}  p99 {s['p99']:9.1f}  "
                 f"mean {s['mean']:9.1f}  max {s['max']:9.1f} µs")
 
-    how = "generated C" if r["compiled"] else "CasADi evaluation"
+    how = ("CasADi evaluation" if not r["compiled"] else
+           "generated C, one-call state entry" if r.get("state_entry") else
+           "generated C via ctypes, state loaded in Python")
     sc = r["scene"]
     out = [f"tick benchmark — {sc['robot']} ({sc['dimension']}-D, {sc['joints']} joints, "
            f"{sc['candidates']} candidate contacts), backend {r['backend']} ({how}), "

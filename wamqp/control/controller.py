@@ -222,7 +222,9 @@ class _NativeEvaluator:
         #: :data:`LOAD_SLOW` (the tick not run) when the state is not the plain case or
         #: there is no entry.
         self.load_run: LoadRun = _CasadiEvaluator.load_run
-        if entry is not None and dt is not None:
+        #: True when :attr:`load_run` is the native entry.
+        self.entered = entry is not None and dt is not None
+        if self.entered:
             rep = f.report.slices
             total, violation = rep["report_sum"].start, rep["qp_violation"].start
             self.load_run = bind_entry(
@@ -391,6 +393,12 @@ class Controller:
             setattr(new, key, value if key in shared else copy.deepcopy(value, memo))
         new._bind()
         return new
+
+    @property
+    def state_entry(self) -> bool:
+        """True when a tick is entered through the native state-in entry
+        (:mod:`wamqp.control.native_entry`); False: the state is loaded in Python."""
+        return bool(getattr(self._evaluator, "entered", False))
 
     @property
     def qp_solver(self) -> str:
