@@ -119,18 +119,23 @@ def test_other_states_are_left_to_python_and_give_the_same_command(
     ("object_pose", np.zeros((1, 3)), "object: expected shape"),
     ("q_rad", None, "q: missing"),
     ("stamp_s", float("nan"), "stamp_s: non-finite"),
+    ("stamp_s", None, "stamp_s: not a number (NoneType)"),
+    ("stamp_s", "0.25", "stamp_s: not a number (str)"),
 ])
 def test_a_wrong_state_still_names_its_field(native: Controller, cfg: SceneConfig,
                                              robot: RobotModel, grasp: Equilibrium,
                                              field: str, value: object,
                                              message: str) -> None:
-    state = replace(_states(grasp)["full"], **{field: value})
+    good = _states(grasp)["full"]
+    state = replace(good, **{field: value})
     ctrl = _fresh(native, cfg, robot)
     assert ctrl._evaluator.load_run(state, 0.001) == LOAD_SLOW
-    cmd = ctrl.step(state)
-    assert cmd.diagnostics.status == TickStatus.BAD_INPUT
-    assert message in cmd.diagnostics.reason
-    assert cmd.mode == Mode.HOLD and not np.any(cmd.dq_rad_s)
+    for _ in range(2):  # first as the first state, then after a good one (a last stamp)
+        cmd = ctrl.step(state)
+        assert cmd.diagnostics.status == TickStatus.BAD_INPUT
+        assert message in cmd.diagnostics.reason
+        assert cmd.mode == Mode.HOLD and not np.any(cmd.dq_rad_s)
+        assert ctrl.step(replace(good, stamp_s=good.stamp_s - 0.1)).mode == Mode.MOVE
 
 
 def test_non_finite_values_go_through_the_entry_and_are_caught(

@@ -33,6 +33,7 @@ import ctypes
 import hashlib
 import logging
 import math
+import numbers
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,6 +84,13 @@ _clock = time.perf_counter
 # class costs ≈ 80 ns (EnumType attribute lookup), a global ≈ 10
 _MOVE, _HOLD = Mode.MOVE, Mode.HOLD
 _OK, _STALLED = TickStatus.OK, TickStatus.STALLED
+
+
+def _stamp_problem(stamp: object) -> str:
+    """What is wrong with a state's ``stamp_s`` ("" when it is a finite real number)."""
+    if isinstance(stamp, bool | str | bytes) or not isinstance(stamp, numbers.Real):
+        return f"stamp_s: not a number ({type(stamp).__name__})"
+    return "" if math.isfinite(stamp) else "stamp_s: non-finite"
 
 
 def _spatial_initial_pose(cfg: SceneConfig, robot: RobotModel) -> np.ndarray:
@@ -507,7 +515,10 @@ class Controller:
         # the time since the last state [s] (the efforts' tick differences q̇ over it):
         # the nominal tick when unknown, at most 0.1 s
         last, stamp = self._last_stamp, state.stamp_s
-        dt_meas = min(stamp - last, 0.1) if last is not None and stamp > last else self.dt_s
+        try:
+            dt_meas = min(stamp - last, 0.1) if last is not None and stamp > last else self.dt_s
+        except TypeError:  # a stamp that is no number: the loading below names it
+            dt_meas = self.dt_s
         if self._loaded_goal[0] is not self.goal or self._loaded_goal[1] is not self._weights:
             self._load_goal()
         ev = self._evaluator
@@ -661,7 +672,7 @@ class Controller:
         run, for its message, before anything of the tick is used.
         """
         buf = self._state
-        if s.q_rad is None or not math.isfinite(s.stamp_s):
+        if s.q_rad is None or _stamp_problem(s.stamp_s):
             return self._check_state(s)
         for attr, view, shape, flag in self._state_fields:
             value = getattr(s, attr)
@@ -697,8 +708,7 @@ class Controller:
                 return f"{name}: expected shape {shape}, got {arr.shape}"
             if not np.all(np.isfinite(arr)):
                 return f"{name}: non-finite values"
-        if not np.isfinite(s.stamp_s):
-            return "stamp_s: non-finite"
+        return _stamp_problem(s.stamp_s)
         return ""
 
     def _load_goal(self) -> None:
