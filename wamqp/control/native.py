@@ -1,17 +1,20 @@
-"""The native tick: the composed CasADi graph generated as C, compiled, called via ctypes.
+"""The native tick: the composed CasADi graph generated as C, compiled, bound to buffers.
 
 :func:`build_library` writes the C of the given functions (CasADi's code generator;
 the in-graph ``daqp`` conic becomes calls into the DAQP sources that ship with the
 casadi wheel: ``include/daqp/*.h`` and ``libdaqpstat.a`` in its package directory;
-patched to warm-start from the last multipliers, :func:`warm_start_daqp`, and to leave
-the free rows out, :func:`compact_daqp_rows`; its ``fmin``/``fmax`` inline,
-:func:`inline_min_max`),
+patched to warm-start from the last multipliers, :func:`warm_start_daqp`, to leave
+the free rows out, :func:`compact_daqp_rows`, and to report (and free) a failed DAQP
+setup, :func:`free_failed_daqp_setup`; its ``fmin``/``fmax`` inline,
+:func:`inline_min_max`; DAQP's allocations from a static arena, :data:`ARENA_SOURCE`),
 compiles it once with ``gcc -O3 -march=native`` into a shared library cached under
 ``~/.cache/wamqp`` (``$WAMQP_CACHE_DIR``, ``$XDG_CACHE_HOME``) and keyed by the SHA-256
 of the source, the compiler command, the CPU target ``-march=native`` resolves to and the
 CasADi version (a cache shared by machines of different CPUs never hands one the other's
 instructions). :class:`CFunction` binds
-one generated function to fixed numpy buffers so that a call is one ``ctypes`` call.
+one generated function to fixed numpy buffers so that a call is one ``ctypes`` call
+(the controller enters the tick through :mod:`wamqp.control.native_entry` instead
+where it can).
 The library is opened with :class:`ctypes.PyDLL` — the call keeps the GIL, so two
 threads never enter the generated code (whose solver memory is a static pool) at once.
 """
