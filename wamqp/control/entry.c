@@ -129,6 +129,11 @@ static PyObject *bind(PyObject *self, PyObject *args) {
     size_t count = 1;
     for (Py_ssize_t d = 0; d < nd; ++d) {
       f->shape[d] = PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, d));
+      if (f->shape[d] < 0) {
+        if (!PyErr_Occurred())
+          PyErr_SetString(PyExc_ValueError, "a state field's shape is negative");
+        goto fail;
+      }
       count *= (size_t)f->shape[d];
     }
     f->bytes = count * sizeof(double);
