@@ -229,3 +229,9 @@ def test_fallback_chain(cfg, robot, grasp, primary, how, monkeypatch) -> None:
     assert cmd.mode == Mode.HOLD and cmd.diagnostics.status == TickStatus.SOLVER_FAILURE
     assert np.all(cmd.dq_rad_s == 0.0) and np.all(np.isfinite(cmd.dq_rad_s))
     assert "injected failure" in cmd.diagnostics.reason
+    # the hold still reports what the graph saw of this tick: its contacts and pose
+    d, seen = cmd.diagnostics, reference.diagnostics
+    np.testing.assert_array_equal(d.active, seen.active)
+    assert d.active.dtype == bool and d.active.any()
+    np.testing.assert_allclose(d.object_pose, seen.object_pose, atol=1e-9)
+    assert d.forces_n.shape == seen.forces_n.shape and d.lyapunov > 0.0

@@ -88,7 +88,7 @@ _OK, _STALLED = TickStatus.OK, TickStatus.STALLED
 
 def _stamp_problem(stamp: object) -> str:
     """What is wrong with a state's ``stamp_s`` ("" when it is a finite real number)."""
-    if isinstance(stamp, bool | str | bytes) or not isinstance(stamp, numbers.Real):
+    if isinstance(stamp, bool) or not isinstance(stamp, numbers.Real):
         return f"stamp_s: not a number ({type(stamp).__name__})"
     return "" if math.isfinite(stamp) else "stamp_s: non-finite"
 
@@ -593,16 +593,13 @@ class Controller:
         self._field_report = out
         status, iterations = "solved", 0
         if not solved:
-            lay = self._diag_layout
-            seen = {"active": out[lay.active].astype(bool), "object_pose": out[lay.pose],
-                    "forces_n": out[lay.forces].reshape(lay.force_shape),
-                    "lyapunov": lyapunov, "distance_to_goal": distance, "rho": rho}
+            seen = {"lyapunov": lyapunov, "distance_to_goal": distance, "rho": rho}
             try:
                 sol = (self.qp.solve_qpsolvers(self.qp_backend) if self.qp_backend
                        else self.qp.solve("proxqp" if solve_note else None))
             except SolverError as err:
-                return self._hold(TickStatus.SOLVER_FAILURE, f"{solve_note}{err}", state,
-                                  t0, **seen)
+                return self._hold_seen(TickStatus.SOLVER_FAILURE, f"{solve_note}{err}",
+                                       state, t0, out, **seen)
             self._x[: self.n_joints] = sol.dq_rad_s
             self._x[self.n_joints : -1] = sol.force_slack_n
             self._x[-1] = sol.lyapunov_slack
@@ -610,13 +607,13 @@ class Controller:
             # the command sent (and the identifier and filters update once per tick)
             self._memory[:] = self._memory_in
             if ev.run_given() != 0:
-                return self._hold(TickStatus.SOLVER_FAILURE,
-                                  "post-solve evaluation failed", state, t0, **seen)
+                return self._hold_seen(TickStatus.SOLVER_FAILURE,
+                                       "post-solve evaluation failed", state, t0, out, **seen)
             (_, _, _, _, _, _, chi, lyapunov_rate, lyapunov_slack, _, _, _, _, slack_max,
              total) = tail.tolist()
             if not math.isfinite(total):
-                return self._hold(TickStatus.SOLVER_FAILURE,
-                                  "post-solve evaluation failed", state, t0, **seen)
+                return self._hold_seen(TickStatus.SOLVER_FAILURE,
+                                       "post-solve evaluation failed", state, t0, out, **seen)
             self._memory[:] = self._memory_next
             out = rep.copy()  # with this solve's post-solve entries
             status = sol.status
@@ -709,7 +706,6 @@ class Controller:
             if not np.all(np.isfinite(arr)):
                 return f"{name}: non-finite values"
         return _stamp_problem(s.stamp_s)
-        return ""
 
     def _load_goal(self) -> None:
         """Goal inputs of the tick (:meth:`step` calls it when the goal or its weights
@@ -736,27 +732,26 @@ class Controller:
         lay.view(buf, "wq")[:] = np.diag(w.W_q)
         lay.view(buf, "p")[:] = np.diag(w.P)
 
-    def _hold(self, status: TickStatus, reason: str, state: RobotState, t0: float,
-              **seen: object) -> Command:
-        """A zero command with ``status`` and ``reason``; ``seen``: the diagnostics the
-        tick got to (the others keep their defaults)."""
-        if status != _STALLED:
-            self._field_report = None
-        diag = Diagnostics(status=status, reason=reason, **seen)  # type: ignore[arg-type]
-        diag.tick_time_s = time.perf_counter() - t0
+    def _hold(self, status: TickStatus, reason: str, state: RobotState,
+              t0: float) -> Command:
+        """A zero command with ``status`` and ``reason``, before the graph gave anything
+        to report (the diagnostics keep their defaults)."""
+        self._field_report = None
+        diag = Diagnostics(status=status, reason=reason)
+        diag.tick_time_s = _clock() - t0
         return Command(np.zeros(self.n_joints), _HOLD, diag, state.seq)
 
     def _hold_seen(self, status: TickStatus, reason: str, state: RobotState, t0: float,
                    report: np.ndarray, *, lyapunov: float = 0.0,
-                   distance_to_goal: float = 0.0) -> Command:
+                   distance_to_goal: float = 0.0, rho: float = 0.0) -> Command:
         """:meth:`_hold` after the graph ran: the diagnostics' arrays (active set, pose,
-        forces) read from this tick's ``report`` copy."""
+        forces) read from this tick's ``report`` copy, and the scalars it got to."""
         self._field_report = None
         diag = Diagnostics.of_report(
-            report, self._diag_layout, status=status, rho=0.0, chi=0.0, lyapunov=lyapunov,
+            report, self._diag_layout, status=status, rho=rho, chi=0.0, lyapunov=lyapunov,
             lyapunov_rate=0.0, lyapunov_slack=0.0, force_slack_max_n=0.0, stalled_for_s=0.0,
             distance_to_goal=distance_to_goal, solve_status="", solve_iterations=0)
         diag.reason = reason
         diag.predicted_forces_n = np.zeros((0, 2))  # nothing is predicted of a hold
-        diag.tick_time_s = time.perf_counter() - t0
+        diag.tick_time_s = _clock() - t0
         return Command(np.zeros(self.n_joints), _HOLD, diag, state.seq)

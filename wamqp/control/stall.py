@@ -64,9 +64,7 @@ class StallClock:
                 self.since_best_s = 0.0
             else:
                 self.since_best_s += dt_s
-        # the two properties below, written out (this runs every tick)
-        return self.stalled_s >= self.stall_time_s or (
-            self.progress_fraction > 0.0 and self.since_best_s >= self.progress_window_s)
+        return self.slack_stalled or self.progress_stalled
 
     @property
     def slack_stalled(self) -> bool:
