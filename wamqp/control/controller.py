@@ -334,7 +334,6 @@ class Controller:
         #: (``proxqp``), each falling back to the bindings; a qpsolvers name sends every
         #: tick's QP to that backend instead (cross-checks).
         self.qp_backend: str | None = None
-        self._daqp_in_graph = qp_solver == "daqp"  # the graph's own solve is tried first
         # the report copy of the last tick that reached the field (None: a hold), and
         # its four clock reads (property last_field_u, last_stage_times)
         self._field_report: np.ndarray | None = None
@@ -522,7 +521,7 @@ class Controller:
         if self._loaded_goal[0] is not self.goal or self._loaded_goal[1] is not self._weights:
             self._load_goal()
         ev = self._evaluator
-        in_graph = self.qp_backend is None and self._daqp_in_graph
+        in_graph = self.qp_backend is None and self.qp.primary_solver == "daqp"
         t1 = pc()
         code = ev.load_run(state, dt_meas) if in_graph else LOAD_SLOW
         entered = code != LOAD_SLOW
