@@ -126,6 +126,23 @@ def test_solve_matches_numpy_on_both_sides_of_the_loop_size(n: int) -> None:
                                atol=1e-12)
 
 
+@pytest.mark.parametrize("n", [3, LOOP_SOLVE_SIZE, 14])
+def test_spd_solve_is_numpy_solve_through_an_ldl_call(n: int) -> None:
+    # a symmetric positive definite system, as the field's W = I + λ Q: LDLᵀ from the
+    # loop size on (one triangle read), the same answer as numpy's LU
+    rng = np.random.default_rng(100 + n)
+    B = rng.normal(size=(n, n))
+    A = np.eye(n) + 3.0 * B @ B.T
+    b = rng.normal(size=(n, 7))
+    A_s, b_s = ca.SX.sym("A", n, n), ca.SX.sym("b", n, 7)
+    f = ca.Function("f", [A_s, b_s], [solve(A_s, b_s, spd=True)])
+    np.testing.assert_allclose(np.asarray(f(A, b)), np.linalg.solve(A, b), rtol=1e-10,
+                               atol=1e-12)
+    names = _called(f)
+    assert any(name.startswith("wamqp_ldl_") for name in names) == (n >= LOOP_SOLVE_SIZE)
+    assert not any(name.startswith("wamqp_solve_") for name in names)
+
+
 @pytest.mark.parametrize("shape", [(4, 9), (9, 4)], ids=["wide", "tall"])
 def test_least_squares_is_the_masked_least_norm_solution(shape: tuple[int, int]) -> None:
     rng = np.random.default_rng(sum(shape))

@@ -36,10 +36,10 @@ def pairs(mask: ca.SX, d: int = 2) -> ca.SX:
 LOOP_SOLVE_SIZE = 9
 
 
-_SOLVE: dict[tuple[int, int], ca.Function] = {}
+_SOLVE: dict[tuple[int, int, str], ca.Function] = {}
 
 
-def solve(A: ca.SX, b: ca.SX) -> ca.SX:
+def solve(A: ca.SX, b: ca.SX, *, spd: bool = False) -> ca.SX:
     """``A⁻¹ b`` for a square ``A`` (n×n) and ``b`` (n×m).
 
     ``A``'s structural pattern (its constant zeros dropped) is split into its
@@ -58,18 +58,25 @@ def solve(A: ca.SX, b: ca.SX) -> ca.SX:
     into a cold instruction cache (docs/performance.md, issue 9). Below that size the
     unrolled code is small and faster than the loops (and the call's copies of its
     arguments).
+
+    ``spd``: the caller guarantees ``A`` symmetric positive definite (a Gram matrix plus
+    a ridge, ``I + λ Q`` with ``Q ⪰ 0``); the loop call then factors it with CasADi's
+    ``ldl`` (LDLᵀ, ≈ n³/3 multiply-adds against Householder QR's ≈ 2n³/3, and no
+    orthogonal factor to apply to ``b``). It reads only one triangle of ``A``, so a
+    non-symmetric ``A`` gives a wrong answer: leave ``spd`` off where a sliding
+    contact's non-symmetric stiffness can reach ``A``.
     """
     n, m = A.shape[0], b.shape[1]
     blocks = _blocks(ca.sparsify(A).sparsity())
     if len(blocks) == 1:
-        return _solve_dense(A, b)
+        return _solve_dense(A, b, spd=spd)
     bs = ca.sparsify(b)
     x = ca.SX(n, m)
     for rows in blocks:
         b_rows = bs[rows, :]
         cols = [j for j in range(m) if b_rows[:, j].nnz() > 0]
         if cols:
-            x[rows, cols] = _solve_dense(A[rows, rows], b_rows[:, cols])
+            x[rows, cols] = _solve_dense(A[rows, rows], b_rows[:, cols], spd=spd)
     return x
 
 
@@ -93,16 +100,18 @@ def _blocks(sp: ca.Sparsity) -> list[list[int]]:
     return sorted(groups.values())
 
 
-def _solve_dense(A: ca.SX, b: ca.SX) -> ca.SX:
+def _solve_dense(A: ca.SX, b: ca.SX, *, spd: bool = False) -> ca.SX:
     n, m = A.shape[0], b.shape[1]
     if n < LOOP_SOLVE_SIZE:
         return ca.solve(A, b)
-    f = _SOLVE.get((n, m))
+    method = "ldl" if spd else "qr"
+    f = _SOLVE.get((n, m, method))
     if f is None:
         A_mx, b_mx = ca.MX.sym("A", n, n), ca.MX.sym("b", n, m)
-        f = ca.Function(f"wamqp_solve_{n}x{m}", [A_mx, b_mx], [ca.solve(A_mx, b_mx, "qr")],
+        name = f"wamqp_{'ldl' if spd else 'solve'}_{n}x{m}"
+        f = ca.Function(name, [A_mx, b_mx], [ca.solve(A_mx, b_mx, method)],
                         ["A", "b"], ["x"], {"never_inline": True})
-        _SOLVE[(n, m)] = f
+        _SOLVE[(n, m, method)] = f
     return f(ca.densify(A), ca.densify(b))
 
 
@@ -166,10 +175,10 @@ def least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     rows, cols = A.shape
     scale = ca.fmax(ca.sumsqr(A) / cols, TINY)  # trace(AᵀA) / columns
     if rows < cols:
-        y = solve(_gram(A) + LSQ_EPS * scale * ca.SX.eye(rows), b)
+        y = solve(_gram(A) + LSQ_EPS * scale * ca.SX.eye(rows), b, spd=True)
         return column_mask * (A.T @ y)
     reg = ca.diag(LSQ_EPS * scale * column_mask + (1.0 - column_mask))
-    return column_mask * solve(_gram(A.T) + reg, A.T @ b)
+    return column_mask * solve(_gram(A.T) + reg, A.T @ b, spd=True)
 
 
 def adjugate3(H: ca.SX) -> ca.SX:
