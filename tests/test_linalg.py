@@ -25,6 +25,7 @@ from wamqp.model.linalg import (
     product,
     smoothstep,
     solve,
+    symmetric_product,
 )
 
 
@@ -176,3 +177,19 @@ def test_smoothstep_is_a_c1_ramp_and_pairs_repeats_each_mask() -> None:
     mask = np.array([[1.0], [0.0], [1.0]])
     np.testing.assert_array_equal(_evaluate(lambda m: pairs(m, 3), mask).ravel(),
                                   [1, 1, 1, 0, 0, 0, 1, 1, 1])
+
+
+def test_symmetric_product_is_the_upper_triangle_of_the_product_mirrored() -> None:
+    rng = np.random.default_rng(11)
+    D = rng.normal(size=(24, 14))
+    B = rng.normal(size=(24, 24))
+    K = B @ B.T
+    F = K @ D
+    got = _evaluate(symmetric_product, F, D)
+    np.testing.assert_allclose(got, D.T @ K @ D, rtol=1e-10, atol=1e-9)
+    assert np.array_equal(got, got.T)
+    # only one triangle is read: a non-symmetric product is not reproduced
+    C = rng.normal(size=(24, 14))
+    got_c = _evaluate(symmetric_product, C, D)
+    np.testing.assert_allclose(np.triu(got_c), np.triu(C.T @ D), rtol=1e-12, atol=1e-12)
+    assert not np.allclose(got_c, C.T @ D)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from wamqp.model.linalg import TINY, product, smoothstep, solve
+from wamqp.model.linalg import TINY, product, smoothstep, solve, symmetric_product
 from wamqp.model.pose import pose_error_expression
 
 #: κ of the perturbed field: the correction is capped at κ times the naive field's speed.
@@ -112,7 +112,8 @@ def squeeze_switch(rows: int, n: int, patterns: tuple[ca.Sparsity, ca.Sparsity] 
     ``which = 0`` (no active contact slides): every contact block of ``K_c`` is
     symmetric, so ``K`` is (``K = K_c − K_c J (K_θ + Jᵀ K_c J)⁻¹ Jᵀ K_c``) and
     ``K_s = K``; with ``F = K D`` (the maps stage's) ``Fᵀ K_s⁻¹ F = Dᵀ K D = Fᵀ D``, one
-    product and no solve. It differs from the form's regularised solve by
+    symmetric product (its upper triangle, :func:`~wamqp.model.linalg.symmetric_product`)
+    and no solve. It differs from the form's regularised solve by
     ``ε Dᵀ K (K + εI)⁻¹ D``, relative ``ε/λ_min(K)`` (≈ 1e-9 at the default grasps).
     ``which = 1``: the general form of :func:`metric_functions` (a sliding contact's
     block is not symmetric). A switch, so a tick runs — and loads into its
@@ -127,8 +128,8 @@ def squeeze_switch(rows: int, n: int, patterns: tuple[ca.Sparsity, ca.Sparsity] 
     sym = ca.SX.sym
     F, K, mask = (sym(name, form.sparsity_in(i)) for i, name in enumerate(form.name_in()))
     D = sym("D", rows, n)
-    Q = product(F.T, D)
-    sticking = ca.Function("wamqp_squeeze_sticking", [F, K, mask, D], [0.5 * (Q + Q.T)],
+    sticking = ca.Function("wamqp_squeeze_sticking", [F, K, mask, D],
+                           [symmetric_product(F, D)],
                            ["F", "K", "mask", "D"], ["Q"])
     general = ca.Function("wamqp_squeeze_general", [F, K, mask, D], [form(F, K, mask)],
                           ["F", "K", "mask", "D"], ["Q"])

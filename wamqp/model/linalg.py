@@ -165,6 +165,21 @@ def _gram(A: ca.SX) -> ca.SX:
     return G
 
 
+def symmetric_product(A: ca.SX, B: ca.SX) -> ca.SX:
+    """``Aᵀ B`` for a product the caller knows is symmetric (``Dᵀ K D`` as ``Fᵀ D`` with
+    ``F = K D``, ``K`` symmetric): each entry of the upper triangle once, mirrored —
+    ``n(n+1)/2`` dot products of straight-line code instead of the ``n²`` of a full
+    product (Baxter's 14×14 squeeze form from 24×14 factors: 2 520 multiply-adds
+    against the sparse loop's 4 704). The result is exactly symmetric, with the upper
+    triangle's rounding."""
+    cols = A.shape[1]
+    P = ca.SX(cols, cols)
+    for i in range(cols):
+        for j in range(i, cols):
+            P[i, j] = P[j, i] = ca.dot(A[:, i], B[:, j])
+    return P
+
+
 def least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     """Least-norm solution of ``A x ≈ b`` over the masked columns; 0 on the others.
 
