@@ -194,3 +194,33 @@ def test_segment_distance_with_a_point_for_either_segment() -> None:
                     for i in range(50)])
     np.testing.assert_allclose(segment_distance(a, b, p, p.copy()), ref, atol=1e-6)
     np.testing.assert_allclose(segment_distance(p, p.copy(), a, b), ref, atol=1e-6)
+
+
+def test_box_parameter_is_the_minimum_of_the_signed_distance_along_the_segment() -> None:
+    # any segment, also through the box (where coal's capsule distance is not the
+    # question) and parallel to a face: sd(t*) is the minimum of sd on a dense grid of t
+    import casadi as ca
+
+    from wamqp.model.symbolic import box_distance, box_parameter
+
+    h = np.asarray(BOX.half_extents_m)
+    a_s, d_s = ca.SX.sym("a", 3), ca.SX.sym("d", 3)
+    t_star = box_parameter(a_s, d_s, h)
+    f = ca.Function("f", [a_s, d_s], [t_star, box_distance(a_s + t_star * d_s, h)[0]])
+    rng = np.random.default_rng(7)
+    grid = np.linspace(0.0, 1.0, 20001)
+    segments = [(rng.uniform(-0.4, 0.4, 3), rng.normal(size=3) * 0.4) for _ in range(300)]
+    # parallel to the +z face, 1 cm above it, straddling its edge: a flat minimum
+    segments.append((np.array([-0.1, 0.0, h[2] + 0.01]), np.array([0.5, 0.0, 0.0])))
+    inside = 0
+    for a, d in segments:
+        t, sd = (float(v) for v in f(a, d))
+        sd_grid = signed_distance(BOX, a + grid[:, None] * d)[0]
+        assert 0.0 <= t <= 1.0
+        assert sd == pytest.approx(signed_distance(BOX, a + t * d)[0], abs=1e-12)
+        assert sd <= sd_grid.min() + 1e-9
+        inside += int(sd < 0.0)
+    assert inside >= 20  # segments through the box were covered
+    t_flat = float(f(*segments[-1])[0])
+    # the flat set is x ∈ [-0.1, h_x], i.e. t ∈ [0, (h_x + 0.1) / 0.5]; its midpoint
+    assert t_flat == pytest.approx(0.5 * (h[0] + 0.1) / 0.5, abs=1e-9)

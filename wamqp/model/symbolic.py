@@ -244,34 +244,54 @@ def box_distance(x: ca.SX, h: np.ndarray) -> tuple[ca.SX, ca.SX]:
 
 def box_parameter(a: ca.SX, d: ca.SX, h: np.ndarray, tie_m: float = 1e-9) -> ca.SX:
     """``t*`` on the segment ``a + t d`` (object frame) minimising the box's signed
-    distance: the best of the ends, the face crossings, the crossings of the inside
-    faces' linear pieces and the stationary point of every outside piece (each sign
-    pattern of the clamped coordinates), the midpoint of a flat minimum."""
+    distance ``sd``.
+
+    Outside the box ``sd`` is the distance to it, and ``g(t) = ½ dist²`` is convex and
+    C¹ with ``g'(t) = dᵀ(x − clamp(x, −h, h))``, ``x = a + t d``: piecewise linear,
+    continuous and non-decreasing, with kinks only where a coordinate crosses ``±h_j``
+    (the 6 face crossings). So its root is found by sign alone: ``t_L`` the last of
+    {0, 1, the crossings} with ``g' < 0``, ``t_R`` the first with ``g' > 0``, and
+    ``g'`` is linear between them (any kink in between would be one of the two) —
+    ``t_g = t_L − g'(t_L) (t_R − t_L) / (g'(t_R) − g'(t_L))``. Inside, ``sd = max_j
+    (±x_j − h_j)`` is the maximum of 6 lines, whose minimum is at a crossing of two (15).
+    ``t*`` is the best of the ends, the face crossings, the 15 line crossings and
+    ``t_g`` (24 points of ``sd``; the earlier form also evaluated the stationary point
+    of every one of the 26 sign patterns of the clamped coordinates, 49 in all); a flat
+    minimum (a capsule parallel to a face) takes the midpoint of the points within
+    ``tie_m`` of the best, so the witness point is the centre of the line contact."""
     def guarded(num: ca.SX, den: ca.SX) -> ca.SX:
         ok = ca.fabs(den) > TINY
         return ca.if_else(ok, num / ca.if_else(ok, den, 1.0), 0.0)
 
-    cand = [ca.SX(0.0), ca.SX(1.0)]
+    def slope(t: ca.SX) -> ca.SX:  # g'(t)
+        x = a + t * d
+        return sum(d[j] * (x[j] - ca.fmin(ca.fmax(x[j], -h[j]), h[j])) for j in range(3))
+
+    crossings = []
     for j in range(3):
-        cand += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
+        crossings += [guarded(h[j] - a[j], d[j]), guarded(-h[j] - a[j], d[j])]
+    kinks = [ca.SX(0.0), ca.SX(1.0)] + [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in crossings]
+    slopes = [slope(t) for t in kinks]
+    t_left, t_right = ca.SX(0.0), ca.SX(1.0)
+    for t, s in zip(kinks, slopes, strict=True):
+        t_left = ca.fmax(t_left, ca.if_else(s < 0.0, t, 0.0))
+        t_right = ca.fmin(t_right, ca.if_else(s > 0.0, t, 1.0))
+    s_left, s_right = slope(t_left), slope(t_right)
+    t_root = ca.if_else(s_left >= 0.0, t_left, ca.if_else(
+        s_right <= 0.0, t_right,
+        t_left - s_left * (t_right - t_left) / ca.fmax(s_right - s_left, TINY)))
+    cand = [*kinks, ca.fmin(ca.fmax(t_root, 0.0), 1.0)]
     lines = [(sg * a[j] - h[j], sg * d[j]) for sg in (1.0, -1.0) for j in range(3)]
     for i in range(6):
         for j in range(i + 1, 6):
-            cand.append(guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1]))
-    for pattern in np.ndindex(3, 3, 3):
-        sig = np.asarray(pattern) - 1.0
-        if not sig.any():
-            continue
-        num = sum((a[j] - sig[j] * h[j]) * d[j] for j in range(3) if sig[j])
-        den = sum(d[j] * d[j] for j in range(3) if sig[j])
-        cand.append(guarded(-num, den))
-    ts = [ca.fmin(ca.fmax(t, 0.0), 1.0) for t in cand]
-    sds = [box_distance(a + t * d, h)[0] for t in ts]
+            t = guarded(lines[j][0] - lines[i][0], lines[i][1] - lines[j][1])
+            cand.append(ca.fmin(ca.fmax(t, 0.0), 1.0))
+    sds = [box_distance(a + t * d, h)[0] for t in cand]
     best = sds[0]
     for v in sds[1:]:
         best = ca.fmin(best, v)
     t_lo, t_hi = ca.SX(np.inf), ca.SX(-np.inf)
-    for t, v in zip(ts, sds, strict=True):
+    for t, v in zip(cand, sds, strict=True):
         near = v <= best + tie_m
         t_lo = ca.fmin(t_lo, ca.if_else(near, t, np.inf))
         t_hi = ca.fmax(t_hi, ca.if_else(near, t, -np.inf))
