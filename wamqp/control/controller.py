@@ -48,6 +48,7 @@ from wamqp.control.native_entry import bind as bind_entry
 from wamqp.control.qp import INF, QP_SOLVERS, GraspQP, QPParams
 from wamqp.control.stages import (
     QP_FEASIBILITY_TOL,
+    QP_TRANSPOSED,
     TickFunctions,
     build_stages,
     build_tick,
@@ -344,7 +345,8 @@ class Controller:
         """QP arrays as views of the tick's output; an evaluator on this copy's buffers."""
         f, qp = self.functions, self.qp
         for name in ("H", "g", "C", "lo", "up", "lb", "ub"):
-            setattr(qp, name, f.qp.view(self._qp_buf, name))
+            view = f.qp.view(self._qp_buf, name)
+            setattr(qp, name, view.T if name in QP_TRANSPOSED else view)
         self._loaded_goal: tuple[object, object] = (object(), object())
         rep = f.report.slices
         first = rep[_SCALARS[0]].start

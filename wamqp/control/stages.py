@@ -471,6 +471,11 @@ def _unflat(v: ca.MX, shape: tuple[int, ...]) -> ca.MX:
     return ca.reshape(v, c, r).T
 
 
+#: The pieces of the ``qp`` output stored column-major (as their transposes, row-major):
+#: read them as ``qp.view(buf, name).T``.
+QP_TRANSPOSED = ("H", "C")
+
+
 @dataclass
 class TickFunctions:
     """The composed tick and its buffer layouts.
@@ -601,7 +606,10 @@ def build_tick(stages: Stages) -> TickFunctions:
         ("rho", ()), ("chi", ()), ("lyapunov_rate", ()), ("lyapunov_slack", ()),
         ("qp_violation", ()), ("x_sum", ()), ("memory_sum", ()), ("state_sum", ()),
         ("force_slack_max", ()), ("report_sum", ())])
-    qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (ni, nv)), ("lo", (ni,)),
+    # H and C column-major (CasADi's own order, so the output is a copy and not a
+    # transpose: 2 553 strided writes for Baxter's C): stored as Hᵀ (nv×nv) and Cᵀ
+    # (nv×ni) row-major; the controller views them transposed (QP_TRANSPOSED)
+    qp_layout = Layout.of([("H", (nv, nv)), ("g", (nv,)), ("C", (nv, ni)), ("lo", (ni,)),
                            ("up", (ni,)), ("lb", (nv,)), ("ub", (nv,))])
 
     s_in, g_in, m_in, p_in = (ca.MX.sym(name, lay.size) for name, lay in
@@ -676,7 +684,7 @@ def build_tick(stages: Stages) -> TickFunctions:
                    sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
-    qp_out = ca.densify(ca.vertcat(*(_flat(qd[name]) for name in qp_layout.slices)))
+    qp_out = ca.densify(ca.vertcat(*(ca.vec(qd[name]) for name in qp_layout.slices)))
     slip = slip_speed_expression(J=mp["J"], G=mp["G"], dq=S["dq"], pose=pose,
                                  pose_prev=Mm["pose"], slip_prev=Mm["slip"], params=p_in,
                                  layout=stages.params)
