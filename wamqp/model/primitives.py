@@ -27,13 +27,13 @@ How ``t*`` is found (sphere and box: closed forms written once as CasADi express
 is built from and :func:`capsule_primitive_geometry` evaluates):
 
 - sphere: the projection of the centre onto the segment;
-- box: ``sd`` along a line is piecewise quadratic outside and piecewise linear inside,
-  so its minimum is at one of a fixed set of candidates (the ends, the 6 face
-  crossings, the 15 crossings of the inside faces' linear pieces, the stationary point
-  of every outside piece — each sign pattern of the clamped coordinates), all
-  evaluated. A capsule parallel to a face (a line contact) has a flat minimum; the
-  midpoint of the flat set is taken, so the witness point is the centre of the line
-  contact rather than an arbitrary end;
+- box: outside, the squared distance along the line is convex and C¹, its derivative
+  ``dᵀ(x − clamp x)`` piecewise linear between the 6 face crossings, so its root is
+  found from the signs there and one interpolation; inside, ``sd`` is the maximum of 6
+  lines, minimal at a crossing of two (15). The best of the ends, the face crossings,
+  that root and the 15 crossings is taken (24 points). A capsule parallel to a face (a
+  line contact) has a flat minimum; the midpoint of the flat set is taken, so the
+  witness point is the centre of the line contact rather than an arbitrary end;
 - cylinder: ``sd`` along the line is convex but not piecewise polynomial: golden-section
   search in numpy, :data:`CYLINDER_ITERATIONS` steps (``0.618⁴⁰ ≈ 4e-9`` of the segment
   length).
