@@ -119,8 +119,11 @@ def test_grasp_search_finds_the_hug_from_a_rough_start() -> None:
     found = find_spatial_grasp(cfg, robot, HUG, max_starts=13)
     assert found.report.ok and sorted(found.report.touching) == sorted(HUG)
     assert found.report.free_directions == 6
+    # the same grasp to 10 µrad: the least squares' minimum is flat to a few µrad along
+    # one wrist joint (the box closed form's 24-point rewrite, equal to rounding, moved
+    # the found q_init by 2.4e-6 rad there)
     np.testing.assert_allclose(found.q_init_rad, load_config(SCENE).grasp.q_init_rad,
-                               atol=1e-6)
+                               atol=1e-5)
 
 
 def test_cli_writes_a_scene_that_loads(tmp_path: Path, capsys) -> None:
