@@ -310,6 +310,24 @@ class ControllerConfig(_Strict):
     #: contacts): its memory falls from the leak (``r`` = 1) to none (``r`` = 0), so it
     #: acts where the contacts stick rigidly (blind ticks: ``r`` = 0, off).
     pending_when_rigid: bool = True
+    #: The servo's command pipeline in the QP's forces (a Smith predictor): a dead time
+    #: ``d`` and a first-order ramp ``servo_ramp_s`` between the command and the joint's
+    #: reference. The commands still in the line and the ramp's own lag move the joints
+    #: by ``e = dt Σ_{j ≤ d} q̇_cmd,k−j + τ v̂`` after this tick whatever it commands; the
+    #: QP's rows see ``f + F e``. ``d`` is identified online from the commanded against
+    #: the measured ``q̇`` within [0, ``servo_delay_max_s``] [s] (0: off), or fixed by
+    #: ``servo_delay_s`` [s] (None: identified). docs/method.md, Robustness.
+    servo_delay_max_s: NonNegative = 0.0
+    servo_delay_s: NonNegative | None = None
+    #: Time constant of the servo's velocity ramp in the lag model [s] (0: none).
+    servo_ramp_s: NonNegative = 0.02
+    #: Memory of the dead-time identification (exponential forgetting) [s].
+    servo_delay_window_s: Positive = 0.5
+    #: Which QP rows see the command line's forces: ``"low"`` the lower window rows
+    #: (a contact about to open is driven back), ``"window"`` both window rows,
+    #: ``"cone"`` the window and the friction cone, ``"all"`` these and the preload
+    #: regulation.
+    servo_lag_rows: Literal["low", "window", "cone", "all"] = "all"
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

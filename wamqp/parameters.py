@@ -57,4 +57,6 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("q_max", (n,)), ("effort_inertia", ()), ("slip_min", ()), ("id_on", ()),
         ("id_forgetting", ()), ("id_weight", ()), ("id_bounds", (2,)), ("id_pooled", ()),
         ("pending_decay", ()), ("effort_sliding", ()),
-        ("id_blind", ()), ("idt_on", ()), ("idt_hi", ()), ("pending_rigid", ())])
+        ("id_blind", ()), ("idt_on", ()), ("idt_hi", ()), ("pending_rigid", ()),
+        ("lag_on", ()), ("lag_ticks", ()), ("lag_fixed", ()), ("lag_alpha", ()),
+        ("lag_ramp", ()), ("lag_forget", ()), ("lag_rows", ())])

@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from wamqp.config import SceneConfig
+from wamqp.config import ControllerConfig, SceneConfig
 from wamqp.control.qp import INF, QPParams
 from wamqp.control.qp_rows import contact_rows, friction_facets
 from wamqp.exceptions import CompileError, ConfigError
@@ -115,6 +115,12 @@ QP_FEASIBILITY_TOL = 1e-5
 #: Time constant [s] of the low-pass on each contact's tangential slip speed (the
 #: sliding test's ``slip`` memory).
 SLIP_FILTER_S = 0.01
+
+#: Commands the servo-lag model keeps (its line, newest first): the dead times it can
+#: identify are 0 … ``SERVO_LINE − 1`` ticks (78 ms at 500 Hz).
+SERVO_LINE = 40
+#: ``controller.servo_lag_rows``, in the order of the ``lag_rows`` parameter.
+SERVO_LAG_ROWS = ("low", "window", "cone", "all")
 
 
 @dataclass
@@ -193,12 +199,78 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "idt_hi": (1.0 if con.sticking == "rigid" else
                    max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
                        / con.tangential_stiffness_n_per_m)),
-        "pending_rigid": float(ctl.pending_when_rigid)}
+        "pending_rigid": float(ctl.pending_when_rigid),
+        **servo_lag_values(ctl, params.dt_s)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
         out[lay.slices[name]] = np.ravel(np.asarray(value, dtype=float))
     return out
+
+
+def servo_lag_values(ctl: ControllerConfig, dt_s: float) -> dict[str, float]:
+    """The servo-lag model's ``params`` (:func:`servo_lag_function`) from the controller
+    config: on, the candidate dead times 0 … ``lag_ticks`` [ticks], the fixed one (−1:
+    identified), the ramp's discrete gain ``1 − e^{−dt/τ}`` and ``τ`` [s], the
+    identification's forgetting ``e^{−dt/window}``; ``lag_ramp`` is the ramp's own
+    remaining motion per unit of its output, ``dt (1 − α)/α`` [s] (``τ`` as dt → 0)."""
+    ticks = round(ctl.servo_delay_max_s / dt_s)
+    fixed = -1.0 if ctl.servo_delay_s is None else float(round(ctl.servo_delay_s / dt_s))
+    if max(ticks, fixed) > SERVO_LINE - 1:
+        raise ConfigError(f"at most {(SERVO_LINE - 1) * dt_s:.3f} s at this rate",
+                          field=("controller.servo_delay_max_s" if ticks >= fixed
+                                 else "controller.servo_delay_s"))
+    alpha = 1.0 - float(np.exp(-dt_s / ctl.servo_ramp_s)) if ctl.servo_ramp_s > 0 else 1.0
+    return {"lag_on": float(ticks > 0 or fixed >= 0), "lag_ticks": float(ticks),
+            "lag_fixed": fixed, "lag_alpha": alpha, "lag_ramp": dt_s * (1.0 - alpha) / alpha,
+            "lag_forget": float(np.exp(-dt_s / ctl.servo_delay_window_s)),
+            "lag_rows": float(SERVO_LAG_ROWS.index(ctl.servo_lag_rows))}
+
+
+def servo_lag_function(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Function:
+    """The servo's command pipeline, identified: ``(line, v, err, dq, has_dq, params) →
+    (v_next, err_next, pending, delay)``.
+
+    ``line`` (line×n): the last commands, newest first (``line[j] = q̇_cmd,k−1−j``). The
+    plant is taken to be a dead time of ``d`` ticks and a first-order ramp ``τ``
+    between the command and the joint's reference velocity. One candidate per ``d`` =
+    0 … line−1 runs the ramp on its delayed command, ``v_d ← v_d + α (line[d] − v_d)``,
+    ``α = 1 − e^{−dt/τ}``, and scores its error against the measured ``q̇``,
+    ``ε_d ← λ ε_d + (1 − λ) ‖q̇ − v_d‖²`` (only while ``q̇`` is measured); the
+    identified ``d̂`` minimises ``ε`` over ``d ≤ lag_ticks`` (ties: the longer delay, so
+    that before any motion came back every command counts as still in the line) unless
+    ``lag_fixed ≥ 0`` fixes it. The motion the servo still makes of the commands
+    already sent, whatever comes next: ``e = dt Σ_{j < d̂} line[j] + dt (1 − α)/α v_d̂``
+    [rad] (the commands in the line, each passing the ramp whole, and the ramp's decay;
+    ``τ v`` as dt → 0); ``lag_on = 0``: ``e = 0``. ``delay`` is ``d̂`` [ticks].
+    """
+    sym = ca.SX.sym
+    cmds, v_prev, err_prev = sym("line", line, n), sym("v", line, n), sym("err", line)
+    dq, has_dq = sym("dq", n), sym("has_dq")
+    P = sym("params", layout.size)
+    lay = layout
+
+    def par(name: str) -> ca.SX:
+        return P[lay.slices[name]]
+
+    dt = par("dt")
+    v = v_prev + par("lag_alpha") * (cmds - v_prev)
+    resid = ca.repmat(dq.T, line, 1) - v
+    forget = par("lag_forget")
+    err = forget * err_prev + has_dq * (1.0 - forget) * ca.sum2(resid * resid)
+    best, best_err = ca.SX(0.0), ca.SX(INF)
+    for j in range(line):
+        take = (j <= par("lag_ticks")) * (err[j] <= best_err)
+        best = ca.if_else(take, float(j), best)
+        best_err = ca.if_else(take, err[j], best_err)
+    delay = ca.if_else(par("lag_fixed") >= 0.0, par("lag_fixed"), best)
+    flight = sum((j < delay) * cmds[j, :] for j in range(line))
+    ramp = sum((delay == j) * v[j, :] for j in range(line))
+    pending = par("lag_on") * (dt * flight + par("lag_ramp") * ramp).T
+    return ca.Function("wamqp_servo_lag", [cmds, v_prev, err_prev, dq, has_dq, P],
+                       [v, err, pending, delay],
+                       ["line", "v", "err", "dq", "has_dq", "params"],
+                       ["v_next", "err_next", "pending", "delay"])
 
 
 def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None = None,
@@ -396,11 +468,17 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     per_contact = 2 + len(friction) + d
     nv, ni = n + k + 1, per_contact * k + 1 + w
     f_in = sym("forces", d * k)
+    # the forces the servo's command line still brings (servo_lag_function): the lower
+    # window rows see them always; lag_rows ≥ 1 the upper ones, ≥ 2 the cone's, 3 the
+    # preload regulation too (SERVO_LAG_ROWS)
+    lag_in = sym("lag_forces", d * k)
+    lag_rows = par("lag_rows")
+    f_rows = f_in + (lag_rows > 1.5) * lag_in
     D_in, W_in = sym("D", maps.sparsity_out("D")), sym("W", n, n)
     u_in, a_in = sym("u", n), sym("a", n)
     V_in = sym("V")
     Fn = F_in[0::d, :]
-    fn_all = f_in[0::d]
+    fn_all = f_in[0::d] + (lag_rows > 2.5) * lag_in[0::d]
     wf = par("wf")
     Hq = W_in + par("eps_v") * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
     gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - par("force_desired"))))
@@ -416,9 +494,11 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     for i in range(k):
         m_i = act_in[i]
         contact_rows(C, lo, up, per_contact * i, n + i, n, m_i, m_i * (1.0 - slide_in[i]),
-                     f_in[d * i:d * i + d], F_in[d * i:d * i + d, :], D_in[d * i:d * i + d, :],
-                     friction, dt=dt, beta=beta, mu_s=mu_s, vc=vc, force_min=force_min,
-                     force_max=force_max)
+                     f_rows[d * i:d * i + d], F_in[d * i:d * i + d, :],
+                     D_in[d * i:d * i + d, :], friction, dt=dt, beta=beta, mu_s=mu_s, vc=vc,
+                     force_min=force_min, force_max=force_max,
+                     window=(f_in[d * i] + lag_in[d * i],
+                             f_in[d * i] + (lag_rows > 0.5) * lag_in[d * i]))
     row = per_contact * k
     a_norm = ca.norm_2(a_in)
     big = a_norm > 1e-12
@@ -436,9 +516,11 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     lb = ca.vertcat(lower, ca.SX.zeros(k + 1, 1))
     ub = ca.vertcat(upper, INF * ca.SX.ones(k + 1, 1))
     qp = ca.Function(
-        "wamqp_qp", [q, f_in, act_in, slide_in, F_in, D_in, M_in, W_in, u_in, a_in, V_in, P],
+        "wamqp_qp", [q, f_in, act_in, slide_in, F_in, D_in, M_in, W_in, u_in, a_in, V_in, P,
+                     lag_in],
         [Hqp, gqp, C, ca.vertcat(*lo), ca.vertcat(*up), lb, ub],
-        ["q", "forces", "active", "sliding", "F", "D", "M", "W", "u", "a", "V", "params"],
+        ["q", "forces", "active", "sliding", "F", "D", "M", "W", "u", "a", "V", "params",
+         "lag_forces"],
         ["H", "g", "C", "lo", "up", "lb", "ub"])
 
     # after the solve --------------------------------------------------------------
@@ -593,6 +675,8 @@ def build_tick(stages: Stages) -> TickFunctions:
                         ("shear", (k,)), ("tangential", (k, STATE_SIZE)),
                         ("pending", (n,)), ("dq_cmd", (n,)), ("tau_c", (n,)),
                         ("tau_set", ()), ("f_est", (k, d)), ("f_est_set", ()),
+                        ("cmd_line", (SERVO_LINE, n)), ("lag_v", (SERVO_LINE, n)),
+                        ("lag_err", (SERVO_LINE,)), ("lag_delay", ()),
                         ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
@@ -672,7 +756,13 @@ def build_tick(stages: Stages) -> TickFunctions:
     pending = p_in[stages.params.slices["pending_decay"]] \
         * (1.0 - pending_rigid + pending_rigid * rigidity) * (
         Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
-    qd = stages.qp(q=q, forces=f + mp["F"] @ pending, active=c["active"],
+    # the command line's own motion still to come (the dead time and ramp identified
+    # from commanded against measured q̇: servo_lag_function), whatever the servo owes
+    lag = servo_lag_function(n, stages.params)(
+        line=Mm["cmd_line"], v=Mm["lag_v"], err=Mm["lag_err"], dq=S["dq"],
+        has_dq=S["has_dq"], params=p_in)
+    qd = stages.qp(q=q, forces=f + mp["F"] @ pending, lag_forces=mp["F"] @ lag["pending"],
+                   active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
                    params=p_in)
@@ -720,8 +810,10 @@ def build_tick(stages: Stages) -> TickFunctions:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
         dq_cmd = ca.fmin(ca.fmax(x[:n], qd["lb"][:n]), qd["ub"][:n])
         dq_cmd = ca.if_else(ca.fabs(dq_cmd) < INF, dq_cmd, 0.0)
+        line = ca.vertcat(dq_cmd.T, Mm["cmd_line"][:SERVO_LINE - 1, :])
         return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0, f_est, 1.0,
-                                     ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
+                                     _flat(line), _flat(lag["v_next"]), lag["err_next"],
+                                     lag["delay"], ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
