@@ -19,7 +19,7 @@ CFG = load_config(default_config_path())
 ROBOT = load_robot(CFG)
 N = ROBOT.n_joints
 #: The lag model as the matrix measured it (docs/method.md, Robustness).
-LAG_ON = {"servo_delay_max_s": 0.06, "servo_lag_rows": "all"}
+LAG_ON = {"servo_delay_max_s": 0.06, "servo_lag_rows": ["low", "high"]}
 
 
 def _params(**keys: object) -> np.ndarray:
@@ -81,12 +81,12 @@ def test_a_fixed_delay_and_off() -> None:
         _params(servo_delay_max_s=1.0)
 
 
-@pytest.mark.parametrize("rows", ["low", "window", "cone", "all"])
-def test_the_qp_rows_see_the_forces_still_in_the_line(rows: str) -> None:
-    """The qp stage with ``lag_forces`` ``Δf``: the lower window row starts from
-    ``f_n + Δf_n`` (its bound ``−β (f_n + Δf_n − f_min)``); with ``"window"`` the upper
-    window row too, with ``"cone"`` the cone rows too, with ``"all"`` the preload
-    regulation too; the others keep ``f``."""
+@pytest.mark.parametrize("rows", [[], ["low"], ["low", "high", "regulation"],
+                                  ["high", "cone"], ["low", "high", "cone", "regulation"]])
+def test_the_qp_rows_named_see_the_forces_still_in_the_line(rows: list[str]) -> None:
+    """The qp stage with ``lag_forces`` ``Δf``: a named row starts from ``f + Δf``
+    (the lower window row's bound ``−β (f_n + Δf_n − f_min)``, the upper's, the cone's,
+    the preload regulation's gradient), the others from ``f``."""
     ctrl = Controller(with_keys(CFG, "controller", servo_delay_max_s=0.06,
                                 servo_lag_rows=rows), robot=ROBOT)
     stages, p = ctrl.stages, ctrl._params
@@ -100,20 +100,18 @@ def test_the_qp_rows_see_the_forces_still_in_the_line(rows: str) -> None:
                 params=p)
     base, shifted = stages.qp(**args), stages.qp(**args, lag_forces=lag)
     beta = float(stages.params.view(p, "beta")[0])
-    per = 6  # rows per contact in the plane (qp.py: window 2, cone 2, rates 2)
-    lo0, lo1 = np.asarray(base["lo"]).ravel(), np.asarray(shifted["lo"]).ravel()
-    up0, up1 = np.asarray(base["up"]).ravel(), np.asarray(shifted["up"]).ravel()
-    low_rows = np.arange(k) * per
-    np.testing.assert_allclose(lo1[low_rows] - lo0[low_rows], beta * 2.0, rtol=1e-12)
-    upper = np.abs(up1[low_rows + 1] - up0[low_rows + 1]).max()
-    cone = np.abs(up1[np.r_[low_rows + 2, low_rows + 3]]
-                  - up0[np.r_[low_rows + 2, low_rows + 3]]).max()
-    assert (upper > 1e-3) == (rows != "low") and (upper == 0.0) == (rows == "low")
-    seen = rows in ("cone", "all")
-    assert (cone > 1e-3) == seen and (cone == 0.0) == (not seen)
-    # the preload regulation's gradient: ``"all"`` only
-    g0, g1 = np.asarray(base["g"]).ravel()[:n], np.asarray(shifted["g"]).ravel()[:n]
-    assert (np.abs(g1 - g0).max() > 1e-6) == (rows == "all")
+    row = np.arange(k) * 6  # rows per contact in the plane: window 2, cone 2, rates 2
+
+    def change(name: str, rows_at: np.ndarray) -> float:
+        a, b = np.asarray(base[name]).ravel(), np.asarray(shifted[name]).ravel()
+        return float(np.abs(b[rows_at] - a[rows_at]).max())
+
+    low = np.asarray(shifted["lo"]).ravel()[row] - np.asarray(base["lo"]).ravel()[row]
+    np.testing.assert_allclose(low, beta * 2.0 if "low" in rows else 0.0, rtol=1e-12)
+    moved = {"high": change("up", row + 1), "cone": change("up", np.r_[row + 2, row + 3]),
+             "regulation": change("g", np.arange(n))}
+    for name, size in moved.items():
+        assert (size > 1e-6) if name in rows else (size == 0.0), name
 
 
 @pytest.mark.parametrize("seed", [0, 4])

@@ -323,11 +323,11 @@ class ControllerConfig(_Strict):
     servo_ramp_s: NonNegative = 0.02
     #: Memory of the dead-time identification (exponential forgetting) [s].
     servo_delay_window_s: Positive = 0.5
-    #: Which QP rows see the command line's forces: ``"low"`` the lower window rows
-    #: (a contact about to open is driven back), ``"window"`` both window rows,
-    #: ``"cone"`` the window and the friction cone, ``"all"`` these and the preload
-    #: regulation.
-    servo_lag_rows: Literal["low", "window", "cone", "all"] = "all"
+    #: The QP rows that see the command line's forces: ``"low"`` / ``"high"`` the
+    #: force window's lower / upper rows, ``"cone"`` the friction cone's, ``"regulation"``
+    #: the preload regulation ``½ w_f ‖f_n⁺ − f_d‖²``.
+    servo_lag_rows: list[Literal["low", "high", "cone", "regulation"]] = Field(
+        default_factory=lambda: ["low", "high"])
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

@@ -117,10 +117,11 @@ QP_FEASIBILITY_TOL = 1e-5
 SLIP_FILTER_S = 0.01
 
 #: Commands the servo-lag model keeps (its line, newest first): the dead times it can
-#: identify are 0 … ``SERVO_LINE − 1`` ticks (78 ms at 500 Hz).
-SERVO_LINE = 40
-#: ``controller.servo_lag_rows``, in the order of the ``lag_rows`` parameter.
-SERVO_LAG_ROWS = ("low", "window", "cone", "all")
+#: identify are 0 … ``SERVO_LINE − 1`` ticks (62 ms at 500 Hz).
+SERVO_LINE = 32
+#: The QP rows ``controller.servo_lag_rows`` may name, and their 0/1 ``params``.
+SERVO_LAG_ROWS = {"low": "lag_low", "high": "lag_high", "cone": "lag_cone",
+                  "regulation": "lag_reg"}
 
 
 @dataclass
@@ -224,7 +225,7 @@ def servo_lag_values(ctl: ControllerConfig, dt_s: float) -> dict[str, float]:
     return {"lag_on": float(ticks > 0 or fixed >= 0), "lag_ticks": float(ticks),
             "lag_fixed": fixed, "lag_alpha": alpha, "lag_ramp": dt_s * (1.0 - alpha) / alpha,
             "lag_forget": float(np.exp(-dt_s / ctl.servo_delay_window_s)),
-            "lag_rows": float(SERVO_LAG_ROWS.index(ctl.servo_lag_rows))}
+            **{key: float(name in ctl.servo_lag_rows) for name, key in SERVO_LAG_ROWS.items()}}
 
 
 def servo_lag_function(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Function:
@@ -271,6 +272,17 @@ def servo_lag_function(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Fun
                        [v, err, pending, delay],
                        ["line", "v", "err", "dq", "has_dq", "params"],
                        ["v_next", "err_next", "pending", "delay"])
+
+
+def servo_lag_switch(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Function:
+    """``(on, line, v, err, dq, has_dq, params) → (v_next, err_next, pending, delay)``:
+    :func:`servo_lag_function` when ``on`` is 1, else its memory kept and ``e = 0`` — a
+    switch, so that a tick with the lag model off does not run its candidates."""
+    full = servo_lag_function(n, layout, line)
+    ins = full.sx_in()
+    off = ca.Function("wamqp_servo_lag_off", ins,
+                      [ins[1], ins[2], ca.SX.zeros(n, 1), ca.SX(0.0)])
+    return ca.Function.conditional("wamqp_servo_lag_switch", [off], full)
 
 
 def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None = None,
@@ -468,17 +480,15 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     per_contact = 2 + len(friction) + d
     nv, ni = n + k + 1, per_contact * k + 1 + w
     f_in = sym("forces", d * k)
-    # the forces the servo's command line still brings (servo_lag_function): the lower
-    # window rows see them always; lag_rows ≥ 1 the upper ones, ≥ 2 the cone's, 3 the
-    # preload regulation too (SERVO_LAG_ROWS)
+    # the forces the servo's command line still brings (servo_lag_function), in the rows
+    # that controller.servo_lag_rows names (SERVO_LAG_ROWS)
     lag_in = sym("lag_forces", d * k)
-    lag_rows = par("lag_rows")
-    f_rows = f_in + (lag_rows > 1.5) * lag_in
+    f_cone = f_in + par("lag_cone") * lag_in
     D_in, W_in = sym("D", maps.sparsity_out("D")), sym("W", n, n)
     u_in, a_in = sym("u", n), sym("a", n)
     V_in = sym("V")
     Fn = F_in[0::d, :]
-    fn_all = f_in[0::d] + (lag_rows > 2.5) * lag_in[0::d]
+    fn_all = f_in[0::d] + par("lag_reg") * lag_in[0::d]
     wf = par("wf")
     Hq = W_in + par("eps_v") * ca.SX.eye(n) + (wf * dt * dt) * (Fn.T @ Fn)
     gq = -(W_in @ u_in) + (wf * dt) * (Fn.T @ (act_in * (fn_all - par("force_desired"))))
@@ -494,11 +504,11 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     for i in range(k):
         m_i = act_in[i]
         contact_rows(C, lo, up, per_contact * i, n + i, n, m_i, m_i * (1.0 - slide_in[i]),
-                     f_rows[d * i:d * i + d], F_in[d * i:d * i + d, :],
+                     f_cone[d * i:d * i + d], F_in[d * i:d * i + d, :],
                      D_in[d * i:d * i + d, :], friction, dt=dt, beta=beta, mu_s=mu_s, vc=vc,
                      force_min=force_min, force_max=force_max,
-                     window=(f_in[d * i] + lag_in[d * i],
-                             f_in[d * i] + (lag_rows > 0.5) * lag_in[d * i]))
+                     window=(f_in[d * i] + par("lag_low") * lag_in[d * i],
+                             f_in[d * i] + par("lag_high") * lag_in[d * i]))
     row = per_contact * k
     a_norm = ca.norm_2(a_in)
     big = a_norm > 1e-12
@@ -758,9 +768,10 @@ def build_tick(stages: Stages) -> TickFunctions:
         Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
     # the command line's own motion still to come (the dead time and ramp identified
     # from commanded against measured q̇: servo_lag_function), whatever the servo owes
-    lag = servo_lag_function(n, stages.params)(
-        line=Mm["cmd_line"], v=Mm["lag_v"], err=Mm["lag_err"], dq=S["dq"],
-        has_dq=S["has_dq"], params=p_in)
+    lag_on = p_in[stages.params.slices["lag_on"]] > 0.5
+    lag = dict(zip(("v_next", "err_next", "pending", "delay"), servo_lag_switch(
+        n, stages.params)(lag_on, Mm["cmd_line"], Mm["lag_v"], Mm["lag_err"], S["dq"],
+                          S["has_dq"], p_in), strict=True))
     qd = stages.qp(q=q, forces=f + mp["F"] @ pending, lag_forces=mp["F"] @ lag["pending"],
                    active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
