@@ -128,3 +128,29 @@ def test_on_a_lagging_stock_mujoco_plant_the_contacts_stay_in_the_window_longer(
     on = run_matrix_case(case, nominal=with_keys(CFG, "controller", **LAG_ON)).result
     assert off.outcome == on.outcome == "succeeded"
     assert on.in_window_fraction > off.in_window_fraction + 0.2
+
+
+def test_the_command_acceleration_bound_keeps_stopping_feasible() -> None:
+    """``controller.command_accel_max_rad_s2`` = a: the qp stage's box is the joint box
+    within ``q̇_prev ± a dt``, widened to include 0 (so ``q̇ = 0`` stays feasible); 0
+    leaves the box alone."""
+    n, k = ROBOT.n_joints, ROBOT.n_capsules
+    dt = 1.0 / CFG.controller.rate_hz
+    prev = np.linspace(-0.3, 0.3, n)  # [rad/s]
+    boxes = []
+    for a in (0.0, 5.0):
+        ctrl = Controller(with_keys(CFG, "controller", command_accel_max_rad_s2=a),
+                          robot=ROBOT)
+        q = np.asarray(CFG.grasp.q_init_rad)
+        out = ctrl.stages.qp(q=q, forces=np.zeros(2 * k), active=np.zeros(k),
+                             sliding=np.zeros(k), F=np.zeros((2 * k, n)),
+                             D=np.zeros((2 * k, n)), M=np.zeros((3, n)), W=np.eye(n),
+                             u=np.zeros(n), a=np.zeros(n), V=0.0, params=ctrl._params,
+                             dq_prev=prev)
+        boxes.append((np.asarray(out["lb"]).ravel()[:n], np.asarray(out["ub"]).ravel()[:n]))
+    (lb0, ub0), (lb, ub) = boxes
+    step = 5.0 * dt
+    np.testing.assert_allclose(lb, np.maximum(lb0, np.minimum(prev - step, 0.0)), atol=1e-15)
+    np.testing.assert_allclose(ub, np.minimum(ub0, np.maximum(prev + step, 0.0)), atol=1e-15)
+    assert np.all(lb <= 0.0) and np.all(ub >= 0.0)
+    assert np.all(ub - lb < ub0 - lb0)  # it binds

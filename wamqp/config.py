@@ -328,6 +328,9 @@ class ControllerConfig(_Strict):
     #: the preload regulation ``½ w_f ‖f_n⁺ − f_d‖²``.
     servo_lag_rows: list[Literal["low", "high", "cone", "regulation"]] = Field(
         default_factory=lambda: ["low", "high"])
+    #: The QP's command may move from the last one by at most this much per second,
+    #: away from zero (stopping is always allowed) [rad/s²]; 0: unbounded.
+    command_accel_max_rad_s2: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

@@ -60,4 +60,5 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("id_blind", ()), ("idt_on", ()), ("idt_hi", ()), ("pending_rigid", ()),
         ("lag_on", ()), ("lag_ticks", ()), ("lag_fixed", ()), ("lag_alpha", ()),
         ("lag_ramp", ()), ("lag_forget", ()), ("lag_low", ()),
-        ("lag_high", ()), ("lag_cone", ()), ("lag_reg", ())])
+        ("lag_high", ()), ("lag_cone", ()), ("lag_reg", ()),
+        ("accel_max", ())])

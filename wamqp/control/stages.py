@@ -49,8 +49,11 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     (:mod:`wamqp.field`) ``e_q``, ``e_o`` (angle wrapped), ``V``, ``a = W_q e_q + MᵀPe_o``,
     ``W = I + λ_f Fᵀ K_s⁻¹ F``, the field's ``u`` and ``ρ``
     (naive or perturbed), the at-goal flag and the distance to the goal.
-``qp(q, forces, active, sliding, F, D, M, W, u, a, V)``
-    the QP of :mod:`wamqp.control.qp` as dense ``H, g, C, l, u, lb, ub``.
+``qp(q, forces, active, sliding, F, D, M, W, u, a, V, lag_forces, dq_prev)``
+    the QP of :mod:`wamqp.control.qp` as dense ``H, g, C, l, u, lb, ub``; the rows that
+    ``controller.servo_lag_rows`` names start from ``forces + lag_forces`` (the servo's
+    command line: :func:`servo_lag_function`), and with ``accel_max`` > 0 the box keeps
+    ``q̇`` within ``dq_prev ± accel_max dt`` (widened to include 0).
 ``post(x, lb, ub, J, K, F, a, forces, squeeze)``
     clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
     from the squeeze stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
@@ -201,7 +204,7 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
                    max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
                        / con.tangential_stiffness_n_per_m)),
         "pending_rigid": float(ctl.pending_when_rigid),
-        **servo_lag_values(ctl, params.dt_s)}
+        "accel_max": ctl.command_accel_max_rad_s2, **servo_lag_values(ctl, params.dt_s)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -523,14 +526,20 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     v_max = par("v_max")
     lower = ca.fmin(ca.fmax(-v_max, (par("q_min") - q) / dt), 0.0)
     upper = ca.fmax(ca.fmin(v_max, (par("q_max") - q) / dt), 0.0)
+    # the command's acceleration away from zero bounded by accel_max [rad/s²] (0: off):
+    # q̇ within q̇_prev ± a dt, widened to include 0 so that stopping stays feasible
+    dq_prev = sym("dq_prev", n)
+    step = ca.if_else(par("accel_max") > 0.0, par("accel_max") * dt, INF)
+    lower = ca.fmax(lower, ca.fmin(dq_prev - step, 0.0))
+    upper = ca.fmin(upper, ca.fmax(dq_prev + step, 0.0))
     lb = ca.vertcat(lower, ca.SX.zeros(k + 1, 1))
     ub = ca.vertcat(upper, INF * ca.SX.ones(k + 1, 1))
     qp = ca.Function(
         "wamqp_qp", [q, f_in, act_in, slide_in, F_in, D_in, M_in, W_in, u_in, a_in, V_in, P,
-                     lag_in],
+                     lag_in, dq_prev],
         [Hqp, gqp, C, ca.vertcat(*lo), ca.vertcat(*up), lb, ub],
         ["q", "forces", "active", "sliding", "F", "D", "M", "W", "u", "a", "V", "params",
-         "lag_forces"],
+         "lag_forces", "dq_prev"],
         ["H", "g", "C", "lo", "up", "lb", "ub"])
 
     # after the solve --------------------------------------------------------------
@@ -773,6 +782,7 @@ def build_tick(stages: Stages) -> TickFunctions:
         n, stages.params)(lag_on, Mm["cmd_line"], Mm["lag_v"], Mm["lag_err"], S["dq"],
                           S["has_dq"], p_in), strict=True))
     qd = stages.qp(q=q, forces=f + mp["F"] @ pending, lag_forces=mp["F"] @ lag["pending"],
+                   dq_prev=Mm["dq_cmd"],
                    active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
