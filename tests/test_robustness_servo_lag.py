@@ -154,3 +154,27 @@ def test_the_command_acceleration_bound_keeps_stopping_feasible() -> None:
     np.testing.assert_allclose(ub, np.minimum(ub0, np.maximum(prev + step, 0.0)), atol=1e-15)
     assert np.all(lb <= 0.0) and np.all(ub >= 0.0)
     assert np.all(ub - lb < ub0 - lb0)  # it binds
+
+
+def test_the_acceleration_bound_is_lifted_near_the_window_top() -> None:
+    """With ``command_accel_release_n`` = 15 N the bound holds while every active
+    contact's ``f_n + Δf_n`` is below 15 N and is lifted (the joint box alone) once one
+    reaches it — the command may then reverse at once."""
+    n, k = ROBOT.n_joints, ROBOT.n_capsules
+    ctrl = Controller(with_keys(CFG, "controller", command_accel_max_rad_s2=5.0,
+                                command_accel_release_n=15.0), robot=ROBOT)
+    q = np.asarray(CFG.grasp.q_init_rad)
+
+    def width(fn: float, lag_n: float) -> np.ndarray:
+        f = np.column_stack([np.full(k, fn), np.zeros(k)]).ravel()
+        lag = np.column_stack([np.full(k, lag_n), np.zeros(k)]).ravel()
+        out = ctrl.stages.qp(q=q, forces=f, active=np.ones(k), sliding=np.zeros(k),
+                             F=np.zeros((2 * k, n)), D=np.zeros((2 * k, n)),
+                             M=np.zeros((3, n)), W=np.eye(n), u=np.zeros(n), a=np.zeros(n),
+                             V=0.0, params=ctrl._params, lag_forces=lag,
+                             dq_prev=np.full(n, 0.3))
+        return np.asarray(out["ub"]).ravel()[:n] - np.asarray(out["lb"]).ravel()[:n]
+
+    bound, lifted, by_line = width(10.0, 0.0), width(16.0, 0.0), width(10.0, 6.0)
+    assert np.all(bound < lifted)
+    np.testing.assert_array_equal(by_line, lifted)

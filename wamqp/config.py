@@ -331,6 +331,9 @@ class ControllerConfig(_Strict):
     #: The QP's command may move from the last one by at most this much per second,
     #: away from zero (stopping is always allowed) [rad/s²]; 0: unbounded.
     command_accel_max_rad_s2: NonNegative = 0.0
+    #: ... except while an active contact's normal force (with the servo's command line)
+    #: is at or above this [N], so that the command may reverse at once; 0: always.
+    command_accel_release_n: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

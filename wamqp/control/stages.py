@@ -204,7 +204,8 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
                    max(1.0, RIGID_TANGENTIAL_FACTOR * con.normal_stiffness_n_per_m
                        / con.tangential_stiffness_n_per_m)),
         "pending_rigid": float(ctl.pending_when_rigid),
-        "accel_max": ctl.command_accel_max_rad_s2, **servo_lag_values(ctl, params.dt_s)}
+        "accel_max": ctl.command_accel_max_rad_s2,
+        "accel_release": ctl.command_accel_release_n, **servo_lag_values(ctl, params.dt_s)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -528,8 +529,13 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     upper = ca.fmax(ca.fmin(v_max, (par("q_max") - q) / dt), 0.0)
     # the command's acceleration away from zero bounded by accel_max [rad/s²] (0: off):
     # q̇ within q̇_prev ± a dt, widened to include 0 so that stopping stays feasible
+    # (lifted while an active contact's force, with the command line's, is at or above
+    # accel_release [N]: the command may then reverse at once; 0: never lifted)
     dq_prev = sym("dq_prev", n)
-    step = ca.if_else(par("accel_max") > 0.0, par("accel_max") * dt, INF)
+    f_top = ca.mmax(act_in * (f_in[0::d] + lag_in[0::d])) if k else ca.SX(0.0)
+    release = (par("accel_release") > 0.0) * (f_top >= par("accel_release"))
+    step = ca.if_else(ca.logic_and(par("accel_max") > 0.0, release < 0.5),
+                      par("accel_max") * dt, INF)
     lower = ca.fmax(lower, ca.fmin(dq_prev - step, 0.0))
     upper = ca.fmin(upper, ca.fmax(dq_prev + step, 0.0))
     lb = ca.vertcat(lower, ca.SX.zeros(k + 1, 1))
