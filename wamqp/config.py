@@ -310,6 +310,30 @@ class ControllerConfig(_Strict):
     #: contacts): its memory falls from the leak (``r`` = 1) to none (``r`` = 0), so it
     #: acts where the contacts stick rigidly (blind ticks: ``r`` = 0, off).
     pending_when_rigid: bool = True
+    #: The servo's command pipeline in the QP's forces (a Smith predictor): a dead time
+    #: ``d`` and a first-order ramp ``servo_ramp_s`` between the command and the joint's
+    #: reference. The commands still in the line and the ramp's own lag move the joints
+    #: by ``e = dt Σ_{j ≤ d} q̇_cmd,k−j + τ v̂`` after this tick whatever it commands; the
+    #: QP's rows see ``f + F e``. ``d`` is identified online from the commanded against
+    #: the measured ``q̇`` within [0, ``servo_delay_max_s``] [s] (0: off), or fixed by
+    #: ``servo_delay_s`` [s] (None: identified). docs/method.md, Robustness.
+    servo_delay_max_s: NonNegative = 0.0
+    servo_delay_s: NonNegative | None = None
+    #: Time constant of the servo's velocity ramp in the lag model [s] (0: none).
+    servo_ramp_s: NonNegative = 0.02
+    #: Memory of the dead-time identification (exponential forgetting) [s].
+    servo_delay_window_s: Positive = 0.5
+    #: The QP rows that see the command line's forces: ``"low"`` / ``"high"`` the
+    #: force window's lower / upper rows, ``"cone"`` the friction cone's, ``"regulation"``
+    #: the preload regulation ``½ w_f ‖f_n⁺ − f_d‖²``.
+    servo_lag_rows: list[Literal["low", "high", "cone", "regulation"]] = Field(
+        default_factory=lambda: ["low", "high"])
+    #: The QP's command may move from the last one by at most this much per second,
+    #: away from zero (stopping is always allowed) [rad/s²]; 0: unbounded.
+    command_accel_max_rad_s2: NonNegative = 0.0
+    #: ... except while an active contact's normal force (with the servo's command line)
+    #: is at or above this [N], so that the command may reverse at once; 0: always.
+    command_accel_release_n: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:
