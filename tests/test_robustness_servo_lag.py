@@ -178,3 +178,13 @@ def test_the_acceleration_bound_is_lifted_near_the_window_top() -> None:
     bound, lifted, by_line = width(10.0, 0.0), width(16.0, 0.0), width(10.0, 6.0)
     assert np.all(bound < lifted)
     np.testing.assert_array_equal(by_line, lifted)
+
+
+def test_the_command_line_is_built_only_when_the_lag_model_is_on() -> None:
+    """Off (the default), the tick keeps no command line in its memory (nothing to copy
+    or shift each tick); a dead time to identify or a fixed one builds it."""
+    memory = Controller(CFG, robot=ROBOT).functions.memory.slices
+    assert "cmd_line" not in memory and "lag_v" not in memory
+    for keys in ({"servo_delay_max_s": 0.06}, {"servo_delay_s": 0.01}):
+        on = Controller(with_keys(CFG, "controller", **keys), robot=ROBOT).functions.memory
+        assert on.shapes["cmd_line"] == (SERVO_LINE, N)

@@ -53,6 +53,7 @@ from wamqp.control.stages import (
     build_stages,
     build_tick,
     parameter_values,
+    servo_line_of,
 )
 from wamqp.control.stall import StallClock
 from wamqp.control.types import (
@@ -147,13 +148,16 @@ def _robot_key(robot: RobotModel, field: str, native: bool, cache_dir: Path | No
 
 
 def _build(robot: RobotModel, field: str, native: bool, cache_dir: Path | None,
-           compiler: str | None, spatial: tuple | None = None) -> _Built:
-    """``spatial``: ``(primitive, facets)`` of a spatial scene (the graph depends on them)."""
-    key = _robot_key(robot, field, native, cache_dir, compiler, spatial)
+           compiler: str | None, spatial: tuple | None = None, servo_line: int = 0
+           ) -> _Built:
+    """``spatial``: ``(primitive, facets)`` of a spatial scene (the graph depends on them);
+    ``servo_line``: the servo-lag model's command line (``stages.servo_line_of``; 0: none)."""
+    key = _robot_key(robot, field, native, cache_dir, compiler, spatial) + f":{servo_line}"
     built = _BUILT.get(key)
     if built is not None:
         return built
-    functions = build_tick(build_stages(robot, field, *(spatial or ())))
+    functions = build_tick(build_stages(robot, field, *(spatial or ())),
+                           servo_line=servo_line)
     library, path, error = None, None, ""
     if native:
         from wamqp.control.native import build_library
@@ -301,7 +305,7 @@ class Controller:
         spec = ((primitive_from_config(cfg.object), cfg.contacts.friction_pyramid_facets)
                 if spatial else None)
         built = _build(self.robot, self.field, self.backend != "interpreted", cache_dir,
-                       compiler, spec)
+                       compiler, spec, servo_line_of(cfg.controller))
         self._built = built
         #: The tick graph and its named stages (:mod:`wamqp.control.stages`).
         self.functions = built.functions

@@ -232,6 +232,13 @@ def servo_lag_values(ctl: ControllerConfig, dt_s: float) -> dict[str, float]:
             **{key: float(name in ctl.servo_lag_rows) for name, key in SERVO_LAG_ROWS.items()}}
 
 
+def servo_line_of(ctl: ControllerConfig) -> int:
+    """The command line :func:`build_tick` keeps for this config: :data:`SERVO_LINE`
+    when the servo-lag model is on (an identified or a fixed dead time), else 0."""
+    on = ctl.servo_delay_max_s > 0.0 or ctl.servo_delay_s is not None
+    return SERVO_LINE if on else 0
+
+
 def servo_lag_function(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Function:
     """The servo's command pipeline, identified: ``(line, v, err, dq, has_dq, params) →
     (v_next, err_next, pending, delay)``.
@@ -678,8 +685,14 @@ def forces_switch_function(stages: Stages) -> ca.Function:
         fixed("wamqp_forces_blind", 0.0, fi[3]))
 
 
-def build_tick(stages: Stages) -> TickFunctions:
-    """Compose the stages into one tick with the QP solved in-graph (see TickFunctions)."""
+def build_tick(stages: Stages, *, servo_line: int = 0) -> TickFunctions:
+    """Compose the stages into one tick with the QP solved in-graph (see TickFunctions).
+
+    ``servo_line``: the commands the servo-lag model keeps (:data:`SERVO_LINE` when
+    ``controller.servo_delay_max_s`` or ``servo_delay_s`` turns it on, :func:`servo_line_of`);
+    0 builds the tick without it — no command line in the memory and ``lag_forces = 0``
+    — so that the default tick pays nothing for it (Baxter: 1.5–3 µs a tick with the
+    line kept and the model switched off)."""
     n, k = stages.n, stages.k
     nv, ni = stages.nv, stages.ni
     spatial = stages.dimension == 3
@@ -705,8 +718,9 @@ def build_tick(stages: Stages) -> TickFunctions:
                         ("shear", (k,)), ("tangential", (k, STATE_SIZE)),
                         ("pending", (n,)), ("dq_cmd", (n,)), ("tau_c", (n,)),
                         ("tau_set", ()), ("f_est", (k, d)), ("f_est_set", ()),
-                        ("cmd_line", (SERVO_LINE, n)), ("lag_v", (SERVO_LINE, n)),
-                        ("lag_err", (SERVO_LINE,)), ("lag_delay", ()),
+                        *(((("cmd_line", (servo_line, n)), ("lag_v", (servo_line, n)),
+                            ("lag_err", (servo_line,)), ("lag_delay", ())))
+                          if servo_line else ()),
                         ("lam", (nv + ni,))])
     report = Layout.of([
         ("dq", (n,)), ("u", (n,)), ("forces", (k, d)), ("predicted", (k, d)),
@@ -791,11 +805,16 @@ def build_tick(stages: Stages) -> TickFunctions:
         Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
     # the command line's own motion still to come (the dead time and ramp identified
     # from commanded against measured q̇: servo_lag_function), whatever the servo owes
-    lag_on = p_in[stages.params.slices["lag_on"]] > 0.5
-    lag = dict(zip(("v_next", "err_next", "pending", "delay"), servo_lag_switch(
-        n, stages.params)(lag_on, Mm["cmd_line"], Mm["lag_v"], Mm["lag_err"], S["dq"],
-                          S["has_dq"], p_in), strict=True))
-    qd = stages.qp(q=q, forces=f + mp["F"] @ pending, lag_forces=mp["F"] @ lag["pending"],
+    if servo_line:
+        lag_on = p_in[stages.params.slices["lag_on"]] > 0.5
+        lag = dict(zip(("v_next", "err_next", "pending", "delay"), servo_lag_switch(
+            n, stages.params, servo_line)(lag_on, Mm["cmd_line"], Mm["lag_v"],
+                                          Mm["lag_err"], S["dq"], S["has_dq"], p_in),
+            strict=True))
+        lag_forces = mp["F"] @ lag["pending"]
+    else:
+        lag_forces = ca.MX.zeros(d * k, 1)
+    qd = stages.qp(q=q, forces=f + mp["F"] @ pending, lag_forces=lag_forces,
                    dq_prev=Mm["dq_cmd"],
                    active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
@@ -845,10 +864,12 @@ def build_tick(stages: Stages) -> TickFunctions:
         # a non-finite multiplier (failed solve) restarts the next solve cold, never NaN
         dq_cmd = ca.fmin(ca.fmax(x[:n], qd["lb"][:n]), qd["ub"][:n])
         dq_cmd = ca.if_else(ca.fabs(dq_cmd) < INF, dq_cmd, 0.0)
-        line = ca.vertcat(dq_cmd.T, Mm["cmd_line"][:SERVO_LINE - 1, :])
+        servo = []
+        if servo_line:
+            line = ca.vertcat(dq_cmd.T, Mm["cmd_line"][:servo_line - 1, :])
+            servo = [_flat(line), _flat(lag["v_next"]), lag["err_next"], lag["delay"]]
         return ca.densify(ca.vertcat(memory_model, pending, dq_cmd, tau_c, 1.0, f_est, 1.0,
-                                     _flat(line), _flat(lag["v_next"]), lag["err_next"],
-                                     lag["delay"], ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
+                                     *servo, ca.if_else(ca.fabs(lam) < INF, lam, 0.0)))
 
     def finish(x: ca.MX, memory_next: ca.MX) -> ca.MX:
         po = stages.post(x=x, lb=qd["lb"], ub=qd["ub"], J=mp["J"], K=mp["K"], F=mp["F"],
