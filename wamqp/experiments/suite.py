@@ -151,20 +151,22 @@ matrix run at b4ebbaa (the first with `controller.effort_sliding`) unless said, 
 counts differed by one or two runs per row (a stock-MuJoCo closed loop does not
 reproduce a run to the last bit across builds).
 
-- **Squeezes end.** Runs are terminal now (sensed 82 → 100 %, blind 92 → 99–100 %):
+- **Squeezes end.** Runs are terminal now (sensed 82 → 100 %, blind 92 → 97–100 %: 0–3
+  blind squeezes of 30 still reach the 8 s limit, run to run):
   on stock MuJoCo the QP kept promising a decrease of `V` that the plant absorbed
   (slack under the threshold, joints churning), so 20 sensed squeezes were still
   running at 5 s; 26 of 30 now end `jam_avoided_no_progress` (at 1.9–6.9 s), with
   the forces in the window. The same stall ends 3 sensed reaches (seeds 16, 18, 25;
-  at 8fd724e 25 ran into the 5 s limit, 16 and 18 succeeded, at 4.0 and 2.8 s): 84
-  of 90 succeed. Two runs of this tree differ by one such reach (seed 13 for 16).
+  at 8fd724e 25 ran into the 5 s limit, 16 and 18 succeeded, at 4.0 and 2.8 s): 84–86
+  of 90 succeed over the runs of 2026-12-17 (two runs of one tree differ by one or two
+  such reaches).
 - **Blind, reaches.** 76 of 90 succeed (target ≥ 80 %: met; 335fc36: 18): the
   blind tick calls a contact sliding when its estimate from the efforts is at the
   cone's edge and it slips, as a sensed tick does with measured forces, and its cone
   rows no longer hold a tangential force the contact does not have. Most that fail
   are forced (`path_tolerance_violated`, 13 of 14), at b4ebbaa mostly on the estimate
   with the true peak below 37.5 N (one estimate, seed 22, read 1266 N).
-- **Blind, forces.** 67 % of the runs keep the largest true force within 1.1 f_max
+- **Blind, forces.** 64–67 % of the runs keep the largest true force within 1.1 f_max
   (335fc36: 26 %). The overshoot grows with the plant's stiffness (at b4ebbaa: 3 of
   36 runs on plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3;
   sensed: 2, 2, 10) — by default the stiffness identification needs a measured pose,
@@ -172,17 +174,20 @@ reproduce a run to the last bit across builds).
   pooled identification (`contacts.identify_blind = true`, measured on the 120 blind
   runs at b4ebbaa): 78 % within 1.1 f_max (above ×3: 11 of 40 over), but reaches 78 %
   (70 of 90) — off by default (docs/method.md).
-- **Blind, squeeze.** 15 of 30 are forced, 10 end `jam_avoided_no_progress`, 4
-  `grasp_lost`, 1 runs to the 8 s limit (three runs of this round: 15–17 forced, 9–10,
-  3–4, 0–1). Traced at
+- **Blind, squeeze.** 6–10 of 30 end without `grasp_lost` and not forced: over six
+  runs of its 30 blind squeezes on 2026-12-17 (this tree and 892ce8e, before the
+  tick's LDLᵀ solves and 24-point box form, alike: 7 and 10 there, 6, 6, 9 and 10
+  here), 17–21 are forced, 6–9 end `jam_avoided_no_progress`, 2–3 `grasp_lost` and
+  0–3 run to the 8 s limit (a stock-MuJoCo closed loop does not reproduce a run to the last
+  bit, and the blind squeeze is the most sensitive row). Traced at
   b4ebbaa: most forced ones are forced on the estimate with the true peak below the
   abort's 37.5 N — the model's contact set, from the pose integrated with `M Δq`, has
   drifted onto the wrong link of an arm and the least squares puts the missing
   contact's torque on its neighbour.
-- **Sensed.** 88 % within 1.1 f_max (the overshoot left is on the plants above ×3,
+- **Sensed.** 86–88 % within 1.1 f_max (the overshoot left is on the plants above ×3,
   where the identifier needs the force to change before it has a slope).
 - **Contacts.** A contact touching at t = 0 still opens in 85 % of the sensed runs
-  and 91 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
+  and 91–92 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
   traced: two of four open 30–50 ms after the first motion), the object's and the arms'
   dynamics on stiff sticking contacts, which no quasi-static prediction has. Traced
   on the nominal draw with the stiffness ×5 (one parameter at a time; this run's
@@ -191,7 +196,14 @@ reproduce a run to the last bit across builds).
   lag or k_p ×0.7 bring the least force to 0–0.5 N, the nominal plant keeps 1.09 N. A
   wider QP force margin (1 or 3 N instead of 0.25) and a command-rate cost in the QP
   (`½ w ‖q̇ − q̇_prev‖²`, w = 1–10, tried on a branch, not kept) each left the contact
-  opening.
+  opening. Two measures built since, both off by default (docs/method.md, Robustness,
+  has their matrix tables): the servo's command line in the QP's forces (a Smith
+  predictor with the dead time identified from the commanded against the measured
+  `q̇`, `controller.servo_delay_max_s`) cuts the ticks with a contact open by a quarter
+  to a third (sensed 18 → 12–15 %) but leaves the column at 12–21 %; a bound on the
+  command's acceleration away from zero (`controller.command_accel_max_rad_s2`, with
+  `command_accel_release_n`) is the first that moves it (15 → 32–58 % sensed), at the
+  cost of the reaches (object goals 81–89 %, below their 90 % target).
 """
 
 
