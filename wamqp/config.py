@@ -313,10 +313,11 @@ class ControllerConfig(_Strict):
     #: The servo's command pipeline in the QP's forces (a Smith predictor): a dead time
     #: ``d`` and a first-order ramp ``servo_ramp_s`` between the command and the joint's
     #: reference. The commands still in the line and the ramp's own lag move the joints
-    #: by ``e = dt Σ_{j ≤ d} q̇_cmd,k−j + τ v̂`` after this tick whatever it commands; the
-    #: QP's rows see ``f + F e``. ``d`` is identified online from the commanded against
-    #: the measured ``q̇`` within [0, ``servo_delay_max_s``] [s] (0: off), or fixed by
-    #: ``servo_delay_s`` [s] (None: identified). docs/method.md, Robustness.
+    #: by ``e`` [rad] after this tick whatever it commands
+    #: (:func:`wamqp.control.stages.servo_lag_function`); the QP's rows see ``f + F e``.
+    #: ``d`` is identified online from the commanded against the measured ``q̇`` within
+    #: [0, ``servo_delay_max_s``] [s] (0: off), or fixed by ``servo_delay_s`` [s] (None:
+    #: identified). docs/method.md, Robustness.
     servo_delay_max_s: NonNegative = 0.0
     servo_delay_s: NonNegative | None = None
     #: Time constant of the servo's velocity ramp in the lag model [s] (0: none).
