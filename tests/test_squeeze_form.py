@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 
 import numpy as np
+import pytest
 
 from wamqp.control.native import CFunction, build_library
 from wamqp.field.graph import metric_functions, squeeze_switch
@@ -93,3 +94,34 @@ def test_the_switch_is_the_form_with_and_without_sliding() -> None:
         Q = np.asarray(switch(1, F, K, mask, D), dtype=float)
         np.testing.assert_allclose(Q, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
         assert np.abs(np.asarray(switch(0, F, K, mask, D)) - ref).max() > 1e-3 * np.abs(ref).max()
+
+
+def test_the_form_is_positive_semidefinite_with_a_contact_sliding() -> None:
+    """The field factors ``W = I + λ Q`` by LDLᵀ (``linalg.solve(spd=True)``), which needs
+    ``W`` positive definite: ``Q = Dᵀ K D`` is, with every contact sticking; with one
+    sliding, ``K_s`` is indefinite or singular, yet the sliding block contributes
+    ``(a, c) K_s,i⁻¹ (a, c)ᵀ = 0`` along its only force direction, so ``Q ⪰ 0`` still
+    (to rounding), and the generated LDLᵀ solve of ``W`` is numpy's."""
+    from wamqp.field.graph import field_velocity_function
+
+    for seed in range(10):
+        F, K, mask, D = _scenario(seed)
+        Q = np.asarray(squeeze_switch(F.shape[0], F.shape[1])(1, F, K, mask, D), dtype=float)
+        eig = np.linalg.eigvalsh(0.5 * (Q + Q.T))
+        # ⪰ 0 up to the form's regularisation (SQUEEZE_EPS): ≈ 1e-5 of ≈ 5e3 here
+        assert eig.min() > -1e-7 * eig.max(), seed
+        assert np.linalg.eigvalsh(np.eye(F.shape[1]) + Q).min() > 0.99, seed  # W, λ = 1
+    n = F.shape[1]
+    W = np.eye(n) + 1.0 * Q
+    rng = np.random.default_rng(1)
+    M, a = rng.normal(size=(6, n)), rng.normal(size=n)
+    f = field_velocity_function(n, twist=6)
+    out = f(a, 1.0, M, W, 1.0, 1.0, 0.3, 0.6, 1e-6, 2.0)
+    u0 = -a
+    Winv_Mt = np.linalg.solve(W, M.T)
+    P_m = np.linalg.solve(M @ Winv_Mt + 1e-6 * np.eye(6), Winv_Mt.T).T @ M
+    np.testing.assert_allclose(np.asarray(out[1]).ravel(), u0, rtol=1e-12)
+    # the projection the solve feeds: ρ from u0's part outside M_W⁺ M, in W's metric
+    u0r = u0 - P_m @ u0
+    rho = np.sqrt(max(u0r @ W @ u0r, 0.0) / (u0 @ W @ u0))
+    assert float(out[2]) == pytest.approx(rho, rel=1e-8)

@@ -158,7 +158,8 @@ def field_velocity_function(n: int, twist: int = 3) -> ca.Function:
     gain, decay, rho_low, rho_high = sym("gain"), sym("decay"), sym("rho_low"), sym("rho_high")
     damping, cap = sym("pinv_damping"), sym("correction_cap")
     u0 = -gain * a
-    # one factorisation of W for both; W = I + λ Q with Q ⪰ 0, so LDLᵀ
+    # one factorisation of W for both; W = I + λ Q with Q ⪰ 0 (also with a contact
+    # sliding: tests/test_squeeze_form.py), so LDLᵀ
     Winv_Mt_a = solve(W, ca.horzcat(M.T, a), spd=True)
     WinvMt, Winv_a = Winv_Mt_a[:, :twist], Winv_Mt_a[:, twist]
     P_m = product(solve(M @ WinvMt + damping * ca.SX.eye(twist), WinvMt.T).T, M)  # M_W⁺ M
