@@ -305,7 +305,7 @@ class Controller:
         spec = ((primitive_from_config(cfg.object), cfg.contacts.friction_pyramid_facets)
                 if spatial else None)
         built = _build(self.robot, self.field, self.backend != "interpreted", cache_dir,
-                       compiler, spec, servo_line_of(cfg.controller))
+                       compiler, spec, servo_line_of(cfg.controller, self.dt_s))
         self._built = built
         #: The tick graph and its named stages (:mod:`wamqp.control.stages`).
         self.functions = built.functions

@@ -219,24 +219,31 @@ def servo_lag_values(ctl: ControllerConfig, dt_s: float) -> dict[str, float]:
     identified), the ramp's discrete gain ``1 − e^{−dt/τ}`` and ``τ`` [s], the
     identification's forgetting ``e^{−dt/window}``; ``lag_ramp`` is the ramp's own
     remaining motion per unit of its output, ``dt (1 − α)/α`` [s] (``τ`` as dt → 0)."""
-    ticks = round(ctl.servo_delay_max_s / dt_s)
-    fixed = -1.0 if ctl.servo_delay_s is None else float(round(ctl.servo_delay_s / dt_s))
+    ticks, fixed = _servo_delay_ticks(ctl, dt_s)
     if max(ticks, fixed) > SERVO_LINE - 1:
         raise ConfigError(f"at most {(SERVO_LINE - 1) * dt_s:.3f} s at this rate",
                           field=("controller.servo_delay_max_s" if ticks >= fixed
                                  else "controller.servo_delay_s"))
     alpha = 1.0 - float(np.exp(-dt_s / ctl.servo_ramp_s)) if ctl.servo_ramp_s > 0 else 1.0
-    return {"lag_on": float(ticks > 0 or fixed >= 0), "lag_ticks": float(ticks),
+    return {"lag_on": float(servo_line_of(ctl, dt_s) > 0), "lag_ticks": float(ticks),
             "lag_fixed": fixed, "lag_alpha": alpha, "lag_ramp": dt_s * (1.0 - alpha) / alpha,
             "lag_forget": float(np.exp(-dt_s / ctl.servo_delay_window_s)),
             **{key: float(name in ctl.servo_lag_rows) for name, key in SERVO_LAG_ROWS.items()}}
 
 
-def servo_line_of(ctl: ControllerConfig) -> int:
-    """The command line :func:`build_tick` keeps for this config: :data:`SERVO_LINE`
-    when the servo-lag model is on (an identified or a fixed dead time), else 0."""
-    on = ctl.servo_delay_max_s > 0.0 or ctl.servo_delay_s is not None
-    return SERVO_LINE if on else 0
+def _servo_delay_ticks(ctl: ControllerConfig, dt_s: float) -> tuple[int, float]:
+    """The largest dead time to identify [ticks] and the fixed one [ticks] (−1: none)."""
+    ticks = round(ctl.servo_delay_max_s / dt_s)
+    fixed = -1.0 if ctl.servo_delay_s is None else float(round(ctl.servo_delay_s / dt_s))
+    return ticks, fixed
+
+
+def servo_line_of(ctl: ControllerConfig, dt_s: float) -> int:
+    """The command line :func:`build_tick` keeps for this config at the tick ``dt_s``
+    [s]: :data:`SERVO_LINE` when the servo-lag model is on (a dead time of at least one
+    tick to identify, or a fixed one), else 0 — the one test of "on" (``lag_on``)."""
+    ticks, fixed = _servo_delay_ticks(ctl, dt_s)
+    return SERVO_LINE if ticks > 0 or fixed >= 0 else 0
 
 
 def servo_lag_function(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Function:
@@ -283,17 +290,6 @@ def servo_lag_function(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Fun
                        [v, err, pending, delay],
                        ["line", "v", "err", "dq", "has_dq", "params"],
                        ["v_next", "err_next", "pending", "delay"])
-
-
-def servo_lag_switch(n: int, layout: Layout, line: int = SERVO_LINE) -> ca.Function:
-    """``(on, line, v, err, dq, has_dq, params) → (v_next, err_next, pending, delay)``:
-    :func:`servo_lag_function` when ``on`` is 1, else its memory kept and ``e = 0`` — a
-    switch, so that a tick with the lag model off does not run its candidates."""
-    full = servo_lag_function(n, layout, line)
-    ins = full.sx_in()
-    off = ca.Function("wamqp_servo_lag_off", ins,
-                      [ins[1], ins[2], ca.SX.zeros(n, 1), ca.SX(0.0)])
-    return ca.Function.conditional("wamqp_servo_lag_switch", [off], full)
 
 
 def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None = None,
@@ -805,12 +801,10 @@ def build_tick(stages: Stages, *, servo_line: int = 0) -> TickFunctions:
         Mm["pending"] + dt_tick * (Mm["dq_cmd"] - S["dq"]) - deflection)
     # the command line's own motion still to come (the dead time and ramp identified
     # from commanded against measured q̇: servo_lag_function), whatever the servo owes
-    if servo_line:
-        lag_on = p_in[stages.params.slices["lag_on"]] > 0.5
-        lag = dict(zip(("v_next", "err_next", "pending", "delay"), servo_lag_switch(
-            n, stages.params, servo_line)(lag_on, Mm["cmd_line"], Mm["lag_v"],
-                                          Mm["lag_err"], S["dq"], S["has_dq"], p_in),
-            strict=True))
+    if servo_line:  # built only when the model is on (servo_line_of), so no switch
+        lag = servo_lag_function(n, stages.params, servo_line)(
+            line=Mm["cmd_line"], v=Mm["lag_v"], err=Mm["lag_err"], dq=S["dq"],
+            has_dq=S["has_dq"], params=p_in)
         lag_forces = mp["F"] @ lag["pending"]
     else:
         lag_forces = ca.MX.zeros(d * k, 1)
