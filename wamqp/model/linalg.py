@@ -154,24 +154,15 @@ def product(A: ca.SX, B: ca.SX) -> ca.SX:
     return f(As, Bs)
 
 
-def _gram(A: ca.SX) -> ca.SX:
-    """``A Aᵀ`` with each entry once (``A @ A.T`` on SX builds both triangles: 2052
-    against 1224 instructions for the forces stage's 9×12)."""
-    rows = A.shape[0]
-    G = ca.SX(rows, rows)
-    for i in range(rows):
-        for j in range(i, rows):
-            G[i, j] = G[j, i] = ca.dot(A[i, :].T, A[j, :].T)
-    return G
-
-
 def symmetric_product(A: ca.SX, B: ca.SX) -> ca.SX:
     """``Aᵀ B`` for a product the caller knows is symmetric (``Dᵀ K D`` as ``Fᵀ D`` with
     ``F = K D``, ``K`` symmetric): each entry of the upper triangle once, mirrored —
     ``n(n+1)/2`` dot products of straight-line code instead of the ``n²`` of a full
     product (Baxter's 14×14 squeeze form from 24×14 factors: 2 520 multiply-adds
-    against the sparse loop's 4 704). The result is exactly symmetric, with the upper
-    triangle's rounding."""
+    against the sparse loop's 4 704; the force least squares' Gram matrices too, where
+    ``A @ A.T`` on SX builds both triangles: 2 052 against 1 224 instructions for the
+    forces stage's 9×12). The result is exactly symmetric, with the upper triangle's
+    rounding."""
     cols = A.shape[1]
     P = ca.SX(cols, cols)
     for i in range(cols):
@@ -190,10 +181,11 @@ def least_squares(A: ca.SX, b: ca.SX, column_mask: ca.SX) -> ca.SX:
     rows, cols = A.shape
     scale = ca.fmax(ca.sumsqr(A) / cols, TINY)  # trace(AᵀA) / columns
     if rows < cols:
-        y = solve(_gram(A) + LSQ_EPS * scale * ca.SX.eye(rows), b, spd=True)
+        y = solve(symmetric_product(A.T, A.T) + LSQ_EPS * scale * ca.SX.eye(rows), b,
+                  spd=True)
         return column_mask * (A.T @ y)
     reg = ca.diag(LSQ_EPS * scale * column_mask + (1.0 - column_mask))
-    return column_mask * solve(_gram(A.T) + reg, A.T @ b, spd=True)
+    return column_mask * solve(symmetric_product(A, A) + reg, A.T @ b, spd=True)
 
 
 def adjugate3(H: ca.SX) -> ca.SX:
