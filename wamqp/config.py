@@ -196,6 +196,9 @@ class ContactConfig(_Strict):
     #: gain (forces within 1.1 f_max 88 → 92 %), but the nominal stock-MuJoCo ±1–2 cm
     #: reaches dip below f_min (0.07–0.28 N; in the window with it off) — docs/method.md.
     identify_tangential: bool = False
+    #: Blind (efforts, no pose): a contact stays active while its last estimated normal
+    #: force is at least this [N]; 0: geometry alone.
+    effort_keep_n: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _identifier(self) -> ContactConfig:
@@ -335,6 +338,9 @@ class ControllerConfig(_Strict):
     #: ... except while an active contact's normal force (with the servo's command line)
     #: is at or above this [N], so that the command may reverse at once; 0: always.
     command_accel_release_n: NonNegative = 0.0
+    #: The QP may change an active contact's predicted normal force by at most this
+    #: much per second, either way (its force-window rows, slacked) [N/s]; 0: unbounded.
+    force_rate_max_n_s: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

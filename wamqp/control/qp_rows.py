@@ -30,7 +30,8 @@ def contact_rows(C: ca.SX, lo: list, up: list, base: int, col: int, n: int, m_i:
                  roll: ca.SX, f_i: ca.SX, F_i: ca.SX, D_i: ca.SX,
                  facets: list[tuple[np.ndarray, float]], *, dt: ca.SX, beta: ca.SX,
                  mu_s: ca.SX, vc: ca.SX, force_min: ca.SX, force_max: ca.SX,
-                 window: tuple[ca.SX, ca.SX] | None = None) -> int:
+                 window: tuple[ca.SX, ca.SX] | None = None,
+                 rate: ca.SX | float = INF) -> int:
     """The QP rows of one contact from ``base`` (its slack in column ``col``); the count.
 
     ``f_i`` its force ``(f_n, f_t…)`` (d), ``F_i``, ``D_i`` its rows of ``F`` and ``D``
@@ -40,16 +41,18 @@ def contact_rows(C: ca.SX, lo: list, up: list, base: int, col: int, n: int, m_i:
     sits on the cone's edge), ``cᵀ(f_t + dt F_t q̇) ≤ κ μ_s (f_n + dt F_n q̇)`` as a
     barrier; the deformation rates, normal always, tangential when rolling.
     ``window`` (default ``(f_n, f_n)``): the normal forces the lower and the upper
-    window rows start from.
+    window rows start from. ``rate`` [N per tick] also bounds those rows' change
+    ``dt F_n q̇`` to ``[−rate, rate]`` (a command may not move a force faster, either
+    way; ``INF``: off); ``q̇ = 0`` stays inside both while ``f_n`` is in the window.
     """
     fn, Fn = f_i[0], F_i[0, :]
     fn_low, fn_high = (fn, fn) if window is None else window
     C[base, :n] = dt * Fn
     C[base, col] = m_i
-    lo[base] = sel(m_i, -beta * (fn_low - force_min), -INF)
+    lo[base] = sel(m_i, ca.fmax(-beta * (fn_low - force_min), -rate), -INF)
     C[base + 1, :n] = dt * Fn
     C[base + 1, col] = -m_i
-    up[base + 1] = sel(m_i, beta * (force_max - fn_high), INF)
+    up[base + 1] = sel(m_i, ca.fmin(beta * (force_max - fn_high), rate), INF)
     d = f_i.numel()
     for j, (c, kappa) in enumerate(facets):
         r = base + 2 + j

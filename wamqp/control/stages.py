@@ -20,6 +20,8 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     normal ``n`` (link → object), tangent ``t = rot90(n)``, link witness point
     ``c = s* + r n``, object lever ``−R n``; activation with hysteresis
     ``m = [δ > 0] ∨ (m_prev ∧ [δ > −h])``.
+    Composed into the tick, a blind tick with efforts also keeps a contact active while
+    its last estimated normal force is at least ``contacts.effort_keep_n``.
 ``prior_forces(measured, has_measured, penetration, active, slip_speed)``
     the forces that decide sliding: measured, else the compliance model
     ``(k_n max(δ, 0), 0)``; ``sliding = m [f_n > 0] [|f_t| ≥ 0.999 μ f_n] [s ≥ s_min]``,
@@ -53,7 +55,9 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     the QP of :mod:`wamqp.control.qp` as dense ``H, g, C, l, u, lb, ub``; the rows that
     ``controller.servo_lag_rows`` names start from ``forces + lag_forces`` (the servo's
     command line: :func:`servo_lag_function`), and with ``accel_max`` > 0 the box keeps
-    ``q̇`` within ``dq_prev ± accel_max dt`` (widened to include 0).
+    ``q̇`` within ``dq_prev ± accel_max dt`` (widened to include 0); with
+    ``force_rate`` = ``r dt`` finite the window rows also ask ``|dt F_n q̇| ≤ r dt``
+    (``controller.force_rate_max_n_s``, still slacked).
 ``post(x, lb, ub, J, K, F, a, forces, squeeze)``
     clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
     from the squeeze stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
@@ -205,7 +209,11 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
                        / con.tangential_stiffness_n_per_m)),
         "pending_rigid": float(ctl.pending_when_rigid),
         "accel_max": ctl.command_accel_max_rad_s2,
-        "accel_release": ctl.command_accel_release_n, **servo_lag_values(ctl, params.dt_s)}
+        "accel_release": ctl.command_accel_release_n,
+        "keep_n": con.effort_keep_n,
+        "force_rate": (ctl.force_rate_max_n_s * params.dt_s if ctl.force_rate_max_n_s > 0
+                       else INF),
+        **servo_lag_values(ctl, params.dt_s)}
     lay = parameter_layout(n, cfg.dimension)
     out = np.zeros(lay.size)
     for name, value in values.items():
@@ -515,7 +523,8 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
                      D_in[d * i:d * i + d, :], friction, dt=dt, beta=beta, mu_s=mu_s, vc=vc,
                      force_min=force_min, force_max=force_max,
                      window=(f_in[d * i] + par("lag_low") * lag_in[d * i],
-                             f_in[d * i] + par("lag_high") * lag_in[d * i]))
+                             f_in[d * i] + par("lag_high") * lag_in[d * i]),
+                     rate=par("force_rate"))
     row = per_contact * k
     a_norm = ca.norm_2(a_in)
     big = a_norm > 1e-12
@@ -754,6 +763,15 @@ def build_tick(stages: Stages, *, servo_line: int = 0) -> TickFunctions:
                             prev_axis=_flat(Mm["axis"]), params=p_in)
     else:
         c = stages.contacts(q=q, pose=pose, prev_active=Mm["active"], params=p_in)
+    # blind with efforts: a contact stays active while its last estimated normal force is
+    # at least keep_n [N] (the integrated pose drifts; a loaded link that the drifted
+    # geometry calls open would hand its torque to the others' estimates)
+    blind_effort = (1.0 - S["has_forces"]) * (1.0 - S["has_pose"]) * S["has_effort"]
+    keep_n = p_in[stages.params.slices["keep_n"]]
+    kept = blind_effort * Mm["f_est_set"] * (keep_n > 0.0) * Mm["active"] \
+        * (Mm["f_est"][:, 0] >= keep_n)
+    c = dict(c)
+    c["active"] = ca.fmax(c["active"], kept)
     # the forces that decide sliding: measured, else (efforts) the last tick's estimate
     # (f_est: one tick late), else the compliance model's
     from_estimate = (1.0 - S["has_forces"]) * S["has_effort"] * Mm["f_est_set"] \
