@@ -119,6 +119,7 @@ def test_quick_matrix_runs_end_to_end(tmp_path: Path) -> None:
         assert r.envelope_t_s.shape == r.envelope_max_n.shape and r.envelope_t_s.size >= 1
     md = matrix_markdown(results, CFG, command="test")
     assert "QP controller, blind" in md and "naive field" in md
+    assert "QP, robust profile, sensed" in md and "QP, robust profile, blind" in md
     assert md.count("\n| 0 |") + md.count("\n| 1 |") >= len(cases)  # every run is listed
     png = plot_envelope(results, tmp_path / "m.png", (1.0, 25.0))
     assert png is not None and png.stat().st_size > 1000

@@ -17,7 +17,9 @@ stiffness, friction and servo assumptions unchanged). Ranges (:data:`RANGES`):
 Goals (on the nominal scene): the squeeze (joint goal), ±2 cm along the free direction,
 a 50 mrad pure rotation. Each goal runs with the QP controller *sensed* (forces and
 object pose published) and *blind* (only ``q``, ``q̇`` and efforts), and with the
-naive field (sensed) as the baseline.
+naive field (sensed) as the baseline; the QP controller runs both modes again with the
+*robust profile* (:data:`PROFILES`: ``config/robust.toml``, controller keys only — the
+plant stays the scene's).
 
 The service aborts a goal whose normal force — measured, or the controller's estimate
 when none is measured — exceeds ``force_abort_factor × f_max``
@@ -65,8 +67,14 @@ RANGES: dict[str, tuple[float, float, str]] = {
 
 #: The matrix's goals (:func:`wamqp.experiments.cases.make_goal` specs).
 GOALS: tuple[str, ...] = ("squeeze", "reach:0.02", "reach:-0.02", "pose:0:0:0.05")
-#: (method, mode) per goal and seed: the QP controller sensed and blind, the naive field.
-RUNS: tuple[tuple[str, str], ...] = (("qp", "sensed"), ("qp", "blind"), ("naive", "sensed"))
+#: Controller profiles (:func:`profile_config_path`): a config file beside the default
+#: scene whose controller keys replace the scene's (``""``: the scene's own).
+PROFILES: dict[str, str] = {"robust": "robust.toml"}
+#: (method, mode, profile) per goal and seed: the QP controller sensed and blind, the
+#: naive field, and the QP controller with the robust profile sensed and blind.
+RUNS: tuple[tuple[str, str, str], ...] = (
+    ("qp", "sensed", ""), ("qp", "blind", ""), ("naive", "sensed", ""),
+    ("qp", "sensed", "robust"), ("qp", "blind", "robust"))
 MODES: tuple[str, ...] = ("sensed", "blind")
 
 #: Target: the largest normal force over ``FORCE_TARGET_FACTOR × f_max`` fails a run.
@@ -120,19 +128,37 @@ class MatrixCase:
     mode: str  #: ``sensed`` or ``blind``
     duration_s: float = 5.0
     plant: str = "mujoco"  #: stock MuJoCo (the runner schedules by it)
+    profile: str = ""  #: the controller's profile (:data:`PROFILES`; "": the scene's)
 
     @property
     def key(self) -> str:
-        return f"matrix/{self.draw.seed}/{self.goal}/{self.method}/{self.mode}"
+        tail = f"/{self.profile}" if self.profile else ""
+        return f"matrix/{self.draw.seed}/{self.goal}/{self.method}/{self.mode}{tail}"
+
+    @property
+    def run(self) -> tuple[str, str, str]:
+        """Its row of :data:`RUNS`."""
+        return self.method, self.mode, self.profile
 
 
 def matrix_cases(seeds: int | Sequence[int], *, duration_s: float = 5.0,
                  goals: Sequence[str] = GOALS,
-                 runs: Sequence[tuple[str, str]] = RUNS) -> list[MatrixCase]:
+                 runs: Sequence[tuple[str, str, str]] = RUNS) -> list[MatrixCase]:
     """Every (seed, goal, run) of the matrix; ``seeds``: a count (0 … n−1) or a list."""
     ids = range(seeds) if isinstance(seeds, int) else seeds
-    return [MatrixCase(draw_plant(s), g, m, mode, duration_s=duration_s)
-            for s in ids for g in goals for m, mode in runs]
+    return [MatrixCase(draw_plant(s), g, m, mode, duration_s=duration_s, profile=profile)
+            for s in ids for g in goals for m, mode, profile in runs]
+
+
+def profile_config_path(profile: str) -> Path:
+    """The config file of a controller profile (:data:`PROFILES`), beside the default
+    scene; :class:`~wamqp.exceptions.ConfigError` for an unknown name."""
+    from wamqp.exceptions import ConfigError
+
+    if profile not in PROFILES:
+        raise ConfigError(f"unknown profile {profile!r} (known: {', '.join(PROFILES)})",
+                          field="profile")
+    return Path(default_config_path()).parent / PROFILES[profile]
 
 
 def plant_config(nominal: SceneConfig, draw: PlantDraw, *, blind: bool) -> SceneConfig:
@@ -267,11 +293,13 @@ def run_matrix_case(case: MatrixCase, config_path: str | None = None, *,
     t0 = time.perf_counter()
     if nominal is None:
         nominal = load_config(config_path or default_config_path())
+    # the plant is the scene's; a profile changes only what the controller assumes
+    ctrl_cfg = load_config(profile_config_path(case.profile)) if case.profile else nominal
     robot = load_robot(nominal)
     goal = make_goal(nominal, case.goal, robot)
     plant = make_matrix_plant(nominal, case.draw, blind=case.mode == "blind")
     field_name, use_qp = METHODS[case.method]
-    watch = ForceWatch(Controller(nominal, robot=robot, field=field_name))
+    watch = ForceWatch(Controller(ctrl_cfg, robot=robot, field=field_name))
     watch.set_goal(goal)
     log = rollout(watch, plant, case.duration_s, use_qp=use_qp)  # type: ignore[arg-type]
     log, abort_t = apply_force_abort(log, watch.watched_n, force_abort_limit_n(nominal))
@@ -302,22 +330,24 @@ def _pct(k: int, n: int) -> str:
     return f"{100.0 * k / n:.0f} % ({k}/{n})" if n else "–"
 
 
-def _group_label(method: str, mode: str) -> str:
-    return "naive field" if method == "naive" else f"QP controller, {mode}"
+def _group_label(method: str, mode: str, profile: str = "") -> str:
+    if method == "naive":
+        return "naive field"
+    return f"QP, {profile} profile, {mode}" if profile else f"QP controller, {mode}"
 
 
 def summary_table(results: Sequence[MatrixResult]) -> str:
-    """Targets per (method, mode): the share of runs meeting each."""
+    """Targets per run of :data:`RUNS`: the share of runs meeting each."""
     rows = []
-    for method, mode in RUNS:
-        rs = [r for r in results if (r.case.method, r.case.mode) == (method, mode)]
+    for run in RUNS:
+        rs = [r for r in results if r.case.run == run]
         if not rs:
             continue
         sq = [r for r in rs if r.case.goal == "squeeze"]
         reach = [r for r in rs if r.case.goal != "squeeze"]
         peaks = np.array([r.result.max_normal_force_n for r in rs])
         rows.append([
-            _group_label(method, mode), str(len(rs)),
+            _group_label(*run), str(len(rs)),
             _pct(sum(r.force_ok for r in rs), len(rs)),
             _pct(sum(r.contact_kept for r in rs), len(rs)),
             _pct(sum(r.force_ok and r.contact_kept for r in rs), len(rs)),
@@ -332,15 +362,14 @@ def summary_table(results: Sequence[MatrixResult]) -> str:
 
 
 def outcome_table(results: Sequence[MatrixResult]) -> str:
-    """Outcome counts per goal and (method, mode)."""
+    """Outcome counts per goal and run of :data:`RUNS`."""
     outcomes = sorted({r.outcome for r in results})
     rows = []
     for goal in dict.fromkeys(r.case.goal for r in results):
-        for method, mode in RUNS:
-            rs = [r for r in results
-                  if r.case.goal == goal and (r.case.method, r.case.mode) == (method, mode)]
+        for run in RUNS:
+            rs = [r for r in results if r.case.goal == goal and r.case.run == run]
             if rs:
-                rows.append([goal_label(goal), _group_label(method, mode)]
+                rows.append([goal_label(goal), _group_label(*run)]
                             + [str(sum(r.outcome == o for r in rs)) for o in outcomes])
     return _table(["goal", "runs", *[f"`{o}`" for o in outcomes]], rows)
 
@@ -354,7 +383,7 @@ def runs_table(results: Sequence[MatrixResult]) -> str:
                                         ("goal", r.goal_ok), ("terminal", r.terminal)) if not ok]
         rows.append([
             str(r.case.draw.seed), goal_label(r.case.goal),
-            _group_label(r.case.method, r.case.mode), f"`{r.outcome}`",
+            _group_label(*r.case.run), f"`{r.outcome}`",
             _f(res.end_time_s, ".2f"), _f(res.max_normal_force_n), _f(r.watched_peak_n),
             _f(res.min_normal_force_n, ".2f"),
             "✓" if not misses else "✗ " + ", ".join(misses),
@@ -384,11 +413,13 @@ def matrix_markdown(results: Sequence[MatrixResult], cfg: SceneConfig, *, comman
     durations = sorted({r.case.duration_s for r in results})
     parts = [
         "## Robustness matrix (stock MuJoCo, randomised plants)", "",
-        f"`{command}`: {len(seeds)} seeds × {len(GOALS)} goals × (QP sensed, QP blind, "
-        f"naive field), {len(results)} runs of at most {', '.join(f'{d:g}' for d in durations)}"
+        f"`{command}`: {len(seeds)} seeds × {len(GOALS)} goals × "
+        f"({', '.join(_group_label(*run) for run in RUNS)}), {len(results)} runs of at "
+        f"most {', '.join(f'{d:g}' for d in durations)}"
         " s simulated; module `wamqp.experiments.robustness` (the draw of a seed is "
         f"deterministic: `draw_plant(seed)`). Ranges: {ranges}. Stock MuJoCo friction (no "
-        "skins); the controller keeps the nominal config. *Sensed*: forces and object "
+        "skins); the controller keeps the nominal config (the robust profile: "
+        "`config/robust.toml`, the same for every plant). *Sensed*: forces and object "
         "pose published; *blind*: q, q̇ and efforts only. As in the service, a run whose "
         "measured (blind: estimated) normal force exceeds "
         f"{force_abort_limit_n(cfg):g} N (1.5 f_max) is aborted "
@@ -421,8 +452,9 @@ def plot_envelope(results: Sequence[MatrixResult], path: str | Path,
     if not results:
         return None
     goals = list(dict.fromkeys(r.case.goal for r in results))
-    colours = {("naive", "sensed"): "tab:orange", ("qp", "sensed"): "tab:blue",
-               ("qp", "blind"): "tab:purple"}
+    colours = {("naive", "sensed", ""): "tab:orange", ("qp", "sensed", ""): "tab:blue",
+               ("qp", "blind", ""): "tab:purple", ("qp", "sensed", "robust"): "tab:cyan",
+               ("qp", "blind", "robust"): "tab:brown"}
     f_lo, f_hi = force_window
     fig, axes = plt.subplots(2, len(goals), figsize=(3.6 * len(goals), 6.2), squeeze=False)
     top = 1.5 * f_hi * 1.15
@@ -432,13 +464,13 @@ def plot_envelope(results: Sequence[MatrixResult], path: str | Path,
             a.axhspan(f_lo, f_hi, color="tab:green", alpha=0.10)
             a.axhline(FORCE_TARGET_FACTOR * f_hi, color="k", linestyle="--", linewidth=0.7)
             a.axhline(1.5 * f_hi, color="tab:red", linestyle=":", linewidth=0.7)
-        for (method, mode), colour in colours.items():
-            rs = [r for r in results
-                  if r.case.goal == goal and (r.case.method, r.case.mode) == (method, mode)]
+        for run, colour in colours.items():
+            mode = run[1]
+            rs = [r for r in results if r.case.goal == goal and r.case.run == run]
             for i, r in enumerate(rs):
                 ax.plot(r.envelope_t_s, np.minimum(r.envelope_max_n, top), color=colour,
                         alpha=0.5, linewidth=0.8,
-                        label=_group_label(method, mode) if i == 0 else None)
+                        label=_group_label(*run) if i == 0 else None)
             sc.scatter([r.case.draw.stiffness_scale for r in rs],
                        [min(r.result.max_normal_force_n, top) for r in rs], s=9,
                        color=colour, alpha=0.8,

@@ -358,7 +358,8 @@ def result_record(r: Result) -> dict[str, object]:
 def matrix_record(r: MatrixResult) -> dict[str, object]:
     """A JSON-able record of one matrix run (its plant draw, metrics and verdicts)."""
     rec: dict[str, object] = {"goal": r.case.goal, "method": r.case.method,
-                              "mode": r.case.mode, **dataclasses.asdict(r.case.draw)}
+                              "mode": r.case.mode, "profile": r.case.profile,
+                              **dataclasses.asdict(r.case.draw)}
     rec.update({k: v for k, v in result_record(r.result).items()
                 if k not in ("group", "plant", "goal", "method", "variation")})
     rec.update(abort_time_s=r.abort_time_s, watched_peak_n=r.watched_peak_n,

@@ -1,0 +1,158 @@
+"""The robust profile (``config/robust.toml``, issue 10) and the two measures it adds:
+the bound on each contact's commanded force rate (``controller.force_rate_max_n_s``)
+and, blind, a loaded contact kept active (``contacts.effort_keep_n``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from config_helpers import with_keys
+
+from wamqp.config import default_config_path, load_config
+from wamqp.control.controller import Controller
+from wamqp.control.qp_rows import friction_facets
+from wamqp.control.types import Goal
+from wamqp.exceptions import ConfigError
+from wamqp.experiments.robustness import (
+    PROFILES,
+    RUNS,
+    MatrixCase,
+    draw_plant,
+    profile_config_path,
+    run_matrix_case,
+)
+from wamqp.model.robot import load_robot
+from wamqp.sim.quasistatic import QuasiStaticSim
+
+CFG = load_config(default_config_path())
+ROBOT = load_robot(CFG)
+N, K = ROBOT.n_joints, ROBOT.n_capsules
+DT = 1.0 / CFG.controller.rate_hz
+#: QP rows per planar contact: the window's two, one per friction facet, two rates
+PER_CONTACT = 2 + len(friction_facets(2, 0)) + 2
+
+
+def _window_bounds(ctrl: Controller, fn: float) -> tuple[np.ndarray, np.ndarray]:
+    """The lower row's lower bound and the upper row's upper bound of every contact's
+    window at normal force ``fn`` [N] (all active, sticking)."""
+    f = np.column_stack([np.full(K, fn), np.zeros(K)]).ravel()
+    out = ctrl.stages.qp(q=np.asarray(CFG.grasp.q_init_rad), forces=f, active=np.ones(K),
+                         sliding=np.zeros(K), F=np.zeros((2 * K, N)), D=np.zeros((2 * K, N)),
+                         M=np.zeros((3, N)), W=np.eye(N), u=np.zeros(N), a=np.zeros(N),
+                         V=0.0, params=ctrl._params, dq_prev=np.zeros(N))
+    lo, up = np.asarray(out["lo"]).ravel(), np.asarray(out["up"]).ravel()
+    rows = PER_CONTACT * np.arange(K)
+    return lo[rows], up[rows + 1]
+
+
+def test_the_force_rate_bound_narrows_the_window_rows_and_keeps_zero_feasible() -> None:
+    """``force_rate_max_n_s`` = r: the window rows ask ``−r dt ≤ dt F_n q̇ ≤ r dt`` on
+    top of their barriers ``−β (f − f_min) ≤ … ≤ β (f_max − f)``; 0 leaves them alone.
+    Inside the window ``q̇ = 0`` still satisfies both (the rows stay slacked outside)."""
+    rate = 5.0
+    off = Controller(CFG, robot=ROBOT)
+    on = Controller(with_keys(CFG, "controller", force_rate_max_n_s=rate), robot=ROBOT)
+    # the QP's window (the configured one less its margins) and barrier gain per tick
+    beta, f_min, f_max = (float(off._params[off.stages.params.slices[name]][0])
+                          for name in ("beta", "force_min", "force_max"))
+    for fn in (f_min + 0.05, 6.0, f_max - 0.1):
+        lo0, up0 = _window_bounds(off, fn)
+        np.testing.assert_allclose(lo0, -beta * (fn - f_min))
+        np.testing.assert_allclose(up0, beta * (f_max - fn))
+        lo, up = _window_bounds(on, fn)
+        np.testing.assert_allclose(lo, np.maximum(lo0, -rate * DT), atol=1e-15)
+        np.testing.assert_allclose(up, np.minimum(up0, rate * DT), atol=1e-15)
+        assert np.all(lo <= 0.0) and np.all(up >= 0.0)
+    lo, up = _window_bounds(on, 6.0)  # mid-window: the rate binds both ways
+    assert np.all(lo > _window_bounds(off, 6.0)[0]) and np.all(up < _window_bounds(off, 6.0)[1])
+
+
+def test_a_squeeze_under_the_rate_bound_changes_no_predicted_force_faster() -> None:
+    """On the quasi-static plant, every tick's solution changes each active contact's
+    predicted normal force by at most ``r dt`` (plus that contact's slack), and the
+    squeeze's peak force is lower than without the bound."""
+    rate = 5.0
+    peaks = []
+    for keys in ({}, {"force_rate_max_n_s": rate}):
+        cfg = with_keys(CFG, "controller", **keys)
+        ctrl = Controller(cfg, robot=ROBOT)
+        plant = QuasiStaticSim(cfg)
+        goal = Goal(q_rad=np.asarray(CFG.grasp.q_init_rad) + np.array([0.0, 0.15, 0.0, 0.0,
+                                                                         -0.15, 0.0]))
+        ctrl.set_goal(goal)
+        peak = 0.0
+        for i in range(300):
+            cmd = ctrl.step(plant.measure(i * DT, seq=i))
+            d = cmd.diagnostics
+            f, pred = np.asarray(d.forces_n)[:, 0], np.asarray(d.predicted_forces_n)[:, 0]
+            if keys:
+                change = np.abs(pred - f)[np.asarray(d.active, bool)]
+                assert np.all(change <= rate * DT + d.force_slack_max_n + 1e-6), i
+            peak = max(peak, float(plant.true_state()[2][:, 0].max()))
+            plant.step(cmd.dq_rad_s, DT)
+        peaks.append(peak)
+    assert peaks[1] < peaks[0]
+
+
+def test_blind_a_loaded_contact_stays_active_while_the_pose_drifts() -> None:
+    """Blind with efforts, the object pose is the model's integration. A drift that puts
+    a loaded link 2 mm off the disc (past the 0.5 mm hysteresis) drops it from the
+    contact set — its torque then goes to the other links' estimates — unless
+    ``effort_keep_n`` keeps a link whose last estimate carried that much."""
+    sim = CFG.sim.model_copy(update={"publish_forces": False, "publish_object": False})
+    blind = CFG.model_copy(update={"sim": sim})
+    found = []
+    for keep_n in (0.0, 0.5):
+        cfg = with_keys(blind, "contacts", effort_keep_n=keep_n)
+        ctrl = Controller(cfg, robot=ROBOT)
+        plant = QuasiStaticSim(cfg)
+        ctrl.set_goal(Goal(q_rad=np.asarray(CFG.grasp.q_init_rad)))
+        for i in range(5):
+            cmd = ctrl.step(plant.measure(i * DT, seq=i))
+        active = np.asarray(cmd.diagnostics.active, bool).copy()
+        est = np.asarray(cmd.diagnostics.forces_n)[:, 0].copy()
+        link = int(np.flatnonzero(active)[0])
+        assert est[link] > 0.5
+        # the disc's centre moved 2 mm along that link's normal, away from it
+        pose = ctrl.functions.memory.view(ctrl._memory, "pose")
+        centre = pose[:2].copy()
+        kin = ROBOT.kinematics(np.asarray(CFG.grasp.q_init_rad))
+        mid = 0.5 * (kin.seg_a_m[link][:2] + kin.seg_b_m[link][:2])
+        away = (centre - mid) / np.linalg.norm(centre - mid)
+        pose[:2] = centre + 0.002 * away
+        cmd = ctrl.step(plant.measure(5 * DT, seq=5))
+        found.append(bool(np.asarray(cmd.diagnostics.active, bool)[link]))
+    assert found == [False, True]
+
+
+def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() -> None:
+    """``config/robust.toml`` changes only what the controller assumes and how it is
+    tuned; the robot, object, grasp, simulator and service are the default scene's."""
+    robust = load_config(profile_config_path("robust"))
+    for section in ("object", "grasp", "sim", "service", "mujoco"):
+        assert getattr(robust, section) == getattr(CFG, section), section
+    # the same robot (its URDF path comes back resolved through ``extends``)
+    here = Path(default_config_path()).parent
+    assert (here / robust.robot.urdf).resolve() == (here / CFG.robot.urdf).resolve()
+    assert robust.robot.model_dump(exclude={"urdf"}) == CFG.robot.model_dump(exclude={"urdf"})
+    assert robust.contacts.sticking == "rigid" and robust.contacts.effort_keep_n > 0
+    assert robust.controller.force_rate_max_n_s > 0
+    assert robust.controller.gain_per_s < CFG.controller.gain_per_s
+    assert set(PROFILES) == {p for _, _, p in RUNS if p}
+    with pytest.raises(ConfigError, match="profile"):
+        profile_config_path("fast")
+
+
+@pytest.mark.timeout(120)
+def test_a_matrix_run_with_the_profile_keeps_the_scenes_plant() -> None:
+    """The profile's run of a seed is on the same plant as the default's (the same true
+    forces at t = 0) but another controller (another outcome or peak)."""
+    draw = draw_plant(0)
+    runs = [run_matrix_case(MatrixCase(draw, "reach:0.02", "qp", "sensed", duration_s=0.5,
+                                       profile=p)) for p in ("", "robust")]
+    assert runs[0].envelope_max_n[0] == pytest.approx(runs[1].envelope_max_n[0], abs=1e-6)
+    assert runs[0].case.key != runs[1].case.key
+    assert runs[1].case.key.endswith("/robust")
+    assert runs[0].result.max_normal_force_n != runs[1].result.max_normal_force_n
