@@ -127,6 +127,35 @@ def test_blind_a_loaded_contact_stays_active_while_the_pose_drifts() -> None:
     assert found == [False, True]
 
 
+def _naive_u(ctrl: Controller, offset_m: float) -> tuple[np.ndarray, float]:
+    """The naive field's ``u`` [rad/s] (``−gain a``: linear in the gain) and the distance
+    [m] for an object goal ``offset_m`` along x from the configured pose."""
+    pose = np.asarray(CFG.object.pose_init, float)
+    out = ctrl.stages.fields["naive"](
+        q=np.asarray(CFG.grasp.q_init_rad), pose=pose, q_goal=np.zeros(N),
+        pose_goal=pose + np.array([offset_m, 0.0, 0.0]), wq=np.ones(N),
+        p=np.array([1.0, 1.0, 0.0]), has_q=0.0, has_o=1.0, tolerances=np.full(3, 1e-4),
+        M=np.eye(3, N), squeeze=np.zeros((N, N)), params=ctrl._params)
+    return np.asarray(out["u"]).ravel(), float(out["distance"])
+
+
+def test_within_the_boost_distance_the_gain_grows_as_the_error_falls() -> None:
+    """``gain_boost_distance_m`` = d₀: at a goal error d < d₀ the field's gain is
+    ``gain · min(d₀/d, gain_boost_max)`` (the approach keeps its speed), beyond d₀ the
+    plain gain; off (0), the plain gain everywhere."""
+    plain = Controller(CFG, robot=ROBOT)
+    boosted = Controller(with_keys(CFG, "controller", gain_boost_distance_m=0.01,
+                                   gain_boost_max=5.0), robot=ROBOT)
+    for offset, factor in ((0.03, 1.0), (0.01, 1.0), (0.005, 2.0), (0.004, 2.5),
+                           (0.001, 5.0)):
+        u0, dist = _naive_u(plain, offset)
+        u1, _ = _naive_u(boosted, offset)
+        assert dist == pytest.approx(offset)
+        np.testing.assert_allclose(u1, factor * u0, rtol=1e-9, atol=1e-15)
+    speeds = [np.linalg.norm(_naive_u(boosted, e)[0]) for e in (0.01, 0.005, 0.0025)]
+    np.testing.assert_allclose(speeds, speeds[0], rtol=1e-9)  # constant inside d₀
+
+
 def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() -> None:
     """``config/robust.toml`` changes only what the controller assumes and how it is
     tuned; the robot, object, grasp, simulator and service are the default scene's."""
@@ -140,6 +169,7 @@ def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() ->
     assert robust.contacts.sticking == "rigid" and robust.contacts.effort_keep_n > 0
     assert robust.controller.force_rate_max_n_s > 0
     assert robust.controller.gain_per_s < CFG.controller.gain_per_s
+    assert robust.controller.gain_boost_distance_m > 0
     assert set(PROFILES) == {p for _, _, p in RUNS if p}
     with pytest.raises(ConfigError, match="profile"):
         profile_config_path("fast")

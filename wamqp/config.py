@@ -341,6 +341,12 @@ class ControllerConfig(_Strict):
     #: The QP may change an active contact's predicted normal force by at most this
     #: much per second, either way (its force-window rows, slacked) [N/s]; 0: unbounded.
     force_rate_max_n_s: NonNegative = 0.0
+    #: Within this distance of the goal (the goal error's norm, [m] and [rad] as the
+    #: field weighs them) the field's gain grows as this distance over the error, so
+    #: the approach keeps its speed instead of slowing exponentially; 0: off.
+    gain_boost_distance_m: NonNegative = 0.0
+    #: ... up to this multiple of ``gain_per_s``.
+    gain_boost_max: Positive = 5.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

@@ -61,4 +61,5 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("lag_on", ()), ("lag_ticks", ()), ("lag_fixed", ()), ("lag_alpha", ()),
         ("lag_ramp", ()), ("lag_forget", ()), ("lag_low", ()),
         ("lag_high", ()), ("lag_cone", ()), ("lag_reg", ()),
-        ("accel_max", ()), ("accel_release", ()), ("force_rate", ()), ("keep_n", ())])
+        ("accel_max", ()), ("accel_release", ()), ("force_rate", ()), ("keep_n", ()),
+        ("boost_dist", ()), ("boost_max", ())])

@@ -210,7 +210,8 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "pending_rigid": float(ctl.pending_when_rigid),
         "accel_max": ctl.command_accel_max_rad_s2,
         "accel_release": ctl.command_accel_release_n,
-        "keep_n": con.effort_keep_n,
+        "keep_n": con.effort_keep_n, "boost_dist": ctl.gain_boost_distance_m,
+        "boost_max": ctl.gain_boost_max,
         "force_rate": (ctl.force_rate_max_n_s * params.dt_s if ctl.force_rate_max_n_s > 0
                        else INF),
         **servo_lag_values(ctl, params.dt_s)}
@@ -465,11 +466,6 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
     squeeze_stage = squeeze_switch(d * k, n, patterns)
     squeeze = sym("squeeze", n, n)
     W = ca.SX.eye(n) + par("squeeze_w") * squeeze
-    fv = field_velocity_function(n, w)(
-        a=a_grad, V=V, M=M_in, W=W, gain=par("gain"), decay=par("decay"),
-        rho_low=par("rho_low"), rho_high=par("rho_high"), pinv_damping=par("pinv_damping"),
-        correction_cap=CORRECTION_CAP)
-    u_naive, u_pert, rho = fv["u0"], fv["u"], fv["rho"]
     at_q = 1.0 - has_q + has_q * (ca.mmax(ca.fabs(e_q)) <= tol[0])
     if spatial:
         e_p, e_r = e_o[0:3], e_o[3:6]
@@ -480,6 +476,17 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
                 * (ca.fabs(e_o[2]) <= tol[2]))
         distance = ca.sqrt(ca.dot(e_q, e_q) + ca.dot(e_o[0:2], e_o[0:2])
                            + (R_obj * e_o[2]) ** 2)
+    # within boost_dist of the goal the gain grows as boost_dist / distance, up to
+    # boost_max × gain: the approach keeps the speed it had there instead of slowing
+    # exponentially (controller.gain_boost_distance_m; 0: the plain gain)
+    boost = ca.if_else(par("boost_dist") > 0.0,
+                       ca.fmin(ca.fmax(par("boost_dist") / ca.fmax(distance, 1e-12), 1.0),
+                               par("boost_max")), 1.0)
+    fv = field_velocity_function(n, w)(
+        a=a_grad, V=V, M=M_in, W=W, gain=par("gain") * boost, decay=par("decay"),
+        rho_low=par("rho_low"), rho_high=par("rho_high"), pinv_damping=par("pinv_damping"),
+        correction_cap=CORRECTION_CAP)
+    u_naive, u_pert, rho = fv["u0"], fv["u"], fv["rho"]
     field_in = [q, pose, q_goal, x_goal, wq, pdiag, has_q, has_o, tol, M_in, squeeze, P]
     field_in_names = ["q", "pose", "q_goal", "pose_goal", "wq", "p", "has_q", "has_o",
                       "tolerances", "M", "squeeze", "params"]
