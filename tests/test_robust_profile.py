@@ -20,6 +20,7 @@ from wamqp.experiments.robustness import (
     RUNS,
     MatrixCase,
     draw_plant,
+    profile_config,
     profile_config_path,
     run_matrix_case,
 )
@@ -171,6 +172,10 @@ def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() ->
     assert robust.controller.gain_per_s < CFG.controller.gain_per_s
     assert robust.controller.gain_boost_distance_m > 0
     assert set(PROFILES) == {p for _, _, p in RUNS if p}
+    # the matrix applies the profile's own keys over a scene: over the default scene
+    # that is the profile file itself
+    assert profile_config(CFG, "robust").model_dump(exclude={"robot"}) \
+        == robust.model_dump(exclude={"robot"})
     with pytest.raises(ConfigError, match="profile"):
         profile_config_path("fast")
 

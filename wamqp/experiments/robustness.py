@@ -161,6 +161,21 @@ def profile_config_path(profile: str) -> Path:
     return Path(default_config_path()).parent / PROFILES[profile]
 
 
+def profile_config(scene: SceneConfig, profile: str) -> SceneConfig:
+    """``scene`` with the keys the profile's file sets itself (not those it inherits
+    through ``extends``) in place of the scene's, so a profile tunes any scene's
+    controller without bringing another robot along."""
+    import tomllib
+
+    raw = tomllib.loads(profile_config_path(profile).read_text())
+    raw.pop("extends", None)
+    update = {}
+    for section, keys in raw.items():
+        base = getattr(scene, section)
+        update[section] = base.model_validate({**base.model_dump(), **keys})
+    return scene.model_copy(update=update)
+
+
 def plant_config(nominal: SceneConfig, draw: PlantDraw, *, blind: bool) -> SceneConfig:
     """The plant's scene config: ``nominal`` with the draw's friction, stiffness scale
     and noise, and the publish flags of the mode (the controller never sees it)."""
@@ -294,7 +309,7 @@ def run_matrix_case(case: MatrixCase, config_path: str | None = None, *,
     if nominal is None:
         nominal = load_config(config_path or default_config_path())
     # the plant is the scene's; a profile changes only what the controller assumes
-    ctrl_cfg = load_config(profile_config_path(case.profile)) if case.profile else nominal
+    ctrl_cfg = profile_config(nominal, case.profile) if case.profile else nominal
     robot = load_robot(nominal)
     goal = make_goal(nominal, case.goal, robot)
     plant = make_matrix_plant(nominal, case.draw, blind=case.mode == "blind")
