@@ -169,9 +169,13 @@ def profile_config(scene: SceneConfig, profile: str) -> SceneConfig:
 
     raw = tomllib.loads(profile_config_path(profile).read_text())
     raw.pop("extends", None)
+    from wamqp.exceptions import ConfigError
+
     update = {}
     for section, keys in raw.items():
-        base = getattr(scene, section)
+        base = getattr(scene, section, None)
+        if base is None or not isinstance(keys, dict):
+            raise ConfigError(f"profile {profile!r}: no such section", field=section)
         update[section] = base.model_validate({**base.model_dump(), **keys})
     return scene.model_copy(update=update)
 
