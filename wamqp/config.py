@@ -345,8 +345,8 @@ class ControllerConfig(_Strict):
     #: field weighs them) the field's gain grows as this distance over the error, so
     #: the approach keeps its speed instead of slowing exponentially; 0: off.
     gain_boost_distance_m: NonNegative = 0.0
-    #: ... up to this multiple of ``gain_per_s``.
-    gain_boost_max: Positive = 5.0
+    #: ... up to this multiple of ``gain_per_s`` (≥ 1: the boost never lowers the gain).
+    gain_boost_max: Annotated[float, AfterValidator(check_finite), Field(ge=1.0)] = 5.0
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:

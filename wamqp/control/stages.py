@@ -478,10 +478,10 @@ def build_stages(robot: RobotModel, field_name: str, primitive: Primitive | None
                            + (R_obj * e_o[2]) ** 2)
     # within boost_dist of the goal the gain grows as boost_dist / distance, up to
     # boost_max × gain: the approach keeps the speed it had there instead of slowing
-    # exponentially (controller.gain_boost_distance_m; 0: the plain gain)
-    boost = ca.if_else(par("boost_dist") > 0.0,
-                       ca.fmin(ca.fmax(par("boost_dist") / ca.fmax(distance, 1e-12), 1.0),
-                               par("boost_max")), 1.0)
+    # exponentially (controller.gain_boost_distance_m; 0 gives exactly 1, since
+    # boost_max ≥ 1)
+    boost = ca.fmin(ca.fmax(par("boost_dist") / ca.fmax(distance, 1e-12), 1.0),
+                    par("boost_max"))
     fv = field_velocity_function(n, w)(
         a=a_grad, V=V, M=M_in, W=W, gain=par("gain") * boost, decay=par("decay"),
         rho_low=par("rho_low"), rho_high=par("rho_high"), pinv_damping=par("pinv_damping"),
