@@ -3,7 +3,7 @@ the robustness tests' reach on a quasi-static plant of another stiffness."""
 
 from __future__ import annotations
 
-from wamqp.config import SceneConfig
+from wamqp.config import SceneConfig, with_section_keys
 from wamqp.control.controller import Controller
 from wamqp.model.robot import RobotModel
 from wamqp.scenarios import reachable_object_goal
@@ -14,10 +14,9 @@ from wamqp.sim.runlog import RunLog
 
 def with_keys(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
     """``cfg`` with ``values`` set in its ``section`` table (e.g. ``"contacts"``); the
-    section is re-validated, so a bad value is the same ``ConfigError`` a file gives."""
-    part = getattr(cfg, section)
-    return cfg.model_copy(update={section: part.model_validate({**part.model_dump(),
-                                                                **values})})
+    section is re-validated, so a bad value is the same ``ConfigError`` a file gives
+    (:func:`wamqp.config.with_section_keys`)."""
+    return with_section_keys(cfg, section, **values)
 
 
 def scaled_plant_reach(cfg: SceneConfig, robot: RobotModel, *, stiffness_scale: float,

@@ -4,6 +4,7 @@ and, blind, a loaded contact kept active (``contacts.effort_keep_n``)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from wamqp.control.controller import Controller
 from wamqp.control.qp_rows import friction_facets
 from wamqp.control.types import Goal
 from wamqp.exceptions import ConfigError
+from wamqp.experiments import robustness
 from wamqp.experiments.robustness import (
     PROFILES,
     RUNS,
@@ -178,6 +180,40 @@ def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() ->
         == robust.model_dump(exclude={"robot"})
     with pytest.raises(ConfigError, match="profile"):
         profile_config_path("fast")
+
+
+@pytest.mark.parametrize(("section", "key", "value"), [
+    ("controller", "force_rate_max_n_s", -1.0), ("controller", "force_rate_max_n_s", "nan"),
+    ("controller", "gain_boost_distance_m", -0.01),
+    ("controller", "gain_boost_distance_m", "inf"),
+    ("controller", "gain_boost_max", 0.5), ("controller", "gain_boost_max", "nan"),
+    ("contacts", "effort_keep_n", -0.5), ("contacts", "effort_keep_n", "nan")])
+def test_the_new_keys_reject_bad_values_by_name(section: str, key: str,
+                                                value: float | str) -> None:
+    """Negative, non-finite and (for the boost's cap) below-1 values are a
+    ``ConfigError`` naming the key; the config they were meant for is unchanged."""
+    before = getattr(CFG, section).model_dump()
+    with pytest.raises(ConfigError, match=re.escape(f"{section}.{key}")):
+        with_keys(CFG, section, **{key: float(value)})
+    assert getattr(CFG, section).model_dump() == before
+
+
+def test_a_scene_file_with_a_bad_new_key_is_a_config_error_naming_it(tmp_path: Path) -> None:
+    here = Path(default_config_path()).parent
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'extends = "{here / "robust.toml"}"\n[controller]\n'
+                   'gain_boost_max = 0.5\n')
+    with pytest.raises(ConfigError, match=r"controller\.gain_boost_max"):
+        load_config(bad)
+
+
+def test_a_profile_with_a_section_the_scene_lacks_is_a_config_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extends = "default.toml"\n[controlller]\ngain_per_s = 0.3\n')
+    monkeypatch.setattr(robustness, "profile_config_path", lambda profile: bad)
+    with pytest.raises(ConfigError, match="controlller"):
+        profile_config(CFG, "bad")
 
 
 @pytest.mark.timeout(120)

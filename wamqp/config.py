@@ -529,6 +529,20 @@ def _format_validation_error(err: ValidationError) -> ConfigError:
     return ConfigError(msg, field=loc)
 
 
+def with_section_keys(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
+    """``cfg`` with ``values`` set in its ``section`` table, that section re-validated;
+    a bad value is the :class:`ConfigError` a file gives, naming ``section.key``."""
+    part = getattr(cfg, section, None)
+    if not isinstance(part, BaseModel):
+        raise ConfigError("no such section", field=section)
+    try:
+        new = part.model_validate({**part.model_dump(), **values})
+    except ValidationError as err:
+        bad = _format_validation_error(err)
+        raise ConfigError(bad.message, field=f"{section}.{bad.field}") from None
+    return cfg.model_copy(update={section: new})
+
+
 def parse_config(data: dict, base_dir: str | Path = ".", *, check_grasp: bool = True,
                  source: str | Path | None = None) -> SceneConfig:
     """Validate a config mapping (already parsed TOML) and check it against its URDF.

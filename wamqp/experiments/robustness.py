@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,8 +45,15 @@ from typing import Any
 
 import numpy as np
 
-from wamqp.config import MujocoConfig, SceneConfig, default_config_path, load_config
+from wamqp.config import (
+    MujocoConfig,
+    SceneConfig,
+    default_config_path,
+    load_config,
+    with_section_keys,
+)
 from wamqp.control.types import RobotState
+from wamqp.exceptions import ConfigError
 from wamqp.experiments.cases import METHODS, Case, goal_label, make_goal
 from wamqp.experiments.report import _f, _table
 from wamqp.experiments.runner import Result, run_cases, summarize
@@ -153,8 +161,6 @@ def matrix_cases(seeds: int | Sequence[int], *, duration_s: float = 5.0,
 def profile_config_path(profile: str) -> Path:
     """The config file of a controller profile (:data:`PROFILES`), beside the default
     scene; :class:`~wamqp.exceptions.ConfigError` for an unknown name."""
-    from wamqp.exceptions import ConfigError
-
     if profile not in PROFILES:
         raise ConfigError(f"unknown profile {profile!r} (known: {', '.join(PROFILES)})",
                           field="profile")
@@ -165,32 +171,22 @@ def profile_config(scene: SceneConfig, profile: str) -> SceneConfig:
     """``scene`` with the keys the profile's file sets itself (not those it inherits
     through ``extends``) in place of the scene's, so a profile tunes any scene's
     controller without bringing another robot along."""
-    import tomllib
-
     raw = tomllib.loads(profile_config_path(profile).read_text())
     raw.pop("extends", None)
-    from wamqp.exceptions import ConfigError
-
-    update = {}
     for section, keys in raw.items():
-        base = getattr(scene, section, None)
-        if base is None or not isinstance(keys, dict):
-            raise ConfigError(f"profile {profile!r}: no such section", field=section)
-        update[section] = base.model_validate({**base.model_dump(), **keys})
-    return scene.model_copy(update=update)
+        if not isinstance(keys, dict):
+            raise ConfigError(f"profile {profile!r}: not a table", field=section)
+        scene = with_section_keys(scene, section, **keys)
+    return scene
 
 
 def plant_config(nominal: SceneConfig, draw: PlantDraw, *, blind: bool) -> SceneConfig:
     """The plant's scene config: ``nominal`` with the draw's friction, stiffness scale
     and noise, and the publish flags of the mode (the controller never sees it)."""
-    sim = nominal.sim.model_validate({
-        **nominal.sim.model_dump(), "stiffness_scale": draw.stiffness_scale,
-        "joint_noise_rad": draw.joint_noise_rad, "seed": draw.seed,
-        "publish_forces": not blind, "publish_object": not blind,
-    })
-    contacts = nominal.contacts.model_validate({**nominal.contacts.model_dump(),
-                                                "friction_mu": draw.friction_mu})
-    return nominal.model_copy(update={"sim": sim, "contacts": contacts})
+    cfg = with_section_keys(nominal, "sim", stiffness_scale=draw.stiffness_scale,
+                            joint_noise_rad=draw.joint_noise_rad, seed=draw.seed,
+                            publish_forces=not blind, publish_object=not blind)
+    return with_section_keys(cfg, "contacts", friction_mu=draw.friction_mu)
 
 
 def make_matrix_plant(nominal: SceneConfig, draw: PlantDraw, *, blind: bool) -> Any:
