@@ -1,6 +1,8 @@
-"""The robust profile (``config/robust.toml``, issue 10) and the two measures it adds:
-the bound on each contact's commanded force rate (``controller.force_rate_max_n_s``)
-and, blind, a loaded contact kept active (``contacts.effort_keep_n``)."""
+"""The robust profile (``config/robust.toml``, issue 10) and the measures it adds: the
+bound on each contact's commanded force rate (``controller.force_rate_max_n_s``),
+blind, a loaded contact kept active (``contacts.effort_keep_n``), the field's gain
+boost near the goal (``controller.gain_boost_distance_m``) and a wider window margin
+where the forces are estimates (``controller.force_window_margin_estimated_n``)."""
 
 from __future__ import annotations
 
@@ -159,6 +161,58 @@ def test_within_the_boost_distance_the_gain_grows_as_the_error_falls() -> None:
     np.testing.assert_allclose(speeds, speeds[0], rtol=1e-9)  # constant inside d₀
 
 
+def _window_rows_of_tick(ctrl: Controller, params: np.ndarray, *,
+                         measured: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The window rows' lower and upper bounds (lower row, upper row of each contact)
+    that the whole tick builds for the controller's last state, with the forces of
+    that state marked measured or not, under ``params``."""
+    f = ctrl.functions
+    state = ctrl._state.copy()
+    state[f.state.slices["has_forces"]] = float(measured)
+    out = f.tick_given(state, ctrl._goal, ctrl._memory, params, np.zeros(f.stages.nv))
+    qp = np.asarray(out[2]).ravel()
+    lo, up = qp[f.qp.slices["lo"]], qp[f.qp.slices["up"]]
+    rows = PER_CONTACT * np.arange(K)
+    return lo[rows], up[rows + 1]
+
+
+def test_estimated_forces_shrink_the_window_by_the_extra_margin_and_measured_do_not() -> None:
+    """``force_window_margin_estimated_n`` = m: on a tick whose forces are estimated
+    (blind, from the efforts) the barrier rows ``−β (f − f_min) ≤ dt F_n q̇ ≤ β (f_max
+    − f)`` see ``f_min + m`` and ``f_max − m``, so each bound moves by exactly ``β m``
+    inward; the same tick with its forces measured is unchanged."""
+    sim = CFG.sim.model_copy(update={"publish_forces": False, "publish_object": False})
+    blind = CFG.model_copy(update={"sim": sim})
+    ctrl = Controller(blind, robot=ROBOT)
+    plant = QuasiStaticSim(blind)
+    ctrl.set_goal(Goal(q_rad=np.asarray(CFG.grasp.q_init_rad)))
+    for i in range(3):
+        cmd = ctrl.step(plant.measure(i * DT, seq=i))
+        plant.step(cmd.dq_rad_s, DT)
+    margin = 0.75
+    lay = ctrl.stages.params
+    wide = ctrl._params.copy()
+    wide[lay.slices["margin_est"]] = margin
+    beta = float(ctrl._params[lay.slices["beta"]][0])
+    active = np.asarray(cmd.diagnostics.active, bool)
+    assert active.sum() >= 3
+    lo0, up0 = _window_rows_of_tick(ctrl, ctrl._params, measured=False)
+    lo1, up1 = _window_rows_of_tick(ctrl, wide, measured=False)
+    np.testing.assert_allclose(lo1[active] - lo0[active], beta * margin, rtol=1e-9)
+    np.testing.assert_allclose(up1[active] - up0[active], -beta * margin, rtol=1e-9)
+    for bounds0, bounds1 in zip(_window_rows_of_tick(ctrl, ctrl._params, measured=True),
+                                _window_rows_of_tick(ctrl, wide, measured=True),
+                                strict=True):
+        np.testing.assert_array_equal(bounds0, bounds1)
+    # the key sets the same number, and a margin that leaves no window is refused
+    keyed = Controller(with_keys(blind, "controller", force_window_margin_estimated_n=margin),
+                       robot=ROBOT)
+    np.testing.assert_array_equal(keyed._params, wide)
+    half = (CFG.grasp.force_max_n - CFG.grasp.force_min_n) / 2
+    with pytest.raises(ConfigError, match=r"controller\.force_window_margin_estimated_n"):
+        with_keys(CFG, "controller", force_window_margin_estimated_n=half)
+
+
 def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() -> None:
     """``config/robust.toml`` changes only what the controller assumes and how it is
     tuned; the robot, object, grasp, simulator and service are the default scene's."""
@@ -173,6 +227,7 @@ def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() ->
     assert robust.controller.force_rate_max_n_s > 0
     assert robust.controller.gain_per_s < CFG.controller.gain_per_s
     assert robust.controller.gain_boost_distance_m > 0
+    assert robust.controller.force_window_margin_estimated_n > 0
     assert set(PROFILES) == {p for _, _, p in RUNS if p}
     # the matrix applies the profile's own keys over a scene: over the default scene
     # that is the profile file itself
@@ -187,7 +242,9 @@ def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() ->
     ("controller", "gain_boost_distance_m", -0.01),
     ("controller", "gain_boost_distance_m", "inf"),
     ("controller", "gain_boost_max", 0.5), ("controller", "gain_boost_max", "nan"),
-    ("contacts", "effort_keep_n", -0.5), ("contacts", "effort_keep_n", "nan")])
+    ("contacts", "effort_keep_n", -0.5), ("contacts", "effort_keep_n", "nan"),
+    ("controller", "force_window_margin_estimated_n", -0.1),
+    ("controller", "force_window_margin_estimated_n", "nan")])
 def test_the_new_keys_reject_bad_values_by_name(section: str, key: str,
                                                 value: float | str) -> None:
     """Negative, non-finite and (for the boost's cap) below-1 values are a

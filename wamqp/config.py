@@ -258,6 +258,10 @@ class ControllerConfig(_Strict):
     #: The QP keeps predicted forces this far inside the window, so the first-order
     #: prediction error of one tick cannot carry the true force across it [N].
     force_window_margin_n: NonNegative = 0.25
+    #: ... and this much more on a tick whose forces are estimated, not measured (from
+    #: the efforts or the contact model), whose error is larger than one tick's
+    #: prediction [N]; 0: the same margin either way.
+    force_window_margin_estimated_n: NonNegative = 0.0
     #: Rate γ_f of the discrete force barriers [1/s]: each tick may close at most
     #: γ_f·dt of the distance to a window edge. ≥ rate_hz means the plain window.
     force_barrier_rate_per_s: Positive = 50.0
@@ -473,7 +477,7 @@ class SceneConfig(_Strict):
     base_dir: str = "."
 
     @model_validator(mode="after")
-    def _dimension(self) -> SceneConfig:
+    def _across_sections(self) -> SceneConfig:
         obj = self.object
         planar = self.dimension == 2
         # ConfigError passes through pydantic untouched and names the key itself.
@@ -488,6 +492,14 @@ class SceneConfig(_Strict):
         if len(obj.wrench_ext) != (3 if planar else 6) and "wrench_ext" in obj.model_fields_set:
             raise ConfigError(f"needs {3 if planar else 6} entries with dimension = "
                               f"{self.dimension}", field="object.wrench_ext")
+        g, c = self.grasp, self.controller
+        for key, margin in (("force_window_margin_n", c.force_window_margin_n),
+                            ("force_window_margin_estimated_n",
+                             c.force_window_margin_n + c.force_window_margin_estimated_n)):
+            if g.force_min_n + margin >= g.force_max_n - margin:
+                raise ConfigError(
+                    f"a margin of {margin} N at each edge leaves nothing of the force window "
+                    f"[{g.force_min_n}, {g.force_max_n}] N", field=f"controller.{key}")
         return self
 
     @property
@@ -530,8 +542,9 @@ def _format_validation_error(err: ValidationError) -> ConfigError:
 
 
 def with_section_keys(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
-    """``cfg`` with ``values`` set in its ``section`` table, that section re-validated;
-    a bad value is the :class:`ConfigError` a file gives, naming ``section.key``."""
+    """``cfg`` with ``values`` set in its ``section`` table, that section and the
+    scene's checks across sections re-validated; a bad value is the
+    :class:`ConfigError` a file gives, naming ``section.key``."""
     part = getattr(cfg, section, None)
     if not isinstance(part, BaseModel):
         raise ConfigError("no such section", field=section)
@@ -540,7 +553,9 @@ def with_section_keys(cfg: SceneConfig, section: str, **values: object) -> Scene
     except ValidationError as err:
         bad = _format_validation_error(err)
         raise ConfigError(bad.message, field=f"{section}.{bad.field}") from None
-    return cfg.model_copy(update={section: new})
+    out = cfg.model_copy(update={section: new})
+    out._across_sections()  # the checks across sections (they raise ConfigError themselves)
+    return out
 
 
 def parse_config(data: dict, base_dir: str | Path = ".", *, check_grasp: bool = True,

@@ -62,4 +62,4 @@ def parameter_layout(n: int, dimension: int = 2) -> Layout:
         ("lag_ramp", ()), ("lag_forget", ()), ("lag_low", ()),
         ("lag_high", ()), ("lag_cone", ()), ("lag_reg", ()),
         ("accel_max", ()), ("accel_release", ()), ("force_rate", ()), ("keep_n", ()),
-        ("boost_dist", ()), ("boost_max", ())])
+        ("boost_dist", ()), ("boost_max", ()), ("margin_est", ())])

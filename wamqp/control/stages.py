@@ -57,7 +57,9 @@ Stages (``k`` candidates, ``n`` joints, per-contact pairs stacked ``(·_n, ·_t)
     command line: :func:`servo_lag_function`), and with ``accel_max`` > 0 the box keeps
     ``q̇`` within ``dq_prev ± accel_max dt`` (widened to include 0); with
     ``force_rate`` = ``r dt`` finite the window rows also ask ``|dt F_n q̇| ≤ r dt``
-    (``controller.force_rate_max_n_s``, still slacked).
+    (``controller.force_rate_max_n_s``, still slacked). Composed into the tick, a
+    tick without measured forces shrinks the window by ``margin_est`` more at each edge
+    (``controller.force_window_margin_estimated_n``).
 ``post(x, lb, ub, J, K, F, a, forces, squeeze)``
     clip to the box, ``χ = √(q̇ᵀ Fᵀ K_s⁻¹ F q̇ / (Jq̇)ᵀ K_s (Jq̇))`` (``squeeze = Fᵀ K_s⁻¹ F``
     from the squeeze stage), ``aᵀq̇``, predicted forces ``f + dt F q̇``.
@@ -211,7 +213,7 @@ def parameter_values(cfg: SceneConfig, params: QPParams, velocity_max_rad_s: np.
         "accel_max": ctl.command_accel_max_rad_s2,
         "accel_release": ctl.command_accel_release_n,
         "keep_n": con.effort_keep_n, "boost_dist": ctl.gain_boost_distance_m,
-        "boost_max": ctl.gain_boost_max,
+        "boost_max": ctl.gain_boost_max, "margin_est": ctl.force_window_margin_estimated_n,
         "force_rate": (ctl.force_rate_max_n_s * params.dt_s if ctl.force_rate_max_n_s > 0
                        else INF),
         **servo_lag_values(ctl, params.dt_s)}
@@ -833,12 +835,19 @@ def build_tick(stages: Stages, *, servo_line: int = 0) -> TickFunctions:
         lag_forces = mp["F"] @ lag["pending"]
     else:
         lag_forces = ca.MX.zeros(d * k, 1)
+    # forces not measured are estimates: the QP's window shrinks by margin_est more at
+    # each edge (controller.force_window_margin_estimated_n)
+    edges = np.zeros(stages.params.size)
+    edges[stages.params.slices["force_min"]] = 1.0
+    edges[stages.params.slices["force_max"]] = -1.0
+    p_qp = p_in + ((1.0 - S["has_forces"]) * p_in[stages.params.slices["margin_est"]]) \
+        * ca.DM(edges)
     qd = stages.qp(q=q, forces=f + mp["F"] @ pending, lag_forces=lag_forces,
                    dq_prev=Mm["dq_cmd"],
                    active=c["active"],
                    sliding=pf["sliding"], F=mp["F"],
                    D=mp["D"], M=mp["M"], W=fd["W"], u=fd["u"], a=fd["a"], V=fd["V"],
-                   params=p_in)
+                   params=p_qp)
     qp_out = ca.densify(ca.vertcat(*(ca.vec(qd[name]) for name in qp_layout.slices)))
     slip = slip_speed_expression(J=mp["J"], G=mp["G"], dq=S["dq"], pose=pose,
                                  pose_prev=Mm["pose"], slip_prev=Mm["slip"], params=p_in,
