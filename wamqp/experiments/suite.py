@@ -207,19 +207,21 @@ reproduce a run to the last bit across builds).
 - **The robust profile** (`config/robust.toml`, the last two rows: the same plants,
   the controller with rigid sticking, the field 5× slower away from the goal (inside 1
   cm it keeps its speed) and the object at most 2 cm/s, each contact's commanded force
-  rate bounded at 5 N/s, the Lyapunov row's slack weight 10 → 1, blind links estimated
-  at ≥ 0.5 N kept active; docs/method.md, Robustness, "The robust profile", has why and
+  rate bounded at 5 N/s, the Lyapunov row's slack weight 10 → 1; blind, links estimated
+  at ≥ 0.5 N kept active and the force window 0.75 N narrower at each edge where the
+  forces are estimates; docs/method.md, Robustness, "The robust profile", has why and
   each key's share). Sensed it meets the force-and-contacts target (95 %: 114 of 120
   runs keep every initially touching contact closed with the peak within 1.1 f_max; the
   defaults: 18), the reaches' (97 %) and every run ends; 29 of 30 squeezes end
   `jam_avoided_no_progress` — seed 18's, on a plant (×0.41) whose grasp starts with two
   links below f_min (0.7 N), ends `grasp_lost` at 0.67 s, so that target misses by one
-  run. Blind it keeps the forces (97 % within 1.1 f_max, against 66 %) and 68 % of the
-  runs' contacts (8 %), 27 of 30 squeezes end unforced (8), 70 of 90 object goals
-  succeed (target 80 %; the defaults 76): 9 reach the 8 s limit, 6 are forced on the
-  estimate and 5 stall. It is not the default: every object goal on the nominal plants
-  takes 2–4× longer (±2 cm: 4.1–4.4 s against 1.0 s) and the ±3 cm reaches on the
-  quasi-static and stock-MuJoCo plants do not end in 8 s.
+  run. Blind it keeps the forces (95 % within 1.1 f_max, against 67 %) and 79 % of the
+  runs' contacts (8 %; 68 % without the blind margin), 28 of 30 squeezes end unforced
+  (9), 70 of 90 object goals succeed (target 80 %; the defaults 76): 6 reach the 8 s
+  limit, 10 stall and 4 are forced on the estimate; 114 of 120 runs end. It is not the
+  default: every object goal on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s
+  against 1.0 s) and the ±3 cm reaches on the quasi-static and stock-MuJoCo plants do
+  not end in 8 s.
 """
 
 
