@@ -41,6 +41,29 @@ def test_solution_satisfies_constraints_and_solvers_agree(cfg, robot, which) -> 
     assert compared >= 5
 
 
+def test_the_proxsuite_fallback_solves_within_its_iteration_budget(cfg, robot) -> None:
+    """Every closed-loop solve of a squeeze stays inside ProxSuite's budget
+    (``PROXQP_MAX_ITER``); a budget the QP needs more than is a ``SolverError`` naming
+    ProxSuite's status, not a solve left running — and the next call, with the budget,
+    solves again."""
+    from wamqp.control.qp import PROXQP_MAX_ITER
+    from wamqp.exceptions import SolverError
+
+    solved = 0
+    for i, (ctrl, cmd) in enumerate(_ticks(cfg, robot, squeeze_goal(cfg, robot), 200)):
+        if cmd.diagnostics.status != TickStatus.OK or i % 20:
+            continue
+        sol = ctrl.qp.solve_proxqp()
+        assert 0 < sol.iterations <= PROXQP_MAX_ITER
+        solved += 1
+    assert solved >= 5
+    qp = ctrl.qp
+    qp._solver = None  # cold: a warm start could meet the tolerance at once
+    with pytest.raises(SolverError, match="MAX_ITER"):
+        qp.solve_proxqp(eps_abs=1e-12, max_iter=1, max_iter_in=1)
+    assert qp.solve_proxqp().iterations <= PROXQP_MAX_ITER
+
+
 def test_recovers_when_a_force_is_already_outside_the_window(cfg, robot, grasp) -> None:
     ctrl = Controller(cfg, robot=robot)
     ctrl.set_goal(reachable_object_goal(cfg, robot=robot))

@@ -46,6 +46,13 @@ from wamqp.exceptions import SolverError
 INF = 1e20
 #: The solvers :meth:`GraspQP.solve` drives directly (each the other's fallback).
 QP_SOLVERS = ("daqp", "proxqp")
+#: ProxSuite's budget per solve: outer and inner iterations. Its defaults (10 000 and
+#: 1 500) let one solve run for seconds: a blind stock-MuJoCo squeeze under a trial
+#: pose estimate (not kept: docs/method.md, Robustness) whose in-graph solve kept
+#: failing spent over 40 s of wall time in this fallback. The closed loop's solves take
+#: ≤ 9 outer iterations at p99, so a solve that needs 200 fails over to DAQP's binding
+#: (and then holds) instead of stalling the tick.
+PROXQP_MAX_ITER, PROXQP_MAX_ITER_IN = 200, 100
 
 
 @dataclass(frozen=True)
@@ -153,8 +160,11 @@ class GraspQP:
             return sol
         raise SolverError(why.rstrip("; "))
 
-    def solve_proxqp(self, eps_abs: float = 1e-7) -> QPSolution:
-        """ProxSuite dense, warm-started after the first tick.
+    def solve_proxqp(self, eps_abs: float = 1e-7, *, max_iter: int = PROXQP_MAX_ITER,
+                     max_iter_in: int = PROXQP_MAX_ITER_IN) -> QPSolution:
+        """ProxSuite dense, warm-started after the first tick, within ``max_iter`` outer
+        and ``max_iter_in`` inner iterations (:data:`PROXQP_MAX_ITER`: over budget is a
+        :class:`SolverError`, like any other failure).
 
         ``eps_abs`` = 1e-7 puts q̇ within ~1e-7 rad/s of the exact optimum; 1e-9 cost a
         p99 of 205 iterations against 9 on the same closed-loop QPs (1102 of them, a
@@ -170,6 +180,7 @@ class GraspQP:
             # always-feasible QPs "primal infeasible" (large exact-penalty multipliers);
             # 1e-3 solves them in the same iteration count.
             qp.settings.default_rho = 1e-3
+            qp.settings.max_iter, qp.settings.max_iter_in = max_iter, max_iter_in
             qp.init(self.H, self.g, self._A_eq, self._b_eq, self.C, self.lo, self.up,
                     self.lb, self.ub)
             qp.solve()
@@ -178,6 +189,7 @@ class GraspQP:
                 proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
             self._solver = qp
         else:
+            qp.settings.max_iter, qp.settings.max_iter_in = max_iter, max_iter_in
             qp.update(self.H, self.g, self._A_eq, self._b_eq, self.C, self.lo, self.up,
                       self.lb, self.ub)
             qp.solve()
