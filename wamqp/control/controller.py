@@ -18,7 +18,9 @@ then DAQP's binding, on the same QP data.
 
 The object pose comes from the bridge when it measures it, else it is integrated
 from ``v_o = M q̇`` (with the measured joint motion) starting at the static
-equilibrium of the configured initial grasp.
+equilibrium of the configured initial grasp — planar, with the centre moved to where
+the grasp's touching links sit at the measured joints of the state the controller is
+reset with (:meth:`Controller.reset`).
 
 ``controller.backend``: ``compiled`` — generated C, a build failure is a
 :class:`ConfigError`; ``auto`` — generated C when a compiler works, else CasADi's own
@@ -74,7 +76,13 @@ from wamqp.exceptions import (
 )
 from wamqp.field.fields import FIELDS
 from wamqp.field.lyapunov import GoalWeights
-from wamqp.model.equilibrium import StaticSolver, contact_law, initial_equilibrium
+from wamqp.model.equilibrium import (
+    Equilibrium,
+    StaticSolver,
+    contact_law,
+    initial_equilibrium,
+)
+from wamqp.model.identification import disc_centre_from_links
 from wamqp.model.primitives import primitive_from_config
 from wamqp.model.robot import RobotModel, load_robot
 from wamqp.model.spatial_maps import pose_weight
@@ -112,6 +120,9 @@ def _spatial_initial_pose(cfg: SceneConfig, robot: RobotModel) -> np.ndarray:
 
 #: Values of ``controller.backend`` (see the module docstring).
 BACKENDS = ("auto", "interpreted", "compiled")
+#: A centre fitted to the links farther than this from the grasp's equilibrium [m] is
+#: not this grasp (the arms elsewhere): the equilibrium's pose is kept.
+CENTRE_FIT_MAX_M = 0.01
 
 
 @dataclass
@@ -420,7 +431,10 @@ class Controller:
 
     # -- life cycle -------------------------------------------------------------
     def reset(self, state: RobotState | None = None) -> None:
-        """Forget estimates; the object pose restarts from ``state`` or the initial grasp."""
+        """Forget estimates; the object pose restarts from ``state``'s, or, planar, with
+        none measured, from the links at ``state``'s joints (:meth:`_centre_from_links`),
+        else from the initial grasp's equilibrium (:attr:`initial_pose_source` says which:
+        ``"measured"``, ``"links"``, ``"grasp"``)."""
         c = self.cfg.controller
         self._stall = StallClock(slack_threshold_rad_s=c.stall_slack_rad_s,
                                  stall_time_s=c.stall_time_s, recover_s=c.stall_recover_s,
@@ -428,8 +442,11 @@ class Controller:
                                  progress_window_s=c.stall_progress_window_s)
         self._rank_lost_s = 0.0
         self._last_stamp: float | None = None
+        touching: np.ndarray | None = None
+        self.initial_pose_source = "grasp"
         if state is not None and state.object_pose is not None:
             pose = np.array(state.object_pose, dtype=float)
+            self.initial_pose_source = "measured"
         elif self.dimension == 3:
             pose = _spatial_initial_pose(self.cfg, self.robot)
         else:
@@ -437,10 +454,44 @@ class Controller:
                                      np.asarray(self.cfg.grasp.q_init_rad),
                                      np.asarray(self.cfg.object.pose_init))
             pose = eq.object_pose.copy()
+            if state is not None:
+                touching = self._centre_from_links(state, eq, pose)
         self._memory.fill(0.0)  # no active contact, no M to integrate the pose with
         self.functions.memory.view(self._memory, "pose")[:] = pose
+        if touching is not None:  # the grasp's contacts, so the hysteresis holds them
+            self.functions.memory.view(self._memory, "active")[:] = touching
         if self.dimension == 3:  # every tangent basis starts from world z
             self.functions.memory.view(self._memory, "axis")[:, 2] = 1.0
+
+    def _centre_from_links(self, state: RobotState, eq: Equilibrium, pose: np.ndarray
+                           ) -> np.ndarray | None:
+        """No pose measured: the disc centre where the initial grasp's touching links sit
+        at the model's penetrations at the *measured* joints
+        (:func:`~wamqp.model.identification.disc_centre_from_links`), written into
+        ``pose``; returns those links (None, ``pose`` unchanged: the joints are not
+        usable, the fit is not observable, or it lands more than
+        :data:`CENTRE_FIT_MAX_M` from the equilibrium's centre — not this grasp).
+
+        Why: a plant stiffer than configured settles with less penetration and other
+        joint angles than the model's equilibrium; the equilibrium's centre then leaves
+        a loaded link 0.1–0.5 mm off the disc, and the efforts' estimate hands its
+        torque to the others (12 of the matrix's 30 plants started so)."""
+        try:
+            q = np.asarray(state.q_rad, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if q.shape != (self.n_joints,) or not np.all(np.isfinite(q)):
+            return None  # the tick names the bad field; the equilibrium pose stays
+        touching = eq.forces_n[:, 0] > 0.0
+        fit = disc_centre_from_links(
+            self.robot, q, pose[:2], float(self.cfg.object.radius_m), touching=touching,
+            expected_penetration_m=np.maximum(eq.geometry.penetration_m, 0.0))
+        if not fit.observable or not np.all(np.isfinite(fit.centre_m)) \
+                or float(np.linalg.norm(fit.centre_m - pose[:2])) > CENTRE_FIT_MAX_M:
+            return None
+        pose[:2] = fit.centre_m
+        self.initial_pose_source = "links"
+        return touching.astype(float)
 
     def set_goal(self, goal: Goal) -> None:
         """Validate and adopt a goal; raises :class:`InvalidGoalError` naming the field."""

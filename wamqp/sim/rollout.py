@@ -33,7 +33,10 @@ def rollout(controller: Controller, plant: TruthPlant, duration_s: float,
     vmax = controller.velocity_max_rad_s
     t = 0.0
     for i in range(round(duration_s / dt_s)):
-        cmd = controller.step(plant.measure(t, seq=i))
+        state = plant.measure(t, seq=i)
+        if i == 0:  # as the service does when a bridge's stream starts
+            controller.reset(state)
+        cmd = controller.step(state)
         d = cmd.diagnostics
         if use_qp:
             dq = cmd.dq_rad_s
