@@ -68,12 +68,15 @@ NOTES = """\
    `contacts.tangential_stiffness_n_per_m`. The QP squeeze on stock MuJoCo keeps the
    forces in the window (11.6 N peak, 1.01 N least) and ends
    `jam_avoided_no_progress` at 2.1 s (on the run of 8fd724e it was still creeping at
-   the 8 s limit: the measured-progress stall, docs/method.md); the ±1 and ±2 cm
-   reaches succeed in the window, the ±3 cm ones succeed at 3.0 s with the least
-   force at 0.72 N, under f_min, and the 1 cm x translation gets there by sliding with
-   a contact opening. (On the run of 2026-12-14 the squeeze and the ±3 cm reaches ended
-   `grasp_lost` on the first tick: the QP's command saturated the friction of all four
-   contacts, the controller classified all four as sliding, for which the disc's
+   the 8 s limit: the measured-progress stall, docs/method.md); the ±1 cm reaches
+   succeed in the window, the ±2 and ±3 cm ones succeed (1.3 and 2.5 s) with a contact
+   opening for a few ticks (99.4 and 98.5 % of the ticks in the window; on the runs
+   before 7aaf035, whose offline loop started the pose memory at the model's
+   equilibrium instead of the first measured pose, ±2 cm stayed in it), and the 1 cm x
+   translation gets there by sliding with a contact opening. (On the run of 2026-12-14
+   the squeeze and the ±3 cm reaches ended `grasp_lost` on the first tick: the QP's
+   command saturated the friction of all four contacts, the controller classified all
+   four as sliding, for which the disc's
    rotation is indeterminate, and `G K Gᵀ` lost rank.) With the link skins (the
    tangential compliance the controller's contact law assumes) the MuJoCo results
    have the same shape as the quasi-static ones.
@@ -97,9 +100,10 @@ NOTES = """\
    - without measured forces and/or object pose the quasi-static runs are unchanged
      (the effort-based force estimate and the pose integration suffice); on MuJoCo +
      skins the estimate (from the efforts less the arms' inertial torque, see the
-     matrix below) lets a contact open during the reach (in the window 43–55 % of
-     the ticks; 100 % with `controller.effort_inertia = false`, measured by hand), and
-     the squeeze runs up to 26 N without stalling.
+     matrix below) lets a contact open during the reach (in the window 91 % of the
+     ticks without forces, 79 % with neither forces nor pose; with the pose alone
+     missing, 100 %); without forces the squeeze stalls at 16.2 N, with neither it
+     ends `grasp_lost` at 1.6 s (20.1 N peak).
 5. **Obstacle scenes**: every direct run violates `d_safe` within 0.25 s (an arm link
    sweeps into the obstacle); the planned runs reach the goal with several mm of
    clearance and forces in the window (planning budget: the scene's
@@ -155,18 +159,19 @@ reproduce a run to the last bit across builds).
   blind squeezes of 30 still reach the 8 s limit, run to run):
   on stock MuJoCo the QP kept promising a decrease of `V` that the plant absorbed
   (slack under the threshold, joints churning), so 20 sensed squeezes were still
-  running at 5 s; 26 of 30 now end `jam_avoided_no_progress` (at 1.9–6.9 s), with
+  running at 5 s; 26–27 of 30 now end `jam_avoided_no_progress` (at 1.9–6.9 s), with
   the forces in the window. The same stall ends 3 sensed reaches (seeds 16, 18, 25;
   at 8fd724e 25 ran into the 5 s limit, 16 and 18 succeeded, at 4.0 and 2.8 s): 84–86
   of 90 succeed over the runs of 2026-12-17 (two runs of one tree differ by one or two
   such reaches).
-- **Blind, reaches.** 76 of 90 succeed (target ≥ 80 %: met; 335fc36: 18): the
+- **Blind, reaches.** 71 of 90 succeed (target ≥ 80 %: missed; 76, met, on the run
+  before the blind start, cc58eca; 335fc36: 18): the
   blind tick calls a contact sliding when its estimate from the efforts is at the
   cone's edge and it slips, as a sensed tick does with measured forces, and its cone
-  rows no longer hold a tangential force the contact does not have. Most that fail
-  are forced (`path_tolerance_violated`, 13 of 14), at b4ebbaa mostly on the estimate
+  rows no longer hold a tangential force the contact does not have. All that fail
+  are forced (`path_tolerance_violated`, 19 of 19), at b4ebbaa mostly on the estimate
   with the true peak below 37.5 N (one estimate, seed 22, read 1266 N).
-- **Blind, forces.** 64–67 % of the runs keep the largest true force within 1.1 f_max
+- **Blind, forces.** 62–67 % of the runs keep the largest true force within 1.1 f_max
   (335fc36: 26 %). The overshoot grows with the plant's stiffness (at b4ebbaa: 3 of
   36 runs on plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3;
   sensed: 2, 2, 10) — by default the stiffness identification needs a measured pose,
@@ -186,8 +191,8 @@ reproduce a run to the last bit across builds).
   contact's torque on its neighbour.
 - **Sensed.** 86–88 % within 1.1 f_max (the overshoot left is on the plants above ×3,
   where the identifier needs the force to change before it has a slope).
-- **Contacts.** A contact touching at t = 0 still opens in 85 % of the sensed runs
-  and 91–92 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
+- **Contacts.** A contact touching at t = 0 still opens in 85–86 % of the sensed runs
+  and 88–92 % of the blind ones: a ±3 N swing on contacts preloaded with 2.7–4 N (seed 1,
   traced: two of four open 30–50 ms after the first motion), the object's and the arms'
   dynamics on stiff sticking contacts, which no quasi-static prediction has. Traced
   on the nominal draw with the stiffness ×5 (one parameter at a time; this run's
@@ -210,18 +215,33 @@ reproduce a run to the last bit across builds).
   rate bounded at 5 N/s, the Lyapunov row's slack weight 10 → 1; blind, links estimated
   at ≥ 0.5 N kept active and the force window 0.75 N narrower at each edge where the
   forces are estimates; docs/method.md, Robustness, "The robust profile", has why and
-  each key's share). Sensed it meets the force-and-contacts target (95 %: 114 of 120
-  runs keep every initially touching contact closed with the peak within 1.1 f_max; the
-  defaults: 18), the reaches' (97 %) and every run ends; 29 of 30 squeezes end
-  `jam_avoided_no_progress` — seed 18's, on a plant (×0.41) whose grasp starts with two
-  links below f_min (0.7 N), ends `grasp_lost` at 0.67 s, so that target misses by one
-  run. Blind it keeps the forces (95 % within 1.1 f_max, against 67 %) and 79 % of the
-  runs' contacts (8 %; 68 % without the blind margin), 28 of 30 squeezes end unforced
-  (9), 70 of 90 object goals succeed (target 80 %; the defaults 76): 6 reach the 8 s
-  limit, 10 stall and 4 are forced on the estimate; 114 of 120 runs end. It is not the
-  default: every object goal on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s
-  against 1.0 s) and the ±3 cm reaches on the quasi-static and stock-MuJoCo plants do
-  not end in 8 s.
+  each key's share). Sensed it meets every target: 115 of 120 runs keep every initially
+  touching contact closed with the peak within 1.1 f_max (96 %; the defaults: 17), all
+  30 squeezes end `jam_avoided_no_progress`, 97 % of the reaches succeed and every run
+  ends. (Seed 18's squeeze, on a plant (×0.41) whose grasp starts with two links below
+  f_min, ended `grasp_lost` on the runs before 7aaf035; see the blind start below.)
+  Blind it keeps the forces (95 % within 1.1 f_max, against 62 %) and 77 % of the
+  runs' contacts (12 %), 29 of 30 squeezes end `jam_avoided_no_progress` (one
+  `grasp_lost`; the defaults 8), 70 of 90 object goals
+  succeed (target 80 %; the defaults 71): 4 reach the 8 s limit, 11 stall, 4 are forced
+  on the estimate and one loses the grasp; 116 of 120 runs end. It is not the default:
+  every object goal on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s against
+  1.0 s) and the ±3 cm reaches on the quasi-static and stock-MuJoCo plants do not end in
+  8 s.
+- **The blind start** (7aaf035, every row): a blind controller's pose now starts where
+  the grasp's touching links sit at the first measured joints (`Controller.reset`, as
+  the service does when a bridge's stream starts; the offline loop now does the same).
+  From the model's equilibrium, 12 of the 30 plants (most of them stiffer than
+  configured) started with a loaded link missing from the contact set; 11 now start
+  right. The sensed rows change too, their first tick's pose memory now being the
+  measured pose instead of the equilibrium's (seed 18's robust squeeze: `grasp_lost` →
+  `jam_avoided_no_progress`). The run before it (cc58eca) gave: defaults blind 8 % of
+  runs' contacts kept, 84 % of reaches; the robust profile blind 79 %, 78 %, 28 of 30
+  squeezes, 114 runs ending; sensed with it 114 both, 29 of 30 squeezes. On plants
+  whose start was already right, 13 of the defaults' 72 blind runs changed outcome
+  too: on stock MuJoCo one
+  closed loop flips with any change of its first ticks, so a row moves by a few runs
+  from one such change to the next.
 """
 
 
