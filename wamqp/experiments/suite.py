@@ -171,7 +171,7 @@ reproduce a run to the last bit across builds).
   rows no longer hold a tangential force the contact does not have. All that fail
   are forced (`path_tolerance_violated`, 19 of 19), at b4ebbaa mostly on the estimate
   with the true peak below 37.5 N (one estimate, seed 22, read 1266 N).
-- **Blind, forces.** 62–67 % of the runs keep the largest true force within 1.1 f_max
+- **Blind, forces.** 60–67 % of the runs keep the largest true force within 1.1 f_max
   (335fc36: 26 %). The overshoot grows with the plant's stiffness (at b4ebbaa: 3 of
   36 runs on plants softer than configured, 15 of 44 at ×1–3, 24 of 40 above ×3;
   sensed: 2, 2, 10) — by default the stiffness identification needs a measured pose,
@@ -220,9 +220,9 @@ reproduce a run to the last bit across builds).
   30 squeezes end `jam_avoided_no_progress`, 97 % of the reaches succeed and every run
   ends. (Seed 18's squeeze, on a plant (×0.41) whose grasp starts with two links below
   f_min, ended `grasp_lost` on the runs before 7aaf035; see the blind start below.)
-  Blind it keeps the forces (95 % within 1.1 f_max, against 62 %) and 77 % of the
-  runs' contacts (12 %), 29 of 30 squeezes end `jam_avoided_no_progress` (one
-  `grasp_lost`; the defaults 8), 70 of 90 object goals
+  Blind it keeps the forces (95 % within 1.1 f_max, against 60–62 % over two runs of
+  this tree) and 77 % of the runs' contacts (12 %), 29 of 30 squeezes end
+  `jam_avoided_no_progress` (one `grasp_lost`; the defaults 7–8), 70 of 90 object goals
   succeed (target 80 %; the defaults 71): 4 reach the 8 s limit, 11 stall, 4 are forced
   on the estimate and one loses the grasp; 116 of 120 runs end. It is not the default:
   every object goal on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s against
