@@ -226,7 +226,7 @@ reproduce a run to the last bit across builds).
   succeed (target 80 %; the defaults 71): 4 reach the 8 s limit, 11 stall, 4 are forced
   on the estimate and one loses the grasp; 116 of 120 runs end. It is not the default:
   every object goal on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s against
-  1.0 s) and the ±3 cm reaches on the quasi-static and stock-MuJoCo plants do not end in
+  1.0–1.3 s) and the ±3 cm reaches on the quasi-static and stock-MuJoCo plants do not end in
   8 s.
 - **The blind start** (7aaf035, every row): a blind controller's pose now starts where
   the grasp's touching links sit at the first measured joints (`Controller.reset`, as
