@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from wamqp.config import SceneConfig
+from wamqp.config import SceneConfig, with_section_keys
 from wamqp.control.types import Goal
 from wamqp.model.robot import RobotModel
 from wamqp.scenarios import reachable_object_goal, squeeze_goal
@@ -80,8 +80,7 @@ def scene_for(cfg: SceneConfig, variation: str) -> SceneConfig:
     updates, _ = VARIATIONS[variation]
     if not updates:
         return cfg
-    sim = cfg.sim.model_validate({**cfg.sim.model_dump(), **updates})
-    return cfg.model_copy(update={"sim": sim})
+    return with_section_keys(cfg, "sim", **updates)
 
 
 def make_goal(cfg: SceneConfig, spec: str, robot: RobotModel | None = None) -> Goal:

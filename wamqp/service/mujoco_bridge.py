@@ -21,7 +21,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
-from wamqp.config import SceneConfig
+from wamqp.config import SceneConfig, with_section_keys
 from wamqp.service.sim_bridge import run_bridge
 from wamqp.sim.plant import Plant
 
@@ -61,8 +61,7 @@ def plant_factory(
         if stiffness_scale is not None:
             update["stiffness_scale"] = stiffness_scale
         if update:
-            sim = cfg.sim.model_validate({**cfg.sim.model_dump(), **update})
-            cfg = cfg.model_copy(update={"sim": sim})
+            cfg = with_section_keys(cfg, "sim", **update)
         return MujocoPlant(cfg, timestep_s=timestep_s, tangential_skin=tangential_skin)
 
     return make

@@ -18,8 +18,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from wamqp.config import SceneConfig, default_config_path, load_config
-from wamqp.exceptions import WamqpError
+from wamqp.config import SceneConfig, default_config_path, load_config, with_section_keys
+from wamqp.exceptions import ConfigError, WamqpError
 from wamqp.service import protocol as wire
 from wamqp.service import zenoh_session as zs
 from wamqp.service.bridge import MAX_RATE_HZ, BridgeOptions, BridgeRunner
@@ -76,15 +76,20 @@ def load_factory(spec: str) -> Callable[[SceneConfig], Plant]:
 def apply_sim_overrides(cfg: SceneConfig, args: argparse.Namespace) -> SceneConfig:
     """The scene with ``--actuator-lag`` / ``--noise`` / ``--rate`` / ``--watchdog`` applied."""
     update: dict[str, Any] = {}
+    flags: dict[str, str] = {}
     for arg, key in (("actuator_lag", "actuator_lag_s"), ("noise", "joint_noise_rad"),
                      ("rate", "rate_hz"), ("watchdog", "watchdog_s")):
         v = getattr(args, arg)
         if v is not None:
             update[key] = v
+            flags[f"sim.{key}"] = "--" + arg.replace("_", "-")
     if not update:
         return cfg
-    sim = cfg.sim.model_validate({**cfg.sim.model_dump(), **update})
-    return cfg.model_copy(update={"sim": sim})
+    try:
+        return with_section_keys(cfg, "sim", **update)
+    except ConfigError as err:  # name the flag the user typed, not the key behind it
+        raise ConfigError(f"{err.message} ({err.field})",
+                          field=flags.get(err.field or "", err.field)) from None
 
 
 def run_bridge(argv: Sequence[str] | None, prog: str, description: str,
