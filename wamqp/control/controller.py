@@ -38,6 +38,7 @@ import math
 import numbers
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
@@ -412,7 +413,9 @@ class Controller:
         """
         new = self.__class__.__new__(self.__class__)
         memo[id(self)] = new
-        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg"}
+        # (the grasp's equilibrium and pose are only read: reset copies the pose out)
+        shared = {"_built", "functions", "stages", "_evaluator", "robot", "cfg",
+                  "_grasp_equilibrium", "_spatial_grasp_pose"}
         for key, value in self.__dict__.items():
             setattr(new, key, value if key in shared else copy.deepcopy(value, memo))
         new._bind()
@@ -448,11 +451,9 @@ class Controller:
             pose = np.array(state.object_pose, dtype=float)
             self.initial_pose_source = "measured"
         elif self.dimension == 3:
-            pose = _spatial_initial_pose(self.cfg, self.robot)
+            pose = self._spatial_grasp_pose.copy()
         else:
-            eq = initial_equilibrium(StaticSolver(self.robot, contact_law(self.cfg)),
-                                     np.asarray(self.cfg.grasp.q_init_rad),
-                                     np.asarray(self.cfg.object.pose_init))
+            eq = self._grasp_equilibrium
             pose = eq.object_pose.copy()
             if state is not None:
                 touching = self._centre_from_links(state, eq, pose)
@@ -462,6 +463,19 @@ class Controller:
             self.functions.memory.view(self._memory, "active")[:] = touching
         if self.dimension == 3:  # every tangent basis starts from world z
             self.functions.memory.view(self._memory, "axis")[:, 2] = 1.0
+
+    @cached_property
+    def _grasp_equilibrium(self) -> Equilibrium:
+        """The configured initial grasp's static equilibrium (planar): the config is this
+        controller's for good, so it is solved once, not at every :meth:`reset`."""
+        return initial_equilibrium(StaticSolver(self.robot, contact_law(self.cfg)),
+                                   np.asarray(self.cfg.grasp.q_init_rad),
+                                   np.asarray(self.cfg.object.pose_init))
+
+    @cached_property
+    def _spatial_grasp_pose(self) -> np.ndarray:
+        """The object's pose in the initial grasp's 3-D statics, solved once."""
+        return _spatial_initial_pose(self.cfg, self.robot)
 
     def _centre_from_links(self, state: RobotState, eq: Equilibrium, pose: np.ndarray
                            ) -> np.ndarray | None:
