@@ -273,6 +273,15 @@ def test_a_profile_with_a_section_the_scene_lacks_is_a_config_error(
         profile_config(CFG, "bad")
 
 
+def test_a_profile_that_is_not_toml_is_a_config_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller\ngain_per_s = 0.3\n")
+    monkeypatch.setattr(robustness, "profile_config_path", lambda profile: bad)
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        profile_config(CFG, "bad")
+
+
 @pytest.mark.timeout(120)
 def test_a_matrix_run_with_the_profile_keeps_the_scenes_plant() -> None:
     """The profile's run of a seed is on the same plant as the default's (the same true

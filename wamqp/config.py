@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     AfterValidator,
@@ -592,6 +592,18 @@ def _merged(base: dict, over: dict) -> dict:
     return out
 
 
+def read_toml(path: str | Path, *, missing_field: str | None = None) -> dict[str, Any]:
+    """The TOML mapping of one file as written (no ``extends`` resolved); a missing file
+    (named by ``missing_field``) or invalid TOML is a :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"no such file: {path}", field=missing_field) from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"not valid TOML: {err}", field=str(path)) from None
+
+
 def read_scene_toml(path: str | Path, *, _chain: tuple[Path, ...] = ()) -> dict:
     """The TOML mapping of a scene file, with its ``extends`` resolved.
 
@@ -601,14 +613,7 @@ def read_scene_toml(path: str | Path, *, _chain: tuple[Path, ...] = ()) -> dict:
     absolute, so it still names the file next to that scene.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        if _chain:
-            raise ConfigError(f"no such file: {path}", field="extends") from None
-        raise ConfigError(f"no such file: {path}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"not valid TOML: {err}", field=str(path)) from None
+    data = read_toml(path, missing_field="extends" if _chain else None)
     if "extends" not in data:
         return data
     base_name = data.pop("extends")

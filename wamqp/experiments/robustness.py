@@ -37,7 +37,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +49,7 @@ from wamqp.config import (
     SceneConfig,
     default_config_path,
     load_config,
+    read_toml,
     with_section_keys,
 )
 from wamqp.control.types import RobotState
@@ -171,7 +171,7 @@ def profile_config(scene: SceneConfig, profile: str) -> SceneConfig:
     """``scene`` with the keys the profile's file sets itself (not those it inherits
     through ``extends``) in place of the scene's, so a profile tunes any scene's
     controller without bringing another robot along."""
-    raw = tomllib.loads(profile_config_path(profile).read_text())
+    raw = read_toml(profile_config_path(profile))
     raw.pop("extends", None)
     for section, keys in raw.items():
         if not isinstance(keys, dict):
