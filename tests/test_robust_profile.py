@@ -264,21 +264,16 @@ def test_a_scene_file_with_a_bad_new_key_is_a_config_error_naming_it(tmp_path: P
         load_config(bad)
 
 
-def test_a_profile_with_a_section_the_scene_lacks_is_a_config_error(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("text", "match"), [
+    ('extends = "default.toml"\n[controlller]\ngain_per_s = 0.3\n', "controlller"),
+    ("[controller\ngain_per_s = 0.3\n", "not valid TOML")])
+def test_a_bad_profile_file_is_a_config_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             text: str, match: str) -> None:
+    """A section the scene lacks, or a file that is not TOML, names what is wrong."""
     bad = tmp_path / "bad.toml"
-    bad.write_text('extends = "default.toml"\n[controlller]\ngain_per_s = 0.3\n')
+    bad.write_text(text)
     monkeypatch.setattr(robustness, "profile_config_path", lambda profile: bad)
-    with pytest.raises(ConfigError, match="controlller"):
-        profile_config(CFG, "bad")
-
-
-def test_a_profile_that_is_not_toml_is_a_config_error(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[controller\ngain_per_s = 0.3\n")
-    monkeypatch.setattr(robustness, "profile_config_path", lambda profile: bad)
-    with pytest.raises(ConfigError, match="not valid TOML"):
+    with pytest.raises(ConfigError, match=match):
         profile_config(CFG, "bad")
 
 
