@@ -1,8 +1,9 @@
 """The robust profile (``config/robust.toml``, issue 10) and the measures it adds: the
 bound on each contact's commanded force rate (``controller.force_rate_max_n_s``),
 blind, a loaded contact kept active (``contacts.effort_keep_n``), the field's gain
-boost near the goal (``controller.gain_boost_distance_m``) and a wider window margin
-where the forces are estimates (``controller.force_window_margin_estimated_n``)."""
+boost near the goal (``controller.gain_boost_distance_m``), a wider window margin
+where the forces are estimates (``controller.force_window_margin_estimated_n``); why
+it has no sliding test on the estimate, and the matrix's time limit it needs."""
 
 from __future__ import annotations
 
@@ -132,6 +133,59 @@ def test_blind_a_loaded_contact_stays_active_while_the_pose_drifts() -> None:
     assert found == [False, True]
 
 
+@pytest.mark.timeout(120)
+def test_blind_the_slip_speed_is_the_integrated_poses_noise() -> None:
+    """Why the profile has no sliding test on the efforts' estimate: blind, the pose is
+    integrated from the measured joints (``M Δq``), so the slip speed of the sliding
+    test's gate differences joint noise: on seed 16's plant (0.26 mrad) its median over
+    the touching links is 11 mm/s, above the 2 mm/s gate, where the measured pose gives
+    0.04 mm/s. The gate is then open and the test is the estimate's force ratio alone
+    (docs/method.md, Robustness: "The robust profile")."""
+    robust = profile_config(CFG, "robust")
+    slip_min = robust.contacts.slip_speed_min_m_s
+    medians = {}
+    for mode in ("blind", "sensed"):
+        plant = robustness.make_matrix_plant(CFG, draw_plant(16), blind=mode == "blind")
+        ctrl = Controller(robust, robot=ROBOT)
+        ctrl.set_goal(robustness.make_goal(CFG, "reach:0.02", ROBOT))
+        speeds = []
+        for i in range(150):
+            state = plant.measure(i * DT, seq=i)
+            if i == 0:
+                ctrl.reset(state)
+            cmd = ctrl.step(state)
+            touching = plant.true_state()[2][:, 0] > 0.0
+            if i >= 50:
+                slip = ctrl.functions.memory.view(ctrl._memory, "slip")
+                speeds.extend(np.asarray(slip)[touching])
+            plant.step(cmd.dq_rad_s, DT)
+        medians[mode] = float(np.median(speeds))
+    assert medians["blind"] > 3.0 * slip_min, medians
+    assert medians["sensed"] < slip_min, medians
+
+
+def test_the_matrix_time_limit_covers_the_profiles_convergence_bound() -> None:
+    """A goal either progresses — the QP's Lyapunov row holds ``V̇ ≤ −decay V`` with
+    ``V`` quadratic in the error, so ``d`` [m] falls to the tolerance within
+    ``2 ln(d₀/tol)/decay`` — or stalls, which the measured-progress test declares within
+    its window. The matrix's limit leaves both, so a run at it is one that neither
+    converged nor was seen to stall (``wamqp.experiments.suite.MATRIX_DURATION_S``)."""
+    from wamqp.experiments.suite import MATRIX_DURATION_S
+
+    robust = profile_config(CFG, "robust").controller
+    for spec in robustness.GOALS:
+        goal = robustness.make_goal(CFG, spec, ROBOT)
+        if goal.object_pose is None:
+            continue  # the squeeze: a joint goal the plant absorbs, it stalls
+        ctrl = Controller(profile_config(CFG, "robust"), robot=ROBOT)
+        ctrl.set_goal(goal)
+        start = ctrl.step(QuasiStaticSim(CFG).measure(0.0, seq=0)).diagnostics
+        d0 = start.distance_to_goal
+        tolerance = min(goal.tolerance_pos_m, CFG.object.radius_m * goal.tolerance_theta_rad)
+        bound_s = 2.0 * np.log(max(d0, tolerance) / tolerance) / robust.decay_per_s
+        assert bound_s + robust.stall_progress_window_s <= MATRIX_DURATION_S, (spec, bound_s)
+
+
 def _naive_u(ctrl: Controller, offset_m: float) -> tuple[np.ndarray, float]:
     """The naive field's ``u`` [rad/s] (``−gain a``: linear in the gain) and the distance
     [m] for an object goal ``offset_m`` along x from the configured pose."""
@@ -228,6 +282,8 @@ def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() ->
     assert robust.controller.gain_per_s < CFG.controller.gain_per_s
     assert robust.controller.gain_boost_distance_m > 0
     assert robust.controller.force_window_margin_estimated_n > 0
+    # blind: one pooled identified stiffness, and no sliding test on the estimate
+    assert robust.contacts.identify_blind and not robust.controller.effort_sliding
     assert set(PROFILES) == {p for _, _, p in RUNS if p}
     # the matrix applies the profile's own keys over a scene: over the default scene
     # that is the profile file itself

@@ -284,9 +284,11 @@ def _figures(results: Sequence[Result], cfg: SceneConfig, out: Path) -> list[str
 
 #: Robustness matrix (``wamqp.experiments.robustness``): seeds and simulated time limit
 #: [s] of the full and the ``--quick`` suite.
-# 8 s: a squeeze the plant absorbs stalls on measured progress (3 s window) only after
-# its V has levelled off, 1–2 s in.
-MATRIX_SEEDS, MATRIX_DURATION_S = 30, 8.0
+# 12 s: the robust profile's Lyapunov row guarantees only V̇ ≤ −decay V (0.5/s), and a
+# soft plant's reach runs at that rate: from V = 0.02 to the 3 mm tolerance (V ≈ 4.5e-4)
+# takes ln(44)/0.5 ≈ 7.6 s, leaving no time for a slip's setback within 8 s. A squeeze
+# the plant absorbs stalls on measured progress (3 s window) after its V levels off.
+MATRIX_SEEDS, MATRIX_DURATION_S = 30, 12.0
 QUICK_MATRIX_SEEDS, QUICK_MATRIX_DURATION_S = 2, 2.0
 
 
