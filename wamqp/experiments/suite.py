@@ -122,7 +122,8 @@ the defaults of this run — the same, a blind tick with efforts decides sliding
 its last force estimate (`controller.effort_sliding`; before, on the compliance
 model's forces, which have no tangential part), a goal also stalls when its measured
 `V` stops falling (`controller.stall_progress_fraction` 5 % in
-`stall_progress_window_s` 3 s; the runs' limit went from 5 s to 8 s with it; *last*:
+`stall_progress_window_s` 3 s; the runs' limit went from 5 s to 8 s with it, and to
+12 s with the robust profile's blind keys; *last*:
 commit 8fd724e, before that stall). Sticking stays the configured spring: the
 tangential stiffness identified online (`contacts.identify_tangential`, with the
 pending motion gated by the rigidity it finds) lifts the sensed forces to 92 % here
@@ -213,21 +214,32 @@ reproduce a run to the last bit across builds).
   the controller with rigid sticking, the field 5× slower away from the goal (inside 1
   cm it keeps its speed) and the object at most 2 cm/s, each contact's commanded force
   rate bounded at 5 N/s, the Lyapunov row's slack weight 10 → 1; blind, links estimated
-  at ≥ 0.5 N kept active and the force window 0.75 N narrower at each edge where the
-  forces are estimates; docs/method.md, Robustness, "The robust profile", has why and
-  each key's share). Sensed it meets every target: 115 of 120 runs keep every initially
-  touching contact closed with the peak within 1.1 f_max (96 %; the defaults: 17), all
-  30 squeezes end `jam_avoided_no_progress`, 97 % of the reaches succeed and every run
-  ends. (Seed 18's squeeze, on a plant (×0.41) whose grasp starts with two links below
-  f_min, ended `grasp_lost` on the runs before 7aaf035; see the blind start below.)
-  Blind it keeps the forces (95 % within 1.1 f_max, against 60–62 % over two runs of
-  this tree) and 77 % of the runs' contacts (12 %), 29 of 30 squeezes end
-  `jam_avoided_no_progress` (one `grasp_lost`; the defaults 7–8), 70 of 90 object goals
-  succeed (target 80 %; the defaults 71): 4 reach the 8 s limit, 11 stall, 4 are forced
-  on the estimate and one loses the grasp; 116 of 120 runs end. It is not the default:
-  every object goal on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s against
-  1.0–1.3 s) and the ±3 cm reaches on the quasi-static and stock-MuJoCo plants do not end in
-  8 s.
+  at ≥ 0.5 N kept active, the force window 0.75 N narrower at each edge where the
+  forces are estimates, one pooled contact stiffness identified from the efforts'
+  estimate and no sliding test on that estimate; docs/method.md, Robustness, "The
+  robust profile", has why and each key's share). It meets every target, sensed and
+  blind. Sensed: 115 of 120 runs keep every initially touching contact closed with the
+  peak within 1.1 f_max (96 %; the defaults: 17), all 30 squeezes end
+  `jam_avoided_no_progress`, 97 % of the reaches succeed and every run ends. Blind: 116
+  of 120 (97 %; the defaults 12), all 30 squeezes end `jam_avoided_no_progress` (the
+  defaults 9), 83 of 90 object goals succeed (92 %, target 80 %; the defaults 71; the
+  7 others stall, the 50 mrad rotation on each of the six softest plants, ×0.21–0.41)
+  and every run ends; the softest plant (seed 8, ×0.21) peaks at 32.4–32.7 N in three
+  of its four goals. The last two blind keys are this
+  run's: at 9236fa5, without them and with an 8 s limit, the blind row kept 90 of 120
+  runs' contacts and forces, 29 of 30 squeezes, 70 of 90 goals and ended 116 runs. Blind
+  the slip speed that gates the sliding test differences a pose integrated from noisy
+  joints (median 11 mm/s against the 2 mm/s gate on seed 16; sensed 0.04 mm/s), so the
+  test was the estimate's force ratio alone and a contact flipped between sliding and
+  sticking from tick to tick (seed 16's +2 cm reach: ρ 0.59 → 0.99 and the command
+  0.06 → 0.27 rad/s at each flip, a stick-slip cycle that opened `b_link3`). Without it
+  the soft plants (×0.2–0.4) stall short of their goals; the pooled stiffness brings
+  them back, and their reaches then converge at the Lyapunov row's guaranteed rate
+  (V falls at 0.5/s), 7–9 s for ±2 cm, so the matrix's limit went from 8 s to 12 s:
+  that bound (7.6 s from 2 cm to the 3 mm tolerance) plus the stall test's 3 s window.
+  At 8 s, 7 blind runs were still converging. It is not the default: every object goal
+  on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s against 1.0–1.3 s) and the
+  ±3 cm reaches on the quasi-static and stock-MuJoCo plants do not end in 8 s.
 - **The blind start** (7aaf035, every row): a blind controller's pose now starts where
   the grasp's touching links sit at the first measured joints (`Controller.reset`, as
   the service does when a bridge's stream starts; the offline loop now does the same).
@@ -284,10 +296,10 @@ def _figures(results: Sequence[Result], cfg: SceneConfig, out: Path) -> list[str
 
 #: Robustness matrix (``wamqp.experiments.robustness``): seeds and simulated time limit
 #: [s] of the full and the ``--quick`` suite.
-# 12 s: the robust profile's Lyapunov row guarantees only V̇ ≤ −decay V (0.5/s), and a
-# soft plant's reach runs at that rate: from V = 0.02 to the 3 mm tolerance (V ≈ 4.5e-4)
-# takes ln(44)/0.5 ≈ 7.6 s, leaving no time for a slip's setback within 8 s. A squeeze
-# the plant absorbs stalls on measured progress (3 s window) after its V levels off.
+# 12 s: a goal either converges — the QP's Lyapunov row guarantees V̇ ≤ −decay V, and a
+# soft plant's reach under the robust profile runs at that rate (0.5/s): 2 cm to the
+# 3 mm tolerance in 2 ln(20/3)/0.5 ≈ 7.6 s — or stalls, which the measured-progress test
+# (3 s window) declares; the limit leaves both (tests/test_robust_profile.py).
 MATRIX_SEEDS, MATRIX_DURATION_S = 30, 12.0
 QUICK_MATRIX_SEEDS, QUICK_MATRIX_DURATION_S = 2, 2.0
 
