@@ -210,36 +210,36 @@ reproduce a run to the last bit across builds).
   command's acceleration away from zero (`controller.command_accel_max_rad_s2`, with
   `command_accel_release_n`) is the first that moves it (15 → 32–58 % sensed), at the
   cost of the reaches (object goals 81–89 %, below their 90 % target).
-- **The robust profile** (`config/robust.toml`, the last two rows: the same plants,
-  the controller with rigid sticking, the field 5× slower away from the goal (inside 1
-  cm it keeps its speed) and the object at most 2 cm/s, each contact's commanded force
-  rate bounded at 5 N/s, the Lyapunov row's slack weight 10 → 1; blind, links estimated
-  at ≥ 0.5 N kept active, the force window 0.75 N narrower at each edge where the
-  forces are estimates, one pooled contact stiffness identified from the efforts'
-  estimate and no sliding test on that estimate; docs/method.md, Robustness, "The
-  robust profile", has why and each key's share). It meets every target, sensed and
-  blind. Sensed: 115 of 120 runs keep every initially touching contact closed with the
-  peak within 1.1 f_max (96 %; the defaults: 17), all 30 squeezes end
-  `jam_avoided_no_progress`, 97 % of the reaches succeed and every run ends. Blind: 116
-  of 120 (97 %; the defaults 12), all 30 squeezes end `jam_avoided_no_progress` (the
-  defaults 9), 83 of 90 object goals succeed (92 %, target 80 %; the defaults 71; the
-  7 others stall, the 50 mrad rotation on each of the six softest plants, ×0.21–0.41)
-  and every run ends; the softest plant (seed 8, ×0.21) peaks at 32.4–32.7 N in three
-  of its four goals. The last two blind keys are this
-  run's: at 9236fa5, without them and with an 8 s limit, the blind row kept 90 of 120
-  runs' contacts and forces, 29 of 30 squeezes, 70 of 90 goals and ended 116 runs. Blind
-  the slip speed that gates the sliding test differences a pose integrated from noisy
-  joints (median 11 mm/s against the 2 mm/s gate on seed 16; sensed 0.04 mm/s), so the
-  test was the estimate's force ratio alone and a contact flipped between sliding and
-  sticking from tick to tick (seed 16's +2 cm reach: ρ 0.59 → 0.99 and the command
-  0.06 → 0.27 rad/s at each flip, a stick-slip cycle that opened `b_link3`). Without it
-  the soft plants (×0.2–0.4) stall short of their goals; the pooled stiffness brings
-  them back, and their reaches then converge at the Lyapunov row's guaranteed rate
-  (V falls at 0.5/s), 7–9 s for ±2 cm, so the matrix's limit went from 8 s to 12 s:
-  that bound (7.6 s from 2 cm to the 3 mm tolerance) plus the stall test's 3 s window.
-  At 8 s, 7 blind runs were still converging. It is not the default: every object goal
-  on the nominal plants takes 2–4× longer (±2 cm: 4.1–4.4 s against 1.0–1.3 s) and the
-  ±3 cm reaches on the quasi-static and stock-MuJoCo plants do not end in 8 s.
+- **The robust profile** (`config/robust.toml`, the last two rows: the same plants, the
+  controller with rigid sticking, the field 5× slower away from the goal (inside 1 cm it
+  keeps its speed) and the object at most 2 cm/s, each contact's commanded force rate
+  bounded at 5 N/s, the Lyapunov row's slack weight 10 → 1; blind, links estimated at ≥
+  0.5 N kept active, the force window 0.75 N narrower at each edge where the forces are
+  estimates, one pooled contact stiffness identified from the efforts' estimate and no
+  sliding test on that estimate; docs/method.md, Robustness, "The robust profile", has
+  why and each key's share). It meets every target, sensed and blind. Sensed: 115 of 120
+  runs keep every initially touching contact closed with the peak within 1.1 f_max (96
+  %; the defaults: 17), all 30 squeezes end `jam_avoided_no_progress`, 97 % of the
+  reaches succeed and every run ends. Blind: 116 of 120 (97 %; the defaults 12–13 over
+  two runs of this tree), all 30 squeezes end `jam_avoided_no_progress` (the defaults
+  7–9), 83 of 90 object goals succeed (92 %, target 80 %; the defaults 71; the 7 others
+  stall, the 50 mrad rotation on each of the six softest plants, ×0.21–0.41) and every
+  run ends; the softest plant (seed 8, ×0.21) peaks at 32.4–32.7 N in three of its four
+  goals. The last two blind keys are this run's: at 9236fa5, without them and with an 8
+  s limit, the blind row kept 90 of 120 runs' contacts and forces, 29 of 30 squeezes, 70
+  of 90 goals and ended 116 runs. Blind the slip speed that gates the sliding test
+  differences a pose integrated from noisy joints (median 11 mm/s against the 2 mm/s
+  gate on seed 16; sensed 0.04 mm/s), so the test was the estimate's force ratio alone
+  and a contact flipped between sliding and sticking from tick to tick (seed 16's +2 cm
+  reach: ρ 0.59 → 0.99 and the command 0.06 → 0.27 rad/s at each flip, a stick-slip
+  cycle that opened `b_link3`). Without it the soft plants (×0.2–0.4) stall short of
+  their goals; the pooled stiffness brings them back, and their reaches then converge at
+  the Lyapunov row's guaranteed rate (V falls at 0.5/s), 7–9 s for ±2 cm, so the
+  matrix's limit went from 8 s to 12 s: that bound (7.6 s from 2 cm to the 3 mm
+  tolerance) plus the stall test's 3 s window. At 8 s, 7 blind runs were still
+  converging. It is not the default: every object goal on the nominal plants takes 2–4×
+  longer (±2 cm: 4.1–4.4 s against 1.0–1.3 s) and the ±3 cm reaches on the quasi-static
+  and stock-MuJoCo plants do not end in 8 s.
 - **The blind start** (7aaf035, every row): a blind controller's pose now starts where
   the grasp's touching links sit at the first measured joints (`Controller.reset`, as
   the service does when a bridge's stream starts; the offline loop now does the same).
