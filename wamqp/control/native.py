@@ -317,11 +317,11 @@ def build_library(functions: list[ca.Function], cache_dir: Path | None = None,
 
 def _compile_optional(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
                       archives: list[str], cache: Path) -> Path:
-    """:func:`_compile`, again without each of :data:`OPTIONAL_CFLAGS` the compiler names
+    """:func:`compile_cached`, again without each of :data:`OPTIONAL_CFLAGS` the compiler names
     as rejected (it may name one at a time)."""
     while True:
         try:
-            return _compile(source, cc, flags, includes, archives, cache)
+            return compile_cached(source, cc, flags, includes, archives, cache)
         except CompileError as err:
             rejected = [f for f in OPTIONAL_CFLAGS if f in flags and f in str(err)]
             if not rejected:
@@ -342,7 +342,7 @@ def native_target(cc: str) -> str:
     return proc.stderr if proc.returncode == 0 else ""
 
 
-def _compile(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
+def compile_cached(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
              archives: list[str], cache: Path, *, stem: str = "wamqp_tick",
              suffix: str = ".so", key_extra: tuple[str, ...] = ()) -> Path:
     """``source`` compiled with ``flags`` into ``cache``, once: the file

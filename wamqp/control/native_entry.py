@@ -31,14 +31,12 @@ import sysconfig
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
+from wamqp.control.native import CFunction, compile_cached, default_cache_dir, find_compiler
 from wamqp.exceptions import CompileError
-
-if TYPE_CHECKING:
-    from wamqp.control.native import CFunction
 
 log = logging.getLogger("wamqp.native")
 
@@ -62,8 +60,6 @@ class LoadRun(Protocol):
 def load_entry(cache_dir: Path | None, compiler: str | None) -> ModuleType | None:
     """The compiled entry module, built once into the cache; ``None`` (and a log line
     saying why) where it cannot be built or loaded."""
-    from wamqp.control.native import _compile, default_cache_dir, find_compiler
-
     cc = compiler or find_compiler()
     include = Path(sysconfig.get_paths()["include"])
     if cc is None:
@@ -74,10 +70,10 @@ def load_entry(cache_dir: Path | None, compiler: str | None) -> ModuleType | Non
     includes = [f"-I{include}", f"-I{np.get_include()}"]
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     try:
-        path = _compile(ENTRY_SOURCE.read_text(), cc, ENTRY_CFLAGS, includes, [],
-                        cache_dir if cache_dir is not None else default_cache_dir(),
-                        stem="wamqp_entry", suffix=suffix,
-                        key_extra=(sys.version, np.__version__))
+        path = compile_cached(ENTRY_SOURCE.read_text(), cc, ENTRY_CFLAGS, includes, [],
+                              cache_dir if cache_dir is not None else default_cache_dir(),
+                              stem="wamqp_entry", suffix=suffix,
+                              key_extra=(sys.version, np.__version__))
         spec = importlib.util.spec_from_file_location(
             "wamqp_entry", path, loader=importlib.machinery.ExtensionFileLoader(
                 "wamqp_entry", str(path)))
