@@ -15,6 +15,7 @@ from wamqp.config import default_config_path, load_config
 from wamqp.experiments.robustness import (
     GOALS,
     RANGES,
+    RUN_COLOURS,
     RUNS,
     TERMINAL_OUTCOMES,
     PlantDraw,
@@ -123,6 +124,7 @@ def test_quick_matrix_runs_end_to_end(tmp_path: Path) -> None:
     assert md.count("\n| 0 |") + md.count("\n| 1 |") >= len(cases)  # every run is listed
     png = plot_envelope(results, tmp_path / "m.png", (1.0, 25.0))
     assert png is not None and png.stat().st_size > 1000
+    assert set(RUN_COLOURS) == set(RUNS)  # every row of the table is in the plot
 
 
 def test_identify_tool_reports_the_plant_and_the_estimate() -> None:

@@ -83,6 +83,11 @@ PROFILES: dict[str, str] = {"robust": "robust.toml"}
 RUNS: tuple[tuple[str, str, str], ...] = (
     ("qp", "sensed", ""), ("qp", "blind", ""), ("naive", "sensed", ""),
     ("qp", "sensed", "robust"), ("qp", "blind", "robust"))
+#: The envelope plot's colour of each row of :data:`RUNS`, in the order it draws them.
+RUN_COLOURS: dict[tuple[str, str, str], str] = {
+    ("naive", "sensed", ""): "tab:orange", ("qp", "sensed", ""): "tab:blue",
+    ("qp", "blind", ""): "tab:purple", ("qp", "sensed", "robust"): "tab:cyan",
+    ("qp", "blind", "robust"): "tab:brown"}
 MODES: tuple[str, ...] = ("sensed", "blind")
 
 #: Target: the largest normal force over ``FORCE_TARGET_FACTOR × f_max`` fails a run.
@@ -467,9 +472,6 @@ def plot_envelope(results: Sequence[MatrixResult], path: str | Path,
     if not results:
         return None
     goals = list(dict.fromkeys(r.case.goal for r in results))
-    colours = {("naive", "sensed", ""): "tab:orange", ("qp", "sensed", ""): "tab:blue",
-               ("qp", "blind", ""): "tab:purple", ("qp", "sensed", "robust"): "tab:cyan",
-               ("qp", "blind", "robust"): "tab:brown"}
     f_lo, f_hi = force_window
     fig, axes = plt.subplots(2, len(goals), figsize=(3.6 * len(goals), 6.2), squeeze=False)
     top = 1.5 * f_hi * 1.15
@@ -479,7 +481,7 @@ def plot_envelope(results: Sequence[MatrixResult], path: str | Path,
             a.axhspan(f_lo, f_hi, color="tab:green", alpha=0.10)
             a.axhline(FORCE_TARGET_FACTOR * f_hi, color="k", linestyle="--", linewidth=0.7)
             a.axhline(1.5 * f_hi, color="tab:red", linestyle=":", linewidth=0.7)
-        for run, colour in colours.items():
+        for run, colour in RUN_COLOURS.items():  # the naive field first, beneath
             mode = run[1]
             rs = [r for r in results if r.case.goal == goal and r.case.run == run]
             for i, r in enumerate(rs):
