@@ -1,5 +1,4 @@
-"""A scene config with some keys of one section changed, validated like a file's; and
-the robustness tests' reach on a quasi-static plant of another stiffness."""
+"""The robustness tests' reach on a quasi-static plant of another stiffness."""
 
 from __future__ import annotations
 
@@ -12,21 +11,14 @@ from wamqp.sim.rollout import rollout
 from wamqp.sim.runlog import RunLog
 
 
-def with_keys(cfg: SceneConfig, section: str, **values: object) -> SceneConfig:
-    """``cfg`` with ``values`` set in its ``section`` table (e.g. ``"contacts"``); the
-    section is re-validated, so a bad value is the same ``ConfigError`` a file gives
-    (:func:`wamqp.config.with_section_keys`)."""
-    return with_section_keys(cfg, section, **values)
-
-
 def scaled_plant_reach(cfg: SceneConfig, robot: RobotModel, *, stiffness_scale: float,
                        duration_s: float, **contacts: object) -> tuple[RunLog, Controller]:
     """The reachable object goal run for ``duration_s`` [s] by the QP controller of
     ``cfg`` with ``contacts`` keys set, on the quasi-static plant whose contacts are
     ``stiffness_scale`` × the configured ones; the log and the controller after it."""
-    plant = QuasiStaticSim(with_keys(cfg, "sim", stiffness_scale=stiffness_scale),
+    plant = QuasiStaticSim(with_section_keys(cfg, "sim", stiffness_scale=stiffness_scale),
                            robot=robot)
-    tuned = with_keys(cfg, "contacts", **contacts)
+    tuned = with_section_keys(cfg, "contacts", **contacts)
     ctrl = Controller(tuned, robot=robot)
     ctrl.set_goal(reachable_object_goal(tuned, robot=robot))
     return rollout(ctrl, plant, duration_s, use_qp=True), ctrl

@@ -13,9 +13,14 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from config_helpers import with_keys
 
-from wamqp.config import SceneConfig, default_config_path, load_config, parse_config
+from wamqp.config import (
+    SceneConfig,
+    default_config_path,
+    load_config,
+    parse_config,
+    with_section_keys,
+)
 from wamqp.exceptions import ConfigError, ModelError
 from wamqp.sim.mujoco_plant import MujocoPlant, rot90
 from wamqp.sim.mujoco_scene import MujocoConfig
@@ -207,7 +212,7 @@ def test_force_signs_under_an_external_wrench(cfg: SceneConfig) -> None:
     """With ``w_ext`` on the object, the link forces must give ``G f = −w_ext`` — this
     fixes the signs of f_n *and* f_t (friction must carry the torque)."""
     w_ext = np.array([0.5, -1.0, 0.3])
-    plant = MujocoPlant(with_keys(cfg, "object", wrench_ext=list(w_ext)))
+    plant = MujocoPlant(with_section_keys(cfg, "object", wrench_ext=list(w_ext)))
     plant.step(np.zeros(6), 0.2)
     s = plant.measure(0.0)
     assert np.all(s.contact_forces_n[:, 0] >= 0.0)
@@ -266,14 +271,14 @@ def test_bad_commands_hold(plant: MujocoPlant) -> None:
 
 
 def test_publish_flags_off_give_none(cfg: SceneConfig) -> None:
-    plant = MujocoPlant(with_keys(cfg, "sim", publish_object=False, publish_forces=False))
+    plant = MujocoPlant(with_section_keys(cfg, "sim", publish_object=False, publish_forces=False))
     s = plant.measure(0.0)
     assert s.object_pose is None and s.contact_forces_n is None
     assert s.q_rad.shape == s.dq_rad_s.shape == s.effort_nm.shape == (6,)
 
 
 def test_joint_noise_is_seeded(cfg: SceneConfig) -> None:
-    noisy = with_keys(cfg, "sim", joint_noise_rad=1e-3)
+    noisy = with_section_keys(cfg, "sim", joint_noise_rad=1e-3)
     a, b = MujocoPlant(noisy, seed=3), MujocoPlant(noisy, seed=3)
     qa = np.array([a.measure(0.0).q_rad for _ in range(200)])
     qb = np.array([b.measure(0.0).q_rad for _ in range(200)])
@@ -358,7 +363,8 @@ def test_explicit_gains_and_limits(cfg: SceneConfig) -> None:
 
 
 def test_true_state_ignores_publish_flags_and_noise(cfg: SceneConfig) -> None:
-    quiet = with_keys(cfg, "sim", publish_object=False, publish_forces=False, joint_noise_rad=1e-3)
+    quiet = with_section_keys(cfg, "sim", publish_object=False, publish_forces=False,
+                              joint_noise_rad=1e-3)
     plant = MujocoPlant(quiet)
     q, pose, forces = plant.true_state()
     np.testing.assert_array_equal(q, plant.q)
@@ -376,7 +382,8 @@ def test_tangential_skin_gives_a_static_tangential_spring(cfg: SceneConfig) -> N
     for 0.3 N·m), then only MuJoCo's friction creep remains (≈ 0.2 mrad/s, as without
     skins; docs/mujoco.md)."""
     tau = 0.3
-    plant = MujocoPlant(with_keys(cfg, "object", wrench_ext=[0.0, 0.0, tau]), tangential_skin=True)
+    plant = MujocoPlant(with_section_keys(cfg, "object", wrench_ext=[0.0, 0.0, tau]),
+                        tangential_skin=True)
     # + disc + one skin per candidate link
     assert plant.model.njnt == len(plant.joint_names) + 3 + len(cfg.contacts.links)
     plant.step(np.zeros(6), 1.0)

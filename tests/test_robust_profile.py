@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from config_helpers import with_keys
 
-from wamqp.config import default_config_path, load_config
+from wamqp.config import default_config_path, load_config, with_section_keys
 from wamqp.control.controller import Controller
 from wamqp.control.qp_rows import friction_facets
 from wamqp.control.types import Goal
@@ -59,7 +58,7 @@ def test_the_force_rate_bound_narrows_the_window_rows_and_keeps_zero_feasible() 
     Inside the window ``q̇ = 0`` still satisfies both (the rows stay slacked outside)."""
     rate = 5.0
     off = Controller(CFG, robot=ROBOT)
-    on = Controller(with_keys(CFG, "controller", force_rate_max_n_s=rate), robot=ROBOT)
+    on = Controller(with_section_keys(CFG, "controller", force_rate_max_n_s=rate), robot=ROBOT)
     # the QP's window (the configured one less its margins) and barrier gain per tick
     beta, f_min, f_max = (float(off._params[off.stages.params.slices[name]][0])
                           for name in ("beta", "force_min", "force_max"))
@@ -82,7 +81,7 @@ def test_a_squeeze_under_the_rate_bound_changes_no_predicted_force_faster() -> N
     rate = 5.0
     peaks = []
     for keys in ({}, {"force_rate_max_n_s": rate}):
-        cfg = with_keys(CFG, "controller", **keys)
+        cfg = with_section_keys(CFG, "controller", **keys)
         ctrl = Controller(cfg, robot=ROBOT)
         plant = QuasiStaticSim(cfg)
         goal = Goal(q_rad=np.asarray(CFG.grasp.q_init_rad) + np.array([0.0, 0.15, 0.0, 0.0,
@@ -111,7 +110,7 @@ def test_blind_a_loaded_contact_stays_active_while_the_pose_drifts() -> None:
     blind = CFG.model_copy(update={"sim": sim})
     found = []
     for keep_n in (0.0, 0.5):
-        cfg = with_keys(blind, "contacts", effort_keep_n=keep_n)
+        cfg = with_section_keys(blind, "contacts", effort_keep_n=keep_n)
         ctrl = Controller(cfg, robot=ROBOT)
         plant = QuasiStaticSim(cfg)
         ctrl.set_goal(Goal(q_rad=np.asarray(CFG.grasp.q_init_rad)))
@@ -203,8 +202,8 @@ def test_within_the_boost_distance_the_gain_grows_as_the_error_falls() -> None:
     ``gain · min(d₀/d, gain_boost_max)`` (the approach keeps its speed), beyond d₀ the
     plain gain; off (0), the plain gain everywhere."""
     plain = Controller(CFG, robot=ROBOT)
-    boosted = Controller(with_keys(CFG, "controller", gain_boost_distance_m=0.01,
-                                   gain_boost_max=5.0), robot=ROBOT)
+    boosted = Controller(with_section_keys(CFG, "controller", gain_boost_distance_m=0.01,
+                                           gain_boost_max=5.0), robot=ROBOT)
     for offset, factor in ((0.03, 1.0), (0.01, 1.0), (0.005, 2.0), (0.004, 2.5),
                            (0.001, 5.0)):
         u0, dist = _naive_u(plain, offset)
@@ -259,12 +258,13 @@ def test_estimated_forces_shrink_the_window_by_the_extra_margin_and_measured_do_
                                 strict=True):
         np.testing.assert_array_equal(bounds0, bounds1)
     # the key sets the same number, and a margin that leaves no window is refused
-    keyed = Controller(with_keys(blind, "controller", force_window_margin_estimated_n=margin),
-                       robot=ROBOT)
+    keyed = Controller(
+        with_section_keys(blind, "controller", force_window_margin_estimated_n=margin),
+        robot=ROBOT)
     np.testing.assert_array_equal(keyed._params, wide)
     half = (CFG.grasp.force_max_n - CFG.grasp.force_min_n) / 2
     with pytest.raises(ConfigError, match=r"controller\.force_window_margin_estimated_n"):
-        with_keys(CFG, "controller", force_window_margin_estimated_n=half)
+        with_section_keys(CFG, "controller", force_window_margin_estimated_n=half)
 
 
 def test_the_robust_profile_is_the_default_scene_with_other_controller_keys() -> None:
@@ -307,7 +307,7 @@ def test_the_new_keys_reject_bad_values_by_name(section: str, key: str,
     ``ConfigError`` naming the key; the config they were meant for is unchanged."""
     before = getattr(CFG, section).model_dump()
     with pytest.raises(ConfigError, match=re.escape(f"{section}.{key}")):
-        with_keys(CFG, section, **{key: float(value)})
+        with_section_keys(CFG, section, **{key: float(value)})
     assert getattr(CFG, section).model_dump() == before
 
 

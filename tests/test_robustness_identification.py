@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from config_helpers import scaled_plant_reach, with_keys
+from config_helpers import scaled_plant_reach
 
-from wamqp.config import default_config_path, load_config
+from wamqp.config import default_config_path, load_config, with_section_keys
 from wamqp.control.controller import Controller
 from wamqp.model.identification import StiffnessIdentifier
 from wamqp.model.robot import load_robot
@@ -82,7 +82,7 @@ def _blind_reach(scale: float, *, identify_blind: bool):
     sim = CFG.sim.model_validate({**CFG.sim.model_dump(), "stiffness_scale": scale,
                                   "publish_object": False, "publish_forces": False})
     plant = QuasiStaticSim(CFG.model_copy(update={"sim": sim}), robot=ROBOT)
-    cfg = with_keys(CFG, "contacts", identify_blind=identify_blind)
+    cfg = with_section_keys(CFG, "contacts", identify_blind=identify_blind)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     log = rollout(ctrl, plant, 2.0, use_qp=True)

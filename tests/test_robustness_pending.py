@@ -5,9 +5,8 @@ window without it and stay in with it; without lag the pending motion stays ≈ 
 from __future__ import annotations
 
 import numpy as np
-from config_helpers import with_keys
 
-from wamqp.config import default_config_path, load_config
+from wamqp.config import default_config_path, load_config, with_section_keys
 from wamqp.control.controller import Controller
 from wamqp.model.robot import load_robot
 from wamqp.scenarios import reachable_object_goal
@@ -19,9 +18,9 @@ ROBOT = load_robot(CFG)
 
 
 def _reach(*, lag_s: float, leak_s: float, duration_s: float = 6.0):
-    plant = QuasiStaticSim(with_keys(CFG, "sim", actuator_lag_s=lag_s), robot=ROBOT)
+    plant = QuasiStaticSim(with_section_keys(CFG, "sim", actuator_lag_s=lag_s), robot=ROBOT)
     # the pending motion itself, not gated by the tangential identification's rigidity
-    cfg = with_keys(CFG, "controller", pending_leak_s=leak_s, pending_when_rigid=False)
+    cfg = with_section_keys(CFG, "controller", pending_leak_s=leak_s, pending_when_rigid=False)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     pending: list[float] = []

@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from config_helpers import with_keys
 
-from wamqp.config import default_config_path, load_config
+from wamqp.config import default_config_path, load_config, with_section_keys
 from wamqp.control.controller import Controller
 from wamqp.control.stages import SERVO_LINE, servo_lag_function
 from wamqp.exceptions import ConfigError
@@ -23,7 +22,7 @@ LAG_ON = {"servo_delay_max_s": 0.06, "servo_lag_rows": ["low", "high"]}
 
 
 def _params(**keys: object) -> np.ndarray:
-    return Controller(with_keys(CFG, "controller", **keys), robot=ROBOT)._params.copy()
+    return Controller(with_section_keys(CFG, "controller", **keys), robot=ROBOT)._params.copy()
 
 
 def _run_line(params: np.ndarray, *, delay: int, alpha: float, ticks: int, seed: int = 3):
@@ -87,8 +86,8 @@ def test_the_qp_rows_named_see_the_forces_still_in_the_line(rows: list[str]) -> 
     """The qp stage with ``lag_forces`` ``Δf``: a named row starts from ``f + Δf``
     (the lower window row's bound ``−β (f_n + Δf_n − f_min)``, the upper's, the cone's,
     the preload regulation's gradient), the others from ``f``."""
-    ctrl = Controller(with_keys(CFG, "controller", servo_delay_max_s=0.06,
-                                servo_lag_rows=rows), robot=ROBOT)
+    ctrl = Controller(with_section_keys(CFG, "controller", servo_delay_max_s=0.06,
+                                        servo_lag_rows=rows), robot=ROBOT)
     stages, p = ctrl.stages, ctrl._params
     n, k = ROBOT.n_joints, ROBOT.n_capsules
     rng = np.random.default_rng(0)
@@ -125,7 +124,7 @@ def test_on_a_lagging_stock_mujoco_plant_the_contacts_stay_in_the_window_longer(
 
     case = MatrixCase(draw_plant(seed), "reach:0.02", "qp", "sensed", duration_s=3.0)
     off = run_matrix_case(case, nominal=CFG).result
-    on = run_matrix_case(case, nominal=with_keys(CFG, "controller", **LAG_ON)).result
+    on = run_matrix_case(case, nominal=with_section_keys(CFG, "controller", **LAG_ON)).result
     assert off.outcome == on.outcome == "succeeded"
     assert on.in_window_fraction > off.in_window_fraction + 0.2
 
@@ -139,7 +138,7 @@ def test_the_command_acceleration_bound_keeps_stopping_feasible() -> None:
     prev = np.linspace(-0.3, 0.3, n)  # [rad/s]
     boxes = []
     for a in (0.0, 5.0):
-        ctrl = Controller(with_keys(CFG, "controller", command_accel_max_rad_s2=a),
+        ctrl = Controller(with_section_keys(CFG, "controller", command_accel_max_rad_s2=a),
                           robot=ROBOT)
         q = np.asarray(CFG.grasp.q_init_rad)
         out = ctrl.stages.qp(q=q, forces=np.zeros(2 * k), active=np.zeros(k),
@@ -161,8 +160,8 @@ def test_the_acceleration_bound_is_lifted_near_the_window_top() -> None:
     contact's ``f_n + Δf_n`` is below 15 N and is lifted (the joint box alone) once one
     reaches it — the command may then reverse at once."""
     n, k = ROBOT.n_joints, ROBOT.n_capsules
-    ctrl = Controller(with_keys(CFG, "controller", command_accel_max_rad_s2=5.0,
-                                command_accel_release_n=15.0), robot=ROBOT)
+    ctrl = Controller(with_section_keys(CFG, "controller", command_accel_max_rad_s2=5.0,
+                                        command_accel_release_n=15.0), robot=ROBOT)
     q = np.asarray(CFG.grasp.q_init_rad)
 
     def width(fn: float, lag_n: float) -> np.ndarray:
@@ -186,5 +185,5 @@ def test_the_command_line_is_built_only_when_the_lag_model_is_on() -> None:
     memory = Controller(CFG, robot=ROBOT).functions.memory.slices
     assert "cmd_line" not in memory and "lag_v" not in memory
     for keys in ({"servo_delay_max_s": 0.06}, {"servo_delay_s": 0.01}):
-        on = Controller(with_keys(CFG, "controller", **keys), robot=ROBOT).functions.memory
+        on = Controller(with_section_keys(CFG, "controller", **keys), robot=ROBOT).functions.memory
         assert on.shapes["cmd_line"] == (SERVO_LINE, N)

@@ -10,9 +10,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from config_helpers import scaled_plant_reach, with_keys
+from config_helpers import scaled_plant_reach
 
-from wamqp.config import data_dir, default_config_path, load_config
+from wamqp.config import data_dir, default_config_path, load_config, with_section_keys
 from wamqp.control.controller import Controller
 from wamqp.control.factory import make_controller
 from wamqp.control.stages import rigidity_expression
@@ -76,7 +76,7 @@ def test_on_stock_mujoco_it_goes_to_the_rigid_limit(seed: int) -> None:
     """The matrix's plants (no skins: a sticking contact creeps, it has no tangential
     spring): during the squeeze every touching contact's ``k̂_t`` is at the rigid limit
     (measured: all at it after 3 s on seeds 1 and 2)."""
-    cfg = with_keys(CFG, "contacts", identify_tangential=True)
+    cfg = with_section_keys(CFG, "contacts", identify_tangential=True)
     plant = make_matrix_plant(cfg, draw_plant(seed), blind=False)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(make_goal(cfg, "squeeze", ROBOT))
@@ -113,9 +113,10 @@ def test_rigidity_is_the_share_of_the_log_range_over_the_active_contacts() -> No
 
 def _pending(*, sticking: str, gated: bool, ticks_s: float = 0.5) -> float:
     """Largest pending motion [rad] over a lagging (100 ms) reach's first ticks."""
-    plant = QuasiStaticSim(with_keys(CFG, "sim", actuator_lag_s=0.1), robot=ROBOT)
-    cfg = with_keys(with_keys(CFG, "controller", pending_leak_s=2.0, pending_when_rigid=gated),
-                "contacts", sticking=sticking, identify_tangential=True)
+    plant = QuasiStaticSim(with_section_keys(CFG, "sim", actuator_lag_s=0.1), robot=ROBOT)
+    cfg = with_section_keys(
+        with_section_keys(CFG, "controller", pending_leak_s=2.0, pending_when_rigid=gated),
+        "contacts", sticking=sticking, identify_tangential=True)
     ctrl = Controller(cfg, robot=ROBOT)
     ctrl.set_goal(reachable_object_goal(cfg, robot=ROBOT))
     worst = [0.0]
@@ -150,13 +151,13 @@ def test_the_tangential_identification_is_planar_only() -> None:
     """Switched on, it acts in the plane; a spatial scene's ``params`` keep it off (3-D:
     not validated, docs/method.md). Off by default."""
     assert not CFG.contacts.identify_tangential
-    on = with_keys(CFG, "contacts", identify_tangential=True)
+    on = with_section_keys(CFG, "contacts", identify_tangential=True)
     planar = Controller(on, robot=ROBOT)
     assert planar.functions.stages.params.view(planar._params, "idt_on")[0] == 1.0
     default = Controller(CFG, robot=ROBOT)
     assert default.functions.stages.params.view(default._params, "idt_on")[0] == 0.0
     base = load_config(data_dir() / "spatial" / "baxter_box.toml")
-    spatial_cfg = with_keys(base, "contacts", identify_tangential=True)
+    spatial_cfg = with_section_keys(base, "contacts", identify_tangential=True)
     assert spatial_cfg.contacts.identify_tangential
     spatial = make_controller(spatial_cfg)
     assert spatial.functions.stages.params.view(spatial._params, "idt_on")[0] == 0.0
