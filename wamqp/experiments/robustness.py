@@ -208,11 +208,16 @@ def make_matrix_plant(nominal: SceneConfig, draw: PlantDraw, *, blind: bool) -> 
                        command_delay_s=draw.command_delay_s)
 
 
-def force_abort_limit_n(cfg: SceneConfig) -> float:
-    """The service's force abort [N]: ``force_abort_factor × f_max`` (daemon default)."""
+def force_abort_factor() -> float:
+    """The service's force abort as a multiple of ``f_max`` (the daemon's default)."""
     from wamqp.service.daemon import DaemonOptions
 
-    return DaemonOptions().force_abort_factor * cfg.grasp.force_max_n
+    return DaemonOptions().force_abort_factor
+
+
+def force_abort_limit_n(cfg: SceneConfig) -> float:
+    """The service's force abort [N]: :func:`force_abort_factor` × ``f_max``."""
+    return force_abort_factor() * cfg.grasp.force_max_n
 
 
 class ForceWatch:
@@ -442,7 +447,7 @@ def matrix_markdown(results: Sequence[MatrixResult], cfg: SceneConfig, *, comman
         "`config/robust.toml`, the same for every plant). *Sensed*: forces and object "
         "pose published; *blind*: q, q̇ and efforts only. As in the service, a run whose "
         "measured (blind: estimated) normal force exceeds "
-        f"{force_abort_limit_n(cfg):g} N (1.5 f_max) is aborted "
+        f"{force_abort_limit_n(cfg):g} N ({force_abort_factor():g} f_max) is aborted "
         f"`path_tolerance_violated`. Targets: max f_n ≤ {FORCE_TARGET_FACTOR * f_max:g} N "
         "and no contact touching at t = 0 opens in ≥ 95 % of runs; no squeeze "
         "`grasp_lost` or forced; reaches succeed in ≥ 90 % (sensed) / ≥ 80 % (blind); "
@@ -474,13 +479,14 @@ def plot_envelope(results: Sequence[MatrixResult], path: str | Path,
     goals = list(dict.fromkeys(r.case.goal for r in results))
     f_lo, f_hi = force_window
     fig, axes = plt.subplots(2, len(goals), figsize=(3.6 * len(goals), 6.2), squeeze=False)
-    top = 1.5 * f_hi * 1.15
+    abort_n = force_abort_factor() * f_hi
+    top = abort_n * 1.15
     for j, goal in enumerate(goals):
         ax, sc = axes[0, j], axes[1, j]
         for a in (ax, sc):
             a.axhspan(f_lo, f_hi, color="tab:green", alpha=0.10)
             a.axhline(FORCE_TARGET_FACTOR * f_hi, color="k", linestyle="--", linewidth=0.7)
-            a.axhline(1.5 * f_hi, color="tab:red", linestyle=":", linewidth=0.7)
+            a.axhline(abort_n, color="tab:red", linestyle=":", linewidth=0.7)
         for run, colour in RUN_COLOURS.items():  # the naive field first, beneath
             mode = run[1]
             rs = [r for r in results if r.case.goal == goal and r.case.run == run]
