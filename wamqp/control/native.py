@@ -343,8 +343,8 @@ def native_target(cc: str) -> str:
 
 
 def compile_cached(source: str, cc: str, flags: tuple[str, ...], includes: list[str],
-             archives: list[str], cache: Path, *, stem: str = "wamqp_tick",
-             suffix: str = ".so", key_extra: tuple[str, ...] = ()) -> Path:
+                   archives: list[str], cache: Path, *, stem: str = "wamqp_tick",
+                   suffix: str = ".so", key_extra: tuple[str, ...] = ()) -> Path:
     """``source`` compiled with ``flags`` into ``cache``, once: the file
     (``<stem>_<key><suffix>``) is named by the SHA-256 of all of it, of the CPU target
     ``-march=native`` stands for and of ``key_extra``."""
